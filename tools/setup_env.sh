@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# Create (or update) the project's virtual environment with everything detic_memory needs.
+# Idempotent: a second run only checks what is there. Used by `make test` and `make demo`.
+#
+#   VENV       where the environment lives            (default: .venv)
+#   PYTHON     the interpreter that creates it        (default: python3)
+#   TORCH_REQ  torch/torchvision to install if absent (default: the releases on this machine's disk;
+#              elsewhere any torch>=1.13 with its matching torchvision works, e.g. a CUDA build)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+VENV=${VENV:-.venv}
+PYTHON=${PYTHON:-python3}
+TORCH_REQ=${TORCH_REQ:-"torch==2.14.1 torchvision==0.29.1"}
+PIP_FLAGS=${PIP_FLAGS:--q}
+
+step() { echo "[setup] $*"; }
+
+if [ ! -x "$VENV/bin/python" ]; then
+  step "creating the virtual environment $VENV"
+  "$PYTHON" -m venv "$VENV"
+fi
+PY="$VENV/bin/python"
+
+if "$PY" -c "import torch, torchvision" 2>/dev/null; then
+  step "torch $("$PY" -c 'import torch; print(torch.__version__)') already installed"
+else
+  step "installing $TORCH_REQ"
+  # shellcheck disable=SC2086
+  "$PY" -m pip install $PIP_FLAGS $TORCH_REQ
+fi
+
+step "installing the pure-Python requirements (requirements.txt, requirements-test.txt)"
+"$PY" -m pip install $PIP_FLAGS -r requirements.txt -r requirements-test.txt
+
+step "checking detectron2"
+"$PY" tools/install_detectron2.py
+
+if "$PY" -c "import importlib.util, sys; sys.exit(importlib.util.find_spec('centernet') is None)"; then
+  step "centernet2 already installed"
+else
+  step "installing centernet2 without its dependencies (it pins opencv-python)"
+  "$PY" -m pip install $PIP_FLAGS --no-deps centernet2
+fi
+
+step "installing detic_memory itself (editable)"
+"$PY" -m pip install $PIP_FLAGS --no-deps --no-build-isolation -e .
+
+step "done: $("$PY" -c 'import detic_memory, detectron2; print("detic_memory", detic_memory.__version__, "| detectron2", detectron2.__version__)')"
