@@ -1,4 +1,5 @@
 # CenterNet2 (CenterNet proposals + cascade ROI heads) on a ResNet-50 FPN with levels P3-P7.
+VERSION: 2
 # The keys are those of CenterNet2's own base config; load with
 #   cfg = get_cfg(); centernet.config.add_centernet_config(cfg); cfg.merge_from_file(this file)
 MODEL:

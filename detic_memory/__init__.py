@@ -1,11 +1,28 @@
 """detic_memory: embodied object detection with an implicit object memory, as a Detectron2 plugin.
 
-Importing this package makes a python-only detectron2 usable (see :mod:`detic_memory.compat`)
-and registers the plugin's components in Detectron2's registries.
+Importing this package makes a python-only detectron2 usable (see :mod:`detic_memory.compat`) and
+registers the plugin's components in Detectron2's registries:
+
+- ``BACKBONE_REGISTRY``: ``MemoryBackbone``;
+- ``ROI_HEADS_REGISTRY``: ``ZeroShotROIHeads`` and, with CenterNet2 installed, ``ZeroShotCascadeROIHeads``.
 """
 from . import compat
 
 compat.install_detectron2_stand_in()
 compat.install_centernet_fix()
 
+from .config import add_detic_memory_config, add_memory_config, add_zero_shot_config  # noqa: E402
+from .modeling import MemoryBackbone, MemoryStore, build_model  # noqa: E402
+from .predictor import EmbodiedPredictor  # noqa: E402
+
 __version__ = "0.1.0"
+
+__all__ = [
+    "add_detic_memory_config",
+    "add_memory_config",
+    "add_zero_shot_config",
+    "build_model",
+    "MemoryBackbone",
+    "MemoryStore",
+    "EmbodiedPredictor",
+]

@@ -1,0 +1,138 @@
+"""Config keys of the plugin, Detectron2 style: ``add_*_config(cfg)`` functions that add defaults.
+
+Typical use::
+
+    from detectron2.config import get_cfg
+    from detic_memory import add_detic_memory_config
+
+    cfg = get_cfg()
+    add_detic_memory_config(cfg)       # all of the plugin's keys (and CenterNet2's, if installed)
+    cfg.merge_from_file("configs/...yaml")
+    cfg.MODEL.MEMORY.ENABLED = True
+"""
+from detectron2.config import CfgNode as CN
+
+# The paper's lambda (Eq. 8) per memory type (Section V.A).
+PAPER_MEMORY_WEIGHTS = {
+    "implicit_object": 5.0,
+    "explicit_object": 100.0,
+    "implicit_pixel": 20.0,
+}
+MEMORY_TYPES = ("implicit_object", "explicit_object", "implicit_pixel")
+PERSIST_MODES = ("scene", "episode")
+
+
+def add_memory_config(cfg):
+    """Add ``MODEL.MEMORY.*`` and ``SOLVER.MEMORY_LR_FACTOR`` (no-op for keys that exist)."""
+    if "MEMORY" in cfg.MODEL:
+        return cfg
+    cfg.MODEL.MEMORY = CN()
+    m = cfg.MODEL.MEMORY
+    # Off: build_model(cfg) returns exactly the base model.
+    m.ENABLED = False
+    # implicit_object (the paper's method), explicit_object, implicit_pixel ("mamba" reserved).
+    m.TYPE = "implicit_object"
+    # Only when MODEL.BACKBONE.NAME is "MemoryBackbone" (registry use from another project):
+    # the backbone it wraps. build_model() wraps MODEL.BACKBONE.NAME itself and ignores this.
+    m.BASE_BACKBONE = ""
+    # Ground-plane cell size in metres (the paper: 0.2 m).
+    m.CELL_SIZE = 0.2
+    # Up axis of the world frame: "z" (default), "y" or "x", optionally signed ("-y").
+    m.UP_AXIS = "z"
+    # Depth beyond this range (metres) is no return, like 0, negative, NaN and inf.
+    m.MAX_DEPTH = 10.0
+    # tau_s: only detections with score > SCORE_THRESH are written (Eq. 4).
+    m.SCORE_THRESH = 0.3
+    # tau_o: occupancy threshold of the explicit object memory (Eq. 11).
+    m.OCCUPANCY_THRESH = 0.4
+    # lambda of Eq. 8; a negative value means the paper's value for TYPE (5 / 100 / 20).
+    m.WEIGHT = -1.0
+    # Backbone levels enhanced by memory; [] = every level the backbone computes directly
+    # (for an FPN: the lateral levels), the levels of its top block (P6/P7) are then computed
+    # from the enhanced features.
+    m.IN_FEATURES = []
+    # d2: size of the object embeddings z_o stored in memory; 0 = infer from the box predictor.
+    m.FEATURE_DIM = 0
+    # Hidden size of the implicit pixel memory's GRU (d3).
+    m.PIXEL_HIDDEN_DIM = 256
+    # "scene": a stream's memory persists across its episodes; "episode": reset at each new episode.
+    m.PERSIST = "scene"
+    # Box-only detectors: a box pixel belongs to the object if its depth is within this many
+    # metres of the object's median depth in the box.
+    m.BOX_DEPTH_TOLERANCE = 0.5
+    # Hard limit on the number of ground-plane cells of one stream.
+    m.MAX_CELLS = 4_000_000
+    # Initialisation of W_m: "zeros" (the wrapped model starts as the base model) or "xavier".
+    m.PROJ_INIT = "zeros"
+    # In training, also write this batch's detections (an extra no-grad inference pass).
+    # Off: training reads memory states loaded from tools/precompute_memory.py, as the paper.
+    m.WRITE_IN_TRAINING = False
+    # Learning rate of the memory layers = SOLVER.BASE_LR * SOLVER.MEMORY_LR_FACTOR
+    # (the paper: 1e-5 base, 1e-4 memory).
+    cfg.SOLVER.MEMORY_LR_FACTOR = 10.0
+    return cfg
+
+
+def add_zero_shot_config(cfg):
+    """Add the DETIC-style zero-shot classifier keys under ``MODEL.ROI_BOX_HEAD`` (Detic's names)."""
+    h = cfg.MODEL.ROI_BOX_HEAD
+    if "ZEROSHOT_WEIGHT_PATH" not in h:
+        # .npy file, one row per class (C x D): text embeddings of the class names.
+        h.ZEROSHOT_WEIGHT_PATH = ""
+        # Embedding size D (512 for CLIP ViT-B/32).
+        h.ZEROSHOT_WEIGHT_DIM = 512
+        # Temperature T of Eq. 3 on the cosine similarity (DETIC: 50).
+        h.NORM_TEMP = 50.0
+    if "ZEROSHOT_WEIGHT_ROWS" not in h:
+        # Rows of the .npy file to use, in class order; [] = all rows.
+        h.ZEROSHOT_WEIGHT_ROWS = []
+    if "USE_SIGMOID_CE" not in h:
+        h.USE_SIGMOID_CE = True
+    if "MULT_PROPOSAL_SCORE" not in h:
+        h.MULT_PROPOSAL_SCORE = False
+    return cfg
+
+
+def add_detic_memory_config(cfg):
+    """Add every key the plugin uses, and CenterNet2's keys when ``centernet2`` is installed."""
+    try:
+        from centernet.config import add_centernet_config
+    except ImportError:  # CenterNet2 is optional
+        add_centernet_config = None
+    if add_centernet_config is not None and "CENTERNET" not in cfg.MODEL:
+        add_centernet_config(cfg)
+    add_zero_shot_config(cfg)
+    add_memory_config(cfg)
+    return cfg
+
+
+def memory_weight(cfg):
+    """lambda of Eq. 8 for this config: MODEL.MEMORY.WEIGHT, or the paper's value for its type."""
+    m = cfg.MODEL.MEMORY
+    if m.WEIGHT >= 0:
+        return float(m.WEIGHT)
+    if m.TYPE not in PAPER_MEMORY_WEIGHTS:
+        raise ValueError(
+            f"MODEL.MEMORY.TYPE={m.TYPE!r} has no paper default for MODEL.MEMORY.WEIGHT; set it"
+        )
+    return PAPER_MEMORY_WEIGHTS[m.TYPE]
+
+
+def check_memory_config(cfg):
+    """Raise a clear error for invalid ``MODEL.MEMORY`` values."""
+    m = cfg.MODEL.MEMORY
+    if m.TYPE == "mamba":
+        raise NotImplementedError(
+            "MODEL.MEMORY.TYPE='mamba' is reserved for the MAMBA baseline, which is not implemented yet"
+        )
+    if m.TYPE not in MEMORY_TYPES:
+        raise ValueError(f"MODEL.MEMORY.TYPE={m.TYPE!r}: expected one of {MEMORY_TYPES}")
+    if m.PERSIST not in PERSIST_MODES:
+        raise ValueError(f"MODEL.MEMORY.PERSIST={m.PERSIST!r}: expected one of {PERSIST_MODES}")
+    for key in ("CELL_SIZE", "MAX_DEPTH"):
+        if not m[key] > 0:
+            raise ValueError(f"MODEL.MEMORY.{key}={m[key]!r} must be > 0")
+    if not 0 <= m.SCORE_THRESH <= 1:
+        raise ValueError(f"MODEL.MEMORY.SCORE_THRESH={m.SCORE_THRESH!r} must be in [0, 1]")
+    if m.PROJ_INIT not in ("zeros", "xavier"):
+        raise ValueError(f"MODEL.MEMORY.PROJ_INIT={m.PROJ_INIT!r}: expected 'zeros' or 'xavier'")

@@ -1,0 +1,226 @@
+"""Embodied detection for any Detectron2 meta-architecture with ROI box heads.
+
+:func:`embodied_class` derives, from a meta-architecture class (``GeneralizedRCNN``, CenterNet2's
+``GeneralizedRCNN`` with CenterNet proposals, ...), a subclass whose forward pass
+
+1. checks each input's geometry and takes the memory state of its ``stream_id`` from the model's
+   :class:`~detic_memory.modeling.memory_store.MemoryStore`;
+2. runs the base forward inside the :class:`MemoryBackbone` context: the backbone reads the memory and
+   enhances its features (Eq. 8-9) before the heads see them;
+3. at inference, attaches ``pred_embeddings`` (z_o of every final detection) to the outputs and writes
+   the frame's detections to memory (Eq. 4-7); the pixel memory writes the frame's pixel features.
+
+The subclass keeps the base class's parameters and names (the backbone's keys move under
+``backbone.base``, mapped on load), so the base's checkpoints load into it.
+
+Input contract: each dict of ``batched_inputs`` holds Detectron2's ``image`` (C x H x W), ``height``,
+``width`` (and ``instances`` in training) plus
+
+- ``depth``: H x W float32 metres aligned with ``image`` (0, negative, NaN, inf or beyond
+  ``MODEL.MEMORY.MAX_DEPTH`` = no return);
+- ``intrinsics``: 3 x 3 pinhole matrix for the H x W image (pixel centres at integer coordinates);
+- ``pose``: 4 x 4 camera-to-world (OpenCV camera: x right, y down, z forward), rigid;
+- ``stream_id``: the scene being explored (memory is kept per stream);
+- ``episode_id`` (needed with ``MODEL.MEMORY.PERSIST episode``) and ``frame_index`` (informational).
+
+Within one batch all reads happen before the writes: feed one frame per batch for strict frame order.
+"""
+from typing import Dict, List
+
+import torch
+from detectron2.layers.mask_ops import paste_masks_in_image
+
+from ..memory import ObjectObservations
+from .build import build_memory
+from .memory_backbone import MemoryBackbone, MemoryContext, default_memory_levels
+from .memory_store import MemoryStore
+from .object_embeddings import compute_object_embeddings, last_box_stage, object_embedding_dim
+
+__all__ = ["embodied_class", "EmbodiedDetectorMixin", "GEOMETRY_KEYS", "check_geometry"]
+
+GEOMETRY_KEYS = ("depth", "intrinsics", "pose", "stream_id")
+_CLASSES: Dict[type, type] = {}
+
+
+def _where(index: int, item: dict) -> str:
+    name = item.get("file_name", item.get("image_id"))
+    return f"batched_inputs[{index}]" + (f" ({name})" if name is not None else "")
+
+
+def check_geometry(index: int, item: dict, persist: str = "scene"):
+    """Validated (depth, intrinsics, pose) float32 tensors of one input dict, or a clear error."""
+    where = _where(index, item)
+    for key in GEOMETRY_KEYS:
+        if key not in item:
+            raise KeyError(
+                f"{where} has no '{key}': MODEL.MEMORY.ENABLED needs 'depth', 'intrinsics', 'pose' and "
+                "'stream_id' in every input (see detic_memory.modeling.embodied_detector)"
+            )
+    if persist == "episode" and "episode_id" not in item:
+        raise KeyError(f"{where} has no 'episode_id', which MODEL.MEMORY.PERSIST='episode' needs")
+    height, width = item["image"].shape[-2:]
+    depth = torch.as_tensor(item["depth"], dtype=torch.float32)
+    if depth.dim() == 3 and depth.shape[0] == 1:
+        depth = depth[0]
+    if tuple(depth.shape) != (height, width):
+        raise ValueError(
+            f"{where}: 'depth' has shape {tuple(depth.shape)} but 'image' is {height}x{width}; "
+            "depth must be aligned with the (resized) image"
+        )
+    intrinsics = torch.as_tensor(item["intrinsics"], dtype=torch.float32)
+    if intrinsics.shape != (3, 3) or not torch.isfinite(intrinsics).all():
+        raise ValueError(f"{where}: 'intrinsics' must be a finite 3x3 matrix, got {tuple(intrinsics.shape)}")
+    if not (intrinsics[0, 0] > 0 and intrinsics[1, 1] > 0) or not torch.allclose(
+        intrinsics[2], torch.tensor([0.0, 0.0, 1.0])
+    ):
+        raise ValueError(f"{where}: 'intrinsics' is not a pinhole matrix (fx, fy > 0, last row 0 0 1): {intrinsics.tolist()}")
+    pose = torch.as_tensor(item["pose"], dtype=torch.float32)
+    if pose.shape != (4, 4) or not torch.isfinite(pose).all():
+        raise ValueError(f"{where}: 'pose' must be a finite 4x4 camera-to-world matrix, got {tuple(pose.shape)}")
+    rotation = pose[:3, :3].double()
+    rigid = torch.allclose(rotation @ rotation.T, torch.eye(3, dtype=torch.float64), atol=1e-3)
+    if not rigid or torch.det(rotation) <= 0 or not torch.allclose(pose[3], torch.tensor([0.0, 0.0, 0.0, 1.0])):
+        raise ValueError(f"{where}: 'pose' is not rigid (rotation orthonormal, det +1, last row 0 0 0 1): {pose.tolist()}")
+    return depth, intrinsics, pose
+
+
+class EmbodiedDetectorMixin:
+    """Memory read/write around a base meta-architecture's forward. See the module docstring."""
+
+    def setup_memory(self, cfg, weight: float):
+        if isinstance(self.backbone, MemoryBackbone):
+            raise ValueError("the backbone is already a MemoryBackbone: use MODEL.BACKBONE.NAME of the base backbone")
+        roi_heads = getattr(self, "roi_heads", None)
+        if roi_heads is None:
+            raise TypeError(f"{type(self).__name__} has no roi_heads: embodied detection needs ROI box heads")
+        last_box_stage(roi_heads)  # clear error for heads without box pooler/head
+        m = cfg.MODEL.MEMORY
+        levels = list(m.IN_FEATURES) or default_memory_levels(self.backbone)
+        shapes = self.backbone.output_shape()
+        if levels[0] not in shapes:
+            raise ValueError(f"MODEL.MEMORY.IN_FEATURES {levels} are not outputs of the backbone ({list(shapes)})")
+        _, predictor = last_box_stage(roi_heads)
+        classifier = getattr(predictor, "cls_score", None)
+        memory = build_memory(
+            cfg,
+            pixel_dim=shapes[levels[0]].channels,
+            feature_dim=object_embedding_dim(roi_heads),
+            class_embeddings=getattr(classifier, "class_embeddings", None),
+        )
+        self.backbone = MemoryBackbone(
+            base=self.backbone, memory=memory, in_features=levels, weight=weight, proj_init=m.PROJ_INIT
+        )
+        self.memory_store = MemoryStore(memory, persist=m.PERSIST)
+        self.memory_persist = m.PERSIST
+        self.memory_write_in_training = bool(m.WRITE_IN_TRAINING)
+        self._memory_pixel_level = levels[0]
+        roi_heads.register_forward_hook(self._attach_object_embeddings)
+
+    @property
+    def memory(self):
+        return self.backbone.memory
+
+    # -------------------------------------------------------------------------------- forward
+    def _memory_context(self, batched_inputs) -> MemoryContext:
+        device = self.device
+        geometry = [check_geometry(i, x, self.memory_persist) for i, x in enumerate(batched_inputs)]
+        states = self.memory_store.states_for(
+            [x["stream_id"] for x in batched_inputs], [x.get("episode_id") for x in batched_inputs], device=device
+        )
+        if self.memory.kind == "implicit_pixel" and self.training:
+            for state in states:
+                state.detach_()  # gradients flow within a training step, not across steps
+        height = max(d.shape[0] for d, _, _ in geometry)
+        width = max(d.shape[1] for d, _, _ in geometry)
+        divisor = max(int(self.backbone.size_divisibility), 1)
+        height, width = -(-height // divisor) * divisor, -(-width // divisor) * divisor
+        depth = torch.zeros(len(geometry), height, width)  # padding is no return
+        for i, (d, _, _) in enumerate(geometry):
+            depth[i, : d.shape[0], : d.shape[1]] = d
+        return MemoryContext(
+            states=states,
+            depth=depth.to(device),
+            intrinsics=torch.stack([k for _, k, _ in geometry]).to(device),
+            pose=torch.stack([p for _, _, p in geometry]).to(device),
+        )
+
+    def forward(self, batched_inputs):
+        context = self._memory_context(batched_inputs)
+        context.detections = None
+        with self.backbone.memory_context(context):
+            outputs = super().forward(batched_inputs)
+        if self.memory.kind == "implicit_pixel":
+            self._write_pixels(context)
+        elif not self.training:
+            self._write_objects(context)
+        elif self.memory_write_in_training:
+            self._write_objects_in_training(batched_inputs)
+        return outputs
+
+    def _attach_object_embeddings(self, roi_heads, inputs, output):
+        context = self.backbone._context
+        if context is None or roi_heads.training:
+            return None
+        instances = output[0]
+        for inst, z in zip(instances, compute_object_embeddings(roi_heads, context.features, instances)):
+            inst.pred_embeddings = z
+        context.detections = instances
+        return None
+
+    def _write_pixels(self, context: MemoryContext):
+        features = context.base_features[self._memory_pixel_level]
+        self.memory.write(context.states, context.depth, context.intrinsics, context.pose, features)
+
+    def _write_objects(self, context: MemoryContext):
+        if context.detections is None:
+            raise RuntimeError("the ROI heads produced no detections to write (was the forward hook bypassed?)")
+        height, width = context.depth.shape[-2:]
+        observations = []
+        for inst in context.detections:
+            masks = None
+            if inst.has("pred_masks") and len(inst) > 0:
+                masks = inst.pred_masks
+                if masks.dim() == 4:  # N x 1 x M x M soft masks of the mask head, pasted into the image
+                    masks = paste_masks_in_image(masks[:, 0], inst.pred_boxes, inst.image_size, threshold=0.5)
+                masks = torch.nn.functional.pad(
+                    masks.bool(), (0, width - masks.shape[-1], 0, height - masks.shape[-2])
+                )
+            observations.append(
+                ObjectObservations(
+                    features=inst.pred_embeddings.detach(),
+                    scores=inst.scores.detach(),
+                    masks=masks,
+                    boxes=inst.pred_boxes.tensor.detach(),
+                )
+            )
+        self.memory.write(context.states, context.depth, context.intrinsics, context.pose, observations)
+
+    @torch.no_grad()
+    def _write_objects_in_training(self, batched_inputs):
+        stripped = [{k: v for k, v in x.items() if k != "instances"} for x in batched_inputs]
+        self.train(False)
+        try:
+            self.forward(stripped)  # inference pass: writes this batch's detections
+        finally:
+            self.train(True)
+
+    # -------------------------------------------------------------------------------- streams
+    def reset_memory(self, stream_id=None):
+        self.memory_store.reset(stream_id)
+
+    def save_memory(self, path, stream_ids=None):
+        self.memory_store.save(path, stream_ids)
+
+    def load_memory(self, path):
+        self.memory_store.load(path, device=self.device)
+
+
+def embodied_class(meta_arch: type) -> type:
+    """The embodied subclass of ``meta_arch`` (made once per class)."""
+    if meta_arch not in _CLASSES:
+        _CLASSES[meta_arch] = type(
+            f"Embodied{meta_arch.__name__}",
+            (EmbodiedDetectorMixin, meta_arch),
+            {"__module__": __name__, "__doc__": f"{meta_arch.__name__} with spatial memory (detic_memory)."},
+        )
+    return _CLASSES[meta_arch]

@@ -1,0 +1,207 @@
+"""``MemoryBackbone``: any Detectron2 backbone whose features are enhanced by a spatial memory (Eq. 8).
+
+    z_e = z_p + lambda * W_m z_m
+
+``z_p`` are the base backbone's features on the enhanced levels, ``z_m`` the egocentric memory
+features read for the same frame (``memory.read``), and ``W_m`` a linear projection (a 1x1 convolution
+without bias, d2 -> d1) shared by all levels: pixels whose cell holds no memory (unseen, empty, or
+invalid depth) are left exactly as the base computed them.
+
+For an FPN, the levels its top block computes (P6/P7, or the max-pooled P6 of Faster R-CNN) are
+computed from the *enhanced* input level when that level is enhanced (e.g. CenterNet2's P6 from P5),
+exactly as the base FPN would; a top block fed by a bottom-up feature (RetinaNet's P6 from C5) stays
+as in the base. By default every level but the top block's is enhanced.
+
+The geometry of the frame (depth, intrinsics, pose) and the memory states are given per forward pass
+through :meth:`MemoryBackbone.memory_context`; :class:`~detic_memory.modeling.EmbodiedDetector` does
+that. Without a context the backbone returns the base features unchanged.
+
+Checkpoints: the base backbone is the submodule ``base``; a checkpoint of the base model (keys
+``backbone.*``) is mapped onto ``backbone.base.*`` when loaded, so only the memory's own parameters
+(``memory_proj`` and, for the pixel memory, ``memory``) are reported missing.
+"""
+import contextlib
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional, Sequence
+
+import torch
+from detectron2.config import configurable
+from detectron2.modeling import BACKBONE_REGISTRY, Backbone
+from torch import nn
+
+__all__ = ["MemoryBackbone", "MemoryContext", "default_memory_levels"]
+
+
+@dataclass
+class MemoryContext:
+    """What one forward pass of a :class:`MemoryBackbone` needs, and what it leaves behind.
+
+    ``depth`` (B, Hp, Wp) is aligned with the padded image batch the backbone sees (padding is
+    invalid depth); ``intrinsics`` (B, 3, 3) are for that padded size (padding at the right and
+    bottom does not change them); ``pose`` (B, 4, 4) camera-to-world; ``states`` one MemoryState per
+    batch element.
+    """
+
+    states: Sequence
+    depth: torch.Tensor
+    intrinsics: torch.Tensor
+    pose: torch.Tensor
+    # filled by the forward pass
+    memory_features: Dict[str, torch.Tensor] = field(default_factory=dict)  # z_m per level
+    base_features: Dict[str, torch.Tensor] = field(default_factory=dict)  # z_p per level
+    features: Dict[str, torch.Tensor] = field(default_factory=dict)  # the backbone's output
+
+
+def default_memory_levels(backbone: Backbone) -> List[str]:
+    """Levels enhanced by default: every output but those computed by an FPN top block."""
+    names = list(backbone.output_shape().keys())
+    top_block = getattr(backbone, "top_block", None)
+    if top_block is not None:
+        names = names[: len(names) - int(getattr(top_block, "num_levels", 0))]
+    return names
+
+
+class MemoryBackbone(Backbone):
+    """A base backbone plus ``lambda * W_m z_m`` on the configured levels."""
+
+    @configurable
+    def __init__(
+        self,
+        *,
+        base: Backbone,
+        memory: nn.Module,
+        in_features: Optional[Sequence[str]] = None,
+        weight: float,
+        proj_init: str = "zeros",
+    ):
+        super().__init__()
+        self.base = base
+        self.memory = memory
+        self.weight = float(weight)
+        shapes = base.output_shape()
+        self.in_features = list(in_features) if in_features else default_memory_levels(base)
+        unknown = [f for f in self.in_features if f not in shapes]
+        if unknown:
+            raise ValueError(
+                f"MODEL.MEMORY.IN_FEATURES {unknown} are not outputs of the backbone ({list(shapes)})"
+            )
+        channels = {shapes[f].channels for f in self.in_features}
+        if len(channels) != 1:
+            raise ValueError(
+                f"MODEL.MEMORY.IN_FEATURES {self.in_features} have different channel counts {sorted(channels)}; "
+                "one W_m projection needs levels of equal width"
+            )
+        self.pixel_dim = channels.pop()
+        # W_m (Eq. 8): the only new parameters of the object memories.
+        self.memory_proj = nn.Conv2d(memory.out_dim, self.pixel_dim, kernel_size=1, bias=False)
+        if proj_init == "zeros":
+            nn.init.zeros_(self.memory_proj.weight)
+        elif proj_init == "xavier":
+            nn.init.xavier_uniform_(self.memory_proj.weight)
+        else:
+            raise ValueError(f"MODEL.MEMORY.PROJ_INIT={proj_init!r}: expected 'zeros' or 'xavier'")
+        self._context: Optional[MemoryContext] = None
+
+        top_block = getattr(base, "top_block", None)
+        if top_block is not None and getattr(top_block, "in_feature", None) in self.in_features:
+            top_block.register_forward_pre_hook(self._enhance_top_block_input)
+        self._register_load_state_dict_pre_hook(self._map_base_checkpoint_keys)
+
+    @classmethod
+    def from_config(cls, cfg, input_shape):
+        from ..config import memory_weight
+        from .build import build_memory
+
+        base_name = cfg.MODEL.MEMORY.BASE_BACKBONE
+        if not base_name or base_name == "MemoryBackbone":
+            raise ValueError(
+                "MODEL.BACKBONE.NAME='MemoryBackbone' needs MODEL.MEMORY.BASE_BACKBONE, the backbone to wrap "
+                "(e.g. 'build_resnet_fpn_backbone')"
+            )
+        base = BACKBONE_REGISTRY.get(base_name)(cfg, input_shape)
+        return {
+            "base": base,
+            "memory": build_memory(cfg, pixel_dim=cfg.MODEL.FPN.OUT_CHANNELS),
+            "in_features": cfg.MODEL.MEMORY.IN_FEATURES,
+            "weight": memory_weight(cfg),
+            "proj_init": cfg.MODEL.MEMORY.PROJ_INIT,
+        }
+
+    # ----------------------------------------------------------------------------- Backbone API
+    def output_shape(self):
+        return self.base.output_shape()
+
+    @property
+    def size_divisibility(self) -> int:
+        return self.base.size_divisibility
+
+    @property
+    def padding_constraints(self):
+        return getattr(self.base, "padding_constraints", {})
+
+    # ----------------------------------------------------------------------------- memory
+    @contextlib.contextmanager
+    def memory_context(self, context: MemoryContext):
+        """Use ``context``'s geometry and states for the forward passes inside the ``with`` block."""
+        previous, self._context = self._context, context
+        try:
+            yield context
+        finally:
+            self._context = previous
+
+    def _read_memory(self, context: MemoryContext, image_size):
+        height, width = image_size
+        dh, dw = context.depth.shape[-2:]
+        if (dh, dw) != (height, width):
+            if dh > height or dw > width:
+                raise ValueError(f"depth of shape {(dh, dw)} is larger than the padded image batch {(height, width)}")
+            # the image batch was padded further (e.g. a square padding constraint): padding is no return
+            context.depth = nn.functional.pad(context.depth, (0, width - dw, 0, height - dh))
+        shapes = self.base.output_shape()
+        sizes = [(-(-height // shapes[f].stride), -(-width // shapes[f].stride)) for f in self.in_features]
+        maps = self.memory.read(context.states, context.depth, context.intrinsics, context.pose, sizes)
+        context.memory_features = dict(zip(self.in_features, maps))
+
+    def _enhance(self, name: str, z_p: torch.Tensor) -> torch.Tensor:
+        context = self._context
+        context.base_features[name] = z_p
+        z_m = context.memory_features[name].to(dtype=z_p.dtype)
+        if z_m.shape[-2:] != z_p.shape[-2:]:  # a backbone that rounds its sizes differently
+            z_m = nn.functional.interpolate(z_m, size=z_p.shape[-2:], mode="nearest")
+        return z_p + self.weight * self.memory_proj(z_m)
+
+    def _enhance_top_block_input(self, module, args):
+        if self._context is None:
+            return None
+        name = module.in_feature
+        enhanced = self._enhance(name, args[0])
+        self._context.features[name] = enhanced
+        return (enhanced,) + tuple(args[1:])
+
+    def forward(self, x):
+        context = self._context
+        if context is None:
+            return self.base(x)
+        context.base_features.clear()
+        context.features.clear()
+        self._read_memory(context, x.shape[-2:])
+        outputs = self.base(x)
+        for name in self.in_features:
+            if name in context.features:  # already enhanced as the top block's input
+                outputs[name] = context.features[name]
+            else:
+                outputs[name] = self._enhance(name, outputs[name])
+        context.features = dict(outputs)
+        return outputs
+
+    # ----------------------------------------------------------------------------- checkpoints
+    def _map_base_checkpoint_keys(self, state_dict, prefix, *args, **kwargs):
+        """Move a base model's ``<prefix><name>`` backbone keys to ``<prefix>base.<name>``."""
+        own = ("base.", "memory_proj.", "memory.")
+        for key in [k for k in state_dict.keys() if k.startswith(prefix)]:
+            rest = key[len(prefix):]
+            if not rest.startswith(own):
+                state_dict[prefix + "base." + rest] = state_dict.pop(key)
+
+
+BACKBONE_REGISTRY.register(MemoryBackbone)

@@ -1,0 +1,106 @@
+"""``EmbodiedPredictor``: Detectron2's ``DefaultPredictor`` for a robot's stream of RGB-D frames.
+
+    predictor = EmbodiedPredictor(cfg)              # cfg.MODEL.MEMORY.ENABLED True, cfg.MODEL.WEIGHTS
+    for rgb, depth, K, pose in robot_stream():
+        instances = predictor(rgb, depth, K, pose, stream_id="kitchen")
+    predictor.save_memory("kitchen.pth")            # the memory of the place, for the next visit
+    predictor.load_memory("kitchen.pth")
+
+Each call resizes the frame as ``cfg.INPUT`` says (depth with nearest-neighbour sampling, the
+intrinsics rescaled to match), reads and writes the stream's memory, and returns the detections in the
+input frame's resolution, with ``pred_embeddings``.
+"""
+from typing import Optional
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from detectron2.checkpoint import DetectionCheckpointer
+from detectron2.data import transforms as T
+
+from .geometry import scale_intrinsics
+from .modeling import build_model
+
+__all__ = ["EmbodiedPredictor"]
+
+
+class EmbodiedPredictor:
+    def __init__(self, cfg):
+        if not cfg.MODEL.MEMORY.ENABLED:
+            raise ValueError("EmbodiedPredictor needs MODEL.MEMORY.ENABLED True")
+        self.cfg = cfg.clone()
+        self.model = build_model(self.cfg)
+        self.model.eval()
+        if cfg.MODEL.WEIGHTS:
+            DetectionCheckpointer(self.model).load(cfg.MODEL.WEIGHTS)
+        self.resize = T.ResizeShortestEdge([cfg.INPUT.MIN_SIZE_TEST] * 2, cfg.INPUT.MAX_SIZE_TEST)
+        self.input_format = cfg.INPUT.FORMAT
+        if self.input_format not in ("RGB", "BGR"):
+            raise ValueError(f"INPUT.FORMAT={self.input_format!r}: EmbodiedPredictor supports RGB or BGR")
+        self._frame_index = {}
+
+    @property
+    def memory_store(self):
+        return self.model.memory_store
+
+    def reset(self, stream_id=None):
+        """Forget the memory of one stream, or of all streams."""
+        self.model.reset_memory(stream_id)
+        if stream_id is None:
+            self._frame_index.clear()
+        else:
+            self._frame_index.pop(stream_id, None)
+
+    def save_memory(self, path: str, stream_ids=None):
+        self.model.save_memory(path, stream_ids)
+
+    def load_memory(self, path: str):
+        self.model.load_memory(path)
+
+    @torch.no_grad()
+    def __call__(self, rgb, depth, intrinsics, pose, stream_id="default", episode_id: Optional[int] = 0):
+        """Detect objects in one frame.
+
+        Args:
+            rgb: H x W x 3 uint8 image in RGB order.
+            depth: H x W depth in metres (invalid: 0, negative, NaN, inf).
+            intrinsics: 3 x 3 camera matrix for the H x W image.
+            pose: 4 x 4 camera-to-world matrix (OpenCV camera axes).
+            stream_id: the place being explored; its memory is read and updated.
+            episode_id: with ``MODEL.MEMORY.PERSIST episode`` a new id starts from an empty memory.
+
+        Returns:
+            ``Instances`` at the input resolution: pred_boxes, scores, pred_classes, pred_embeddings.
+        """
+        rgb = np.asarray(rgb)
+        depth = np.asarray(depth, dtype=np.float32)
+        if rgb.ndim != 3 or rgb.shape[2] != 3:
+            raise ValueError(f"rgb must be H x W x 3, got shape {rgb.shape}")
+        if depth.shape != rgb.shape[:2]:
+            raise ValueError(f"depth has shape {depth.shape} but rgb is {rgb.shape[:2]}; they must be aligned")
+        height, width = rgb.shape[:2]
+        image = rgb if self.input_format == "RGB" else rgb[:, :, ::-1]
+        transform = self.resize.get_transform(image)
+        image = transform.apply_image(np.ascontiguousarray(image))
+        new_h, new_w = image.shape[:2]
+        depth_t = torch.from_numpy(np.ascontiguousarray(depth))
+        if (new_h, new_w) != (height, width):
+            depth_t = F.interpolate(depth_t[None, None], size=(new_h, new_w), mode="nearest")[0, 0]
+        intrinsics_t = torch.as_tensor(np.asarray(intrinsics, dtype=np.float32))
+        if intrinsics_t.shape != (3, 3):
+            raise ValueError(f"intrinsics must be 3 x 3, got shape {tuple(intrinsics_t.shape)}")
+        intrinsics_t = scale_intrinsics(intrinsics_t, (height, width), (new_h, new_w))
+        frame_index = self._frame_index.get(stream_id, 0)
+        self._frame_index[stream_id] = frame_index + 1
+        inputs = {
+            "image": torch.as_tensor(image.astype("float32").transpose(2, 0, 1)),
+            "height": height,
+            "width": width,
+            "depth": depth_t,
+            "intrinsics": intrinsics_t,
+            "pose": torch.as_tensor(np.asarray(pose, dtype=np.float32)),
+            "stream_id": stream_id,
+            "episode_id": episode_id,
+            "frame_index": frame_index,
+        }
+        return self.model([inputs])[0]["instances"]

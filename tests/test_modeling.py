@@ -1,0 +1,387 @@
+"""Detectron2 integration: memory by a config flag, MemoryBackbone, object embeddings, streams, predictor."""
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+import detic_memory  # noqa: F401  (first: makes the python-only detectron2 importable)
+from detectron2 import model_zoo
+from detectron2.checkpoint import DetectionCheckpointer
+from detectron2.config import get_cfg
+from detectron2.modeling import build_model as detectron2_build_model
+
+from detic_memory import EmbodiedPredictor, MemoryBackbone, add_detic_memory_config, build_model
+from detic_memory.geometry import pose_from_xyz_theta
+from detic_memory.memory import ObjectObservations
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CLIP = os.path.join(REPO, "..", "shared", "data", "clip")
+needs_clip = pytest.mark.skipif(not os.path.isdir(CLIP), reason="../shared/data/clip not present")
+H, W = 96, 128
+K = torch.tensor([[64.0, 0.0, 63.5], [0.0, 64.0, 47.5], [0.0, 0.0, 1.0]])
+
+
+def faster_rcnn_cfg(small=True):
+    """The model-zoo Faster R-CNN R50-FPN config; ``small``: ResNet-18 (random R50 weights blow up)."""
+    cfg = get_cfg()
+    add_detic_memory_config(cfg)
+    cfg.merge_from_file(model_zoo.get_config_file("COCO-Detection/faster_rcnn_R_50_FPN_1x.yaml"))
+    cfg.MODEL.DEVICE = "cpu"
+    cfg.MODEL.WEIGHTS = ""
+    cfg.MODEL.ROI_HEADS.NUM_CLASSES = 3
+    cfg.MODEL.ROI_HEADS.SCORE_THRESH_TEST = 0.0
+    cfg.MODEL.RPN.POST_NMS_TOPK_TEST = 40
+    cfg.TEST.DETECTIONS_PER_IMAGE = 20
+    cfg.MODEL.MEMORY.SCORE_THRESH = 0.0
+    if small:
+        cfg.MODEL.RESNETS.DEPTH = 18
+        cfg.MODEL.RESNETS.RES2_OUT_CHANNELS = 64
+    return cfg
+
+
+def centernet2_cfg(name="Base-CenterNet2.yaml"):
+    cfg = get_cfg()
+    add_detic_memory_config(cfg)
+    cfg.merge_from_file(os.path.join(REPO, "configs", name))
+    cfg.MODEL.DEVICE = "cpu"
+    cfg.MODEL.ROI_HEADS.NUM_CLASSES = 15 if "Detic" in name else 3
+    cfg.MODEL.CENTERNET.POST_NMS_TOPK_TEST = 32
+    return cfg
+
+
+def frame(stream_id="a", episode_id=0, frame_index=0, theta=0.0, seed=0):
+    generator = torch.Generator().manual_seed(seed)
+    return {
+        "image": torch.randint(0, 256, (3, H, W), generator=generator).float(),
+        "height": H,
+        "width": W,
+        "depth": torch.full((H, W), 2.0),
+        "intrinsics": K.clone(),
+        "pose": pose_from_xyz_theta(0.0, 0.0, 1.25, theta),
+        "stream_id": stream_id,
+        "episode_id": episode_id,
+        "frame_index": frame_index,
+    }
+
+
+def state_tensors(state):
+    return {k: v.clone() for k, v in state.state_dict().items() if isinstance(v, torch.Tensor)}
+
+
+def same_state(a, b):
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.parametrize(
+    "make_cfg",
+    [lambda: faster_rcnn_cfg(small=False), centernet2_cfg, pytest.param(lambda: centernet2_cfg("Detic-C2_R50_FPN_MP3D15.yaml"), marks=needs_clip)],
+    ids=["faster_rcnn", "centernet2", "detic_style"],
+)
+def test_configs_build_with_and_without_memory(make_cfg):
+    cfg = make_cfg()
+    torch.manual_seed(0)
+    base = build_model(cfg)
+    torch.manual_seed(0)
+    reference = detectron2_build_model(cfg)
+    # flag off: exactly the base model
+    assert type(base) is type(reference)
+    assert not isinstance(base.backbone, MemoryBackbone)
+    assert base.state_dict().keys() == reference.state_dict().keys()
+
+    cfg.MODEL.MEMORY.ENABLED = True
+    model = build_model(cfg)
+    assert isinstance(model, type(reference)) and type(model) is not type(reference)
+    assert isinstance(model.backbone, MemoryBackbone)
+    new_keys = set(model.state_dict()) - {"backbone.base." + k[len("backbone."):] if k.startswith("backbone.") else k for k in reference.state_dict()}
+    assert new_keys == {"backbone.memory_proj.weight"}
+    # the top-block levels are not enhanced directly; they are computed from the enhanced ones
+    levels = list(reference.backbone.output_shape())
+    assert model.backbone.in_features == levels[: len(levels) - reference.backbone.top_block.num_levels]
+
+
+def test_two_frames_change_only_their_stream():
+    cfg = faster_rcnn_cfg()
+    cfg.MODEL.MEMORY.ENABLED = True
+    model = build_model(cfg).eval()
+    with torch.no_grad():
+        model([frame("b", seed=5)])
+        b_before = state_tensors(model.memory_store.get("b"))
+        model([frame("a", frame_index=0)])
+        a_after_1 = state_tensors(model.memory_store.get("a"))
+        cells_after_1 = model.memory_store.get("a").num_cells
+        outputs = model([frame("a", frame_index=1, theta=0.3, seed=1)])
+        a_after_2 = state_tensors(model.memory_store.get("a"))
+    assert same_state(b_before, state_tensors(model.memory_store.get("b")))
+    assert not same_state(a_after_1, a_after_2)
+    # frame 2 saw new cells (the camera turned) and wrote detections
+    assert model.memory_store.get("a").num_cells > cells_after_1
+    instances = outputs[0]["instances"]
+    assert len(instances) > 0
+    assert instances.pred_embeddings.shape == (len(instances), 1024)  # Faster R-CNN box-head feature
+
+
+def test_memory_enhances_features_exactly_where_memory_has_features():
+    cfg = faster_rcnn_cfg()
+    cfg.MODEL.MEMORY.ENABLED = True
+    cfg.MODEL.MEMORY.PROJ_INIT = "xavier"
+    torch.manual_seed(0)
+    model = build_model(cfg).eval()
+    cfg_off = faster_rcnn_cfg()
+    base = build_model(cfg_off).eval()
+    missing = model.load_state_dict(
+        {("backbone.base." + k[9:] if k.startswith("backbone.") else k): v for k, v in base.state_dict().items()},
+        strict=False,
+    ).missing_keys
+    assert missing == ["backbone.memory_proj.weight"]
+
+    f = frame("s")
+    # write one object by hand: the left half of the image at 2 m, feature = ones
+    state = model.memory_store.state("s", 0)
+    feature = torch.ones(1, model.memory.feature_dim)
+    obs = ObjectObservations(features=feature, scores=torch.tensor([0.9]), boxes=torch.tensor([[0.0, 0.0, 64.0, 96.0]]))
+    model.memory.write([state], f["depth"][None], K[None], f["pose"][None], [obs])
+
+    with torch.no_grad():
+        base_features = base.backbone(((f["image"] - base.pixel_mean) / base.pixel_std)[None])
+    # z_m of this frame, read before the forward pass writes the frame's own detections
+    memory_features = {
+        level: model.memory.read([state], f["depth"][None], K[None], f["pose"][None], [base_features[level].shape[-2:]])[0]
+        for level in model.backbone.in_features
+    }
+    captured = {}
+
+    def spy(module, inputs, output):
+        captured.update(output)
+
+    handle = model.backbone.register_forward_hook(spy)
+    with torch.no_grad():
+        with_memory = model([f])[0]["instances"]
+        plain = base([{k: f[k] for k in ("image", "height", "width")}])[0]["instances"]
+    handle.remove()
+
+    weight = model.backbone.weight
+    assert weight == 5.0  # the paper's lambda for the implicit object memory
+    for level in model.backbone.in_features:
+        z_m = memory_features[level]
+        has_memory = z_m.abs().sum(1)[0] > 0
+        assert 0 < has_memory.float().mean() < 1, level
+        diff = (captured[level] - base_features[level]).abs().sum(1)[0]
+        assert torch.equal(diff > 1e-4, has_memory), level  # changed exactly where memory has features
+        expected = base_features[level] + weight * model.backbone.memory_proj(z_m)
+        torch.testing.assert_close(captured[level], expected, atol=1e-4, rtol=1e-4)
+    # P6 is max-pooled from the enhanced P5, as the base FPN computes it
+    torch.testing.assert_close(captured["p6"], torch.nn.functional.max_pool2d(captured["p5"], 1, 2))
+    assert not torch.equal(with_memory.scores, plain.scores[: len(with_memory)]) or not torch.equal(
+        with_memory.pred_boxes.tensor, plain.pred_boxes.tensor[: len(with_memory)]
+    )
+
+
+def test_empty_memory_gives_the_base_output_and_base_checkpoint_loads(tmp_path):
+    cfg = faster_rcnn_cfg()
+    torch.manual_seed(1)
+    base = build_model(cfg).eval()
+    path = str(tmp_path / "base.pth")
+    DetectionCheckpointer(base, save_dir=str(tmp_path)).save("base")
+    cfg.MODEL.MEMORY.ENABLED = True
+    cfg.MODEL.MEMORY.PROJ_INIT = "xavier"
+    torch.manual_seed(2)
+    model = build_model(cfg).eval()
+    checkpointer = DetectionCheckpointer(model)
+    incompatible = checkpointer._load_model(checkpointer._load_file(path))
+    assert incompatible.missing_keys == ["backbone.memory_proj.weight"]
+    assert incompatible.unexpected_keys == []
+    f = frame("x")
+    with torch.no_grad():
+        a = model([f])[0]["instances"]  # first frame: the memory is empty
+        b = base([{k: f[k] for k in ("image", "height", "width")}])[0]["instances"]
+    assert torch.equal(a.pred_boxes.tensor, b.pred_boxes.tensor)
+    assert torch.equal(a.scores, b.scores)
+
+
+def test_persist_modes():
+    cfg = faster_rcnn_cfg()
+    cfg.MODEL.MEMORY.ENABLED = True
+    model = build_model(cfg).eval()
+    with torch.no_grad():
+        model([frame("a", episode_id=0)])
+        first = model.memory_store.get("a")
+        model([frame("a", episode_id=1, theta=1.0)])
+        assert model.memory_store.get("a") is first  # scene: persists across episodes
+    cfg.MODEL.MEMORY.PERSIST = "episode"
+    model = build_model(cfg).eval()
+    with torch.no_grad():
+        model([frame("a", episode_id=0)])
+        cells_episode_0 = model.memory_store.get("a").num_cells
+        model([frame("a", episode_id=0, frame_index=1)])
+        assert model.memory_store.get("a").num_cells == cells_episode_0
+        model([frame("a", episode_id=1, theta=np.pi)])  # new episode, opposite view: only the new cells
+        state = model.memory_store.get("a")
+    assert state.num_cells > 0 and int(state.state_dict()["counts"].max()) == 1
+
+
+def test_training_batch_reads_each_streams_state():
+    cfg = faster_rcnn_cfg()
+    cfg.MODEL.MEMORY.ENABLED = True
+    model = build_model(cfg)
+    from detectron2.structures import Boxes, Instances
+    from detectron2.utils.events import EventStorage
+
+    seen = []
+    original_read = model.memory.read
+
+    def spy_read(states, *args, **kwargs):
+        seen.append(list(states))
+        return original_read(states, *args, **kwargs)
+
+    model.memory.read = spy_read
+    batch = []
+    for sid in ("a", "b"):
+        item = frame(sid)
+        inst = Instances((H, W))
+        inst.gt_boxes = Boxes(torch.tensor([[10.0, 10.0, 50.0, 60.0]]))
+        inst.gt_classes = torch.tensor([1])
+        item["instances"] = inst
+        batch.append(item)
+    model.train()
+    with EventStorage(0):
+        losses = model(batch)
+    assert all(torch.isfinite(v) for v in losses.values())
+    assert seen[0][0] is model.memory_store.get("a") and seen[0][1] is model.memory_store.get("b")
+
+
+@pytest.mark.parametrize(
+    "key,value,message",
+    [
+        ("depth", None, "has no 'depth'"),
+        ("depth", torch.ones(H // 2, W), "'depth' has shape"),
+        ("intrinsics", torch.eye(4), "'intrinsics' must be a finite 3x3"),
+        ("pose", torch.diag(torch.tensor([2.0, 1.0, 1.0, 1.0])), "'pose' is not rigid"),
+        ("pose", torch.full((4, 4), float("nan")), "'pose' must be a finite 4x4"),
+        ("stream_id", None, "has no 'stream_id'"),
+    ],
+)
+def test_bad_geometry_gives_a_clear_error(key, value, message):
+    cfg = faster_rcnn_cfg()
+    cfg.MODEL.MEMORY.ENABLED = True
+    model = build_model(cfg).eval()
+    f = frame("a")
+    if value is None:
+        del f[key]
+    else:
+        f[key] = value
+    with pytest.raises((KeyError, ValueError), match=message.replace("(", r"\(")):
+        model([f])
+    assert "a" not in model.memory_store or model.memory_store.get("a").num_cells == 0
+
+
+@needs_clip
+def test_zero_shot_classifier_with_real_clip_embeddings():
+    from detic_memory.modeling import ZeroShotClassifier, load_text_embeddings
+
+    names = json.load(open(os.path.join(CLIP, "classes.json")))["rows_of_npy_files"]
+    embeddings = load_text_embeddings(os.path.join(CLIP, "mp3d_clip.npy"))
+    assert embeddings.shape == (len(names), 512)
+    classifier = ZeroShotClassifier(512, embeddings, temperature=50.0)
+    with torch.no_grad():
+        classifier.linear.weight.copy_(torch.eye(512))
+        classifier.linear.bias.zero_()
+        logits = classifier(embeddings * 3.0)  # any scale: cosine similarity
+    assert logits[:, :-1].argmax(1).tolist() == list(range(len(names)))
+    assert torch.all(logits[:, -1] == 0)  # background column
+    unit = embeddings / embeddings.norm(dim=1, keepdim=True)
+    torch.testing.assert_close(logits[:, :-1], 50.0 * unit @ unit.T, atol=1e-4, rtol=1e-4)
+    # the diagonal is T * cos = 50: the probability sigmoid(50) of Eq. 3 before objectness
+    torch.testing.assert_close(torch.sigmoid(logits.diagonal()), torch.ones(len(names)))
+
+
+@needs_clip
+def test_swapping_to_synonym_embeddings_needs_no_code_change():
+    cfg = centernet2_cfg("Detic-C2_R50_FPN_MP3D15.yaml")
+    rows = list(cfg.MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_ROWS)
+    original = build_model(cfg).roi_heads.box_predictor[-1].cls_score.class_embeddings
+    cfg.MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_PATH = os.path.join(CLIP, "mp3d_clip_synonyms.npy")
+    swapped = build_model(cfg).roi_heads.box_predictor[-1].cls_score.class_embeddings
+    synonyms = torch.from_numpy(np.load(os.path.join(CLIP, "mp3d_clip_synonyms.npy")).astype(np.float32))[rows]
+    torch.testing.assert_close(swapped, synonyms / synonyms.norm(dim=1, keepdim=True))
+    info = json.load(open(os.path.join(CLIP, "classes.json")))
+    names = [info["rows_of_npy_files"][r] for r in rows]
+    for i, name in enumerate(names):
+        same_word = info["synonyms"].get(name, name) == name
+        assert torch.allclose(original[i], swapped[i]) == same_word, name
+
+
+def test_embodied_predictor_save_load_predict_is_identical(tmp_path):
+    cfg = faster_rcnn_cfg()
+    cfg.MODEL.MEMORY.ENABLED = True
+    cfg.MODEL.MEMORY.PROJ_INIT = "xavier"
+    torch.manual_seed(3)
+    weights = build_model(cfg).state_dict()
+    weights_path = str(tmp_path / "model.pth")
+    torch.save({"model": weights}, weights_path)
+    cfg.MODEL.WEIGHTS = weights_path
+    cfg.INPUT.MIN_SIZE_TEST = 64  # the predictor resizes 96x128 frames to 64x85
+    cfg.MODEL.MEMORY.SCORE_THRESH = 0.0
+
+    def robot_frame(i):
+        f = frame("kitchen", frame_index=i, theta=0.2 * i, seed=i)
+        rgb = f["image"].permute(1, 2, 0).numpy().astype(np.uint8)
+        return rgb, f["depth"].numpy(), K.numpy(), f["pose"].numpy()
+
+    first = EmbodiedPredictor(cfg)
+    for i in range(2):
+        first(*robot_frame(i), stream_id="kitchen")
+    memory_file = str(tmp_path / "kitchen.pth")
+    first.save_memory(memory_file)
+    expected = first(*robot_frame(2), stream_id="kitchen")
+
+    second = EmbodiedPredictor(cfg)
+    fresh = second(*robot_frame(2), stream_id="kitchen")  # no memory yet
+    second.reset()
+    second.load_memory(memory_file)
+    got = second(*robot_frame(2), stream_id="kitchen")
+    assert got.image_size == (H, W)
+    assert torch.equal(got.pred_boxes.tensor, expected.pred_boxes.tensor)
+    assert torch.equal(got.scores, expected.scores)
+    assert torch.equal(got.pred_embeddings, expected.pred_embeddings)
+    assert not torch.equal(fresh.scores, expected.scores)  # the loaded memory matters
+
+
+def test_memory_file_errors(tmp_path):
+    cfg = faster_rcnn_cfg()
+    cfg.MODEL.MEMORY.ENABLED = True
+    model = build_model(cfg)
+    with pytest.raises(FileNotFoundError, match="missing.pth"):
+        model.load_memory(str(tmp_path / "missing.pth"))
+    bad = tmp_path / "bad.pth"
+    torch.save({"something": 1}, str(bad))
+    with pytest.raises(ValueError, match="bad.pth: not a detic_memory memory file"):
+        model.load_memory(str(bad))
+
+
+def test_registry_import_from_another_project():
+    code = (
+        "import detic_memory\n"
+        "from detectron2.modeling import BACKBONE_REGISTRY, ROI_HEADS_REGISTRY\n"
+        "print(sorted(n for n in ('MemoryBackbone',) if n in BACKBONE_REGISTRY))\n"
+        "print(sorted(n for n in ('ZeroShotROIHeads', 'ZeroShotCascadeROIHeads') if n in ROI_HEADS_REGISTRY))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split("\n")[:2] == ["['MemoryBackbone']", "['ZeroShotCascadeROIHeads', 'ZeroShotROIHeads']"]
+
+
+def test_memory_backbone_built_from_the_registry():
+    from detectron2.modeling import build_backbone
+
+    cfg = faster_rcnn_cfg()
+    cfg.MODEL.BACKBONE.NAME = "MemoryBackbone"
+    cfg.MODEL.MEMORY.BASE_BACKBONE = "build_resnet_fpn_backbone"
+    cfg.MODEL.MEMORY.FEATURE_DIM = 64
+    backbone = build_backbone(cfg)
+    assert isinstance(backbone, MemoryBackbone)
+    assert backbone.memory.feature_dim == 64 and backbone.in_features == ["p2", "p3", "p4", "p5"]
+    x = torch.zeros(1, 3, 64, 64)
+    torch.testing.assert_close(backbone(x)["p3"], backbone.base(x)["p3"])  # no context: base features
