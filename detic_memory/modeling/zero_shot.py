@@ -136,7 +136,13 @@ class ZeroShotFastRCNNOutputLayers(FastRCNNOutputLayers):
         if box2box_transform is not None:
             ret["box2box_transform"] = box2box_transform
         h = cfg.MODEL.ROI_BOX_HEAD
-        ret["text_embeddings"] = load_text_embeddings(h.ZEROSHOT_WEIGHT_PATH, h.ZEROSHOT_WEIGHT_ROWS)
+        embeddings = load_text_embeddings(h.ZEROSHOT_WEIGHT_PATH, h.ZEROSHOT_WEIGHT_ROWS)
+        if embeddings.shape[1] != h.ZEROSHOT_WEIGHT_DIM:
+            raise ValueError(
+                f"{h.ZEROSHOT_WEIGHT_PATH} has {embeddings.shape[1]}-d embeddings but "
+                f"MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_DIM={h.ZEROSHOT_WEIGHT_DIM}"
+            )
+        ret["text_embeddings"] = embeddings
         ret["temperature"] = h.NORM_TEMP
         ret["use_sigmoid_ce"] = h.USE_SIGMOID_CE
         return ret
