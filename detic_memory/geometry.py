@@ -1,0 +1,433 @@
+"""Projective geometry between RGB-D frames and a ground-plane grid (paper Eq. 5), in plain PyTorch.
+
+Conventions (fixed for the whole project):
+
+* **Camera frame**: OpenCV -- x right, y down, z forward (along the optical axis).
+* **Pose**: a 4x4 *camera-to-world* matrix ``T``: ``X_world = R @ X_cam + t``.  (The paper's Eq. 5 writes
+  ``R^-1`` because there ``R`` is the world-to-camera extrinsic rotation; ours is its inverse.)
+* **World frame**: gravity aligned.  The ground plane is the plane normal to the *up axis* (default ``"z"``:
+  world z up, ground plane = (x, y)).  Supported up axes: ``"x"``, ``"y"``, ``"z"``, optionally signed
+  (``"-y"``, ``"+z"``).  The ground-plane coordinates of a point are its two non-up coordinates in
+  increasing axis order (up z -> (x, y), up y -> (x, z), up x -> (y, z)); the sign of the up axis only
+  changes the sign of :func:`height`, never which cell a point falls in.
+* **Pixels**: ``u`` = column, ``v`` = row, pixel *centres* at integer coordinates.  Pixel ``(u, v)`` is
+  back-projected along ``K^-1 [u, v, 1]^T``; image pixel ``u`` covers ``[u - 0.5, u + 0.5]``, so a W-pixel
+  image spans ``[-0.5, W - 0.5]``.
+* **Depth**: metres, z-depth along the optical axis (not ray length).  *Invalid* depth -- 0, negative, NaN,
+  +-inf, or greater than ``max_depth`` -- is "no return": such pixels write nothing, read nothing and count no
+  view.  Frames with a non-finite pose or intrinsics, and pixels whose ground position is not finite or out of
+  the key range, are treated the same way.
+* **Grid**: square cells of side ``cell_size`` metres; a ground-plane point ``(a, b)`` lies in cell
+  ``(floor(a / cell_size), floor(b / cell_size))``.  Each cell has a stable int64 *key*
+  (see :func:`cell_keys`); keys sort lexicographically by cell coordinates.
+
+Nothing in this module imports Detectron2.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional, Sequence, Tuple, Union
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "GroundGrid",
+    "parse_up_axis",
+    "valid_depth_mask",
+    "scale_intrinsics",
+    "intrinsics_from_fov",
+    "pixel_grid",
+    "backproject_depth",
+    "project_points",
+    "transform_points",
+    "sample_depth_nearest",
+    "height",
+    "cell_keys",
+    "decode_cell_keys",
+    "KEY_OFFSET",
+    "MAX_CELL_COORD",
+    "pose_from_xyz_theta",
+    "quaternion_xyzw_to_matrix",
+    "habitat_to_opencv_pose",
+    "HABITAT_WORLD_TO_Z_UP",
+]
+
+# Cell coordinates must satisfy |i|, |j| < MAX_CELL_COORD (2^30 cells = 214,748 km at 0.2 m).
+KEY_OFFSET = 1 << 30
+MAX_CELL_COORD = 1 << 30
+_KEY_SHIFT = 1 << 31
+
+
+def parse_up_axis(up_axis: str) -> Tuple[int, int, Tuple[int, int]]:
+    """Parse ``"z"``, ``"-y"``, ``"+x"``... into ``(up_index, sign, (ground_axis_0, ground_axis_1))``."""
+    s = str(up_axis).strip().lower()
+    sign = 1
+    if s[:1] in "+-" and len(s) == 2:
+        sign = -1 if s[0] == "-" else 1
+        s = s[1:]
+    if s not in ("x", "y", "z"):
+        raise ValueError(f"up_axis must be one of 'x', 'y', 'z' (optionally signed, e.g. '-y'); got {up_axis!r}")
+    up = "xyz".index(s)
+    ground = tuple(a for a in range(3) if a != up)
+    return up, sign, ground  # type: ignore[return-value]
+
+
+def valid_depth_mask(depth: Tensor, max_depth: Optional[float] = None) -> Tensor:
+    """True where depth is a return: finite, > 0 and (if ``max_depth`` is given) <= ``max_depth``."""
+    valid = torch.isfinite(depth) & (depth > 0)
+    if max_depth is not None and math.isfinite(max_depth):
+        valid &= depth <= max_depth
+    return valid
+
+
+def scale_intrinsics(intrinsics: Tensor, image_size: Sequence[int], size: Sequence[int]) -> Tensor:
+    """Intrinsics of an image of size ``image_size = (H, W)`` resampled to a map of size ``size = (h, w)``.
+
+    The resampled map covers the same field of view (image extent ``[-0.5, W - 0.5]`` maps onto
+    ``[-0.5, w - 0.5]``), so with pixel centres at integer coordinates, feature pixel ``u'`` is centred at image
+    coordinate ``u = (u' + 0.5) * W / w - 0.5``.  Hence, with ``sx = w / W`` and ``sy = h / H``::
+
+        fx' = sx fx,   cx' = sx (cx + 0.5) - 0.5
+        fy' = sy fy,   cy' = sy (cy + 0.5) - 0.5     (skew scaled by sx)
+
+    Works on (3, 3) or (..., 3, 3) tensors.
+    """
+    H, W = int(image_size[0]), int(image_size[1])
+    h, w = int(size[0]), int(size[1])
+    if (h, w) == (H, W):
+        return intrinsics
+    sx, sy = w / W, h / H
+    K = intrinsics.clone()
+    K[..., 0, 0] = intrinsics[..., 0, 0] * sx
+    K[..., 0, 1] = intrinsics[..., 0, 1] * sx
+    K[..., 0, 2] = (intrinsics[..., 0, 2] + 0.5) * sx - 0.5
+    K[..., 1, 1] = intrinsics[..., 1, 1] * sy
+    K[..., 1, 2] = (intrinsics[..., 1, 2] + 0.5) * sy - 0.5
+    return K
+
+
+def intrinsics_from_fov(hfov_deg: float, width: int, height: int, dtype=torch.float32, device=None) -> Tensor:
+    """Square-pixel pinhole intrinsics from a horizontal field of view (Habitat's sensor model).
+
+    ``fx = fy = (W / 2) / tan(hfov / 2)``, principal point at the image centre ``((W - 1) / 2, (H - 1) / 2)``
+    under the integer-pixel-centre convention.
+    """
+    f = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+    return torch.tensor(
+        [[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]], dtype=dtype, device=device
+    )
+
+
+def pixel_grid(h: int, w: int, device=None, dtype=torch.float32) -> Tuple[Tensor, Tensor]:
+    """Pixel-centre coordinates ``(u, v)`` of an ``h x w`` map, each of shape (h, w): u = column, v = row."""
+    v, u = torch.meshgrid(
+        torch.arange(h, device=device, dtype=dtype), torch.arange(w, device=device, dtype=dtype), indexing="ij"
+    )
+    return u, v
+
+
+def _as_batch(t: Tensor, ndim: int) -> Tuple[Tensor, bool]:
+    if t.dim() == ndim:
+        return t.unsqueeze(0), True
+    return t, False
+
+
+def backproject_depth(depth: Tensor, intrinsics: Tensor, pose: Optional[Tensor] = None) -> Tensor:
+    """Eq. 5: 3-D points of every pixel, ``X = R (d K^-1 [u v 1]^T) + t``.
+
+    Args:
+        depth: (H, W) or (B, H, W) z-depth in metres.
+        intrinsics: (3, 3) or (B, 3, 3) for this (H, W) map.
+        pose: (4, 4) or (B, 4, 4) camera-to-world; ``None`` returns camera-frame points.
+
+    Returns (H, W, 3) or (B, H, W, 3) points (world frame if ``pose`` is given).  Invalid depths give
+    meaningless points; mask them with :func:`valid_depth_mask`.
+    """
+    depth_b, squeeze = _as_batch(depth, 2)
+    B, H, W = depth_b.shape
+    dtype = depth_b.dtype if depth_b.is_floating_point() else torch.float32
+    K = intrinsics.to(dtype).expand(B, 3, 3) if intrinsics.dim() == 2 else intrinsics.to(dtype)
+    A = torch.linalg.inv(K)  # (B,3,3)
+    t = None
+    if pose is not None:
+        T = pose.to(dtype).expand(B, 4, 4) if pose.dim() == 2 else pose.to(dtype)
+        A = T[:, :3, :3] @ A
+        t = T[:, :3, 3]
+    u, v = pixel_grid(H, W, device=depth_b.device, dtype=dtype)
+    rays = (
+        A[:, None, None, :, 0] * u[None, :, :, None]
+        + A[:, None, None, :, 1] * v[None, :, :, None]
+        + A[:, None, None, :, 2]
+    )  # (B,H,W,3)
+    pts = rays * depth_b.to(dtype)[..., None]
+    if t is not None:
+        pts = pts + t[:, None, None, :]
+    return pts[0] if squeeze else pts
+
+
+def transform_points(points: Tensor, transform: Tensor) -> Tensor:
+    """Apply a 4x4 transform (or a batch (B,4,4) to points (B, ..., 3)) to points (..., 3)."""
+    R = transform[..., :3, :3]
+    t = transform[..., :3, 3]
+    if transform.dim() == 2:
+        return points @ R.transpose(0, 1) + t
+    B = transform.shape[0]
+    flat = points.reshape(B, -1, 3)
+    out = flat @ R.transpose(1, 2) + t[:, None, :]
+    return out.reshape(points.shape)
+
+
+def project_points(points: Tensor, intrinsics: Tensor, pose: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
+    """Inverse of :func:`backproject_depth`: world points (..., 3) -> pixel coords (..., 2) as (u, v) and z-depth.
+
+    With batched ``intrinsics``/``pose`` (B,3,3)/(B,4,4), ``points`` must be (B, ..., 3).  Points behind the
+    camera get a negative depth (and meaningless pixel coordinates).
+    """
+    dtype = points.dtype
+    if pose is not None:
+        pose = pose.to(dtype)
+        world_to_cam = torch.linalg.inv(pose)
+        points = transform_points(points, world_to_cam)
+    K = intrinsics.to(dtype)
+    if K.dim() == 2:
+        pix = points @ K.transpose(0, 1)
+    else:
+        B = K.shape[0]
+        pix = (points.reshape(B, -1, 3) @ K.transpose(1, 2)).reshape(points.shape)
+    z = pix[..., 2]
+    uv = pix[..., :2] / z[..., None]
+    return uv, points[..., 2]
+
+
+def sample_depth_nearest(depth: Tensor, size: Sequence[int]) -> Tensor:
+    """Depth at feature resolution ``size = (h, w)``: the image pixel nearest to each feature pixel's centre.
+
+    Feature pixel ``(u', v')`` has its centre at image coordinates ``u = (u' + 0.5) W / w - 0.5`` (same for v);
+    the sampled image pixel is ``clamp(floor(u + 0.5), 0, W - 1)`` (ties round up).  For stride 8 that is image
+    pixel ``8 u' + 4``.  Invalid samples stay invalid (the rule does not search for a valid neighbour).
+    Works on (H, W) or (B, H, W).
+    """
+    H, W = depth.shape[-2:]
+    h, w = int(size[0]), int(size[1])
+    if (h, w) == (H, W):
+        return depth
+    rows = _nearest_index(h, H, depth.device)
+    cols = _nearest_index(w, W, depth.device)
+    return depth.index_select(-2, rows).index_select(-1, cols)
+
+
+def _nearest_index(n_out: int, n_in: int, device) -> Tensor:
+    # floor((i + 0.5) * n_in / n_out - 0.5 + 0.5) = floor((i + 0.5) * n_in / n_out), computed exactly in ints:
+    i = torch.arange(n_out, device=device, dtype=torch.int64)
+    idx = torch.div((2 * i + 1) * n_in, 2 * n_out, rounding_mode="floor")
+    return idx.clamp_(0, n_in - 1)
+
+
+def height(points: Tensor, up_axis: str = "z") -> Tensor:
+    """Signed height of points along the (possibly signed) up axis."""
+    up, sign, _ = parse_up_axis(up_axis)
+    return points[..., up] * sign
+
+
+def cell_keys(cells: Tensor) -> Tensor:
+    """int64 keys of integer cell coordinates (..., 2): ``(i + 2^30) * 2^31 + (j + 2^30)``.
+
+    Keys are non-negative, unique for ``|i|, |j| < 2^30`` and sort in lexicographic (i, j) order.
+    """
+    c = cells.to(torch.int64)
+    return (c[..., 0] + KEY_OFFSET) * _KEY_SHIFT + (c[..., 1] + KEY_OFFSET)
+
+
+def decode_cell_keys(keys: Tensor) -> Tensor:
+    """Inverse of :func:`cell_keys`: keys (...) -> cell coordinates (..., 2) int64."""
+    i = torch.div(keys, _KEY_SHIFT, rounding_mode="floor") - KEY_OFFSET
+    j = torch.remainder(keys, _KEY_SHIFT) - KEY_OFFSET
+    return torch.stack([i, j], dim=-1)
+
+
+@dataclass(frozen=True)
+class GroundGrid:
+    """The ground-plane grid: ``cell_size`` metres per cell, ground plane normal to ``up_axis``."""
+
+    cell_size: float = 0.2
+    up_axis: str = "z"
+
+    def __post_init__(self):
+        if not (self.cell_size > 0 and math.isfinite(self.cell_size)):
+            raise ValueError(f"cell_size must be a positive number of metres, got {self.cell_size}")
+        parse_up_axis(self.up_axis)
+
+    @property
+    def ground_axes(self) -> Tuple[int, int]:
+        return parse_up_axis(self.up_axis)[2]
+
+    def ground_coords(self, points: Tensor) -> Tensor:
+        """(..., 3) world points -> (..., 2) ground-plane coordinates in metres."""
+        a0, a1 = self.ground_axes
+        return torch.stack([points[..., a0], points[..., a1]], dim=-1)
+
+    def cells_of(self, points: Tensor) -> Tuple[Tensor, Tensor]:
+        """(..., 3) world points -> ((..., 2) int64 cell coordinates, (...) bool finite-and-in-range mask).
+
+        Coordinates of non-finite or out-of-range points are set to 0; use the mask."""
+        g = self.ground_coords(points) / self.cell_size
+        g = torch.floor(g)
+        ok = torch.isfinite(g).all(dim=-1) & (g.abs() < MAX_CELL_COORD).all(dim=-1)
+        g = torch.where(ok[..., None], g, torch.zeros_like(g))
+        return g.to(torch.int64), ok
+
+    def cell_centers(self, cells: Tensor, dtype=torch.float32) -> Tensor:
+        """(..., 2) integer cell coordinates -> (..., 2) ground-plane coordinates of the cell centres."""
+        return (cells.to(dtype) + 0.5) * self.cell_size
+
+    def pixel_cells(
+        self,
+        depth: Tensor,
+        intrinsics: Tensor,
+        pose: Tensor,
+        size: Optional[Sequence[int]] = None,
+        max_depth: Optional[float] = None,
+    ) -> Tuple[Tensor, Tensor]:
+        """Cell key of every pixel of a (feature) map, and which pixels have a valid return.
+
+        Args:
+            depth: (B, H, W) image-resolution depth.
+            intrinsics: (B, 3, 3) intrinsics of the H x W image.
+            pose: (B, 4, 4) camera-to-world.
+            size: ``(h, w)`` feature-map size; depth is sampled with :func:`sample_depth_nearest` and the
+                intrinsics are scaled with :func:`scale_intrinsics`.  ``None`` = image resolution.
+            max_depth: depths above it are invalid.
+
+        Returns ``keys`` (B, h, w) int64 (0 where invalid) and ``valid`` (B, h, w) bool.
+        Only the two ground-plane coordinates are computed.
+        """
+        if depth.dim() == 2:
+            depth, intrinsics, pose = depth[None], intrinsics[None], pose[None]
+        B, H, W = depth.shape
+        if size is None:
+            size = (H, W)
+        h, w = int(size[0]), int(size[1])
+        d = sample_depth_nearest(depth, (h, w))
+        K = scale_intrinsics(intrinsics, (H, W), (h, w))
+        dtype = d.dtype if d.dtype in (torch.float32, torch.float64) else torch.float32
+        d = d.to(dtype)
+        valid = valid_depth_mask(d, max_depth)
+        # a frame whose pose or intrinsics are not finite has no usable return at all
+        frame_ok = torch.isfinite(pose).flatten(1).all(dim=1) & torch.isfinite(K).flatten(1).all(dim=1)
+        valid = valid & frame_ok[:, None, None]
+        eye = torch.eye(4, dtype=dtype, device=d.device)
+        pose = torch.where(frame_ok[:, None, None], pose.to(dtype), eye)
+        K = torch.where(frame_ok[:, None, None], K.to(dtype), eye[:3, :3])
+        A = pose[:, :3, :3] @ torch.linalg.inv(K)  # (B,3,3): world ray per [u v 1]
+        t = pose[:, :3, 3]
+        u, v = pixel_grid(h, w, device=d.device, dtype=dtype)
+        dz = torch.where(valid, d, torch.zeros_like(d))
+        coords = []
+        for ax in self.ground_axes:
+            ray = A[:, ax, 0, None, None] * u + A[:, ax, 1, None, None] * v + A[:, ax, 2, None, None]
+            x = torch.addcmul(t[:, ax, None, None], ray, dz)
+            coords.append(torch.floor(x / self.cell_size))
+        g = torch.stack(coords, dim=-1)  # (B,h,w,2)
+        ok = torch.isfinite(g).all(dim=-1) & (g.abs() < MAX_CELL_COORD).all(dim=-1)
+        valid = valid & ok
+        g = torch.where(valid[..., None], g, torch.zeros_like(g)).to(torch.int64)
+        keys = cell_keys(g)
+        keys = torch.where(valid, keys, torch.zeros_like(keys))
+        return keys, valid
+
+    def seen_cells(
+        self, depth: Tensor, intrinsics: Tensor, pose: Tensor, size=None, max_depth: Optional[float] = None
+    ) -> list:
+        """The set of cells seen in each frame: a list (one per batch element) of sorted unique (k, 2) int64
+        cell coordinates of all valid-depth pixels."""
+        keys, valid = self.pixel_cells(depth, intrinsics, pose, size=size, max_depth=max_depth)
+        return [decode_cell_keys(torch.unique(keys[b][valid[b]])) for b in range(keys.shape[0])]
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Pose conventions
+# ----------------------------------------------------------------------------------------------------------------
+
+Number = Union[float, Tensor]
+
+
+def pose_from_xyz_theta(x: Number, y: Number, z: Number, theta: Number, dtype=torch.float32, device=None) -> Tensor:
+    """The paper's robot pose ``Q = {x, y, z, theta}`` -> 4x4 camera-to-world (z-up world, OpenCV camera).
+
+    The camera sits at ``(x, y, z)`` and looks horizontally along heading ``theta`` (radians, counter-clockwise
+    from world +x about world +z): optical axis ``(cos t, sin t, 0)``, image down = world ``-z``, image right =
+    ``(sin t, -cos t, 0)``.  Scalars give (4, 4); tensors of shape (B,) give (B, 4, 4).
+    """
+    vals = [torch.as_tensor(a, dtype=dtype, device=device) for a in (x, y, z, theta)]
+    x, y, z, theta = torch.broadcast_tensors(*vals)
+    c, s = torch.cos(theta), torch.sin(theta)
+    zero, one = torch.zeros_like(c), torch.ones_like(c)
+    # columns: camera x (right), camera y (down), camera z (forward), expressed in the world frame
+    R = torch.stack(
+        [
+            torch.stack([s, zero, c], dim=-1),
+            torch.stack([-c, zero, s], dim=-1),
+            torch.stack([zero, -one, zero], dim=-1),
+        ],
+        dim=-2,
+    )
+    T = torch.zeros(c.shape + (4, 4), dtype=dtype, device=device)
+    T[..., :3, :3] = R
+    T[..., 0, 3] = x
+    T[..., 1, 3] = y
+    T[..., 2, 3] = z
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def quaternion_xyzw_to_matrix(q: Tensor) -> Tensor:
+    """Unit quaternion(s) (..., 4) in (x, y, z, w) order -> rotation matrices (..., 3, 3) (normalised first)."""
+    q = torch.as_tensor(q)
+    if not q.is_floating_point():
+        q = q.to(torch.float32)
+    q = q / q.norm(dim=-1, keepdim=True)
+    x, y, z, w = q.unbind(-1)
+    return torch.stack(
+        [
+            torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], dim=-1),
+            torch.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], dim=-1),
+            torch.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], dim=-1),
+        ],
+        dim=-2,
+    )
+
+
+# Habitat world (y up) -> our world (z up): (x, y, z)_hab -> (x, -z, y).  A proper rotation (det = +1).
+HABITAT_WORLD_TO_Z_UP = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+# OpenCV camera -> Habitat camera (x right, y up, looks along -z): flip y and z.
+_OPENCV_TO_HABITAT_CAM = torch.diag(torch.tensor([1.0, -1.0, -1.0]))
+
+
+def habitat_to_opencv_pose(position: Tensor, rotation_xyzw: Tensor, z_up: bool = True) -> Tensor:
+    """Habitat sensor state -> our 4x4 camera-to-world pose.
+
+    Habitat: the camera looks along its -z axis with +y up and +x right; the world is y-up; ``position`` (..., 3)
+    and ``rotation_xyzw`` (..., 4) give the camera-to-world transform of that camera.  We return
+    ``C @ T_habitat @ diag(1, -1, -1, 1)``: the right factor turns our OpenCV camera axes into Habitat's, and
+    ``C`` (:data:`HABITAT_WORLD_TO_Z_UP`, applied when ``z_up``) maps the y-up world to a z-up world
+    ``(x, y, z) -> (x, -z, y)``.  With ``z_up=False`` the Habitat (y-up) world is kept; use ``up_axis="y"`` then.
+    """
+    position = torch.as_tensor(position)
+    if not position.is_floating_point():
+        position = position.to(torch.float32)
+    dtype = position.dtype
+    R = quaternion_xyzw_to_matrix(torch.as_tensor(rotation_xyzw, dtype=dtype, device=position.device))
+    flip = _OPENCV_TO_HABITAT_CAM.to(dtype=dtype, device=position.device)
+    R = R @ flip
+    p = position
+    if z_up:
+        C = HABITAT_WORLD_TO_Z_UP.to(dtype=dtype, device=position.device)
+        R = C @ R
+        p = p @ C.transpose(0, 1)
+    T = torch.zeros(R.shape[:-2] + (4, 4), dtype=dtype, device=position.device)
+    T[..., :3, :3] = R
+    T[..., :3, 3] = p
+    T[..., 3, 3] = 1.0
+    return T

@@ -1,0 +1,29 @@
+"""Spatial memories over a growable ground-plane grid, in plain PyTorch (no Detectron2 import).
+
+* :class:`ImplicitObjectMemory` -- the paper's implicit object memory (Eq. 4-9);
+* :class:`ExplicitObjectMemory` -- explicit semantic-map baseline (Eq. 10-12);
+* :class:`ImplicitPixelMemory` -- GRU pixel-memory baseline (Eq. 13), an ``nn.Module`` trained end to end;
+* :class:`MemoryState` -- the per-stream state (reset / clone / to / state_dict / load_state_dict);
+* :class:`ObjectObservations` -- one frame's detections for the object memories.
+
+Geometry conventions are in :mod:`detic_memory.geometry`.
+"""
+from .base import DEFAULT_MAX_CELLS, SpatialMemory, frame_cells
+from .explicit_object import ExplicitObjectMemory
+from .implicit_object import ImplicitObjectMemory
+from .implicit_pixel import ImplicitPixelMemory
+from .observations import ObjectObservations, object_pixel_masks
+from .state import MemoryCapacityError, MemoryState
+
+__all__ = [
+    "DEFAULT_MAX_CELLS",
+    "SpatialMemory",
+    "ImplicitObjectMemory",
+    "ExplicitObjectMemory",
+    "ImplicitPixelMemory",
+    "MemoryState",
+    "MemoryCapacityError",
+    "ObjectObservations",
+    "object_pixel_masks",
+    "frame_cells",
+]

@@ -1,0 +1,177 @@
+"""Shared machinery of the spatial memories: configuration, per-frame cell sets, and the read lookup."""
+from __future__ import annotations
+
+from typing import Callable, List, Optional, Sequence, Tuple
+
+import torch
+from torch import Tensor, nn
+
+from ..geometry import GroundGrid, decode_cell_keys, cell_keys
+from .state import MemoryState
+
+__all__ = ["SpatialMemory", "frame_cells"]
+
+DEFAULT_MAX_CELLS = 10_000_000  # 400,000 m^2 at 0.2 m cells
+
+
+def frame_cells(keys: Tensor) -> Tuple[Tensor, Tensor]:
+    """Unique cells of one frame's valid pixels.
+
+    Args: keys (P,) int64 cell keys of the valid pixels.
+    Returns ``(cells, inverse)``: sorted unique keys (Nc,) and, per pixel, its index into them (P,).
+
+    A frame's cells span a small window (bounded by the depth range), so this bins them into a dense local window
+    (O(P), no sort) when the window is small, falling back to :func:`torch.unique` otherwise.  Both give the
+    same, sorted result.
+    """
+    P = keys.numel()
+    if P == 0:
+        return keys.new_zeros(0), keys.new_zeros(0)
+    ij = decode_cell_keys(keys)
+    lo = ij.min(dim=0).values
+    hi = ij.max(dim=0).values
+    span = (hi - lo + 1).tolist()
+    window = span[0] * span[1]
+    if window > max(4 * P, 1 << 16):
+        return torch.unique(keys, sorted=True, return_inverse=True)
+    rel = ij - lo
+    local = rel[:, 0] * span[1] + rel[:, 1]
+    present = torch.bincount(local, minlength=window) > 0
+    lut = torch.cumsum(present, 0) - 1
+    inverse = lut[local]
+    ids = present.nonzero().squeeze(1)
+    cells_ij = torch.stack([torch.div(ids, span[1], rounding_mode="floor"), ids % span[1]], dim=1) + lo
+    return cell_keys(cells_ij), inverse
+
+
+class SpatialMemory(nn.Module):
+    """Base class: a ground-plane memory keyed by cell, with one :class:`MemoryState` per stream.
+
+    Args:
+        feature_dim: channels stored per cell.
+        cell_size: cell side in metres (paper: 0.2).
+        up_axis: world up axis, see :mod:`detic_memory.geometry`.
+        max_depth: depths beyond it (metres) are no return.  ``None`` = no limit.
+        max_cells: hard limit on observed cells per state; exceeding it raises ``MemoryCapacityError``.
+
+    ``read``/``write`` take a batch whose elements may belong to different streams, or to the same stream (the
+    same :class:`MemoryState` object repeated): geometry is computed for the whole batch at once, then the
+    per-state table updates are applied element by element *in batch order*, so consecutive frames of one
+    stream in one batch behave exactly as if written one after the other.
+
+    Determinism: on CPU every op is deterministic.  On CUDA the object memories use only integer bincounts,
+    matmuls and unique-index updates (deterministic); the pixel memory's per-cell sum uses ``index_add_``, which
+    is deterministic on CUDA under ``torch.use_deterministic_algorithms(True)``.
+    """
+
+    kind = "spatial"
+    aux_fields: dict = {}
+
+    def __init__(
+        self,
+        feature_dim: int,
+        cell_size: float = 0.2,
+        up_axis: str = "z",
+        max_depth: Optional[float] = 10.0,
+        max_cells: int = DEFAULT_MAX_CELLS,
+    ):
+        super().__init__()
+        self.feature_dim = int(feature_dim)
+        self.grid = GroundGrid(float(cell_size), str(up_axis))
+        self.max_depth = None if max_depth is None else float(max_depth)
+        self.max_cells = int(max_cells)
+
+    @property
+    def cell_size(self) -> float:
+        return self.grid.cell_size
+
+    @property
+    def up_axis(self) -> str:
+        return self.grid.up_axis
+
+    @property
+    def out_dim(self) -> int:
+        """Channels of the egocentric memory features z_m returned by :meth:`read`."""
+        return self.feature_dim
+
+    @property
+    def state_dim(self) -> int:
+        return self.feature_dim
+
+    def extra_repr(self) -> str:
+        return (
+            f"feature_dim={self.feature_dim}, cell_size={self.cell_size}, up_axis={self.up_axis!r}, "
+            f"max_depth={self.max_depth}, max_cells={self.max_cells}"
+        )
+
+    def init_state(self, device=None, dtype: torch.dtype = torch.float32) -> MemoryState:
+        """A fresh, empty state for one stream."""
+        return MemoryState(
+            feature_dim=self.state_dim,
+            cell_size=self.cell_size,
+            up_axis=self.up_axis,
+            max_cells=self.max_cells,
+            device=device,
+            dtype=dtype,
+            aux_fields=self.aux_fields,
+            kind=self.kind,
+        )
+
+    # ---------------------------------------------------------------------------------------------- helpers
+    def _check_batch(self, states: Sequence[MemoryState], depth: Tensor, intrinsics: Tensor, pose: Tensor):
+        if depth.dim() != 3:
+            raise ValueError(f"depth must be (B, H, W), got shape {tuple(depth.shape)}")
+        B = depth.shape[0]
+        if len(states) != B:
+            raise ValueError(f"got {len(states)} states for a batch of {B}")
+        if intrinsics.shape != (B, 3, 3) or pose.shape != (B, 4, 4):
+            raise ValueError(
+                f"intrinsics must be (B,3,3) and pose (B,4,4); got {tuple(intrinsics.shape)}, {tuple(pose.shape)}"
+            )
+        for s in states:
+            if not isinstance(s, MemoryState):
+                raise TypeError(f"expected MemoryState, got {type(s).__name__}")
+            if s.feature_dim != self.state_dim or s.up_axis != self.up_axis or abs(s.cell_size - self.cell_size) > 1e-12:
+                raise ValueError(f"{s!r} was not made by this memory ({self!r}); use memory.init_state()")
+
+    def pixel_cells(self, depth: Tensor, intrinsics: Tensor, pose: Tensor, size=None) -> Tuple[Tensor, Tensor]:
+        """(B, h, w) cell keys and validity of each pixel of a map of ``size`` (default: image resolution)."""
+        return self.grid.pixel_cells(depth, intrinsics, pose, size=size, max_depth=self.max_depth)
+
+    def _read_lookup(
+        self,
+        states: Sequence[MemoryState],
+        depth: Tensor,
+        intrinsics: Tensor,
+        pose: Tensor,
+        sizes: Sequence[Sequence[int]],
+        values: Callable[[MemoryState, Tensor, Tensor], Tensor],
+        dtype: torch.dtype,
+    ) -> List[Tensor]:
+        """Look up the cell of every feature pixel at every requested size and fill ``(B, out_dim, h, w)`` maps.
+
+        ``values(state, rows, found)`` gets the (P,) cell rows of the pixels (-1 = unseen/invalid) and returns
+        (P, out_dim) values (must be zero where ``found`` is False).  All sizes are looked up in one go.
+        """
+        self._check_batch(states, depth, intrinsics, pose)
+        sizes = [(int(s[0]), int(s[1])) for s in sizes]
+        B = depth.shape[0]
+        keys_l, valid_l = [], []
+        for hw in sizes:
+            k, v = self.pixel_cells(depth, intrinsics, pose, size=hw)
+            keys_l.append(k.reshape(B, -1))
+            valid_l.append(v.reshape(B, -1))
+        keys = torch.cat(keys_l, dim=1)  # (B, P)
+        valid = torch.cat(valid_l, dim=1)
+        per_elem = []
+        for b, st in enumerate(states):
+            rows = st.lookup(keys[b])
+            rows = torch.where(valid[b], rows, torch.full_like(rows, -1))
+            per_elem.append(values(st, rows, rows >= 0))  # (P, C)
+        vals = torch.stack(per_elem, dim=0)  # (B, P, C)
+        outs, start = [], 0
+        for h, w in sizes:
+            n = h * w
+            outs.append(vals[:, start : start + n].transpose(1, 2).reshape(B, -1, h, w).to(dtype))
+            start += n
+        return outs

@@ -1,0 +1,154 @@
+"""``ImplicitObjectMemory``: the paper's implicit object memory (Section IV, Eq. 4-9)."""
+from __future__ import annotations
+
+from typing import List, Optional, Sequence
+
+import torch
+from torch import Tensor
+
+from .base import DEFAULT_MAX_CELLS, SpatialMemory, frame_cells
+from .observations import ObjectObservations, object_pixel_masks
+from .state import MemoryState
+
+__all__ = ["ImplicitObjectMemory"]
+
+
+class ImplicitObjectMemory(SpatialMemory):
+    """Ground-plane memory of object features: ``M`` (cells x d2) and view counts ``V`` (cells).
+
+    **Write** (Eq. 4-7), once per frame, for each batch element:
+
+    1. keep detections with ``score > score_thresh`` (tau_s, strict) whose feature and score are finite;
+    2. each kept object's pixels -- its mask, or for box-only detections the box pixels within
+       ``depth_tolerance`` m of the object's median depth -- that have valid depth are back-projected (Eq. 5) and
+       dropped into ground cells;
+    3. ``F``: per cell, the average over all object pixels landing in it in this frame of their object's feature
+       (pixel-weighted: an object covering 3 pixels of a cell weighs 3x one covering 1 pixel); ``M += F``;
+    4. ``V += 1`` for every cell hit by at least one valid-depth pixel of the frame, objects or not.
+
+    Writes use the full depth-image resolution.
+
+    **Read** (Eq. 8-9), for each requested feature-map size ``(h, w)``: depth is sampled at the feature pixels
+    (nearest image pixel to the feature pixel centre, :func:`detic_memory.geometry.sample_depth_nearest`), the
+    intrinsics are scaled to ``(h, w)`` (:func:`detic_memory.geometry.scale_intrinsics`), and each valid pixel
+    gets ``|M| = M / V`` of its cell.  Pixels with invalid depth, unseen cells and cells where no object was ever
+    written read zeros.  Returns one ``(B, out_dim, h, w)`` tensor per size.
+
+    Args:
+        feature_dim: d2, the object-feature size (512 for DETIC).
+        score_thresh: tau_s (0.3).
+        depth_tolerance: metres, for box-only detections.
+        normalize_features: L2-normalise object features before writing (off: the paper writes z_o as is).
+        cell_size, up_axis, max_depth, max_cells: see :class:`SpatialMemory`.
+    """
+
+    kind = "implicit_object"
+
+    def __init__(
+        self,
+        feature_dim: int = 512,
+        cell_size: float = 0.2,
+        up_axis: str = "z",
+        score_thresh: float = 0.3,
+        max_depth: Optional[float] = 10.0,
+        max_cells: int = DEFAULT_MAX_CELLS,
+        depth_tolerance: float = 0.5,
+        normalize_features: bool = False,
+    ):
+        super().__init__(feature_dim, cell_size=cell_size, up_axis=up_axis, max_depth=max_depth, max_cells=max_cells)
+        self.score_thresh = float(score_thresh)
+        self.depth_tolerance = float(depth_tolerance)
+        self.normalize_features = bool(normalize_features)
+
+    def extra_repr(self) -> str:
+        return super().extra_repr() + f", score_thresh={self.score_thresh}, depth_tolerance={self.depth_tolerance}"
+
+    # ---------------------------------------------------------------------------------------------- write
+    @torch.no_grad()
+    def write(
+        self,
+        states: Sequence[MemoryState],
+        depth: Tensor,
+        intrinsics: Tensor,
+        pose: Tensor,
+        observations: Sequence[ObjectObservations],
+    ) -> None:
+        """Update ``states`` in place with one frame per batch element (Eq. 4-7).  Not differentiable."""
+        self._check_batch(states, depth, intrinsics, pose)
+        B, H, W = depth.shape
+        if len(observations) != B:
+            raise ValueError(f"got {len(observations)} ObjectObservations for a batch of {B}")
+        keys, valid = self.pixel_cells(depth, intrinsics, pose)  # (B, H, W)
+        for b, st in enumerate(states):
+            self._write_one(st, keys[b].reshape(-1), valid[b], depth[b], observations[b])
+
+    def _write_one(self, st: MemoryState, keys: Tensor, valid: Tensor, depth: Tensor, obs: ObjectObservations):
+        flat_valid = valid.reshape(-1)
+        pix_keys = keys[flat_valid]
+        if pix_keys.numel() == 0:
+            return  # nothing seen: no view counted, nothing written
+        cells, inverse = frame_cells(pix_keys)
+        rows = st.insert(cells)
+        st.counts.index_add_(0, rows, torch.ones_like(rows))  # rows unique: V += 1 for every seen cell
+
+        if len(obs) == 0:
+            return
+        feats = obs.features.to(st.device)
+        scores = obs.scores.to(st.device)
+        keep = (scores > self.score_thresh) & torch.isfinite(scores) & torch.isfinite(feats).all(dim=1)
+        n_keep = int(keep.sum())
+        if n_keep == 0:
+            return
+        work = torch.float64 if st.dtype == torch.float64 else torch.float32
+        feats = feats[keep].to(work)
+        if self.normalize_features:
+            feats = feats / feats.norm(dim=1, keepdim=True).clamp(min=1e-12)
+        masks = object_pixel_masks(obs, keep, depth, valid, self.depth_tolerance)  # (K, H, W) bool
+        # local cell id of every image pixel (-1 = no return)
+        local = torch.full((flat_valid.numel(),), -1, dtype=torch.int64, device=st.device)
+        local[flat_valid] = inverse
+        obj, pix = masks.reshape(n_keep, -1).nonzero(as_tuple=True)
+        n_cells = cells.numel()
+        pair = local[pix] * n_keep + obj  # masks are already restricted to valid pixels
+        counts = torch.bincount(pair, minlength=n_cells * n_keep).view(n_cells, n_keep)  # pixels per (cell, obj)
+        total = counts.sum(dim=1)
+        hit = (total > 0).nonzero().squeeze(1)
+        if hit.numel() == 0:
+            return
+        weights = counts[hit].to(work)
+        F = (weights @ feats) / total[hit].to(work)[:, None]  # per-frame per-cell pixel average
+        frows = st.ensure_feature_rows(rows[hit])
+        st.features.index_add_(0, frows, F.to(st.dtype))  # M += F (frows unique: deterministic)
+        self._after_write(st, frows)
+
+    def _after_write(self, st: MemoryState, frows: Tensor) -> None:
+        """Hook for subclasses (the explicit memory refreshes its cached labels)."""
+
+    # ---------------------------------------------------------------------------------------------- read
+    def _cell_values(self, st: MemoryState, rows: Tensor, found: Tensor) -> Tensor:
+        """|M| = M / V of the given cell rows (zeros where not found or no feature row)."""
+        rc = rows.clamp(min=0)
+        fi = st.feature_index[rc]
+        has = found & (fi >= 0)
+        if st.num_feature_rows == 0:
+            return torch.zeros(rows.numel(), self.out_dim, dtype=st.dtype, device=st.device)
+        vals = st.features.index_select(0, fi.clamp(min=0))
+        v = st.counts[rc].clamp(min=1).to(st.dtype)
+        scale = torch.where(has, 1.0 / v, torch.zeros_like(v))
+        return vals * scale[:, None]
+
+    @torch.no_grad()
+    def read(
+        self,
+        states: Sequence[MemoryState],
+        depth: Tensor,
+        intrinsics: Tensor,
+        pose: Tensor,
+        sizes: Sequence[Sequence[int]],
+    ) -> List[Tensor]:
+        """Egocentric memory features z_m: one ``(B, out_dim, h, w)`` tensor per ``(h, w)`` in ``sizes``."""
+        dtype = states[0].dtype if len(states) else torch.float32
+        return self._read_lookup(states, depth, intrinsics, pose, sizes, self._cell_values, dtype)
+
+    def forward(self, states, depth, intrinsics, pose, sizes):
+        return self.read(states, depth, intrinsics, pose, sizes)

@@ -1,0 +1,113 @@
+"""``ImplicitPixelMemory``: the implicit pixel-memory baseline (Section IV.D, Eq. 13; after SMNet)."""
+from __future__ import annotations
+
+from typing import List, Optional, Sequence
+
+import torch
+from torch import Tensor, nn
+
+from .base import DEFAULT_MAX_CELLS, SpatialMemory, frame_cells
+from .state import MemoryState
+
+__all__ = ["ImplicitPixelMemory"]
+
+
+class ImplicitPixelMemory(SpatialMemory):
+    """Pixel features projected onto the grid and merged per cell by a GRU shared over cells.
+
+    **Write**, for each batch element: the pixel features ``z_p`` (B, d1, h, w) -- any resolution; depth is
+    sampled and intrinsics scaled to (h, w) as in the reads -- are back-projected; ``G`` = per-frame per-cell
+    average of the features of the valid pixels landing in each cell; every touched cell is updated
+    ``P <- GRUCell(G, P)`` (hidden state 0 for a cell's first update); ``V += 1`` for touched cells.  Pixels with
+    invalid depth or non-finite features are ignored.
+
+    **Read**: the hidden state ``P`` of each valid pixel's cell (zeros elsewhere), one ``(B, hidden_dim, h, w)``
+    tensor per size.
+
+    Differentiable end to end: read outputs depend on the GRU weights and on the written ``pixel_features``
+    through the state's tensors.  Within a training step gradients may flow through several writes; call
+    ``state.detach_()`` (or :meth:`detach_states`) between steps to cut the history.  Under ``torch.no_grad()``
+    no graph is kept.
+    """
+
+    kind = "implicit_pixel"
+
+    def __init__(
+        self,
+        pixel_dim: int = 256,
+        hidden_dim: int = 256,
+        cell_size: float = 0.2,
+        up_axis: str = "z",
+        max_depth: Optional[float] = 10.0,
+        max_cells: int = DEFAULT_MAX_CELLS,
+    ):
+        super().__init__(hidden_dim, cell_size=cell_size, up_axis=up_axis, max_depth=max_depth, max_cells=max_cells)
+        self.pixel_dim = int(pixel_dim)
+        self.hidden_dim = int(hidden_dim)
+        self.gru = nn.GRUCell(self.pixel_dim, self.hidden_dim)
+
+    def extra_repr(self) -> str:
+        return super().extra_repr() + f", pixel_dim={self.pixel_dim}"
+
+    @staticmethod
+    def detach_states(states: Sequence[MemoryState]) -> None:
+        for s in states:
+            s.detach_()
+
+    def write(
+        self,
+        states: Sequence[MemoryState],
+        depth: Tensor,
+        intrinsics: Tensor,
+        pose: Tensor,
+        pixel_features: Tensor,
+    ) -> None:
+        """Update ``states`` in place (differentiably when grad is enabled)."""
+        self._check_batch(states, depth, intrinsics, pose)
+        B = depth.shape[0]
+        if pixel_features.dim() != 4 or pixel_features.shape[0] != B or pixel_features.shape[1] != self.pixel_dim:
+            raise ValueError(f"pixel_features must be (B={B}, {self.pixel_dim}, h, w), got {tuple(pixel_features.shape)}")
+        h, w = pixel_features.shape[-2:]
+        keys, valid = self.pixel_cells(depth, intrinsics, pose, size=(h, w))
+        valid = valid & torch.isfinite(pixel_features).all(dim=1)
+        keys, valid = keys.reshape(B, -1), valid.reshape(B, -1)
+        feats = pixel_features.reshape(B, self.pixel_dim, -1)
+        wdtype = self.gru.weight_ih.dtype
+        for b, st in enumerate(states):
+            vb = valid[b]
+            pix_keys = keys[b][vb]
+            if pix_keys.numel() == 0:
+                continue
+            cells, inverse = frame_cells(pix_keys)
+            rows = st.insert(cells)
+            st.counts.index_add_(0, rows, torch.ones_like(rows))
+            f = feats[b][:, vb].t().to(wdtype)  # (P, d1)
+            n = cells.numel()
+            G = torch.zeros(n, self.pixel_dim, dtype=wdtype, device=f.device).index_add(0, inverse, f)
+            G = G / torch.bincount(inverse, minlength=n).to(wdtype)[:, None]
+            frows = st.ensure_feature_rows(rows)
+            h_old = st.features.index_select(0, frows).to(wdtype)
+            h_new = self.gru(G, h_old)
+            st.features.index_copy_(0, frows, h_new.to(st.dtype))
+
+    def _cell_values(self, st: MemoryState, rows: Tensor, found: Tensor) -> Tensor:
+        rc = rows.clamp(min=0)
+        fi = st.feature_index[rc]
+        has = found & (fi >= 0)
+        vals = st.features.index_select(0, fi.clamp(min=0))
+        return vals * has.to(vals.dtype)[:, None]
+
+    def read(
+        self,
+        states: Sequence[MemoryState],
+        depth: Tensor,
+        intrinsics: Tensor,
+        pose: Tensor,
+        sizes: Sequence[Sequence[int]],
+    ) -> List[Tensor]:
+        """One ``(B, hidden_dim, h, w)`` tensor per size: each valid pixel's cell hidden state."""
+        dtype = states[0].dtype if len(states) else torch.float32
+        return self._read_lookup(states, depth, intrinsics, pose, sizes, self._cell_values, dtype)
+
+    def forward(self, states, depth, intrinsics, pose, sizes):
+        return self.read(states, depth, intrinsics, pose, sizes)

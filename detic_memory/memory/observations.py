@@ -1,0 +1,91 @@
+"""``ObjectObservations``: the detections of one frame, and which pixels belong to each kept object."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import torch
+from torch import Tensor
+
+__all__ = ["ObjectObservations", "object_pixel_masks"]
+
+
+@dataclass
+class ObjectObservations:
+    """Detections of ONE frame, as written to an object memory.
+
+    Attributes:
+        features: (N, d2) object features z_o.
+        scores: (N,) class-specific likelihood scores s (Eq. 3); objects with ``s > score_thresh`` are written.
+        masks: (N, H, W) bool (or float > 0.5) instance masks at the depth image's resolution, or ``None``.
+        boxes: (N, 4) boxes ``x0, y0, x1, y1`` in image pixels, or ``None``.  Boxes use Detectron2's continuous
+            coordinates (pixel column u spans [u, u + 1)), so pixel (u, v) is inside when
+            ``x0 <= u + 0.5 <= x1`` and ``y0 <= v + 0.5 <= y1``.  Used only when ``masks`` is ``None``.
+
+    At least one of ``masks``/``boxes`` must be given unless N = 0.
+    """
+
+    features: Tensor
+    scores: Tensor
+    masks: Optional[Tensor] = None
+    boxes: Optional[Tensor] = None
+
+    def __post_init__(self):
+        if self.features.dim() != 2:
+            raise ValueError(f"features must be (N, d2), got shape {tuple(self.features.shape)}")
+        n = self.features.shape[0]
+        if self.scores.shape != (n,):
+            raise ValueError(f"scores must be ({n},), got shape {tuple(self.scores.shape)}")
+        if self.masks is not None and (self.masks.dim() != 3 or self.masks.shape[0] != n):
+            raise ValueError(f"masks must be ({n}, H, W), got shape {tuple(self.masks.shape)}")
+        if self.boxes is not None and self.boxes.shape != (n, 4):
+            raise ValueError(f"boxes must be ({n}, 4), got shape {tuple(self.boxes.shape)}")
+        if n > 0 and self.masks is None and self.boxes is None:
+            raise ValueError("ObjectObservations needs masks or boxes (or both)")
+
+    def __len__(self) -> int:
+        return int(self.features.shape[0])
+
+    @classmethod
+    def empty(cls, feature_dim: int, device=None, dtype=torch.float32) -> "ObjectObservations":
+        """No detections in this frame (the frame still counts views)."""
+        return cls(
+            features=torch.zeros(0, feature_dim, device=device, dtype=dtype),
+            scores=torch.zeros(0, device=device, dtype=dtype),
+        )
+
+
+def object_pixel_masks(
+    obs: ObjectObservations,
+    keep: Tensor,
+    depth: Tensor,
+    valid: Tensor,
+    depth_tolerance: float,
+) -> Tensor:
+    """(K, H, W) bool: the valid-depth pixels of each kept object.
+
+    Masks are used as given (float masks thresholded at 0.5).  For box-only detections, the pixels inside the box
+    whose depth is within ``depth_tolerance`` metres of the object's median depth -- the lower median of the
+    valid depths inside the box -- are kept; a box with no valid depth keeps nothing.
+    """
+    H, W = depth.shape
+    if obs.masks is not None:
+        m = obs.masks.to(valid.device)[keep]
+        if m.shape[-2:] != (H, W):
+            raise ValueError(f"masks are {tuple(m.shape[-2:])} but depth is {(H, W)}; give masks at image resolution")
+        if m.dtype != torch.bool:
+            m = m > 0.5
+        return m & valid
+    boxes = obs.boxes.to(device=depth.device, dtype=torch.float32)[keep]
+    K = boxes.shape[0]
+    uc = torch.arange(W, device=depth.device, dtype=torch.float32) + 0.5
+    vc = torch.arange(H, device=depth.device, dtype=torch.float32) + 0.5
+    in_u = (uc[None, :] >= boxes[:, 0:1]) & (uc[None, :] <= boxes[:, 2:3])  # (K, W)
+    in_v = (vc[None, :] >= boxes[:, 1:2]) & (vc[None, :] <= boxes[:, 3:4])  # (K, H)
+    inside = in_v[:, :, None] & in_u[:, None, :] & valid[None]  # (K, H, W)
+    if K == 0:
+        return inside
+    d = torch.where(inside, depth[None].to(torch.float32), torch.full((), float("nan"), device=depth.device))
+    med = torch.nanmedian(d.reshape(K, -1), dim=1).values  # NaN for a box without valid depth
+    close = (d - med[:, None, None]).abs() <= depth_tolerance  # NaN compares False
+    return inside & close

@@ -1,0 +1,245 @@
+"""ImplicitObjectMemory (Eq. 4-9) against hand-computed cases.
+
+The "strip camera": world (0, 0, 1), heading 0 (looks along +x, z up), 4 x 2 image, fx = fy = 10, cx = 1.5,
+cy = 0.5.  At depth 2.1 all pixels land at x = 2.1 (cell i = 10) and column u at y = -0.21 (u - 1.5):
+u = 0, 1, 2, 3 -> y = 0.315, 0.105, -0.105, -0.315 -> j = 1, 0, -1, -2 (both rows of a column share a cell).
+"""
+import math
+
+import pytest
+import torch
+
+from detic_memory.geometry import cell_keys, pose_from_xyz_theta
+from detic_memory.memory import ImplicitObjectMemory, MemoryState, ObjectObservations
+
+COL_CELL = {0: (10, 1), 1: (10, 0), 2: (10, -1), 3: (10, -2)}
+K1 = torch.tensor([[[10.0, 0.0, 1.5], [0.0, 10.0, 0.5], [0.0, 0.0, 1.0]]])
+POSE1 = pose_from_xyz_theta(0.0, 0.0, 1.0, 0.0)[None]
+
+
+def depth1(value=2.1):
+    return torch.full((1, 2, 4), float(value))
+
+
+def mask(*pixels, H=2, W=4):
+    """Bool mask with the given (row, col) pixels set."""
+    m = torch.zeros(H, W, dtype=torch.bool)
+    for r, c in pixels:
+        m[r, c] = True
+    return m
+
+
+def obs(features, scores, masks=None, boxes=None):
+    f = torch.as_tensor(features, dtype=torch.float32)
+    return ObjectObservations(
+        features=f, scores=torch.as_tensor(scores, dtype=torch.float32),
+        masks=None if masks is None else torch.stack(masks), boxes=None if boxes is None else torch.as_tensor(boxes, dtype=torch.float32),
+    )
+
+
+def cell_value(mem, state, cell):
+    """(M/V, M, V) of one cell, via the state's own tables."""
+    row = state.lookup(cell_keys(torch.tensor([cell])))[0].item()
+    if row < 0:
+        return None
+    V = state.counts[row].item()
+    fi = state.feature_index[row].item()
+    M = state.features[fi] if fi >= 0 else torch.zeros(mem.feature_dim)
+    return M / V, M, V
+
+
+a = torch.tensor([1.0, 2.0, 0.0, -1.0])
+b = torch.tensor([0.0, -2.0, 4.0, 3.0])
+
+
+def test_write_averages_per_cell_and_counts_views():
+    mem = ImplicitObjectMemory(feature_dim=4, score_thresh=0.3)
+    s = mem.init_state()
+    # A: column 0 (both rows) + (row 0, col 1); B: (row 1, col 1) + (row 0, col 2); C below threshold everywhere;
+    # D exactly at the threshold (not kept: s > tau_s is strict)
+    everything = torch.ones(2, 4, dtype=torch.bool)
+    o = obs(
+        [a.tolist(), b.tolist(), [100.0] * 4, [-50.0] * 4], [0.9, 0.8, 0.2, 0.3],
+        masks=[mask((0, 0), (1, 0), (0, 1)), mask((1, 1), (0, 2)), everything, everything],
+    )
+    mem.write([s], depth1(), K1, POSE1, [o])
+    assert s.num_cells == 4
+    mv, M, V = cell_value(mem, s, (10, 1))
+    assert V == 1 and torch.allclose(M, a)  # two pixels of A
+    mv, M, V = cell_value(mem, s, (10, 0))
+    assert V == 1 and torch.allclose(M, (a + b) / 2)  # one pixel each
+    mv, M, V = cell_value(mem, s, (10, -1))
+    assert V == 1 and torch.allclose(M, b)
+    mv, M, V = cell_value(mem, s, (10, -2))
+    assert V == 1 and torch.allclose(M, torch.zeros(4))  # seen, no object
+    assert s.feature_index[s.lookup(cell_keys(torch.tensor([[10, -2]])))].item() == -1  # no feature row allocated
+
+    # second frame, same pose: A on (row 0, col 3) only -> F(10,-2) = a; V = 2 everywhere
+    mem.write([s], depth1(), K1, POSE1, [obs([a.tolist()], [0.5], masks=[mask((0, 3))])])
+    assert [cell_value(mem, s, COL_CELL[c])[2] for c in range(4)] == [2, 2, 2, 2]
+    assert torch.allclose(cell_value(mem, s, (10, -2))[0], a / 2)
+    assert torch.allclose(cell_value(mem, s, (10, 0))[0], (a + b) / 4)
+
+    # read at image resolution: pixel (v, u) gets M/V of its column's cell
+    z = mem.read([s], depth1(), K1, POSE1, [(2, 4)])[0]
+    assert z.shape == (1, 4, 2, 4)
+    expected_cols = [a / 2, (a + b) / 4, b / 2, a / 2]
+    for u in range(4):
+        for v in range(2):
+            assert torch.allclose(z[0, :, v, u], expected_cols[u])
+
+
+def test_pixel_weighted_average_within_a_cell():
+    mem = ImplicitObjectMemory(feature_dim=4)
+    s = mem.init_state()
+    # column 0 = cell (10, 1): A covers both pixels, B covers one -> F = (2a + b) / 3
+    o = obs([a.tolist(), b.tolist()], [0.9, 0.9], masks=[mask((0, 0), (1, 0)), mask((1, 0))])
+    mem.write([s], depth1(), K1, POSE1, [o])
+    assert torch.allclose(cell_value(mem, s, (10, 1))[1], (2 * a + b) / 3)
+
+
+def test_views_of_empty_cells_are_counted():
+    mem = ImplicitObjectMemory(feature_dim=4)
+    s = mem.init_state()
+    for _ in range(3):
+        mem.write([s], depth1(), K1, POSE1, [ObjectObservations.empty(4)])
+    assert s.num_cells == 4 and s.num_feature_rows == 0
+    assert s.counts[: s.num_cells].tolist() == [3, 3, 3, 3]
+    z = mem.read([s], depth1(), K1, POSE1, [(2, 4)])[0]
+    assert torch.equal(z, torch.zeros(1, 4, 2, 4))
+    mem.write([s], depth1(), K1, POSE1, [obs([a.tolist()], [0.9], masks=[mask((0, 1), (1, 1))])])
+    assert torch.allclose(cell_value(mem, s, (10, 0))[0], a / 4)  # one object view out of 4
+
+
+def test_invalid_depth_writes_and_counts_nothing():
+    mem = ImplicitObjectMemory(feature_dim=4, max_depth=10.0)
+    s = mem.init_state()
+    d = depth1()
+    d[0, :, 3] = torch.tensor([0.0, float("nan")])  # column 3 no return
+    d[0, :, 2] = torch.tensor([float("inf"), 11.0])  # column 2 no return (beyond max_depth)
+    everywhere = torch.ones(2, 4, dtype=torch.bool)
+    o = obs([a.tolist(), b.tolist()], [0.9, 0.9], masks=[mask((0, 3), (1, 3), (0, 2)), everywhere])
+    mem.write([s], d, K1, POSE1, [o])
+    assert s.num_cells == 2  # only the cells of columns 0 and 1
+    assert cell_value(mem, s, (10, -1)) is None and cell_value(mem, s, (10, -2)) is None
+    assert torch.allclose(cell_value(mem, s, (10, 1))[1], b)  # A had only invalid pixels: wrote nothing
+    # a frame with no valid depth at all counts no view
+    mem.write([s], torch.zeros(1, 2, 4), K1, POSE1, [o])
+    assert s.counts[: s.num_cells].tolist() == [1, 1]
+    # reading at invalid pixels gives zeros even when their cell holds features
+    d2 = depth1()
+    d2[0, 0, 0] = -1.0
+    z = mem.read([s], d2, K1, POSE1, [(2, 4)])[0]
+    assert torch.equal(z[0, :, 0, 0], torch.zeros(4)) and torch.allclose(z[0, :, 1, 0], b)
+    assert torch.equal(z[0, :, :, 2:], torch.zeros(4, 2, 2))  # cells never seen
+
+
+def test_box_only_detections_use_depth_consistency():
+    mem = ImplicitObjectMemory(feature_dim=4, depth_tolerance=0.5)
+    s = mem.init_state()
+    d = depth1()
+    d[0, :, 2] = 5.1  # background behind the box's object: x = 5.1 -> i = 25; y = -0.255 -> j = -2
+    # box [0, 0, 3, 2] (Detectron2 coords) covers columns 0..2; depths 2.1, 2.1, 5.1 (x2 rows): lower median 2.1
+    o = obs([a.tolist()], [0.9], boxes=[[0.0, 0.0, 3.0, 2.0]])
+    mem.write([s], d, K1, POSE1, [o])
+    assert torch.allclose(cell_value(mem, s, (10, 1))[1], a)
+    assert torch.allclose(cell_value(mem, s, (10, 0))[1], a)
+    assert cell_value(mem, s, (25, -2))[2] == 1  # seen ...
+    assert torch.equal(cell_value(mem, s, (25, -2))[1], torch.zeros(4))  # ... but not written
+    assert torch.equal(cell_value(mem, s, (10, -2))[1], torch.zeros(4))  # outside the box
+    assert s.num_feature_rows == 2
+
+
+def render_wall(pose, K, H, W, wall_x=2.1):
+    """Depth of the plane x = wall_x seen from ``pose`` (ray-plane intersection written out by hand)."""
+    R, t = pose[:3, :3].double(), pose[:3, 3].double()
+    Kinv = torch.linalg.inv(K.double())
+    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
+    rays_cam = torch.stack([u, v, torch.ones_like(u)], -1) @ Kinv.T  # z = 1: scaling gives z-depth
+    rays = rays_cam @ R.T
+    depth = (wall_x - t[0]) / rays[..., 0]
+    points = t + depth[..., None] * rays
+    return depth.float(), points
+
+
+def test_two_views_of_the_same_object_write_the_same_cells():
+    # object = patch of the wall x = 2.1 with y in [-0.35, 0.35], z in [0.5, 1.5] -> cells (10, -2..1)
+    H, W = 48, 64
+    K = torch.tensor([[40.0, 0.0, 31.5], [0.0, 40.0, 23.5], [0.0, 0.0, 1.0]])
+    poses = [pose_from_xyz_theta(0.0, 0.0, 1.0, 0.0), pose_from_xyz_theta(0.4, -1.0, 1.2, math.atan2(1.0, 1.7))]
+    mem = ImplicitObjectMemory(feature_dim=4)
+    written = []
+    for pose in poses:
+        depth, pts = render_wall(pose, K, H, W)
+        m = (pts[..., 1].abs() <= 0.35) & (pts[..., 2] >= 0.5) & (pts[..., 2] <= 1.5)
+        assert m.sum() > 50
+        s = mem.init_state()
+        mem.write([s], depth[None], K[None], pose[None], [obs([a.tolist()], [0.9], masks=[m])])
+        have = s.feature_index[: s.num_cells] >= 0
+        written.append(sorted(map(tuple, s.cells()[have].tolist())))
+    assert written[0] == written[1] == [(10, -2), (10, -1), (10, 0), (10, 1)]
+
+
+def test_read_at_feature_resolution():
+    # 8 x 16 image, fx = fy = 10, cx = 7.5, cy = 3.5, depth 2.1, same pose: column u -> y = -0.21 (u - 7.5)
+    # -> j = floor(-1.05 (u - 7.5)) = 7, 6, ..., -8: one cell per column.  Object u (one-hot feature e_u)
+    # covers column u.  Feature map 2 x 4 (stride 4): feature column u' samples depth at image column 4u' + 2 and
+    # its ray passes image coordinate 4u' + 1.5 -> j = floor(-1.05 (4u' - 6)) = 6, 2, -3, -7, i.e. the cells of
+    # image columns 1, 5, 10, 14.
+    H, W = 8, 16
+    K = torch.tensor([[[10.0, 0.0, 7.5], [0.0, 10.0, 3.5], [0.0, 0.0, 1.0]]])
+    mem = ImplicitObjectMemory(feature_dim=16)
+    s = mem.init_state()
+    masks = torch.zeros(16, H, W, dtype=torch.bool)
+    for u in range(16):
+        masks[u, :, u] = True
+    o = ObjectObservations(torch.eye(16), torch.full((16,), 0.9), masks=masks)
+    depth = torch.full((1, H, W), 2.1)
+    mem.write([s], depth, K, POSE1, [o])
+    assert s.num_cells == 16
+    z = mem.read([s], depth, K, POSE1, [(2, 4), (8, 16)])
+    assert z[0].shape == (1, 16, 2, 4) and z[1].shape == (1, 16, 8, 16)
+    got = z[0][0].argmax(dim=0)  # which one-hot feature each feature pixel read
+    assert got.tolist() == [[1, 5, 10, 14], [1, 5, 10, 14]]
+    assert torch.allclose(z[0][0].sum(dim=0), torch.ones(2, 4))
+    assert torch.equal(z[1][0].argmax(dim=0), torch.arange(16).expand(8, 16))
+    # the depth sample of feature column 1 is image column 6; making it invalid zeroes that feature column only
+    depth2 = depth.clone()
+    depth2[0, :, 6] = 0.0
+    z = mem.read([s], depth2, K, POSE1, [(2, 4)])[0]
+    assert torch.equal(z[0, :, :, 1], torch.zeros(16, 2)) and z[0, :, :, [0, 2, 3]].abs().sum() > 0
+
+
+def test_batch_of_streams_and_shared_states_apply_in_order():
+    mem = ImplicitObjectMemory(feature_dim=4)
+    frames = [
+        (depth1(), POSE1, obs([a.tolist()], [0.9], masks=[mask((0, 0))])),
+        (depth1(2.5), POSE1, obs([b.tolist()], [0.9], masks=[mask((1, 2), (0, 1))])),
+        (depth1(), pose_from_xyz_theta(0.3, 0.1, 1.0, 0.2)[None], obs([(a + b).tolist()], [0.9], masks=[mask((1, 3))])),
+    ]
+    # reference: element-by-element writes
+    r1, r2 = mem.init_state(), mem.init_state()
+    for st, (d, p, o) in zip([r1, r2, r1], frames):
+        mem.write([st], d, K1, p, [o])
+    # batched: states [s1, s2, s1]
+    s1, s2 = mem.init_state(), mem.init_state()
+    mem.write([s1, s2, s1], torch.cat([f[0] for f in frames]), K1.expand(3, 3, 3), torch.cat([f[1] for f in frames]),
+              [f[2] for f in frames])
+    for ref, got in ((r1, s1), (r2, s2)):
+        for k, v in ref.state_dict().items():
+            assert (torch.equal(v, got.state_dict()[k]) if torch.is_tensor(v) else v == got.state_dict()[k]), k
+    z = mem.read([s1, s2], torch.cat([depth1(), depth1(2.5)]), K1.expand(2, 3, 3), POSE1.expand(2, 4, 4), [(2, 4), (1, 2)])
+    zr = [mem.read([r], d, K1, POSE1, [(2, 4), (1, 2)]) for r, d in ((r1, depth1()), (r2, depth1(2.5)))]
+    assert torch.equal(z[0], torch.cat([zr[0][0], zr[1][0]])) and torch.equal(z[1], torch.cat([zr[0][1], zr[1][1]]))
+
+
+def test_states_must_match_the_memory():
+    mem = ImplicitObjectMemory(feature_dim=4)
+    other = ImplicitObjectMemory(feature_dim=8)
+    with pytest.raises(ValueError):
+        mem.write([other.init_state()], depth1(), K1, POSE1, [ObjectObservations.empty(4)])
+    with pytest.raises(ValueError):
+        mem.read([mem.init_state(), mem.init_state()], depth1(), K1, POSE1, [(2, 4)])
+    with pytest.raises(ValueError):
+        ObjectObservations(torch.zeros(2, 4), torch.zeros(2))  # neither masks nor boxes
+    assert mem.out_dim == 4 and isinstance(mem.init_state(), MemoryState)

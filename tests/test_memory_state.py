@@ -1,0 +1,135 @@
+"""MemoryState: growth keeps cells stable, hard limit, exact round-trips, clone/reset/to, sparse storage."""
+import io
+
+import pytest
+import torch
+
+from detic_memory.geometry import cell_keys, pose_from_xyz_theta
+from detic_memory.memory import (
+    ExplicitObjectMemory, ImplicitObjectMemory, ImplicitPixelMemory, MemoryCapacityError, MemoryState,
+    ObjectObservations,
+)
+
+K1 = torch.tensor([[[10.0, 0.0, 1.5], [0.0, 10.0, 0.5], [0.0, 0.0, 1.0]]])
+POSE1 = pose_from_xyz_theta(0.0, 0.0, 1.0, 0.0)[None]
+
+
+def keys_of(cells):
+    return cell_keys(torch.tensor(cells))
+
+
+def test_grid_grows_without_changing_earlier_cells():
+    s = MemoryState(feature_dim=3)
+    first = keys_of([[5, -3], [0, 0], [-7, 2]])
+    rows0 = s.insert(first)
+    assert rows0.tolist() == [0, 1, 2]
+    f = s.ensure_feature_rows(rows0)
+    s.features[f] = torch.tensor([[1.0, 2, 3], [4, 5, 6], [7, 8, 9]])
+    s.counts[rows0] = torch.tensor([1, 2, 3])
+    # grow far past the initial capacity, with keys interleaving the old ones in sort order
+    i = torch.arange(-40, 40)
+    many = cell_keys(torch.stack(torch.meshgrid(i, i, indexing="ij"), -1).reshape(-1, 2))  # 6400 cells, includes old
+    rows = s.insert(many[torch.randperm(many.numel(), generator=torch.Generator().manual_seed(0))])
+    assert s.num_cells == 6400 and s.keys.shape[0] >= 6400
+    assert s.lookup(first).tolist() == [0, 1, 2]  # same rows
+    assert torch.equal(s.cells()[:3], torch.tensor([[5, -3], [0, 0], [-7, 2]]))
+    assert torch.equal(s.features[s.feature_index[:3]], torch.tensor([[1.0, 2, 3], [4, 5, 6], [7, 8, 9]]))
+    assert s.counts[:3].tolist() == [1, 2, 3]
+    # every key maps to a distinct row that decodes back to it
+    got = s.lookup(many)
+    assert (got >= 0).all() and got.unique().numel() == 6400
+    assert torch.equal(s.keys[got], many)
+    assert s.lookup(keys_of([[100, 100]])).tolist() == [-1]
+
+
+def test_hard_limit_raises_a_clear_error():
+    mem = ImplicitObjectMemory(feature_dim=4, max_cells=3)
+    s = mem.init_state()
+    with pytest.raises(MemoryCapacityError, match="max_cells=3") as err:
+        mem.write([s], torch.full((1, 2, 4), 2.1), K1, POSE1, [ObjectObservations.empty(4)])  # needs 4 cells
+    assert "Raise the limit" in str(err.value)
+    mem2 = ImplicitObjectMemory(feature_dim=4, max_cells=4)
+    s2 = mem2.init_state()
+    mem2.write([s2], torch.full((1, 2, 4), 2.1), K1, POSE1, [ObjectObservations.empty(4)])
+    assert s2.num_cells == 4
+
+
+def test_storage_is_proportional_to_observed_area_not_bounding_square():
+    mem = ImplicitObjectMemory(feature_dim=4)
+    s = mem.init_state()
+    for x in (0.0, 5000.0):  # two places 5 km apart: a bounding square would be 25000 x 25000 cells
+        mem.write([s], torch.full((1, 2, 4), 2.1), K1, pose_from_xyz_theta(x, 0.0, 1.0, 0.0)[None],
+                  [ObjectObservations.empty(4)])
+    assert s.num_cells == 8
+    assert s.nbytes() < 64 * 1024
+
+
+def _filled_state(mem, obs_feat=None):
+    s = mem.init_state()
+    d = torch.full((1, 2, 4), 2.1)
+    for k in range(3):
+        if obs_feat is None:
+            o = ObjectObservations(torch.tensor([[1.0 + k, -2.0, 0.5, 3.0]]), torch.tensor([0.9]),
+                                   masks=torch.tensor([[[True, k == 1, False, False], [False, False, True, False]]]))
+            mem.write([s], d, K1, pose_from_xyz_theta(0.1 * k, 0.0, 1.0, 0.05 * k)[None], [o])
+        else:
+            mem.write([s], d, K1, pose_from_xyz_theta(0.1 * k, 0.0, 1.0, 0.05 * k)[None], obs_feat)
+    return s
+
+
+@pytest.mark.parametrize("kind", ["implicit", "explicit", "pixel"])
+def test_state_dict_roundtrip_is_exact(kind):
+    if kind == "implicit":
+        mem = ImplicitObjectMemory(feature_dim=4)
+        s = _filled_state(mem)
+    elif kind == "explicit":
+        mem = ExplicitObjectMemory(torch.randn(5, 4, generator=torch.Generator().manual_seed(1)))
+        s = _filled_state(mem)
+    else:
+        torch.manual_seed(0)
+        mem = ImplicitPixelMemory(pixel_dim=3, hidden_dim=4)
+        s = mem.init_state()
+        with torch.no_grad():
+            for k in range(3):
+                mem.write([s], torch.full((1, 2, 4), 2.1), K1, pose_from_xyz_theta(0.1 * k, 0.0, 1.0, 0.0)[None],
+                          torch.randn(1, 3, 2, 4))
+    assert s.num_cells > 4
+    buf = io.BytesIO()
+    torch.save(s.state_dict(), buf)
+    buf.seek(0)
+    sd = torch.load(buf, weights_only=True)
+    t = mem.init_state().load_state_dict(sd)
+    assert t.num_cells == s.num_cells and t.num_feature_rows == s.num_feature_rows
+    for k, v in s.state_dict().items():
+        w = t.state_dict()[k]
+        assert (torch.equal(v, w) and v.dtype == w.dtype) if torch.is_tensor(v) else v == w, k
+    d = torch.full((1, 2, 4), 2.1)
+    sizes = [(2, 4), (1, 2)]
+    with torch.no_grad():
+        for a, b in zip(mem.read([s], d, K1, POSE1, sizes), mem.read([t], d, K1, POSE1, sizes)):
+            assert torch.equal(a, b)
+    # wrong memory -> clear error
+    with pytest.raises(ValueError):
+        MemoryState(feature_dim=7).load_state_dict(sd)
+
+
+def test_clone_reset_and_to():
+    mem = ImplicitObjectMemory(feature_dim=4)
+    s = _filled_state(mem)
+    c = s.clone()
+    before = s.state_dict()
+    mem.write([c], torch.full((1, 2, 4), 2.1), K1, pose_from_xyz_theta(3.0, 0.0, 1.0, 0.0)[None],
+              [ObjectObservations.empty(4)])
+    assert c.num_cells > s.num_cells
+    for k, v in s.state_dict().items():  # original untouched
+        assert torch.equal(v, before[k]) if torch.is_tensor(v) else v == before[k]
+    # dtype / device moves keep the content; to() is in place and returns self
+    d64 = s.clone().to("cpu", dtype=torch.float64)
+    assert d64.features.dtype == torch.float64 and d64.device == torch.device("cpu")
+    z32 = mem.read([s], torch.full((1, 2, 4), 2.1), K1, POSE1, [(2, 4)])[0]
+    z64 = mem.read([d64], torch.full((1, 2, 4), 2.1), K1, POSE1, [(2, 4)])[0]
+    assert z64.dtype == torch.float64 and torch.allclose(z64.float(), z32)
+    assert s.to("cpu") is s
+    s.reset()
+    assert s.num_cells == 0 and s.num_feature_rows == 0
+    assert torch.equal(mem.read([s], torch.full((1, 2, 4), 2.1), K1, POSE1, [(2, 4)])[0], torch.zeros(1, 4, 2, 4))
