@@ -34,6 +34,7 @@ from torch import Tensor
 
 __all__ = [
     "GroundGrid",
+    "PixelCells",
     "parse_up_axis",
     "valid_depth_mask",
     "scale_intrinsics",
@@ -301,7 +302,24 @@ class GroundGrid:
             max_depth: depths above it are invalid.
 
         Returns ``keys`` (B, h, w) int64 (0 where invalid) and ``valid`` (B, h, w) bool.
-        Only the two ground-plane coordinates are computed.
+        """
+        pc = self.pixel_cell_coords(depth, intrinsics, pose, size=size, max_depth=max_depth)
+        return pc.keys(), pc.valid
+
+    def pixel_cell_coords(
+        self,
+        depth: Tensor,
+        intrinsics: Tensor,
+        pose: Tensor,
+        size: Optional[Sequence[int]] = None,
+        max_depth: Optional[float] = None,
+    ) -> "PixelCells":
+        """Like :meth:`pixel_cells` but returns a :class:`PixelCells` (float cell coordinates + validity), from
+        which keys and per-frame cell sets are derived without recomputing the geometry.
+
+        Only the two ground-plane coordinates are computed, in float32 (float64 when ``depth`` is float64):
+        ``floor((t + d * (R K^-1 [u v 1])) / cell_size)``.  float32 resolves cells exactly up to 2^24 cells
+        (3,355 km at 0.2 m) from the world origin; coordinates are clamped to the key range (+-2^30 cells).
         """
         if depth.dim() == 2:
             depth, intrinsics, pose = depth[None], intrinsics[None], pose[None]
@@ -309,41 +327,125 @@ class GroundGrid:
         if size is None:
             size = (H, W)
         h, w = int(size[0]), int(size[1])
-        d = sample_depth_nearest(depth, (h, w))
-        K = scale_intrinsics(intrinsics, (H, W), (h, w))
-        dtype = d.dtype if d.dtype in (torch.float32, torch.float64) else torch.float32
-        d = d.to(dtype)
-        valid = valid_depth_mask(d, max_depth)
+        dtype = torch.float64 if depth.dtype == torch.float64 else torch.float32
+        d = sample_depth_nearest(depth, (h, w)).to(dtype)
+        K = scale_intrinsics(intrinsics.to(torch.float64), (H, W), (h, w))
+        pose = pose.to(torch.float64)
+        if max_depth is not None and math.isfinite(max_depth):
+            valid = (d > 0) & (d <= max_depth)  # also rejects NaN and +-inf
+        else:
+            valid = (d > 0) & torch.isfinite(d)
         # a frame whose pose or intrinsics are not finite has no usable return at all
         frame_ok = torch.isfinite(pose).flatten(1).all(dim=1) & torch.isfinite(K).flatten(1).all(dim=1)
-        valid = valid & frame_ok[:, None, None]
-        eye = torch.eye(4, dtype=dtype, device=d.device)
-        pose = torch.where(frame_ok[:, None, None], pose.to(dtype), eye)
-        K = torch.where(frame_ok[:, None, None], K.to(dtype), eye[:3, :3])
-        A = pose[:, :3, :3] @ torch.linalg.inv(K)  # (B,3,3): world ray per [u v 1]
-        t = pose[:, :3, 3]
-        u, v = pixel_grid(h, w, device=d.device, dtype=dtype)
-        dz = torch.where(valid, d, torch.zeros_like(d))
+        valid &= frame_ok[:, None, None]
+        eye = torch.eye(4, dtype=torch.float64, device=pose.device)
+        pose = torch.where(frame_ok[:, None, None], pose, eye)
+        K = torch.where(frame_ok[:, None, None], K, eye[:3, :3])
+        axes = list(self.ground_axes)
+        rays = (pose[:, :3, :3] @ torch.linalg.inv(K))[:, axes] / self.cell_size  # (B,2,3) cells per [u v 1]
+        origin = pose[:, axes, 3] / self.cell_size  # (B,2) camera position in cells
+        u = torch.arange(w, device=d.device, dtype=torch.float64)
+        v = torch.arange(h, device=d.device, dtype=torch.float64)
         coords = []
-        for ax in self.ground_axes:
-            ray = A[:, ax, 0, None, None] * u + A[:, ax, 1, None, None] * v + A[:, ax, 2, None, None]
-            x = torch.addcmul(t[:, ax, None, None], ray, dz)
-            coords.append(torch.floor(x / self.cell_size))
-        g = torch.stack(coords, dim=-1)  # (B,h,w,2)
-        ok = torch.isfinite(g).all(dim=-1) & (g.abs() < MAX_CELL_COORD).all(dim=-1)
-        valid = valid & ok
-        g = torch.where(valid[..., None], g, torch.zeros_like(g)).to(torch.int64)
-        keys = cell_keys(g)
-        keys = torch.where(valid, keys, torch.zeros_like(keys))
-        return keys, valid
+        for k in range(2):
+            # ray (B,h,w) = a u + b v + c, built as an outer sum of a row and a column term
+            col = (rays[:, k, 0, None] * u).to(dtype)  # (B,w)
+            row = (rays[:, k, 1, None] * v + rays[:, k, 2, None]).to(dtype)  # (B,h)
+            ray = row[:, :, None] + col[:, None, :]
+            x = torch.addcmul(origin[:, k, None, None].to(dtype), ray, d)
+            x.floor_().clamp_(-MAX_CELL_COORD, MAX_CELL_COORD - 1)
+            coords.append(x)
+        return PixelCells(coords[0], coords[1], valid, rays, origin, max_depth, d, self)
 
     def seen_cells(
         self, depth: Tensor, intrinsics: Tensor, pose: Tensor, size=None, max_depth: Optional[float] = None
     ) -> list:
         """The set of cells seen in each frame: a list (one per batch element) of sorted unique (k, 2) int64
         cell coordinates of all valid-depth pixels."""
-        keys, valid = self.pixel_cells(depth, intrinsics, pose, size=size, max_depth=max_depth)
-        return [decode_cell_keys(torch.unique(keys[b][valid[b]])) for b in range(keys.shape[0])]
+        pc = self.pixel_cell_coords(depth, intrinsics, pose, size=size, max_depth=max_depth)
+        return [decode_cell_keys(pc.frame_cells(b)[0]) for b in range(pc.shape[0])]
+
+
+_WINDOW_LIMIT = 1 << 21  # largest dense per-frame cell window (bins) before falling back to torch.unique
+
+
+class PixelCells:
+    """Per-pixel cell coordinates of a batch of (feature) maps, as produced by :meth:`GroundGrid.pixel_cell_coords`.
+
+    Attributes: ``ci``, ``cj`` (B, h, w) floored cell coordinates along the two ground axes (float; meaningless
+    where not valid) and ``valid`` (B, h, w) bool.
+    """
+
+    def __init__(self, ci, cj, valid, rays, origin, max_depth, depth, grid):
+        self.ci, self.cj, self.valid = ci, cj, valid
+        self._rays, self._origin, self._max_depth, self._depth, self.grid = rays, origin, max_depth, depth, grid
+        self._bounds = None
+
+    @property
+    def shape(self):
+        return self.valid.shape
+
+    def keys(self) -> Tensor:
+        """(B, h, w) int64 cell keys, 0 where invalid."""
+        zero = torch.zeros((), dtype=self.ci.dtype, device=self.ci.device)
+        ci = torch.where(self.valid, self.ci, zero).to(torch.int64)
+        cj = torch.where(self.valid, self.cj, zero).to(torch.int64)
+        keys = (ci + KEY_OFFSET) * _KEY_SHIFT + (cj + KEY_OFFSET)
+        return torch.where(self.valid, keys, torch.zeros_like(keys))
+
+    def _window_bounds(self) -> Tensor:
+        """(B, 2, 2) int64 on CPU: inclusive [lo, hi] cell range per ground axis containing every valid pixel.
+
+        Analytic: a pixel's cell coordinate is ``origin + d * ray(u, v)`` with ``0 < d <= max_depth`` and ``ray``
+        linear in (u, v), so its extremes are at the image corners (one small device->host copy, no reduction
+        over pixels unless ``max_depth`` is unbounded)."""
+        if self._bounds is None:
+            B, h, w = self.valid.shape
+            if self._max_depth is not None and math.isfinite(self._max_depth):
+                dmax = torch.full((B,), float(self._max_depth), dtype=torch.float64)
+            else:
+                dmax = torch.where(self.valid, self._depth, torch.zeros_like(self._depth)).flatten(1).amax(1)
+                dmax = dmax.to(torch.float64).cpu()
+            rays, origin = self._rays.cpu(), self._origin.cpu()
+            cu = torch.tensor([0.0, w - 1.0, 0.0, w - 1.0], dtype=torch.float64)
+            cv = torch.tensor([0.0, 0.0, h - 1.0, h - 1.0], dtype=torch.float64)
+            corner = rays[..., 0:1] * cu + rays[..., 1:2] * cv + rays[..., 2:3]  # (B,2,4)
+            lo = origin + dmax[:, None] * corner.amin(-1).clamp(max=0)
+            hi = origin + dmax[:, None] * corner.amax(-1).clamp(min=0)
+            lim = float(MAX_CELL_COORD)
+            lo = torch.floor(lo).clamp(-lim, lim - 1) - 1
+            hi = torch.floor(hi).clamp(-lim, lim - 1) + 1
+            self._bounds = torch.stack([lo, hi], dim=-1).to(torch.int64)
+        return self._bounds
+
+    def frame_cells(self, b: int) -> Tuple[Tensor, Tensor]:
+        """Cells seen by batch element ``b``: ``(keys, inverse)`` -- the sorted unique int64 keys (Nc,) of the
+        cells of its valid pixels, and for every pixel (h*w,) its index into ``keys`` (-1 where invalid).
+
+        Bins pixels into a dense window bounded by the depth range (O(pixels), no sort); falls back to
+        :func:`torch.unique` when that window would be huge (unbounded depth)."""
+        valid = self.valid[b].reshape(-1)
+        dev = valid.device
+        (lo_i, hi_i), (lo_j, hi_j) = self._window_bounds()[b].tolist()
+        span_i, span_j = hi_i - lo_i + 1, hi_j - lo_j + 1
+        window = span_i * span_j
+        if window > _WINDOW_LIMIT:
+            keys = self.keys()[b].reshape(-1)
+            uniq, inv = torch.unique(keys[valid], sorted=True, return_inverse=True)
+            inverse = torch.full_like(keys, -1)
+            inverse[valid] = inv
+            return uniq, inverse
+        ci, cj = self.ci[b].reshape(-1), self.cj[b].reshape(-1)
+        local = torch.addcmul(cj - lo_j, ci - lo_i, torch.full((), float(span_j), dtype=ci.dtype, device=dev))
+        local = torch.where(valid, local, torch.full((), float(window), dtype=ci.dtype, device=dev)).to(torch.int64)
+        present = torch.bincount(local, minlength=window + 1)[:window] > 0
+        lut = torch.cumsum(present, 0) - 1
+        lut = torch.cat([lut, lut.new_full((1,), -1)])
+        inverse = lut[local]
+        ids = present.nonzero().squeeze(1)
+        i = torch.div(ids, span_j, rounding_mode="floor") + lo_i
+        j = ids - (i - lo_i) * span_j + lo_j
+        return (i + KEY_OFFSET) * _KEY_SHIFT + (j + KEY_OFFSET), inverse
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -231,3 +231,10 @@ def test_scaled_intrinsics_roundtrip(h, w, sh, sw):
     uv, _ = G.project_points(rays, K)
     assert torch.allclose(uv[..., 0], (u + 0.5) * sw - 0.5, atol=1e-9)
     assert torch.allclose(uv[..., 1], (v + 0.5) * sh - 0.5, atol=1e-9)
+
+
+def test_cells_of_points_and_cell_centres():
+    grid = G.GroundGrid(0.2, "z")
+    cells, ok = grid.cells_of(torch.tensor([[0.31, -0.05, 7.0], [-0.2, 0.39, 0.0], [float("nan"), 0.0, 0.0]]))
+    assert cells[:2].tolist() == [[1, -1], [-1, 1]] and ok.tolist() == [True, True, False]
+    assert torch.allclose(grid.cell_centers(torch.tensor([[1, -1]])), torch.tensor([[0.3, -0.1]]))

@@ -243,3 +243,31 @@ def test_states_must_match_the_memory():
     with pytest.raises(ValueError):
         ObjectObservations(torch.zeros(2, 4), torch.zeros(2))  # neither masks nor boxes
     assert mem.out_dim == 4 and isinstance(mem.init_state(), MemoryState)
+
+
+def test_box_median_is_the_lower_median():
+    # box over columns 0-1: depths 2.1, 2.1 (column 0) and 5.1, 5.1 (column 1) -> lower median 2.1 keeps column 0.
+    # column 1 at 5.1 m: x = 5.1 -> i = 25; y = -0.51 (1 - 1.5) = 0.255 -> j = 1
+    mem = ImplicitObjectMemory(feature_dim=4, depth_tolerance=0.5)
+    s = mem.init_state()
+    d = depth1()
+    d[0, :, 1] = 5.1
+    mem.write([s], d, K1, POSE1, [obs([a.tolist()], [0.9], boxes=[[0.0, 0.0, 2.0, 2.0]])])
+    assert torch.allclose(cell_value(mem, s, (10, 1))[1], a)
+    assert cell_value(mem, s, (25, 1))[2] == 1 and torch.equal(cell_value(mem, s, (25, 1))[1], torch.zeros(4))
+    assert s.num_feature_rows == 1
+
+
+def test_growth_keeps_earlier_cells_through_writes():
+    mem = ImplicitObjectMemory(feature_dim=4)
+    s = mem.init_state()
+    o = obs([a.tolist()], [0.9], masks=[mask((0, 0), (1, 1))])
+    mem.write([s], depth1(), K1, POSE1, [o])
+    before = mem.read([s], depth1(), K1, POSE1, [(2, 4)])[0].clone()
+    # 100 frames elsewhere (4 new cells and 2 new feature rows each): both tables grow past their capacity
+    B = 100
+    poses = pose_from_xyz_theta(torch.arange(B) * 10.0 + 10.0, torch.zeros(B), torch.ones(B), torch.zeros(B))
+    mem.write([s] * B, depth1().expand(B, 2, 4), K1.expand(B, 3, 3), poses, [o] * B)
+    assert s.num_cells == 4 + 4 * B and s.num_feature_rows == 2 + 2 * B
+    assert s.cells()[:4].tolist() == [[10, -2], [10, -1], [10, 0], [10, 1]]  # rows of the first frame unchanged
+    assert torch.equal(mem.read([s], depth1(), K1, POSE1, [(2, 4)])[0], before)

@@ -91,3 +91,19 @@ def test_shared_state_in_batch_applies_in_order():
         mem.write([got, got], DEPTH.expand(2, 2, 4), K1.expand(2, 3, 3), poses, f)
     assert got.num_cells == ref.num_cells
     assert torch.equal(got.features[: got.num_feature_rows], ref.features[: ref.num_feature_rows])
+
+
+def test_read_write_read_within_one_step_backpropagates():
+    # the training pattern: each frame reads (enhances) and then writes; one loss over the episode
+    torch.manual_seed(0)
+    mem = ImplicitPixelMemory(pixel_dim=3, hidden_dim=4)
+    s = mem.init_state()
+    feats = [torch.randn(1, 3, 2, 4, requires_grad=True) for _ in range(3)]
+    loss = 0.0
+    for f in feats:
+        loss = loss + (mem.read([s], DEPTH, K1, POSE1, [(2, 4)])[0] ** 2).sum()
+        mem.write([s], DEPTH, K1, POSE1, f)
+    loss = loss + (mem.read([s], DEPTH, K1, POSE1, [(2, 4)])[0] ** 2).sum()
+    loss.backward()
+    assert all(f.grad is not None and f.grad.abs().sum() > 0 for f in feats)
+    assert mem.gru.weight_hh.grad.abs().sum() > 0

@@ -133,3 +133,11 @@ def test_clone_reset_and_to():
     s.reset()
     assert s.num_cells == 0 and s.num_feature_rows == 0
     assert torch.equal(mem.read([s], torch.full((1, 2, 4), 2.1), K1, POSE1, [(2, 4)])[0], torch.zeros(1, 4, 2, 4))
+
+
+def test_state_on_another_device_is_rejected():
+    mem = ImplicitObjectMemory(feature_dim=4)
+    s = mem.init_state(device="meta")
+    assert s.device == torch.device("meta")
+    with pytest.raises(ValueError, match="state.to"):
+        mem.write([s], torch.full((1, 2, 4), 2.1), K1, POSE1, [ObjectObservations.empty(4)])

@@ -8,11 +8,11 @@
 
 Geometry conventions are in :mod:`detic_memory.geometry`.
 """
-from .base import DEFAULT_MAX_CELLS, SpatialMemory, frame_cells
+from .base import DEFAULT_MAX_CELLS, SpatialMemory
 from .explicit_object import ExplicitObjectMemory
 from .implicit_object import ImplicitObjectMemory
 from .implicit_pixel import ImplicitPixelMemory
-from .observations import ObjectObservations, object_pixel_masks
+from .observations import ObjectObservations, object_pixels
 from .state import MemoryCapacityError, MemoryState
 
 __all__ = [
@@ -24,6 +24,5 @@ __all__ = [
     "MemoryState",
     "MemoryCapacityError",
     "ObjectObservations",
-    "object_pixel_masks",
-    "frame_cells",
+    "object_pixels",
 ]

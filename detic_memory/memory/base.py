@@ -1,47 +1,17 @@
-"""Shared machinery of the spatial memories: configuration, per-frame cell sets, and the read lookup."""
+"""Shared machinery of the spatial memories: configuration, state creation and checks, and the read lookup."""
 from __future__ import annotations
 
-from typing import Callable, List, Optional, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import torch
 from torch import Tensor, nn
 
-from ..geometry import GroundGrid, decode_cell_keys, cell_keys
+from ..geometry import GroundGrid, PixelCells
 from .state import MemoryState
 
-__all__ = ["SpatialMemory", "frame_cells"]
+__all__ = ["SpatialMemory", "DEFAULT_MAX_CELLS"]
 
 DEFAULT_MAX_CELLS = 10_000_000  # 400,000 m^2 at 0.2 m cells
-
-
-def frame_cells(keys: Tensor) -> Tuple[Tensor, Tensor]:
-    """Unique cells of one frame's valid pixels.
-
-    Args: keys (P,) int64 cell keys of the valid pixels.
-    Returns ``(cells, inverse)``: sorted unique keys (Nc,) and, per pixel, its index into them (P,).
-
-    A frame's cells span a small window (bounded by the depth range), so this bins them into a dense local window
-    (O(P), no sort) when the window is small, falling back to :func:`torch.unique` otherwise.  Both give the
-    same, sorted result.
-    """
-    P = keys.numel()
-    if P == 0:
-        return keys.new_zeros(0), keys.new_zeros(0)
-    ij = decode_cell_keys(keys)
-    lo = ij.min(dim=0).values
-    hi = ij.max(dim=0).values
-    span = (hi - lo + 1).tolist()
-    window = span[0] * span[1]
-    if window > max(4 * P, 1 << 16):
-        return torch.unique(keys, sorted=True, return_inverse=True)
-    rel = ij - lo
-    local = rel[:, 0] * span[1] + rel[:, 1]
-    present = torch.bincount(local, minlength=window) > 0
-    lut = torch.cumsum(present, 0) - 1
-    inverse = lut[local]
-    ids = present.nonzero().squeeze(1)
-    cells_ij = torch.stack([torch.div(ids, span[1], rounding_mode="floor"), ids % span[1]], dim=1) + lo
-    return cell_keys(cells_ij), inverse
 
 
 class SpatialMemory(nn.Module):
@@ -131,12 +101,20 @@ class SpatialMemory(nn.Module):
         for s in states:
             if not isinstance(s, MemoryState):
                 raise TypeError(f"expected MemoryState, got {type(s).__name__}")
+            if s.device != depth.device:
+                raise ValueError(f"{s!r} is on {s.device} but the frame is on {depth.device}; use state.to(device)")
             if s.feature_dim != self.state_dim or s.up_axis != self.up_axis or abs(s.cell_size - self.cell_size) > 1e-12:
                 raise ValueError(f"{s!r} was not made by this memory ({self!r}); use memory.init_state()")
 
     def pixel_cells(self, depth: Tensor, intrinsics: Tensor, pose: Tensor, size=None) -> Tuple[Tensor, Tensor]:
         """(B, h, w) cell keys and validity of each pixel of a map of ``size`` (default: image resolution)."""
         return self.grid.pixel_cells(depth, intrinsics, pose, size=size, max_depth=self.max_depth)
+
+    def pixel_cell_coords(self, depth: Tensor, intrinsics: Tensor, pose: Tensor, size=None) -> PixelCells:
+        return self.grid.pixel_cell_coords(depth, intrinsics, pose, size=size, max_depth=self.max_depth)
+
+    #: subclasses whose ``_cell_values`` can write into a preallocated ``out`` (no autograd) set this
+    _values_fill_out = False
 
     def _read_lookup(
         self,
@@ -145,13 +123,14 @@ class SpatialMemory(nn.Module):
         intrinsics: Tensor,
         pose: Tensor,
         sizes: Sequence[Sequence[int]],
-        values: Callable[[MemoryState, Tensor, Tensor], Tensor],
         dtype: torch.dtype,
     ) -> List[Tensor]:
         """Look up the cell of every feature pixel at every requested size and fill ``(B, out_dim, h, w)`` maps.
 
-        ``values(state, rows, found)`` gets the (P,) cell rows of the pixels (-1 = unseen/invalid) and returns
-        (P, out_dim) values (must be zero where ``found`` is False).  All sizes are looked up in one go.
+        ``self._cell_values(state, rows, found, out)`` gets the (P,) cell rows of the pixels (-1 = unseen or
+        invalid) and returns (P, out_dim) values, zero where ``found`` is False.  One lookup per state covers all
+        sizes.  The returned maps are channels-last in memory (``(B, h, w, C)`` storage viewed as ``(B, C, h, w)``,
+        i.e. ``torch.channels_last``), which saves a transpose copy.
         """
         self._check_batch(states, depth, intrinsics, pose)
         sizes = [(int(s[0]), int(s[1])) for s in sizes]
@@ -163,15 +142,24 @@ class SpatialMemory(nn.Module):
             valid_l.append(v.reshape(B, -1))
         keys = torch.cat(keys_l, dim=1)  # (B, P)
         valid = torch.cat(valid_l, dim=1)
-        per_elem = []
+        bounds = [0]
+        for h, w in sizes:
+            bounds.append(bounds[-1] + h * w)
+        C = self.out_dim
+        dev = depth.device
+        if self._values_fill_out:
+            outs = [torch.empty(B, h * w, C, dtype=dtype, device=dev) for h, w in sizes]
+        else:
+            per_level = [[] for _ in sizes]
         for b, st in enumerate(states):
             rows = st.lookup(keys[b])
-            rows = torch.where(valid[b], rows, torch.full_like(rows, -1))
-            per_elem.append(values(st, rows, rows >= 0))  # (P, C)
-        vals = torch.stack(per_elem, dim=0)  # (B, P, C)
-        outs, start = [], 0
-        for h, w in sizes:
-            n = h * w
-            outs.append(vals[:, start : start + n].transpose(1, 2).reshape(B, -1, h, w).to(dtype))
-            start += n
-        return outs
+            found = valid[b] & (rows >= 0)
+            for l in range(len(sizes)):
+                r, f = rows[bounds[l] : bounds[l + 1]], found[bounds[l] : bounds[l + 1]]
+                if self._values_fill_out:
+                    self._cell_values(st, r, f, out=outs[l][b])
+                else:
+                    per_level[l].append(self._cell_values(st, r, f, out=None).to(dtype))
+        if not self._values_fill_out:
+            outs = [torch.stack(v, dim=0) for v in per_level]
+        return [o.view(B, h, w, C).permute(0, 3, 1, 2) for o, (h, w) in zip(outs, sizes)]

@@ -6,8 +6,8 @@ from typing import List, Optional, Sequence
 import torch
 from torch import Tensor
 
-from .base import DEFAULT_MAX_CELLS, SpatialMemory, frame_cells
-from .observations import ObjectObservations, object_pixel_masks
+from .base import DEFAULT_MAX_CELLS, SpatialMemory
+from .observations import ObjectObservations, object_pixels
 from .state import MemoryState
 
 __all__ = ["ImplicitObjectMemory"]
@@ -78,16 +78,14 @@ class ImplicitObjectMemory(SpatialMemory):
         B, H, W = depth.shape
         if len(observations) != B:
             raise ValueError(f"got {len(observations)} ObjectObservations for a batch of {B}")
-        keys, valid = self.pixel_cells(depth, intrinsics, pose)  # (B, H, W)
+        pc = self.pixel_cell_coords(depth, intrinsics, pose)  # full image resolution
         for b, st in enumerate(states):
-            self._write_one(st, keys[b].reshape(-1), valid[b], depth[b], observations[b])
+            self._write_one(st, pc, b, depth[b], observations[b])
 
-    def _write_one(self, st: MemoryState, keys: Tensor, valid: Tensor, depth: Tensor, obs: ObjectObservations):
-        flat_valid = valid.reshape(-1)
-        pix_keys = keys[flat_valid]
-        if pix_keys.numel() == 0:
+    def _write_one(self, st: MemoryState, pc, b: int, depth: Tensor, obs: ObjectObservations) -> None:
+        cells, inverse = pc.frame_cells(b)  # sorted unique cells seen; per-pixel index (-1 = no return)
+        if cells.numel() == 0:
             return  # nothing seen: no view counted, nothing written
-        cells, inverse = frame_cells(pix_keys)
         rows = st.insert(cells)
         st.counts.index_add_(0, rows, torch.ones_like(rows))  # rows unique: V += 1 for every seen cell
 
@@ -95,29 +93,26 @@ class ImplicitObjectMemory(SpatialMemory):
             return
         feats = obs.features.to(st.device)
         scores = obs.scores.to(st.device)
-        keep = (scores > self.score_thresh) & torch.isfinite(scores) & torch.isfinite(feats).all(dim=1)
-        n_keep = int(keep.sum())
+        keep = ((scores > self.score_thresh) & torch.isfinite(scores) & torch.isfinite(feats).all(dim=1)).nonzero()
+        keep = keep.squeeze(1)
+        n_keep = int(keep.numel())
         if n_keep == 0:
             return
         work = torch.float64 if st.dtype == torch.float64 else torch.float32
-        feats = feats[keep].to(work)
+        feats = feats.index_select(0, keep).to(work)
         if self.normalize_features:
             feats = feats / feats.norm(dim=1, keepdim=True).clamp(min=1e-12)
-        masks = object_pixel_masks(obs, keep, depth, valid, self.depth_tolerance)  # (K, H, W) bool
-        # local cell id of every image pixel (-1 = no return)
-        local = torch.full((flat_valid.numel(),), -1, dtype=torch.int64, device=st.device)
-        local[flat_valid] = inverse
-        obj, pix = masks.reshape(n_keep, -1).nonzero(as_tuple=True)
+        obj, pix = object_pixels(obs, keep, depth, pc.valid[b], self.depth_tolerance)
+        if obj.numel() == 0:
+            return
         n_cells = cells.numel()
-        pair = local[pix] * n_keep + obj  # masks are already restricted to valid pixels
+        pair = inverse[pix] * n_keep + obj  # object pixels all have a return, so inverse >= 0
         counts = torch.bincount(pair, minlength=n_cells * n_keep).view(n_cells, n_keep)  # pixels per (cell, obj)
         total = counts.sum(dim=1)
         hit = (total > 0).nonzero().squeeze(1)
-        if hit.numel() == 0:
-            return
-        weights = counts[hit].to(work)
-        F = (weights @ feats) / total[hit].to(work)[:, None]  # per-frame per-cell pixel average
-        frows = st.ensure_feature_rows(rows[hit])
+        weights = counts.index_select(0, hit).to(work)
+        F = (weights @ feats) / total.index_select(0, hit).to(work)[:, None]  # per-frame per-cell pixel average
+        frows = st.ensure_feature_rows(rows.index_select(0, hit))
         st.features.index_add_(0, frows, F.to(st.dtype))  # M += F (frows unique: deterministic)
         self._after_write(st, frows)
 
@@ -125,17 +120,21 @@ class ImplicitObjectMemory(SpatialMemory):
         """Hook for subclasses (the explicit memory refreshes its cached labels)."""
 
     # ---------------------------------------------------------------------------------------------- read
-    def _cell_values(self, st: MemoryState, rows: Tensor, found: Tensor) -> Tensor:
-        """|M| = M / V of the given cell rows (zeros where not found or no feature row)."""
+    _values_fill_out = True
+
+    def _cell_values(self, st: MemoryState, rows: Tensor, found: Tensor, out: Optional[Tensor] = None) -> Tensor:
+        """|M| = M / V of the given cell rows (zeros where not found or without a feature row)."""
         rc = rows.clamp(min=0)
         fi = st.feature_index[rc]
         has = found & (fi >= 0)
+        if out is None:
+            out = torch.empty(rows.numel(), self.out_dim, dtype=st.dtype, device=st.device)
         if st.num_feature_rows == 0:
-            return torch.zeros(rows.numel(), self.out_dim, dtype=st.dtype, device=st.device)
-        vals = st.features.index_select(0, fi.clamp(min=0))
-        v = st.counts[rc].clamp(min=1).to(st.dtype)
+            return out.zero_()
+        torch.index_select(st.features, 0, fi.clamp(min=0), out=out)
+        v = st.counts[rc].clamp(min=1).to(out.dtype)
         scale = torch.where(has, 1.0 / v, torch.zeros_like(v))
-        return vals * scale[:, None]
+        return out.mul_(scale[:, None])
 
     @torch.no_grad()
     def read(
@@ -148,7 +147,7 @@ class ImplicitObjectMemory(SpatialMemory):
     ) -> List[Tensor]:
         """Egocentric memory features z_m: one ``(B, out_dim, h, w)`` tensor per ``(h, w)`` in ``sizes``."""
         dtype = states[0].dtype if len(states) else torch.float32
-        return self._read_lookup(states, depth, intrinsics, pose, sizes, self._cell_values, dtype)
+        return self._read_lookup(states, depth, intrinsics, pose, sizes, dtype)
 
     def forward(self, states, depth, intrinsics, pose, sizes):
         return self.read(states, depth, intrinsics, pose, sizes)

@@ -6,7 +6,7 @@ from typing import List, Optional, Sequence
 import torch
 from torch import Tensor, nn
 
-from .base import DEFAULT_MAX_CELLS, SpatialMemory, frame_cells
+from .base import DEFAULT_MAX_CELLS, SpatialMemory
 from .state import MemoryState
 
 __all__ = ["ImplicitPixelMemory"]
@@ -68,29 +68,28 @@ class ImplicitPixelMemory(SpatialMemory):
         if pixel_features.dim() != 4 or pixel_features.shape[0] != B or pixel_features.shape[1] != self.pixel_dim:
             raise ValueError(f"pixel_features must be (B={B}, {self.pixel_dim}, h, w), got {tuple(pixel_features.shape)}")
         h, w = pixel_features.shape[-2:]
-        keys, valid = self.pixel_cells(depth, intrinsics, pose, size=(h, w))
-        valid = valid & torch.isfinite(pixel_features).all(dim=1)
-        keys, valid = keys.reshape(B, -1), valid.reshape(B, -1)
+        pc = self.pixel_cell_coords(depth, intrinsics, pose, size=(h, w))
+        pc.valid = pc.valid & torch.isfinite(pixel_features).all(dim=1)  # non-finite features: not written
         feats = pixel_features.reshape(B, self.pixel_dim, -1)
         wdtype = self.gru.weight_ih.dtype
         for b, st in enumerate(states):
-            vb = valid[b]
-            pix_keys = keys[b][vb]
-            if pix_keys.numel() == 0:
+            cells, inverse = pc.frame_cells(b)
+            if cells.numel() == 0:
                 continue
-            cells, inverse = frame_cells(pix_keys)
             rows = st.insert(cells)
             st.counts.index_add_(0, rows, torch.ones_like(rows))
-            f = feats[b][:, vb].t().to(wdtype)  # (P, d1)
+            vb = inverse >= 0
+            inv = inverse[vb]
+            f = feats[b][:, vb].t().to(wdtype)  # (P, d1) features of the valid pixels
             n = cells.numel()
-            G = torch.zeros(n, self.pixel_dim, dtype=wdtype, device=f.device).index_add(0, inverse, f)
-            G = G / torch.bincount(inverse, minlength=n).to(wdtype)[:, None]
+            G = torch.zeros(n, self.pixel_dim, dtype=wdtype, device=f.device).index_add(0, inv, f)
+            G = G / torch.bincount(inv, minlength=n).to(wdtype)[:, None]  # per-frame per-cell average
             frows = st.ensure_feature_rows(rows)
             h_old = st.features.index_select(0, frows).to(wdtype)
             h_new = self.gru(G, h_old)
             st.features.index_copy_(0, frows, h_new.to(st.dtype))
 
-    def _cell_values(self, st: MemoryState, rows: Tensor, found: Tensor) -> Tensor:
+    def _cell_values(self, st: MemoryState, rows: Tensor, found: Tensor, out=None) -> Tensor:
         rc = rows.clamp(min=0)
         fi = st.feature_index[rc]
         has = found & (fi >= 0)
@@ -107,7 +106,7 @@ class ImplicitPixelMemory(SpatialMemory):
     ) -> List[Tensor]:
         """One ``(B, hidden_dim, h, w)`` tensor per size: each valid pixel's cell hidden state."""
         dtype = states[0].dtype if len(states) else torch.float32
-        return self._read_lookup(states, depth, intrinsics, pose, sizes, self._cell_values, dtype)
+        return self._read_lookup(states, depth, intrinsics, pose, sizes, dtype)
 
     def forward(self, states, depth, intrinsics, pose, sizes):
         return self.read(states, depth, intrinsics, pose, sizes)

@@ -2,12 +2,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
+from typing import Optional, Tuple
 
 import torch
 from torch import Tensor
 
-__all__ = ["ObjectObservations", "object_pixel_masks"]
+__all__ = ["ObjectObservations", "object_pixels"]
 
 
 @dataclass
@@ -55,37 +55,62 @@ class ObjectObservations:
         )
 
 
-def object_pixel_masks(
+def object_pixels(
     obs: ObjectObservations,
     keep: Tensor,
     depth: Tensor,
     valid: Tensor,
     depth_tolerance: float,
-) -> Tensor:
-    """(K, H, W) bool: the valid-depth pixels of each kept object.
+) -> Tuple[Tensor, Tensor]:
+    """The valid-depth pixels of each kept object, as pairs ``(obj, pix)``.
+
+    Args:
+        obs: the frame's detections.
+        keep: (K,) int64 indices of the kept detections.
+        depth: (H, W) depth of the frame.
+        valid: (H, W) bool, pixels with a return.
+        depth_tolerance: metres, for box-only detections.
+
+    Returns ``obj`` (Q,) in ``[0, K)`` (position in ``keep``) and ``pix`` (Q,) flat pixel indices ``v * W + u``.
 
     Masks are used as given (float masks thresholded at 0.5).  For box-only detections, the pixels inside the box
-    whose depth is within ``depth_tolerance`` metres of the object's median depth -- the lower median of the
-    valid depths inside the box -- are kept; a box with no valid depth keeps nothing.
+    (see :class:`ObjectObservations`) whose depth is within ``depth_tolerance`` metres of the object's median
+    depth -- the lower median of the valid depths inside the box -- are kept; a box without valid depth keeps
+    nothing.  Vectorised over objects (no loop over detections).
     """
     H, W = depth.shape
+    dev = depth.device
+    K = int(keep.numel())
+    valid_flat = valid.reshape(-1)
+    empty = torch.zeros(0, dtype=torch.int64, device=dev)
+    if K == 0:
+        return empty, empty
     if obs.masks is not None:
-        m = obs.masks.to(valid.device)[keep]
+        m = obs.masks.to(dev).index_select(0, keep)
         if m.shape[-2:] != (H, W):
             raise ValueError(f"masks are {tuple(m.shape[-2:])} but depth is {(H, W)}; give masks at image resolution")
         if m.dtype != torch.bool:
             m = m > 0.5
-        return m & valid
-    boxes = obs.boxes.to(device=depth.device, dtype=torch.float32)[keep]
-    K = boxes.shape[0]
-    uc = torch.arange(W, device=depth.device, dtype=torch.float32) + 0.5
-    vc = torch.arange(H, device=depth.device, dtype=torch.float32) + 0.5
+        obj, pix = m.reshape(K, -1).nonzero(as_tuple=True)
+        ok = valid_flat[pix]
+        return obj[ok], pix[ok]
+    boxes = obs.boxes.to(device=dev, dtype=torch.float32).index_select(0, keep)
+    uc = torch.arange(W, device=dev, dtype=torch.float32) + 0.5
+    vc = torch.arange(H, device=dev, dtype=torch.float32) + 0.5
     in_u = (uc[None, :] >= boxes[:, 0:1]) & (uc[None, :] <= boxes[:, 2:3])  # (K, W)
     in_v = (vc[None, :] >= boxes[:, 1:2]) & (vc[None, :] <= boxes[:, 3:4])  # (K, H)
-    inside = in_v[:, :, None] & in_u[:, None, :] & valid[None]  # (K, H, W)
-    if K == 0:
-        return inside
-    d = torch.where(inside, depth[None].to(torch.float32), torch.full((), float("nan"), device=depth.device))
-    med = torch.nanmedian(d.reshape(K, -1), dim=1).values  # NaN for a box without valid depth
-    close = (d - med[:, None, None]).abs() <= depth_tolerance  # NaN compares False
-    return inside & close
+    inside = (in_v[:, :, None] & in_u[:, None, :] & valid[None]).reshape(K, -1)
+    obj, pix = inside.nonzero(as_tuple=True)
+    if obj.numel() == 0:
+        return obj, pix
+    d = depth.reshape(-1)[pix].to(torch.float32)
+    # per-object lower median of d: lexicographic sort by (obj, d) with two stable sorts
+    o1 = torch.sort(d, stable=True).indices
+    o2 = torch.sort(obj[o1], stable=True).indices
+    d_sorted = d[o1][o2]
+    n = torch.bincount(obj, minlength=K)
+    start = torch.cumsum(n, 0) - n
+    med_idx = (start + torch.div(n - 1, 2, rounding_mode="floor")).clamp(min=0, max=d_sorted.numel() - 1)
+    med = d_sorted[med_idx]  # objects without pixels never index it below
+    ok = (d - med[obj]).abs() <= depth_tolerance
+    return obj[ok], pix[ok]

@@ -29,6 +29,13 @@ _STATE_VERSION = 1
 _MIN_CAPACITY = 256
 
 
+def _resolve_device(device) -> torch.device:
+    """``"cuda"`` -> ``cuda:<current>``, so that devices compare equal to tensors' devices."""
+    if device is None:
+        return torch.device("cpu")
+    return torch.empty(0, device=device).device
+
+
 class MemoryCapacityError(RuntimeError):
     """Raised when a write would exceed a state's ``max_cells``."""
 
@@ -59,7 +66,7 @@ class MemoryState:
         self.up_axis = str(up_axis)
         self.max_cells = int(max_cells)
         self.kind = str(kind)
-        self.device = torch.device(device) if device is not None else torch.device("cpu")
+        self.device = _resolve_device(device)
         self.dtype = dtype
         self.aux_fields = dict(aux_fields or {})
         self.meta: Dict[str, str] = {}
@@ -208,7 +215,7 @@ class MemoryState:
     def to(self, device=None, dtype: Optional[torch.dtype] = None) -> "MemoryState":
         """Move to ``device`` (and cast features to ``dtype``) **in place**; returns ``self``."""
         if device is not None:
-            self.device = torch.device(device)
+            self.device = _resolve_device(device)
         if dtype is not None:
             self.dtype = dtype
         for name in ("keys", "counts", "feature_index", "sorted_keys", "sorted_rows"):

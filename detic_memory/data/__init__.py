@@ -1,0 +1,26 @@
+"""Embodied RGB-D episode data: format, validation, Detectron2 registration, mapper, samplers, loaders,
+synthetic scenes and converters.
+
+Importing this package registers ``EmbodiedDatasetMapper`` (``MAPPER_REGISTRY``, selected by
+``cfg.INPUT.DATASET_MAPPER_NAME``) and the builtin synthetic splits ``embodied_synthetic_{train,val,test,ood}``
+(``$DETIC_MEMORY_DATASETS/synthetic/<split>/annotations.json``, default root ``datasets/``).  The synthetic
+generator and the converters are imported on use only (``detic_memory.data.synthetic``, ``.converters``).
+"""
+from .classes import PAPER_15_CLASSES, embedding_metadata, find_clip_dir
+from .config import add_embodied_data_config, effective_noise
+from .format import encode_mask, read_depth, read_rgb, write_depth
+from .validate import ValidationReport, validate_dataset
+
+try:
+    import detectron2  # noqa: F401
+except ImportError:  # pragma: no cover - the geometry-free parts work without Detectron2
+    pass
+else:
+    from .build import build_embodied_test_loader, build_embodied_train_loader, stream_dataset
+    from .mapper import MAPPER_REGISTRY, EmbodiedDatasetMapper, build_dataset_mapper
+    from .register import (EVALUATOR_TYPE, load_embodied_json, register_all_embodied_synthetic,
+                           register_embodied_dataset)
+    from .samplers import (EpisodeBatchSampler, EpisodeTrainingSampler, SceneStreamSampler, group_episodes,
+                           shard_scenes, stream_plan)
+
+    register_all_embodied_synthetic()

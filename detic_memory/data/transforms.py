@@ -1,0 +1,77 @@
+"""Geometry-consistent augmentation: what Detectron2 transforms do to depth maps and camera intrinsics.
+
+Only transforms that keep a pinhole camera with a rigid pose are allowed: resizing (intrinsics rescaled about
+pixel corners, depth resampled by nearest neighbour so no depth is blended across object edges) and cropping
+(principal point shifted).  Flips are refused: a mirrored image is not the view of any camera with a rigid
+camera-to-world pose, so memory geometry would be wrong (it would need fx < 0 or a reflection pose).
+"""
+import numpy as np
+from detectron2.data import transforms as T
+
+__all__ = ["GeometryTransformError", "transform_intrinsics", "transform_depth", "resize_intrinsics"]
+
+
+class GeometryTransformError(ValueError):
+    """An augmentation that cannot keep depth, intrinsics and pose consistent."""
+
+
+def resize_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """K of an image resized by (sx, sy), pixel centres at integer coordinates.
+
+    The continuous coordinate of pixel centre u is u + 0.5 from the image's corner, scaled by s:
+    u' = s (u + 0.5) - 0.5, so fx' = s fx and cx' = s (cx + 0.5) - 0.5.
+    """
+    K = np.array(K, dtype=np.float64, copy=True)
+    K[0, 0] *= sx
+    K[0, 1] *= sx
+    K[0, 2] = sx * (K[0, 2] + 0.5) - 0.5
+    K[1, 1] *= sy
+    K[1, 2] = sy * (K[1, 2] + 0.5) - 0.5
+    return K
+
+
+def _flatten(transforms):
+    if isinstance(transforms, T.TransformList):
+        out = []
+        for t in transforms.transforms:
+            out += _flatten(t)
+        return out
+    return [transforms]
+
+
+def transform_intrinsics(K: np.ndarray, transforms) -> np.ndarray:
+    K = np.asarray(K, dtype=np.float64)
+    for t in _flatten(transforms):
+        if isinstance(t, T.NoOpTransform):
+            continue
+        if isinstance(t, T.ResizeTransform):
+            K = resize_intrinsics(K, t.new_w / t.w, t.new_h / t.h)
+        elif isinstance(t, T.CropTransform):
+            K = K.copy()
+            K[0, 2] -= t.x0
+            K[1, 2] -= t.y0
+        else:
+            raise GeometryTransformError(
+                f"{type(t).__name__} cannot keep depth, intrinsics and pose consistent; the embodied mapper only "
+                "allows resizing and cropping (set INPUT.RANDOM_FLIP 'none', no rotation augmentations)")
+    return K
+
+
+def _resize_nearest(depth: np.ndarray, new_h: int, new_w: int) -> np.ndarray:
+    h, w = depth.shape
+    ys = np.minimum(((np.arange(new_h) + 0.5) * (h / new_h)).astype(np.int64), h - 1)
+    xs = np.minimum(((np.arange(new_w) + 0.5) * (w / new_w)).astype(np.int64), w - 1)
+    return depth[ys[:, None], xs[None, :]]
+
+
+def transform_depth(depth: np.ndarray, transforms) -> np.ndarray:
+    for t in _flatten(transforms):
+        if isinstance(t, T.NoOpTransform):
+            continue
+        if isinstance(t, T.ResizeTransform):
+            depth = _resize_nearest(depth, t.new_h, t.new_w)
+        elif isinstance(t, T.CropTransform):
+            depth = depth[t.y0:t.y0 + t.h, t.x0:t.x0 + t.w]
+        else:
+            raise GeometryTransformError(f"{type(t).__name__} is not allowed on depth (see transform_intrinsics)")
+    return np.ascontiguousarray(depth, dtype=np.float32)

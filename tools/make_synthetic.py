@@ -1,0 +1,58 @@
+#!/usr/bin/env python
+"""Render a synthetic embodied split (procedural indoor scenes, RGB-D frames with poses and annotations).
+
+Example (the folder is the split folder that holds annotations.json; `datasets/synthetic/<split>` is what the
+builtin dataset names `embodied_synthetic_<split>` look for):
+
+    python tools/make_synthetic.py --output datasets/synthetic/train --split train \
+        --scenes 2 --episodes-per-scene 10 --frames-per-episode 20 --size 320x240 --seed 0
+"""
+import argparse
+import json
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from detic_memory.data.synthetic.generate import SPLITS, generate_split  # noqa: E402
+
+
+def parse_size(text):
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--size must look like 640x480, got {text!r}")
+    if w < 8 or h < 8:
+        raise argparse.ArgumentTypeError("--size must be at least 8x8")
+    return w, h
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--output", required=True, help="split folder to write (annotations.json, rgb/, depth/)")
+    p.add_argument("--split", choices=sorted(SPLITS), default="train",
+                   help="train/val/test use style A; ood uses style B (other palettes, textures, light, layouts)")
+    p.add_argument("--scenes", type=int, default=1)
+    p.add_argument("--episodes-per-scene", type=int, default=50)
+    p.add_argument("--frames-per-episode", type=int, default=20)
+    p.add_argument("--size", type=parse_size, default=(640, 480), help="WxH, default 640x480")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--hfov", type=float, default=90.0, help="horizontal field of view, degrees")
+    p.add_argument("--camera-height", type=float, default=1.25, help="metres")
+    p.add_argument("--workers", type=int, default=1, help="processes (scenes render in parallel)")
+    p.add_argument("--no-validate", action="store_true", help="skip validating the written split")
+    args = p.parse_args(argv)
+    stats = generate_split(args.output, args.split, args.scenes, args.episodes_per_scene, args.frames_per_episode,
+                           args.size, args.seed, args.hfov, args.camera_height, workers=args.workers)
+    print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in stats.items()}))
+    if not args.no_validate:
+        from detic_memory.data.validate import validate_dataset
+
+        report = validate_dataset(os.path.join(args.output, "annotations.json"), check_depth_content=False)
+        print(report.format(max_lines=20))
+        return 0 if report.ok else 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
