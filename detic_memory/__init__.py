@@ -11,6 +11,7 @@ from . import compat
 compat.install_detectron2_stand_in()
 compat.install_centernet_fix()
 
+from . import data  # noqa: E402  (registers the mapper and the builtin synthetic splits)
 from .config import add_detic_memory_config, add_memory_config, add_zero_shot_config  # noqa: E402
 from .modeling import MemoryBackbone, MemoryStore, build_model  # noqa: E402
 from .predictor import EmbodiedPredictor  # noqa: E402
