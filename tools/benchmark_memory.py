@@ -128,7 +128,8 @@ def prefill(mem, path, K_full, gen, device, checkpoints, d2=512, pixel=False):
 
 
 # ------------------------------------------------------------------------------------------------ detector
-def detector_forward_time(device, repeats):
+def build_detector_forward(device):
+    """A callable running one no-grad forward of a random-weight model-zoo R50-FPN Faster R-CNN on 640x480."""
     import detic_memory  # noqa: F401  (makes a python-only detectron2 importable)
     from detectron2 import model_zoo
     from detectron2.config import get_cfg
@@ -146,15 +147,23 @@ def detector_forward_time(device, repeats):
         with torch.no_grad():
             model(inputs)
 
-    return timed(run, device, repeats=repeats, warmup=1)
+    return run
+
+
+def once(fn, device):
+    sync(device)
+    t0 = time.perf_counter()
+    fn()
+    sync(device)
+    return time.perf_counter() - t0
 
 
 # ------------------------------------------------------------------------------------------------ main
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    ap.add_argument("--repeats", type=int, default=15, help="timed repeats of the memory write+read")
-    ap.add_argument("--detector-repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=21, help="timed memory write+read per map size")
+    ap.add_argument("--detector-repeats", type=int, default=3, help="timed detector forwards (interleaved)")
     args = ap.parse_args(argv)
     device = torch.device(args.device)
     gen = torch.Generator().manual_seed(0)
@@ -178,31 +187,48 @@ def main(argv=None):
     snaps = prefill(mem, path, K, gen, device, checkpoints)
     print(f"prefill: {len(path)} frames along {max(checkpoints):.0f} m in {time.perf_counter() - t0:.1f} s")
 
+    frames = {}
+    for c in checkpoints:
+        x, y, th = path[int(round(c / STEP))]
+        frames[c] = pose_from_xyz_theta(x, y, CAMERA_HEIGHT, th, device=device)[None]
+    stats = {c: (snaps[c].num_cells, snaps[c].num_feature_rows, snaps[c].observed_area_m2, used_bytes(snaps[c]),
+                 snaps[c].nbytes()) for c in checkpoints}
+
+    detector = build_detector_forward(device)
+    # warm-up everything, then interleave the detector forwards with the memory steps so that both see the same
+    # machine load (this machine's CPUs may be shared)
+    detector()
+    for c in checkpoints:
+        for _ in range(3):
+            mem.write([snaps[c]], depth, Kb, frames[c], obs)
+            mem.read([snaps[c]], depth, Kb, frames[c], FPN_SIZES)
+    t_det, t_w, t_r = [], {c: [] for c in checkpoints}, {c: [] for c in checkpoints}
+    per_round = max(1, args.repeats // args.detector_repeats)
+    for _ in range(args.detector_repeats):
+        t_det.append(once(detector, device))
+        for _ in range(per_round):
+            for c in checkpoints:
+                st, pose = snaps[c], frames[c]
+                t_w[c].append(once(lambda: mem.write([st], depth, Kb, pose, obs), device))
+                t_r[c].append(once(lambda: mem.read([st], depth, Kb, pose, FPN_SIZES), device))
+    t_det = statistics.median(t_det)
     per_frame = {}
     for c in checkpoints:
-        st = snaps[c]
-        x, y, th = path[int(round(c / STEP))]
-        pose = pose_from_xyz_theta(x, y, CAMERA_HEIGHT, th, device=device)[None]
-        cells_before, area = st.num_cells, st.observed_area_m2
-        used, held = used_bytes(st), st.nbytes()
-        t_write = timed(lambda: mem.write([st], depth, Kb, pose, obs), device, args.repeats, warmup=3)
-        t_read = timed(lambda: mem.read([st], depth, Kb, pose, FPN_SIZES), device, args.repeats, warmup=3)
-        t_both = timed(lambda: (mem.write([st], depth, Kb, pose, obs), mem.read([st], depth, Kb, pose, FPN_SIZES)),
-                       device, args.repeats, warmup=2)
-        per_frame[c] = t_both
-        print(f"map after {c:5.0f} m: cells={cells_before:7d} object_rows={st.num_feature_rows:6d} "
-              f"area={area:8.1f} m^2 | write={t_write * 1e3:7.2f} ms read={t_read * 1e3:6.2f} ms "
-              f"write+read={t_both * 1e3:7.2f} ms | bytes/m^2 used={used / area:8.0f} held={held / area:8.0f}")
+        cells, rows, area, used, held = stats[c]
+        w_, r_ = statistics.median(t_w[c]), statistics.median(t_r[c])
+        per_frame[c] = statistics.median([a + b for a, b in zip(t_w[c], t_r[c])])
+        print(f"map after {c:5.0f} m: cells={cells:7d} object_rows={rows:6d} area={area:8.1f} m^2 | "
+              f"write={w_ * 1e3:7.2f} ms read={r_ * 1e3:6.2f} ms write+read={per_frame[c] * 1e3:7.2f} ms "
+              f"({len(t_w[c])} samples) | bytes/m^2 used={used / area:6.0f} held={held / area:6.0f}")
     growth = per_frame[checkpoints[-1]] / per_frame[checkpoints[0]]
     print(f"per-frame growth {checkpoints[0]:.0f} m -> {checkpoints[-1]:.0f} m: {growth:.3f}x (target <= 1.2)")
 
     # informational: the baselines on the same frame (200 m maps)
     exp = ExplicitObjectMemory(torch.randn(1203, 512, generator=gen).to(device), occupancy_thresh=0.4).to(device)
     sx = prefill(exp, path, K, gen, device, (200.0,))[200.0]
-    x, y, th = path[-1]
-    pose = pose_from_xyz_theta(x, y, CAMERA_HEIGHT, th, device=device)[None]
+    pose = frames[checkpoints[-1]]
     t_exp = timed(lambda: (exp.write([sx], depth, Kb, pose, obs), exp.read([sx], depth, Kb, pose, FPN_SIZES)),
-                  device, args.repeats, warmup=2)
+                  device, 5, warmup=2)
     pix = ImplicitPixelMemory(pixel_dim=256, hidden_dim=256).to(device)
     sp = prefill(pix, path, K, gen, device, (200.0,), pixel=True)[200.0]
     p3 = torch.randn(1, 256, *FPN_SIZES[0], generator=gen).to(device)
@@ -212,15 +238,15 @@ def main(argv=None):
             pix.write([sp], depth, Kb, pose, p3)
             pix.read([sp], depth, Kb, pose, FPN_SIZES)
 
-    t_pix = timed(pix_step, device, args.repeats, warmup=2)
+    t_pix = timed(pix_step, device, 5, warmup=2)
     print(f"explicit object memory (1203 classes), 200 m map: write+read={t_exp * 1e3:.2f} ms "
           f"cells={sx.num_cells} bytes/m^2 used={used_bytes(sx) / sx.observed_area_m2:.0f}")
     print(f"implicit pixel memory (GRU 256, P3 features), 200 m map: write+read={t_pix * 1e3:.2f} ms "
           f"cells={sp.num_cells} bytes/m^2 used={used_bytes(sp) / sp.observed_area_m2:.0f}")
 
-    t_det = detector_forward_time(device, args.detector_repeats)
     ratio = per_frame[checkpoints[-1]] / t_det
-    print(f"R50-FPN Faster R-CNN forward {W}x{H}: {t_det * 1e3:.1f} ms (median of {args.detector_repeats})")
+    print(f"R50-FPN Faster R-CNN forward {W}x{H}: {t_det * 1e3:.1f} ms (median of {args.detector_repeats}, "
+          f"interleaved with the memory steps)")
     print(f"implicit object memory write+read at the {checkpoints[-1]:.0f} m map: {per_frame[checkpoints[-1]] * 1e3:.2f} ms")
     print(f"total benchmark time {time.perf_counter() - t_start:.1f} s")
     print(f"memory_overhead_ratio={ratio:.5f}")

@@ -25,9 +25,11 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 
 import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from detic_memory.io import atomic_write  # noqa: E402
 
 
 def read_names(args):
@@ -79,20 +81,6 @@ def encode_clip(texts, model_name, weights, device):
         return model.encode_text(tokenizer(texts).to(device)).float().cpu().numpy()
 
 
-def save_atomic(path, array):
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".embeddings-", suffix=".npy", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.save(f, array)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     source = parser.add_mutually_exclusive_group(required=True)
@@ -117,7 +105,7 @@ def main(argv=None):
     embeddings = np.asarray(embeddings, dtype=np.float32)
     if embeddings.shape[0] != len(names) or not np.isfinite(embeddings).all():
         raise SystemExit(f"the encoder returned an invalid array of shape {embeddings.shape}")
-    save_atomic(args.output, embeddings)
+    atomic_write(args.output, lambda f: np.save(f, embeddings))
     print(f"wrote {args.output}: {embeddings.shape[0]} classes x {embeddings.shape[1]} dims ({args.encoder})")
     return 0
 

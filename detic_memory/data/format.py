@@ -21,6 +21,8 @@ from typing import Any, Dict, List, Optional, Sequence
 import numpy as np
 from PIL import Image
 
+from ..io import atomic_write
+
 __all__ = [
     "IMAGE_EXTRA_KEYS",
     "read_rgb",
@@ -229,11 +231,8 @@ class EmbodiedCocoWriter:
         return out
 
     def save(self, path: str) -> None:
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        tmp = path + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(self.to_dict(), f)
-        os.replace(tmp, path)
+        text = json.dumps(self.to_dict()).encode("utf-8")
+        atomic_write(path, lambda f: f.write(text))
 
 
 def load_json(path: str) -> Dict[str, Any]:

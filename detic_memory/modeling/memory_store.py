@@ -6,10 +6,11 @@ The store saves to and loads from one file (``torch.save``; written atomically: 
 the same folder, then renamed, so a failed save never leaves a half-written file behind).
 """
 import os
-import tempfile
 from typing import Dict, Hashable, Iterable, List, Optional, Sequence
 
 import torch
+
+from ..io import atomic_write
 
 __all__ = ["MemoryStore"]
 
@@ -114,19 +115,7 @@ class MemoryStore:
     def save(self, path: str, stream_ids: Optional[Iterable] = None):
         """Write the states (all, or ``stream_ids``) to ``path`` atomically."""
         data = self.state_dict(stream_ids)
-        folder = os.path.dirname(os.path.abspath(path))
-        os.makedirs(folder, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".memory-", suffix=".tmp", dir=folder)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                torch.save(data, f)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.remove(tmp)
-            raise
+        atomic_write(path, lambda f: torch.save(data, f))
 
     def load(self, path: str, device=None):
         """Load states saved by :meth:`save` (streams in the file replace those in the store)."""
