@@ -109,6 +109,8 @@ def prefill(mem, path, K_full, gen, device, checkpoints, d2=512, pixel=False):
     Ks = scale_intrinsics(K_full, (H, W), (h, w))
     st = mem.init_state(device=device)
     snaps = {}
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # untimed; many small ops: one thread is faster and robust to a shared CPU
     for k, (x, y, th) in enumerate(path):
         depth = indoor_depth(h, w, Ks, gen, device)
         pose = pose_from_xyz_theta(x, y, CAMERA_HEIGHT, th, device=device)
@@ -124,6 +126,7 @@ def prefill(mem, path, K_full, gen, device, checkpoints, d2=512, pixel=False):
         for c in checkpoints:
             if c not in snaps and travelled >= c - 1e-9:
                 snaps[c] = st.clone()
+    torch.set_num_threads(threads)
     return snaps
 
 
