@@ -385,3 +385,57 @@ def test_memory_backbone_built_from_the_registry():
     assert backbone.memory.feature_dim == 64 and backbone.in_features == ["p2", "p3", "p4", "p5"]
     x = torch.zeros(1, 3, 64, 64)
     torch.testing.assert_close(backbone(x)["p3"], backbone.base(x)["p3"])  # no context: base features
+
+
+def test_implicit_pixel_memory_trains_end_to_end_inside_the_model():
+    from detectron2.structures import Boxes, Instances
+    from detectron2.utils.events import EventStorage
+
+    cfg = faster_rcnn_cfg()
+    cfg.MODEL.MEMORY.ENABLED = True
+    cfg.MODEL.MEMORY.TYPE = "implicit_pixel"
+    cfg.MODEL.MEMORY.PROJ_INIT = "xavier"
+    model = build_model(cfg)
+    assert model.backbone.weight == 20.0  # the paper's lambda for the pixel memory
+    assert model.memory.out_dim == 256 and model.backbone.memory_proj.in_channels == 256
+    item = frame("p")
+    inst = Instances((H, W))
+    inst.gt_boxes = Boxes(torch.tensor([[10.0, 10.0, 50.0, 60.0]]))
+    inst.gt_classes = torch.tensor([1])
+    item["instances"] = inst
+    model.train()
+    with EventStorage(0):
+        model([item])  # step 1 writes pixel features of this frame
+        assert model.memory_store.get("p").num_cells > 0
+        losses = model([dict(item, frame_index=1)])  # step 2 reads them through the GRU state
+    sum(losses.values()).backward()
+    grad = model.memory.gru.weight_ih.grad
+    assert grad is not None and grad.abs().sum() > 0  # the GRU receives gradients through the read
+    assert model.backbone.memory_proj.weight.grad.abs().sum() > 0
+    model.zero_grad()
+    with EventStorage(1):  # a third step: the history of earlier steps is cut, backward works again
+        sum(model([dict(item, frame_index=2)]).values()).backward()
+    assert model.memory.gru.weight_ih.grad.abs().sum() > 0
+
+
+@needs_clip
+def test_explicit_object_memory_uses_the_classifier_embeddings():
+    cfg = centernet2_cfg("Detic-C2_R50_FPN_MP3D15.yaml")
+    cfg.MODEL.MEMORY.ENABLED = True
+    cfg.MODEL.MEMORY.TYPE = "explicit_object"
+    model = build_model(cfg).eval()
+    assert model.backbone.weight == 100.0  # the paper's lambda for the explicit memory
+    classifier = model.roi_heads.box_predictor[-1].cls_score
+    # a cell written with class 3's embedding reads back exactly that (normalised) embedding
+    f = frame("e")
+    state = model.memory_store.state("e", 0)
+    obs = ObjectObservations(
+        features=classifier.class_embeddings[3:4] * 7.0, scores=torch.tensor([0.9]), boxes=torch.tensor([[0.0, 0.0, 64.0, 96.0]])
+    )
+    model.memory.write([state], f["depth"][None], K[None], f["pose"][None], [obs])
+    z_m = model.memory.read([state], f["depth"][None], K[None], f["pose"][None], [(H, W)])[0][0]
+    torch.testing.assert_close(z_m[:, 48, 10], classifier.class_embeddings[3])
+    assert torch.all(z_m[:, 48, 120] == 0)  # the right half holds no object
+    with torch.no_grad():
+        outputs = model([f])
+    assert outputs[0]["instances"].pred_embeddings.shape[1] == 512

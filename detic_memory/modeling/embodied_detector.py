@@ -127,9 +127,6 @@ class EmbodiedDetectorMixin:
         states = self.memory_store.states_for(
             [x["stream_id"] for x in batched_inputs], [x.get("episode_id") for x in batched_inputs], device=device
         )
-        if self.memory.kind == "implicit_pixel" and self.training:
-            for state in states:
-                state.detach_()  # gradients flow within a training step, not across steps
         height = max(d.shape[0] for d, _, _ in geometry)
         width = max(d.shape[1] for d, _, _ in geometry)
         divisor = max(int(self.backbone.size_divisibility), 1)
@@ -168,7 +165,17 @@ class EmbodiedDetectorMixin:
         return None
 
     def _write_pixels(self, context: MemoryContext):
+        """P^t = GRU(G^t, P^{t-1}) (Eq. 13) after this frame's loss: the next step's read trains the GRU.
+
+        In training the write is truncated to one step: the previous hidden state and this frame's
+        pixel features (whose graph the current backward frees) are detached, so the next frame's
+        loss reaches the GRU weights through exactly this update.
+        """
         features = context.base_features[self._memory_pixel_level]
+        if self.training:
+            for state in context.states:
+                state.detach_()
+            features = features.detach()
         self.memory.write(context.states, context.depth, context.intrinsics, context.pose, features)
 
     def _write_objects(self, context: MemoryContext):
