@@ -116,6 +116,21 @@ class SpatialMemory(nn.Module):
     #: subclasses whose ``_cell_values`` can write into a preallocated ``out`` (no autograd) set this
     _values_fill_out = False
 
+    def read(
+        self,
+        states: Sequence[MemoryState],
+        depth: Tensor,
+        intrinsics: Tensor,
+        pose: Tensor,
+        sizes: Sequence[Sequence[int]],
+    ) -> List[Tensor]:
+        """Egocentric memory features z_m: one ``(B, out_dim, h, w)`` tensor per ``(h, w)`` in ``sizes``."""
+        dtype = states[0].dtype if len(states) else torch.float32
+        return self._read_lookup(states, depth, intrinsics, pose, sizes, dtype)
+
+    def forward(self, states, depth, intrinsics, pose, sizes):
+        return self.read(states, depth, intrinsics, pose, sizes)
+
     def _read_lookup(
         self,
         states: Sequence[MemoryState],

@@ -145,9 +145,5 @@ class ImplicitObjectMemory(SpatialMemory):
         pose: Tensor,
         sizes: Sequence[Sequence[int]],
     ) -> List[Tensor]:
-        """Egocentric memory features z_m: one ``(B, out_dim, h, w)`` tensor per ``(h, w)`` in ``sizes``."""
-        dtype = states[0].dtype if len(states) else torch.float32
-        return self._read_lookup(states, depth, intrinsics, pose, sizes, dtype)
-
-    def forward(self, states, depth, intrinsics, pose, sizes):
-        return self.read(states, depth, intrinsics, pose, sizes)
+        """Egocentric memory features z_m (no autograd: the object memories have no parameters)."""
+        return super().read(states, depth, intrinsics, pose, sizes)

@@ -1,7 +1,7 @@
 """``ImplicitPixelMemory``: the implicit pixel-memory baseline (Section IV.D, Eq. 13; after SMNet)."""
 from __future__ import annotations
 
-from typing import List, Optional, Sequence
+from typing import Optional, Sequence
 
 import torch
 from torch import Tensor, nn
@@ -96,17 +96,3 @@ class ImplicitPixelMemory(SpatialMemory):
         vals = st.features.index_select(0, fi.clamp(min=0))
         return vals * has.to(vals.dtype)[:, None]
 
-    def read(
-        self,
-        states: Sequence[MemoryState],
-        depth: Tensor,
-        intrinsics: Tensor,
-        pose: Tensor,
-        sizes: Sequence[Sequence[int]],
-    ) -> List[Tensor]:
-        """One ``(B, hidden_dim, h, w)`` tensor per size: each valid pixel's cell hidden state."""
-        dtype = states[0].dtype if len(states) else torch.float32
-        return self._read_lookup(states, depth, intrinsics, pose, sizes, dtype)
-
-    def forward(self, states, depth, intrinsics, pose, sizes):
-        return self.read(states, depth, intrinsics, pose, sizes)

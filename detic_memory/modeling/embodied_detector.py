@@ -25,7 +25,7 @@ Input contract: each dict of ``batched_inputs`` holds Detectron2's ``image`` (C 
 
 Within one batch all reads happen before the writes: feed one frame per batch for strict frame order.
 """
-from typing import Dict, List
+from typing import Dict
 
 import torch
 from detectron2.layers.mask_ops import paste_masks_in_image
