@@ -32,7 +32,7 @@ from detectron2.layers.mask_ops import paste_masks_in_image
 
 from ..memory import ObjectObservations
 from .build import build_memory
-from .memory_backbone import MemoryBackbone, MemoryContext, default_memory_levels
+from .memory_backbone import MemoryBackbone, MemoryContext, resolve_memory_levels
 from .memory_store import MemoryStore
 from .object_embeddings import compute_object_embeddings, last_box_stage, object_embedding_dim
 
@@ -93,17 +93,13 @@ class EmbodiedDetectorMixin:
         roi_heads = getattr(self, "roi_heads", None)
         if roi_heads is None:
             raise TypeError(f"{type(self).__name__} has no roi_heads: embodied detection needs ROI box heads")
-        last_box_stage(roi_heads)  # clear error for heads without box pooler/head
         m = cfg.MODEL.MEMORY
-        levels = list(m.IN_FEATURES) or default_memory_levels(self.backbone)
-        shapes = self.backbone.output_shape()
-        if levels[0] not in shapes:
-            raise ValueError(f"MODEL.MEMORY.IN_FEATURES {levels} are not outputs of the backbone ({list(shapes)})")
+        levels, pixel_dim = resolve_memory_levels(self.backbone, m.IN_FEATURES)
         _, predictor = last_box_stage(roi_heads)
         classifier = getattr(predictor, "cls_score", None)
         memory = build_memory(
             cfg,
-            pixel_dim=shapes[levels[0]].channels,
+            pixel_dim=pixel_dim,
             feature_dim=object_embedding_dim(roi_heads),
             class_embeddings=getattr(classifier, "class_embeddings", None),
         )

@@ -29,7 +29,7 @@ from detectron2.config import configurable
 from detectron2.modeling import BACKBONE_REGISTRY, Backbone
 from torch import nn
 
-__all__ = ["MemoryBackbone", "MemoryContext", "default_memory_levels"]
+__all__ = ["MemoryBackbone", "MemoryContext", "default_memory_levels", "resolve_memory_levels"]
 
 
 @dataclass
@@ -61,6 +61,22 @@ def default_memory_levels(backbone: Backbone) -> List[str]:
     return names
 
 
+def resolve_memory_levels(backbone: Backbone, in_features: Optional[Sequence[str]] = None):
+    """(levels, channels): the levels to enhance (``in_features`` or the default) and their common width d1."""
+    shapes = backbone.output_shape()
+    levels = list(in_features) if in_features else default_memory_levels(backbone)
+    unknown = [f for f in levels if f not in shapes]
+    if unknown:
+        raise ValueError(f"MODEL.MEMORY.IN_FEATURES {unknown} are not outputs of the backbone ({list(shapes)})")
+    channels = {shapes[f].channels for f in levels}
+    if len(channels) != 1:
+        raise ValueError(
+            f"MODEL.MEMORY.IN_FEATURES {levels} have different channel counts {sorted(channels)}; "
+            "one W_m projection needs levels of equal width"
+        )
+    return levels, channels.pop()
+
+
 class MemoryBackbone(Backbone):
     """A base backbone plus ``lambda * W_m z_m`` on the configured levels."""
 
@@ -78,20 +94,7 @@ class MemoryBackbone(Backbone):
         self.base = base
         self.memory = memory
         self.weight = float(weight)
-        shapes = base.output_shape()
-        self.in_features = list(in_features) if in_features else default_memory_levels(base)
-        unknown = [f for f in self.in_features if f not in shapes]
-        if unknown:
-            raise ValueError(
-                f"MODEL.MEMORY.IN_FEATURES {unknown} are not outputs of the backbone ({list(shapes)})"
-            )
-        channels = {shapes[f].channels for f in self.in_features}
-        if len(channels) != 1:
-            raise ValueError(
-                f"MODEL.MEMORY.IN_FEATURES {self.in_features} have different channel counts {sorted(channels)}; "
-                "one W_m projection needs levels of equal width"
-            )
-        self.pixel_dim = channels.pop()
+        self.in_features, self.pixel_dim = resolve_memory_levels(base, in_features)
         # W_m (Eq. 8): the only new parameters of the object memories.
         self.memory_proj = nn.Conv2d(memory.out_dim, self.pixel_dim, kernel_size=1, bias=False)
         if proj_init == "zeros":
@@ -119,10 +122,11 @@ class MemoryBackbone(Backbone):
                 "(e.g. 'build_resnet_fpn_backbone')"
             )
         base = BACKBONE_REGISTRY.get(base_name)(cfg, input_shape)
+        levels, pixel_dim = resolve_memory_levels(base, cfg.MODEL.MEMORY.IN_FEATURES)
         return {
             "base": base,
-            "memory": build_memory(cfg, pixel_dim=cfg.MODEL.FPN.OUT_CHANNELS),
-            "in_features": cfg.MODEL.MEMORY.IN_FEATURES,
+            "memory": build_memory(cfg, pixel_dim=pixel_dim),
+            "in_features": levels,
             "weight": memory_weight(cfg),
             "proj_init": cfg.MODEL.MEMORY.PROJ_INIT,
         }
