@@ -36,10 +36,12 @@ import detic_memory  # noqa: E402  (first: makes the python-only detectron2 impo
 import torch  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from detic_memory.data.classes import find_clip_dir, load_class_info  # noqa: E402
+from detic_memory.data.classes import embedding_metadata  # noqa: E402
 from detic_memory.data.format import decode_segmentation, load_json, read_depth, read_rgb  # noqa: E402
+from detic_memory.data.register import load_embodied_json  # noqa: E402
 from detic_memory.data.synthetic.generate import generate_split  # noqa: E402
 from detic_memory.memory import ExplicitObjectMemory, ObjectObservations  # noqa: E402
+from detic_memory.modeling import load_text_embeddings  # noqa: E402
 
 PALETTE = np.array(
     [[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180], [70, 240, 240],
@@ -62,57 +64,44 @@ def make_split(name, split, seed, args):
     return json_file
 
 
-def load_frames(json_file):
-    data = load_json(json_file)
-    root = os.path.dirname(json_file)
-    by_image = {}
-    for ann in data["annotations"]:
-        by_image.setdefault(ann["image_id"], []).append(ann)
-    images = sorted(data["images"], key=lambda im: (im["scene_id"], str(im["episode_id"]), im["frame_index"]))
-    return data, root, images, by_image
+def class_names(json_file):
+    return [c["name"] for c in sorted(load_json(json_file)["categories"], key=lambda c: c["id"])]
 
 
-def class_embeddings(categories):
-    clip_dir = find_clip_dir()
-    if clip_dir is None:
+def class_embeddings(names):
+    """L2-normalised CLIP text embeddings of ``names`` (the rows the dataset metadata names)."""
+    meta = embedding_metadata(names)
+    if not meta:
         raise SystemExit("[demo] needs the CLIP text embeddings in ../shared/data/clip/")
-    info = load_class_info(clip_dir)
-    rows = [info["rows_of_npy_files"].index(c["name"]) for c in categories]
-    table = np.load(os.path.join(clip_dir, "mp3d_clip.npy")).astype(np.float32)[rows]
-    table = torch.from_numpy(table)
+    table = load_text_embeddings(meta["embedding_file"], meta["embedding_rows"])
     return table / table.norm(dim=1, keepdim=True)
 
 
-def frame_tensors(root, image, anns, categories):
-    depth = torch.from_numpy(read_depth(os.path.join(root, image["depth_file_name"]), image.get("depth_scale", 1000.0)))
-    height, width = image["height"], image["width"]
-    cat_index = {c["id"]: i for i, c in enumerate(categories)}
+def frame_tensors(record):
+    """depth, intrinsics, pose, GT masks and GT classes of one dataset dict (load_embodied_json)."""
+    depth = torch.from_numpy(read_depth(record["depth_file_name"], record["depth_scale"]))
+    height, width = record["height"], record["width"]
+    anns = record["annotations"]
     masks = [torch.from_numpy(decode_segmentation(a["segmentation"], height, width).astype(bool)) for a in anns]
-    labels = torch.tensor([cat_index[a["category_id"]] for a in anns], dtype=torch.long)
     masks = torch.stack(masks) if masks else torch.zeros(0, height, width, dtype=torch.bool)
-    return (
-        depth,
-        torch.tensor(image["intrinsics"], dtype=torch.float32),
-        torch.tensor(image["pose"], dtype=torch.float32),
-        masks,
-        labels,
-    )
+    labels = torch.tensor([a["category_id"] for a in anns], dtype=torch.long)
+    intrinsics = torch.tensor(record["intrinsics"], dtype=torch.float32)
+    return depth, intrinsics, torch.tensor(record["pose"], dtype=torch.float32), masks, labels
 
 
 def memory_recall(json_file, persist, embeddings):
     """Fraction of GT objects whose memory read (before their frame is written) gives their class."""
-    data, root, images, by_image = load_frames(json_file)
+    records = load_embodied_json(json_file)
     memory = ExplicitObjectMemory(embeddings, occupancy_thresh=0.4, score_thresh=0.3)
     state = memory.init_state()
     recalled, total, last_episode, last = 0, 0, None, None
-    for image in tqdm(images, desc=f"memory recall ({persist})", unit="frame", leave=False, mininterval=2.0):
-        if persist == "episode" and image["episode_id"] != last_episode:
+    for record in tqdm(records, desc=f"memory recall ({persist})", unit="frame", leave=False, mininterval=2.0):
+        if persist == "episode" and record["episode_id"] != last_episode:
             state = memory.init_state()
-        last_episode = image["episode_id"]
-        anns = by_image.get(image["id"], [])
-        depth, K, pose, masks, labels = frame_tensors(root, image, anns, data["categories"])
+        last_episode = record["episode_id"]
+        depth, K, pose, masks, labels = frame_tensors(record)
         z_m = memory.read([state], depth[None], K[None], pose[None], [depth.shape])[0][0]  # (d2, H, W)
-        if len(anns):
+        if len(labels):
             # class of each object = the class embedding most of its memory pixels read back
             pixel_class = torch.where(z_m.abs().sum(0) > 0, (embeddings @ z_m.flatten(1)).argmax(0).view(depth.shape), -1)
             for mask, label in zip(masks, labels):
@@ -122,11 +111,11 @@ def memory_recall(json_file, persist, embeddings):
                     recalled += 1
         observations = ObjectObservations(features=embeddings[labels], scores=torch.ones(len(labels)), masks=masks)
         memory.write([state], depth[None], K[None], pose[None], [observations])
-        last = (image, z_m, masks, labels)
-    return recalled / max(total, 1), total, memory, state, root, last
+        last = (record, z_m, masks, labels)
+    return recalled / max(total, 1), total, memory, state, last
 
 
-def save_semantic_map(memory, state, categories, path):
+def save_semantic_map(memory, state, names, path):
     from PIL import Image
 
     cells = state.cells()
@@ -145,14 +134,14 @@ def save_semantic_map(memory, state, categories, path):
         (picture.shape[1] * scale, picture.shape[0] * scale), Image.NEAREST
     ).save(path)
     present = sorted(set(labels[occupied].tolist()))
-    return [categories[i]["name"] for i in present]
+    return [names[i] for i in present]
 
 
-def save_readback(root, last, embeddings, path):
+def save_readback(last, embeddings, path):
     from PIL import Image
 
-    image, z_m, masks, labels = last
-    rgb = read_rgb(os.path.join(root, image["file_name"]))
+    record, z_m, masks, labels = last
+    rgb = read_rgb(record["file_name"])
     gt = np.zeros_like(rgb)
     for mask, label in zip(masks.numpy(), labels.numpy()):
         gt[mask] = PALETTE[label % len(PALETTE)]
@@ -169,8 +158,7 @@ def detector_timing(json_file, frames):
 
     from detic_memory import EmbodiedPredictor, add_detic_memory_config, build_model
 
-    data, root, images, by_image = load_frames(json_file)
-    images = images[:frames]
+    images = load_embodied_json(json_file)[:frames]
     cfg = get_cfg()
     add_detic_memory_config(cfg)
     cfg.merge_from_file(os.path.join(REPO, "configs", "Detic-C2_R50_FPN_MP3D15.yaml"))
@@ -185,8 +173,8 @@ def detector_timing(json_file, frames):
     predictor.model.load_state_dict(base.state_dict(), strict=False)  # same weights (W_m stays 0)
     base_times, memory_times = [], []
     for image in tqdm(images, desc="detector, memory off / on", unit="frame", leave=False, mininterval=2.0):
-        rgb = read_rgb(os.path.join(root, image["file_name"]))
-        depth = read_depth(os.path.join(root, image["depth_file_name"]), image.get("depth_scale", 1000.0))
+        rgb = read_rgb(image["file_name"])
+        depth = read_depth(image["depth_file_name"], image["depth_scale"])
         inputs = {"image": torch.as_tensor(rgb.transpose(2, 0, 1).astype("float32")),
                   "height": rgb.shape[0], "width": rgb.shape[1]}
         start = time.perf_counter()
@@ -216,14 +204,14 @@ def main(argv=None):
 
     rows = []
     for name, json_file in splits.items():
-        categories = load_json(json_file)["categories"]
-        embeddings = class_embeddings(categories)
+        names = class_names(json_file)
+        embeddings = class_embeddings(names)
         for persist in ("scene", "episode"):
-            recall, total, memory, state, root, last = memory_recall(json_file, persist, embeddings)
+            recall, total, memory, state, last = memory_recall(json_file, persist, embeddings)
             rows.append((name, persist, recall, total, state.num_cells, state.observed_area_m2))
             if name == "test" and persist == "scene":
-                present = save_semantic_map(memory, state, categories, os.path.join(args.output, "semantic_map.png"))
-                save_readback(root, last, embeddings, os.path.join(args.output, "memory_readback.png"))
+                present = save_semantic_map(memory, state, names, os.path.join(args.output, "semantic_map.png"))
+                save_readback(last, embeddings, os.path.join(args.output, "memory_readback.png"))
 
     print("\nMemory recall with oracle detections (fraction of ground-truth objects whose class the memory")
     print("reads back correctly before their frame is written; not AP50):")
