@@ -22,3 +22,24 @@ MODEL:
     NUM_CLASSES: 15
 INPUT:
   FORMAT: "RGB"
+# The paper's data (Section V): convert it with tools/convert_paper_hdf5.py into datasets/mp3d/<split>/,
+# which `import detic_memory` registers as embodied_mp3d_<split> (datasets/README.md).
+DATASETS:
+  TRAIN: ("embodied_mp3d_train",)
+  TEST: ("embodied_mp3d_val",)
+DATALOADER:
+  EPISODES_PER_BATCH: 2   # 2 episodes x 20 frames = 40 frames per iteration (Section V.A)
+  FRAMES_PER_EPISODE: 20
+# Fine-tuning from DETIC weights (MODEL.WEIGHTS path/to/detic.pth): SGD, lr 1e-5, 10000 iterations,
+# a checkpoint and a validation AP50 every 1000 (tools/select_checkpoint.py applies the paper's rule).
+SOLVER:
+  IMS_PER_BATCH: 40
+  BASE_LR: 0.00001
+  STEPS: (100000,)
+  MAX_ITER: 10000
+  WARMUP_ITERS: 0
+  CHECKPOINT_PERIOD: 1000
+TEST:
+  EVAL_PERIOD: 1000
+  MEMORY_PROTOCOL: "scene"
+OUTPUT_DIR: "output/mp3d/base"

@@ -67,6 +67,9 @@ def add_memory_config(cfg):
     # In training, also write this batch's detections (an extra no-grad inference pass).
     # Off: training reads memory states loaded from tools/precompute_memory.py, as the paper.
     m.WRITE_IN_TRAINING = False
+    # Memory file of tools/precompute_memory.py (the training scenes' memory written by the base
+    # detector), loaded before training; "" = none (training starts from empty memories).
+    m.PRECOMPUTED_PATH = ""
     # Learning rate of the memory layers = SOLVER.BASE_LR * SOLVER.MEMORY_LR_FACTOR
     # (the paper: 1e-5 base, 1e-4 memory).
     cfg.SOLVER.MEMORY_LR_FACTOR = 10.0
@@ -94,7 +97,10 @@ def add_zero_shot_config(cfg):
 
 
 def add_detic_memory_config(cfg):
-    """Add every key the plugin uses, and CenterNet2's keys when ``centernet2`` is installed."""
+    """Add every key the plugin uses (memory, zero-shot head, embodied data and evaluation), and
+    CenterNet2's keys when ``centernet2`` is installed."""
+    from .data.config import add_embodied_data_config
+
     try:
         from centernet.config import add_centernet_config
     except ImportError:  # CenterNet2 is optional
@@ -103,6 +109,7 @@ def add_detic_memory_config(cfg):
         add_centernet_config(cfg)
     add_zero_shot_config(cfg)
     add_memory_config(cfg)
+    add_embodied_data_config(cfg)
     return cfg
 
 

@@ -3,7 +3,8 @@ synthetic scenes and converters.
 
 Importing this package registers ``EmbodiedDatasetMapper`` (``MAPPER_REGISTRY``, selected by
 ``cfg.INPUT.DATASET_MAPPER_NAME``) and the builtin synthetic splits ``embodied_synthetic_{train,val,test,ood}``
-(``$DETIC_MEMORY_DATASETS/synthetic/<split>/annotations.json``, default root ``datasets/``).  The synthetic
+(``$DETIC_MEMORY_DATASETS/synthetic/<split>/annotations.json``, default root ``datasets/``) and
+``embodied_mp3d_{train,val,test}`` (``.../mp3d/<split>/annotations.json``, the paper's converted data).  The synthetic
 generator and the converters are imported on use only (``detic_memory.data.synthetic``, ``.converters``).
 """
 from .classes import PAPER_15_CLASSES, embedding_metadata, find_clip_dir
@@ -18,9 +19,11 @@ except ImportError:  # pragma: no cover - the geometry-free parts work without D
 else:
     from .build import build_embodied_test_loader, build_embodied_train_loader, stream_dataset
     from .mapper import MAPPER_REGISTRY, EmbodiedDatasetMapper, build_dataset_mapper
-    from .register import (EVALUATOR_TYPE, load_embodied_json, register_all_embodied_synthetic,
+    from .register import (EVALUATOR_TYPE, load_embodied_json, register_all_embodied_mp3d,
+                           register_all_embodied_synthetic,
                            register_embodied_dataset)
     from .samplers import (EpisodeBatchSampler, EpisodeTrainingSampler, SceneStreamSampler, group_episodes,
                            shard_scenes, stream_plan)
 
     register_all_embodied_synthetic()
+    register_all_embodied_mp3d()

@@ -13,6 +13,8 @@
 ``DATALOADER.EPISODE_CLIP``    "random" or "start": which window of a longer episode a batch takes
 ``TEST.MEMORY_PROTOCOL``       "scene" (memory persists over a scene's episodes, the paper's default),
                                "episode" (reset every episode), "scene_x2" (two passes: 100 episodes)
+``TEST.AP50_STAGES``           episode ranges [first, last] (1-based, inclusive) of the per-stage AP50 of
+                               long-term runs (default 1-10, 11-25, 26-50, 51-100)
 """
 __all__ = ["add_embodied_data_config", "PAPER_NOISE", "effective_noise", "MEMORY_PROTOCOLS"]
 
@@ -33,6 +35,7 @@ def add_embodied_data_config(cfg):
         (d, "FRAMES_PER_EPISODE", 20),
         (d, "EPISODE_CLIP", "random"),
         (t, "MEMORY_PROTOCOL", "scene"),
+        (t, "AP50_STAGES", [[1, 10], [11, 25], [26, 50], [51, 100]]),
     ]
     for node, key, value in defaults:
         if key not in node:

@@ -17,6 +17,7 @@ from .classes import PAPER_15_CLASSES, embedding_metadata
 from .format import IMAGE_EXTRA_KEYS, load_json
 
 __all__ = ["load_embodied_json", "register_embodied_dataset", "register_all_embodied_synthetic",
+           "register_all_embodied_mp3d",
            "EVALUATOR_TYPE", "SYNTHETIC_SPLITS", "episode_sort_key"]
 
 logger = logging.getLogger(__name__)
@@ -107,21 +108,31 @@ def register_embodied_dataset(name: str, json_file: str, image_root: Optional[st
     MetadataCatalog.get(name).set(**meta)
 
 
-def register_all_embodied_synthetic(root: Optional[str] = None) -> List[str]:
-    """Register ``embodied_synthetic_<split>`` for the synthetic splits under ``root``; returns the names."""
+def _register_collection(collection: str, fixed_splits, root: Optional[str], metadata_of) -> List[str]:
     root = os.path.expanduser(root if root is not None else os.getenv("DETIC_MEMORY_DATASETS", "datasets"))
-    base = os.path.join(root, "synthetic")
-    splits = list(SYNTHETIC_SPLITS)
+    base = os.path.join(root, collection)
+    splits = list(fixed_splits)
     if os.path.isdir(base):
         splits += sorted(d for d in os.listdir(base)
                          if d not in splits and os.path.isfile(os.path.join(base, d, "annotations.json")))
     names = []
     for split in splits:
-        name = f"embodied_synthetic_{split}"
+        name = f"embodied_{collection}_{split}"
         if name in DatasetCatalog.list():
             continue
         folder = os.path.join(base, split)
-        register_embodied_dataset(name, os.path.join(folder, "annotations.json"), folder,
-                                  {"style": "B" if split == "ood" else "A"})
+        register_embodied_dataset(name, os.path.join(folder, "annotations.json"), folder, metadata_of(split))
         names.append(name)
     return names
+
+
+def register_all_embodied_synthetic(root: Optional[str] = None) -> List[str]:
+    """Register ``embodied_synthetic_<split>`` for the synthetic splits under ``root``; returns the names."""
+    return _register_collection("synthetic", SYNTHETIC_SPLITS, root,
+                                lambda split: {"style": "B" if split == "ood" else "A"})
+
+
+def register_all_embodied_mp3d(root: Optional[str] = None) -> List[str]:
+    """Register ``embodied_mp3d_<split>`` (train, val, test and any other ``mp3d/<name>/annotations.json``
+    under ``root``): the paper's Matterport3D data once converted by ``tools/convert_paper_hdf5.py``."""
+    return _register_collection("mp3d", ("train", "val", "test"), root, lambda split: {})

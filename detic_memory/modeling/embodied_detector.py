@@ -21,11 +21,16 @@ Input contract: each dict of ``batched_inputs`` holds Detectron2's ``image`` (C 
 - ``intrinsics``: 3 x 3 pinhole matrix for the H x W image (pixel centres at integer coordinates);
 - ``pose``: 4 x 4 camera-to-world (OpenCV camera: x right, y down, z forward), rigid;
 - ``stream_id``: the scene being explored (memory is kept per stream);
-- ``episode_id`` (needed with ``MODEL.MEMORY.PERSIST episode``) and ``frame_index`` (informational).
+- ``episode_id`` (needed with ``MODEL.MEMORY.PERSIST episode``) and ``frame_index`` (informational);
+- ``memory_reset`` (optional): when true, the stream's memory is emptied before this frame is read. The
+  test loader sets it on the first frame of every walk under ``TEST.MEMORY_PROTOCOL`` (each scene; each
+  episode under ``"episode"``), so the protocol, not the model, decides when memory starts afresh.
 
 Within one batch all reads happen before the writes: feed one frame per batch for strict frame order.
 """
 from typing import Dict
+
+import contextlib
 
 import torch
 from detectron2.layers.mask_ops import paste_masks_in_image
@@ -120,6 +125,9 @@ class EmbodiedDetectorMixin:
     def _memory_context(self, batched_inputs) -> MemoryContext:
         device = self.device
         geometry = [check_geometry(i, x, self.memory_persist) for i, x in enumerate(batched_inputs)]
+        for x in batched_inputs:
+            if x.get("memory_reset", False):
+                self.memory_store.reset(x["stream_id"])
         states = self.memory_store.states_for(
             [x["stream_id"] for x in batched_inputs], [x.get("episode_id") for x in batched_inputs], device=device
         )
@@ -216,6 +224,18 @@ class EmbodiedDetectorMixin:
 
     def load_memory(self, path):
         self.memory_store.load(path, device=self.device)
+
+    @contextlib.contextmanager
+    def isolated_memory(self):
+        """Run the ``with`` block on an empty store of its own; the model's streams (e.g. the precomputed
+        memory of the training scenes) are untouched and back in place afterwards. Evaluation during
+        training uses it."""
+        kept = self.memory_store
+        self.memory_store = MemoryStore(self.memory, persist=kept.persist)
+        try:
+            yield self.memory_store
+        finally:
+            self.memory_store = kept
 
 
 def embodied_class(meta_arch: type) -> type:

@@ -1,0 +1,16 @@
+# The paper's base detector fine-tuned end to end with the explicit object memory baseline, Eq. 10-12 (Section V.A): lambda 100, tau_s 0.3,
+# base layers lr 1e-5, memory layers 1e-4, memory of the training scenes precomputed with the base detector:
+#   python tools/precompute_memory.py --config-file configs/Detic-C2_R50_FPN_MP3D15_ExplicitObjectMemory.yaml MODEL.WEIGHTS base.pth
+#   python tools/train_net.py --config-file configs/Detic-C2_R50_FPN_MP3D15_ExplicitObjectMemory.yaml MODEL.WEIGHTS base.pth
+_BASE_: "Detic-C2_R50_FPN_MP3D15.yaml"
+MODEL:
+  MEMORY:
+    ENABLED: True
+    TYPE: "explicit_object"
+    WEIGHT: 100.0
+    SCORE_THRESH: 0.3
+    OCCUPANCY_THRESH: 0.4
+    PRECOMPUTED_PATH: "output/mp3d/explicit_object/precomputed_memory.pth"
+SOLVER:
+  MEMORY_LR_FACTOR: 10.0
+OUTPUT_DIR: "output/mp3d/explicit_object"

@@ -1,0 +1,24 @@
+# The synthetic base detector fine-tuned with explicit object memory (the baseline of Eq. 10-12):
+# lambda 100, tau_s 0.3, tau_o 0.4, memory of the training scenes precomputed with the base detector (Section V.A).
+#   python tools/precompute_memory.py --config-file configs/synthetic/Detic-C2_R18_Synthetic_ExplicitObjectMemory.yaml
+#   python tools/train_net.py --config-file configs/synthetic/Detic-C2_R18_Synthetic_ExplicitObjectMemory.yaml
+_BASE_: "Detic-C2_R18_Synthetic.yaml"
+MODEL:
+  WEIGHTS: "output/synthetic/base/model_final.pth"
+  MEMORY:
+    ENABLED: True
+    TYPE: "explicit_object"
+    WEIGHT: -1.0  # the paper's 100
+    SCORE_THRESH: 0.3
+    OCCUPANCY_THRESH: 0.4
+    PRECOMPUTED_PATH: "output/synthetic/explicit_object/precomputed_memory.pth"
+SOLVER:
+  BASE_LR: 0.002
+  MEMORY_LR_FACTOR: 10.0
+  STEPS: (800,)
+  MAX_ITER: 1000
+  WARMUP_ITERS: 20
+  CHECKPOINT_PERIOD: 200
+TEST:
+  EVAL_PERIOD: 200
+OUTPUT_DIR: "output/synthetic/explicit_object"

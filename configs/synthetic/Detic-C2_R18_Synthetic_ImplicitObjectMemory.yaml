@@ -1,0 +1,23 @@
+# The synthetic base detector fine-tuned with implicit object memory (the paper's method, Eq. 4-9):
+# lambda 5, tau_s 0.3, memory of the training scenes precomputed with the base detector (Section V.A).
+#   python tools/precompute_memory.py --config-file configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+#   python tools/train_net.py --config-file configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+_BASE_: "Detic-C2_R18_Synthetic.yaml"
+MODEL:
+  WEIGHTS: "output/synthetic/base/model_final.pth"
+  MEMORY:
+    ENABLED: True
+    TYPE: "implicit_object"
+    WEIGHT: -1.0  # the paper's 5
+    SCORE_THRESH: 0.3
+    PRECOMPUTED_PATH: "output/synthetic/implicit_object/precomputed_memory.pth"
+SOLVER:
+  BASE_LR: 0.002
+  MEMORY_LR_FACTOR: 10.0
+  STEPS: (800,)
+  MAX_ITER: 1000
+  WARMUP_ITERS: 20
+  CHECKPOINT_PERIOD: 200
+TEST:
+  EVAL_PERIOD: 200
+OUTPUT_DIR: "output/synthetic/implicit_object"

@@ -1,0 +1,22 @@
+"""Training and evaluation engine: the embodied trainer, a launcher that also runs on CPU (gloo), the run
+config, and the paper's checkpoint selection rule."""
+from .checkpoint_selection import read_eval_records, select_checkpoint
+from .launch import create_ddp_model, launch
+from .setup import load_config, setup
+from .precompute import memory_reading_disabled, precompute_memory
+from .trainer import EmbodiedTrainer, build_embodied_optimizer, memory_parameter_names, unwrap_model
+
+__all__ = [
+    "EmbodiedTrainer",
+    "build_embodied_optimizer",
+    "create_ddp_model",
+    "launch",
+    "load_config",
+    "memory_parameter_names",
+    "memory_reading_disabled",
+    "precompute_memory",
+    "read_eval_records",
+    "select_checkpoint",
+    "setup",
+    "unwrap_model",
+]

@@ -1,0 +1,161 @@
+"""``EmbodiedTrainer``: Detectron2's ``DefaultTrainer`` for embodied detection.
+
+What it changes, and nothing else:
+
+- the model is :func:`detic_memory.build_model` (the config's own model; wrapped with memory when
+  ``MODEL.MEMORY.ENABLED``);
+- training batches are whole episodes in frame order (:func:`build_embodied_train_loader`), test loaders walk
+  each scene under ``TEST.MEMORY_PROTOCOL`` and mark where memory starts afresh (:func:`build_embodied_test_loader`);
+- datasets of evaluator type ``embodied_ap50`` are scored by :class:`EmbodiedAP50Evaluator`;
+- the optimizer gives the memory layers (``W_m``, the pixel memory's GRU) the learning rate
+  ``SOLVER.BASE_LR * SOLVER.MEMORY_LR_FACTOR`` (the paper: 1e-5 base, 1e-4 memory);
+- ``MODEL.MEMORY.PRECOMPUTED_PATH`` (from ``tools/precompute_memory.py``) is loaded before training, so the
+  training frames read their scene's memory as written by the base detector (Section V.A);
+- evaluation runs on a memory store of its own, so it never disturbs the training scenes' memory;
+- DDP also works on CPU (``gloo``; see :mod:`detic_memory.engine.launch`).
+"""
+import contextlib
+import logging
+import os
+import weakref
+from typing import Dict, List
+
+import torch
+from detectron2.checkpoint import DetectionCheckpointer
+from detectron2.data import build_detection_train_loader
+from detectron2.engine import AMPTrainer, DefaultTrainer, SimpleTrainer
+from detectron2.solver.build import get_default_optimizer_params, maybe_add_gradient_clipping
+from detectron2.utils import comm
+from detectron2.utils.logger import setup_logger
+
+from ..data import EmbodiedDatasetMapper, build_dataset_mapper, build_embodied_test_loader, build_embodied_train_loader
+from ..evaluation import build_embodied_evaluator
+from ..modeling import build_model
+from .launch import create_ddp_model
+
+__all__ = ["EmbodiedTrainer", "memory_parameter_names", "unwrap_model"]
+
+logger = logging.getLogger(__name__)
+
+# Parameters of the memory layers inside a MemoryBackbone (named by its attributes).
+MEMORY_PARAMETER_PREFIXES = ("backbone.memory_proj.", "backbone.memory.")
+
+
+def unwrap_model(model: torch.nn.Module) -> torch.nn.Module:
+    """The model inside a ``DistributedDataParallel`` wrapper (or the model itself)."""
+    return model.module if isinstance(model, torch.nn.parallel.DistributedDataParallel) else model
+
+
+def memory_parameter_names(model: torch.nn.Module) -> List[str]:
+    """Names of the trainable memory-layer parameters (empty for a model without memory)."""
+    return [n for n, p in unwrap_model(model).named_parameters()
+            if p.requires_grad and n.startswith(MEMORY_PARAMETER_PREFIXES)]
+
+
+def build_embodied_optimizer(cfg, model: torch.nn.Module) -> torch.optim.Optimizer:
+    """Detectron2's SGD (norm/bias rules, gradient clipping) with memory layers at ``MEMORY_LR_FACTOR`` x lr.
+
+    The learning-rate schedule multiplies every group's own initial lr, so the ratio holds throughout.
+    """
+    memory_names = set(memory_parameter_names(model))
+    memory_params = {id(p) for n, p in unwrap_model(model).named_parameters() if n in memory_names}
+    groups = get_default_optimizer_params(
+        model,
+        base_lr=cfg.SOLVER.BASE_LR,
+        weight_decay_norm=cfg.SOLVER.WEIGHT_DECAY_NORM,
+        bias_lr_factor=cfg.SOLVER.BIAS_LR_FACTOR,
+        weight_decay_bias=cfg.SOLVER.WEIGHT_DECAY_BIAS,
+    )
+    factor = float(cfg.SOLVER.get("MEMORY_LR_FACTOR", 1.0))
+    split = []  # Detectron2 merges parameters of equal settings into one group: take the memory ones out
+    for group in groups:
+        base = [p for p in group["params"] if id(p) not in memory_params]
+        memory = [p for p in group["params"] if id(p) in memory_params]
+        if base:
+            split.append(dict(group, params=base))
+        if memory:
+            split.append(dict(group, params=memory, lr=group["lr"] * factor))
+    groups = split
+    if memory_names:
+        logger.info("Memory layers at lr x %s: %s", factor, sorted(memory_names))
+    return maybe_add_gradient_clipping(cfg, torch.optim.SGD)(
+        groups,
+        lr=cfg.SOLVER.BASE_LR,
+        momentum=cfg.SOLVER.MOMENTUM,
+        nesterov=cfg.SOLVER.NESTEROV,
+        weight_decay=cfg.SOLVER.WEIGHT_DECAY,
+    )
+
+
+def _uses_embodied_mapper(cfg) -> bool:
+    return isinstance(build_dataset_mapper(cfg, True), EmbodiedDatasetMapper)
+
+
+class EmbodiedTrainer(DefaultTrainer):
+    """``DefaultTrainer`` for embodied detection (see the module docstring)."""
+
+    def __init__(self, cfg):
+        # DefaultTrainer.__init__, with a DDP wrapper that also works for CPU models.
+        super(DefaultTrainer, self).__init__()
+        if not logging.getLogger("detectron2").isEnabledFor(logging.INFO):
+            setup_logger()
+        cfg = DefaultTrainer.auto_scale_workers(cfg, comm.get_world_size())
+        model = self.build_model(cfg)
+        self.load_precomputed_memory(cfg, model)
+        optimizer = self.build_optimizer(cfg, model)
+        data_loader = self.build_train_loader(cfg)
+        model = create_ddp_model(model, broadcast_buffers=False)
+        self._trainer = (AMPTrainer if cfg.SOLVER.AMP.ENABLED else SimpleTrainer)(model, data_loader, optimizer)
+        self.scheduler = self.build_lr_scheduler(cfg, optimizer)
+        self.checkpointer = DetectionCheckpointer(model, cfg.OUTPUT_DIR, trainer=weakref.proxy(self))
+        self.start_iter = 0
+        self.max_iter = cfg.SOLVER.MAX_ITER
+        self.cfg = cfg
+        self.register_hooks(self.build_hooks())
+
+    @classmethod
+    def build_model(cls, cfg):
+        model = build_model(cfg)
+        logger.info("Model: %s (%.2f M parameters)", type(model).__name__,
+                    sum(p.numel() for p in model.parameters()) / 1e6)
+        return model
+
+    @staticmethod
+    def load_precomputed_memory(cfg, model):
+        """Load ``MODEL.MEMORY.PRECOMPUTED_PATH`` into the model's memory store (when memory is on)."""
+        path = cfg.MODEL.MEMORY.get("PRECOMPUTED_PATH", "") if "MEMORY" in cfg.MODEL else ""
+        if not path:
+            return
+        if not cfg.MODEL.MEMORY.ENABLED:
+            raise ValueError(f"MODEL.MEMORY.PRECOMPUTED_PATH={path!r} is set but MODEL.MEMORY.ENABLED is False")
+        if not os.path.isfile(path):
+            raise FileNotFoundError(f"MODEL.MEMORY.PRECOMPUTED_PATH: no memory file at {path!r} "
+                                    "(make it with tools/precompute_memory.py)")
+        unwrap_model(model).load_memory(path)
+        logger.info("Loaded the precomputed memory of %d streams from %s", len(unwrap_model(model).memory_store), path)
+
+    @classmethod
+    def build_optimizer(cls, cfg, model):
+        return build_embodied_optimizer(cfg, model)
+
+    @classmethod
+    def build_train_loader(cls, cfg):
+        if _uses_embodied_mapper(cfg):
+            return build_embodied_train_loader(cfg)
+        return build_detection_train_loader(cfg, mapper=build_dataset_mapper(cfg, True))
+
+    @classmethod
+    def build_test_loader(cls, cfg, dataset_name):
+        return build_embodied_test_loader(cfg, dataset_name)
+
+    @classmethod
+    def build_evaluator(cls, cfg, dataset_name, output_folder=None):
+        return build_embodied_evaluator(cfg, dataset_name, output_folder)
+
+    @classmethod
+    def test(cls, cfg, model, evaluators=None) -> Dict:
+        """``DefaultTrainer.test`` on a fresh memory store (memory on) that is dropped afterwards."""
+        inner = unwrap_model(model)
+        scope = inner.isolated_memory() if hasattr(inner, "isolated_memory") else contextlib.nullcontext()
+        with scope:
+            return super().test(cfg, model, evaluators)

@@ -1,0 +1,183 @@
+"""Training and evaluation end to end on a tiny synthetic split: the base detector, memory pre-computation,
+training with memory, the test protocols, results.json, checkpoint selection and a 2-process CPU run."""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+from detectron2.checkpoint import DetectionCheckpointer
+
+from detic_memory.data import build_embodied_test_loader, register_embodied_dataset
+from detic_memory.data.classes import PAPER_15_CLASSES
+from detic_memory.data.synthetic.generate import generate_split
+from detic_memory.engine import (EmbodiedTrainer, load_config, memory_parameter_names, memory_reading_disabled,
+                                 precompute_memory, read_eval_records, select_checkpoint)
+from detic_memory.modeling import MemoryStore
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CLIP = os.path.join(REPO, "..", "shared", "data", "clip")
+pytestmark = pytest.mark.skipif(not os.path.isdir(CLIP), reason="../shared/data/clip not present")
+BASE = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic.yaml")
+IMPLICIT = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
+TINY = [
+    "INPUT.MIN_SIZE_TRAIN", "(48,)", "INPUT.MAX_SIZE_TRAIN", "64", "INPUT.MIN_SIZE_TEST", "48",
+    "INPUT.MAX_SIZE_TEST", "64", "DATALOADER.FRAMES_PER_EPISODE", "2", "SOLVER.WARMUP_ITERS", "1",
+    "SOLVER.STEPS", "()", "SOLVER.MAX_ITER", "3", "SOLVER.CHECKPOINT_PERIOD", "2", "TEST.EVAL_PERIOD", "2",
+    "SOLVER.BASE_LR", "0.001", "SEED", "0",
+]
+
+# An untrained detector's scores are low: keep every detection, so that memory gets written.
+KEEP_ALL = ["MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0", "MODEL.CENTERNET.INFERENCE_TH", "0.0",
+            "MODEL.MEMORY.SCORE_THRESH", "0.0"]
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    """2 training scenes and 1 validation scene, 2 episodes x 3 frames each, 64 x 48."""
+    r = tmp_path_factory.mktemp("training_datasets")
+    for split, scenes in (("train", 2), ("val", 1)):
+        folder = r / "synthetic" / split
+        generate_split(str(folder), split, scenes, 2, 3, (64, 48), seed=5, progress=False)
+        register_embodied_dataset(f"tiny_{split}", str(folder / "annotations.json"))
+    return r
+
+
+def tiny_cfg(config_file, output_dir, *opts):
+    return load_config(config_file, TINY + ["DATASETS.TRAIN", "('tiny_train',)", "DATASETS.TEST", "('tiny_val',)",
+                                            "OUTPUT_DIR", str(output_dir)] + list(opts))
+
+
+def train(cfg):
+    trainer = EmbodiedTrainer(cfg)
+    trainer.resume_or_load(resume=False)
+    trainer.train()
+    return trainer
+
+
+def check_results(output_dir, dataset="tiny_val", protocol="scene"):
+    with open(os.path.join(output_dir, "results.json")) as f:
+        entry = json.load(f)[dataset]
+    assert entry["num_images"] == 6 and entry["protocol"] == protocol  # 2 episodes x 3 frames, each once
+    assert 0.0 <= entry["AP50"] <= 100.0
+    assert list(entry["per_class"]) == PAPER_15_CLASSES
+    assert list(entry["per_stage"]) == ["1-10", "11-25", "26-50", "51-100"]
+    assert entry["per_stage"]["11-25"] is None  # 2 episodes: no image in a later stage
+    return entry
+
+
+@pytest.fixture(scope="module")
+def base_run(root, tmp_path_factory):
+    out = tmp_path_factory.mktemp("base_run")
+    train(tiny_cfg(BASE, out))
+    return out
+
+
+def test_base_training_writes_checkpoints_metrics_and_results(base_run):
+    for name in ("model_0000001.pth", "model_final.pth", "metrics.json", "last_checkpoint"):
+        assert os.path.isfile(os.path.join(base_run, name)), name
+    records = read_eval_records(os.path.join(base_run, "metrics.json"))
+    assert [it for it, _ in records] == [1, 3]  # the periodic eval at iteration 1, the final one after training
+    chosen = select_checkpoint(records)
+    assert chosen.iteration in (1, 3)
+    check_results(base_run)
+
+
+def test_memory_layers_get_their_own_learning_rate(root, tmp_path):
+    cfg = tiny_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", "", "MODEL.MEMORY.PRECOMPUTED_PATH", "",
+                   "SOLVER.BASE_LR", "0.001", "SOLVER.MEMORY_LR_FACTOR", "10.0")
+    model = EmbodiedTrainer.build_model(cfg)
+    optimizer = EmbodiedTrainer.build_optimizer(cfg, model)
+    assert memory_parameter_names(model) == ["backbone.memory_proj.weight"]
+    lr_of = {id(p): g["lr"] for g in optimizer.param_groups for p in g["params"]}
+    assert lr_of[id(model.backbone.memory_proj.weight)] == pytest.approx(0.01)
+    assert lr_of[id(model.backbone.base.bottom_up.stem.conv1.weight)] == pytest.approx(0.001)
+
+
+def test_reading_disabled_is_exactly_the_base_detector(root, base_run, tmp_path):
+    base_cfg = tiny_cfg(BASE, tmp_path, "MODEL.WEIGHTS", str(base_run / "model_final.pth"), *KEEP_ALL)
+    base = EmbodiedTrainer.build_model(base_cfg).eval()
+    DetectionCheckpointer(base).load(base_cfg.MODEL.WEIGHTS)
+    mem_cfg = tiny_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", base_cfg.MODEL.WEIGHTS, "MODEL.MEMORY.PROJ_INIT", "xavier",
+                       "MODEL.MEMORY.PRECOMPUTED_PATH", "", *KEEP_ALL)
+    memory_model = EmbodiedTrainer.build_model(mem_cfg).eval()
+    DetectionCheckpointer(memory_model).load(mem_cfg.MODEL.WEIGHTS)
+    frames = [b[0] for b in build_embodied_test_loader(base_cfg, "tiny_val")][:3]
+    with torch.no_grad():
+        for frame in frames[:2]:  # fill the memory, so that reading it would change the features
+            memory_model([frame])
+        enhanced = memory_model([frames[2]])[0]["instances"]
+        with memory_reading_disabled(memory_model):
+            plain = memory_model([frames[2]])[0]["instances"]
+        expected = base([frames[2]])[0]["instances"]
+    assert memory_model.backbone.weight == 5.0  # restored after the block
+    assert len(expected) > 0
+    assert torch.equal(plain.pred_boxes.tensor, expected.pred_boxes.tensor)
+    assert torch.equal(plain.scores, expected.scores)
+    assert not (len(enhanced) == len(expected) and torch.equal(enhanced.scores, expected.scores))
+
+
+def test_precompute_then_train_with_memory(root, base_run, tmp_path):
+    weights = str(base_run / "model_final.pth")
+    memory_file = str(tmp_path / "memory" / "train_memory.pth")
+    cfg = tiny_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", weights, "MODEL.MEMORY.PRECOMPUTED_PATH", "", *KEEP_ALL)
+    model = EmbodiedTrainer.build_model(cfg)
+    DetectionCheckpointer(model).load(weights)
+    stats = precompute_memory(cfg, model, ["tiny_train"], memory_file, progress=False)
+    assert stats["streams"] == 2 and stats["frames"] == 12
+
+    store = MemoryStore(model.memory)
+    store.load(memory_file)
+    assert sorted(store.stream_ids) == ["synth_train_0000", "synth_train_0001"]
+    for sid in store.stream_ids:
+        state = store.get(sid)
+        assert state.num_cells > 0 and state.cell_values().abs().sum() > 0  # views and written objects
+
+    cfg = tiny_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", weights, "MODEL.MEMORY.PRECOMPUTED_PATH", memory_file,
+                   "SOLVER.MAX_ITER", "2", *KEEP_ALL)
+    trainer = train(cfg)
+    w_m = trainer.model.backbone.memory_proj.weight
+    assert w_m.abs().sum() > 0  # zero-initialised: only gradients through the read memory can move it
+    assert sorted(trainer.model.memory_store.stream_ids) == sorted(store.stream_ids)  # evaluation left them alone
+    check_results(tmp_path)
+
+
+@pytest.mark.parametrize("protocol, empty_reads", [
+    ("scene", [True, False, False, False, False, False]),
+    ("episode", [True, False, False, True, False, False]),
+    ("scene_x2", [True] + [False] * 11),  # the second pass reads what the first one wrote
+])
+def test_test_protocols_reset_memory_where_the_walk_says(root, tmp_path, protocol, empty_reads):
+    cfg = tiny_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", "", "MODEL.MEMORY.PRECOMPUTED_PATH", "",
+                   "TEST.MEMORY_PROTOCOL", protocol)
+    model = EmbodiedTrainer.build_model(cfg).eval()
+    seen = []
+    read = model.memory.read
+
+    def spy(states, *args, **kwargs):
+        seen.append(states[0].num_cells == 0)
+        return read(states, *args, **kwargs)
+
+    model.memory.read = spy
+    model.memory_store.state("synth_val_0000")  # left over from an earlier run: the walk's first frame resets it
+    model.memory_store.get("synth_val_0000").insert(torch.tensor([7]))
+    with torch.no_grad():
+        for batch in build_embodied_test_loader(cfg, "tiny_val"):
+            model(batch)
+    assert seen == empty_reads
+
+
+def test_two_process_cpu_training_run(root, tmp_path):
+    out = tmp_path / "ddp"
+    env = dict(os.environ, DETIC_MEMORY_DATASETS=str(root), OMP_NUM_THREADS="1")
+    cmd = [sys.executable, os.path.join(REPO, "tools", "train_net.py"), "--num-gpus", "2", "--dist-url", "auto",
+           "--config-file", BASE, *TINY, "SOLVER.MAX_ITER", "2", "TEST.EVAL_PERIOD", "0",
+           "DATASETS.TEST", "('embodied_synthetic_train',)", "OUTPUT_DIR", str(out)]  # 2 scenes: one per worker
+    proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    log = open(out / "log.txt").read()
+    assert "World size: 2" in log
+    assert os.path.isfile(out / "model_final.pth")
+    entry = json.load(open(out / "results.json"))["embodied_synthetic_train"]
+    assert entry["num_images"] == 12  # both workers' scenes (2 x 6 frames) gathered on the main process

@@ -1,0 +1,48 @@
+#!/usr/bin/env python
+"""Train and evaluate embodied detectors, Detectron2 style.
+
+    # base detector (memory off), then the same detector with implicit object memory:
+    python tools/train_net.py --config-file configs/synthetic/Detic-C2_R18_Synthetic.yaml
+    python tools/precompute_memory.py --config-file configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml \
+        MODEL.WEIGHTS output/synthetic/base/model_final.pth
+    python tools/train_net.py --config-file configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml \
+        MODEL.WEIGHTS output/synthetic/base/model_final.pth \
+        MODEL.MEMORY.PRECOMPUTED_PATH output/synthetic/implicit_object/precomputed_memory.pth
+    # evaluation only (the protocol from TEST.MEMORY_PROTOCOL: scene | episode | scene_x2):
+    python tools/train_net.py --config-file ... --eval-only MODEL.WEIGHTS path/to/model.pth
+
+``--num-gpus N`` starts N workers per machine: GPUs with NCCL when CUDA is there, CPU processes with gloo
+otherwise. ``--num-machines``, ``--machine-rank`` and ``--dist-url`` as in Detectron2.
+Evaluation writes OUTPUT_DIR/results.json; tools/select_checkpoint.py picks a checkpoint by the paper's rule.
+"""
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import detic_memory  # noqa: E402,F401  (first: makes the python-only detectron2 importable)
+from detectron2.checkpoint import DetectionCheckpointer  # noqa: E402
+from detectron2.engine import default_argument_parser  # noqa: E402
+from detectron2.utils import comm  # noqa: E402
+
+from detic_memory.engine import EmbodiedTrainer, launch, setup  # noqa: E402
+
+
+def main(args):
+    cfg = setup(args)
+    if args.eval_only:
+        model = EmbodiedTrainer.build_model(cfg)
+        DetectionCheckpointer(model, save_dir=cfg.OUTPUT_DIR).resume_or_load(cfg.MODEL.WEIGHTS, resume=args.resume)
+        results = EmbodiedTrainer.test(cfg, model)
+        comm.synchronize()
+        return results
+    trainer = EmbodiedTrainer(cfg)
+    trainer.resume_or_load(resume=args.resume)
+    return trainer.train()
+
+
+if __name__ == "__main__":
+    args = default_argument_parser().parse_args()
+    print("Command Line Args:", args)
+    launch(main, args.num_gpus, num_machines=args.num_machines, machine_rank=args.machine_rank,
+           dist_url=args.dist_url, args=(args,))
