@@ -73,6 +73,9 @@ def add_memory_config(cfg):
     # Learning rate of the memory layers = SOLVER.BASE_LR * SOLVER.MEMORY_LR_FACTOR
     # (the paper: 1e-5 base, 1e-4 memory).
     cfg.SOLVER.MEMORY_LR_FACTOR = 10.0
+    if "OPTIMIZER" not in cfg.SOLVER:
+        # "SGD" (the paper) or "ADAMW" (Detic's key; the CPU synthetic configs train from scratch with it).
+        cfg.SOLVER.OPTIMIZER = "SGD"
     return cfg
 
 

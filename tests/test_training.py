@@ -181,3 +181,27 @@ def test_two_process_cpu_training_run(root, tmp_path):
     assert os.path.isfile(out / "model_final.pth")
     entry = json.load(open(out / "results.json"))["embodied_synthetic_train"]
     assert entry["num_images"] == 12  # both workers' scenes (2 x 6 frames) gathered on the main process
+
+
+def test_eval_only_reproduces_the_final_evaluation(root, base_run, tmp_path):
+    env = dict(os.environ, DETIC_MEMORY_DATASETS=str(root))
+    cmd = [sys.executable, os.path.join(REPO, "tools", "train_net.py"), "--eval-only", "--config-file", BASE, *TINY,
+           "MODEL.WEIGHTS", str(base_run / "model_final.pth"), "DATASETS.TEST", "('embodied_synthetic_val',)",
+           "OUTPUT_DIR", str(tmp_path)]
+    proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    again = json.load(open(tmp_path / "results.json"))["embodied_synthetic_val"]
+    trained = json.load(open(base_run / "results.json"))["tiny_val"]  # the same frames, evaluated after training
+    assert again["AP50"] == trained["AP50"] and again["per_class"] == trained["per_class"]
+
+
+def test_adamw_optimizer_keeps_the_memory_learning_rate(root, tmp_path):
+    cfg = tiny_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", "", "MODEL.MEMORY.PRECOMPUTED_PATH", "",
+                   "SOLVER.OPTIMIZER", "ADAMW", "SOLVER.BASE_LR", "0.0002")
+    model = EmbodiedTrainer.build_model(cfg)
+    optimizer = EmbodiedTrainer.build_optimizer(cfg, model)
+    assert isinstance(optimizer, torch.optim.AdamW)
+    lr_of = {id(p): g["lr"] for g in optimizer.param_groups for p in g["params"]}
+    assert lr_of[id(model.backbone.memory_proj.weight)] == pytest.approx(0.002)
+    with pytest.raises(ValueError, match="SOLVER.OPTIMIZER"):
+        EmbodiedTrainer.build_optimizer(tiny_cfg(BASE, tmp_path, "SOLVER.OPTIMIZER", "LION"), model)

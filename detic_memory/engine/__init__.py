@@ -1,6 +1,7 @@
 """Training and evaluation engine: the embodied trainer, a launcher that also runs on CPU (gloo), the run
 config, and the paper's checkpoint selection rule."""
 from .checkpoint_selection import read_eval_records, select_checkpoint
+from .hooks import ProgressBarHook
 from .launch import create_ddp_model, launch
 from .setup import load_config, setup
 from .precompute import memory_reading_disabled, precompute_memory
@@ -8,6 +9,7 @@ from .trainer import EmbodiedTrainer, build_embodied_optimizer, memory_parameter
 
 __all__ = [
     "EmbodiedTrainer",
+    "ProgressBarHook",
     "build_embodied_optimizer",
     "create_ddp_model",
     "launch",

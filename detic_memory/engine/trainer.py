@@ -53,7 +53,9 @@ def memory_parameter_names(model: torch.nn.Module) -> List[str]:
 
 
 def build_embodied_optimizer(cfg, model: torch.nn.Module) -> torch.optim.Optimizer:
-    """Detectron2's SGD (norm/bias rules, gradient clipping) with memory layers at ``MEMORY_LR_FACTOR`` x lr.
+    """Detectron2's optimizer (norm/bias rules, gradient clipping) with memory layers at ``MEMORY_LR_FACTOR`` x lr.
+
+    ``SOLVER.OPTIMIZER`` (Detic's key): "SGD" (default; the paper) or "ADAMW".
 
     The learning-rate schedule multiplies every group's own initial lr, so the ratio holds throughout.
     """
@@ -78,13 +80,20 @@ def build_embodied_optimizer(cfg, model: torch.nn.Module) -> torch.optim.Optimiz
     groups = split
     if memory_names:
         logger.info("Memory layers at lr x %s: %s", factor, sorted(memory_names))
-    return maybe_add_gradient_clipping(cfg, torch.optim.SGD)(
-        groups,
-        lr=cfg.SOLVER.BASE_LR,
-        momentum=cfg.SOLVER.MOMENTUM,
-        nesterov=cfg.SOLVER.NESTEROV,
-        weight_decay=cfg.SOLVER.WEIGHT_DECAY,
-    )
+    name = str(cfg.SOLVER.get("OPTIMIZER", "SGD")).upper()
+    if name == "SGD":
+        return maybe_add_gradient_clipping(cfg, torch.optim.SGD)(
+            groups,
+            lr=cfg.SOLVER.BASE_LR,
+            momentum=cfg.SOLVER.MOMENTUM,
+            nesterov=cfg.SOLVER.NESTEROV,
+            weight_decay=cfg.SOLVER.WEIGHT_DECAY,
+        )
+    if name == "ADAMW":
+        return maybe_add_gradient_clipping(cfg, torch.optim.AdamW)(
+            groups, lr=cfg.SOLVER.BASE_LR, weight_decay=cfg.SOLVER.WEIGHT_DECAY
+        )
+    raise ValueError(f"SOLVER.OPTIMIZER={cfg.SOLVER.OPTIMIZER!r}: expected 'SGD' or 'ADAMW'")
 
 
 def _uses_embodied_mapper(cfg) -> bool:

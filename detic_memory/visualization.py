@@ -1,0 +1,84 @@
+"""Pictures of detections and of memory: detection overlays, and a memory drawn as a semantic map (Section VI).
+
+An implicit object memory stores, per ground-plane cell, the mean object embedding |M| = M / V of what was seen
+there (Eq. 9). Its embeddings live in the classifier's text-embedding space, so the memory can be read as an
+explicit semantic map: each cell that holds an object feature takes the class whose text embedding is most
+cosine-similar to |M|. The explicit object memory's own labels (Eq. 11-12) are drawn the same way.
+"""
+from typing import List, Optional, Sequence
+
+import numpy as np
+import torch
+
+__all__ = ["PALETTE", "class_color", "draw_detections", "memory_cell_classes", "semantic_map_image"]
+
+PALETTE = np.array(
+    [[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180], [70, 240, 240],
+     [240, 50, 230], [210, 245, 60], [250, 190, 212], [0, 128, 128], [220, 190, 255], [170, 110, 40],
+     [128, 0, 0], [170, 255, 195]], dtype=np.uint8,
+)
+UNSEEN, FREE = (40, 40, 40), (120, 120, 120)
+
+
+def class_color(index: int):
+    return tuple(int(c) for c in PALETTE[int(index) % len(PALETTE)])
+
+
+def draw_detections(rgb: np.ndarray, boxes, classes, names: Sequence[str], scores=None, title: str = "",
+                    min_score: float = 0.0) -> np.ndarray:
+    """``rgb`` (H x W x 3 uint8) with XYXY ``boxes`` outlined in their class colour and labelled."""
+    from PIL import Image, ImageDraw
+
+    picture = Image.fromarray(np.ascontiguousarray(rgb))
+    draw = ImageDraw.Draw(picture)
+    boxes = np.asarray(boxes, dtype=np.float32).reshape(-1, 4)
+    classes = np.asarray(classes, dtype=np.int64).reshape(-1)
+    scores = None if scores is None else np.asarray(scores, dtype=np.float32).reshape(-1)
+    for i, (box, cls) in enumerate(zip(boxes, classes)):
+        if scores is not None and scores[i] < min_score:
+            continue
+        color = class_color(cls)
+        draw.rectangle([float(v) for v in box], outline=color, width=2)
+        label = names[cls] if scores is None else f"{names[cls]} {scores[i]:.2f}"
+        draw.text((float(box[0]) + 2, float(box[1]) + 1), label, fill=color)
+    if title:
+        draw.rectangle([0, 0, 8 * len(title) + 6, 12], fill=(0, 0, 0))
+        draw.text((3, 0), title, fill=(255, 255, 255))
+    return np.asarray(picture)
+
+
+def memory_cell_classes(state, class_embeddings: torch.Tensor, cell_labels: Optional[torch.Tensor] = None):
+    """(cells (N x 2), class per cell (N,), -1 where no object) of a memory state.
+
+    ``cell_labels``: labels the memory computed itself (the explicit memory's Eq. 11-12); otherwise the class
+    of the text embedding nearest (cosine) to each cell's |M|, for cells that hold an object feature.
+    """
+    cells = state.cells()
+    if cell_labels is not None:
+        return cells, cell_labels.to(torch.long)
+    values = state.cell_values(normalise=True)
+    has_object = values.abs().sum(1) > 0
+    text = torch.nn.functional.normalize(class_embeddings.to(values.dtype), dim=1)
+    nearest = (torch.nn.functional.normalize(values, dim=1) @ text.T).argmax(1)
+    return cells, torch.where(has_object, nearest, torch.full_like(nearest, -1))
+
+
+def semantic_map_image(cells: torch.Tensor, labels: torch.Tensor, scale: int = 0, target: int = 480) -> np.ndarray:
+    """Top-down picture (x to the right, y up): unseen dark, seen free cells grey, object cells in class colour."""
+    if len(cells) == 0:
+        return np.full((target, target, 3), UNSEEN[0], dtype=np.uint8)
+    lo = cells.min(0).values
+    extent = (cells.max(0).values - lo + 1).tolist()
+    picture = np.empty((extent[0], extent[1], 3), dtype=np.uint8)
+    picture[:] = UNSEEN
+    xy = (cells - lo).numpy()
+    picture[xy[:, 0], xy[:, 1]] = FREE
+    occupied = (labels >= 0).numpy()
+    picture[xy[occupied, 0], xy[occupied, 1]] = PALETTE[labels[occupied].numpy() % len(PALETTE)]
+    picture = np.ascontiguousarray(np.flipud(np.transpose(picture, (1, 0, 2))))
+    scale = scale or max(1, target // max(picture.shape[:2]))
+    return np.repeat(np.repeat(picture, scale, axis=0), scale, axis=1)
+
+
+def legend(names: List[str], present: Sequence[int]) -> str:
+    return ", ".join(names[i] for i in sorted(set(int(p) for p in present)))
