@@ -10,7 +10,8 @@ from typing import List, Optional, Sequence
 import numpy as np
 import torch
 
-__all__ = ["PALETTE", "class_color", "draw_detections", "memory_cell_classes", "semantic_map_image"]
+__all__ = ["PALETTE", "class_color", "draw_detections", "legend", "legend_image", "memory_cell_classes",
+           "semantic_map_image"]
 
 PALETTE = np.array(
     [[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180], [70, 240, 240],
@@ -81,4 +82,22 @@ def semantic_map_image(cells: torch.Tensor, labels: torch.Tensor, scale: int = 0
 
 
 def legend(names: List[str], present: Sequence[int]) -> str:
+    """The names of the classes in ``present`` (indices), in class order, comma-separated."""
     return ", ".join(names[i] for i in sorted(set(int(p) for p in present)))
+
+
+def legend_image(names: List[str], present: Sequence[int], width: int, row_height: int = 14) -> np.ndarray:
+    """A strip ``width`` pixels wide naming the colours of the classes in ``present`` (plus free/unseen)."""
+    from PIL import Image, ImageDraw
+
+    entries = [(names[i], class_color(i)) for i in sorted(set(int(p) for p in present))]
+    entries += [("seen, no object", FREE), ("not seen", UNSEEN)]
+    per_row = max(1, width // 150)
+    rows = -(-len(entries) // per_row)
+    picture = Image.new("RGB", (width, rows * row_height + 4), (255, 255, 255))
+    draw = ImageDraw.Draw(picture)
+    for k, (name, color) in enumerate(entries):
+        x, y = (k % per_row) * 150 + 4, (k // per_row) * row_height + 2
+        draw.rectangle([x, y + 1, x + 10, y + 11], fill=color, outline=(0, 0, 0))
+        draw.text((x + 14, y), name, fill=(0, 0, 0))
+    return np.asarray(picture)

@@ -1,236 +1,289 @@
 #!/usr/bin/env python
-"""The demo of ``make demo``, on the embedded synthetic default.
+"""``make demo``: a base detector and the same detector with implicit object memory, side by side, on the
+embedded synthetic benchmark. Everything runs here, on CPU, with the project's own training code:
 
-INTERIM: training and AP50 evaluation (issue 6) are not built yet, so there is no trained detector to
-compare with and without memory. Until then this demo runs the largest real end-to-end path that
-exists, and says so in its output:
+1. generates small synthetic splits (cached under ``datasets/synthetic/demo_*``): training scenes, an
+   in-distribution test scene and an out-of-distribution (OOD: other textures, lighting and layouts) scene;
+2. trains the CPU-sized DETIC-style base detector from scratch
+   (``configs/synthetic/Detic-C2_R18_Synthetic.yaml``: CenterNet2 R18-FPN, zero-shot CLIP classifier);
+3. pre-computes the training scenes' memory with the base detector (``tools/precompute_memory.py``'s code);
+4. fine-tunes the base detector with implicit object memory
+   (``configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml``: lambda 5, tau_s 0.3, memory layers at
+   10x the base learning rate);
+5. evaluates both on the test and OOD scenes, memory persisting over each scene's episodes (the paper's protocol;
+   the memory model is also scored with memory reset every episode), prints the AP50 table and the per-frame
+   time of each model;
+6. writes detection overlays (ground truth | base | with memory) and the memory drawn as a semantic map
+   (Section VI), next to a map built from ground truth, under ``output/demo/``.
 
-1. generates a small synthetic RGB-D split (cached under ``datasets/synthetic/demo_*``) with
-   ``tools/make_synthetic.py``'s generator: an in-distribution test scene and an out-of-distribution one;
-2. **memory recall with oracle detections** — walks each scene's episodes in order; for every frame it
-   first *reads* the memory at the pixels of the frame's ground-truth objects, classifies each object by
-   the class embedding nearest to its memory features, and only then *writes* the frame's objects (their
-   masks, with the CLIP text embedding of their class as z_o). The printed table is the fraction of
-   objects the memory recalls correctly before the detector sees them, with the memory persisting over
-   the scene (the paper's protocol) vs. reset every episode. It exercises geometry, the growable grid and
-   both object memories end to end; the detector is replaced by ground truth, so it measures memory and
-   geometry, not detection;
-3. runs the DETIC-style embodied detector (CenterNet2 + zero-shot CLIP head, **untrained weights**) over
-   the test stream with ``EmbodiedPredictor``, memory on and off, and prints the per-frame time ratio;
-4. writes ``output/demo/semantic_map.png`` (the memory as an explicit semantic map, Section VI) and
-   ``output/demo/memory_readback.png`` (a frame, its ground truth, and the classes read back from memory).
+The same steps with the command-line tools are printed at the end. Logs: ``output/demo/log.txt``.
 """
 import argparse
+import contextlib
 import json
+import logging
 import os
 import statistics
 import sys
 import time
 
-import numpy as np
-
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
 import detic_memory  # noqa: E402  (first: makes the python-only detectron2 importable)
+import numpy as np  # noqa: E402
 import torch  # noqa: E402
+from detectron2.checkpoint import DetectionCheckpointer  # noqa: E402
+from detectron2.data import DatasetCatalog, MetadataCatalog  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from detic_memory.data.classes import embedding_metadata  # noqa: E402
-from detic_memory.data.format import decode_segmentation, load_json, read_depth, read_rgb  # noqa: E402
-from detic_memory.data.register import load_embodied_json  # noqa: E402
+from detic_memory.data import build_embodied_test_loader, register_all_embodied_synthetic  # noqa: E402
+from detic_memory.data.format import decode_segmentation, read_depth, read_rgb  # noqa: E402
 from detic_memory.data.synthetic.generate import generate_split  # noqa: E402
-from detic_memory.memory import ExplicitObjectMemory, ObjectObservations  # noqa: E402
-from detic_memory.modeling import load_text_embeddings  # noqa: E402
+from detic_memory.engine import EmbodiedTrainer, ProgressBarHook, load_config, precompute_memory  # noqa: E402
+from detic_memory.evaluation import EmbodiedAP50Evaluator  # noqa: E402
+from detic_memory.memory import ImplicitObjectMemory, ObjectObservations  # noqa: E402
+from detic_memory.modeling.object_embeddings import last_box_stage  # noqa: E402
+from detic_memory.visualization import (draw_detections, legend, legend_image, memory_cell_classes,  # noqa: E402
+                                        semantic_map_image)
 
-PALETTE = np.array(
-    [[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180], [70, 240, 240],
-     [240, 50, 230], [210, 245, 60], [250, 190, 212], [0, 128, 128], [220, 190, 255], [170, 110, 40],
-     [128, 0, 0], [170, 255, 195]], dtype=np.uint8,
-)
-
-
-def make_split(name, split, seed, args):
-    folder = os.path.join(REPO, "datasets", "synthetic", f"demo_{name}")
-    json_file = os.path.join(folder, "annotations.json")
-    if os.path.isfile(json_file):
-        print(f"[demo] using the cached synthetic split {folder}")
-    else:
-        print(f"[demo] generating the synthetic {split} split {folder}")
-        generate_split(
-            folder, split=split, scenes=1, episodes_per_scene=args.episodes, frames_per_episode=args.frames,
-            size=(args.width, args.height), seed=seed,
-        )
-    return json_file
+BASE_CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic.yaml")
+MEMORY_CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
+# name -> (generator split, scenes, seed offset)
+SPLITS = {"train": ("train", None, 0), "test": ("test", 2, 1000), "ood": ("ood", 2, 2000)}
 
 
-def class_names(json_file):
-    return [c["name"] for c in sorted(load_json(json_file)["categories"], key=lambda c: c["id"])]
+def quiet_logging(path):
+    """Detectron2's and our log records go to ``path`` only; the terminal shows progress bars and tables."""
+    handler = logging.FileHandler(path)
+    handler.setFormatter(logging.Formatter("[%(asctime)s %(name)s %(levelname)s] %(message)s"))
+    for name in ("detectron2", "d2", "fvcore", "detic_memory", "centernet"):
+        logger = logging.getLogger(name)
+        logger.handlers[:] = [handler]
+        logger.setLevel(logging.INFO)
+        logger.propagate = False
 
 
-def class_embeddings(names):
-    """L2-normalised CLIP text embeddings of ``names`` (the rows the dataset metadata names)."""
-    meta = embedding_metadata(names)
-    if not meta:
-        raise SystemExit("[demo] needs the CLIP text embeddings in ../shared/data/clip/")
-    table = load_text_embeddings(meta["embedding_file"], meta["embedding_rows"])
-    return table / table.norm(dim=1, keepdim=True)
+def make_splits(args):
+    names = {}
+    for name, (split, scenes, seed_offset) in SPLITS.items():
+        folder = os.path.join(REPO, "datasets", "synthetic", f"demo_{name}")
+        scenes = scenes or args.train_scenes
+        key = dict(split=split, scenes=scenes, episodes=args.episodes, frames=args.frames, size=[args.width, args.height],
+                   seed=args.seed + seed_offset)
+        stamp = os.path.join(folder, "demo_split.json")
+        cached = os.path.isfile(stamp) and json.load(open(stamp)) == key
+        if cached:
+            print(f"[demo] using the cached synthetic {name} split {os.path.relpath(folder, REPO)}")
+        else:
+            print(f"[demo] generating the synthetic {name} split {os.path.relpath(folder, REPO)}")
+            generate_split(folder, split=split, scenes=scenes, episodes_per_scene=args.episodes,
+                           frames_per_episode=args.frames, size=(args.width, args.height), seed=key["seed"])
+            with open(stamp, "w") as f:
+                json.dump(key, f)
+        names[name] = f"embodied_synthetic_demo_{name}"
+    register_all_embodied_synthetic(os.path.join(REPO, "datasets"))
+    return names
 
 
-def frame_tensors(record):
-    """depth, intrinsics, pose, GT masks and GT classes of one dataset dict (load_embodied_json)."""
-    depth = torch.from_numpy(read_depth(record["depth_file_name"], record["depth_scale"]))
-    height, width = record["height"], record["width"]
-    anns = record["annotations"]
-    masks = [torch.from_numpy(decode_segmentation(a["segmentation"], height, width).astype(bool)) for a in anns]
-    masks = torch.stack(masks) if masks else torch.zeros(0, height, width, dtype=torch.bool)
-    labels = torch.tensor([a["category_id"] for a in anns], dtype=torch.long)
-    intrinsics = torch.tensor(record["intrinsics"], dtype=torch.float32)
-    return depth, intrinsics, torch.tensor(record["pose"], dtype=torch.float32), masks, labels
+def common_opts(args, datasets, output_dir, iterations, steps=(), checkpoint_period=10 ** 9):
+    size = ["INPUT.MIN_SIZE_TRAIN", f"({args.height},)", "INPUT.MAX_SIZE_TRAIN", str(args.width),
+            "INPUT.MIN_SIZE_TEST", str(args.height), "INPUT.MAX_SIZE_TEST", str(args.width)]
+    return size + ["DATASETS.TRAIN", f"('{datasets['train']}',)", "DATASETS.TEST", "()", "TEST.EVAL_PERIOD", "0",
+                   "SOLVER.MAX_ITER", str(iterations), "SOLVER.STEPS", str(tuple(steps)),
+                   "SOLVER.CHECKPOINT_PERIOD", str(checkpoint_period), "SEED", str(args.seed), "OUTPUT_DIR", output_dir,
+                   "MODEL.DEVICE", "cuda" if torch.cuda.is_available() else "cpu"]
 
 
-def memory_recall(json_file, persist, embeddings):
-    """Fraction of GT objects whose memory read (before their frame is written) gives their class."""
-    records = load_embodied_json(json_file)
-    memory = ExplicitObjectMemory(embeddings, occupancy_thresh=0.4, score_thresh=0.3)
+def train(config_file, opts, description):
+    cfg = load_config(config_file, opts)
+    os.makedirs(cfg.OUTPUT_DIR, exist_ok=True)
+    with open(os.path.join(cfg.OUTPUT_DIR, "config.yaml"), "w") as f:
+        f.write(cfg.dump())
+    trainer = EmbodiedTrainer(cfg)
+    trainer.register_hooks([ProgressBarHook(description)])
+    trainer.resume_or_load(resume=False)
+    start = time.perf_counter()
+    trainer.train()
+    return cfg, trainer.model, time.perf_counter() - start
+
+
+def ground_truth_map(dataset, scene_id, memory_like, class_embeddings):
+    """Scene ``scene_id`` as the memory would hold it with perfect detections: its ground-truth masks written
+    with the text embedding of their class (the reference picture beside the detector's memory)."""
+    memory = ImplicitObjectMemory(feature_dim=class_embeddings.shape[1], cell_size=memory_like.cell_size,
+                                  up_axis=memory_like.up_axis, max_depth=memory_like.max_depth, score_thresh=0.0)
     state = memory.init_state()
-    recalled, total, last_episode, last = 0, 0, None, None
-    for record in tqdm(records, desc=f"memory recall ({persist})", unit="frame", leave=False, mininterval=2.0):
-        if persist == "episode" and record["episode_id"] != last_episode:
-            state = memory.init_state()
-        last_episode = record["episode_id"]
-        depth, K, pose, masks, labels = frame_tensors(record)
-        z_m = memory.read([state], depth[None], K[None], pose[None], [depth.shape])[0][0]  # (d2, H, W)
-        if len(labels):
-            # class of each object = the class embedding most of its memory pixels read back
-            pixel_class = torch.where(z_m.abs().sum(0) > 0, (embeddings @ z_m.flatten(1)).argmax(0).view(depth.shape), -1)
-            for mask, label in zip(masks, labels):
-                votes = pixel_class[mask & (pixel_class >= 0)]
-                total += 1
-                if votes.numel() and torch.bincount(votes, minlength=len(embeddings)).argmax() == label:
-                    recalled += 1
-        observations = ObjectObservations(features=embeddings[labels], scores=torch.ones(len(labels)), masks=masks)
-        memory.write([state], depth[None], K[None], pose[None], [observations])
-        last = (record, z_m, masks, labels)
-    return recalled / max(total, 1), total, memory, state, last
+    for d in (d for d in DatasetCatalog.get(dataset) if d["scene_id"] == scene_id):
+        depth = torch.from_numpy(read_depth(d["depth_file_name"], d["depth_scale"]))
+        anns = d["annotations"]
+        if not anns:
+            masks = torch.zeros(0, d["height"], d["width"], dtype=torch.bool)
+        else:
+            masks = torch.stack([torch.from_numpy(decode_segmentation(a["segmentation"], d["height"], d["width"])
+                                                  .astype(bool)) for a in anns])
+        labels = torch.tensor([a["category_id"] for a in anns], dtype=torch.long)
+        obs = ObjectObservations(features=class_embeddings[labels], scores=torch.ones(len(labels)), masks=masks)
+        memory.write([state], depth[None], torch.tensor(d["intrinsics"])[None].float(),
+                     torch.tensor(d["pose"])[None].float(), [obs])
+    return state
 
 
-def save_semantic_map(memory, state, names, path):
-    from PIL import Image
-
-    cells = state.cells()
-    labels = memory.cell_labels(state)
-    lo = cells.min(0).values
-    size = (cells.max(0).values - lo + 1).tolist()
-    picture = np.zeros((size[0], size[1], 3), dtype=np.uint8)
-    picture[:] = 40
-    seen = (cells - lo).numpy()
-    picture[seen[:, 0], seen[:, 1]] = 110  # observed, no object
-    occupied = (labels >= 0).numpy()
-    picture[seen[occupied, 0], seen[occupied, 1]] = PALETTE[labels[occupied].numpy() % len(PALETTE)]
-    picture = np.flipud(np.transpose(picture, (1, 0, 2)))  # x to the right, y up
-    scale = max(1, 480 // max(picture.shape[:2]))
-    Image.fromarray(np.ascontiguousarray(picture)).resize(
-        (picture.shape[1] * scale, picture.shape[0] * scale), Image.NEAREST
-    ).save(path)
-    present = sorted(set(labels[occupied].tolist()))
-    return [names[i] for i in present]
-
-
-def save_readback(last, embeddings, path):
-    from PIL import Image
-
-    record, z_m, masks, labels = last
-    rgb = read_rgb(record["file_name"])
-    gt = np.zeros_like(rgb)
-    for mask, label in zip(masks.numpy(), labels.numpy()):
-        gt[mask] = PALETTE[label % len(PALETTE)]
-    has = (z_m.abs().sum(0) > 0).numpy()
-    readback = np.zeros_like(rgb)
-    cls = (embeddings @ z_m.flatten(1)).argmax(0).view(z_m.shape[1:]).numpy()
-    readback[has] = PALETTE[cls[has] % len(PALETTE)]
-    Image.fromarray(np.concatenate([rgb, gt, readback], axis=1)).save(path)
+def evaluate(model, cfg, dataset, protocol, output_dir, keep=()):
+    """AP50 of ``model`` on ``dataset`` under ``protocol``; also per-frame times, the kept frames' detections
+    and (memory on) the final memory state of the scene."""
+    evaluator = EmbodiedAP50Evaluator(dataset, output_dir=output_dir, protocol=protocol, distributed=False)
+    evaluator.reset()
+    loader = build_embodied_test_loader(cfg, dataset, protocol=protocol)
+    scope = model.isolated_memory() if hasattr(model, "isolated_memory") else contextlib.nullcontext()
+    times, kept, state, scene_id = [], {}, None, None
+    model.eval()
+    with scope as store, torch.no_grad():
+        for batch in tqdm(loader, desc=f"  {dataset[len('embodied_synthetic_demo_'):]:<5} {protocol:<8}",
+                          unit="frame", leave=False):
+            start = time.perf_counter()
+            outputs = model(batch)
+            times.append(time.perf_counter() - start)
+            evaluator.process(batch, outputs)
+            if batch[0]["image_id"] in keep:
+                kept[batch[0]["image_id"]] = outputs[0]["instances"].to("cpu")
+        if store is not None:
+            scene_id = store.stream_ids[-1]
+            state = store.get(scene_id)
+    result = evaluator.evaluate()["bbox"]
+    return result["AP50"], statistics.median(times[1:] or times), kept, (scene_id, state)
 
 
-def detector_timing(json_file, frames):
-    """Median per-frame time of the base detector and of the same detector with memory (same weights)."""
-    from detectron2.config import get_cfg
-
-    from detic_memory import EmbodiedPredictor, add_detic_memory_config, build_model
-
-    images = load_embodied_json(json_file)[:frames]
-    cfg = get_cfg()
-    add_detic_memory_config(cfg)
-    cfg.merge_from_file(os.path.join(REPO, "configs", "Detic-C2_R50_FPN_MP3D15.yaml"))
-    cfg.MODEL.DEVICE = "cuda" if torch.cuda.is_available() else "cpu"
-    cfg.MODEL.RESNETS.DEPTH = 18  # CPU-sized
-    cfg.MODEL.RESNETS.RES2_OUT_CHANNELS = 64
-    cfg.INPUT.MIN_SIZE_TEST = images[0]["height"]
-    torch.manual_seed(0)
-    base = build_model(cfg).eval()
-    cfg.MODEL.MEMORY.ENABLED = True
-    predictor = EmbodiedPredictor(cfg)
-    predictor.model.load_state_dict(base.state_dict(), strict=False)  # same weights (W_m stays 0)
-    base_times, memory_times = [], []
-    for image in tqdm(images, desc="detector, memory off / on", unit="frame", leave=False, mininterval=2.0):
-        rgb = read_rgb(image["file_name"])
-        depth = read_depth(image["depth_file_name"], image["depth_scale"])
-        inputs = {"image": torch.as_tensor(rgb.transpose(2, 0, 1).astype("float32")),
-                  "height": rgb.shape[0], "width": rgb.shape[1]}
-        start = time.perf_counter()
-        with torch.no_grad():
-            base([inputs])
-        base_times.append(time.perf_counter() - start)
-        start = time.perf_counter()
-        predictor(rgb, depth, image["intrinsics"], image["pose"], stream_id=image["scene_id"])
-        memory_times.append(time.perf_counter() - start)
-    return statistics.median(base_times[1:] or base_times), statistics.median(memory_times[1:] or memory_times)
+def overlay_rows(dataset, frames, names, base_kept, memory_kept, min_score):
+    rows = []
+    by_id = {d["image_id"]: d for d in DatasetCatalog.get(dataset)}
+    for image_id in frames:
+        d = by_id[image_id]
+        rgb = read_rgb(d["file_name"])
+        gt = [a["bbox"] for a in d["annotations"]]
+        gt = [[x, y, x + w, y + h] for x, y, w, h in gt]
+        panels = [draw_detections(rgb, gt, [a["category_id"] for a in d["annotations"]], names, title="ground truth")]
+        for title, kept in (("base", base_kept), ("with memory", memory_kept)):
+            inst = kept[image_id]
+            panels.append(draw_detections(rgb, inst.pred_boxes.tensor.numpy(), inst.pred_classes.numpy(), names,
+                                          inst.scores.numpy(), title=f"{title} (score>={min_score})",
+                                          min_score=min_score))
+        rows.append(np.concatenate(panels, axis=1))
+    return np.concatenate(rows, axis=0)
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description="make demo (interim; see the module docstring)")
-    parser.add_argument("--episodes", type=int, default=5)
-    parser.add_argument("--frames", type=int, default=20)
-    parser.add_argument("--width", type=int, default=320)
-    parser.add_argument("--height", type=int, default=240)
-    parser.add_argument("--detector-frames", type=int, default=8)
+    parser = argparse.ArgumentParser(description="make demo: base vs implicit object memory on synthetic scenes")
+    parser.add_argument("--train-scenes", type=int, default=8)
+    parser.add_argument("--episodes", type=int, default=5, help="episodes per scene")
+    parser.add_argument("--frames", type=int, default=10, help="frames per episode")
+    parser.add_argument("--width", type=int, default=160)
+    parser.add_argument("--height", type=int, default=120)
+    parser.add_argument("--base-iters", type=int, default=450,
+                        help="iterations of the base detector before the memory fine-tuning starts from it")
+    parser.add_argument("--memory-iters", type=int, default=150,
+                        help="iterations of fine-tuning with memory; the base detector of the table trains as many "
+                             "more without memory, so both have seen the same number of iterations")
+    parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--output", default=os.path.join(REPO, "output", "demo"))
     args = parser.parse_args(argv)
     start = time.time()
-    print("[demo] INTERIM demo: training and AP50 evaluation are not built yet (issue 6); this runs memory recall\n"
-          "[demo] with oracle (ground-truth) detections and times the untrained embodied detector.")
     os.makedirs(args.output, exist_ok=True)
-    splits = {"test": make_split("test", "test", 1000, args), "ood": make_split("ood", "ood", 2000, args)}
+    quiet_logging(os.path.join(args.output, "log.txt"))
+    torch.manual_seed(args.seed)
 
-    rows = []
-    for name, json_file in splits.items():
-        names = class_names(json_file)
-        embeddings = class_embeddings(names)
-        for persist in ("scene", "episode"):
-            recall, total, memory, state, last = memory_recall(json_file, persist, embeddings)
-            rows.append((name, persist, recall, total, state.num_cells, state.observed_area_m2))
-            if name == "test" and persist == "scene":
-                present = save_semantic_map(memory, state, names, os.path.join(args.output, "semantic_map.png"))
-                save_readback(last, embeddings, os.path.join(args.output, "memory_readback.png"))
+    print("[demo] 1/6 synthetic data")
+    datasets = make_splits(args)
+    names = list(MetadataCatalog.get(datasets["test"]).thing_classes)
 
-    print("\nMemory recall with oracle detections (fraction of ground-truth objects whose class the memory")
-    print("reads back correctly before their frame is written; not AP50):")
-    print(f"{'split':<6} {'memory persists':<16} {'recall':>7} {'objects':>8} {'cells':>7} {'area m2':>8}")
-    for name, persist, recall, total, cells, area in rows:
-        print(f"{name:<6} {'scene' if persist == 'scene' else 'per episode':<16} {100 * recall:>6.1f}% {total:>8d} {cells:>7d} {area:>8.1f}")
-    print(f"\n[demo] semantic map of the test scene's memory: {os.path.join(args.output, 'semantic_map.png')}"
-          f" (classes present: {', '.join(present)})")
-    print(f"[demo] frame / ground truth / classes read from memory: {os.path.join(args.output, 'memory_readback.png')}")
+    base_dir = os.path.join(args.output, "base")
+    memory_dir = os.path.join(args.output, "implicit_object")
+    total = args.base_iters + args.memory_iters
+    print(f"[demo] 2/6 training the base detector ({total} iterations of 2 episodes x 2 frames; the memory "
+          f"fine-tuning starts from iteration {args.base_iters})")
+    base_cfg, base_model, base_seconds = train(
+        BASE_CONFIG, common_opts(args, datasets, base_dir, total, steps=(args.base_iters,),
+                                 checkpoint_period=args.base_iters), "  base")
+    base_weights = os.path.join(base_dir, f"model_{args.base_iters - 1:07d}.pth")
 
-    base_time, memory_time = detector_timing(splits["test"], args.detector_frames)
-    print(f"\nUntrained DETIC-style embodied detector (CenterNet2 R18-FPN, zero-shot CLIP head), "
-          f"{args.width}x{args.height}, median per frame:")
-    print(f"  memory off {1000 * base_time:.0f} ms | memory on (read + write) {1000 * memory_time:.0f} ms | "
-          f"ratio {memory_time / base_time:.3f}")
-    summary = {"recall": [dict(zip(("split", "persist", "recall", "objects", "cells", "area_m2"), r)) for r in rows],
-               "detector_ms": {"memory_off": 1000 * base_time, "memory_on": 1000 * memory_time}}
+    print("[demo] 3/6 pre-computing the training scenes' memory with the base detector")
+    memory_file = os.path.join(memory_dir, "precomputed_memory.pth")
+    opts = common_opts(args, datasets, memory_dir, args.memory_iters) + ["MODEL.WEIGHTS", base_weights]
+    pre_cfg = load_config(MEMORY_CONFIG, opts + ["MODEL.MEMORY.PRECOMPUTED_PATH", ""])
+    pre_model = EmbodiedTrainer.build_model(pre_cfg)
+    DetectionCheckpointer(pre_model).load(base_weights)
+    stats = precompute_memory(pre_cfg, pre_model, [datasets["train"]], memory_file)
+    del pre_model
+
+    print(f"[demo] 4/6 fine-tuning it with implicit object memory ({args.memory_iters} iterations)")
+    memory_cfg, memory_model, memory_seconds = train(
+        MEMORY_CONFIG, opts + ["MODEL.MEMORY.PRECOMPUTED_PATH", memory_file], "  memory")
+
+    print("[demo] 5/6 evaluating (memory persisting over each scene's episodes)")
+    table, timing, pictures = [], {}, {}
+    for split in ("test", "ood"):
+        dataset = datasets[split]
+        frames = [d["image_id"] for d in DatasetCatalog.get(dataset)]
+        keep = (frames[len(frames) // 2], frames[-1])
+        ap_base, t_base, base_kept, _ = evaluate(base_model, base_cfg, dataset, "scene", base_dir, keep)
+        ap_mem, t_mem, mem_kept, state = evaluate(memory_model, memory_cfg, dataset, "scene", memory_dir, keep)
+        ap_episode, _, _, _ = evaluate(memory_model, memory_cfg, dataset, "episode",
+                                       os.path.join(memory_dir, "episode_protocol"))
+        table.append((split, ap_base, ap_mem, ap_episode))
+        timing[split] = (t_base, t_mem)
+        pictures[split] = (dataset, keep, base_kept, mem_kept, state)
+
+    print("[demo] 6/6 pictures")
+    from PIL import Image
+
+    _, predictor = last_box_stage(memory_model.roi_heads)
+    text = predictor.cls_score.class_embeddings.detach().cpu()
+    written = []
+    for split, (dataset, keep, base_kept, mem_kept, state) in pictures.items():
+        path = os.path.join(args.output, f"detections_{split}.png")
+        Image.fromarray(overlay_rows(dataset, keep, names, base_kept, mem_kept, 0.3)).save(path)
+        written.append(path)
+        scene_id, state = state
+        cells, labels = memory_cell_classes(state.to("cpu"), text)
+        truth = ground_truth_map(dataset, scene_id, memory_model.memory, text)
+        gt_cells, gt_labels = memory_cell_classes(truth, text)
+        detector_map, truth_map = semantic_map_image(cells, labels), semantic_map_image(gt_cells, gt_labels)
+        height = max(detector_map.shape[0], truth_map.shape[0])
+        pad = [np.pad(m, ((0, height - m.shape[0]), (0, 8), (0, 0)), constant_values=255)
+               for m in (draw_detections(detector_map, [], [], names, title="memory of the detector"),
+                         draw_detections(truth_map, [], [], names, title="from ground truth"))]
+        maps = np.concatenate(pad, axis=1)
+        key = legend_image(names, labels[labels >= 0].tolist() + gt_labels[gt_labels >= 0].tolist(), maps.shape[1])
+        path = os.path.join(args.output, f"semantic_map_{split}.png")
+        Image.fromarray(np.concatenate([maps, key], axis=0)).save(path)
+        written.append(path)
+        pictures[split] = legend(names, labels[labels >= 0].tolist())
+
+    print("\nAP50 (COCO AP at IoU 0.5, %) on the synthetic scenes, memory persisting over each scene's episodes:")
+    print(f"{'split':<6} {'base':>8} {'+ implicit object memory':>26} {'(memory reset every episode)':>30}")
+    for split, ap_base, ap_mem, ap_episode in table:
+        print(f"{split:<6} {ap_base:>8.2f} {ap_mem:>26.2f} {ap_episode:>30.2f}")
+    print("\nMedian time per frame (includes the memory read and write):")
+    for split, (t_base, t_mem) in timing.items():
+        print(f"  {split:<5} base {1000 * t_base:.0f} ms | with memory {1000 * t_mem:.0f} ms | ratio {t_mem / t_base:.3f}")
+    print(f"\nTraining: base {base_seconds:.0f} s, with memory {memory_seconds:.0f} s; precomputed memory of "
+          f"{stats['streams']} training scenes ({stats['cells']} cells) in {stats['seconds']:.0f} s")
+    for split in ("test", "ood"):
+        print(f"  classes in the {split} scene's memory map: {pictures[split] or 'none'}")
+    print("Pictures: " + ", ".join(os.path.relpath(p, REPO) for p in written))
+    print("Results: " + ", ".join(os.path.relpath(os.path.join(d, "results.json"), REPO) for d in (base_dir, memory_dir)))
+    summary = {"ap50": [dict(zip(("split", "base", "implicit_object_memory", "implicit_object_memory_episode_reset"), r))
+                        for r in table],
+               "ms_per_frame": {s: {"base": 1000 * a, "memory": 1000 * b} for s, (a, b) in timing.items()},
+               "seconds": round(time.time() - start, 1)}
     with open(os.path.join(args.output, "summary.json"), "w") as f:
         json.dump(summary, f, indent=1)
+    print("\nThe same with the command-line tools:")
+    print(f"  python tools/train_net.py --config-file {os.path.relpath(BASE_CONFIG, REPO)}")
+    print(f"  python tools/precompute_memory.py --config-file {os.path.relpath(MEMORY_CONFIG, REPO)}")
+    print(f"  python tools/train_net.py --config-file {os.path.relpath(MEMORY_CONFIG, REPO)}")
+    print(f"  python tools/train_net.py --config-file {os.path.relpath(MEMORY_CONFIG, REPO)} --eval-only "
+          "MODEL.WEIGHTS output/synthetic/implicit_object/model_final.pth DATASETS.TEST \"('embodied_synthetic_test',)\"")
     print(f"[demo] done in {time.time() - start:.0f} s")
 
 

@@ -11,12 +11,12 @@ MODEL:
     WEIGHT: -1.0  # the paper's 20
     PIXEL_HIDDEN_DIM: 256
 SOLVER:
-  BASE_LR: 0.002
+  BASE_LR: 0.0001  # fine-tuning: base layers 1e-4, memory layers 1e-3 (the paper's ratio)
   MEMORY_LR_FACTOR: 10.0
   STEPS: (800,)
   MAX_ITER: 1000
   WARMUP_ITERS: 20
-  CHECKPOINT_PERIOD: 200
+  CHECKPOINT_PERIOD: 250
 TEST:
-  EVAL_PERIOD: 200
+  EVAL_PERIOD: 250
 OUTPUT_DIR: "output/synthetic/implicit_pixel"
