@@ -205,3 +205,17 @@ def test_adamw_optimizer_keeps_the_memory_learning_rate(root, tmp_path):
     assert lr_of[id(model.backbone.memory_proj.weight)] == pytest.approx(0.002)
     with pytest.raises(ValueError, match="SOLVER.OPTIMIZER"):
         EmbodiedTrainer.build_optimizer(tiny_cfg(BASE, tmp_path, "SOLVER.OPTIMIZER", "LION"), model)
+
+
+def test_precompute_memory_tool(root, base_run, tmp_path):
+    env = dict(os.environ, DETIC_MEMORY_DATASETS=str(root))
+    output = tmp_path / "precomputed.pth"
+    cmd = [sys.executable, os.path.join(REPO, "tools", "precompute_memory.py"), "--no-progress", "--config-file",
+           IMPLICIT, "--output", str(output), *TINY, "MODEL.WEIGHTS", str(base_run / "model_final.pth"),
+           "DATASETS.TRAIN", "('embodied_synthetic_train',)"]
+    proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    stats = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert stats["streams"] == 2 and stats["frames"] == 12 and os.path.isfile(output)
+    no_weights = subprocess.run(cmd[:-4] + ["MODEL.WEIGHTS", ""], cwd=REPO, env=env, capture_output=True, text=True)
+    assert no_weights.returncode == 2 and "MODEL.WEIGHTS is empty" in no_weights.stderr

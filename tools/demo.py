@@ -5,11 +5,13 @@ embedded synthetic benchmark. Everything runs here, on CPU, with the project's o
 1. generates small synthetic splits (cached under ``datasets/synthetic/demo_*``): training scenes, an
    in-distribution test scene and an out-of-distribution (OOD: other textures, lighting and layouts) scene;
 2. trains the CPU-sized DETIC-style base detector from scratch
-   (``configs/synthetic/Detic-C2_R18_Synthetic.yaml``: CenterNet2 R18-FPN, zero-shot CLIP classifier);
-3. pre-computes the training scenes' memory with the base detector (``tools/precompute_memory.py``'s code);
-4. fine-tunes the base detector with implicit object memory
-   (``configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml``: lambda 5, tau_s 0.3, memory layers at
-   10x the base learning rate);
+   (``configs/synthetic/Detic-C2_R18_Synthetic.yaml``: CenterNet2 R18-FPN, zero-shot CLIP classifier) for
+   ``--base-iters`` + ``--memory-iters`` iterations, its learning rate divided by 10 after ``--base-iters``;
+3. pre-computes the training scenes' memory with the base detector as it was at ``--base-iters``
+   (``tools/precompute_memory.py``'s code);
+4. fine-tunes that checkpoint with implicit object memory for ``--memory-iters`` iterations
+   (``configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml``: lambda 5, tau_s 0.3, base layers at
+   the base run's final learning rate, memory layers at 10x), so both models of the table have trained equally long;
 5. evaluates both on the test and OOD scenes, memory persisting over each scene's episodes (the paper's protocol;
    the memory model is also scored with memory reset every episode), prints the AP50 table and the per-frame
    time of each model;
@@ -35,6 +37,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from detectron2.checkpoint import DetectionCheckpointer  # noqa: E402
 from detectron2.data import DatasetCatalog, MetadataCatalog  # noqa: E402
+from detectron2.utils.env import seed_all_rng  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from detic_memory.data import build_embodied_test_loader, register_all_embodied_synthetic  # noqa: E402
@@ -100,6 +103,7 @@ def train(config_file, opts, description):
     os.makedirs(cfg.OUTPUT_DIR, exist_ok=True)
     with open(os.path.join(cfg.OUTPUT_DIR, "config.yaml"), "w") as f:
         f.write(cfg.dump())
+    seed_all_rng(cfg.SEED)  # as train_net.py's default_setup: the same episodes in the same order every run
     trainer = EmbodiedTrainer(cfg)
     trainer.register_hooks([ProgressBarHook(description)])
     trainer.resume_or_load(resume=False)
@@ -179,7 +183,7 @@ def main(argv=None):
     parser.add_argument("--frames", type=int, default=10, help="frames per episode")
     parser.add_argument("--width", type=int, default=160)
     parser.add_argument("--height", type=int, default=120)
-    parser.add_argument("--base-iters", type=int, default=450,
+    parser.add_argument("--base-iters", type=int, default=650,
                         help="iterations of the base detector before the memory fine-tuning starts from it")
     parser.add_argument("--memory-iters", type=int, default=150,
                         help="iterations of fine-tuning with memory; the base detector of the table trains as many "
