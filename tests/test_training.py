@@ -197,7 +197,7 @@ def test_eval_only_reproduces_the_final_evaluation(root, base_run, tmp_path):
 
 def test_adamw_optimizer_keeps_the_memory_learning_rate(root, tmp_path):
     cfg = tiny_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", "", "MODEL.MEMORY.PRECOMPUTED_PATH", "",
-                   "SOLVER.OPTIMIZER", "ADAMW", "SOLVER.BASE_LR", "0.0002")
+                   "SOLVER.OPTIMIZER", "ADAMW", "SOLVER.BASE_LR", "0.0002", "SOLVER.MEMORY_LR_FACTOR", "10.0")
     model = EmbodiedTrainer.build_model(cfg)
     optimizer = EmbodiedTrainer.build_optimizer(cfg, model)
     assert isinstance(optimizer, torch.optim.AdamW)

@@ -10,8 +10,8 @@ embedded synthetic benchmark. Everything runs here, on CPU, with the project's o
 3. pre-computes the training scenes' memory with the base detector as it was at ``--base-iters``
    (``tools/precompute_memory.py``'s code);
 4. fine-tunes that checkpoint with implicit object memory for ``--memory-iters`` iterations
-   (``configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml``: lambda 5, tau_s 0.3, base layers at
-   the base run's final learning rate, memory layers at 10x), so both models of the table have trained equally long;
+   (``configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml``: lambda 5, tau_s 0.3, all layers at
+   the base run's final learning rate), so both models of the table have trained equally long;
 5. evaluates both on the test and OOD scenes, memory persisting over each scene's episodes (the paper's protocol;
    the memory model is also scored with memory reset every episode), prints the AP50 table and the per-frame
    time of each model;

@@ -13,8 +13,12 @@ MODEL:
     OCCUPANCY_THRESH: 0.4
     PRECOMPUTED_PATH: "output/synthetic/explicit_object/precomputed_memory.pth"
 SOLVER:
-  BASE_LR: 0.0001  # fine-tuning: base layers 1e-4, memory layers 1e-3 (the paper's ratio)
-  MEMORY_LR_FACTOR: 10.0
+  BASE_LR: 0.0001  # fine-tuning at the base run's final learning rate
+  # The paper's 10x is for SGD, whose steps scale with the gradient. AdamW moves every weight by about lr per
+  # step whatever its gradient, so at 10x the zero-initialised W_m grows within 150 steps to memory features as
+  # large as the image features; on the demo's scenes that made results erratic (AP50 4.8-12.8 over 3 runs,
+  # against 10.8-13.3 at 1x). Here W_m trains at the base rate.
+  MEMORY_LR_FACTOR: 1.0
   STEPS: (800,)
   MAX_ITER: 1000
   WARMUP_ITERS: 20
