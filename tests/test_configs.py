@@ -1,0 +1,49 @@
+"""Every shipped config loads and builds, with the memory type, lambda and thresholds the paper gives."""
+import glob
+import os
+
+import pytest
+
+from detic_memory.engine import load_config
+from detic_memory.modeling import MemoryBackbone, build_model
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CLIP = os.path.join(REPO, "..", "shared", "data", "clip")
+CONFIGS = sorted(glob.glob(os.path.join(REPO, "configs", "**", "*.yaml"), recursive=True))
+# The paper's settings (Section V.A) per memory type: (lambda, tau_s).
+PAPER = {"implicit_object": (5.0, 0.3), "explicit_object": (100.0, 0.3), "implicit_pixel": (20.0, None)}
+
+
+def expected_type(path):
+    name = os.path.basename(path)
+    for key, kind in (("ImplicitObject", "implicit_object"), ("ExplicitObject", "explicit_object"),
+                      ("ImplicitPixel", "implicit_pixel")):
+        if key in name:
+            return kind
+    return None
+
+
+@pytest.mark.skipif(not os.path.isdir(CLIP), reason="../shared/data/clip not present")
+@pytest.mark.parametrize("path", CONFIGS, ids=[os.path.relpath(p, REPO) for p in CONFIGS])
+def test_config_builds_as_documented(path):
+    cfg = load_config(path, ["MODEL.WEIGHTS", "", "MODEL.MEMORY.PRECOMPUTED_PATH", "", "MODEL.DEVICE", "cpu"])
+    kind = expected_type(path)
+    assert cfg.MODEL.MEMORY.ENABLED == (kind is not None)
+    if "Detic" in os.path.basename(path):
+        assert cfg.MODEL.ROI_HEADS.NUM_CLASSES == 15 and cfg.MODEL.ROI_BOX_HEAD.NORM_TEMP == 50.0
+    if kind is None:
+        return
+    model = build_model(cfg)
+    assert isinstance(model.backbone, MemoryBackbone) and model.memory.kind == kind
+    weight, score_thresh = PAPER[kind]
+    assert model.backbone.weight == weight
+    if score_thresh is not None:
+        assert model.memory.score_thresh == score_thresh
+    if kind == "explicit_object":
+        assert model.memory.occupancy_thresh == 0.4
+    if kind == "implicit_pixel":
+        assert cfg.MODEL.MEMORY.PIXEL_HIDDEN_DIM == 256
+    if "synthetic" not in path:  # the paper's recipe: SGD, base 1e-5, memory 1e-4, 10000 iterations
+        assert (cfg.SOLVER.OPTIMIZER, cfg.SOLVER.BASE_LR, cfg.SOLVER.MEMORY_LR_FACTOR) == ("SGD", 1e-5, 10.0)
+        assert (cfg.SOLVER.MAX_ITER, cfg.SOLVER.CHECKPOINT_PERIOD, cfg.DATALOADER.EPISODES_PER_BATCH,
+                cfg.DATALOADER.FRAMES_PER_EPISODE) == (10000, 1000, 2, 20)
