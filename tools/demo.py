@@ -28,6 +28,11 @@ import os
 import statistics
 import sys
 import time
+import warnings
+
+# Deprecation notices of torch that detectron2 0.6 / CenterNet2 trigger; the demo's terminal shows results only.
+warnings.filterwarnings("ignore", message=r".*torch\.jit\.script.* is deprecated")
+warnings.filterwarnings("ignore", message=r".*torch\.meshgrid: in an upcoming release")
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
