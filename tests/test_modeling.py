@@ -404,16 +404,21 @@ def test_implicit_pixel_memory_trains_end_to_end_inside_the_model():
     inst.gt_classes = torch.tensor([1])
     item["instances"] = inst
     model.train()
+    optimizer = torch.optim.SGD(model.parameters(), lr=1e-8)  # tiny: random weights, but in-place updates
     with EventStorage(0):
-        model([item])  # step 1 writes pixel features of this frame
+        sum(model([item]).values()).backward()  # step 1: its write is deferred to the next step
+        assert model.memory.gru.weight_ih.grad is None and model.memory_store.get("p").num_cells == 0
+        optimizer.step()
+        optimizer.zero_grad()
+        losses = model([dict(item, frame_index=1)])  # step 2 writes step 1's features, then reads them
         assert model.memory_store.get("p").num_cells > 0
-        losses = model([dict(item, frame_index=1)])  # step 2 reads them through the GRU state
     sum(losses.values()).backward()
     grad = model.memory.gru.weight_ih.grad
     assert grad is not None and grad.abs().sum() > 0  # the GRU receives gradients through the read
     assert model.backbone.memory_proj.weight.grad.abs().sum() > 0
-    model.zero_grad()
-    with EventStorage(1):  # a third step: the history of earlier steps is cut, backward works again
+    optimizer.step()  # changes the GRU's weights in place
+    optimizer.zero_grad()
+    with EventStorage(1):  # a third step after an optimizer step: the history is cut, backward works
         sum(model([dict(item, frame_index=2)]).values()).backward()
     assert model.memory.gru.weight_ih.grad.abs().sum() > 0
 

@@ -219,3 +219,28 @@ def test_precompute_memory_tool(root, base_run, tmp_path):
     assert stats["streams"] == 2 and stats["frames"] == 12 and os.path.isfile(output)
     no_weights = subprocess.run(cmd[:-4] + ["MODEL.WEIGHTS", ""], cwd=REPO, env=env, capture_output=True, text=True)
     assert no_weights.returncode == 2 and "MODEL.WEIGHTS is empty" in no_weights.stderr
+
+
+def test_online_memory_during_training(root, base_run, tmp_path):
+    """WRITE_IN_TRAINING: no precomputed file; each batch's detections are written to its scene's memory."""
+    cfg = tiny_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", str(base_run / "model_final.pth"),
+                   "MODEL.MEMORY.PRECOMPUTED_PATH", "", "MODEL.MEMORY.WRITE_IN_TRAINING", "True",
+                   "SOLVER.MAX_ITER", "2", "TEST.EVAL_PERIOD", "0", *KEEP_ALL)
+    trainer = train(cfg)
+    store = trainer.model.memory_store
+    assert set(store.stream_ids) <= {"synth_train_0000", "synth_train_0001"} and len(store) >= 1
+    assert all(store.get(s).cell_values().abs().sum() > 0 for s in store.stream_ids)
+
+
+def test_pixel_memory_config_trains_its_gru_end_to_end(root, base_run, tmp_path):
+    pixel = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitPixelMemory.yaml")
+    cfg = tiny_cfg(pixel, tmp_path, "MODEL.WEIGHTS", str(base_run / "model_final.pth"), "SOLVER.MAX_ITER", "3",
+                   "TEST.EVAL_PERIOD", "0", "MODEL.MEMORY.PIXEL_HIDDEN_DIM", "16",
+                   "SOLVER.WEIGHT_DECAY", "0.0", "SOLVER.WEIGHT_DECAY_NORM", "0.0")  # only gradients move weights
+    model = EmbodiedTrainer.build_model(cfg)
+    before = {n: p.detach().clone() for n, p in model.named_parameters() if n.startswith("backbone.memory.")}
+    assert before and set(memory_parameter_names(model)) == set(before) | {"backbone.memory_proj.weight"}
+    trainer = train(cfg)
+    after = dict(trainer.model.named_parameters())
+    assert any(not torch.equal(before[n], after[n]) for n in before)  # the GRU learned through the next frame's read
+    check_results(tmp_path)

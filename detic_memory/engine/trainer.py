@@ -24,7 +24,7 @@ import torch
 from detectron2.checkpoint import DetectionCheckpointer
 from detectron2.data import build_detection_train_loader
 from detectron2.engine import AMPTrainer, DefaultTrainer, SimpleTrainer
-from detectron2.solver.build import get_default_optimizer_params, maybe_add_gradient_clipping
+from detectron2.solver.build import get_default_optimizer_params
 from detectron2.utils import comm
 from detectron2.utils.logger import setup_logger
 
@@ -50,6 +50,33 @@ def memory_parameter_names(model: torch.nn.Module) -> List[str]:
     """Names of the trainable memory-layer parameters (empty for a model without memory)."""
     return [n for n, p in unwrap_model(model).named_parameters()
             if p.requires_grad and n.startswith(MEMORY_PARAMETER_PREFIXES)]
+
+
+def with_gradient_clipping(cfg, optimizer_class):
+    """``optimizer_class`` whose ``step()`` first clips gradients as ``SOLVER.CLIP_GRADIENTS`` says, with
+    Detectron2's meaning ("value": each element to +-CLIP_VALUE; "norm": each parameter's gradient to norm
+    CLIP_VALUE), skipping parameters without a gradient in this step.
+
+    Detectron2 0.6's own wrapper clips parameter by parameter and fails under current PyTorch on a parameter
+    whose ``grad`` is None (an empty foreach list), which the pixel memory's GRU is in its first step.
+    """
+    clip = cfg.SOLVER.CLIP_GRADIENTS
+    if not clip.ENABLED:
+        return optimizer_class
+    kind, value, norm_type = str(clip.CLIP_TYPE), float(clip.CLIP_VALUE), float(clip.NORM_TYPE)
+    if kind not in ("value", "norm"):
+        raise ValueError(f"SOLVER.CLIP_GRADIENTS.CLIP_TYPE={kind!r}: expected 'value' or 'norm'")
+
+    def step(self, closure=None):
+        params = [p for group in self.param_groups for p in group["params"] if p.grad is not None]
+        if kind == "value" and params:
+            torch.nn.utils.clip_grad_value_(params, value)
+        elif kind == "norm":
+            for p in params:
+                torch.nn.utils.clip_grad_norm_(p, value, norm_type)
+        return optimizer_class.step(self, closure)
+
+    return type(optimizer_class.__name__ + "WithGradientClipping", (optimizer_class,), {"step": step})
 
 
 def build_embodied_optimizer(cfg, model: torch.nn.Module) -> torch.optim.Optimizer:
@@ -82,7 +109,7 @@ def build_embodied_optimizer(cfg, model: torch.nn.Module) -> torch.optim.Optimiz
         logger.info("Memory layers at lr x %s: %s", factor, sorted(memory_names))
     name = str(cfg.SOLVER.get("OPTIMIZER", "SGD")).upper()
     if name == "SGD":
-        return maybe_add_gradient_clipping(cfg, torch.optim.SGD)(
+        return with_gradient_clipping(cfg, torch.optim.SGD)(
             groups,
             lr=cfg.SOLVER.BASE_LR,
             momentum=cfg.SOLVER.MOMENTUM,
@@ -90,7 +117,7 @@ def build_embodied_optimizer(cfg, model: torch.nn.Module) -> torch.optim.Optimiz
             weight_decay=cfg.SOLVER.WEIGHT_DECAY,
         )
     if name == "ADAMW":
-        return maybe_add_gradient_clipping(cfg, torch.optim.AdamW)(
+        return with_gradient_clipping(cfg, torch.optim.AdamW)(
             groups, lr=cfg.SOLVER.BASE_LR, weight_decay=cfg.SOLVER.WEIGHT_DECAY
         )
     raise ValueError(f"SOLVER.OPTIMIZER={cfg.SOLVER.OPTIMIZER!r}: expected 'SGD' or 'ADAMW'")

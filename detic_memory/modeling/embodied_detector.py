@@ -114,6 +114,7 @@ class EmbodiedDetectorMixin:
         self.memory_store = MemoryStore(memory, persist=m.PERSIST)
         self.memory_persist = m.PERSIST
         self.memory_write_in_training = bool(m.WRITE_IN_TRAINING)
+        self._pending_pixel_write = None
         self._memory_pixel_level = levels[0]
         roi_heads.register_forward_hook(self._attach_object_embeddings)
 
@@ -146,6 +147,8 @@ class EmbodiedDetectorMixin:
         )
 
     def forward(self, batched_inputs):
+        if self.training and self.memory.kind == "implicit_pixel":
+            self._apply_pending_pixel_write()
         context = self._memory_context(batched_inputs)
         context.detections = None
         with self.backbone.memory_context(context):
@@ -169,18 +172,27 @@ class EmbodiedDetectorMixin:
         return None
 
     def _write_pixels(self, context: MemoryContext):
-        """P^t = GRU(G^t, P^{t-1}) (Eq. 13) after this frame's loss: the next step's read trains the GRU.
+        """P^t = GRU(G^t, P^{t-1}) (Eq. 13).
 
-        In training the write is truncated to one step: the previous hidden state and this frame's
-        pixel features (whose graph the current backward frees) are detached, so the next frame's
-        loss reaches the GRU weights through exactly this update.
+        At inference the frame's pixel features are written at once. In training the write is deferred to
+        the start of the next training step and made there with that step's weights, from the detached
+        previous state and this frame's detached features: the next step's loss trains the GRU through
+        exactly one update (truncated back-propagation), and no graph outlives an optimizer step (the
+        optimizer changes the GRU's weights in place between steps).
         """
         features = context.base_features[self._memory_pixel_level]
         if self.training:
-            for state in context.states:
-                state.detach_()
-            features = features.detach()
+            self._pending_pixel_write = (context.states, context.depth, context.intrinsics, context.pose,
+                                         features.detach())
+            return
         self.memory.write(context.states, context.depth, context.intrinsics, context.pose, features)
+
+    def _apply_pending_pixel_write(self):
+        for stream_id in self.memory_store.stream_ids:  # cut every stream's history at this step
+            self.memory_store.get(stream_id).detach_()
+        pending, self._pending_pixel_write = getattr(self, "_pending_pixel_write", None), None
+        if pending is not None:
+            self.memory.write(*pending)
 
     def _write_objects(self, context: MemoryContext):
         if context.detections is None:
