@@ -5,13 +5,15 @@ from .hooks import ProgressBarHook
 from .launch import create_ddp_model, launch
 from .setup import load_config, setup
 from .precompute import memory_reading_disabled, precompute_memory
-from .trainer import EmbodiedTrainer, build_embodied_optimizer, memory_parameter_names, unwrap_model
+from .trainer import (EmbodiedTrainer, build_embodied_optimizer, evaluation_memory, memory_parameter_names,
+                      unwrap_model)
 
 __all__ = [
     "EmbodiedTrainer",
     "ProgressBarHook",
     "build_embodied_optimizer",
     "create_ddp_model",
+    "evaluation_memory",
     "launch",
     "load_config",
     "memory_parameter_names",

@@ -33,7 +33,8 @@ from ..evaluation import build_embodied_evaluator
 from ..modeling import build_model
 from .launch import create_ddp_model
 
-__all__ = ["EmbodiedTrainer", "memory_parameter_names", "unwrap_model"]
+__all__ = ["EmbodiedTrainer", "build_embodied_optimizer", "evaluation_memory", "memory_parameter_names",
+           "unwrap_model", "with_gradient_clipping"]
 
 logger = logging.getLogger(__name__)
 
@@ -123,8 +124,11 @@ def build_embodied_optimizer(cfg, model: torch.nn.Module) -> torch.optim.Optimiz
     raise ValueError(f"SOLVER.OPTIMIZER={cfg.SOLVER.OPTIMIZER!r}: expected 'SGD' or 'ADAMW'")
 
 
-def _uses_embodied_mapper(cfg) -> bool:
-    return isinstance(build_dataset_mapper(cfg, True), EmbodiedDatasetMapper)
+def evaluation_memory(model):
+    """Context for an evaluation walk: a fresh memory store of the model's own (its streams, e.g. the
+    training scenes' precomputed memory, come back afterwards), yielded; for a model without memory, nothing."""
+    inner = unwrap_model(model)
+    return inner.isolated_memory() if hasattr(inner, "isolated_memory") else contextlib.nullcontext()
 
 
 class EmbodiedTrainer(DefaultTrainer):
@@ -176,9 +180,10 @@ class EmbodiedTrainer(DefaultTrainer):
 
     @classmethod
     def build_train_loader(cls, cfg):
-        if _uses_embodied_mapper(cfg):
-            return build_embodied_train_loader(cfg)
-        return build_detection_train_loader(cfg, mapper=build_dataset_mapper(cfg, True))
+        mapper = build_dataset_mapper(cfg, True)
+        if isinstance(mapper, EmbodiedDatasetMapper):
+            return build_embodied_train_loader(cfg, mapper=mapper)
+        return build_detection_train_loader(cfg, mapper=mapper)
 
     @classmethod
     def build_test_loader(cls, cfg, dataset_name):
@@ -191,7 +196,5 @@ class EmbodiedTrainer(DefaultTrainer):
     @classmethod
     def test(cls, cfg, model, evaluators=None) -> Dict:
         """``DefaultTrainer.test`` on a fresh memory store (memory on) that is dropped afterwards."""
-        inner = unwrap_model(model)
-        scope = inner.isolated_memory() if hasattr(inner, "isolated_memory") else contextlib.nullcontext()
-        with scope:
+        with evaluation_memory(model):
             return super().test(cfg, model, evaluators)
