@@ -33,10 +33,9 @@ def main(argv=None):
     parser.add_argument("opts", nargs=argparse.REMAINDER, help="KEY VALUE config overrides")
     args = parser.parse_args(argv)
     setup_logger(name="detic_memory")
-    # The precomputed file is what we write, not something to load.
-    cfg = load_config(args.config_file, list(args.opts) + ["MODEL.MEMORY.PRECOMPUTED_PATH", ""])
-    default_output = load_config(args.config_file, args.opts).MODEL.MEMORY.PRECOMPUTED_PATH
-    output = args.output or default_output or os.path.join(cfg.OUTPUT_DIR, "precomputed_memory.pth")
+    cfg = load_config(args.config_file, args.opts)
+    # MODEL.MEMORY.PRECOMPUTED_PATH names the file training will read: the one written here.
+    output = args.output or cfg.MODEL.MEMORY.PRECOMPUTED_PATH or os.path.join(cfg.OUTPUT_DIR, "precomputed_memory.pth")
     if not cfg.MODEL.MEMORY.ENABLED:
         parser.error(f"{args.config_file}: MODEL.MEMORY.ENABLED is False; use the memory config you will train")
     if not cfg.MODEL.WEIGHTS:

@@ -190,7 +190,7 @@ class EmbodiedDetectorMixin:
     def _apply_pending_pixel_write(self):
         for stream_id in self.memory_store.stream_ids:  # cut every stream's history at this step
             self.memory_store.get(stream_id).detach_()
-        pending, self._pending_pixel_write = getattr(self, "_pending_pixel_write", None), None
+        pending, self._pending_pixel_write = self._pending_pixel_write, None
         if pending is not None:
             self.memory.write(*pending)
 
