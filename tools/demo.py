@@ -21,7 +21,6 @@ embedded synthetic benchmark. Everything runs here, on CPU, with the project's o
 The same steps with the command-line tools are printed at the end. Logs: ``output/demo/log.txt``.
 """
 import argparse
-import contextlib
 import json
 import logging
 import os
@@ -48,8 +47,10 @@ from tqdm import tqdm  # noqa: E402
 from detic_memory.data import build_embodied_test_loader, register_all_embodied_synthetic  # noqa: E402
 from detic_memory.data.format import decode_segmentation, read_depth, read_rgb  # noqa: E402
 from detic_memory.data.synthetic.generate import generate_split  # noqa: E402
-from detic_memory.engine import EmbodiedTrainer, ProgressBarHook, load_config, precompute_memory  # noqa: E402
+from detic_memory.engine import (EmbodiedTrainer, ProgressBarHook, evaluation_memory, load_config,  # noqa: E402
+                                 precompute_memory)
 from detic_memory.evaluation import EmbodiedAP50Evaluator  # noqa: E402
+from detic_memory.io import atomic_write  # noqa: E402
 from detic_memory.memory import ImplicitObjectMemory, ObjectObservations  # noqa: E402
 from detic_memory.modeling.object_embeddings import last_box_stage  # noqa: E402
 from detic_memory.visualization import (draw_detections, legend, legend_image, memory_cell_classes,  # noqa: E402
@@ -87,8 +88,7 @@ def make_splits(args):
             print(f"[demo] generating the synthetic {name} split {os.path.relpath(folder, REPO)}")
             generate_split(folder, split=split, scenes=scenes, episodes_per_scene=args.episodes,
                            frames_per_episode=args.frames, size=(args.width, args.height), seed=key["seed"])
-            with open(stamp, "w") as f:
-                json.dump(key, f)
+            atomic_write(stamp, lambda f: f.write(json.dumps(key).encode()))
         names[name] = f"embodied_synthetic_demo_{name}"
     register_all_embodied_synthetic(os.path.join(REPO, "datasets"))
     return names
@@ -105,9 +105,7 @@ def common_opts(args, datasets, output_dir, iterations, steps=(), checkpoint_per
 
 def train(config_file, opts, description):
     cfg = load_config(config_file, opts)
-    os.makedirs(cfg.OUTPUT_DIR, exist_ok=True)
-    with open(os.path.join(cfg.OUTPUT_DIR, "config.yaml"), "w") as f:
-        f.write(cfg.dump())
+    atomic_write(os.path.join(cfg.OUTPUT_DIR, "config.yaml"), lambda f: f.write(cfg.dump().encode()))
     seed_all_rng(cfg.SEED)  # as train_net.py's default_setup: the same episodes in the same order every run
     trainer = EmbodiedTrainer(cfg)
     trainer.register_hooks([ProgressBarHook(description)])
@@ -144,10 +142,9 @@ def evaluate(model, cfg, dataset, protocol, output_dir, keep=()):
     evaluator = EmbodiedAP50Evaluator(dataset, output_dir=output_dir, protocol=protocol, distributed=False)
     evaluator.reset()
     loader = build_embodied_test_loader(cfg, dataset, protocol=protocol)
-    scope = model.isolated_memory() if hasattr(model, "isolated_memory") else contextlib.nullcontext()
     times, kept, state, scene_id = [], {}, None, None
     model.eval()
-    with scope as store, torch.no_grad():
+    with evaluation_memory(model) as store, torch.no_grad():
         for batch in tqdm(loader, desc=f"  {dataset[len('embodied_synthetic_demo_'):]:<5} {protocol:<8}",
                           unit="frame", leave=False):
             start = time.perf_counter()
@@ -218,7 +215,7 @@ def main(argv=None):
     print("[demo] 3/6 pre-computing the training scenes' memory with the base detector")
     memory_file = os.path.join(memory_dir, "precomputed_memory.pth")
     opts = common_opts(args, datasets, memory_dir, args.memory_iters) + ["MODEL.WEIGHTS", base_weights]
-    pre_cfg = load_config(MEMORY_CONFIG, opts + ["MODEL.MEMORY.PRECOMPUTED_PATH", ""])
+    pre_cfg = load_config(MEMORY_CONFIG, opts)
     pre_model = EmbodiedTrainer.build_model(pre_cfg)
     DetectionCheckpointer(pre_model).load(base_weights)
     stats = precompute_memory(pre_cfg, pre_model, [datasets["train"]], memory_file)
@@ -285,8 +282,7 @@ def main(argv=None):
                         for r in table],
                "ms_per_frame": {s: {"base": 1000 * a, "memory": 1000 * b} for s, (a, b) in timing.items()},
                "seconds": round(time.time() - start, 1)}
-    with open(os.path.join(args.output, "summary.json"), "w") as f:
-        json.dump(summary, f, indent=1)
+    atomic_write(os.path.join(args.output, "summary.json"), lambda f: f.write(json.dumps(summary, indent=1).encode()))
     print("\nThe same with the command-line tools:")
     print(f"  python tools/train_net.py --config-file {os.path.relpath(BASE_CONFIG, REPO)}")
     print(f"  python tools/precompute_memory.py --config-file {os.path.relpath(MEMORY_CONFIG, REPO)}")
