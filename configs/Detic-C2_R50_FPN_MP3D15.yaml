@@ -11,7 +11,7 @@ MODEL:
   ROI_BOX_HEAD:
     # CLIP ViT-B/32 text embeddings, rows in classes.json "rows_of_npy_files" order (20 classes);
     # ZEROSHOT_WEIGHT_ROWS picks the paper's 15 (classes.json "paper_15_classes" order).
-    ZEROSHOT_WEIGHT_PATH: "../shared/data/clip/mp3d_clip.npy"
+    ZEROSHOT_WEIGHT_PATH: "datasets/metadata/mp3d_clip.npy"
     ZEROSHOT_WEIGHT_ROWS: [0, 2, 3, 4, 5, 6, 7, 9, 12, 13, 14, 15, 16, 17, 19]
     ZEROSHOT_WEIGHT_DIM: 512
     NORM_TEMP: 50.0

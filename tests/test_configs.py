@@ -8,7 +8,6 @@ from detic_memory.engine import load_config
 from detic_memory.modeling import MemoryBackbone, build_model
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CLIP = os.path.join(REPO, "..", "shared", "data", "clip")
 CONFIGS = sorted(glob.glob(os.path.join(REPO, "configs", "**", "*.yaml"), recursive=True))
 # The paper's settings (Section V.A) per memory type: (lambda, tau_s).
 PAPER = {"implicit_object": (5.0, 0.3), "explicit_object": (100.0, 0.3), "implicit_pixel": (20.0, None)}
@@ -23,7 +22,6 @@ def expected_type(path):
     return None
 
 
-@pytest.mark.skipif(not os.path.isdir(CLIP), reason="../shared/data/clip not present")
 @pytest.mark.parametrize("path", CONFIGS, ids=[os.path.relpath(p, REPO) for p in CONFIGS])
 def test_config_builds_as_documented(path):
     cfg = load_config(path, ["MODEL.WEIGHTS", "", "MODEL.MEMORY.PRECOMPUTED_PATH", "", "MODEL.DEVICE", "cpu"])

@@ -11,6 +11,8 @@ from detic_memory.data import (add_embodied_data_config, build_embodied_test_loa
 from detic_memory.data.classes import PAPER_15_CLASSES
 from detic_memory.data.synthetic.generate import generate_split
 
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
 
 @pytest.fixture(scope="module")
 def root(tmp_path_factory):
@@ -25,9 +27,11 @@ def test_builtin_names_and_metadata(root):
     assert names == ["embodied_synthetic_mini"]  # the standard names exist already; the extra folder is found
     meta = MetadataCatalog.get("embodied_synthetic_mini")
     assert meta.thing_classes == PAPER_15_CLASSES and meta.evaluator_type == "embodied_ap50"
-    if hasattr(meta, "embedding_file"):  # shared CLIP data present
-        assert os.path.isfile(meta.embedding_file) and len(meta.embedding_rows) == 15
-        assert meta.embedding_rows[0] == 0 and meta.embedding_rows[-1] == 19  # bed, tv_monitor
+    # the CLIP embeddings shipped in datasets/metadata/: rows of mp3d_clip.npy in classes.json order
+    assert meta.embedding_file == os.path.join(REPO, "datasets", "metadata", "mp3d_clip.npy")
+    assert len(meta.embedding_rows) == 15
+    assert meta.embedding_rows[0] == 0 and meta.embedding_rows[-1] == 19  # bed, tv_monitor
+    assert meta.synonym_classes[0] == "cot" and meta.synonym_classes[-1] == "television"
     dicts = DatasetCatalog.get("embodied_synthetic_mini")
     assert len(dicts) == 6
     assert [(d["episode_id"], d["frame_index"]) for d in dicts] == [(e, f) for e in range(2) for f in range(3)]

@@ -18,8 +18,7 @@ from detic_memory.geometry import pose_from_xyz_theta
 from detic_memory.memory import ObjectObservations
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CLIP = os.path.join(REPO, "..", "shared", "data", "clip")
-needs_clip = pytest.mark.skipif(not os.path.isdir(CLIP), reason="../shared/data/clip not present")
+METADATA = os.path.join(REPO, "datasets", "metadata")  # the CLIP text embeddings the project ships
 H, W = 96, 128
 K = torch.tensor([[64.0, 0.0, 63.5], [0.0, 64.0, 47.5], [0.0, 0.0, 1.0]])
 
@@ -77,7 +76,7 @@ def same_state(a, b):
 
 @pytest.mark.parametrize(
     "make_cfg",
-    [lambda: faster_rcnn_cfg(small=False), centernet2_cfg, pytest.param(lambda: centernet2_cfg("Detic-C2_R50_FPN_MP3D15.yaml"), marks=needs_clip)],
+    [lambda: faster_rcnn_cfg(small=False), centernet2_cfg, lambda: centernet2_cfg("Detic-C2_R50_FPN_MP3D15.yaml")],
     ids=["faster_rcnn", "centernet2", "detic_style"],
 )
 def test_configs_build_with_and_without_memory(make_cfg):
@@ -277,12 +276,11 @@ def test_bad_geometry_gives_a_clear_error(key, value, message):
     assert "a" not in model.memory_store or model.memory_store.get("a").num_cells == 0
 
 
-@needs_clip
 def test_zero_shot_classifier_with_real_clip_embeddings():
     from detic_memory.modeling import ZeroShotClassifier, load_text_embeddings
 
-    names = json.load(open(os.path.join(CLIP, "classes.json")))["rows_of_npy_files"]
-    embeddings = load_text_embeddings(os.path.join(CLIP, "mp3d_clip.npy"))
+    names = json.load(open(os.path.join(METADATA, "classes.json")))["rows_of_npy_files"]
+    embeddings = load_text_embeddings(os.path.join(METADATA, "mp3d_clip.npy"))
     assert embeddings.shape == (len(names), 512)
     classifier = ZeroShotClassifier(512, embeddings, temperature=50.0)
     with torch.no_grad():
@@ -297,16 +295,15 @@ def test_zero_shot_classifier_with_real_clip_embeddings():
     torch.testing.assert_close(torch.sigmoid(logits.diagonal()), torch.ones(len(names)))
 
 
-@needs_clip
 def test_swapping_to_synonym_embeddings_needs_no_code_change():
     cfg = centernet2_cfg("Detic-C2_R50_FPN_MP3D15.yaml")
     rows = list(cfg.MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_ROWS)
     original = build_model(cfg).roi_heads.box_predictor[-1].cls_score.class_embeddings
-    cfg.MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_PATH = os.path.join(CLIP, "mp3d_clip_synonyms.npy")
+    cfg.MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_PATH = os.path.join(METADATA, "mp3d_clip_synonyms.npy")
     swapped = build_model(cfg).roi_heads.box_predictor[-1].cls_score.class_embeddings
-    synonyms = torch.from_numpy(np.load(os.path.join(CLIP, "mp3d_clip_synonyms.npy")).astype(np.float32))[rows]
+    synonyms = torch.from_numpy(np.load(os.path.join(METADATA, "mp3d_clip_synonyms.npy")).astype(np.float32))[rows]
     torch.testing.assert_close(swapped, synonyms / synonyms.norm(dim=1, keepdim=True))
-    info = json.load(open(os.path.join(CLIP, "classes.json")))
+    info = json.load(open(os.path.join(METADATA, "classes.json")))
     names = [info["rows_of_npy_files"][r] for r in rows]
     for i, name in enumerate(names):
         same_word = info["synonyms"].get(name, name) == name
@@ -423,7 +420,6 @@ def test_implicit_pixel_memory_trains_end_to_end_inside_the_model():
     assert model.memory.gru.weight_ih.grad.abs().sum() > 0
 
 
-@needs_clip
 def test_explicit_object_memory_uses_the_classifier_embeddings():
     cfg = centernet2_cfg("Detic-C2_R50_FPN_MP3D15.yaml")
     cfg.MODEL.MEMORY.ENABLED = True

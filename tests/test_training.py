@@ -17,8 +17,6 @@ from detic_memory.engine import (EmbodiedTrainer, load_config, memory_parameter_
 from detic_memory.modeling import MemoryStore
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CLIP = os.path.join(REPO, "..", "shared", "data", "clip")
-pytestmark = pytest.mark.skipif(not os.path.isdir(CLIP), reason="../shared/data/clip not present")
 BASE = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic.yaml")
 IMPLICIT = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
 TINY = [

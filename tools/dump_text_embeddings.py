@@ -11,7 +11,7 @@ Encoders:
   on CLIP embeddings needs CLIP embeddings of the new names.
 - ``clip``: CLIP's text encoder through ``open_clip`` (``pip install open_clip_torch``) with weights you
   provide, e.g. ``--encoder clip --clip-model ViT-B-32 --clip-weights /path/to/ViT-B-32.pt`` (512-d,
-  the space of DETIC's classifiers and of ``../shared/data/clip/*.npy``). Nothing is downloaded.
+  the space of DETIC's classifiers and of ``datasets/metadata/*.npy``). Nothing is downloaded.
 
 Examples::
 

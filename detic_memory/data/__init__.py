@@ -7,7 +7,7 @@ Importing this package registers ``EmbodiedDatasetMapper`` (``MAPPER_REGISTRY``,
 ``embodied_mp3d_{train,val,test}`` (``.../mp3d/<split>/annotations.json``, the paper's converted data).  The synthetic
 generator and the converters are imported on use only (``detic_memory.data.synthetic``, ``.converters``).
 """
-from .classes import PAPER_15_CLASSES, embedding_metadata, find_clip_dir
+from .classes import PAPER_15_CLASSES, embedding_metadata, load_class_info
 from .config import add_embodied_data_config, effective_noise
 from .format import encode_mask, read_depth, read_rgb, write_depth
 from .validate import ValidationReport, validate_dataset

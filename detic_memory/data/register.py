@@ -94,8 +94,8 @@ def register_embodied_dataset(name: str, json_file: str, image_root: Optional[st
     """Register an embodied dataset under ``name``.
 
     Metadata: ``thing_classes`` (default: the paper's 15 classes, category ids 1..15), ``embedding_file`` /
-    ``embedding_rows`` (CLIP text embeddings of those classes: the rows of the shared ``mp3d_clip.npy``, when the
-    shared data folder is found), ``evaluator_type`` = ``"embodied_ap50"``, ``json_file``, ``image_root``.
+    ``embedding_rows`` (CLIP text embeddings of those classes: the rows of ``datasets/metadata/mp3d_clip.npy``, when
+    every class is one of its rows), ``evaluator_type`` = ``"embodied_ap50"``, ``json_file``, ``image_root``.
     """
     metadata = dict(metadata or {})
     thing_classes = list(metadata.pop("thing_classes", PAPER_15_CLASSES))

@@ -27,17 +27,23 @@ from detectron2.modeling.box_regression import Box2BoxTransform
 from detectron2.modeling.roi_heads.fast_rcnn import FastRCNNOutputLayers, _log_classification_stats
 from torch import nn
 
+from ..paths import resolve_project_path
+
 __all__ = ["load_text_embeddings", "ZeroShotClassifier", "ZeroShotFastRCNNOutputLayers"]
 
 
 def load_text_embeddings(path: str, rows: Optional[Sequence[int]] = None) -> torch.Tensor:
     """Load a C x D ``.npy`` file of class text embeddings as float32 (not normalised).
 
+    A relative ``path`` is found from the current directory, else from the project root
+    (``datasets/metadata/mp3d_clip.npy`` works from any folder; see :mod:`detic_memory.paths`).
+
     ``rows`` picks and orders a subset of the file's rows (e.g. the paper's 15 classes out of
     the 20 Matterport3D rows); ``None`` or empty keeps all rows.
     """
     if not path:
         raise ValueError("MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_PATH is empty: set it to a .npy file")
+    path = resolve_project_path(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"text embedding file not found: {path} (MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_PATH)")
     try:
