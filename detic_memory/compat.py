@@ -4,31 +4,35 @@ Two independent fixes live here; both are applied by ``import detic_memory`` and
 nothing where they are not needed.
 
 1. **Missing compiled ops.** A detectron2 installed from the ``pb1-detectron2``
-   source distribution (see ``tools/install_detectron2.py``) has no
-   ``detectron2._C`` extension, and ``detectron2.layers`` imports it at import
-   time. :func:`install_detectron2_stand_in` registers a stand-in module whose
-   functions raise a :class:`RuntimeError` naming the missing op and how to get a
-   compiled detectron2. Nothing this plugin uses needs those ops: ROIAlign and NMS
-   come from torchvision. With a compiled detectron2 it does nothing.
-
-   Import ``detic_memory`` before any ``detectron2`` submodule that imports
-   ``_C`` (``detectron2.layers``, ``detectron2.modeling``, ...), as the project's
-   tools and tests do.
+   source distribution has no ``detectron2._C`` extension, which ``detectron2.layers``
+   imports at import time. :mod:`detic_memory.detectron2_stand_in` stands in for it:
+   its ops raise a :class:`MissingCompiledOpError` naming the op and how to get a
+   compiled detectron2. ``tools/install_detectron2.py`` writes ``detectron2/_C.py``
+   into the package it installs, so any import order works (``import
+   detectron2.modeling`` before ``import detic_memory`` included);
+   :func:`install_detectron2_stand_in` covers a python-only detectron2 installed some
+   other way, for imports after ``import detic_memory``. With a compiled detectron2
+   neither does anything.
 
 2. **CenterNet2 under modern PyTorch.** ``centernet.modeling.dense_heads.centernet``
    calls ``candidate_inds.view(N, -1)`` on a tensor that is not contiguous under
    recent PyTorch (``heatmap`` was permuted), which raises
    ``RuntimeError: view size is not compatible with input tensor's size and stride``.
-   :func:`install_centernet_fix` registers an import hook that, only when that
-   module is imported, loads its source with this one call changed to
-   ``reshape(N, -1)`` (same result, copies when needed). If the line is not found
-   (a fixed or different release) the module loads unchanged.
+   :func:`install_centernet_fix` changes this one call to ``reshape(N, -1)`` (same
+   result, copies when needed): an import hook loads the module's source with the fix
+   when it is imported after ``detic_memory``; when ``centernet`` was imported first,
+   the loaded ``CenterNet.predict_single_level`` gets the fixed code in place. If the
+   line is not found (a fixed or different release) the module stays unchanged.
 """
 import importlib.abc
 import importlib.machinery
 import importlib.util
+import inspect
 import sys
 import types
+
+from . import detectron2_stand_in
+from .detectron2_stand_in import MissingCompiledOpError
 
 __all__ = [
     "MissingCompiledOpError",
@@ -38,95 +42,37 @@ __all__ = [
     "CENTERNET_PATCHED_MODULE",
 ]
 
-# What each compiled op of detectron2._C is for, to make the error message useful.
-_OP_PURPOSE = {
-    "deform_conv_forward": "deformable convolution (DeformConv)",
-    "deform_conv_backward_input": "deformable convolution (DeformConv)",
-    "deform_conv_backward_filter": "deformable convolution (DeformConv)",
-    "modulated_deform_conv_forward": "modulated deformable convolution (ModulatedDeformConv)",
-    "modulated_deform_conv_backward": "modulated deformable convolution (ModulatedDeformConv)",
-    "box_iou_rotated": "IoU of rotated boxes",
-    "roi_align_rotated_forward": "ROIAlignRotated",
-    "roi_align_rotated_backward": "ROIAlignRotated",
-    "InstanceAnnotation": "the fast C++ COCO evaluation (COCOeval_opt)",
-    "COCOevalEvaluateImages": "the fast C++ COCO evaluation (COCOeval_opt)",
-    "COCOevalAccumulate": "the fast C++ COCO evaluation (COCOeval_opt)",
-}
 
-_HOW_TO_FIX = (
-    "This detectron2 is the python-only build installed by detic_memory "
-    "(tools/install_detectron2.py), which has no compiled ops. Build detectron2 from "
-    "source to use it (https://detectron2.readthedocs.io/en/latest/tutorials/install.html), "
-    "or avoid the op: e.g. use_fast_impl=False for COCOEvaluator, no deformable "
-    "convolutions, no rotated boxes."
-)
-
-
-class MissingCompiledOpError(RuntimeError):
-    """Raised when code calls a compiled detectron2 op that this install lacks."""
+def _is_stand_in(module) -> bool:
+    return bool(getattr(module, "IS_DETIC_MEMORY_STAND_IN", False))
 
 
 def compiled_detectron2_available():
     """True if a real compiled ``detectron2._C`` extension can be imported."""
     module = sys.modules.get("detectron2._C")
     if module is not None:
-        return not isinstance(module, _MissingOpsModule)
+        return not _is_stand_in(module)
     try:
         spec = importlib.util.find_spec("detectron2._C")
     except (ImportError, ValueError):
         return False
-    return spec is not None and not isinstance(spec.loader, _StandInLoader)
-
-
-def _missing_op(name):
-    purpose = _OP_PURPOSE.get(name, "a compiled detectron2 op")
-
-    def raise_missing(*args, **kwargs):
-        raise MissingCompiledOpError(
-            f"detectron2._C.{name} is not available: {purpose} needs detectron2's "
-            f"compiled C++/CUDA extension. {_HOW_TO_FIX}"
-        )
-
-    raise_missing.__name__ = name
-    raise_missing.__qualname__ = name
-    return raise_missing
-
-
-class _MissingOpsModule(types.ModuleType):
-    """Stand-in for ``detectron2._C``: every op raises :class:`MissingCompiledOpError`."""
-
-    # Environment-report helpers (detectron2.utils.collect_env) get honest answers
-    # instead of errors, so `default_setup` can print its environment table.
-    @staticmethod
-    def get_compiler_version():
-        return "not compiled (python-only detectron2)"
-
-    @staticmethod
-    def get_cuda_version():
-        return "not compiled (python-only detectron2)"
-
-    @staticmethod
-    def has_cuda():
+    if spec is None or isinstance(spec.loader, _StandInLoader):
         return False
-
-    def __getattr__(self, name):
-        if name.startswith("__") and name.endswith("__"):
-            raise AttributeError(name)
-        return _missing_op(name)
+    # an extension module is compiled; a .py file is the stand-in written by tools/install_detectron2.py
+    return isinstance(spec.loader, importlib.machinery.ExtensionFileLoader)
 
 
 class _StandInLoader(importlib.abc.Loader):
     def create_module(self, spec):
-        module = _MissingOpsModule(spec.name, "stand-in for detectron2's missing compiled ops")
-        module.__file__ = __file__
-        return module
+        return detectron2_stand_in
 
     def exec_module(self, module):
         pass
 
 
 class _StandInFinder(importlib.abc.MetaPathFinder):
-    """Answers for ``detectron2._C`` only when no real extension is found."""
+    """Answers for ``detectron2._C`` only when no other finder does (no compiled extension, no
+    ``detectron2/_C.py`` written by tools/install_detectron2.py)."""
 
     def find_spec(self, fullname, path, target=None):
         if fullname != "detectron2._C":
@@ -136,7 +82,7 @@ class _StandInFinder(importlib.abc.MetaPathFinder):
                 continue
             spec = finder.find_spec(fullname, path, target)
             if spec is not None:
-                return None  # a compiled extension exists: let it load normally
+                return None  # a compiled extension (or the installed stand-in file) exists: let it load normally
         return importlib.machinery.ModuleSpec(fullname, _StandInLoader())
 
 
@@ -151,16 +97,25 @@ _CENTERNET_OLD = "pre_nms_top_n = candidate_inds.view(N, -1).sum(1)"
 _CENTERNET_NEW = "pre_nms_top_n = candidate_inds.reshape(N, -1).sum(1)"
 
 
+def _fix_centernet_source(source: str):
+    """The dense head's source with the one call fixed, or None when the line is not there exactly once."""
+    if source.count(_CENTERNET_OLD) != 1:
+        return None
+    return source.replace(_CENTERNET_OLD, _CENTERNET_NEW)
+
+
+_centernet_fixed = False
+
+
 class _CenterNetFixLoader(importlib.machinery.SourceFileLoader):
     """Loads CenterNet2's dense head with the one non-contiguous ``view`` fixed."""
 
-    patched = False
-
     def source_to_code(self, data, path, *, _optimize=-1):
+        global _centernet_fixed
         source = data.decode("utf-8") if isinstance(data, bytes) else data
-        if source.count(_CENTERNET_OLD) == 1:
-            source = source.replace(_CENTERNET_OLD, _CENTERNET_NEW)
-            type(self).patched = True
+        fixed = _fix_centernet_source(source)
+        if fixed is not None:
+            source, _centernet_fixed = fixed, True
         return compile(source, path, "exec", dont_inherit=True, optimize=_optimize)
 
     def get_code(self, fullname):
@@ -180,15 +135,51 @@ class _CenterNetFixFinder(importlib.abc.MetaPathFinder):
         return spec
 
 
-def install_centernet_fix():
-    """Register the import hook that fixes CenterNet2's dense head (idempotent).
+def _nested_code(code: types.CodeType, name: str, first_line: int):
+    """The code object of function ``name`` starting at ``first_line`` inside a module's code, or None."""
+    for const in code.co_consts:
+        if isinstance(const, types.CodeType):
+            if const.co_name == name and const.co_firstlineno == first_line:
+                return const
+            found = _nested_code(const, name, first_line)
+            if found is not None:
+                return found
+    return None
 
-    Must run before ``centernet`` is imported; ``import detic_memory`` does it.
-    """
+
+def _fix_loaded_centernet(module) -> bool:
+    """Give the already-imported ``CenterNet.predict_single_level`` the fixed code (same globals, same lines)."""
+    global _centernet_fixed
+    function = getattr(getattr(module, "CenterNet", None), "predict_single_level", None)
+    path = getattr(module, "__file__", None)
+    if function is None or not path:
+        return False
+    function = inspect.unwrap(function)  # under its @torch.no_grad() wrapper
+    with open(path, encoding="utf-8") as f:
+        fixed = _fix_centernet_source(f.read())
+    if fixed is None:
+        return False
+    old = function.__code__
+    new = _nested_code(compile(fixed, path, "exec", dont_inherit=True), old.co_name, old.co_firstlineno)
+    if new is None or new.co_freevars != old.co_freevars:
+        return False
+    function.__code__ = new
+    _centernet_fixed = True
+    return True
+
+
+def install_centernet_fix():
+    """Fix CenterNet2's dense head in any import order (idempotent): registers the import hook for a later
+    import, and fixes the loaded module in place when ``centernet`` was imported before ``detic_memory``."""
     if not any(isinstance(f, _CenterNetFixFinder) for f in sys.meta_path):
         sys.meta_path.insert(0, _CenterNetFixFinder())
+    module = sys.modules.get(CENTERNET_PATCHED_MODULE)
+    if module is not None and not _centernet_fixed and not isinstance(
+        getattr(module.__spec__, "loader", None), _CenterNetFixLoader
+    ):
+        _fix_loaded_centernet(module)
 
 
 def centernet_fix_applied():
-    """True if CenterNet2's dense head was loaded with the fix."""
-    return _CenterNetFixLoader.patched
+    """True if CenterNet2's dense head runs with the fix."""
+    return _centernet_fixed

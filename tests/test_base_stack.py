@@ -19,6 +19,72 @@ def test_import_in_fresh_interpreter_then_detectron2_modeling():
     assert result.stdout.strip() == "imported"
 
 
+def run_python(code, cwd=REPO):
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=cwd)
+
+
+def test_detectron2_modeling_imported_before_detic_memory():
+    # another project's train_net.py imports detectron2 (and CenterNet2) first: the python-only install's
+    # detectron2/_C.py (tools/install_detectron2.py) stands in for the compiled ops before detic_memory is imported
+    code = (
+        "import detectron2.modeling, detectron2.layers\n"
+        "from detectron2 import _C\n"
+        "import detic_memory\n"
+        "from detic_memory import compat\n"
+        "print(compat.compiled_detectron2_available() or _C.IS_DETIC_MEMORY_STAND_IN)\n"
+        "print(_C.box_iou_rotated.__name__)\n"
+    )
+    result = run_python(code, cwd="/")
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["True", "box_iou_rotated"]
+
+
+@pytest.mark.skipif(compat.compiled_detectron2_available(), reason="compiled detectron2 present")
+def test_stand_in_finder_serves_a_python_only_detectron2_installed_elsewhere(tmp_path):
+    # a python-only detectron2 without detic_memory's _C.py (copied by hand): the finder registered by
+    # `import detic_memory` stands in; without it detectron2.layers cannot be imported
+    import detectron2
+
+    installed = os.path.dirname(detectron2.__file__)
+    copy = tmp_path / "detectron2"
+    copy.mkdir()
+    for name in os.listdir(installed):
+        if name != "_C.py":
+            os.symlink(os.path.join(installed, name), copy / name)
+    head = f"import sys; sys.path.insert(0, {str(tmp_path)!r})\n"
+    result = run_python(head + "import detectron2.layers\n")
+    assert result.returncode != 0 and "_C" in result.stderr
+    result = run_python(head + (
+        "import detic_memory, detectron2, detectron2.layers\n"
+        "from detectron2 import _C\n"
+        "print(detectron2.__file__.startswith(sys.path[0]), _C.IS_DETIC_MEMORY_STAND_IN)\n"
+    ))
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["True", "True"]
+
+
+def test_centernet_imported_before_detic_memory_is_fixed_in_place():
+    # CenterNet2 loaded unfixed (before detic_memory): its inference still works once detic_memory is imported
+    code = (
+        "import torch, centernet.modeling.dense_heads.centernet as head\n"
+        "import detic_memory\n"
+        "from detic_memory import compat\n"
+        "from detectron2.config import get_cfg\n"
+        "from detectron2.modeling import build_model\n"
+        "assert not isinstance(head.__spec__.loader, compat._CenterNetFixLoader)\n"
+        "cfg = get_cfg(); detic_memory.add_detic_memory_config(cfg)\n"
+        "cfg.merge_from_file('configs/Base-CenterNet2.yaml'); cfg.MODEL.DEVICE = 'cpu'\n"
+        "cfg.MODEL.RESNETS.DEPTH = 18; cfg.MODEL.RESNETS.RES2_OUT_CHANNELS = 64\n"
+        "model = build_model(cfg).eval()\n"
+        "with torch.no_grad():\n"
+        "    out = model([{'image': torch.rand(3, 96, 128) * 255, 'height': 96, 'width': 128}])\n"
+        "print(compat.centernet_fix_applied(), len(out[0]['instances']) > 0)\n"
+    )
+    result = run_python(code)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["True", "True"]
+
+
 @pytest.mark.skipif(compat.compiled_detectron2_available(), reason="compiled detectron2 present")
 def test_missing_compiled_op_raises_clear_error():
     from detectron2.layers.rotated_boxes import pairwise_iou_rotated

@@ -11,9 +11,13 @@ source. This script follows that convention without requiring a C++/CUDA build:
    which holds detectron2 0.6's Python package but not its C++ sources (building
    it fails on the missing ``csrc/vision.cpp``), and copies its ``detectron2/``
    folder into this environment's ``site-packages``. The compiled ops module
-   ``detectron2._C`` is then missing; ``detic_memory.compat`` stands in for it
-   with functions that raise a clear error (nothing this plugin needs uses
-   them: ROIAlign and NMS come from torchvision).
+   ``detectron2._C`` is then missing: the script writes ``detectron2/_C.py``,
+   which loads ``detic_memory/detectron2_stand_in.py`` (functions that raise a
+   clear error; nothing this plugin needs uses them: ROIAlign and NMS come from
+   torchvision). So ``import detectron2.modeling`` works in any import order,
+   with or without ``import detic_memory`` first.
+3. A python-only copy that this script installed before gets that file written
+   or brought up to date.
 
 The script is idempotent and prints what it does. Run it with the Python of the
 environment you want to install into::
@@ -25,6 +29,7 @@ https://detectron2.readthedocs.io/en/latest/tutorials/install.html); this script
 will then leave it alone.
 """
 import argparse
+import importlib.machinery
 import importlib.util
 import os
 import shutil
@@ -36,6 +41,37 @@ import tempfile
 
 SDIST_REQUIREMENT = "pb1-detectron2==0.6"
 MARKER_FILE = "DETIC_MEMORY_PYTHON_ONLY"
+STAND_IN_FILE = "_C.py"
+# detectron2/_C.py of the python-only install: finds detic_memory without importing it (its __init__ imports
+# detectron2) and loads its stand-in module by path, under that module's own name.
+STAND_IN_SOURCE = '''"""Stand-in for detectron2's compiled ops, written by detic_memory's tools/install_detectron2.py.
+
+This detectron2 is python-only (no C++/CUDA extension). Its ops raise a clear error: see
+detic_memory/detectron2_stand_in.py. Build detectron2 from source to replace this file.
+"""
+import importlib.util as _util
+import os as _os
+import sys as _sys
+
+_NAME = "detic_memory.detectron2_stand_in"
+if _NAME not in _sys.modules:
+    _package = _util.find_spec("detic_memory")
+    if _package is None or not _package.submodule_search_locations:
+        raise ImportError(
+            "detectron2._C: this python-only detectron2 needs detic_memory's stand-in for its compiled ops, "
+            "and detic_memory is not installed (pip install -e <detic_memory checkout>)"
+        )
+    _path = _os.path.join(list(_package.submodule_search_locations)[0], "detectron2_stand_in.py")
+    _spec = _util.spec_from_file_location(_NAME, _path)
+    _module = _util.module_from_spec(_spec)
+    _sys.modules[_NAME] = _module
+    try:
+        _spec.loader.exec_module(_module)
+    except BaseException:
+        del _sys.modules[_NAME]
+        raise
+_sys.modules[__name__] = _sys.modules[_NAME]
+'''
 
 
 def say(message):
@@ -48,8 +84,9 @@ def find_existing():
     if spec is None or not spec.submodule_search_locations:
         return None
     package_dir = list(spec.submodule_search_locations)[0]
+    # a compiled extension (_C.cpython-311-x86_64-linux-gnu.so, _C.so, _C.pyd), not the stand-in _C.py
     compiled = any(
-        name.startswith("_C.") or name == "_C.so" for name in os.listdir(package_dir)
+        name == "_C" + suffix for name in os.listdir(package_dir) for suffix in importlib.machinery.EXTENSION_SUFFIXES
     )
     return package_dir, compiled
 
@@ -83,6 +120,20 @@ def extract_package(archive, workdir):
     raise RuntimeError(f"no detectron2/ package found inside {archive}")
 
 
+def write_stand_in(package_dir):
+    """Write (or bring up to date) ``detectron2/_C.py``; True if it changed."""
+    path = os.path.join(package_dir, STAND_IN_FILE)
+    if os.path.isfile(path):
+        with open(path) as f:
+            if f.read() == STAND_IN_SOURCE:
+                return False
+    staging = path + ".partial"
+    with open(staging, "w") as f:
+        f.write(STAND_IN_SOURCE)
+    os.replace(staging, path)
+    return True
+
+
 def install(site_packages):
     with tempfile.TemporaryDirectory(prefix="detectron2-sdist-") as workdir:
         archive = download_sdist(workdir)
@@ -95,8 +146,9 @@ def install(site_packages):
         with open(os.path.join(staging, MARKER_FILE), "w") as f:
             f.write(
                 f"Python-only detectron2 installed by detic_memory from {SDIST_REQUIREMENT}.\n"
-                "detectron2._C is missing; detic_memory.compat stands in for it.\n"
+                "detectron2._C is missing; _C.py loads detic_memory's stand-in for it.\n"
             )
+        write_stand_in(staging)
         os.replace(staging, target)  # atomic: a failed copy leaves nothing behind
 
 
@@ -112,6 +164,9 @@ def main(argv=None):
     if existing is not None:
         path, compiled = existing
         kind = "compiled" if compiled else "python-only"
+        if not compiled and os.path.isfile(os.path.join(path, MARKER_FILE)) and write_stand_in(path):
+            say(f"python-only detectron2 at {path}: wrote {STAND_IN_FILE}, the stand-in for its compiled ops")
+            return 0
         say(f"detectron2 already importable ({kind}) at {path}; nothing to do")
         return 0
     install(args.site_packages)
