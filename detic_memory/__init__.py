@@ -3,6 +3,7 @@
 Importing this package makes a python-only detectron2 usable (see :mod:`detic_memory.compat`) and
 registers the plugin's components in Detectron2's registries:
 
+- ``META_ARCH_REGISTRY``: ``EmbodiedDetector`` (``MODEL.MEMORY.BASE_META_ARCHITECTURE`` made embodied);
 - ``BACKBONE_REGISTRY``: ``MemoryBackbone``;
 - ``ROI_HEADS_REGISTRY``: ``ZeroShotROIHeads`` and, with CenterNet2 installed, ``ZeroShotCascadeROIHeads``.
 """
@@ -13,7 +14,7 @@ compat.install_centernet_fix()
 
 from . import data  # noqa: E402  (registers the mapper and the builtin synthetic splits)
 from .config import add_detic_memory_config, add_memory_config, add_zero_shot_config  # noqa: E402
-from .modeling import MemoryBackbone, MemoryStore, build_model  # noqa: E402
+from .modeling import EmbodiedDetector, MemoryBackbone, MemoryStore, build_model  # noqa: E402
 from .predictor import EmbodiedPredictor  # noqa: E402
 
 __version__ = "0.1.0"
@@ -23,6 +24,7 @@ __all__ = [
     "add_memory_config",
     "add_zero_shot_config",
     "build_model",
+    "EmbodiedDetector",
     "MemoryBackbone",
     "MemoryStore",
     "EmbodiedPredictor",

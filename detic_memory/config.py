@@ -8,7 +8,13 @@ Typical use::
     cfg = get_cfg()
     add_detic_memory_config(cfg)       # all of the plugin's keys (and CenterNet2's, if installed)
     cfg.merge_from_file("configs/...yaml")
-    cfg.MODEL.MEMORY.ENABLED = True
+    cfg.MODEL.MEMORY.ENABLED = True    # for detic_memory's tools and detic_memory.build_model
+
+Memory is on in either of two equivalent ways (:func:`memory_enabled`):
+
+- ``MODEL.META_ARCHITECTURE: EmbodiedDetector`` with ``MODEL.MEMORY.BASE_META_ARCHITECTURE`` the detector to make
+  embodied: Detectron2's own ``build_model`` (so ``DefaultTrainer`` and any project's ``train_net.py``) builds it;
+- ``MODEL.MEMORY.ENABLED: True``: ``detic_memory.build_model`` makes ``MODEL.META_ARCHITECTURE`` embodied.
 """
 from detectron2.config import CfgNode as CN
 
@@ -28,12 +34,17 @@ def add_memory_config(cfg):
         return cfg
     cfg.MODEL.MEMORY = CN()
     m = cfg.MODEL.MEMORY
-    # Off: build_model(cfg) returns exactly the base model.
+    # Off: detic_memory.build_model(cfg) returns exactly the base model. MODEL.META_ARCHITECTURE
+    # "EmbodiedDetector" is memory on whatever this says.
     m.ENABLED = False
+    # With MODEL.META_ARCHITECTURE "EmbodiedDetector": the meta-architecture it makes embodied
+    # (GeneralizedRCNN, Detic's CustomRCNN, ...; any with ROI box heads).
+    m.BASE_META_ARCHITECTURE = "GeneralizedRCNN"
     # implicit_object (the paper's method), explicit_object, implicit_pixel ("mamba" reserved).
     m.TYPE = "implicit_object"
-    # Only when MODEL.BACKBONE.NAME is "MemoryBackbone" (registry use from another project):
-    # the backbone it wraps. build_model() wraps MODEL.BACKBONE.NAME itself and ignores this.
+    # Only when MODEL.BACKBONE.NAME is "MemoryBackbone" in an embodied model: the backbone it wraps
+    # (the same model as MODEL.BACKBONE.NAME <that backbone>). Otherwise unused: the embodied model
+    # wraps MODEL.BACKBONE.NAME itself.
     m.BASE_BACKBONE = ""
     # Ground-plane cell size in metres (the paper: 0.2 m).
     m.CELL_SIZE = 0.2
@@ -114,6 +125,35 @@ def add_detic_memory_config(cfg):
     add_memory_config(cfg)
     add_embodied_data_config(cfg)
     return cfg
+
+
+EMBODIED_META_ARCHITECTURE = "EmbodiedDetector"
+
+
+def memory_enabled(cfg) -> bool:
+    """True when ``cfg`` builds a model with memory: ``MODEL.META_ARCHITECTURE EmbodiedDetector`` or
+    ``MODEL.MEMORY.ENABLED True``."""
+    if cfg.MODEL.META_ARCHITECTURE == EMBODIED_META_ARCHITECTURE:
+        return True
+    return "MEMORY" in cfg.MODEL and bool(cfg.MODEL.MEMORY.ENABLED)
+
+
+def base_meta_architecture(cfg) -> str:
+    """The name of the meta-architecture an embodied model of ``cfg`` wraps."""
+    if cfg.MODEL.META_ARCHITECTURE != EMBODIED_META_ARCHITECTURE:
+        return cfg.MODEL.META_ARCHITECTURE
+    if "MEMORY" not in cfg.MODEL:
+        raise KeyError(
+            "MODEL.META_ARCHITECTURE='EmbodiedDetector' needs detic_memory's config keys: call "
+            "detic_memory.add_detic_memory_config(cfg) (or add_memory_config) before merging the config file"
+        )
+    name = cfg.MODEL.MEMORY.BASE_META_ARCHITECTURE
+    if not name or name == EMBODIED_META_ARCHITECTURE:
+        raise ValueError(
+            f"MODEL.MEMORY.BASE_META_ARCHITECTURE={name!r}: name the meta-architecture that EmbodiedDetector makes "
+            "embodied, e.g. 'GeneralizedRCNN' or Detic's 'CustomRCNN'"
+        )
+    return name
 
 
 def memory_weight(cfg):

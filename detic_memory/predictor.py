@@ -18,6 +18,7 @@ import torch.nn.functional as F
 from detectron2.checkpoint import DetectionCheckpointer
 from detectron2.data import transforms as T
 
+from .config import memory_enabled
 from .geometry import scale_intrinsics
 from .modeling import build_model
 
@@ -26,8 +27,9 @@ __all__ = ["EmbodiedPredictor"]
 
 class EmbodiedPredictor:
     def __init__(self, cfg):
-        if not cfg.MODEL.MEMORY.ENABLED:
-            raise ValueError("EmbodiedPredictor needs MODEL.MEMORY.ENABLED True")
+        if not memory_enabled(cfg):
+            raise ValueError("EmbodiedPredictor needs memory: MODEL.MEMORY.ENABLED True or MODEL.META_ARCHITECTURE "
+                             "EmbodiedDetector")
         self.cfg = cfg.clone()
         self.model = build_model(self.cfg)
         self.model.eval()

@@ -3,6 +3,7 @@ import glob
 import os
 
 import pytest
+from detectron2.modeling import build_model as detectron2_build_model
 
 from detic_memory.engine import load_config
 from detic_memory.modeling import MemoryBackbone, build_model
@@ -27,12 +28,15 @@ def test_config_builds_as_documented(path):
     cfg = load_config(path, ["MODEL.WEIGHTS", "", "MODEL.MEMORY.PRECOMPUTED_PATH", "", "MODEL.DEVICE", "cpu"])
     kind = expected_type(path)
     assert cfg.MODEL.MEMORY.ENABLED == (kind is not None)
+    # memory configs name the embodied meta-architecture: the config alone gives memory, whoever builds it
+    assert (cfg.MODEL.META_ARCHITECTURE == "EmbodiedDetector") == (kind is not None)
     if "Detic" in os.path.basename(path):
         assert cfg.MODEL.ROI_HEADS.NUM_CLASSES == 15 and cfg.MODEL.ROI_BOX_HEAD.NORM_TEMP == 50.0
     if kind is None:
         return
     model = build_model(cfg)
     assert isinstance(model.backbone, MemoryBackbone) and model.memory.kind == kind
+    assert type(detectron2_build_model(cfg)) is type(model)  # Detectron2's own build_model builds the same
     weight, score_thresh = PAPER[kind]
     assert model.backbone.weight == weight
     if score_thresh is not None:

@@ -361,27 +361,13 @@ def test_memory_file_errors(tmp_path):
 def test_registry_import_from_another_project():
     code = (
         "import detic_memory\n"
-        "from detectron2.modeling import BACKBONE_REGISTRY, ROI_HEADS_REGISTRY\n"
-        "print(sorted(n for n in ('MemoryBackbone',) if n in BACKBONE_REGISTRY))\n"
+        "from detectron2.modeling import BACKBONE_REGISTRY, META_ARCH_REGISTRY, ROI_HEADS_REGISTRY\n"
+        "print('EmbodiedDetector' in META_ARCH_REGISTRY, 'MemoryBackbone' in BACKBONE_REGISTRY)\n"
         "print(sorted(n for n in ('ZeroShotROIHeads', 'ZeroShotCascadeROIHeads') if n in ROI_HEADS_REGISTRY))\n"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
     assert result.returncode == 0, result.stderr
-    assert result.stdout.split("\n")[:2] == ["['MemoryBackbone']", "['ZeroShotCascadeROIHeads', 'ZeroShotROIHeads']"]
-
-
-def test_memory_backbone_built_from_the_registry():
-    from detectron2.modeling import build_backbone
-
-    cfg = faster_rcnn_cfg()
-    cfg.MODEL.BACKBONE.NAME = "MemoryBackbone"
-    cfg.MODEL.MEMORY.BASE_BACKBONE = "build_resnet_fpn_backbone"
-    cfg.MODEL.MEMORY.FEATURE_DIM = 64
-    backbone = build_backbone(cfg)
-    assert isinstance(backbone, MemoryBackbone)
-    assert backbone.memory.feature_dim == 64 and backbone.in_features == ["p2", "p3", "p4", "p5"]
-    x = torch.zeros(1, 3, 64, 64)
-    torch.testing.assert_close(backbone(x)["p3"], backbone.base(x)["p3"])  # no context: base features
+    assert result.stdout.split("\n")[:2] == ["True True", "['ZeroShotCascadeROIHeads', 'ZeroShotROIHeads']"]
 
 
 def test_implicit_pixel_memory_trains_end_to_end_inside_the_model():

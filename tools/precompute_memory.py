@@ -21,6 +21,7 @@ import detic_memory  # noqa: E402,F401  (first: makes the python-only detectron2
 from detectron2.checkpoint import DetectionCheckpointer  # noqa: E402
 from detectron2.utils.logger import setup_logger  # noqa: E402
 
+from detic_memory.config import memory_enabled  # noqa: E402
 from detic_memory.engine import EmbodiedTrainer, load_config, precompute_memory  # noqa: E402
 
 
@@ -36,7 +37,7 @@ def main(argv=None):
     cfg = load_config(args.config_file, args.opts)
     # MODEL.MEMORY.PRECOMPUTED_PATH names the file training will read: the one written here.
     output = args.output or cfg.MODEL.MEMORY.PRECOMPUTED_PATH or os.path.join(cfg.OUTPUT_DIR, "precomputed_memory.pth")
-    if not cfg.MODEL.MEMORY.ENABLED:
+    if not memory_enabled(cfg):
         parser.error(f"{args.config_file}: MODEL.MEMORY.ENABLED is False; use the memory config you will train")
     if not cfg.MODEL.WEIGHTS:
         parser.error("MODEL.WEIGHTS is empty: give the base detector's checkpoint")

@@ -30,6 +30,7 @@ from detectron2.utils.logger import setup_logger
 
 from ..data import EmbodiedDatasetMapper, build_dataset_mapper, build_embodied_test_loader, build_embodied_train_loader
 from ..evaluation import build_embodied_evaluator
+from ..config import memory_enabled
 from ..modeling import build_model
 from .launch import create_ddp_model
 
@@ -166,8 +167,9 @@ class EmbodiedTrainer(DefaultTrainer):
         path = cfg.MODEL.MEMORY.get("PRECOMPUTED_PATH", "") if "MEMORY" in cfg.MODEL else ""
         if not path:
             return
-        if not cfg.MODEL.MEMORY.ENABLED:
-            raise ValueError(f"MODEL.MEMORY.PRECOMPUTED_PATH={path!r} is set but MODEL.MEMORY.ENABLED is False")
+        if not memory_enabled(cfg):
+            raise ValueError(f"MODEL.MEMORY.PRECOMPUTED_PATH={path!r} is set but memory is off (set "
+                             "MODEL.MEMORY.ENABLED True or MODEL.META_ARCHITECTURE EmbodiedDetector)")
         if not os.path.isfile(path):
             raise FileNotFoundError(f"MODEL.MEMORY.PRECOMPUTED_PATH: no memory file at {path!r} "
                                     "(make it with tools/precompute_memory.py)")

@@ -1,7 +1,9 @@
-"""Detectron2 components of detic_memory (registered on import)."""
-from .build import build_memory, build_model
-from .embodied_detector import EmbodiedDetectorMixin, check_geometry, embodied_class
+"""Detectron2 components of detic_memory (registered on import): ``EmbodiedDetector`` (``META_ARCH_REGISTRY``),
+``MemoryBackbone`` (``BACKBONE_REGISTRY``), the zero-shot ROI heads (``ROI_HEADS_REGISTRY``)."""
+from .build import build_model
+from .embodied_detector import EmbodiedDetector, check_geometry, embodied_class
 from .memory_backbone import MemoryBackbone, MemoryContext
+from .memory_factory import build_memory
 from .memory_store import MemoryStore
 from .object_embeddings import compute_object_embeddings
 from .roi_heads import *  # noqa: F401,F403  (registers the zero-shot ROI heads)

@@ -1,7 +1,14 @@
-"""Embodied detection for any Detectron2 meta-architecture with ROI box heads.
+"""Embodied detection for any Detectron2 meta-architecture with ROI box heads: ``EmbodiedDetector``.
 
-:func:`embodied_class` derives, from a meta-architecture class (``GeneralizedRCNN``, CenterNet2's
-``GeneralizedRCNN`` with CenterNet proposals, ...), a subclass whose forward pass
+``EmbodiedDetector`` is registered in ``META_ARCH_REGISTRY``. A config with ``MODEL.META_ARCHITECTURE
+EmbodiedDetector`` and ``MODEL.MEMORY.BASE_META_ARCHITECTURE X`` is built by Detectron2's own ``build_model``
+(``DefaultTrainer``, any project's ``train_net.py``) as ``X`` made embodied; ``detic_memory.build_model`` builds
+the same model from ``MODEL.META_ARCHITECTURE X`` with ``MODEL.MEMORY.ENABLED True``.
+
+Made embodied: :func:`embodied_class` derives, from a meta-architecture class (``GeneralizedRCNN``,
+CenterNet2's ``GeneralizedRCNN`` with CenterNet proposals, Detic's ``CustomRCNN``, ...), the subclass
+``Embodied<X>`` of both ``X`` and :class:`EmbodiedDetector` (``isinstance(model, EmbodiedDetector)`` holds),
+whose forward pass
 
 1. checks each input's geometry and takes the memory state of its ``stream_id`` from the model's
    :class:`~detic_memory.modeling.memory_store.MemoryStore`;
@@ -28,20 +35,26 @@ Input contract: each dict of ``batched_inputs`` holds Detectron2's ``image`` (C 
 
 Within one batch all reads happen before the writes: feed one frame per batch for strict frame order.
 """
-from typing import Dict
-
 import contextlib
+import functools
+import logging
+from typing import Dict
 
 import torch
 from detectron2.layers.mask_ops import paste_masks_in_image
+from detectron2.modeling import META_ARCH_REGISTRY
+from detectron2.modeling.meta_arch import GeneralizedRCNN
 
+from ..config import EMBODIED_META_ARCHITECTURE, base_meta_architecture, check_memory_config, memory_weight
 from ..memory import ObjectObservations
-from .build import build_memory
 from .memory_backbone import MemoryBackbone, MemoryContext, resolve_memory_levels
+from .memory_factory import build_memory
 from .memory_store import MemoryStore
-from .object_embeddings import compute_object_embeddings, last_box_stage, object_embedding_dim
+from .object_embeddings import compute_object_embeddings, object_embedding_dim, text_embeddings
 
-__all__ = ["embodied_class", "EmbodiedDetectorMixin", "GEOMETRY_KEYS", "check_geometry"]
+__all__ = ["EmbodiedDetector", "embodied_class", "GEOMETRY_KEYS", "check_geometry"]
+
+logger = logging.getLogger(__name__)
 
 GEOMETRY_KEYS = ("depth", "intrinsics", "pose", "stream_id")
 _CLASSES: Dict[type, type] = {}
@@ -89,8 +102,36 @@ def check_geometry(index: int, item: dict, persist: str = "scene"):
     return depth, intrinsics, pose
 
 
-class EmbodiedDetectorMixin:
-    """Memory read/write around a base meta-architecture's forward. See the module docstring."""
+@META_ARCH_REGISTRY.register()
+class EmbodiedDetector:
+    """``MODEL.MEMORY.BASE_META_ARCHITECTURE`` with spatial memory (see the module docstring).
+
+    ``EmbodiedDetector(cfg)`` returns an ``Embodied<X>`` (:func:`embodied_class`) of the config's base
+    meta-architecture ``X``: ``MODEL.MEMORY.BASE_META_ARCHITECTURE`` when ``MODEL.META_ARCHITECTURE`` is
+    ``EmbodiedDetector``, else ``MODEL.META_ARCHITECTURE`` itself. Every embodied model is built from a config.
+    """
+
+    def __new__(cls, *args, **kwargs):
+        if cls is EmbodiedDetector:  # the registry's entry point: pick the embodied class of the config's base
+            cfg = args[0] if args else kwargs["cfg"]
+            cls = embodied_class(META_ARCH_REGISTRY.get(base_meta_architecture(cfg)))
+        return super(EmbodiedDetector, cls).__new__(cls)
+
+    def __init__(self, cfg):
+        check_memory_config(cfg)
+        if cfg.MODEL.BACKBONE.NAME == MemoryBackbone.__name__:
+            # MemoryBackbone named in the config: the embodied model wraps MODEL.MEMORY.BASE_BACKBONE itself
+            base_backbone = cfg.MODEL.MEMORY.BASE_BACKBONE
+            if not base_backbone or base_backbone == MemoryBackbone.__name__:
+                raise ValueError(
+                    "MODEL.BACKBONE.NAME='MemoryBackbone' needs MODEL.MEMORY.BASE_BACKBONE, the backbone to wrap "
+                    "(e.g. 'build_resnet_fpn_backbone'); or name that backbone in MODEL.BACKBONE.NAME directly"
+                )
+            cfg = cfg.clone()
+            cfg.defrost()
+            cfg.MODEL.BACKBONE.NAME = base_backbone
+        super().__init__(cfg)
+        self.setup_memory(cfg, weight=memory_weight(cfg))
 
     def setup_memory(self, cfg, weight: float):
         if isinstance(self.backbone, MemoryBackbone):
@@ -100,13 +141,11 @@ class EmbodiedDetectorMixin:
             raise TypeError(f"{type(self).__name__} has no roi_heads: embodied detection needs ROI box heads")
         m = cfg.MODEL.MEMORY
         levels, pixel_dim = resolve_memory_levels(self.backbone, m.IN_FEATURES)
-        _, predictor = last_box_stage(roi_heads)
-        classifier = getattr(predictor, "cls_score", None)
         memory = build_memory(
             cfg,
             pixel_dim=pixel_dim,
             feature_dim=object_embedding_dim(roi_heads),
-            class_embeddings=getattr(classifier, "class_embeddings", None),
+            class_embeddings=text_embeddings(roi_heads),
         )
         self.backbone = MemoryBackbone(
             base=self.backbone, memory=memory, in_features=levels, weight=weight, proj_init=m.PROJ_INIT
@@ -252,10 +291,37 @@ class EmbodiedDetectorMixin:
 
 def embodied_class(meta_arch: type) -> type:
     """The embodied subclass of ``meta_arch`` (made once per class)."""
+    if issubclass(meta_arch, EmbodiedDetector):
+        raise ValueError(f"{meta_arch.__name__} is already embodied")
     if meta_arch not in _CLASSES:
         _CLASSES[meta_arch] = type(
             f"Embodied{meta_arch.__name__}",
-            (EmbodiedDetectorMixin, meta_arch),
+            (EmbodiedDetector, meta_arch),
             {"__module__": __name__, "__doc__": f"{meta_arch.__name__} with spatial memory (detic_memory)."},
         )
     return _CLASSES[meta_arch]
+
+
+def _warn_when_memory_is_ignored(from_config):
+    """Wrap ``GeneralizedRCNN.from_config``: a plain (not embodied) model built from a config that asks for memory
+    (``MODEL.MEMORY.ENABLED True``, e.g. by Detectron2's own ``build_model``) logs a warning saying what to set."""
+    if getattr(from_config, "_detic_memory_warns", False):
+        return from_config
+
+    @functools.wraps(from_config)
+    def wrapped(cls, cfg, *args, **kwargs):
+        memory = cfg.MODEL.get("MEMORY")
+        if memory is not None and memory.get("ENABLED", False) and not issubclass(cls, EmbodiedDetector):
+            logger.warning(
+                "MODEL.MEMORY.ENABLED is True but a plain %s without memory is being built (Detectron2's own "
+                "build_model ignores that flag). Set MODEL.META_ARCHITECTURE %s and "
+                "MODEL.MEMORY.BASE_META_ARCHITECTURE %s, or build with detic_memory.build_model(cfg).",
+                cls.__name__, EMBODIED_META_ARCHITECTURE, cfg.MODEL.META_ARCHITECTURE,
+            )
+        return from_config(cls, cfg, *args, **kwargs)
+
+    wrapped._detic_memory_warns = True
+    return wrapped
+
+
+GeneralizedRCNN.from_config = classmethod(_warn_when_memory_is_ignored(GeneralizedRCNN.from_config.__func__))

@@ -16,6 +16,11 @@ The geometry of the frame (depth, intrinsics, pose) and the memory states are gi
 through :meth:`MemoryBackbone.memory_context`; :class:`~detic_memory.modeling.EmbodiedDetector` does
 that. Without a context the backbone returns the base features unchanged.
 
+``MemoryBackbone`` is registered in ``BACKBONE_REGISTRY`` so that the name is understood in configs: inside an
+embodied model ``MODEL.BACKBONE.NAME MemoryBackbone`` with ``MODEL.MEMORY.BASE_BACKBONE X`` is the same model as
+``MODEL.BACKBONE.NAME X``; under any other meta-architecture building it from the registry is an error that says
+what to set (it would otherwise run silently as the plain backbone).
+
 Checkpoints: the base backbone is the submodule ``base``; a checkpoint of the base model (keys
 ``backbone.*``) is mapped onto ``backbone.base.*`` when loaded, so only the memory's own parameters
 (``memory_proj`` and, for the pixel memory, ``memory``) are reported missing.
@@ -112,24 +117,16 @@ class MemoryBackbone(Backbone):
 
     @classmethod
     def from_config(cls, cfg, input_shape):
-        from ..config import memory_weight
-        from .build import build_memory
-
-        base_name = cfg.MODEL.MEMORY.BASE_BACKBONE
-        if not base_name or base_name == "MemoryBackbone":
-            raise ValueError(
-                "MODEL.BACKBONE.NAME='MemoryBackbone' needs MODEL.MEMORY.BASE_BACKBONE, the backbone to wrap "
-                "(e.g. 'build_resnet_fpn_backbone')"
-            )
-        base = BACKBONE_REGISTRY.get(base_name)(cfg, input_shape)
-        levels, pixel_dim = resolve_memory_levels(base, cfg.MODEL.MEMORY.IN_FEATURES)
-        return {
-            "base": base,
-            "memory": build_memory(cfg, pixel_dim=pixel_dim),
-            "in_features": levels,
-            "weight": memory_weight(cfg),
-            "proj_init": cfg.MODEL.MEMORY.PROJ_INIT,
-        }
+        # Built from the registry (MODEL.BACKBONE.NAME 'MemoryBackbone'): only the embodied model can give it the
+        # frame's geometry and memory states. Inside EmbodiedDetector the name is resolved before the backbone is
+        # built; any other meta-architecture would run it as a plain backbone, so it is refused.
+        raise ValueError(
+            "MODEL.BACKBONE.NAME='MemoryBackbone' reads memory only inside an embodied model, and "
+            f"MODEL.META_ARCHITECTURE={cfg.MODEL.META_ARCHITECTURE!r} is not one. Set MODEL.META_ARCHITECTURE "
+            "'EmbodiedDetector' and MODEL.MEMORY.BASE_META_ARCHITECTURE to your meta-architecture (or build with "
+            "detic_memory.build_model and MODEL.MEMORY.ENABLED True); MODEL.BACKBONE.NAME can then stay your own "
+            "backbone, which the embodied model wraps"
+        )
 
     # ----------------------------------------------------------------------------- Backbone API
     def output_shape(self):
