@@ -9,7 +9,7 @@ PYTEST_ARGS ?=
 
 install: $(STAMP)
 
-$(STAMP): tools/setup_env.sh tools/install_detectron2.py setup.py requirements.txt requirements-test.txt
+$(STAMP): tools/setup_env.sh tools/install_detectron2.py setup.py requirements.txt requirements-test.txt requirements-detic.txt
 	bash tools/setup_env.sh
 	@touch $@
 

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Create (or update) the project's virtual environment with everything detic_memory needs.
 # Idempotent: a second run only checks what is there. Used by `make test` and `make demo`.
+# Also installs, for the tests only, Detic's code without its dependencies (requirements-detic.txt).
 #
 #   VENV       where the environment lives            (default: .venv)
 #   PYTHON     the interpreter that creates it        (default: python3)
@@ -41,6 +42,13 @@ if "$PY" -c "import importlib.util, sys; sys.exit(importlib.util.find_spec('cent
 else
   step "installing centernet2 without its dependencies (it pins opencv-python)"
   "$PY" -m pip install $PIP_FLAGS --no-deps centernet2
+fi
+
+if "$PY" -c "import importlib.util, sys; sys.exit(importlib.util.find_spec('detic') is None)"; then
+  step "Detic's code (for the tests) already installed"
+else
+  step "installing Detic's code for the tests without its dependencies (requirements-detic.txt)"
+  "$PY" -m pip install $PIP_FLAGS --no-deps -r requirements-detic.txt
 fi
 
 step "installing detic_memory itself (editable)"

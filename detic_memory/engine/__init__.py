@@ -3,7 +3,7 @@ config, and the paper's checkpoint selection rule."""
 from .checkpoint_selection import read_eval_records, select_checkpoint
 from .hooks import ProgressBarHook
 from .launch import create_ddp_model, launch
-from .setup import load_config, setup
+from .setup import load_config, new_config, setup
 from .precompute import memory_reading_disabled, precompute_memory
 from .trainer import (EmbodiedTrainer, build_embodied_optimizer, evaluation_memory, memory_parameter_names,
                       unwrap_model)
@@ -16,6 +16,7 @@ __all__ = [
     "evaluation_memory",
     "launch",
     "load_config",
+    "new_config",
     "memory_parameter_names",
     "memory_reading_disabled",
     "precompute_memory",

@@ -3,21 +3,62 @@ import logging
 from typing import Sequence
 
 import torch
-from detectron2.config import get_cfg
+from detectron2.config import CfgNode, get_cfg
 from detectron2.engine import default_setup
 
 from ..config import add_detic_memory_config
 
-__all__ = ["load_config", "setup"]
+__all__ = ["new_config", "load_config", "setup"]
+
+
+def _add_detic_keys(cfg):
+    """Detic's (and CenterNet2's) config keys, when Detic is installed; False otherwise."""
+    try:
+        from centernet.config import add_centernet_config
+        from detic.config import add_detic_config
+    except ImportError:
+        return False
+    if "CENTERNET" not in cfg.MODEL:
+        add_centernet_config(cfg)
+    add_detic_config(cfg)
+    return True
+
+
+def _unknown_keys(cfg, data: dict, prefix: str = ""):
+    """Dotted keys of the YAML mapping ``data`` that ``cfg`` does not have."""
+    unknown = []
+    for key, value in data.items():
+        if key == "_BASE_":
+            continue
+        if key not in cfg:
+            unknown.append(prefix + key)
+        elif isinstance(value, dict) and isinstance(cfg[key], CfgNode):
+            unknown += _unknown_keys(cfg[key], value, prefix + key + ".")
+    return unknown
+
+
+def new_config(config_file: str = ""):
+    """Detectron2's defaults and the plugin's keys (:func:`add_detic_memory_config`), for ``config_file``.
+
+    A Detic config (one that uses keys Detic adds, e.g. ``MODEL.TIMM`` or ``WITH_IMAGE_LABELS``) gets Detic's keys and
+    defaults first, as Detic's own ``train_net.py`` gives them, when Detic is installed; other configs keep the
+    plugin's defaults whether Detic is installed or not."""
+    cfg = get_cfg()
+    if config_file:
+        probe = get_cfg()
+        add_detic_memory_config(probe)
+        if _unknown_keys(probe, CfgNode.load_yaml_with_base(config_file, allow_unsafe=True)):
+            _add_detic_keys(cfg)  # without Detic the merge below names the unknown key
+    add_detic_memory_config(cfg)
+    return cfg
 
 
 def load_config(config_file: str = "", opts: Sequence[str] = (), freeze: bool = True):
-    """``get_cfg()`` + :func:`add_detic_memory_config` + ``config_file`` + ``opts`` (a flat KEY VALUE list).
+    """:func:`new_config` + ``config_file`` + ``opts`` (a flat KEY VALUE list).
 
     A CUDA device on a machine without CUDA falls back to the CPU (with a warning), so every config runs
     anywhere."""
-    cfg = get_cfg()
-    add_detic_memory_config(cfg)
+    cfg = new_config(config_file)
     if config_file:
         cfg.merge_from_file(config_file)
     cfg.merge_from_list(list(opts))
