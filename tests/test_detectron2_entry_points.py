@@ -1,6 +1,7 @@
 """Detectron2's own entry points build the embodied model from the config alone: EmbodiedDetector in
 META_ARCH_REGISTRY, DefaultTrainer, a fresh interpreter that imports detectron2 first; nothing ignores memory
 silently."""
+import copy
 import logging
 import os
 import subprocess
@@ -78,8 +79,9 @@ def test_stock_build_model_and_the_flag_build_the_same_model(make_cfg):
             for k, v in plain.state_dict().items()}
     assert set(a) - set(base) == {"backbone.memory_proj.weight"}
     assert all(torch.equal(a[k], v) for k, v in base.items())
-    # detic_memory.build_model of the named config builds it too
+    # detic_memory.build_model of the named config builds it too; copies (EMA, SWA) are the same class
     assert type(seeded(build_model, embodied_by_name(make_cfg()))) is type(by_name)
+    assert type(copy.deepcopy(by_name)) is type(by_name)
 
 
 def test_default_trainer_builds_the_embodied_model():
