@@ -41,14 +41,13 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from detectron2.checkpoint import DetectionCheckpointer  # noqa: E402
 from detectron2.data import DatasetCatalog, MetadataCatalog  # noqa: E402
-from detectron2.utils.env import seed_all_rng  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from detic_memory.data import build_embodied_test_loader, register_all_embodied_synthetic  # noqa: E402
 from detic_memory.data.format import decode_segmentation, read_depth, read_rgb  # noqa: E402
 from detic_memory.data.synthetic.generate import generate_split  # noqa: E402
-from detic_memory.engine import (EmbodiedTrainer, ProgressBarHook, evaluation_memory, load_config,  # noqa: E402
-                                 precompute_memory)
+from detic_memory.engine import (EmbodiedTrainer, evaluation_memory, load_config, precompute_memory,  # noqa: E402
+                                 train_in_process)
 from detic_memory.evaluation import EmbodiedAP50Evaluator  # noqa: E402
 from detic_memory.io import atomic_write  # noqa: E402
 from detic_memory.memory import ImplicitObjectMemory, ObjectObservations  # noqa: E402
@@ -105,14 +104,8 @@ def common_opts(args, datasets, output_dir, iterations, steps=(), checkpoint_per
 
 def train(config_file, opts, description):
     cfg = load_config(config_file, opts)
-    atomic_write(os.path.join(cfg.OUTPUT_DIR, "config.yaml"), lambda f: f.write(cfg.dump().encode()))
-    seed_all_rng(cfg.SEED)  # as train_net.py's default_setup: the same episodes in the same order every run
-    trainer = EmbodiedTrainer(cfg)
-    trainer.register_hooks([ProgressBarHook(description)])
-    trainer.resume_or_load(resume=False)
-    start = time.perf_counter()
-    trainer.train()
-    return cfg, trainer.model, time.perf_counter() - start
+    model, seconds = train_in_process(cfg, description)
+    return cfg, model, seconds
 
 
 def ground_truth_map(dataset, scene_id, memory_like, class_embeddings):

@@ -6,7 +6,7 @@ from .launch import create_ddp_model, launch
 from .setup import load_config, new_config, setup
 from .precompute import memory_reading_disabled, precompute_memory
 from .trainer import (EmbodiedTrainer, build_embodied_optimizer, evaluation_memory, memory_parameter_names,
-                      unwrap_model)
+                      train_in_process, unwrap_model)
 
 __all__ = [
     "EmbodiedTrainer",
@@ -23,5 +23,6 @@ __all__ = [
     "read_eval_records",
     "select_checkpoint",
     "setup",
+    "train_in_process",
     "unwrap_model",
 ]

@@ -17,6 +17,7 @@ What it changes, and nothing else:
 import contextlib
 import logging
 import os
+import time
 import weakref
 from typing import Dict, List
 
@@ -35,7 +36,7 @@ from ..modeling import build_model
 from .launch import create_ddp_model
 
 __all__ = ["EmbodiedTrainer", "build_embodied_optimizer", "evaluation_memory", "memory_parameter_names",
-           "unwrap_model", "with_gradient_clipping"]
+           "train_in_process", "unwrap_model", "with_gradient_clipping"]
 
 logger = logging.getLogger(__name__)
 
@@ -200,3 +201,22 @@ class EmbodiedTrainer(DefaultTrainer):
         """``DefaultTrainer.test`` on a fresh memory store (memory on) that is dropped afterwards."""
         with evaluation_memory(model):
             return super().test(cfg, model, evaluators)
+
+
+def train_in_process(cfg, description: str = "train"):
+    """Train ``cfg`` here, as ``tools/train_net.py`` does on one process, with a progress bar: ``config.yaml``
+    written (atomically) to ``OUTPUT_DIR``, the RNGs seeded with ``cfg.SEED`` (the same episodes in the same order
+    every run). Returns (the trained model, seconds)."""
+    from detectron2.utils.env import seed_all_rng
+
+    from ..io import atomic_write
+    from .hooks import ProgressBarHook
+
+    atomic_write(os.path.join(cfg.OUTPUT_DIR, "config.yaml"), lambda f: f.write(cfg.dump().encode()))
+    seed_all_rng(cfg.SEED)
+    trainer = EmbodiedTrainer(cfg)
+    trainer.register_hooks([ProgressBarHook(description)])
+    trainer.resume_or_load(resume=False)
+    start = time.perf_counter()
+    trainer.train()
+    return trainer.model, time.perf_counter() - start

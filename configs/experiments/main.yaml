@@ -1,0 +1,34 @@
+description: >
+  The paper's main result in miniature: implicit object memory against a control (the same base detector fine-tuned
+  as long, with the same optimiser and data, without memory), on new scenes of the training style (val, test) and of
+  another style (ood), memory persisting over each scene's episodes; memory reset every episode for comparison.
+input_size: [160, 120]
+splits:
+  train: {style: train, scenes: 128, episodes: 5, frames: 10, seed: 100}
+  # the first 4 training scenes, exactly (a scene is drawn from its split seed and index): the fitted-scene effect
+  train_probe: {style: train, scenes: 4, episodes: 5, frames: 10, seed: 100}
+  val:   {style: val, scenes: 4, episodes: 5, frames: 10, seed: 5000}
+  test:  {style: test, scenes: 4, episodes: 10, frames: 20, seed: 6000}
+  ood:   {style: ood, scenes: 4, episodes: 10, frames: 20, seed: 7000}
+base:
+  config: configs/synthetic/Detic-C2_R18_Synthetic.yaml
+  split: train
+  iterations: 4000
+  steps: [3200]
+  seed: 0
+  eval_split: val
+  eval_period: 500
+finetune:
+  split: train
+  iterations: 300
+  base_lr: 0.0001
+seeds: [0, 1, 2]
+arms:
+  - model: control
+    config: configs/synthetic/Detic-C2_R18_Synthetic.yaml
+  - model: implicit_object
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+evaluations:
+  - {splits: [val, test, ood, train_probe], protocol: scene}
+  - {splits: [test, ood], protocol: episode, models: [implicit_object]}

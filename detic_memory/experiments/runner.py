@@ -1,0 +1,250 @@
+"""Run an experiment (:mod:`detic_memory.experiments.spec`) and collect its numbers.
+
+Stages, each cached under ``output/experiments/<name>/`` and reused when its inputs are the same (a stamp holds the
+full config it ran with; another config, or a missing output, runs it again):
+
+1. the synthetic splits (``datasets/synthetic/<name>_<split>``, registered as ``embodied_synthetic_<name>_<split>``);
+2. the base detector, trained once (``base/``);
+3. per arm that reads a precomputed memory: the fine-tuning split's memory, written by the base (``<arm>/memory.pth``);
+4. per arm and seed: the base fine-tuned for ``finetune.iterations`` at ``finetune.base_lr`` (``<arm>/seed<s>/``), the
+   same for every arm: the control is the base fine-tuned as long without memory;
+5. per evaluation: AP50 (overall and per stage) of each arm and seed on each split under the protocol, cached in
+   ``<arm>/seed<s>/evaluations.json``.
+
+:func:`run_experiment` returns the experiment's results: ``{"experiment", "commit", "description", "rows": [{"model",
+"split", "protocol", "seeds", "ap50": [one per seed], "per_stage": {stage: [one per seed]}, "num_images"}], ...}``.
+"""
+import hashlib
+import json
+import logging
+import os
+import subprocess
+import time
+from typing import Dict, List, Optional
+
+import torch
+from detectron2.checkpoint import DetectionCheckpointer
+
+from ..data import register_all_embodied_synthetic
+from ..data.synthetic.generate import generate_split
+from ..engine import EmbodiedTrainer, load_config, precompute_memory, read_eval_records, train_in_process
+from ..io import atomic_write
+from ..paths import PROJECT_ROOT
+from .spec import ArmSpec, ExperimentSpec
+
+__all__ = ["ExperimentRunner", "run_experiment", "git_commit"]
+
+logger = logging.getLogger(__name__)
+
+
+def git_commit(root: str = PROJECT_ROOT) -> str:
+    """The commit the code runs at (``-dirty`` when tracked files differ from it), or ``unknown``."""
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                             check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return sha + ("-dirty" if dirty else "")
+
+
+def _write_json(path: str, data) -> None:
+    atomic_write(path, lambda f: f.write(json.dumps(data, indent=1, sort_keys=True).encode()))
+
+
+def _read_json(path: str):
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        return json.load(f)
+
+
+def _digest(text: str) -> str:
+    return hashlib.sha1(text.encode()).hexdigest()
+
+
+class ExperimentRunner:
+    def __init__(self, spec: ExperimentSpec, output_root: Optional[str] = None, datasets_root: Optional[str] = None,
+                 progress: bool = True, say=print):
+        self.spec = spec
+        self.output = os.path.join(output_root or os.path.join(PROJECT_ROOT, "output", "experiments"), spec.name)
+        self.datasets_root = datasets_root or os.path.join(PROJECT_ROOT, "datasets")
+        self.progress = progress
+        self.say = say
+        self.device = "cuda" if torch.cuda.is_available() else "cpu"
+        self._datasets: Dict[str, str] = {}
+        self.ran: List[str] = []  # the stages that ran (not reused), for the log and the tests
+
+    # ------------------------------------------------------------------------------------------------ stages
+    def datasets(self) -> Dict[str, str]:
+        """Split name -> registered dataset name (generated when missing or different)."""
+        if self._datasets:
+            return self._datasets
+        width, height = self.spec.input_size
+        for name, s in self.spec.splits.items():
+            folder_name = f"{self.spec.name}_{name}"
+            folder = os.path.join(self.datasets_root, "synthetic", folder_name)
+            key = dict(split=s.style, scenes=s.scenes, episodes=s.episodes, frames=s.frames, size=[width, height],
+                       seed=s.seed)
+            stamp = os.path.join(folder, "experiment_split.json")
+            if _read_json(stamp) != key or not os.path.isfile(os.path.join(folder, "annotations.json")):
+                self.say(f"[{self.spec.name}] generating the {name} split ({s.scenes} scenes x {s.episodes} episodes "
+                         f"x {s.frames} frames, style {s.style})")
+                generate_split(folder, split=s.style, scenes=s.scenes, episodes_per_scene=s.episodes,
+                               frames_per_episode=s.frames, size=(width, height), seed=s.seed,
+                               workers=min(2, os.cpu_count() or 1), progress=self.progress)
+                _write_json(stamp, key)
+                self.ran.append(f"split:{name}")
+            self._datasets[name] = f"embodied_synthetic_{folder_name}"
+        register_all_embodied_synthetic(self.datasets_root)
+        return self._datasets
+
+    def _opts(self, split: str, output_dir: str, iterations: int, steps=(), seed: int = 0) -> List[str]:
+        width, height = self.spec.input_size
+        return ["INPUT.MIN_SIZE_TRAIN", f"({height},)", "INPUT.MAX_SIZE_TRAIN", str(width),
+                "INPUT.MIN_SIZE_TEST", str(height), "INPUT.MAX_SIZE_TEST", str(width),
+                "DATASETS.TRAIN", f"('{self.datasets()[split]}',)", "DATASETS.TEST", "()", "TEST.EVAL_PERIOD", "0",
+                "SOLVER.MAX_ITER", str(iterations), "SOLVER.STEPS", str(tuple(steps)),
+                "SOLVER.CHECKPOINT_PERIOD", str(10 ** 9), "SEED", str(seed), "OUTPUT_DIR", output_dir,
+                "MODEL.DEVICE", self.device]
+
+    def _train_cached(self, cfg, label: str) -> str:
+        """Train ``cfg`` unless ``OUTPUT_DIR`` holds a final checkpoint trained with exactly this config."""
+        final = os.path.join(cfg.OUTPUT_DIR, "model_final.pth")
+        stamp = os.path.join(cfg.OUTPUT_DIR, "stamp.json")
+        key = {"config_sha1": _digest(cfg.dump())}
+        if (_read_json(stamp) or {}).get("config_sha1") == key["config_sha1"] and os.path.isfile(final):
+            return final
+        self.say(f"[{self.spec.name}] training {label} ({cfg.SOLVER.MAX_ITER} iterations)")
+        model, seconds = train_in_process(cfg, f"  {label}" if self.progress else label)
+        del model
+        _write_json(stamp, dict(key, seconds=round(seconds, 1)))
+        self.ran.append(f"train:{label}")
+        return final
+
+    def base(self) -> str:
+        """The base detector's final checkpoint."""
+        b = self.spec.base
+        opts = list(b.opts) + self._opts(b.split, os.path.join(self.output, "base"), b.iterations, b.steps, b.seed)
+        if b.eval_split:  # the learning curve: AP50 on eval_split every eval_period iterations
+            opts += ["DATASETS.TEST", f"('{self.datasets()[b.eval_split]}',)", "TEST.EVAL_PERIOD", str(b.eval_period)]
+        return self._train_cached(load_config(b.config, opts), "base")
+
+    def base_curve(self) -> List:
+        """[iteration, AP50 on base.eval_split] pairs logged while the base trained (empty without eval_split)."""
+        metrics = os.path.join(self.output, "base", "metrics.json")
+        if not self.spec.base.eval_split or not os.path.isfile(metrics):
+            return []
+        return [[it, ap] for it, ap in read_eval_records(metrics)]
+
+    def precomputed_memory(self, arm: ArmSpec) -> str:
+        """The fine-tuning split's memory written by the base detector, for ``arm``'s memory type."""
+        weights = self.base()
+        folder = os.path.join(self.output, arm.model)
+        path = os.path.join(folder, "memory.pth")
+        cfg = load_config(arm.config, list(arm.opts) + self._opts(self.spec.finetune.split, folder, 1) +
+                          ["MODEL.WEIGHTS", weights, "MODEL.MEMORY.PRECOMPUTED_PATH", ""])
+        stamp = os.path.join(folder, "memory_stamp.json")
+        key = {"config_sha1": _digest(cfg.dump()), "weights_mtime": os.path.getmtime(weights)}
+        if _read_json(stamp) == key and os.path.isfile(path):
+            return path
+        self.say(f"[{self.spec.name}] pre-computing the {self.spec.finetune.split} split's memory for {arm.model}")
+        model = EmbodiedTrainer.build_model(cfg)
+        DetectionCheckpointer(model).load(weights)
+        precompute_memory(cfg, model, [self.datasets()[self.spec.finetune.split]], path, progress=self.progress)
+        del model
+        _write_json(stamp, key)
+        self.ran.append(f"precompute:{arm.model}")
+        return path
+
+    def finetune_config(self, arm: ArmSpec, seed: int):
+        ft = self.spec.finetune
+        memory = self.precomputed_memory(arm) if arm.precompute else ""
+        opts = list(arm.opts) + self._opts(ft.split, os.path.join(self.output, arm.model, f"seed{seed}"),
+                                           ft.iterations, (), seed)
+        opts += ["MODEL.WEIGHTS", self.base(), "SOLVER.BASE_LR", str(ft.base_lr), "SOLVER.WARMUP_ITERS", "0"]
+        cfg = load_config(arm.config, opts, freeze=False)
+        if "MEMORY" in cfg.MODEL:
+            cfg.MODEL.MEMORY.PRECOMPUTED_PATH = memory
+        cfg.freeze()
+        return cfg
+
+    def finetune(self, arm: ArmSpec, seed: int):
+        """(config, final checkpoint) of ``arm`` fine-tuned from the base with ``seed``."""
+        cfg = self.finetune_config(arm, seed)
+        return cfg, self._train_cached(cfg, f"{arm.model} seed {seed}")
+
+    def evaluate(self, arm: ArmSpec, seed: int, split: str, protocol: str) -> Dict:
+        """AP50 of one fine-tuned arm on one split under one protocol (cached)."""
+        cfg, weights = self.finetune(arm, seed)
+        cache_path = os.path.join(cfg.OUTPUT_DIR, "evaluations.json")
+        cache = _read_json(cache_path) or {}
+        key = f"{split}|{protocol}|{os.path.getmtime(weights)}"
+        if key in cache:
+            return cache[key]
+        dataset = self.datasets()[split]
+        self.say(f"[{self.spec.name}] evaluating {arm.model} seed {seed} on {split} ({protocol})")
+        eval_cfg = cfg.clone()
+        eval_cfg.defrost()
+        eval_cfg.DATASETS.TEST = (dataset,)
+        eval_cfg.TEST.MEMORY_PROTOCOL = protocol
+        eval_cfg.OUTPUT_DIR = os.path.join(cfg.OUTPUT_DIR, f"eval_{split}_{protocol}")
+        eval_cfg.freeze()
+        model = EmbodiedTrainer.build_model(eval_cfg)
+        DetectionCheckpointer(model).load(weights)
+        EmbodiedTrainer.test(eval_cfg, model)  # the evaluator writes the whole result to OUTPUT_DIR/results.json
+        del model
+        result = (_read_json(os.path.join(eval_cfg.OUTPUT_DIR, "results.json")) or {}).get(dataset)
+        if result is None:
+            raise RuntimeError(f"the evaluation of {arm.model} seed {seed} on {dataset} wrote no results.json entry "
+                               f"in {eval_cfg.OUTPUT_DIR}")
+        entry = {"ap50": result["AP50"], "per_stage": result["per_stage"], "num_images": result["num_images"]}
+        cache[key] = entry
+        _write_json(cache_path, cache)
+        self.ran.append(f"eval:{arm.model}:{seed}:{split}:{protocol}")
+        return entry
+
+    # ------------------------------------------------------------------------------------------------ all
+    def run(self) -> Dict:
+        start, commit = time.time(), git_commit()  # the code this run starts with
+        self.datasets()
+        self.base()
+        rows = []
+        for evaluation in self.spec.evaluations:
+            models = evaluation.models or [a.model for a in self.spec.arms]
+            for model in models:
+                arm = self.spec.arm(model)
+                for split in evaluation.splits:
+                    per_seed = [self.evaluate(arm, seed, split, evaluation.protocol) for seed in self.spec.seeds]
+                    stages = sorted({k for e in per_seed for k in e["per_stage"]},
+                                    key=lambda s: int(str(s).split("-")[0]))
+                    rows.append({
+                        "model": model, "split": split, "protocol": evaluation.protocol, "seeds": self.spec.seeds,
+                        "ap50": [e["ap50"] for e in per_seed],
+                        "per_stage": {s: [e["per_stage"].get(s) for e in per_seed] for s in stages},
+                        "num_images": per_seed[0]["num_images"],
+                    })
+        return {
+            "experiment": self.spec.name,
+            "description": self.spec.description,
+            "commit": commit,
+            "config": os.path.relpath(self.spec.path, PROJECT_ROOT),
+            "seeds": self.spec.seeds,
+            "splits": {n: dict(style=s.style, scenes=s.scenes, episodes=s.episodes, frames=s.frames, seed=s.seed)
+                       for n, s in self.spec.splits.items()},
+            "base_iterations": self.spec.base.iterations,
+            "base_curve": {"split": self.spec.base.eval_split, "points": self.base_curve()},
+            "finetune_iterations": self.spec.finetune.iterations,
+            "rows": rows,
+            "stages_run": list(self.ran),
+            "wall_time_s": round(time.time() - start, 1),
+        }
+
+
+def run_experiment(spec: ExperimentSpec, results_dir: Optional[str] = None, **kwargs) -> Dict:
+    """Run ``spec`` and write ``<results_dir>/<name>.json`` (default ``docs/results/``)."""
+    results = ExperimentRunner(spec, **kwargs).run()
+    results_dir = results_dir or os.path.join(PROJECT_ROOT, "docs", "results")
+    _write_json(os.path.join(results_dir, f"{spec.name}.json"), results)
+    return results

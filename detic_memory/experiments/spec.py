@@ -1,0 +1,238 @@
+"""An experiment, as its YAML file in ``configs/experiments/`` says it.
+
+::
+
+    description: what the experiment asks
+    input_size: [160, 120]            # W, H of the generated frames and of the model's input
+    splits:                           # synthetic splits, generated once (datasets/synthetic/<experiment>_<name>)
+      train: {style: train, scenes: 128, episodes: 5, frames: 10, seed: 100}
+      val:   {style: val,   scenes: 4,   episodes: 5, frames: 10, seed: 5000}
+    base:                             # the base detector, trained once; every arm starts from its final weights
+      config: configs/synthetic/Detic-C2_R18_Synthetic.yaml
+      split: train
+      iterations: 4000
+      steps: [3200]                   # learning-rate drops
+      seed: 0
+      eval_split: val                 # optional: AP50 on this split every eval_period iterations (the curve)
+      eval_period: 500
+      opts: []                        # KEY VALUE overrides
+    finetune:                         # the same for every arm: as long, the same optimiser, the same data
+      split: train
+      iterations: 300
+      base_lr: 0.0001
+    seeds: [0, 1, 2]                  # one fine-tuning of each arm per seed
+    arms:
+      - model: control                # the base fine-tuned without memory
+        config: configs/synthetic/Detic-C2_R18_Synthetic.yaml
+      - model: implicit_object
+        config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+        precompute: true              # the fine-tuning reads the train split's memory, written by the base
+        opts: []
+    evaluations:
+      - {splits: [val, test, ood], protocol: scene}
+      - {splits: [test], protocol: episode, models: [implicit_object]}
+
+Every error names the file and the key.
+"""
+import os
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional, Sequence
+
+import yaml
+
+from ..paths import resolve_project_path
+
+__all__ = ["SplitSpec", "BaseSpec", "FinetuneSpec", "ArmSpec", "EvaluationSpec", "ExperimentSpec", "load_experiment"]
+
+STYLES = ("train", "val", "test", "ood")
+PROTOCOLS = ("scene", "episode", "scene_x2")
+
+
+@dataclass(frozen=True)
+class SplitSpec:
+    name: str
+    style: str
+    scenes: int
+    episodes: int
+    frames: int
+    seed: int
+
+
+@dataclass(frozen=True)
+class BaseSpec:
+    config: str
+    split: str
+    iterations: int
+    steps: Sequence[int] = ()
+    seed: int = 0
+    opts: Sequence[str] = ()
+    eval_split: Optional[str] = None
+    eval_period: int = 0
+
+
+@dataclass(frozen=True)
+class FinetuneSpec:
+    split: str
+    iterations: int
+    base_lr: float
+
+
+@dataclass(frozen=True)
+class ArmSpec:
+    model: str
+    config: str
+    precompute: bool = False
+    opts: Sequence[str] = ()
+
+
+@dataclass(frozen=True)
+class EvaluationSpec:
+    splits: Sequence[str]
+    protocol: str = "scene"
+    models: Optional[Sequence[str]] = None  # None: every arm
+
+
+@dataclass
+class ExperimentSpec:
+    name: str
+    path: str
+    description: str
+    input_size: Sequence[int]
+    splits: Dict[str, SplitSpec]
+    base: BaseSpec
+    finetune: FinetuneSpec
+    seeds: List[int]
+    arms: List[ArmSpec]
+    evaluations: List[EvaluationSpec] = field(default_factory=list)
+
+    def arm(self, model: str) -> ArmSpec:
+        return next(a for a in self.arms if a.model == model)
+
+
+class _Reader:
+    def __init__(self, path: str):
+        self.path = path
+
+    def fail(self, key: str, message: str):
+        raise ValueError(f"{self.path}: {key}: {message}")
+
+    def mapping(self, data, key: str, required: Sequence[str], optional: Sequence[str] = ()) -> dict:
+        if not isinstance(data, dict):
+            self.fail(key, f"expected a mapping, got {type(data).__name__}")
+        missing = [k for k in required if k not in data]
+        if missing:
+            self.fail(key, f"missing {missing}")
+        unknown = [k for k in data if k not in tuple(required) + tuple(optional)]
+        if unknown:
+            self.fail(key, f"unknown keys {unknown} (known: {list(required) + list(optional)})")
+        return data
+
+    def integer(self, value, key: str, minimum: int = 0) -> int:
+        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+            self.fail(key, f"expected an integer >= {minimum}, got {value!r}")
+        return value
+
+    def number(self, value, key: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+            self.fail(key, f"expected a number > 0, got {value!r}")
+        return float(value)
+
+    def config(self, value, key: str) -> str:
+        if not isinstance(value, str) or not os.path.isfile(resolve_project_path(value)):
+            self.fail(key, f"config file not found: {value!r}")
+        return resolve_project_path(value)
+
+    def opts(self, value, key: str) -> List[str]:
+        if not isinstance(value, list) or len(value) % 2:
+            self.fail(key, f"expected a flat list of KEY VALUE pairs, got {value!r}")
+        return [str(v) for v in value]
+
+    def names(self, value, key: str, known: Sequence[str]) -> List[str]:
+        if not isinstance(value, list) or not value or any(v not in known for v in value):
+            self.fail(key, f"expected a list of {list(known)}, got {value!r}")
+        return list(value)
+
+
+def load_experiment(path_or_name: str) -> ExperimentSpec:
+    """The experiment of ``configs/experiments/<name>.yaml`` (or of a YAML path)."""
+    path = path_or_name
+    if not path.endswith((".yaml", ".yml")):
+        path = os.path.join("configs", "experiments", path + ".yaml")
+    path = resolve_project_path(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"experiment file not found: {path}")
+    with open(path) as f:
+        try:
+            data = yaml.safe_load(f)
+        except yaml.YAMLError as e:
+            raise ValueError(f"{path}: not valid YAML ({e})") from e
+    r = _Reader(path)
+    r.mapping(data, "(top level)", ["splits", "base", "finetune", "seeds", "arms", "evaluations"],
+              ["description", "input_size"])
+    size = data.get("input_size", [160, 120])
+    if not (isinstance(size, list) and len(size) == 2):
+        r.fail("input_size", f"expected [W, H], got {size!r}")
+    size = [r.integer(v, "input_size", 8) for v in size]
+
+    splits = {}
+    if not isinstance(data["splits"], dict) or not data["splits"]:
+        r.fail("splits", f"expected a non-empty mapping of split name -> split, got {data['splits']!r}")
+    for name, s in data["splits"].items():
+        key = f"splits.{name}"
+        r.mapping(s, key, ["style", "scenes", "episodes", "frames", "seed"])
+        if s["style"] not in STYLES:
+            r.fail(key + ".style", f"expected one of {STYLES}, got {s['style']!r}")
+        splits[name] = SplitSpec(name, s["style"], r.integer(s["scenes"], key + ".scenes", 1),
+                                 r.integer(s["episodes"], key + ".episodes", 1),
+                                 r.integer(s["frames"], key + ".frames", 1), r.integer(s["seed"], key + ".seed"))
+
+    b = r.mapping(data["base"], "base", ["config", "split", "iterations"],
+                  ["steps", "seed", "opts", "eval_split", "eval_period"])
+    for key in ("split", "eval_split"):
+        if key in b and b[key] not in splits:
+            r.fail(f"base.{key}", f"not one of the splits {list(splits)}")
+    if ("eval_split" in b) != ("eval_period" in b):
+        r.fail("base", "eval_split and eval_period go together")
+    base = BaseSpec(r.config(b["config"], "base.config"), b["split"], r.integer(b["iterations"], "base.iterations", 1),
+                    tuple(r.integer(s, "base.steps", 1) for s in b.get("steps", [])),
+                    r.integer(b.get("seed", 0), "base.seed"), tuple(r.opts(b.get("opts", []), "base.opts")),
+                    b.get("eval_split"), r.integer(b.get("eval_period", 0), "base.eval_period"))
+
+    ft = r.mapping(data["finetune"], "finetune", ["split", "iterations", "base_lr"])
+    if ft["split"] not in splits:
+        r.fail("finetune.split", f"not one of the splits {list(splits)}")
+    finetune = FinetuneSpec(ft["split"], r.integer(ft["iterations"], "finetune.iterations", 1),
+                            r.number(ft["base_lr"], "finetune.base_lr"))
+
+    seeds = data["seeds"]
+    if not isinstance(seeds, list) or not seeds or len(set(seeds)) != len(seeds):
+        r.fail("seeds", f"expected a list of distinct integers, got {seeds!r}")
+    seeds = [r.integer(s, "seeds") for s in seeds]
+
+    arms = []
+    if not isinstance(data["arms"], list) or not data["arms"]:
+        r.fail("arms", "expected a non-empty list")
+    for i, a in enumerate(data["arms"]):
+        key = f"arms[{i}]"
+        r.mapping(a, key, ["model", "config"], ["precompute", "opts"])
+        if not isinstance(a["model"], str) or a["model"] in [x.model for x in arms]:
+            r.fail(key + ".model", f"expected a new model name, got {a['model']!r}")
+        arms.append(ArmSpec(a["model"], r.config(a["config"], key + ".config"), bool(a.get("precompute", False)),
+                            tuple(r.opts(a.get("opts", []), key + ".opts"))))
+    models = [a.model for a in arms]
+
+    evaluations = []
+    if not isinstance(data["evaluations"], list) or not data["evaluations"]:
+        r.fail("evaluations", "expected a non-empty list")
+    for i, e in enumerate(data["evaluations"]):
+        key = f"evaluations[{i}]"
+        r.mapping(e, key, ["splits"], ["protocol", "models"])
+        protocol = e.get("protocol", "scene")
+        if protocol not in PROTOCOLS:
+            r.fail(key + ".protocol", f"expected one of {PROTOCOLS}, got {protocol!r}")
+        evaluations.append(EvaluationSpec(tuple(r.names(e["splits"], key + ".splits", list(splits))), protocol,
+                                          tuple(r.names(e["models"], key + ".models", models)) if "models" in e
+                                          else None))
+    name = os.path.splitext(os.path.basename(path))[0]
+    return ExperimentSpec(name, path, str(data.get("description", "")).strip(), size, splits, base, finetune, seeds,
+                          arms, evaluations)

@@ -1,0 +1,164 @@
+"""The experiment harness: experiment files, the cached runner end to end on a tiny experiment, and the report."""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import yaml
+from PIL import Image
+
+from detic_memory.experiments import load_experiment, run_experiment, summarize, write_report
+from detic_memory.experiments.runner import ExperimentRunner
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BASE = "configs/synthetic/Detic-C2_R18_Synthetic.yaml"
+MEMORY = "configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml"
+
+
+def tiny_experiment(**changes):
+    data = {
+        "description": "a tiny experiment for the tests",
+        "input_size": [64, 48],
+        "splits": {"train": {"style": "train", "scenes": 1, "episodes": 2, "frames": 2, "seed": 1},
+                   "test": {"style": "test", "scenes": 1, "episodes": 2, "frames": 2, "seed": 2}},
+        "base": {"config": BASE, "split": "train", "iterations": 2, "seed": 0,
+                 "opts": ["DATALOADER.FRAMES_PER_EPISODE", "2"]},
+        "finetune": {"split": "train", "iterations": 1, "base_lr": 0.0001},
+        "seeds": [0, 1],
+        "arms": [{"model": "control", "config": BASE, "opts": ["DATALOADER.FRAMES_PER_EPISODE", "2"]},
+                 {"model": "implicit_object", "config": MEMORY, "precompute": True,
+                  "opts": ["DATALOADER.FRAMES_PER_EPISODE", "2"]}],
+        "evaluations": [{"splits": ["test"], "protocol": "scene"},
+                        {"splits": ["test"], "protocol": "episode", "models": ["implicit_object"]}],
+    }
+    data.update(changes)
+    return data
+
+
+def write_yaml(tmp_path, data, name="tiny.yaml"):
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"seeds": []}, r"seeds: expected a list of distinct integers"),
+    ({"base": {"config": BASE, "split": "nowhere", "iterations": 2}}, r"base.split: not one of the splits"),
+    ({"base": {"config": "configs/missing.yaml", "split": "train", "iterations": 2}},
+     r"base.config: config file not found: 'configs/missing.yaml'"),
+    ({"evaluations": [{"splits": ["test"], "protocol": "forever"}]}, r"evaluations\[0\].protocol: expected one of"),
+    ({"evaluations": [{"splits": ["test"], "models": ["mamba"]}]}, r"evaluations\[0\].models: expected a list of"),
+    ({"arms": [{"model": "control", "config": BASE, "opts": ["SOLVER.BASE_LR"]}]},
+     r"arms\[0\].opts: expected a flat list of KEY VALUE pairs"),
+    ({"finetune": {"split": "train", "iterations": 1}}, r"finetune: missing \['base_lr'\]"),
+    ({"splits": {"train": {"style": "kitchen", "scenes": 1, "episodes": 1, "frames": 1, "seed": 0}}},
+     r"splits.train.style: expected one of"),
+    ({"colour": "blue"}, r"\(top level\): unknown keys \['colour'\]"),
+])
+def test_experiment_file_errors_name_the_file_and_key(tmp_path, change, message):
+    path = write_yaml(tmp_path, tiny_experiment(**change))
+    with pytest.raises(ValueError, match=r"tiny.yaml: " + message):
+        load_experiment(path)
+
+
+def test_shipped_experiments_load():
+    folder = os.path.join(REPO, "configs", "experiments")
+    names = sorted(n[:-5] for n in os.listdir(folder) if n.endswith(".yaml"))
+    assert "main" in names
+    for name in names:
+        spec = load_experiment(name)
+        assert spec.name == name and len(spec.seeds) >= 3  # every row is at least 3 seeds
+        assert spec.arms[0].model == "control"
+
+
+def test_tiny_experiment_end_to_end_and_cached(tmp_path):
+    spec = load_experiment(write_yaml(tmp_path, tiny_experiment()))
+    kwargs = dict(output_root=str(tmp_path / "out"), datasets_root=str(tmp_path / "datasets"), progress=False,
+                  say=lambda *a: None)
+    results = run_experiment(spec, results_dir=str(tmp_path / "results"), **kwargs)
+    assert json.load(open(tmp_path / "results" / "tiny.json")) == results
+    assert [(r["model"], r["split"], r["protocol"]) for r in results["rows"]] == [
+        ("control", "test", "scene"), ("implicit_object", "test", "scene"), ("implicit_object", "test", "episode")]
+    for row in results["rows"]:
+        assert row["seeds"] == [0, 1] and len(row["ap50"]) == 2 and row["num_images"] == 4
+        assert all(v is None or 0.0 <= v <= 100.0 for v in row["ap50"])
+    # the base once; the memory precomputed once; each arm once per seed; 6 evaluations
+    stages = results["stages_run"]
+    assert stages.count("train:base") == 1 and stages.count("precompute:implicit_object") == 1
+    assert sorted(s for s in stages if s.startswith("train:") and s != "train:base") == [
+        "train:control seed 0", "train:control seed 1", "train:implicit_object seed 0", "train:implicit_object seed 1"]
+    assert len([s for s in stages if s.startswith("eval:")]) == 6
+    # the seeds' fine-tunings differ only by SEED; the control reads no memory, the memory arm the precomputed one
+    runner = ExperimentRunner(spec, **kwargs)
+    a, b = runner.finetune_config(spec.arm("control"), 0), runner.finetune_config(spec.arm("control"), 1)
+    assert (a.SEED, b.SEED) == (0, 1) and a.SOLVER.BASE_LR == b.SOLVER.BASE_LR == 0.0001
+    assert a.MODEL.WEIGHTS == os.path.join(str(tmp_path / "out"), "tiny", "base", "model_final.pth")
+    memory = runner.finetune_config(spec.arm("implicit_object"), 0)
+    assert memory.MODEL.MEMORY.PRECOMPUTED_PATH.endswith(os.path.join("implicit_object", "memory.pth"))
+    assert (memory.SOLVER.MAX_ITER, memory.SOLVER.WARMUP_ITERS) == (a.SOLVER.MAX_ITER, a.SOLVER.WARMUP_ITERS)
+    # a second run reuses every stage and gives the same numbers
+    again = ExperimentRunner(spec, **kwargs)
+    rerun = again.run()
+    assert again.ran == [] and rerun["rows"] == results["rows"]
+
+
+def results_file(tmp_path, rows, name="hand"):
+    folder = tmp_path / "results"
+    folder.mkdir(exist_ok=True)
+    data = {"experiment": name, "commit": "abc123", "description": "hand-made numbers", "config": "x.yaml",
+            "seeds": [0, 1, 2], "splits": {}, "base_iterations": 10, "finetune_iterations": 5, "rows": rows,
+            "wall_time_s": 12.0}
+    (folder / f"{name}.json").write_text(json.dumps(data))
+    return folder
+
+
+def test_summary_is_median_and_range():
+    assert summarize([10.0, 12.0, 11.0]) == {"median": 11.0, "min": 10.0, "max": 12.0, "n": 3}
+    assert summarize([None, 5.0, float("nan"), 7.0]) == {"median": 6.0, "min": 5.0, "max": 7.0, "n": 2}
+    assert summarize([None]) is None
+
+
+def test_report_tables_and_figures_from_hand_made_results(tmp_path):
+    rows = [
+        {"model": "control", "split": "test", "protocol": "scene", "ap50": [10.0, 12.0, 11.0],
+         "per_stage": {"1-10": [9.0, 10.0, 11.0], "11-25": [10.0, 11.0, 12.0]}},
+        {"model": "implicit_object", "split": "test", "protocol": "scene", "ap50": [14.0, 13.0, 15.0],
+         "per_stage": {"1-10": [12.0, 12.0, 12.0], "11-25": [15.0, 14.0, 16.0]}},
+        {"model": "control", "split": "ood", "protocol": "scene", "ap50": [5.0, 9.0, 7.0], "per_stage": {}},
+        {"model": "implicit_object", "split": "ood", "protocol": "scene", "ap50": [8.0, 6.0, 10.0], "per_stage": {}},
+        {"model": "implicit_object", "split": "test", "protocol": "episode", "ap50": [12.5, None, 11.5],
+         "per_stage": {}},
+    ]
+    folder = results_file(tmp_path, rows)
+    text = write_report(str(folder), str(tmp_path / "results.md"))
+    assert (tmp_path / "results.md").read_text() == text
+    lines = text.splitlines()
+    assert "| model | test | ood | test: gain over control | ood: gain over control |" in lines
+    assert "| control | 11.00 [10.00–12.00] | 7.00 [5.00–9.00] |  |  |" in lines
+    # test: 14 - 11 = +3 and 13 > 12 (ranges apart); ood: 8 - 7 = +1 and [6, 10] meets [5, 9] (overlap)
+    assert ("| implicit_object | 14.00 [13.00–15.00] | 8.00 [6.00–10.00] | +3.00 (ranges apart) | "
+            "+1.00 (ranges overlap) |") in lines
+    assert "| implicit_object | 12.00 [11.50–12.50] |" in lines  # the episode protocol: two finite seeds
+    assert "commit `abc123`" in text
+    for kind in ("ap50", "stages"):
+        image = Image.open(folder / f"hand_{kind}.png")
+        assert image.size[0] > 100 and f"](results/hand_{kind}.png)" in text
+
+
+def test_report_rejects_a_file_that_is_not_a_result(tmp_path):
+    folder = tmp_path / "results"
+    folder.mkdir()
+    (folder / "bad.json").write_text(json.dumps({"rows": []}))
+    with pytest.raises(ValueError, match=r"bad.json: not an experiment result"):
+        write_report(str(folder), str(tmp_path / "results.md"))
+
+
+def test_run_experiments_tool_report_only(tmp_path):
+    folder = results_file(tmp_path, [{"model": "control", "split": "test", "protocol": "scene", "ap50": [1.0, 2.0, 3.0],
+                                      "per_stage": {}}])
+    result = subprocess.run([sys.executable, os.path.join(REPO, "tools", "run_experiments.py"), "--report-only",
+                             "--results-dir", str(folder), "--report", str(tmp_path / "out.md")],
+                            capture_output=True, text=True, cwd=REPO)
+    assert result.returncode == 0, result.stderr
+    assert "| control | 2.00 [1.00–3.00] |" in (tmp_path / "out.md").read_text()

@@ -1,0 +1,68 @@
+#!/usr/bin/env python
+"""Run an experiment of ``configs/experiments/`` and regenerate ``docs/results.md``.
+
+    python tools/run_experiments.py main            # configs/experiments/main.yaml -> docs/results/main.json
+    python tools/run_experiments.py --report-only   # docs/results.md from the JSON files as they are
+
+Every stage (splits, the base detector, precomputed memories, each arm's fine-tuning per seed, each evaluation) is
+cached under ``output/experiments/<name>/`` and reused while its config is the same, so an interrupted run goes on
+where it stopped. Logs: ``output/experiments/<name>/log.txt``.
+"""
+import argparse
+import logging
+import os
+import sys
+import time
+import warnings
+
+warnings.filterwarnings("ignore", message=r".*torch\.jit\.script.* is deprecated")
+warnings.filterwarnings("ignore", message=r".*torch\.meshgrid: in an upcoming release")
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+
+import detic_memory  # noqa: E402,F401  (registers the plugin)
+from detic_memory.experiments import load_experiment, run_experiment, write_report  # noqa: E402
+
+
+def log_to_file(path):
+    """Detectron2's and our log records go to ``path``; the terminal shows progress and results."""
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    handler = logging.FileHandler(path)
+    handler.setFormatter(logging.Formatter("[%(asctime)s %(name)s %(levelname)s] %(message)s"))
+    for name in ("detectron2", "d2", "fvcore", "detic_memory", "centernet"):
+        logger = logging.getLogger(name)
+        logger.handlers[:] = [handler]
+        logger.setLevel(logging.INFO)
+        logger.propagate = False
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("names", nargs="*", help="experiments (configs/experiments/<name>.yaml, or YAML paths)")
+    parser.add_argument("--report-only", action="store_true", help="only regenerate docs/results.md")
+    parser.add_argument("--results-dir", default=os.path.join(REPO, "docs", "results"))
+    parser.add_argument("--report", default=os.path.join(REPO, "docs", "results.md"))
+    parser.add_argument("--output-root", default=os.path.join(REPO, "output", "experiments"))
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    if not args.names and not args.report_only:
+        parser.error("name an experiment (e.g. main), or --report-only")
+    for name in args.names:
+        spec = load_experiment(name)
+        log_to_file(os.path.join(args.output_root, spec.name, "log.txt"))
+        start = time.time()
+        results = run_experiment(spec, results_dir=args.results_dir, output_root=args.output_root,
+                                 progress=not args.no_progress)
+        print(f"[{spec.name}] wrote {os.path.relpath(os.path.join(args.results_dir, spec.name + '.json'), REPO)} "
+              f"in {time.time() - start:.0f} s")
+    text = write_report(args.results_dir, args.report)
+    print(f"wrote {os.path.relpath(args.report, REPO)}")
+    for name in args.names:
+        section = text.split(f"## {load_experiment(name).name}\n", 1)[-1].split("\n## ", 1)[0]
+        print(section)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
