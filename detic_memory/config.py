@@ -25,6 +25,7 @@ PAPER_MEMORY_WEIGHTS = {
     "implicit_pixel": 20.0,
 }
 MEMORY_TYPES = ("implicit_object", "explicit_object", "implicit_pixel")
+ORACLE_WRITES = ("", "model_embedding", "text_embedding")
 PERSIST_MODES = ("scene", "episode")
 
 
@@ -78,6 +79,11 @@ def add_memory_config(cfg):
     # In training, also write this batch's detections (an extra no-grad inference pass).
     # Off: training reads memory states loaded from tools/precompute_memory.py, as the paper.
     m.WRITE_IN_TRAINING = False
+    # Upper bounds (not for deployment): write ground truth instead of the detections, at test and when the
+    # memory is precomputed. "" = the detections (the method); "model_embedding" = the ground-truth boxes
+    # (masks when the dataset has them) with the model's own z_o of those boxes; "text_embedding" = the same
+    # pixels with the text embedding of their class. The data mappers then keep annotations at test.
+    m.ORACLE_WRITE = ""
     # Memory file of tools/precompute_memory.py (the training scenes' memory written by the base
     # detector), loaded before training; "" = none (training starts from empty memories).
     m.PRECOMPUTED_PATH = ""
@@ -184,5 +190,9 @@ def check_memory_config(cfg):
             raise ValueError(f"MODEL.MEMORY.{key}={m[key]!r} must be > 0")
     if not 0 <= m.SCORE_THRESH <= 1:
         raise ValueError(f"MODEL.MEMORY.SCORE_THRESH={m.SCORE_THRESH!r} must be in [0, 1]")
+    if m.get("ORACLE_WRITE", "") not in ORACLE_WRITES:
+        raise ValueError(f"MODEL.MEMORY.ORACLE_WRITE={m.ORACLE_WRITE!r}: expected one of {ORACLE_WRITES}")
+    if m.get("ORACLE_WRITE", "") and m.TYPE == "implicit_pixel":
+        raise ValueError("MODEL.MEMORY.ORACLE_WRITE writes objects; the implicit pixel memory writes pixel features")
     if m.PROJ_INIT not in ("zeros", "xavier"):
         raise ValueError(f"MODEL.MEMORY.PROJ_INIT={m.PROJ_INIT!r}: expected 'zeros' or 'xavier'")

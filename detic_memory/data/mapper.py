@@ -67,6 +67,7 @@ class EmbodiedDatasetMapper:
 
     Args:
         is_train: keep annotations as ``instances`` (test: annotations are dropped, as Detectron2 does).
+        keep_test_annotations: keep them at test too (the oracle writes of ``MODEL.MEMORY.ORACLE_WRITE``).
         augmentations: Detectron2 augmentations; only resize and crop are allowed (flips raise
             :class:`~detic_memory.data.transforms.GeometryTransformError`).
         image_format: e.g. "BGR" (``cfg.INPUT.FORMAT``).
@@ -80,8 +81,9 @@ class EmbodiedDatasetMapper:
     def __init__(self, is_train: bool = True, *, augmentations: List = (), image_format: str = "BGR",
                  use_instance_mask: bool = False, instance_mask_format: str = "polygon",
                  recompute_boxes: bool = False, depth_noise: float = 0.0, position_noise: float = 0.0,
-                 heading_noise: float = 0.0, noise_seed: int = 0):
+                 heading_noise: float = 0.0, noise_seed: int = 0, keep_test_annotations: bool = False):
         self.is_train = is_train
+        self.keep_test_annotations = keep_test_annotations
         self.augmentations = T.AugmentationList(list(augmentations))
         self.image_format = image_format
         self.use_instance_mask = use_instance_mask
@@ -116,6 +118,7 @@ class EmbodiedDatasetMapper:
             "position_noise": pos,
             "heading_noise": head,
             "noise_seed": int(cfg.INPUT.get("NOISE_SEED", 0)),
+            "keep_test_annotations": bool("MEMORY" in cfg.MODEL and cfg.MODEL.MEMORY.get("ORACLE_WRITE", "")),
         }
 
     def _rng(self, image_id) -> np.random.Generator:
@@ -164,7 +167,7 @@ class EmbodiedDatasetMapper:
         for k in PASS_THROUGH_KEYS:
             if k in d:
                 out[k] = d[k]
-        if not self.is_train:
+        if not (self.is_train or self.keep_test_annotations):
             return out
         objs = [obj for obj in d.pop("annotations", []) if obj.get("iscrowd", 0) == 0]
         if not self.use_instance_mask:

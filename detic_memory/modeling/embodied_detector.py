@@ -38,12 +38,13 @@ Within one batch all reads happen before the writes: feed one frame per batch fo
 import contextlib
 import functools
 import logging
-from typing import Dict
+from typing import Dict, List, Optional
 
 import torch
 from detectron2.layers.mask_ops import paste_masks_in_image
 from detectron2.modeling import META_ARCH_REGISTRY
 from detectron2.modeling.meta_arch import GeneralizedRCNN
+from detectron2.structures import BitMasks, Instances, PolygonMasks
 
 from ..config import EMBODIED_META_ARCHITECTURE, base_meta_architecture, check_memory_config, memory_weight
 from ..memory import ObjectObservations
@@ -153,6 +154,10 @@ class EmbodiedDetector:
         self.memory_store = MemoryStore(memory, persist=m.PERSIST)
         self.memory_persist = m.PERSIST
         self.memory_write_in_training = bool(m.WRITE_IN_TRAINING)
+        self.memory_oracle = m.get("ORACLE_WRITE", "")
+        if self.memory_oracle == "text_embedding" and text_embeddings(roi_heads) is None:
+            raise ValueError("MODEL.MEMORY.ORACLE_WRITE='text_embedding' needs a box predictor with class text "
+                             "embeddings (a zero-shot head)")
         self._pending_pixel_write = None
         self._memory_pixel_level = levels[0]
         roi_heads.register_forward_hook(self._attach_object_embeddings)
@@ -195,7 +200,8 @@ class EmbodiedDetector:
         if self.memory.kind == "implicit_pixel":
             self._write_pixels(context)
         elif not self.training:
-            self._write_objects(context)
+            self._write_objects(context, self._oracle_detections(context, batched_inputs) if self.memory_oracle
+                                else context.detections)
         elif self.memory_write_in_training:
             self._write_objects_in_training(batched_inputs)
         return outputs
@@ -233,12 +239,38 @@ class EmbodiedDetector:
         if pending is not None:
             self.memory.write(*pending)
 
-    def _write_objects(self, context: MemoryContext):
-        if context.detections is None:
+    def _oracle_detections(self, context: MemoryContext, batched_inputs) -> List[Instances]:
+        """The ground truth of each input as detections to write (``MODEL.MEMORY.ORACLE_WRITE``, an upper bound):
+        its boxes (and masks, when the dataset has them) with score 1 and, as features, the model's own z_o of those
+        boxes (``model_embedding``) or the text embedding of their class (``text_embedding``)."""
+        mode, written = self.memory_oracle, []
+        for i, x in enumerate(batched_inputs):
+            if "instances" not in x:
+                raise KeyError(f"{_where(i, x)} has no 'instances': MODEL.MEMORY.ORACLE_WRITE={mode!r} writes the "
+                               "ground truth, which the test data must carry (the embodied mapper keeps it)")
+            gt = x["instances"].to(self.device)
+            inst = Instances(gt.image_size)
+            inst.pred_boxes = gt.gt_boxes
+            inst.scores = torch.ones(len(gt), device=self.device)
+            inst.pred_classes = gt.gt_classes
+            if gt.has("gt_masks"):
+                masks = gt.gt_masks
+                if isinstance(masks, PolygonMasks):
+                    masks = BitMasks.from_polygon_masks(masks, *gt.image_size)
+                inst.pred_masks = masks.tensor.bool()
+            if mode == "model_embedding":
+                inst.pred_embeddings = compute_object_embeddings(self.roi_heads, context.features, [inst])[0]
+            else:
+                inst.pred_embeddings = text_embeddings(self.roi_heads)[gt.gt_classes]
+            written.append(inst)
+        return written
+
+    def _write_objects(self, context: MemoryContext, detections: Optional[List[Instances]]):
+        if detections is None:
             raise RuntimeError("the ROI heads produced no detections to write (was the forward hook bypassed?)")
         height, width = context.depth.shape[-2:]
         observations = []
-        for inst in context.detections:
+        for inst in detections:
             masks = None
             if inst.has("pred_masks") and len(inst) > 0:
                 masks = inst.pred_masks

@@ -1,0 +1,115 @@
+"""MODEL.MEMORY.ORACLE_WRITE: the upper bounds that write ground truth instead of detections, checked by hand."""
+import os
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+from detectron2 import model_zoo
+from detectron2.config import get_cfg
+from detectron2.data import DatasetCatalog
+from detectron2.structures import Boxes, Instances
+
+from detic_memory import add_detic_memory_config, build_model
+from detic_memory.data import build_dataset_mapper, register_embodied_dataset
+from detic_memory.data.synthetic.generate import generate_split
+from detic_memory.geometry import pose_from_xyz_theta
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+H, W = 96, 128
+K = torch.tensor([[64.0, 0.0, 63.5], [0.0, 64.0, 47.5], [0.0, 0.0, 1.0]])
+
+
+def cfg_with_oracle(mode, zero_shot=False):
+    cfg = get_cfg()
+    add_detic_memory_config(cfg)
+    cfg.merge_from_file(model_zoo.get_config_file("COCO-Detection/faster_rcnn_R_50_FPN_1x.yaml"))
+    cfg.MODEL.DEVICE, cfg.MODEL.WEIGHTS = "cpu", ""
+    cfg.MODEL.RESNETS.DEPTH, cfg.MODEL.RESNETS.RES2_OUT_CHANNELS = 18, 64
+    cfg.MODEL.ROI_HEADS.NUM_CLASSES = 20 if zero_shot else 3
+    cfg.MODEL.ROI_HEADS.SCORE_THRESH_TEST = 0.0
+    if zero_shot:  # DETIC-style classifier over the 20 Matterport3D rows
+        cfg.MODEL.ROI_HEADS.NAME = "ZeroShotROIHeads"
+        cfg.MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_PATH = "datasets/metadata/mp3d_clip.npy"
+    cfg.MODEL.MEMORY.ENABLED = True
+    cfg.MODEL.MEMORY.SCORE_THRESH = 0.0  # every detection would be written, were the oracle not on
+    cfg.MODEL.MEMORY.ORACLE_WRITE = mode
+    return cfg
+
+
+def wall_frame(with_truth=True):
+    """A wall at 2 m (depth is z-distance); one ground-truth box over image columns 0..63, class 3."""
+    item = {"image": torch.rand(3, H, W, generator=torch.Generator().manual_seed(0)) * 255, "height": H, "width": W,
+            "depth": torch.full((H, W), 2.0), "intrinsics": K.clone(), "pose": pose_from_xyz_theta(0.0, 0.0, 1.25, 0.0),
+            "stream_id": "room", "episode_id": 0}
+    if with_truth:
+        truth = Instances((H, W))
+        truth.gt_boxes = Boxes(torch.tensor([[0.0, 0.0, 64.0, 96.0]]))
+        truth.gt_classes = torch.tensor([3])
+        item["instances"] = truth
+    return item
+
+
+def read_back(model, item):
+    state = model.memory_store.get("room")
+    return model.memory.read([state], item["depth"][None], item["intrinsics"][None], item["pose"][None], [(H, W)])[0][0]
+
+
+def test_ground_truth_boxes_with_the_models_own_embeddings():
+    torch.manual_seed(0)
+    model = build_model(cfg_with_oracle("model_embedding")).eval()
+    item = wall_frame()
+    with torch.no_grad():
+        detections = model([item])[0]["instances"]
+        # the hand pipeline for z_o of the ground-truth box: empty memory, so the enhanced features are the base's
+        features = model.backbone.base(model.preprocess_image([item]).tensor)
+        heads = model.roi_heads
+        pooled = heads.box_pooler([features[f] for f in heads.box_in_features], [item["instances"].gt_boxes])
+        z = torch.flatten(heads.box_head(pooled), 1)  # Faster R-CNN: the box head's feature (no text space)
+    assert len(detections) > 0  # the detector detected things, and none of them was written
+    z_m = read_back(model, item)
+    # cells of the box: columns 0..63 lie in cells -10..-1 to the side at 2 m (0.2 m cells: 6.4 columns each);
+    # column 64 lies at +0.016 m, in cell 0. Only the box's cells hold memory, each the box's one z_o.
+    written = (z_m.abs().sum(0) > 0).all(0)
+    assert torch.equal(written, torch.arange(W) <= 63)
+    torch.testing.assert_close(z_m[:, 48, 10], z[0], rtol=1e-4, atol=1e-5)
+
+
+def test_ground_truth_with_the_text_embedding_of_its_class():
+    torch.manual_seed(0)
+    model = build_model(cfg_with_oracle("text_embedding", zero_shot=True)).eval()
+    item = wall_frame()
+    with torch.no_grad():
+        model([item])
+    z_m = read_back(model, item)
+    mp3d = torch.from_numpy(np.load(os.path.join(REPO, "datasets", "metadata", "mp3d_clip.npy")).astype(np.float32))
+    torch.testing.assert_close(z_m[:, 48, 0], F.normalize(mp3d[3], dim=0))  # class 3 = row 3: "fireplace"
+    assert torch.all(z_m[:, :, 64:] == 0)
+
+
+def test_oracle_errors():
+    model = build_model(cfg_with_oracle("model_embedding")).eval()
+    with pytest.raises(KeyError, match=r"batched_inputs\[0\] has no 'instances': MODEL.MEMORY.ORACLE_WRITE"):
+        with torch.no_grad():
+            model([wall_frame(with_truth=False)])
+    with pytest.raises(ValueError, match="ORACLE_WRITE='text_embedding' needs a box predictor with class text"):
+        build_model(cfg_with_oracle("text_embedding"))
+    with pytest.raises(ValueError, match="ORACLE_WRITE='boxes': expected one of"):
+        build_model(cfg_with_oracle("boxes"))
+    cfg = cfg_with_oracle("model_embedding")
+    cfg.MODEL.MEMORY.TYPE = "implicit_pixel"
+    with pytest.raises(ValueError, match="implicit pixel memory writes pixel features"):
+        build_model(cfg)
+
+
+def test_the_test_mapper_keeps_annotations_only_for_the_oracle(tmp_path):
+    folder = tmp_path / "split"
+    generate_split(str(folder), "test", 1, 1, 2, (64, 48), seed=3, progress=False)
+    register_embodied_dataset("oracle_mapper_split", str(folder / "annotations.json"))
+    record = next(d for d in DatasetCatalog.get("oracle_mapper_split") if d["annotations"])
+    cfg = cfg_with_oracle("model_embedding")
+    cfg.INPUT.MIN_SIZE_TEST, cfg.INPUT.MAX_SIZE_TEST = 48, 64
+    kept = build_dataset_mapper(cfg, is_train=False)(record)
+    assert len(kept["instances"]) == len([a for a in record["annotations"] if not a.get("iscrowd", 0)])
+    cfg.MODEL.MEMORY.ORACLE_WRITE = ""
+    assert "instances" not in build_dataset_mapper(cfg, is_train=False)(record)
