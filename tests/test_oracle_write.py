@@ -113,3 +113,16 @@ def test_the_test_mapper_keeps_annotations_only_for_the_oracle(tmp_path):
     assert len(kept["instances"]) == len([a for a in record["annotations"] if not a.get("iscrowd", 0)])
     cfg.MODEL.MEMORY.ORACLE_WRITE = ""
     assert "instances" not in build_dataset_mapper(cfg, is_train=False)(record)
+
+
+def test_online_oracle_writes_during_training():
+    from detectron2.utils.events import EventStorage
+
+    cfg = cfg_with_oracle("model_embedding")
+    cfg.MODEL.MEMORY.WRITE_IN_TRAINING = True
+    torch.manual_seed(0)
+    model = build_model(cfg).train()
+    with EventStorage(0):
+        model([wall_frame()])
+    z_m = read_back(model, wall_frame())
+    assert torch.equal((z_m.abs().sum(0) > 0).all(0), torch.arange(W) <= 63)  # the ground-truth box, as at test

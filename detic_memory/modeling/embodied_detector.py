@@ -291,10 +291,12 @@ class EmbodiedDetector:
 
     @torch.no_grad()
     def _write_objects_in_training(self, batched_inputs):
-        stripped = [{k: v for k, v in x.items() if k != "instances"} for x in batched_inputs]
+        # the oracle writes the ground truth; the method writes what inference detects without it
+        stripped = batched_inputs if self.memory_oracle else [
+            {k: v for k, v in x.items() if k != "instances"} for x in batched_inputs]
         self.train(False)
         try:
-            self.forward(stripped)  # inference pass: writes this batch's detections
+            self.forward(stripped)  # inference pass: writes this batch's detections (or ground truth)
         finally:
             self.train(True)
 
