@@ -9,7 +9,9 @@ from detic_memory.engine import load_config
 from detic_memory.modeling import MemoryBackbone, build_model
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CONFIGS = sorted(glob.glob(os.path.join(REPO, "configs", "**", "*.yaml"), recursive=True))
+# Detectron2 configs; configs/experiments/ holds experiment files (tests/test_experiments.py loads them)
+CONFIGS = sorted(p for p in glob.glob(os.path.join(REPO, "configs", "**", "*.yaml"), recursive=True)
+                 if os.sep + "experiments" + os.sep not in p)
 # The paper's settings (Section V.A) per memory type: (lambda, tau_s).
 PAPER = {"implicit_object": (5.0, 0.3), "explicit_object": (100.0, 0.3), "implicit_pixel": (20.0, None)}
 

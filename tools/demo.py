@@ -22,7 +22,6 @@ The same steps with the command-line tools are printed at the end. Logs: ``outpu
 """
 import argparse
 import json
-import logging
 import os
 import statistics
 import sys
@@ -48,6 +47,7 @@ from detic_memory.data.format import decode_segmentation, read_depth, read_rgb  
 from detic_memory.data.synthetic.generate import generate_split  # noqa: E402
 from detic_memory.engine import (EmbodiedTrainer, evaluation_memory, load_config, precompute_memory,  # noqa: E402
                                  train_in_process)
+from detic_memory.engine.logs import log_to_file  # noqa: E402
 from detic_memory.evaluation import EmbodiedAP50Evaluator  # noqa: E402
 from detic_memory.io import atomic_write  # noqa: E402
 from detic_memory.memory import ImplicitObjectMemory, ObjectObservations  # noqa: E402
@@ -59,17 +59,6 @@ BASE_CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic
 MEMORY_CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
 # name -> (generator split, scenes, seed offset)
 SPLITS = {"train": ("train", None, 0), "test": ("test", 2, 1000), "ood": ("ood", 2, 2000)}
-
-
-def quiet_logging(path):
-    """Detectron2's and our log records go to ``path`` only; the terminal shows progress bars and tables."""
-    handler = logging.FileHandler(path)
-    handler.setFormatter(logging.Formatter("[%(asctime)s %(name)s %(levelname)s] %(message)s"))
-    for name in ("detectron2", "d2", "fvcore", "detic_memory", "centernet"):
-        logger = logging.getLogger(name)
-        logger.handlers[:] = [handler]
-        logger.setLevel(logging.INFO)
-        logger.propagate = False
 
 
 def make_splits(args):
@@ -188,7 +177,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     start = time.time()
     os.makedirs(args.output, exist_ok=True)
-    quiet_logging(os.path.join(args.output, "log.txt"))
+    log_to_file(os.path.join(args.output, "log.txt"))
     torch.manual_seed(args.seed)
 
     print("[demo] 1/6 synthetic data")

@@ -9,7 +9,6 @@ cached under ``output/experiments/<name>/`` and reused while its config is the s
 where it stopped. Logs: ``output/experiments/<name>/log.txt``.
 """
 import argparse
-import logging
 import os
 import sys
 import time
@@ -22,19 +21,8 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
 import detic_memory  # noqa: E402,F401  (registers the plugin)
+from detic_memory.engine.logs import log_to_file  # noqa: E402
 from detic_memory.experiments import load_experiment, run_experiment, write_report  # noqa: E402
-
-
-def log_to_file(path):
-    """Detectron2's and our log records go to ``path``; the terminal shows progress and results."""
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    handler = logging.FileHandler(path)
-    handler.setFormatter(logging.Formatter("[%(asctime)s %(name)s %(levelname)s] %(message)s"))
-    for name in ("detectron2", "d2", "fvcore", "detic_memory", "centernet"):
-        logger = logging.getLogger(name)
-        logger.handlers[:] = [handler]
-        logger.setLevel(logging.INFO)
-        logger.propagate = False
 
 
 def main(argv=None):

@@ -83,12 +83,23 @@ def _table(result: Dict, protocol: str) -> List[str]:
     return lines
 
 
-def _figure_ap50(result: Dict, path: str) -> bool:
+def _pyplot():
     import matplotlib
 
-    matplotlib.use("Agg")
+    matplotlib.use("Agg")  # files only, no display
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _save(plt, fig, path: str) -> None:
+    fig.tight_layout()
+    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110))
+    plt.close(fig)
+
+
+def _figure_ap50(result: Dict, path: str) -> bool:
+    plt = _pyplot()
     rows = _rows(result, "scene") or result["rows"]
     splits = list(dict.fromkeys(r["split"] for r in rows))
     models = list(dict.fromkeys(r["model"] for r in rows))
@@ -114,9 +125,7 @@ def _figure_ap50(result: Dict, path: str) -> bool:
     ax.set_title(f"{result['experiment']}: AP50 ({rows[0]['protocol']} protocol; median, range over seeds)",
                  fontsize=9)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110))
-    plt.close(fig)
+    _save(plt, fig, path)
     return True
 
 
@@ -124,11 +133,7 @@ def _figure_stages(result: Dict, path: str) -> bool:
     rows = [r for r in result["rows"] if len([s for s, v in r.get("per_stage", {}).items() if _finite(v)]) > 1]
     if not rows:
         return False
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 3.2))
     for r in rows:
         stages = [s for s, v in r["per_stage"].items() if _finite(v)]
@@ -139,9 +144,7 @@ def _figure_stages(result: Dict, path: str) -> bool:
     ax.set_ylabel("AP50 (%), median over seeds")
     ax.set_title(f"{result['experiment']}: AP50 by stage of the memory's life", fontsize=9)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110))
-    plt.close(fig)
+    _save(plt, fig, path)
     return True
 
 
@@ -150,19 +153,13 @@ def _figure_curve(result: Dict, path: str) -> bool:
     points = [(it, ap) for it, ap in curve.get("points", []) if ap is not None]
     if not points:
         return False
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.0, 3.0))
     ax.plot([p[0] for p in points], [p[1] for p in points], marker="o")
     ax.set_xlabel("base training iteration")
     ax.set_ylabel(f"AP50 on {curve.get('split')} (%)")
     ax.set_title(f"{result['experiment']}: the base detector's learning curve", fontsize=9)
-    fig.tight_layout()
-    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110))
-    plt.close(fig)
+    _save(plt, fig, path)
     return True
 
 
