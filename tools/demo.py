@@ -44,7 +44,7 @@ from tqdm import tqdm  # noqa: E402
 
 from detic_memory.data import build_embodied_test_loader, register_all_embodied_synthetic  # noqa: E402
 from detic_memory.data.format import decode_segmentation, read_depth, read_rgb  # noqa: E402
-from detic_memory.data.synthetic.generate import generate_split  # noqa: E402
+from detic_memory.data.synthetic.generate import generate_split_cached  # noqa: E402
 from detic_memory.engine import (EmbodiedTrainer, evaluation_memory, load_config, precompute_memory,  # noqa: E402
                                  train_in_process)
 from detic_memory.engine.logs import log_to_file  # noqa: E402
@@ -66,17 +66,10 @@ def make_splits(args):
     for name, (split, scenes, seed_offset) in SPLITS.items():
         folder = os.path.join(REPO, "datasets", "synthetic", f"demo_{name}")
         scenes = scenes or args.train_scenes
-        key = dict(split=split, scenes=scenes, episodes=args.episodes, frames=args.frames, size=[args.width, args.height],
-                   seed=args.seed + seed_offset)
-        stamp = os.path.join(folder, "demo_split.json")
-        cached = os.path.isfile(stamp) and json.load(open(stamp)) == key
-        if cached:
-            print(f"[demo] using the cached synthetic {name} split {os.path.relpath(folder, REPO)}")
-        else:
-            print(f"[demo] generating the synthetic {name} split {os.path.relpath(folder, REPO)}")
-            generate_split(folder, split=split, scenes=scenes, episodes_per_scene=args.episodes,
-                           frames_per_episode=args.frames, size=(args.width, args.height), seed=key["seed"])
-            atomic_write(stamp, lambda f: f.write(json.dumps(key).encode()))
+        print(f"[demo] the synthetic {name} split {os.path.relpath(folder, REPO)}")
+        if not generate_split_cached(folder, split, scenes, args.episodes, args.frames, (args.width, args.height),
+                                     args.seed + seed_offset):
+            print("[demo]   (cached)")
         names[name] = f"embodied_synthetic_demo_{name}"
     register_all_embodied_synthetic(os.path.join(REPO, "datasets"))
     return names

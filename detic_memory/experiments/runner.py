@@ -16,7 +16,6 @@ full config it ran with; another config, or a missing output, runs it again):
 """
 import hashlib
 import json
-import logging
 import os
 import subprocess
 import time
@@ -26,16 +25,13 @@ import torch
 from detectron2.checkpoint import DetectionCheckpointer
 
 from ..data import register_all_embodied_synthetic
-from ..data.synthetic.generate import generate_split
+from ..data.synthetic.generate import generate_split_cached
 from ..engine import EmbodiedTrainer, load_config, precompute_memory, read_eval_records, train_in_process
 from ..io import atomic_write
 from ..paths import PROJECT_ROOT
 from .spec import ArmSpec, ExperimentSpec
 
 __all__ = ["ExperimentRunner", "run_experiment", "git_commit"]
-
-logger = logging.getLogger(__name__)
-
 
 def git_commit(root: str = PROJECT_ROOT) -> str:
     """The commit the code runs at (``-dirty`` when tracked files differ from it), or ``unknown``."""
@@ -74,6 +70,10 @@ class ExperimentRunner:
         self.say = say
         self.device = "cuda" if torch.cuda.is_available() else "cpu"
         self._datasets: Dict[str, str] = {}
+        # each stage is resolved (loaded, hashed, trained if needed) once per runner
+        self._base: Optional[str] = None
+        self._memory: Dict[str, str] = {}
+        self._finetuned: Dict = {}
         self.ran: List[str] = []  # the stages that ran (not reused), for the log and the tests
 
     # ------------------------------------------------------------------------------------------------ stages
@@ -85,16 +85,10 @@ class ExperimentRunner:
         for name, s in self.spec.splits.items():
             folder_name = f"{self.spec.name}_{name}"
             folder = os.path.join(self.datasets_root, "synthetic", folder_name)
-            key = dict(split=s.style, scenes=s.scenes, episodes=s.episodes, frames=s.frames, size=[width, height],
-                       seed=s.seed)
-            stamp = os.path.join(folder, "experiment_split.json")
-            if _read_json(stamp) != key or not os.path.isfile(os.path.join(folder, "annotations.json")):
-                self.say(f"[{self.spec.name}] generating the {name} split ({s.scenes} scenes x {s.episodes} episodes "
+            if generate_split_cached(folder, s.style, s.scenes, s.episodes, s.frames, (width, height), s.seed,
+                                     workers=min(2, os.cpu_count() or 1), progress=self.progress):
+                self.say(f"[{self.spec.name}] generated the {name} split ({s.scenes} scenes x {s.episodes} episodes "
                          f"x {s.frames} frames, style {s.style})")
-                generate_split(folder, split=s.style, scenes=s.scenes, episodes_per_scene=s.episodes,
-                               frames_per_episode=s.frames, size=(width, height), seed=s.seed,
-                               workers=min(2, os.cpu_count() or 1), progress=self.progress)
-                _write_json(stamp, key)
                 self.ran.append(f"split:{name}")
             self._datasets[name] = f"embodied_synthetic_{folder_name}"
         register_all_embodied_synthetic(self.datasets_root)
@@ -125,11 +119,14 @@ class ExperimentRunner:
 
     def base(self) -> str:
         """The base detector's final checkpoint."""
+        if self._base is not None:
+            return self._base
         b = self.spec.base
         opts = list(b.opts) + self._opts(b.split, os.path.join(self.output, "base"), b.iterations, b.steps, b.seed)
         if b.eval_split:  # the learning curve: AP50 on eval_split every eval_period iterations
             opts += ["DATASETS.TEST", f"('{self.datasets()[b.eval_split]}',)", "TEST.EVAL_PERIOD", str(b.eval_period)]
-        return self._train_cached(load_config(b.config, opts), "base")
+        self._base = self._train_cached(load_config(b.config, opts), "base")
+        return self._base
 
     def base_curve(self) -> List:
         """[iteration, AP50 on base.eval_split] pairs logged while the base trained (empty without eval_split)."""
@@ -140,6 +137,8 @@ class ExperimentRunner:
 
     def precomputed_memory(self, arm: ArmSpec) -> str:
         """The fine-tuning split's memory written by the base detector, for ``arm``'s memory type."""
+        if arm.model in self._memory:
+            return self._memory[arm.model]
         weights = self.base()
         folder = os.path.join(self.output, arm.model)
         path = os.path.join(folder, "memory.pth")
@@ -148,6 +147,7 @@ class ExperimentRunner:
         stamp = os.path.join(folder, "memory_stamp.json")
         key = {"config_sha1": _digest(cfg.dump()), "weights_mtime": os.path.getmtime(weights)}
         if _read_json(stamp) == key and os.path.isfile(path):
+            self._memory[arm.model] = path
             return path
         self.say(f"[{self.spec.name}] pre-computing the {self.spec.finetune.split} split's memory for {arm.model}")
         model = EmbodiedTrainer.build_model(cfg)
@@ -156,6 +156,7 @@ class ExperimentRunner:
         del model
         _write_json(stamp, key)
         self.ran.append(f"precompute:{arm.model}")
+        self._memory[arm.model] = path
         return path
 
     def finetune_config(self, arm: ArmSpec, seed: int):
@@ -172,8 +173,10 @@ class ExperimentRunner:
 
     def finetune(self, arm: ArmSpec, seed: int):
         """(config, final checkpoint) of ``arm`` fine-tuned from the base with ``seed``."""
-        cfg = self.finetune_config(arm, seed)
-        return cfg, self._train_cached(cfg, f"{arm.model} seed {seed}")
+        if (arm.model, seed) not in self._finetuned:
+            cfg = self.finetune_config(arm, seed)
+            self._finetuned[arm.model, seed] = (cfg, self._train_cached(cfg, f"{arm.model} seed {seed}"))
+        return self._finetuned[arm.model, seed]
 
     def evaluate(self, arm: ArmSpec, seed: int, split: str, protocol: str) -> Dict:
         """AP50 of one fine-tuned arm on one split under one protocol (cached)."""

@@ -24,7 +24,7 @@ from .render import Renderer
 from .scene import build_scene
 from .styles import style_for_split
 
-__all__ = ["SPLITS", "scene_id_for", "render_episode", "generate_split"]
+__all__ = ["SPLITS", "scene_id_for", "render_episode", "generate_split", "generate_split_cached"]
 
 SPLITS = {"train": 0, "val": 1, "test": 2, "ood": 3}
 DEPTH_SCALE = 1000.0
@@ -165,3 +165,28 @@ def generate_split(output: str, split: str = "train", scenes: int = 1, episodes_
     return {"frames": total, "seconds": elapsed, "frames_per_second": total / max(elapsed, 1e-9), "bytes": nbytes,
             "bytes_per_1000_frames": nbytes / max(total, 1) * 1000, "annotations": len(writer.annotations),
             "output": output}
+
+
+SPLIT_STAMP = "split_stamp.json"
+
+
+def generate_split_cached(output: str, split: str, scenes: int, episodes_per_scene: int, frames_per_episode: int,
+                          size: Tuple[int, int], seed: int, workers: int = 1, progress: bool = True) -> bool:
+    """:func:`generate_split` unless ``output`` already holds the split these arguments make (a stamp file records
+    them next to ``annotations.json``). Returns True when it generated the split."""
+    import json
+
+    from ...io import atomic_write
+
+    key = dict(split=split, scenes=scenes, episodes=episodes_per_scene, frames=frames_per_episode, size=list(size),
+               seed=seed)
+    stamp = os.path.join(output, SPLIT_STAMP)
+    if os.path.isfile(stamp) and os.path.isfile(os.path.join(output, "annotations.json")):
+        with open(stamp) as f:
+            if json.load(f) == key:
+                return False
+    generate_split(output, split=split, scenes=scenes, episodes_per_scene=episodes_per_scene,
+                   frames_per_episode=frames_per_episode, size=tuple(size), seed=seed, workers=workers,
+                   progress=progress)
+    atomic_write(stamp, lambda f: f.write(json.dumps(key).encode()))
+    return True
