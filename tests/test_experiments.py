@@ -95,7 +95,8 @@ def test_tiny_experiment_end_to_end_and_cached(tmp_path):
     assert (a.SEED, b.SEED) == (0, 1) and a.SOLVER.BASE_LR == b.SOLVER.BASE_LR == 0.0001
     assert a.MODEL.WEIGHTS == os.path.join(str(tmp_path / "out"), "tiny", "base", "model_final.pth")
     memory = runner.finetune_config(spec.arm("implicit_object"), 0)
-    assert memory.MODEL.MEMORY.PRECOMPUTED_PATH.endswith(os.path.join("implicit_object", "memory.pth"))
+    folder, name = os.path.split(memory.MODEL.MEMORY.PRECOMPUTED_PATH)
+    assert name == "memory.pth" and os.path.basename(os.path.dirname(folder)) == "memories"
     assert (memory.SOLVER.MAX_ITER, memory.SOLVER.WARMUP_ITERS) == (a.SOLVER.MAX_ITER, a.SOLVER.WARMUP_ITERS)
     # a second run reuses every stage and gives the same numbers
     again = ExperimentRunner(spec, **kwargs)
@@ -111,6 +112,26 @@ def results_file(tmp_path, rows, name="hand"):
             "wall_time_s": 12.0}
     (folder / f"{name}.json").write_text(json.dumps(data))
     return folder
+
+
+def test_precomputed_memory_is_shared_by_arms_that_write_the_same_memory():
+    from detic_memory.engine import load_config
+    from detic_memory.experiments.runner import memory_write_config
+
+    config = "configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml"
+
+    def key(*opts):
+        return memory_write_config(load_config(config, list(opts)))
+
+    paper = key()
+    # only the read (lambda, W_m's init), online training writes and the output path: the same memory
+    assert key("MODEL.MEMORY.WEIGHT", "20.0", "MODEL.MEMORY.PROJ_INIT", "xavier", "MODEL.MEMORY.WRITE_IN_TRAINING",
+               "True", "MODEL.MEMORY.PRECOMPUTED_PATH", "x.pth", "SOLVER.BASE_LR", "0.1", "OUTPUT_DIR", "/x") == paper
+    # what is written, by which weights, from which frames: another memory
+    for opts in (("MODEL.MEMORY.SCORE_THRESH", "0.5"), ("MODEL.MEMORY.ORACLE_WRITE", "text_embedding"),
+                 ("MODEL.MEMORY.CELL_SIZE", "0.1"), ("MODEL.WEIGHTS", "other.pth"), ("INPUT.MIN_SIZE_TEST", "240"),
+                 ("DATASETS.TRAIN", "('embodied_synthetic_val',)")):
+        assert key(*opts) != paper, opts
 
 
 def test_summary_is_median_and_range():

@@ -29,6 +29,21 @@ arms:
   - model: implicit_object
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
     precompute: true
+  # levers and bounds, measured on val only (choices are made there)
+  - model: implicit_object_lambda1
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    opts: [MODEL.MEMORY.WEIGHT, 1.0]
+  - model: implicit_object_lambda20
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    opts: [MODEL.MEMORY.WEIGHT, 20.0]
+  # upper bound: ground-truth boxes written with their class's text embedding, in training and at test
+  - model: oracle_text_embedding
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    opts: [MODEL.MEMORY.ORACLE_WRITE, text_embedding]
 evaluations:
-  - {splits: [val, test, ood, train_probe], protocol: scene}
+  - {splits: [val], protocol: scene, models: [implicit_object_lambda1, implicit_object_lambda20, oracle_text_embedding]}
+  - {splits: [val, test, ood, train_probe], protocol: scene, models: [control, implicit_object]}
   - {splits: [test, ood], protocol: episode, models: [implicit_object]}

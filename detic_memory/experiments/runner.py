@@ -5,7 +5,9 @@ full config it ran with; another config, or a missing output, runs it again):
 
 1. the synthetic splits (``datasets/synthetic/<name>_<split>``, registered as ``embodied_synthetic_<name>_<split>``);
 2. the base detector, trained once (``base/``);
-3. per arm that reads a precomputed memory: the fine-tuning split's memory, written by the base (``<arm>/memory.pth``);
+3. per arm that reads a precomputed memory: the fine-tuning split's memory, written by the base
+   (``memories/<key>/memory.pth``), shared by the arms whose configs write the same memory (a sweep of lambda, of
+   W_m's learning rate or of the fine-tuning reuses one file; another tau_s or oracle writes another);
 4. per arm and seed: the base fine-tuned for ``finetune.iterations`` at ``finetune.base_lr`` (``<arm>/seed<s>/``), the
    same for every arm: the control is the base fine-tuned as long without memory;
 5. per evaluation: AP50 (overall and per stage) of each arm and seed on each split under the protocol, cached in
@@ -54,6 +56,18 @@ def _read_json(path: str):
         return None
     with open(path) as f:
         return json.load(f)
+
+
+def memory_write_config(cfg) -> str:
+    """The part of ``cfg`` that decides what a precomputed memory holds, as text: the model (its weights, the memory
+    type and every write setting) and the input, without what only the read or the training uses (lambda, W_m's
+    initialisation, online writes in training, the precomputed path itself)."""
+    model = cfg.MODEL.clone()
+    model.defrost()
+    for key, neutral in (("WEIGHT", -1.0), ("PROJ_INIT", "zeros"), ("WRITE_IN_TRAINING", False),
+                         ("PRECOMPUTED_PATH", "")):
+        model.MEMORY[key] = neutral
+    return model.dump() + cfg.INPUT.dump() + repr(tuple(cfg.DATASETS.TRAIN))
 
 
 def _digest(text: str) -> str:
@@ -140,16 +154,18 @@ class ExperimentRunner:
         if arm.model in self._memory:
             return self._memory[arm.model]
         weights = self.base()
-        folder = os.path.join(self.output, arm.model)
-        path = os.path.join(folder, "memory.pth")
-        cfg = load_config(arm.config, list(arm.opts) + self._opts(self.spec.finetune.split, folder, 1) +
+        cfg = load_config(arm.config, list(arm.opts) + self._opts(self.spec.finetune.split, self.output, 1) +
                           ["MODEL.WEIGHTS", weights, "MODEL.MEMORY.PRECOMPUTED_PATH", ""])
-        stamp = os.path.join(folder, "memory_stamp.json")
-        key = {"config_sha1": _digest(cfg.dump()), "weights_mtime": os.path.getmtime(weights)}
+        key = {"write_config_sha1": _digest(memory_write_config(cfg)), "weights_mtime": os.path.getmtime(weights)}
+        folder = os.path.join(self.output, "memories", key["write_config_sha1"][:12])
+        path, stamp = os.path.join(folder, "memory.pth"), os.path.join(folder, "stamp.json")
         if _read_json(stamp) == key and os.path.isfile(path):
             self._memory[arm.model] = path
             return path
         self.say(f"[{self.spec.name}] pre-computing the {self.spec.finetune.split} split's memory for {arm.model}")
+        cfg.defrost()
+        cfg.OUTPUT_DIR = folder
+        cfg.freeze()
         model = EmbodiedTrainer.build_model(cfg)
         DetectionCheckpointer(model).load(weights)
         precompute_memory(cfg, model, [self.datasets()[self.spec.finetune.split]], path, progress=self.progress)
