@@ -9,12 +9,30 @@ from typing import BinaryIO, Callable
 __all__ = ["atomic_write"]
 
 
+def _current_umask() -> int:
+    """The process's umask: from ``/proc`` on Linux (no change to process state), else by setting it back."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write(path: str, write: Callable[[BinaryIO], None]) -> None:
-    """Call ``write(f)`` on a temporary binary file, then move it to ``path`` atomically."""
+    """Call ``write(f)`` on a temporary binary file, then move it to ``path`` atomically.
+
+    The file gets the permissions ``open()`` would give a new file (0666 less the process's umask), not the
+    owner-only 0600 of a temporary file."""
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=folder)
     try:
+        os.fchmod(fd, 0o666 & ~_current_umask())
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
