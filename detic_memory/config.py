@@ -196,3 +196,9 @@ def check_memory_config(cfg):
         raise ValueError("MODEL.MEMORY.ORACLE_WRITE writes objects; the implicit pixel memory writes pixel features")
     if m.PROJ_INIT not in ("zeros", "xavier"):
         raise ValueError(f"MODEL.MEMORY.PROJ_INIT={m.PROJ_INIT!r}: expected 'zeros' or 'xavier'")
+    if m.PERSIST == "episode" and m.PRECOMPUTED_PATH:
+        raise ValueError(
+            f"MODEL.MEMORY.PERSIST='episode' with MODEL.MEMORY.PRECOMPUTED_PATH={m.PRECOMPUTED_PATH!r}: a precomputed "
+            "memory holds whole scenes, and 'episode' would discard it at every new episode. Use PERSIST 'scene' to "
+            "train on it (evaluate with memory reset every episode with TEST.MEMORY_PROTOCOL 'episode')"
+        )

@@ -102,6 +102,19 @@ def test_oracle_errors():
         build_model(cfg)
 
 
+def test_contradictory_memory_configs_are_refused():
+    cfg = cfg_with_oracle("")
+    cfg.MODEL.MEMORY.PERSIST = "episode"
+    build_model(cfg)  # episode memory, nothing precomputed: fine
+    cfg.MODEL.MEMORY.PRECOMPUTED_PATH = "output/x/precomputed_memory.pth"
+    with pytest.raises(ValueError, match=r"PERSIST='episode' with MODEL.MEMORY.PRECOMPUTED_PATH='output/x/precomputed"):
+        build_model(cfg)
+    cfg.MODEL.MEMORY.PERSIST, cfg.MODEL.MEMORY.PRECOMPUTED_PATH = "scene", ""
+    cfg.MODEL.MEMORY.TYPE = "explicit_object"  # a plain Faster R-CNN has no class text embeddings to decode with
+    with pytest.raises(ValueError, match="TYPE='explicit_object' needs class text embeddings"):
+        build_model(cfg)
+
+
 def test_the_test_mapper_keeps_annotations_only_for_the_oracle(tmp_path):
     folder = tmp_path / "split"
     generate_split(str(folder), "test", 1, 1, 2, (64, 48), seed=3, progress=False)
