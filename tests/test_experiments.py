@@ -1,4 +1,5 @@
 """The experiment harness: experiment files, the cached runner end to end on a tiny experiment, and the report."""
+import hashlib
 import json
 import os
 import subprocess
@@ -102,6 +103,33 @@ def test_tiny_experiment_end_to_end_and_cached(tmp_path):
     again = ExperimentRunner(spec, **kwargs)
     rerun = again.run()
     assert again.ran == [] and rerun["rows"] == results["rows"]
+
+    # a stage trained before the project gained a config key (absent from its saved config.yaml; today at its
+    # default) is still the same training; a value that differs, or a config.yaml that another run began since,
+    # trains again
+    seed0 = os.path.join(str(tmp_path / "out"), "tiny", "control", "seed0")
+    config_yaml, stamp = os.path.join(seed0, "config.yaml"), os.path.join(seed0, "stamp.json")
+
+    def save(text, stamp_text=None):
+        with open(config_yaml, "w") as f:
+            f.write(text)
+        with open(stamp, "w") as f:
+            json.dump({"config_sha1": hashlib.sha1((stamp_text or text).encode()).hexdigest()}, f)
+
+    text = open(config_yaml).read()
+    assert "    MAX_CELLS: 4000000\n" in text
+    save(text.replace("    MAX_CELLS: 4000000\n", ""))
+    third = ExperimentRunner(spec, **kwargs)
+    third.run()
+    assert third.ran == []
+    save(text.replace("MAX_ITER: 1\n", "MAX_ITER: 2\n"))
+    fourth = ExperimentRunner(spec, **kwargs)
+    fourth.run()
+    assert "train:control seed 0" in fourth.ran and "train:control seed 1" not in fourth.ran
+    save(text, stamp_text="another config")
+    fifth = ExperimentRunner(spec, **kwargs)
+    fifth.run()
+    assert "train:control seed 0" in fifth.ran
 
 
 def results_file(tmp_path, rows, name="hand"):

@@ -24,6 +24,7 @@ import time
 from typing import Dict, List, Optional
 
 import torch
+import yaml
 from detectron2.checkpoint import DetectionCheckpointer
 
 from ..data import register_all_embodied_synthetic
@@ -56,6 +57,25 @@ def _read_json(path: str):
         return None
     with open(path) as f:
         return json.load(f)
+
+
+def trained_with(cfg, config_yaml: str, stamp: str) -> bool:
+    """Whether the training that saved ``config_yaml`` (its config, written when it started) finished -- ``stamp``
+    holds the digest of that file, written when it ended -- and had the config ``cfg``. The saved config is read
+    with today's defaults, so a key added to the project since (at its default) does not make a finished training
+    stale; any value that differs does."""
+    recorded = (_read_json(stamp) or {}).get("config_sha1")
+    if not recorded or not os.path.isfile(config_yaml):
+        return False
+    with open(config_yaml) as f:
+        text = f.read()
+    if _digest(text) != recorded:
+        return False  # another config started there since that training finished
+    try:
+        saved = load_config(config_yaml)
+    except (KeyError, ValueError, AssertionError):  # a key the project no longer has
+        return False
+    return yaml.safe_load(saved.dump()) == yaml.safe_load(cfg.dump())  # as values (dumps differ in YAML anchors)
 
 
 def memory_write_config(cfg) -> str:
@@ -121,13 +141,12 @@ class ExperimentRunner:
         """Train ``cfg`` unless ``OUTPUT_DIR`` holds a final checkpoint trained with exactly this config."""
         final = os.path.join(cfg.OUTPUT_DIR, "model_final.pth")
         stamp = os.path.join(cfg.OUTPUT_DIR, "stamp.json")
-        key = {"config_sha1": _digest(cfg.dump())}
-        if (_read_json(stamp) or {}).get("config_sha1") == key["config_sha1"] and os.path.isfile(final):
+        if os.path.isfile(final) and trained_with(cfg, os.path.join(cfg.OUTPUT_DIR, "config.yaml"), stamp):
             return final
         self.say(f"[{self.spec.name}] training {label} ({cfg.SOLVER.MAX_ITER} iterations)")
         model, seconds = train_in_process(cfg, f"  {label}" if self.progress else label)
         del model
-        _write_json(stamp, dict(key, seconds=round(seconds, 1)))
+        _write_json(stamp, {"config_sha1": _digest(cfg.dump()), "seconds": round(seconds, 1)})
         self.ran.append(f"train:{label}")
         return final
 
