@@ -30,7 +30,8 @@ PERSIST_MODES = ("scene", "episode")
 
 
 def add_memory_config(cfg):
-    """Add ``MODEL.MEMORY.*`` and ``SOLVER.MEMORY_LR_FACTOR`` (no-op for keys that exist)."""
+    """Add ``MODEL.MEMORY.*``, ``SOLVER.MEMORY_LR_FACTOR`` and ``SOLVER.MEMORY_ONLY_ITERS`` (no-op for keys that
+    exist)."""
     if "MEMORY" in cfg.MODEL:
         return cfg
     cfg.MODEL.MEMORY = CN()
@@ -90,6 +91,9 @@ def add_memory_config(cfg):
     # Learning rate of the memory layers = SOLVER.BASE_LR * SOLVER.MEMORY_LR_FACTOR
     # (the paper: 1e-5 base, 1e-4 memory).
     cfg.SOLVER.MEMORY_LR_FACTOR = 10.0
+    # A warm-up with the base detector frozen: for the first this-many iterations only the memory layers learn
+    # (every other parameter group at learning rate 0), then everything trains as the schedule says. 0 = off.
+    cfg.SOLVER.MEMORY_ONLY_ITERS = 0
     if "OPTIMIZER" not in cfg.SOLVER:
         # "SGD" (the paper) or "ADAMW" (Detic's key; the CPU synthetic configs train from scratch with it).
         cfg.SOLVER.OPTIMIZER = "SGD"

@@ -93,6 +93,30 @@ def test_memory_layers_get_their_own_learning_rate(root, tmp_path):
     assert lr_of[id(model.backbone.base.bottom_up.stem.conv1.weight)] == pytest.approx(0.001)
 
 
+def test_memory_only_warmup_freezes_the_base_then_trains_everything(root, base_run, tmp_path):
+    weights = str(base_run / "model_final.pth")
+
+    def run(iterations, warmup):
+        cfg = tiny_cfg(IMPLICIT, tmp_path / f"run{iterations}", "MODEL.WEIGHTS", weights,
+                       "MODEL.MEMORY.PRECOMPUTED_PATH", "", "MODEL.MEMORY.PROJ_INIT", "xavier", "SOLVER.OPTIMIZER",
+                       "ADAMW", "SOLVER.MAX_ITER", str(iterations), "SOLVER.MEMORY_ONLY_ITERS", str(warmup),
+                       "TEST.EVAL_PERIOD", "0", *KEEP_ALL)
+        trainer = EmbodiedTrainer(cfg)
+        trainer.resume_or_load(resume=False)
+        before = {k: v.detach().clone() for k, v in trainer.model.state_dict().items()}
+        trainer.train()
+        after = trainer.model.state_dict()
+        return [k for k, v in before.items() if not torch.equal(after[k], v)]
+
+    # two memory-only steps: the base is exactly the checkpoint (no gradient step, no weight decay); W_m moved
+    assert run(2, 2) == ["backbone.memory_proj.weight"]
+    changed = run(3, 2)  # the third step trains the base too
+    assert "backbone.memory_proj.weight" in changed and "backbone.base.bottom_up.stem.conv1.weight" in changed
+    # a model without memory layers has nothing to warm up
+    with pytest.raises(ValueError, match="SOLVER.MEMORY_ONLY_ITERS=2 trains only the memory layers"):
+        train(tiny_cfg(BASE, tmp_path / "plain", "SOLVER.MEMORY_ONLY_ITERS", "2", "TEST.EVAL_PERIOD", "0"))
+
+
 def test_reading_disabled_is_exactly_the_base_detector(root, base_run, tmp_path):
     base_cfg = tiny_cfg(BASE, tmp_path, "MODEL.WEIGHTS", str(base_run / "model_final.pth"), *KEEP_ALL)
     base = EmbodiedTrainer.build_model(base_cfg).eval()

@@ -8,7 +8,8 @@ What it changes, and nothing else:
   each scene under ``TEST.MEMORY_PROTOCOL`` and mark where memory starts afresh (:func:`build_embodied_test_loader`);
 - datasets of evaluator type ``embodied_ap50`` are scored by :class:`EmbodiedAP50Evaluator`;
 - the optimizer gives the memory layers (``W_m``, the pixel memory's GRU) the learning rate
-  ``SOLVER.BASE_LR * SOLVER.MEMORY_LR_FACTOR`` (the paper: 1e-5 base, 1e-4 memory);
+  ``SOLVER.BASE_LR * SOLVER.MEMORY_LR_FACTOR`` (the paper: 1e-5 base, 1e-4 memory), and with
+  ``SOLVER.MEMORY_ONLY_ITERS`` N > 0 trains only them for the first N iterations (the base frozen);
 - ``MODEL.MEMORY.PRECOMPUTED_PATH`` (from ``tools/precompute_memory.py``) is loaded before training, so the
   training frames read their scene's memory as written by the base detector (Section V.A);
 - evaluation runs on a memory store of its own, so it never disturbs the training scenes' memory;
@@ -104,9 +105,9 @@ def build_embodied_optimizer(cfg, model: torch.nn.Module) -> torch.optim.Optimiz
         base = [p for p in group["params"] if id(p) not in memory_params]
         memory = [p for p in group["params"] if id(p) in memory_params]
         if base:
-            split.append(dict(group, params=base))
+            split.append(dict(group, params=base, memory_layer=False))
         if memory:
-            split.append(dict(group, params=memory, lr=group["lr"] * factor))
+            split.append(dict(group, params=memory, lr=group["lr"] * factor, memory_layer=True))
     groups = split
     if memory_names:
         logger.info("Memory layers at lr x %s: %s", factor, sorted(memory_names))
@@ -180,6 +181,15 @@ class EmbodiedTrainer(DefaultTrainer):
     @classmethod
     def build_optimizer(cls, cfg, model):
         return build_embodied_optimizer(cfg, model)
+
+    def build_hooks(self):
+        hooks = super().build_hooks()
+        warmup = int(self.cfg.SOLVER.get("MEMORY_ONLY_ITERS", 0))
+        if warmup > 0:
+            from .hooks import FrozenBaseWarmupHook
+
+            hooks.insert(0, FrozenBaseWarmupHook(warmup))
+        return hooks
 
     @classmethod
     def build_train_loader(cls, cfg):
