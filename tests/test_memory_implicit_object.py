@@ -150,6 +150,24 @@ def test_box_only_detections_use_depth_consistency():
     assert s.num_feature_rows == 2
 
 
+def test_a_box_kept_for_several_classes_is_written_once():
+    mem = ImplicitObjectMemory(feature_dim=4, depth_tolerance=0.5)
+    s = mem.init_state()
+    # box X = columns 0..1, box Y = column 1..2; X is output three times (three classes above tau_s, one feature
+    # each as a class-specific head would give), Y once. Written once each, X as its best-scoring detection (a):
+    # cell (10, 0) (column 1) holds (a + b) / 2 -- X and Y one pixel each -- not (3-fold X + b) / 4
+    x, y = [0.0, 0.0, 2.0, 2.0], [1.0, 0.0, 3.0, 2.0]
+    o = obs([[9.0] * 4, a.tolist(), b.tolist(), [7.0] * 4], [0.5, 0.9, 0.8, 0.6], boxes=[x, x, y, x])
+    mem.write([s], depth1(), K1, POSE1, [o])
+    assert torch.allclose(cell_value(mem, s, (10, 1))[1], a)  # column 0: X only, its best class's feature
+    assert torch.allclose(cell_value(mem, s, (10, 0))[1], (a + b) / 2)
+    assert torch.allclose(cell_value(mem, s, (10, -1))[1], b)
+    # a tie keeps the first; distinct boxes are all written
+    s2 = mem.init_state()
+    mem.write([s2], depth1(), K1, POSE1, [obs([a.tolist(), b.tolist()], [0.7, 0.7], boxes=[x, x])])
+    assert torch.allclose(cell_value(mem, s2, (10, 1))[1], a)
+
+
 def render_wall(pose, K, H, W, wall_x=2.1):
     """Depth of the plane x = wall_x seen from ``pose`` (ray-plane intersection written out by hand)."""
     R, t = pose[:3, :3].double(), pose[:3, 3].double()

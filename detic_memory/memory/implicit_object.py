@@ -7,7 +7,7 @@ import torch
 from torch import Tensor
 
 from .base import DEFAULT_MAX_CELLS, SpatialMemory
-from .observations import ObjectObservations, object_pixels
+from .observations import ObjectObservations, object_pixels, one_per_box
 from .state import MemoryState
 
 __all__ = ["ImplicitObjectMemory"]
@@ -18,7 +18,9 @@ class ImplicitObjectMemory(SpatialMemory):
 
     **Write** (Eq. 4-7), once per frame, for each batch element:
 
-    1. keep detections with ``score > score_thresh`` (tau_s, strict) whose feature and score are finite;
+    1. keep detections with ``score > score_thresh`` (tau_s, strict) whose feature and score are finite, each box
+       once: a box kept for several classes is written as its best-scoring detection (:func:`one_per_box`), so
+       that its pixels do not weigh double in their cells' averages;
     2. each kept object's pixels -- its mask, or for box-only detections the box pixels within
        ``depth_tolerance`` m of the object's median depth -- that have valid depth are back-projected (Eq. 5) and
        dropped into ground cells;
@@ -94,7 +96,7 @@ class ImplicitObjectMemory(SpatialMemory):
         feats = obs.features.to(st.device)
         scores = obs.scores.to(st.device)
         keep = ((scores > self.score_thresh) & torch.isfinite(scores) & torch.isfinite(feats).all(dim=1)).nonzero()
-        keep = keep.squeeze(1)
+        keep = one_per_box(obs, keep.squeeze(1))
         n_keep = int(keep.numel())
         if n_keep == 0:
             return

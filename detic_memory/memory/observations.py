@@ -7,7 +7,7 @@ from typing import Optional, Tuple
 import torch
 from torch import Tensor
 
-__all__ = ["ObjectObservations", "object_pixels"]
+__all__ = ["ObjectObservations", "object_pixels", "one_per_box"]
 
 
 @dataclass
@@ -53,6 +53,25 @@ class ObjectObservations:
             features=torch.zeros(0, feature_dim, device=device, dtype=dtype),
             scores=torch.zeros(0, device=device, dtype=dtype),
         )
+
+
+def one_per_box(obs: ObjectObservations, keep: Tensor) -> Tensor:
+    """The kept detections with each box once: of detections with the same box (a box scored above tau_s for several
+    classes: detectors with class-agnostic boxes, such as CenterNet2's cascade, output it once per class, with one
+    object feature) only the highest-scoring one stays (the lowest index on a tie). Without boxes, ``keep``."""
+    if obs.boxes is None or keep.numel() < 2:
+        return keep
+    boxes = obs.boxes.index_select(0, keep.to(obs.boxes.device)).to(keep.device)
+    _, group = torch.unique(boxes, dim=0, return_inverse=True)
+    if int(group.max()) + 1 == keep.numel():
+        return keep  # all boxes differ
+    scores = obs.scores.index_select(0, keep.to(obs.scores.device)).to(keep.device)
+    order = torch.sort(scores, descending=True, stable=True).indices  # best first; ties keep index order
+    order = order[torch.sort(group[order], stable=True).indices]  # grouped by box, best first within a group
+    g = group[order]
+    first = torch.ones_like(g, dtype=torch.bool)
+    first[1:] = g[1:] != g[:-1]
+    return torch.sort(keep[order[first]]).values
 
 
 def object_pixels(
