@@ -85,6 +85,11 @@ def add_memory_config(cfg):
     # (masks when the dataset has them) with the model's own z_o of those boxes; "text_embedding" = the same
     # pixels with the text embedding of their class. The data mappers then keep annotations at test.
     m.ORACLE_WRITE = ""
+    # What a training frame does not read of its scene's precomputed memory. "": nothing (the paper: the whole
+    # scene, this frame's own detections included). "episode": what its own episode wrote -- each training frame
+    # reads the memory its scene's other episodes wrote, as a test frame reads memory written by other views,
+    # never by itself. The precomputation then also saves each episode's part (implicit object memory only).
+    m.PRECOMPUTED_EXCLUDE = ""
     # Memory file of tools/precompute_memory.py (the training scenes' memory written by the base
     # detector), loaded before training; "" = none (training starts from empty memories).
     m.PRECOMPUTED_PATH = ""
@@ -200,6 +205,16 @@ def check_memory_config(cfg):
         raise ValueError("MODEL.MEMORY.ORACLE_WRITE writes objects; the implicit pixel memory writes pixel features")
     if m.PROJ_INIT not in ("zeros", "xavier"):
         raise ValueError(f"MODEL.MEMORY.PROJ_INIT={m.PROJ_INIT!r}: expected 'zeros' or 'xavier'")
+    exclude = m.get("PRECOMPUTED_EXCLUDE", "")
+    if exclude not in ("", "episode"):
+        raise ValueError(f"MODEL.MEMORY.PRECOMPUTED_EXCLUDE={exclude!r}: expected '' or 'episode'")
+    if exclude and m.TYPE != "implicit_object":
+        raise ValueError(f"MODEL.MEMORY.PRECOMPUTED_EXCLUDE={exclude!r} subtracts an episode's (M, V) from its "
+                         f"scene's: the implicit object memory's, not MODEL.MEMORY.TYPE={m.TYPE!r}")
+    if exclude and m.WRITE_IN_TRAINING:
+        raise ValueError(f"MODEL.MEMORY.PRECOMPUTED_EXCLUDE={exclude!r} reads a fresh copy of the scene's memory "
+                         "for every training frame, where MODEL.MEMORY.WRITE_IN_TRAINING's writes would be lost; "
+                         "use one or the other")
     if m.PERSIST == "episode" and m.PRECOMPUTED_PATH:
         raise ValueError(
             f"MODEL.MEMORY.PERSIST='episode' with MODEL.MEMORY.PRECOMPUTED_PATH={m.PRECOMPUTED_PATH!r}: a precomputed "

@@ -168,6 +168,50 @@ def test_a_box_kept_for_several_classes_is_written_once():
     assert torch.allclose(cell_value(mem, s2, (10, 1))[1], a)
 
 
+def test_an_episodes_part_and_the_scene_without_it():
+    """difference(): what was written since a copy; subtract(): the scene without that part -- equal, cell by
+    cell, to the memory written by the other frames alone."""
+    mem = ImplicitObjectMemory(feature_dim=4)
+    s = mem.init_state()
+    frame_a = obs([a.tolist()], [0.9], masks=[mask((0, 0), (1, 0))])  # column 0
+    frame_b = obs([b.tolist()], [0.9], masks=[mask((0, 1), (0, 2))])  # columns 1, 2
+    d_far = depth1()
+    d_far[0, :, 3] = 0.0  # episode 1 has no return in column 3
+    mem.write([s], d_far, K1, POSE1, [frame_a])  # "episode 1"
+    start = s.clone()
+    mem.write([s], depth1(), K1, POSE1, [frame_b])  # "episode 2"
+    part = s.difference(start)
+    # the part: one view of every column, b on columns 1 and 2
+    assert part.num_cells == 4 and sorted(part.counts[:4].tolist()) == [1, 1, 1, 1]
+    assert torch.allclose(cell_value(mem, part, (10, 0))[1], b)  # F: the average over the cell's object pixels
+    assert torch.allclose(cell_value(mem, part, (10, -1))[1], b)
+    assert part.num_feature_rows == 2
+    # the scene without episode 2 is episode 1 alone
+    only_a = mem.init_state()
+    mem.write([only_a], d_far, K1, POSE1, [frame_a])
+    without = s.subtract(part)
+    for c in range(4):
+        got, want = cell_value(mem, without, COL_CELL[c]), cell_value(mem, only_a, COL_CELL[c])
+        if want is None:  # column 3: seen only in episode 2 -> no view, nothing stored
+            assert got[2] == 0 and torch.equal(got[1], torch.zeros(4))
+        else:
+            assert got[2] == want[2] and torch.allclose(got[1], want[1])
+    z = mem.read([without], depth1(), K1, POSE1, [(2, 4)])[0]
+    assert torch.allclose(z[0, :, 0, 0], a) and torch.equal(z[0, :, :, 1:], torch.zeros(4, 2, 3))
+    # the scene is unchanged; and the other way round: without episode 1 (a part that starts empty)
+    assert s.counts[: s.num_cells].sum() == 7
+    without_a = s.subtract(start.difference(mem.init_state()))
+    assert torch.allclose(cell_value(mem, without_a, (10, 0))[1], b) and cell_value(mem, without_a, (10, 1))[2] == 1
+    assert torch.equal(cell_value(mem, without_a, (10, 1))[1], torch.zeros(4))
+    # misuse
+    with pytest.raises(ValueError, match="not an earlier copy"):
+        start.difference(s)
+    other = mem.init_state()
+    mem.write([other], depth1(), K1, pose_from_xyz_theta(0.0, 100.0, 1.0, 0.0)[None], [ObjectObservations.empty(4)])
+    with pytest.raises(ValueError, match="cells this state never observed"):
+        s.subtract(other)
+
+
 def render_wall(pose, K, H, W, wall_x=2.1):
     """Depth of the plane x = wall_x seen from ``pose`` (ray-plane intersection written out by hand)."""
     R, t = pose[:3, :3].double(), pose[:3, 3].double()

@@ -110,6 +110,16 @@ def test_contradictory_memory_configs_are_refused():
     with pytest.raises(ValueError, match=r"PERSIST='episode' with MODEL.MEMORY.PRECOMPUTED_PATH='output/x/precomputed"):
         build_model(cfg)
     cfg.MODEL.MEMORY.PERSIST, cfg.MODEL.MEMORY.PRECOMPUTED_PATH = "scene", ""
+    cfg.MODEL.MEMORY.PRECOMPUTED_EXCLUDE = "frame"
+    with pytest.raises(ValueError, match="PRECOMPUTED_EXCLUDE='frame': expected '' or 'episode'"):
+        build_model(cfg)
+    cfg.MODEL.MEMORY.PRECOMPUTED_EXCLUDE, cfg.MODEL.MEMORY.WRITE_IN_TRAINING = "episode", True
+    with pytest.raises(ValueError, match="WRITE_IN_TRAINING's writes would be lost"):
+        build_model(cfg)
+    cfg.MODEL.MEMORY.WRITE_IN_TRAINING, cfg.MODEL.MEMORY.TYPE = False, "implicit_pixel"
+    with pytest.raises(ValueError, match="not MODEL.MEMORY.TYPE='implicit_pixel'"):
+        build_model(cfg)
+    cfg.MODEL.MEMORY.PRECOMPUTED_EXCLUDE = ""
     cfg.MODEL.MEMORY.TYPE = "explicit_object"  # a plain Faster R-CNN has no class text embeddings to decode with
     with pytest.raises(ValueError, match="TYPE='explicit_object' needs class text embeddings"):
         build_model(cfg)

@@ -165,6 +165,65 @@ def test_precompute_then_train_with_memory(root, base_run, tmp_path):
     check_results(tmp_path)
 
 
+def test_precompute_episode_parts_then_train_without_the_frames_own_episode(root, base_run, tmp_path, monkeypatch):
+    weights = str(base_run / "model_final.pth")
+    memory_file = str(tmp_path / "memory" / "train_memory.pth")
+    exclude = ["MODEL.MEMORY.PRECOMPUTED_EXCLUDE", "episode"]
+    cfg = tiny_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", weights, "MODEL.MEMORY.PRECOMPUTED_PATH", "", *KEEP_ALL,
+                   *exclude)
+    model = EmbodiedTrainer.build_model(cfg)
+    DetectionCheckpointer(model).load(weights)
+    precompute_memory(cfg, model, ["tiny_train"], memory_file, progress=False)
+    store = MemoryStore(model.memory)
+    store.load(memory_file)
+    for sid in store.stream_ids:  # 2 episodes a scene: its parts partition its walk
+        full = store.get(sid)
+        parts = store.episode_parts[sid]
+        assert sorted(parts) == [0, 1]
+        views = torch.zeros(full.num_cells, dtype=torch.int64)
+        written = torch.zeros(full.num_cells, full.feature_dim)
+        for part in parts.values():
+            rows = full.lookup(part.keys[: part.num_cells])
+            assert bool((rows >= 0).all())
+            views[rows] += part.counts[: part.num_cells]
+            written[rows] += part.cell_values(normalise=False)
+        assert torch.equal(views, full.counts[: full.num_cells])
+        torch.testing.assert_close(written, full.cell_values(normalise=False), atol=1e-5, rtol=1e-5)
+        assert parts[0].num_cells > 0 and parts[1].num_cells > 0
+        # the scene without episode 0 holds exactly episode 1's views and features
+        without = store.state_without_episode(sid, 0)
+        rows = without.lookup(parts[1].keys[: parts[1].num_cells])
+        assert torch.equal(without.counts[rows], parts[1].counts[: parts[1].num_cells])
+        assert int(without.counts[: without.num_cells].sum()) == int(parts[1].counts[: parts[1].num_cells].sum())
+    with pytest.raises(KeyError, match="has no episode 7"):
+        store.state_without_episode(store.stream_ids[0], 7)
+
+    read_without = []
+    original = MemoryStore.state_without_episode
+
+    def spy(self, stream_id, episode_id, device=None):
+        read_without.append((stream_id, episode_id))
+        return original(self, stream_id, episode_id, device)
+
+    monkeypatch.setattr(MemoryStore, "state_without_episode", spy)
+    cfg = tiny_cfg(IMPLICIT, tmp_path / "train", "MODEL.WEIGHTS", weights, "MODEL.MEMORY.PRECOMPUTED_PATH",
+                   memory_file, "SOLVER.MAX_ITER", "2", "TEST.EVAL_PERIOD", "0", *KEEP_ALL, *exclude)
+    trainer = train(cfg)
+    assert len(read_without) == 4  # 2 steps x 2 episodes, each frame without its own episode
+    assert trainer.model.backbone.memory_proj.weight.abs().sum() > 0
+    # a memory file made without the parts is refused by name
+    plain = str(tmp_path / "memory" / "plain.pth")
+    MemoryStore(model.memory).save(plain)
+    store_only = MemoryStore(model.memory)
+    store_only.load(memory_file)
+    store_only.episode_parts.clear()
+    store_only.save(plain)
+    cfg = tiny_cfg(IMPLICIT, tmp_path / "train2", "MODEL.WEIGHTS", weights, "MODEL.MEMORY.PRECOMPUTED_PATH",
+                   plain, "SOLVER.MAX_ITER", "1", "TEST.EVAL_PERIOD", "0", *KEEP_ALL, *exclude)
+    with pytest.raises(KeyError, match="made without MODEL.MEMORY.PRECOMPUTED_EXCLUDE 'episode'"):
+        train(cfg)
+
+
 @pytest.mark.parametrize("protocol, empty_reads", [
     ("scene", [True, False, False, False, False, False]),
     ("episode", [True, False, False, True, False, False]),

@@ -212,6 +212,68 @@ class MemoryState:
         other.meta = dict(self.meta)
         return other
 
+    # ------------------------------------------------------------------------------------------------ arithmetic
+    def _check_same_grid(self, other: "MemoryState", what: str) -> None:
+        if self.aux_fields or other.aux_fields:
+            raise ValueError(f"{what}: a memory with cached per-cell fields ({sorted(self.aux_fields)}) cannot be "
+                             "subtracted; only the implicit object memory's (M, V) can")
+        if (other.feature_dim, other.up_axis) != (self.feature_dim, self.up_axis) or not math.isclose(
+                other.cell_size, self.cell_size, rel_tol=0, abs_tol=1e-12):
+            raise ValueError(f"{what}: the states have different grids or feature sizes")
+
+    def difference(self, earlier: "MemoryState") -> "MemoryState":
+        """What was written into this state since it was ``earlier`` (a copy taken before; ``M`` and ``V`` only
+        grow): a new, compact state with ``V - V_earlier`` and ``M - M_earlier`` on the cells viewed since."""
+        self._check_same_grid(earlier, "difference")
+        n = self.num_cells
+        keys = self.keys[:n]
+        before = earlier.lookup(keys)
+        known = before >= 0
+        b = before.clamp(min=0)
+        counts = self.counts[:n] - torch.where(known, earlier.counts[b], torch.zeros_like(b))
+        if bool((counts < 0).any()) or earlier.num_cells > int(known.sum()):
+            raise ValueError("difference: the earlier state is not an earlier copy of this one")
+        fi = self.feature_index[:n]
+        fb = torch.where(known, earlier.feature_index[b], torch.full_like(b, -1))
+        M = torch.zeros(n, self.feature_dim, dtype=self.dtype, device=self.device)
+        M[fi >= 0] = self.features[fi[fi >= 0]]
+        M[fb >= 0] -= earlier.features[fb[fb >= 0]].to(self.dtype)
+        seen = counts > 0  # a cell written since was viewed since (a write counts a view of every seen cell)
+        out = MemoryState(self.feature_dim, self.cell_size, self.up_axis, self.max_cells, self.device, self.dtype,
+                          kind=self.kind)
+        rows = out.insert(keys[seen])
+        out.counts[rows] = counts[seen]
+        written = (fi[seen] >= 0) & (M[seen] != 0).any(dim=1)
+        frows = out.ensure_feature_rows(rows[written])
+        out.features[frows] = M[seen][written]
+        return out
+
+    def subtract(self, part: "MemoryState") -> "MemoryState":
+        """A new state: this one without ``part`` (e.g. a scene's memory without what one of its episodes wrote,
+        ``part`` from :meth:`difference`): ``V - V_part`` and ``M - M_part``; a cell left with no view holds no
+        feature."""
+        self._check_same_grid(part, "subtract")
+        out = self.clone()
+        k = part.num_cells
+        if k == 0:
+            return out
+        rows = out.lookup(part.keys[:k])
+        if bool((rows < 0).any()):
+            raise ValueError("subtract: the part has cells this state never observed")
+        counts = out.counts[rows] - part.counts[:k]
+        if bool((counts < 0).any()):
+            raise ValueError("subtract: the part has more views of a cell than this state")
+        out.counts[rows] = counts
+        pf = part.feature_index[:k]
+        has = pf >= 0
+        of = out.feature_index[rows[has]]
+        if bool((of < 0).any()):
+            raise ValueError("subtract: the part has features on cells where this state has none")
+        out.features[of] -= part.features[pf[has]].to(out.dtype)
+        empty = out.feature_index[rows[counts == 0]]
+        out.features[empty[empty >= 0]] = 0  # rounding leftovers of cells only the part saw
+        return out
+
     def to(self, device=None, dtype: Optional[torch.dtype] = None) -> "MemoryState":
         """Move to ``device`` (and cast features to ``dtype``) **in place**; returns ``self``."""
         if device is not None:

@@ -154,6 +154,7 @@ class EmbodiedDetector:
         self.memory_store = MemoryStore(memory, persist=m.PERSIST)
         self.memory_persist = m.PERSIST
         self.memory_write_in_training = bool(m.WRITE_IN_TRAINING)
+        self.memory_precomputed_exclude = str(m.get("PRECOMPUTED_EXCLUDE", ""))
         self.memory_oracle = m.get("ORACLE_WRITE", "")
         if self.memory_oracle == "text_embedding" and text_embeddings(roi_heads) is None:
             raise ValueError("MODEL.MEMORY.ORACLE_WRITE='text_embedding' needs a box predictor with class text "
@@ -173,9 +174,18 @@ class EmbodiedDetector:
         for x in batched_inputs:
             if x.get("memory_reset", False):
                 self.memory_store.reset(x["stream_id"])
-        states = self.memory_store.states_for(
-            [x["stream_id"] for x in batched_inputs], [x.get("episode_id") for x in batched_inputs], device=device
-        )
+        if self.training and self.memory_precomputed_exclude == "episode":
+            # each frame reads its scene as the other episodes wrote it (one copy per episode of the batch)
+            copies = {}
+            for x in batched_inputs:
+                key = (x["stream_id"], x.get("episode_id"))
+                if key not in copies:
+                    copies[key] = self.memory_store.state_without_episode(*key, device=device)
+            states = [copies[x["stream_id"], x.get("episode_id")] for x in batched_inputs]
+        else:
+            states = self.memory_store.states_for(
+                [x["stream_id"] for x in batched_inputs], [x.get("episode_id") for x in batched_inputs],
+                device=device)
         height = max(d.shape[0] for d, _, _ in geometry)
         width = max(d.shape[1] for d, _, _ in geometry)
         divisor = max(int(self.backbone.size_divisibility), 1)
