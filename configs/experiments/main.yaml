@@ -30,6 +30,17 @@ arms:
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
     precompute: true
   # levers and bounds, measured on val only (choices are made there)
+  # lever 4: a training frame reads its scene's memory as the scene's other episodes wrote it, never itself
+  - model: implicit_object_other_episodes
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    opts: [MODEL.MEMORY.PRECOMPUTED_EXCLUDE, episode]
+  # lever 6, the bound: ground-truth boxes written with their class's text embedding, in training and at test
+  - model: oracle_text_embedding
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    opts: [MODEL.MEMORY.ORACLE_WRITE, text_embedding]
+  # the paper's sweep of lambda (5 above)
   - model: implicit_object_lambda1
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
     precompute: true
@@ -38,12 +49,15 @@ arms:
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
     precompute: true
     opts: [MODEL.MEMORY.WEIGHT, 20.0]
-  # upper bound: ground-truth boxes written with their class's text embedding, in training and at test
-  - model: oracle_text_embedding
+  # lever 5: W_m learns alone for the first 100 of the 300 iterations (the base frozen)
+  - model: implicit_object_frozen_base_100
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
     precompute: true
-    opts: [MODEL.MEMORY.ORACLE_WRITE, text_embedding]
+    opts: [SOLVER.MEMORY_ONLY_ITERS, 100]
 evaluations:
-  - {splits: [val], protocol: scene, models: [implicit_object_lambda1, implicit_object_lambda20, oracle_text_embedding]}
-  - {splits: [val, test, ood, train_probe], protocol: scene, models: [control, implicit_object]}
+  - {splits: [val], protocol: scene, models: [control, implicit_object_other_episodes, oracle_text_embedding,
+                                              implicit_object, implicit_object_lambda1, implicit_object_lambda20,
+                                              implicit_object_frozen_base_100]}
+  - {splits: [test, ood, train_probe], protocol: scene, models: [control, implicit_object]}
   - {splits: [test, ood], protocol: episode, models: [implicit_object]}
+  - {splits: [test], protocol: scene_x2, models: [control, implicit_object]}
