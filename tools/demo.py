@@ -264,6 +264,9 @@ def main(argv=None):
     print(f"  python tools/train_net.py --config-file {os.path.relpath(MEMORY_CONFIG, REPO)}")
     print(f"  python tools/train_net.py --config-file {os.path.relpath(MEMORY_CONFIG, REPO)} --eval-only "
           "MODEL.WEIGHTS output/synthetic/implicit_object/model_final.pth DATASETS.TEST \"('embodied_synthetic_test',)\"")
+    print("\nThis demo is one seed at a small size. The full experiment (128 training scenes, a control arm fine-tuned "
+          "as long, 3 seeds, the levers and the oracle bound) and its numbers: docs/results.md, made by "
+          "`python tools/run_experiments.py main`.")
     print(f"[demo] done in {time.time() - start:.0f} s")
 
 
