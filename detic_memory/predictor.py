@@ -14,12 +14,11 @@ from typing import Optional
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from detectron2.checkpoint import DetectionCheckpointer
 from detectron2.data import transforms as T
 
 from .config import memory_enabled
-from .geometry import scale_intrinsics
+from .data.transforms import transform_depth, transform_intrinsics
 from .modeling import build_model
 
 __all__ = ["EmbodiedPredictor"]
@@ -85,13 +84,12 @@ class EmbodiedPredictor:
         transform = self.resize.get_transform(image)
         image = transform.apply_image(np.ascontiguousarray(image))
         new_h, new_w = image.shape[:2]
-        depth_t = torch.from_numpy(np.ascontiguousarray(depth))
-        if (new_h, new_w) != (height, width):
-            depth_t = F.interpolate(depth_t[None, None], size=(new_h, new_w), mode="nearest")[0, 0]
-        intrinsics_t = torch.as_tensor(np.asarray(intrinsics, dtype=np.float32))
-        if intrinsics_t.shape != (3, 3):
-            raise ValueError(f"intrinsics must be 3 x 3, got shape {tuple(intrinsics_t.shape)}")
-        intrinsics_t = scale_intrinsics(intrinsics_t, (height, width), (new_h, new_w))
+        intrinsics = np.asarray(intrinsics, dtype=np.float64)
+        if intrinsics.shape != (3, 3):
+            raise ValueError(f"intrinsics must be 3 x 3, got shape {tuple(intrinsics.shape)}")
+        # the very functions the dataset mapper applies: deployment sees the depth and K that training saw
+        depth_t = torch.from_numpy(transform_depth(depth, transform))
+        intrinsics_t = torch.as_tensor(transform_intrinsics(intrinsics, transform), dtype=torch.float32)
         frame_index = self._frame_index.get(stream_id, 0)
         self._frame_index[stream_id] = frame_index + 1
         inputs = {

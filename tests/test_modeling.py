@@ -426,3 +426,37 @@ def test_explicit_object_memory_uses_the_classifier_embeddings():
     with torch.no_grad():
         outputs = model([f])
     assert outputs[0]["instances"].pred_embeddings.shape[1] == 512
+
+
+def test_the_predictor_hands_the_model_the_mappers_depth_and_intrinsics(tmp_path):
+    """At a 3x downscale (72 -> 24 rows) the predictor and the test mapper resize depth and K by one rule: output
+    pixel i takes input pixel floor((i + 0.5) * 3) = 3i + 1 (columns 1, 4, 7, ... ; not F.interpolate's 0, 3, 6)."""
+    from detectron2.data import DatasetCatalog
+
+    from detic_memory.data import register_embodied_dataset
+    from detic_memory.data.format import read_depth, read_rgb
+    from detic_memory.data.mapper import build_dataset_mapper
+    from detic_memory.data.synthetic.generate import generate_split
+
+    folder = tmp_path / "split"
+    generate_split(str(folder), "test", 1, 1, 1, (96, 72), seed=4, progress=False)
+    register_embodied_dataset("predictor_vs_mapper", str(folder / "annotations.json"))
+    record = DatasetCatalog.get("predictor_vs_mapper")[0]
+    cfg = faster_rcnn_cfg()
+    cfg.MODEL.MEMORY.ENABLED = True
+    cfg.INPUT.MIN_SIZE_TEST, cfg.INPUT.MAX_SIZE_TEST = 24, 1000
+    mapped = build_dataset_mapper(cfg, False)(dict(record))
+
+    predictor = EmbodiedPredictor(cfg)
+    seen = []
+    predictor.model = lambda batch: seen.append(batch[0]) or [{"instances": None}]
+    depth = read_depth(record["depth_file_name"], record["depth_scale"])
+    predictor(read_rgb(record["file_name"]), depth, np.array(record["intrinsics"]), np.array(record["pose"]))
+    got = seen[0]
+    assert got["depth"].shape == mapped["depth"].shape == (24, 32)
+    assert torch.equal(got["depth"], mapped["depth"]) and torch.equal(got["intrinsics"], mapped["intrinsics"])
+    assert torch.equal(got["depth"], torch.from_numpy(depth[1::3, 1::3]))  # the hand-computed rule
+    K = np.array(record["intrinsics"])
+    expected_K = torch.tensor([[K[0, 0] / 3, 0, (K[0, 2] + 0.5) / 3 - 0.5], [0, K[1, 1] / 3, (K[1, 2] + 0.5) / 3 - 0.5],
+                               [0, 0, 1]], dtype=torch.float32)
+    torch.testing.assert_close(got["intrinsics"], expected_K)

@@ -57,10 +57,14 @@ def transform_intrinsics(K: np.ndarray, transforms) -> np.ndarray:
     return K
 
 
-def _resize_nearest(depth: np.ndarray, new_h: int, new_w: int) -> np.ndarray:
+def resize_depth_nearest(depth: np.ndarray, new_h: int, new_w: int) -> np.ndarray:
+    """Depth resized to ``new_h x new_w`` by nearest neighbour under the integer-centre convention of
+    :func:`resize_intrinsics`: output pixel ``i`` takes input pixel ``floor((i + 0.5) n_in / n_out)`` (computed
+    exactly in integers), the input pixel whose extent holds the output pixel's centre. No depth is blended across
+    object edges. The training mapper, the test mapper and :class:`~detic_memory.EmbodiedPredictor` all use it."""
     h, w = depth.shape
-    ys = np.minimum(((np.arange(new_h) + 0.5) * (h / new_h)).astype(np.int64), h - 1)
-    xs = np.minimum(((np.arange(new_w) + 0.5) * (w / new_w)).astype(np.int64), w - 1)
+    ys = np.minimum(((2 * np.arange(new_h, dtype=np.int64) + 1) * h) // (2 * new_h), h - 1)
+    xs = np.minimum(((2 * np.arange(new_w, dtype=np.int64) + 1) * w) // (2 * new_w), w - 1)
     return depth[ys[:, None], xs[None, :]]
 
 
@@ -69,7 +73,7 @@ def transform_depth(depth: np.ndarray, transforms) -> np.ndarray:
         if isinstance(t, T.NoOpTransform):
             continue
         if isinstance(t, T.ResizeTransform):
-            depth = _resize_nearest(depth, t.new_h, t.new_w)
+            depth = resize_depth_nearest(depth, t.new_h, t.new_w)
         elif isinstance(t, T.CropTransform):
             depth = depth[t.y0:t.y0 + t.h, t.x0:t.x0 + t.w]
         else:
