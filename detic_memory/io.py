@@ -1,12 +1,13 @@
-"""Atomic file writes: a temporary file in the target's folder, then one rename.
+"""Atomic file writes (a temporary file in the target's folder, then one rename) and an inter-process file lock.
 
 A write that fails (or is interrupted) leaves the previous file, if any, untouched and no partial file.
 """
+import contextlib
 import os
 import tempfile
 from typing import BinaryIO, Callable
 
-__all__ = ["atomic_write"]
+__all__ = ["atomic_write", "file_lock"]
 
 
 def _current_umask() -> int:
@@ -42,3 +43,22 @@ def atomic_write(path: str, write: Callable[[BinaryIO], None]) -> None:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
+
+
+@contextlib.contextmanager
+def file_lock(path: str):
+    """Hold an exclusive lock on ``<path>.lock`` for the ``with`` block (POSIX ``flock``; elsewhere no lock), so
+    that read-modify-write updates of ``path`` by several processes do not lose each other's changes."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no inter-process lock
+        yield
+        return
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    with open(path + ".lock", "a") as f:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)

@@ -33,3 +33,61 @@ def test_atomic_write_failure_keeps_the_previous_file_and_leaves_no_temporary(tm
     with pytest.raises(RuntimeError, match="disk full"):
         atomic_write(str(path), broken)
     assert path.read_bytes() == b"old" and os.listdir(tmp_path) == ["results.json"]
+
+
+CRASH_WRITER = r"""
+import os, signal, sys, time
+sys.path.insert(0, {repo!r})
+from detic_memory.io import atomic_write
+
+def slow(f):
+    f.write(b"half of the new content")
+    f.flush()
+    sys.stdout.write("writing\n"); sys.stdout.flush()
+    time.sleep(60)  # killed here, mid-write
+
+atomic_write({path!r}, slow)
+"""
+
+
+def test_a_process_killed_mid_write_leaves_the_previous_file(tmp_path):
+    import subprocess
+    import sys
+
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    path = tmp_path / "results.json"
+    path.write_bytes(b'{"old": 1}')
+    proc = subprocess.Popen([sys.executable, "-c", CRASH_WRITER.format(repo=repo, path=str(path))],
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "writing"  # the temporary file is half written now
+    proc.kill()
+    proc.wait(timeout=30)
+    assert path.read_bytes() == b'{"old": 1}'  # intact and loadable; the orphaned temporary is a dot-file beside it
+
+
+def _write_entries(args):
+    import time
+
+    path, worker, start = args
+    from detic_memory.evaluation.embodied_ap50 import write_results_json
+
+    while time.time() < start:  # all workers begin together
+        time.sleep(0.005)
+    for i in range(60):
+        write_results_json(path, f"dataset_{worker}_{i}", {"AP50": float(i)}, protocol="scene")
+
+
+def test_processes_writing_results_json_at_once_lose_no_entry(tmp_path):
+    import json
+    import multiprocessing
+
+    import time
+
+    path = str(tmp_path / "results.json")
+    start = time.time() + 20  # after the workers' imports
+    with multiprocessing.get_context("spawn").Pool(3) as pool:
+        pool.map(_write_entries, [(path, w, start) for w in range(3)])
+    with open(path) as f:
+        data = json.load(f)
+    assert sorted(data) == sorted(f"dataset_{w}_{i}" for w in range(3) for i in range(60))
+    assert data["dataset_2_59"] == {"AP50": 59.0, "protocol": "scene"}

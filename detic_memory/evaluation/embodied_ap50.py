@@ -28,7 +28,7 @@ from detectron2.evaluation import DatasetEvaluator
 from detectron2.structures import BoxMode
 from detectron2.utils import comm
 
-from ..io import atomic_write
+from ..io import atomic_write, file_lock
 
 __all__ = ["DEFAULT_STAGES", "normalize_stages", "evaluate_ap50", "format_ap50_table", "write_results_json",
            "EmbodiedAP50Evaluator"]
@@ -184,10 +184,15 @@ def _nan_to_none(value):
 def write_results_json(path: str, dataset_name: str, result: Dict[str, Any], protocol: Optional[str] = None) -> None:
     """Set ``dataset_name``'s entry of the JSON object in ``path`` to ``result`` plus ``protocol`` (nan as null).
 
-    Entries of other datasets are kept; the file is replaced atomically.  An existing file that is not a JSON
-    object raises ``ValueError`` naming it and is left as it is (results are never silently dropped).  Two
-    processes writing the same file at the same time may lose one update.
+    Entries of other datasets are kept; the file is replaced atomically, and the read-modify-write holds a lock
+    (``results.json.lock``), so processes writing the same file at once lose no entry.  An existing file that is not
+    a JSON object raises ``ValueError`` naming it and is left as it is (results are never silently dropped).
     """
+    with file_lock(path):
+        _merge_results_json(path, dataset_name, result, protocol)
+
+
+def _merge_results_json(path: str, dataset_name: str, result: Dict[str, Any], protocol: Optional[str]) -> None:
     data: Dict[str, Any] = {}
     if os.path.exists(path):
         try:
