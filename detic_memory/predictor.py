@@ -82,6 +82,11 @@ class EmbodiedPredictor:
         height, width = rgb.shape[:2]
         image = rgb if self.input_format == "RGB" else rgb[:, :, ::-1]
         transform = self.resize.get_transform(image)
+        if min(getattr(transform, "new_h", height), getattr(transform, "new_w", width)) < 1:
+            raise ValueError(
+                f"rgb of {height}x{width} pixels would be resized to {transform.new_h}x{transform.new_w} "
+                f"(INPUT.MIN_SIZE_TEST {self.resize.short_edge_length[0]}, INPUT.MAX_SIZE_TEST {self.resize.max_size}): "
+                "too elongated for the model's input size")
         image = transform.apply_image(np.ascontiguousarray(image))
         new_h, new_w = image.shape[:2]
         intrinsics = np.asarray(intrinsics, dtype=np.float64)
