@@ -10,8 +10,10 @@ embedded synthetic benchmark. Everything runs here, on CPU, with the project's o
 3. pre-computes the training scenes' memory with the base detector as it was at ``--base-iters``
    (``tools/precompute_memory.py``'s code);
 4. fine-tunes that checkpoint with implicit object memory for ``--memory-iters`` iterations
-   (``configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml``: lambda 5, tau_s 0.3, all layers at
-   the base run's final learning rate), so both models of the table have trained equally long;
+   (``configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml``, tau_s 0.3, all layers at the base
+   run's final learning rate, with ``--memory-weight`` lambda: 1, the value chosen on validation scenes by
+   ``tools/run_experiments.py main`` -- the paper's 5 did worse there, see docs/results.md), so both models of the
+   table have trained equally long;
 5. evaluates both on the test and OOD scenes, memory persisting over each scene's episodes (the paper's protocol;
    the memory model is also scored with memory reset every episode), prints the AP50 table and the per-frame
    time of each model;
@@ -165,6 +167,8 @@ def main(argv=None):
     parser.add_argument("--memory-iters", type=int, default=150,
                         help="iterations of fine-tuning with memory; the base detector of the table trains as many "
                              "more without memory, so both have seen the same number of iterations")
+    parser.add_argument("--memory-weight", type=float, default=1.0,
+                        help="lambda of Eq. 8 (default 1: chosen on validation scenes in docs/results.md; the paper: 5)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--output", default=os.path.join(REPO, "output", "demo"))
     args = parser.parse_args(argv)
@@ -189,14 +193,16 @@ def main(argv=None):
 
     print("[demo] 3/6 pre-computing the training scenes' memory with the base detector")
     memory_file = os.path.join(memory_dir, "precomputed_memory.pth")
-    opts = common_opts(args, datasets, memory_dir, args.memory_iters) + ["MODEL.WEIGHTS", base_weights]
+    opts = common_opts(args, datasets, memory_dir, args.memory_iters) + ["MODEL.WEIGHTS", base_weights,
+                                                                         "MODEL.MEMORY.WEIGHT", str(args.memory_weight)]
     pre_cfg = load_config(MEMORY_CONFIG, opts)
     pre_model = EmbodiedTrainer.build_model(pre_cfg)
     DetectionCheckpointer(pre_model).load(base_weights)
     stats = precompute_memory(pre_cfg, pre_model, [datasets["train"]], memory_file)
     del pre_model
 
-    print(f"[demo] 4/6 fine-tuning it with implicit object memory ({args.memory_iters} iterations)")
+    print(f"[demo] 4/6 fine-tuning it with implicit object memory ({args.memory_iters} iterations, "
+          f"lambda {args.memory_weight:g})")
     memory_cfg, memory_model, memory_seconds = train(
         MEMORY_CONFIG, opts + ["MODEL.MEMORY.PRECOMPUTED_PATH", memory_file], "  memory")
 
@@ -261,9 +267,11 @@ def main(argv=None):
     print("\nThe same with the command-line tools:")
     print(f"  python tools/train_net.py --config-file {os.path.relpath(BASE_CONFIG, REPO)}")
     print(f"  python tools/precompute_memory.py --config-file {os.path.relpath(MEMORY_CONFIG, REPO)}")
-    print(f"  python tools/train_net.py --config-file {os.path.relpath(MEMORY_CONFIG, REPO)}")
+    print(f"  python tools/train_net.py --config-file {os.path.relpath(MEMORY_CONFIG, REPO)} "
+          f"MODEL.MEMORY.WEIGHT {args.memory_weight:g}")
     print(f"  python tools/train_net.py --config-file {os.path.relpath(MEMORY_CONFIG, REPO)} --eval-only "
-          "MODEL.WEIGHTS output/synthetic/implicit_object/model_final.pth DATASETS.TEST \"('embodied_synthetic_test',)\"")
+          f"MODEL.MEMORY.WEIGHT {args.memory_weight:g} MODEL.WEIGHTS output/synthetic/implicit_object/model_final.pth "
+          "DATASETS.TEST \"('embodied_synthetic_test',)\"")
     print("\nThis demo is one seed at a small size. The full experiment (128 training scenes, a control arm fine-tuned "
           "as long, 3 seeds, the levers and the oracle bound) and its numbers: docs/results.md, made by "
           "`python tools/run_experiments.py main`.")

@@ -59,5 +59,7 @@ evaluations:
                                               implicit_object, implicit_object_lambda1, implicit_object_lambda20,
                                               implicit_object_frozen_base_100]}
   - {splits: [test, ood, train_probe], protocol: scene, models: [control, implicit_object]}
+  # the lever chosen on val (lambda 1: the best val median of the memories the detector writes), touched once
+  - {splits: [test, ood], protocol: scene, models: [implicit_object_lambda1]}
   - {splits: [test, ood], protocol: episode, models: [implicit_object]}
   - {splits: [test], protocol: scene_x2, models: [control, implicit_object]}
