@@ -128,3 +128,22 @@ def test_noise_statistics(tmp_path):
         assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-5)
     yaw = np.arctan2(poses[:, 1, 0], poses[:, 0, 0])  # heading change: rotation of the camera x axis about z
     assert yaw.std() == pytest.approx(0.01, rel=0.2)
+
+
+def test_test_noise_of_a_string_image_id_is_the_same_in_every_process():
+    import os
+    import subprocess
+    import sys
+    import zlib
+
+    import numpy as np
+
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    code = ("import sys; sys.path.insert(0, %r)\n"
+            "from detic_memory.data.mapper import EmbodiedDatasetMapper\n"
+            "m = EmbodiedDatasetMapper(False, augmentations=[], image_format='RGB', depth_noise=0.1, noise_seed=7)\n"
+            "print(repr(float(m._rng('kitchen/ep0/frame3').normal())))" % repo)
+    draws = {subprocess.run([sys.executable, "-c", code], env=dict(os.environ, PYTHONHASHSEED=seed), text=True,
+                            capture_output=True, check=True).stdout.strip() for seed in ("1", "2", "3")}
+    expected = np.random.default_rng([7, zlib.crc32(b"kitchen/ep0/frame3")]).normal()
+    assert draws == {repr(float(expected))}

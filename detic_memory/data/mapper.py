@@ -12,6 +12,7 @@ Configs select a mapper by name with ``INPUT.DATASET_MAPPER_NAME`` (see :func:`b
 import copy
 import logging
 import math
+import zlib
 from typing import Any, Dict, List, Optional
 
 import numpy as np
@@ -126,7 +127,8 @@ class EmbodiedDatasetMapper:
             if self._train_rng is None:  # one stream per data-loader worker (workers are seeded by Detectron2)
                 self._train_rng = np.random.default_rng(np.random.randint(0, 2 ** 31 - 1))
             return self._train_rng
-        key = image_id if isinstance(image_id, int) else abs(hash(str(image_id))) % (2 ** 31)
+        # a stable hash: Python's hash() of a string differs between processes (PYTHONHASHSEED)
+        key = image_id if isinstance(image_id, int) else zlib.crc32(str(image_id).encode("utf-8"))
         return np.random.default_rng([self.noise_seed, key])
 
     def __call__(self, dataset_dict: Dict[str, Any]) -> Dict[str, Any]:
