@@ -38,6 +38,7 @@ __all__ = [
     "parse_up_axis",
     "valid_depth_mask",
     "scale_intrinsics",
+    "nearest_source_index",
     "intrinsics_from_fov",
     "pixel_grid",
     "backproject_depth",
@@ -214,12 +215,16 @@ def sample_depth_nearest(depth: Tensor, size: Sequence[int]) -> Tensor:
     h, w = int(size[0]), int(size[1])
     if (h, w) == (H, W):
         return depth
-    rows = _nearest_index(h, H, depth.device)
-    cols = _nearest_index(w, W, depth.device)
+    rows = nearest_source_index(h, H, depth.device)
+    cols = nearest_source_index(w, W, depth.device)
     return depth.index_select(-2, rows).index_select(-1, cols)
 
 
-def _nearest_index(n_out: int, n_in: int, device) -> Tensor:
+def nearest_source_index(n_out: int, n_in: int, device=None) -> Tensor:
+    """(n_out,) int64: for each pixel of a row (or column) of ``n_out`` resampled pixels spanning the same extent as
+    ``n_in`` source pixels, the source pixel holding its centre (integer-centre convention; ties round up). The one
+    nearest-neighbour rule of the project: depth sampled at feature pixels and depth resized by the data mappers
+    and the predictor (:func:`detic_memory.data.transforms.resize_depth_nearest`)."""
     # floor((i + 0.5) * n_in / n_out - 0.5 + 0.5) = floor((i + 0.5) * n_in / n_out), computed exactly in ints:
     i = torch.arange(n_out, device=device, dtype=torch.int64)
     idx = torch.div((2 * i + 1) * n_in, 2 * n_out, rounding_mode="floor")

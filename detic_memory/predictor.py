@@ -88,7 +88,6 @@ class EmbodiedPredictor:
                 f"(INPUT.MIN_SIZE_TEST {self.resize.short_edge_length[0]}, INPUT.MAX_SIZE_TEST {self.resize.max_size}): "
                 "too elongated for the model's input size")
         image = transform.apply_image(np.ascontiguousarray(image))
-        new_h, new_w = image.shape[:2]
         intrinsics = np.asarray(intrinsics, dtype=np.float64)
         if intrinsics.shape != (3, 3):
             raise ValueError(f"intrinsics must be 3 x 3, got shape {tuple(intrinsics.shape)}")

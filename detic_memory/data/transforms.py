@@ -8,6 +8,8 @@ camera-to-world pose, so memory geometry would be wrong (it would need fx < 0 or
 import numpy as np
 from detectron2.data import transforms as T
 
+from ..geometry import nearest_source_index
+
 __all__ = ["GeometryTransformError", "transform_intrinsics", "transform_depth", "resize_intrinsics"]
 
 
@@ -63,8 +65,8 @@ def resize_depth_nearest(depth: np.ndarray, new_h: int, new_w: int) -> np.ndarra
     exactly in integers), the input pixel whose extent holds the output pixel's centre. No depth is blended across
     object edges. The training mapper, the test mapper and :class:`~detic_memory.EmbodiedPredictor` all use it."""
     h, w = depth.shape
-    ys = np.minimum(((2 * np.arange(new_h, dtype=np.int64) + 1) * h) // (2 * new_h), h - 1)
-    xs = np.minimum(((2 * np.arange(new_w, dtype=np.int64) + 1) * w) // (2 * new_w), w - 1)
+    ys = nearest_source_index(new_h, h).numpy()
+    xs = nearest_source_index(new_w, w).numpy()
     return depth[ys[:, None], xs[None, :]]
 
 
