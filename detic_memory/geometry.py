@@ -40,6 +40,7 @@ __all__ = [
     "scale_intrinsics",
     "nearest_source_index",
     "intrinsics_from_fov",
+    "rescale_intrinsics",
     "pixel_grid",
     "backproject_depth",
     "project_points",
@@ -54,6 +55,7 @@ __all__ = [
     "quaternion_xyzw_to_matrix",
     "habitat_to_opencv_pose",
     "HABITAT_WORLD_TO_Z_UP",
+    "OPENGL_TO_OPENCV_CAMERA",
 ]
 
 # Cell coordinates must satisfy |i|, |j| < MAX_CELL_COORD (2^30 cells = 214,748 km at 0.2 m).
@@ -84,23 +86,18 @@ def valid_depth_mask(depth: Tensor, max_depth: Optional[float] = None) -> Tensor
     return valid
 
 
-def scale_intrinsics(intrinsics: Tensor, image_size: Sequence[int], size: Sequence[int]) -> Tensor:
-    """Intrinsics of an image of size ``image_size = (H, W)`` resampled to a map of size ``size = (h, w)``.
+def rescale_intrinsics(intrinsics: Tensor, sx: float, sy: float) -> Tensor:
+    """Intrinsics of an image resampled by factors ``(sx, sy)`` over the same field of view.
 
-    The resampled map covers the same field of view (image extent ``[-0.5, W - 0.5]`` maps onto
-    ``[-0.5, w - 0.5]``), so with pixel centres at integer coordinates, feature pixel ``u'`` is centred at image
-    coordinate ``u = (u' + 0.5) * W / w - 0.5``.  Hence, with ``sx = w / W`` and ``sy = h / H``::
+    With pixel centres at integer coordinates, pixel centre ``u`` lies at ``u + 0.5`` from the image's corner;
+    resampling scales that distance, ``u' + 0.5 = sx (u + 0.5)``.  Hence::
 
         fx' = sx fx,   cx' = sx (cx + 0.5) - 0.5
         fy' = sy fy,   cy' = sy (cy + 0.5) - 0.5     (skew scaled by sx)
 
-    Works on (3, 3) or (..., 3, 3) tensors.
+    The one rule for every resize: the mappers' (:func:`detic_memory.data.transforms.resize_intrinsics`) and the
+    reads' (:func:`scale_intrinsics`).  Works on (3, 3) or (..., 3, 3) tensors; returns a new tensor.
     """
-    H, W = int(image_size[0]), int(image_size[1])
-    h, w = int(size[0]), int(size[1])
-    if (h, w) == (H, W):
-        return intrinsics
-    sx, sy = w / W, h / H
     K = intrinsics.clone()
     K[..., 0, 0] = intrinsics[..., 0, 0] * sx
     K[..., 0, 1] = intrinsics[..., 0, 1] * sx
@@ -108,6 +105,20 @@ def scale_intrinsics(intrinsics: Tensor, image_size: Sequence[int], size: Sequen
     K[..., 1, 1] = intrinsics[..., 1, 1] * sy
     K[..., 1, 2] = (intrinsics[..., 1, 2] + 0.5) * sy - 0.5
     return K
+
+
+def scale_intrinsics(intrinsics: Tensor, image_size: Sequence[int], size: Sequence[int]) -> Tensor:
+    """Intrinsics of an image of size ``image_size = (H, W)`` resampled to a map of size ``size = (h, w)``.
+
+    The resampled map covers the same field of view (image extent ``[-0.5, W - 0.5]`` maps onto
+    ``[-0.5, w - 0.5]``), so feature pixel ``u'`` is centred at image coordinate ``u = (u' + 0.5) * W / w - 0.5``:
+    :func:`rescale_intrinsics` with ``sx = w / W`` and ``sy = h / H``.  Works on (3, 3) or (..., 3, 3) tensors.
+    """
+    H, W = int(image_size[0]), int(image_size[1])
+    h, w = int(size[0]), int(size[1])
+    if (h, w) == (H, W):
+        return intrinsics
+    return rescale_intrinsics(intrinsics, w / W, h / H)
 
 
 def intrinsics_from_fov(hfov_deg: float, width: int, height: int, dtype=torch.float32, device=None) -> Tensor:
@@ -508,8 +519,8 @@ def quaternion_xyzw_to_matrix(q: Tensor) -> Tensor:
 
 # Habitat world (y up) -> our world (z up): (x, y, z)_hab -> (x, -z, y).  A proper rotation (det = +1).
 HABITAT_WORLD_TO_Z_UP = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
-# OpenCV camera -> Habitat camera (x right, y up, looks along -z): flip y and z.
-_OPENCV_TO_HABITAT_CAM = torch.diag(torch.tensor([1.0, -1.0, -1.0]))
+# OpenCV camera axes -> OpenGL / Habitat camera axes (x right, y up, looks along -z): flip y and z (its own inverse).
+OPENGL_TO_OPENCV_CAMERA = torch.diag(torch.tensor([1.0, -1.0, -1.0]))
 
 
 def habitat_to_opencv_pose(position: Tensor, rotation_xyzw: Tensor, z_up: bool = True) -> Tensor:
@@ -526,7 +537,7 @@ def habitat_to_opencv_pose(position: Tensor, rotation_xyzw: Tensor, z_up: bool =
         position = position.to(torch.float32)
     dtype = position.dtype
     R = quaternion_xyzw_to_matrix(torch.as_tensor(rotation_xyzw, dtype=dtype, device=position.device))
-    flip = _OPENCV_TO_HABITAT_CAM.to(dtype=dtype, device=position.device)
+    flip = OPENGL_TO_OPENCV_CAMERA.to(dtype=dtype, device=position.device)
     R = R @ flip
     p = position
     if z_up:

@@ -10,7 +10,6 @@ import pytest
 from detic_memory.data.format import decode_segmentation, load_json, read_depth
 from detic_memory.data.synthetic.generate import SPLITS, generate_split
 from detic_memory.data.synthetic.paths import camera_pose, largest_component
-from detic_memory.data.synthetic.render import pinhole_intrinsics
 from detic_memory.data.synthetic.scene import build_scene
 from detic_memory.data.synthetic.styles import style_for_split
 from detic_memory.data.validate import validate_dataset
@@ -42,7 +41,7 @@ def test_split_is_valid(split_dir):
     data = load_json(os.path.join(split_dir, "annotations.json"))
     assert [c["name"] for c in data["categories"]][:3] == ["bed", "towel", "fireplace"]
     im = data["images"][0]
-    np.testing.assert_allclose(im["intrinsics"], pinhole_intrinsics(W, H, 90.0))
+    np.testing.assert_allclose(im["intrinsics"], [[W / 2, 0, (W - 1) / 2], [0, W / 2, (H - 1) / 2], [0, 0, 1]])  # 90 deg
     assert im["intrinsics"][0][0] == pytest.approx(W / 2)  # 90 degree HFOV: f = W / 2
     pose = np.array(im["pose"])
     assert pose[2, 3] == pytest.approx(1.25)  # camera height

@@ -6,9 +6,10 @@ pixel corners, depth resampled by nearest neighbour so no depth is blended acros
 camera-to-world pose, so memory geometry would be wrong (it would need fx < 0 or a reflection pose).
 """
 import numpy as np
+import torch
 from detectron2.data import transforms as T
 
-from ..geometry import nearest_source_index
+from ..geometry import nearest_source_index, rescale_intrinsics
 
 __all__ = ["GeometryTransformError", "transform_intrinsics", "transform_depth", "resize_intrinsics"]
 
@@ -18,18 +19,9 @@ class GeometryTransformError(ValueError):
 
 
 def resize_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
-    """K of an image resized by (sx, sy), pixel centres at integer coordinates.
-
-    The continuous coordinate of pixel centre u is u + 0.5 from the image's corner, scaled by s:
-    u' = s (u + 0.5) - 0.5, so fx' = s fx and cx' = s (cx + 0.5) - 0.5.
-    """
-    K = np.array(K, dtype=np.float64, copy=True)
-    K[0, 0] *= sx
-    K[0, 1] *= sx
-    K[0, 2] = sx * (K[0, 2] + 0.5) - 0.5
-    K[1, 1] *= sy
-    K[1, 2] = sy * (K[1, 2] + 0.5) - 0.5
-    return K
+    """K (NumPy, float64) of an image resized by (sx, sy), pixel centres at integer coordinates:
+    fx' = sx fx, cx' = sx (cx + 0.5) - 0.5 (:func:`detic_memory.geometry.rescale_intrinsics`, the one rule)."""
+    return rescale_intrinsics(torch.as_tensor(np.array(K, dtype=np.float64)), sx, sy).numpy()
 
 
 def _flatten(transforms):

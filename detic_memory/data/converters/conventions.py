@@ -1,26 +1,29 @@
 """Pose conventions of other tools, converted once at load into the project's: camera OpenCV (x right, y down,
-z forward), pose camera-to-world, world z-up."""
+z forward), pose camera-to-world, world z-up.
+
+NumPy (float64) views of :mod:`detic_memory.geometry`, which holds the one copy of each rotation and convention; this
+module adds only the generic :func:`convert_pose` and the y-down world of OpenCV SLAM systems.
+"""
 import numpy as np
+import torch
+
+from ... import geometry
 
 __all__ = ["quat_xyzw_to_matrix", "HABITAT_WORLD_TO_ZUP", "YDOWN_WORLD_TO_ZUP", "OPENGL_TO_OPENCV_CAMERA",
            "habitat_to_opencv_pose", "convert_pose"]
 
 # world y-up (Habitat, OpenGL): (x, y, z) -> (x, -z, y); a rotation (det +1)
-HABITAT_WORLD_TO_ZUP = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+HABITAT_WORLD_TO_ZUP = geometry.HABITAT_WORLD_TO_Z_UP.double().numpy()
 # world y-down (e.g. the first camera frame of an OpenCV SLAM system): (x, y, z) -> (x, z, -y)
 YDOWN_WORLD_TO_ZUP = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
 # camera x right, y up, looking along -z (Habitat, OpenGL)  <->  OpenCV camera: flip y and z
-OPENGL_TO_OPENCV_CAMERA = np.diag([1.0, -1.0, -1.0])
+OPENGL_TO_OPENCV_CAMERA = geometry.OPENGL_TO_OPENCV_CAMERA.double().numpy()
 
 
 def quat_xyzw_to_matrix(q) -> np.ndarray:
-    """Rotation matrix of a quaternion given as (x, y, z, w); normalised first."""
-    x, y, z, w = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    """Rotation matrix of a quaternion given as (x, y, z, w); normalised first
+    (:func:`detic_memory.geometry.quaternion_xyzw_to_matrix` in float64)."""
+    return geometry.quaternion_xyzw_to_matrix(torch.as_tensor(np.asarray(q, dtype=np.float64))).numpy()
 
 
 def convert_pose(R: np.ndarray, t: np.ndarray, world_to_zup: np.ndarray, camera_to_opencv: np.ndarray) -> np.ndarray:
@@ -36,5 +39,7 @@ def convert_pose(R: np.ndarray, t: np.ndarray, world_to_zup: np.ndarray, camera_
 
 
 def habitat_to_opencv_pose(position, rotation_xyzw) -> np.ndarray:
-    """Habitat sensor state (world y-up; camera looks along -z, y up; quaternion x, y, z, w) -> project pose."""
-    return convert_pose(quat_xyzw_to_matrix(rotation_xyzw), position, HABITAT_WORLD_TO_ZUP, OPENGL_TO_OPENCV_CAMERA)
+    """Habitat sensor state (world y-up; camera looks along -z, y up; quaternion x, y, z, w) -> project pose
+    (:func:`detic_memory.geometry.habitat_to_opencv_pose` in float64)."""
+    return geometry.habitat_to_opencv_pose(torch.as_tensor(np.asarray(position, dtype=np.float64)),
+                                           torch.as_tensor(np.asarray(rotation_xyzw, dtype=np.float64))).numpy()

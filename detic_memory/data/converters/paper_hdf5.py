@@ -19,11 +19,12 @@ import os
 from typing import Any, Dict, Iterable, List, Optional, Sequence
 
 import numpy as np
+import torch
 from PIL import Image
 
+from ...geometry import intrinsics_from_fov
 from ..classes import PAPER_15_CLASSES
 from ..format import EmbodiedCocoWriter, encode_mask, write_depth_png
-from ..synthetic.render import pinhole_intrinsics
 from .conventions import habitat_to_opencv_pose
 
 __all__ = ["parse_detection_literal", "convert_paper_hdf5", "read_episode_file"]
@@ -122,7 +123,7 @@ def convert_paper_hdf5(files: Iterable[str], output_dir: str, classes: Sequence[
         ep = read_episode_file(path)
         rgb, depth = ep["rgb"], ep["depth"]
         F, H, W = rgb.shape[:3]
-        K = pinhole_intrinsics(W, H, hfov_deg)
+        K = intrinsics_from_fov(hfov_deg, W, H, dtype=torch.float64).numpy()
         os.makedirs(os.path.join(output_dir, "rgb", scene_id), exist_ok=True)
         os.makedirs(os.path.join(output_dir, "depth", scene_id), exist_ok=True)
         for f in range(F):

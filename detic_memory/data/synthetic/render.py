@@ -12,24 +12,17 @@ import math
 from typing import Dict, Optional
 
 import numpy as np
+import torch
 
+from ...geometry import intrinsics_from_fov
 from .objects import BOX, CYLINDER, ELLIPSOID
 from .scene import WALL_MATERIAL, Scene
 from .styles import Pattern
 
-__all__ = ["pinhole_intrinsics", "Renderer"]
+__all__ = ["Renderer"]
 
 FLOOR, CEILING, NOTHING = -1, -2, -3
 _BOX_EDGES = np.array([[0, 1], [2, 3], [4, 5], [6, 7], [0, 2], [1, 3], [4, 6], [5, 7], [0, 4], [1, 5], [2, 6], [3, 7]])
-
-
-def pinhole_intrinsics(width: int, height: int, hfov_deg: float = 90.0) -> np.ndarray:
-    """K of a camera with square pixels and the given horizontal field of view, principal point at the centre.
-
-    Pixel centres are at integer coordinates, so the image spans [-0.5, W - 0.5] and cx = (W - 1) / 2.
-    """
-    f = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
-    return np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
 
 
 def _hash2(i, j):
@@ -46,7 +39,7 @@ class Renderer:
     def __init__(self, scene: Scene, width: int, height: int, hfov_deg: float = 90.0, near: float = 0.05):
         self.scene = scene
         self.width, self.height = int(width), int(height)
-        self.K = pinhole_intrinsics(width, height, hfov_deg)
+        self.K = intrinsics_from_fov(hfov_deg, width, height, dtype=torch.float64).numpy()
         self.near = near
         fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
         u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
