@@ -460,3 +460,56 @@ def test_the_predictor_hands_the_model_the_mappers_depth_and_intrinsics(tmp_path
     expected_K = torch.tensor([[K[0, 0] / 3, 0, (K[0, 2] + 0.5) / 3 - 0.5], [0, K[1, 1] / 3, (K[1, 2] + 0.5) / 3 - 0.5],
                                [0, 0, 1]], dtype=torch.float32)
     torch.testing.assert_close(got["intrinsics"], expected_K)
+
+
+def test_feature_pixels_are_centred_by_their_stride_on_any_image_size():
+    """A stride-16 level without size divisibility (a C4 ResNet's res4) on a 479 x 641 image: 30 x 41 feature pixels,
+    and 641 / 41 is not 16. Feature pixel (v', u') is centred at image coordinate (16 v' + 7.5, 16 u' + 7.5); on a
+    wall at constant depth that is the full-resolution read at image pixel (16 v' + 8, 16 u' + 8) with the principal
+    point moved by +0.5 (the ray through 16 u' + 7.5), and no return (zeros) where that pixel is past the image."""
+    from detectron2.layers import ShapeSpec
+    from detectron2.modeling import Backbone
+
+    from detic_memory.memory import ImplicitObjectMemory
+    from detic_memory.modeling.memory_backbone import MemoryContext
+
+    Hi, Wi, stride = 479, 641, 16
+    h, w = -(-Hi // stride), -(-Wi // stride)
+
+    class Res4(Backbone):
+        def output_shape(self):
+            return {"res4": ShapeSpec(channels=4, stride=stride)}
+
+        def forward(self, x):
+            return {"res4": torch.zeros(x.shape[0], 4, -(-x.shape[-2] // stride), -(-x.shape[-1] // stride))}
+
+    memory = ImplicitObjectMemory(feature_dim=3, cell_size=0.05)
+    backbone = MemoryBackbone(base=Res4(), memory=memory, weight=1.0)
+    K0 = torch.tensor([[300.0, 0.0, 320.0], [0.0, 300.0, 239.0], [0.0, 0.0, 1.0]])
+    pose = pose_from_xyz_theta(0.0, 0.0, 1.25, 0.0)
+    depth = torch.full((1, Hi, Wi), 2.0)
+    state = memory.init_state()
+    left = torch.zeros(Hi, Wi, dtype=torch.bool)
+    left[:, :300] = True  # two objects: the left columns and the rest
+    obs = ObjectObservations(features=torch.tensor([[1.0, 2.0, 3.0], [-4.0, 5.0, 0.5]]), scores=torch.tensor([0.9, 0.9]),
+                             masks=torch.stack([left, ~left]))
+    memory.write([state], depth, K0[None], pose[None], [obs])
+
+    context = MemoryContext(states=[state], depth=depth.clone(), intrinsics=K0[None], pose=pose[None])
+    with torch.no_grad(), backbone.memory_context(context):
+        backbone(torch.zeros(1, 3, Hi, Wi))
+    z_m = context.memory_features["res4"][0]
+    assert z_m.shape == (3, h, w) == (3, 30, 41)
+
+    K_shift = K0.clone()
+    K_shift[0, 2] += 0.5
+    K_shift[1, 2] += 0.5
+    full = memory.read([state], depth, K_shift[None], pose[None], [(Hi, Wi)])[0][0]
+    rows, cols = 16 * torch.arange(h) + 8, 16 * torch.arange(w) + 8
+    inside_r, inside_c = rows < Hi, cols < Wi
+    expected = torch.zeros(3, h, w)
+    expected[:, inside_r[:, None] & inside_c[None, :]] = full[:, rows[inside_r]][:, :, cols[inside_c]].reshape(3, -1)
+    assert inside_c.sum() == 40 and inside_r.sum() == 30  # column 40 is centred past the image: no return
+    torch.testing.assert_close(z_m, expected)
+    assert (z_m[:, :, :40].abs().sum(0) > 0).all()  # both objects are read everywhere inside the image
+    assert {tuple(z_m[:, 0, 0].tolist()), tuple(z_m[:, 0, 39].tolist())} == {(1.0, 2.0, 3.0), (-4.0, 5.0, 0.5)}

@@ -48,7 +48,7 @@ from detectron2.structures import BitMasks, Instances, PolygonMasks
 
 from ..config import EMBODIED_META_ARCHITECTURE, base_meta_architecture, check_memory_config, memory_weight
 from ..memory import ObjectObservations
-from .memory_backbone import MemoryBackbone, MemoryContext, resolve_memory_levels
+from .memory_backbone import MemoryBackbone, MemoryContext, pad_depth, resolve_memory_levels
 from .memory_factory import build_memory
 from .memory_store import MemoryStore
 from .object_embeddings import compute_object_embeddings, object_embedding_dim, text_embeddings
@@ -236,11 +236,16 @@ class EmbodiedDetector:
         optimizer changes the GRU's weights in place between steps).
         """
         features = context.base_features[self._memory_pixel_level]
+        # the depth padded to whole feature pixels, so that feature pixel u' (stride s) lands where its centre
+        # s (u' + 0.5) - 0.5 is (as MemoryBackbone's reads)
+        stride = int(self.backbone.base.output_shape()[self._memory_pixel_level].stride)
+        h, w = features.shape[-2:]
+        dh, dw = context.depth.shape[-2:]
+        depth = pad_depth(context.depth, max(h * stride, dh), max(w * stride, dw))
         if self.training:
-            self._pending_pixel_write = (context.states, context.depth, context.intrinsics, context.pose,
-                                         features.detach())
+            self._pending_pixel_write = (context.states, depth, context.intrinsics, context.pose, features.detach())
             return
-        self.memory.write(context.states, context.depth, context.intrinsics, context.pose, features)
+        self.memory.write(context.states, depth, context.intrinsics, context.pose, features)
 
     def _apply_pending_pixel_write(self):
         for stream_id in self.memory_store.stream_ids:  # cut every stream's history at this step

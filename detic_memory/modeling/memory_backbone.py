@@ -26,6 +26,7 @@ Checkpoints: the base backbone is the submodule ``base``; a checkpoint of the ba
 (``memory_proj`` and, for the pixel memory, ``memory``) are reported missing.
 """
 import contextlib
+import math
 from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Sequence
 
@@ -34,7 +35,16 @@ from detectron2.config import configurable
 from detectron2.modeling import BACKBONE_REGISTRY, Backbone
 from torch import nn
 
-__all__ = ["MemoryBackbone", "MemoryContext", "default_memory_levels", "resolve_memory_levels"]
+__all__ = ["MemoryBackbone", "MemoryContext", "default_memory_levels", "resolve_memory_levels", "pad_depth"]
+
+
+def pad_depth(depth: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """``depth`` (..., H, W) padded at the right and bottom to (height, width) with zeros (no return); the
+    intrinsics stay those of the unpadded image."""
+    dh, dw = depth.shape[-2:]
+    if (dh, dw) == (height, width):
+        return depth
+    return nn.functional.pad(depth, (0, width - dw, 0, height - dh))
 
 
 @dataclass
@@ -157,11 +167,21 @@ class MemoryBackbone(Backbone):
             if dh > height or dw > width:
                 raise ValueError(f"depth of shape {(dh, dw)} is larger than the padded image batch {(height, width)}")
             # the image batch was padded further (e.g. a square padding constraint): padding is no return
-            context.depth = nn.functional.pad(context.depth, (0, width - dw, 0, height - dh))
+            context.depth = pad_depth(context.depth, height, width)
         shapes = self.base.output_shape()
-        sizes = [(-(-height // shapes[f].stride), -(-width // shapes[f].stride)) for f in self.in_features]
-        maps = self.memory.read(context.states, context.depth, context.intrinsics, context.pose, sizes)
-        context.memory_features = dict(zip(self.in_features, maps))
+        strides = [int(shapes[f].stride) for f in self.in_features]
+        sizes = [(-(-height // s), -(-width // s)) for s in strides]
+        # Feature pixel u' of a stride-s level is centred at image coordinate s (u' + 0.5) - 0.5 (the convention of
+        # Detectron2's aligned ROIAlign). The memory reads a map of size (h, w) of an (H, W) depth image at the
+        # centres of an even resampling, (u' + 0.5) W / w - 0.5, which is that only when W = s w: so read a depth
+        # padded (no return) to a multiple of every stride, and keep each map's first (h, w) pixels. Images already
+        # padded to such a multiple (an FPN's size divisibility) read as they are.
+        step = math.lcm(*strides)
+        grid_h, grid_w = -(-height // step) * step, -(-width // step) * step
+        depth = pad_depth(context.depth, grid_h, grid_w)
+        maps = self.memory.read(context.states, depth, context.intrinsics, context.pose,
+                                [(grid_h // s, grid_w // s) for s in strides])
+        context.memory_features = {f: m[..., :h, :w] for f, m, (h, w) in zip(self.in_features, maps, sizes)}
 
     def _enhance(self, name: str, z_p: torch.Tensor) -> torch.Tensor:
         context = self._context
