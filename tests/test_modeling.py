@@ -462,6 +462,24 @@ def test_the_predictor_hands_the_model_the_mappers_depth_and_intrinsics(tmp_path
     torch.testing.assert_close(got["intrinsics"], expected_K)
 
 
+def stride_rule_memory(memory, state, depth, K, pose, stride, h, w):
+    """z_m (d, h, w) of a stride-``stride`` level by the hand rule: feature pixel (v', u') is centred at image
+    coordinate (s v' + (s - 1) / 2, s u' + (s - 1) / 2); with constant depth that is the full-resolution read at
+    image pixel (s v' + s / 2, s u' + s / 2) with the principal point moved by +0.5 (the ray through the centre),
+    and zeros where that pixel is past the image (no return)."""
+    Hi, Wi = depth.shape[-2:]
+    K_shift = K.clone()
+    K_shift[0, 2] += 0.5
+    K_shift[1, 2] += 0.5
+    full = memory.read([state], depth.reshape(1, Hi, Wi), K_shift[None], pose[None], [(Hi, Wi)])[0][0]
+    rows, cols = stride * torch.arange(h) + stride // 2, stride * torch.arange(w) + stride // 2
+    inside_r, inside_c = rows < Hi, cols < Wi
+    expected = torch.zeros(full.shape[0], h, w)
+    expected[:, inside_r[:, None] & inside_c[None, :]] = full[:, rows[inside_r]][:, :, cols[inside_c]].reshape(
+        full.shape[0], -1)
+    return expected
+
+
 def test_feature_pixels_are_centred_by_their_stride_on_any_image_size():
     """A stride-16 level without size divisibility (a C4 ResNet's res4) on a 479 x 641 image: 30 x 41 feature pixels,
     and 641 / 41 is not 16. Feature pixel (v', u') is centred at image coordinate (16 v' + 7.5, 16 u' + 7.5); on a
@@ -501,15 +519,53 @@ def test_feature_pixels_are_centred_by_their_stride_on_any_image_size():
     z_m = context.memory_features["res4"][0]
     assert z_m.shape == (3, h, w) == (3, 30, 41)
 
-    K_shift = K0.clone()
-    K_shift[0, 2] += 0.5
-    K_shift[1, 2] += 0.5
-    full = memory.read([state], depth, K_shift[None], pose[None], [(Hi, Wi)])[0][0]
-    rows, cols = 16 * torch.arange(h) + 8, 16 * torch.arange(w) + 8
-    inside_r, inside_c = rows < Hi, cols < Wi
-    expected = torch.zeros(3, h, w)
-    expected[:, inside_r[:, None] & inside_c[None, :]] = full[:, rows[inside_r]][:, :, cols[inside_c]].reshape(3, -1)
-    assert inside_c.sum() == 40 and inside_r.sum() == 30  # column 40 is centred past the image: no return
+    expected = stride_rule_memory(memory, state, depth, K0, pose, stride, h, w)
+    assert (expected[:, :, 40] == 0).all()  # column 40 is centred at 647.5, past the image: no return
     torch.testing.assert_close(z_m, expected)
     assert (z_m[:, :, :40].abs().sum(0) > 0).all()  # both objects are read everywhere inside the image
     assert {tuple(z_m[:, 0, 0].tolist()), tuple(z_m[:, 0, 39].tolist())} == {(1.0, 2.0, 3.0), (-4.0, 5.0, 0.5)}
+
+
+def test_a_dc5_model_reads_memory_at_stride_centres_on_a_641x479_frame():
+    """The same rule through the full model: Detectron2's Faster R-CNN R50-DC5 (res5 dilated, stride 16, no size
+    divisibility) on a 479 x 641 frame; the enhanced res5 is the base's plus lambda W_m z_m, z_m by the hand rule."""
+
+    cfg = get_cfg()
+    add_detic_memory_config(cfg)
+    cfg.merge_from_file(model_zoo.get_config_file("COCO-Detection/faster_rcnn_R_50_DC5_1x.yaml"))
+    cfg.MODEL.DEVICE, cfg.MODEL.WEIGHTS = "cpu", ""
+    cfg.MODEL.RESNETS.NORM = "GN"  # random weights stay finite
+    cfg.MODEL.ROI_HEADS.NUM_CLASSES = 3
+    cfg.MODEL.RPN.POST_NMS_TOPK_TEST = 8
+    cfg.MODEL.MEMORY.ENABLED = True
+    cfg.MODEL.MEMORY.PROJ_INIT = "xavier"
+    cfg.MODEL.MEMORY.CELL_SIZE = 0.05
+    cfg.INPUT.MIN_SIZE_TEST, cfg.INPUT.MAX_SIZE_TEST = 479, 1000
+    torch.manual_seed(0)
+    model = build_model(cfg).eval()
+    assert model.backbone.in_features == ["res5"] and model.backbone.size_divisibility == 0
+    Hi, Wi = 479, 641
+    K0 = torch.tensor([[300.0, 0.0, 320.0], [0.0, 300.0, 239.0], [0.0, 0.0, 1.0]])
+    pose = pose_from_xyz_theta(0.0, 0.0, 1.25, 0.0)
+    depth = torch.full((Hi, Wi), 2.0)
+    state = model.memory_store.state("dc5", 0)
+    left = torch.zeros(Hi, Wi, dtype=torch.bool)
+    left[:, :300] = True
+    features = torch.randn(2, model.memory.feature_dim, generator=torch.Generator().manual_seed(3))
+    model.memory.write([state], depth[None], K0[None], pose[None],
+                       [ObjectObservations(features=features, scores=torch.tensor([0.9, 0.9]),
+                                           masks=torch.stack([left, ~left]))])
+    expected_z_m = stride_rule_memory(model.memory, state, depth, K0, pose, 16, 30, 41)
+    image = torch.randint(0, 256, (3, Hi, Wi), generator=torch.Generator().manual_seed(4)).float()
+    f = {"image": image, "height": Hi, "width": Wi, "depth": depth, "intrinsics": K0, "pose": pose,
+         "stream_id": "dc5", "episode_id": 0, "frame_index": 0}
+    captured = {}
+    handle = model.backbone.register_forward_hook(lambda module, inputs, output: captured.update(output))
+    with torch.no_grad():
+        model([f])
+        base = model.backbone.base(((image - model.pixel_mean) / model.pixel_std)[None])["res5"]
+        expected = base + model.backbone.weight * model.backbone.memory_proj(expected_z_m[None])
+    handle.remove()
+    assert captured["res5"].shape == (1, 2048, 30, 41)
+    torch.testing.assert_close(captured["res5"], expected, atol=1e-3, rtol=1e-4)
+    torch.testing.assert_close(captured["res5"][..., 40], base[..., 40])  # the last column reads no memory
