@@ -70,6 +70,11 @@ def add_memory_config(cfg):
     m.PIXEL_HIDDEN_DIM = 256
     # "scene": a stream's memory persists across its episodes; "episode": reset at each new episode.
     m.PERSIST = "scene"
+    # Implicit object memory: L2-normalise each object embedding z_o before it is written, so that every object
+    # pixel weighs the same in its cell's average whatever the length of its z_o. Detic's z_o are unit vectors
+    # already (its classifier normalises them); this project's zero-shot heads' are not (their classifier takes
+    # the cosine, so the length carries no class evidence). Off: z_o are written as the box predictor gives them.
+    m.NORMALIZE_OBJECT_FEATURES = False
     # Box-only detectors: a box pixel belongs to the object if its depth is within this many
     # metres of the object's median depth in the box.
     m.BOX_DEPTH_TOLERANCE = 0.5

@@ -56,6 +56,7 @@ def write_yaml(tmp_path, data, name="tiny.yaml"):
     ({"splits": {"train": {"style": "kitchen", "scenes": 1, "episodes": 1, "frames": 1, "seed": 0}}},
      r"splits.train.style: expected one of"),
     ({"colour": "blue"}, r"\(top level\): unknown keys \['colour'\]"),
+    ({"arms": [{"model": "control", "config": BASE, "iterations": 0}]}, r"arms\[0\].iterations: expected an integer"),
 ])
 def test_experiment_file_errors_name_the_file_and_key(tmp_path, change, message):
     path = write_yaml(tmp_path, tiny_experiment(**change))
@@ -99,6 +100,12 @@ def test_tiny_experiment_end_to_end_and_cached(tmp_path):
     folder, name = os.path.split(memory.MODEL.MEMORY.PRECOMPUTED_PATH)
     assert name == "memory.pth" and os.path.basename(os.path.dirname(folder)) == "memories"
     assert (memory.SOLVER.MAX_ITER, memory.SOLVER.WARMUP_ITERS) == (a.SOLVER.MAX_ITER, a.SOLVER.WARMUP_ITERS)
+    assert all(row["finetune_iterations"] == 1 for row in results["rows"])
+    # an arm's own fine-tuning length
+    longer = load_experiment(write_yaml(tmp_path, tiny_experiment(arms=[
+        {"model": "control", "config": BASE}, {"model": "control_7", "config": BASE, "iterations": 7}]), "long.yaml"))
+    long_runner = ExperimentRunner(longer, **kwargs)
+    assert [long_runner.finetune_config(arm, 0).SOLVER.MAX_ITER for arm in longer.arms] == [1, 7]
     # a second run reuses every stage and gives the same numbers
     again = ExperimentRunner(spec, **kwargs)
     rerun = again.run()
@@ -156,7 +163,11 @@ def test_precomputed_memory_is_shared_by_arms_that_write_the_same_memory():
     assert key("MODEL.MEMORY.WEIGHT", "20.0", "MODEL.MEMORY.PROJ_INIT", "xavier", "MODEL.MEMORY.WRITE_IN_TRAINING",
                "True", "MODEL.MEMORY.PRECOMPUTED_PATH", "x.pth", "SOLVER.BASE_LR", "0.1", "OUTPUT_DIR", "/x") == paper
     # what is written, by which weights, from which frames: another memory
+    # a write key added later, set to its default, leaves the key as it was before the key existed
+    assert key("MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES", "False") == paper
+    assert "NORMALIZE_OBJECT_FEATURES" not in paper
     for opts in (("MODEL.MEMORY.SCORE_THRESH", "0.5"), ("MODEL.MEMORY.ORACLE_WRITE", "text_embedding"),
+                 ("MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES", "True"),
                  ("MODEL.MEMORY.CELL_SIZE", "0.1"), ("MODEL.WEIGHTS", "other.pth"), ("INPUT.MIN_SIZE_TEST", "240"),
                  ("DATASETS.TRAIN", "('embodied_synthetic_val',)")):
         assert key(*opts) != paper, opts

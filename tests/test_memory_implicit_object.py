@@ -98,6 +98,25 @@ def test_pixel_weighted_average_within_a_cell():
     assert torch.allclose(cell_value(mem, s, (10, 1))[1], (2 * a + b) / 3)
 
 
+def test_normalized_features_weigh_each_object_pixel_the_same():
+    # |a| = sqrt(6), |b| = sqrt(29): normalised, a cell with one pixel of each holds (a/|a| + b/|b|) / 2
+    mem = ImplicitObjectMemory(feature_dim=4, normalize_features=True)
+    s = mem.init_state()
+    o = obs([(10 * a).tolist(), b.tolist()], [0.9, 0.9], masks=[mask((0, 0)), mask((1, 0))])
+    mem.write([s], depth1(), K1, POSE1, [o])
+    expected = (a / math.sqrt(6.0) + b / math.sqrt(29.0)) / 2
+    torch.testing.assert_close(cell_value(mem, s, (10, 1))[1], expected)
+    # the config key builds it
+    from detic_memory.engine import load_config
+    from detic_memory.modeling.memory_factory import build_memory
+
+    cfg = load_config("configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml",
+                      ["MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES", "True"])
+    assert build_memory(cfg, pixel_dim=8, feature_dim=4).normalize_features is True
+    assert build_memory(load_config("configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml"),
+                        pixel_dim=8, feature_dim=4).normalize_features is False
+
+
 def test_views_of_empty_cells_are_counted():
     mem = ImplicitObjectMemory(feature_dim=4)
     s = mem.init_state()

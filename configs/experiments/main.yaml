@@ -54,10 +54,35 @@ arms:
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
     precompute: true
     opts: [SOLVER.MEMORY_ONLY_ITERS, 100]
+  # z_o L2-normalised before it is written, as Detic's z_o are and as the oracle's text embeddings are
+  - model: implicit_object_normalized
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    opts: [MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES, true]
+  # the paper's sweep of tau_s (0.3 above), at the normalised write
+  - model: implicit_object_normalized_tau02
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    opts: [MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES, true, MODEL.MEMORY.SCORE_THRESH, 0.2]
+  - model: implicit_object_normalized_tau05
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    opts: [MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES, true, MODEL.MEMORY.SCORE_THRESH, 0.5]
+  # lever 5: fine-tuning 1000 iterations instead of 300, memory and its own control
+  - model: control_1000
+    config: configs/synthetic/Detic-C2_R18_Synthetic.yaml
+    iterations: 1000
+  - model: implicit_object_normalized_1000
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    opts: [MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES, true]
+    iterations: 1000
 evaluations:
   - {splits: [val], protocol: scene, models: [control, implicit_object_other_episodes, oracle_text_embedding,
                                               implicit_object, implicit_object_lambda1, implicit_object_lambda20,
-                                              implicit_object_frozen_base_100]}
+                                              implicit_object_frozen_base_100, implicit_object_normalized,
+                                              implicit_object_normalized_tau02, implicit_object_normalized_tau05,
+                                              control_1000, implicit_object_normalized_1000]}
   - {splits: [test, ood, train_probe], protocol: scene, models: [control, implicit_object]}
   # the lever chosen on val (lambda 1: the best val median of the memories the detector writes), touched once
   - {splits: [test, ood], protocol: scene, models: [implicit_object_lambda1]}

@@ -78,6 +78,11 @@ def trained_with(cfg, config_yaml: str, stamp: str) -> bool:
     return yaml.safe_load(saved.dump()) == yaml.safe_load(cfg.dump())  # as values (dumps differ in YAML anchors)
 
 
+# Write keys added after memories were first cached: at their default they are left out of the key, so that a memory
+# written before the key existed (which wrote exactly what the default does) stays valid.
+_WRITE_KEYS_ADDED_LATER = (("NORMALIZE_OBJECT_FEATURES", False),)
+
+
 def memory_write_config(cfg) -> str:
     """The part of ``cfg`` that decides what a precomputed memory holds, as text: the model (its weights, the memory
     type and every write setting) and the input, without what only the read or the training uses (lambda, W_m's
@@ -87,6 +92,9 @@ def memory_write_config(cfg) -> str:
     for key, neutral in (("WEIGHT", -1.0), ("PROJ_INIT", "zeros"), ("WRITE_IN_TRAINING", False),
                          ("PRECOMPUTED_PATH", "")):
         model.MEMORY[key] = neutral
+    for key, default in _WRITE_KEYS_ADDED_LATER:
+        if model.MEMORY.get(key, default) == default:
+            model.MEMORY.pop(key, None)
     return model.dump() + cfg.INPUT.dump() + repr(tuple(cfg.DATASETS.TRAIN))
 
 
@@ -198,7 +206,7 @@ class ExperimentRunner:
         ft = self.spec.finetune
         memory = self.precomputed_memory(arm) if arm.precompute else ""
         opts = list(arm.opts) + self._opts(ft.split, os.path.join(self.output, arm.model, f"seed{seed}"),
-                                           ft.iterations, (), seed)
+                                           arm.iterations or ft.iterations, (), seed)
         opts += ["MODEL.WEIGHTS", self.base(), "SOLVER.BASE_LR", str(ft.base_lr), "SOLVER.WARMUP_ITERS", "0"]
         cfg = load_config(arm.config, opts, freeze=False)
         if "MEMORY" in cfg.MODEL:
@@ -262,6 +270,7 @@ class ExperimentRunner:
                         "ap50": [e["ap50"] for e in per_seed],
                         "per_stage": {s: [e["per_stage"].get(s) for e in per_seed] for s in stages},
                         "num_images": per_seed[0]["num_images"],
+                        "finetune_iterations": arm.iterations or self.spec.finetune.iterations,
                     })
         return {
             "experiment": self.spec.name,

@@ -28,6 +28,7 @@
         config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
         precompute: true              # the fine-tuning reads the train split's memory, written by the base
         opts: []
+        iterations: 1000              # optional: this arm fine-tunes this long (default: finetune.iterations)
     evaluations:
       - {splits: [val, test, ood], protocol: scene}
       - {splits: [test], protocol: episode, models: [implicit_object]}
@@ -83,6 +84,7 @@ class ArmSpec:
     config: str
     precompute: bool = False
     opts: Sequence[str] = ()
+    iterations: Optional[int] = None  # fine-tuning iterations of this arm; None: finetune.iterations
 
 
 @dataclass(frozen=True)
@@ -214,11 +216,12 @@ def load_experiment(path_or_name: str) -> ExperimentSpec:
         r.fail("arms", "expected a non-empty list")
     for i, a in enumerate(data["arms"]):
         key = f"arms[{i}]"
-        r.mapping(a, key, ["model", "config"], ["precompute", "opts"])
+        r.mapping(a, key, ["model", "config"], ["precompute", "opts", "iterations"])
         if not isinstance(a["model"], str) or a["model"] in [x.model for x in arms]:
             r.fail(key + ".model", f"expected a new model name, got {a['model']!r}")
         arms.append(ArmSpec(a["model"], r.config(a["config"], key + ".config"), bool(a.get("precompute", False)),
-                            tuple(r.opts(a.get("opts", []), key + ".opts"))))
+                            tuple(r.opts(a.get("opts", []), key + ".opts")),
+                            r.integer(a["iterations"], key + ".iterations", 1) if "iterations" in a else None))
     models = [a.model for a in arms]
 
     evaluations = []
