@@ -46,7 +46,7 @@ from tqdm import tqdm  # noqa: E402
 
 from detic_memory.data import build_embodied_test_loader, register_all_embodied_synthetic  # noqa: E402
 from detic_memory.data.format import decode_segmentation, read_depth, read_rgb  # noqa: E402
-from detic_memory.data.synthetic.generate import generate_split_cached  # noqa: E402
+from detic_memory.synthetic.generate import generate_split_cached  # noqa: E402
 from detic_memory.engine import (EmbodiedTrainer, evaluation_memory, load_config, precompute_memory,  # noqa: E402
                                  train_in_process)
 from detic_memory.engine.logs import log_to_file  # noqa: E402

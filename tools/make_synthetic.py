@@ -14,7 +14,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from detic_memory.data.synthetic.generate import SPLITS, generate_split  # noqa: E402
+from detic_memory.synthetic.generate import SPLITS, generate_split  # noqa: E402
 
 
 def parse_size(text):

@@ -1,11 +1,11 @@
-"""Embodied RGB-D episode data: format, validation, Detectron2 registration, mapper, samplers, loaders,
-synthetic scenes and converters.
+"""Embodied RGB-D episode data: format, validation, Detectron2 registration, mapper, samplers, loaders and
+converters (the synthetic scene generator is its own package, :mod:`detic_memory.synthetic`).
 
 Importing this package registers ``EmbodiedDatasetMapper`` (``MAPPER_REGISTRY``, selected by
 ``cfg.INPUT.DATASET_MAPPER_NAME``) and the builtin synthetic splits ``embodied_synthetic_{train,val,test,ood}``
 (``$DETIC_MEMORY_DATASETS/synthetic/<split>/annotations.json``, default root ``datasets/``) and
-``embodied_mp3d_{train,val,test}`` (``.../mp3d/<split>/annotations.json``, the paper's converted data).  The synthetic
-generator and the converters are imported on use only (``detic_memory.data.synthetic``, ``.converters``).
+``embodied_mp3d_{train,val,test}`` (``.../mp3d/<split>/annotations.json``, the paper's converted data).  The converters
+are imported on use only (``.converters``).
 """
 from .classes import PAPER_15_CLASSES, embedding_metadata, load_class_info
 from .config import add_embodied_data_config, effective_noise

@@ -28,7 +28,7 @@ import yaml
 from detectron2.checkpoint import DetectionCheckpointer
 
 from ..data import register_all_embodied_synthetic
-from ..data.synthetic.generate import generate_split_cached
+from ..synthetic.generate import generate_split_cached
 from ..engine import EmbodiedTrainer, load_config, precompute_memory, read_eval_records, train_in_process
 from ..io import atomic_write
 from ..paths import PROJECT_ROOT
