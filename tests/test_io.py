@@ -91,3 +91,59 @@ def test_processes_writing_results_json_at_once_lose_no_entry(tmp_path):
         data = json.load(f)
     assert sorted(data) == sorted(f"dataset_{w}_{i}" for w in range(3) for i in range(60))
     assert data["dataset_2_59"] == {"AP50": 59.0, "protocol": "scene"}
+
+
+MEMORY_CRASH_WRITER = """
+import sys, time
+sys.path.insert(0, {repo!r})
+import torch
+import detic_memory  # noqa: F401
+from detic_memory.memory import ImplicitObjectMemory
+from detic_memory.modeling.memory_store import MemoryStore
+
+store = MemoryStore(ImplicitObjectMemory(feature_dim=4))
+store.load({path!r})
+store.state("robot", 0).counts.fill_(7)  # the new content, never to land
+
+def half_then_hang(obj, f, *args, **kwargs):
+    f.write(b"PK half of a zip archive")
+    f.flush()
+    sys.stdout.write("writing\\n"); sys.stdout.flush()
+    time.sleep(60)  # killed here, mid-save
+
+torch.save = half_then_hang
+store.save({path!r})
+"""
+
+
+def test_a_process_killed_mid_save_memory_leaves_the_previous_memory_file(tmp_path):
+    import subprocess
+    import sys
+
+    import torch
+
+    from detic_memory.geometry import pose_from_xyz_theta
+    from detic_memory.memory import ImplicitObjectMemory, ObjectObservations
+    from detic_memory.modeling.memory_store import MemoryStore
+
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    path = str(tmp_path / "memory.pth")
+    memory = ImplicitObjectMemory(feature_dim=4)
+    store = MemoryStore(memory)
+    state = store.state("robot", 0)
+    K = torch.tensor([[[10.0, 0.0, 1.5], [0.0, 10.0, 0.5], [0.0, 0.0, 1.0]]])
+    obs = ObjectObservations(features=torch.ones(1, 4), scores=torch.tensor([0.9]),
+                             boxes=torch.tensor([[0.0, 0.0, 4.0, 2.0]]))
+    memory.write([state], torch.full((1, 2, 4), 2.0), K, pose_from_xyz_theta(0.0, 0.0, 1.0, 0.0)[None], [obs])
+    store.save(path)
+    before = open(path, "rb").read()
+
+    proc = subprocess.Popen([sys.executable, "-c", MEMORY_CRASH_WRITER.format(repo=repo, path=path)],
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "writing"  # the temporary file is half written now
+    proc.kill()
+    proc.wait(timeout=30)
+    assert open(path, "rb").read() == before
+    reloaded = MemoryStore(ImplicitObjectMemory(feature_dim=4))
+    reloaded.load(path)  # loadable, and the memory it held
+    assert reloaded.get("robot").counts[: reloaded.get("robot").num_cells].tolist() == [1, 1, 1, 1]
