@@ -189,18 +189,35 @@ def test_report_tables_and_figures_from_hand_made_results(tmp_path):
         {"model": "implicit_object", "split": "ood", "protocol": "scene", "ap50": [8.0, 6.0, 10.0], "per_stage": {}},
         {"model": "implicit_object", "split": "test", "protocol": "episode", "ap50": [12.5, None, 11.5],
          "per_stage": {}},
+        # arms fine-tuned longer than the experiment's 5 iterations compare with the control fine-tuned as long
+        {"model": "control_1000", "split": "test", "protocol": "scene", "ap50": [20.0, 21.0, 22.0], "per_stage": {},
+         "finetune_iterations": 1000},
+        {"model": "implicit_object_1000", "split": "test", "protocol": "scene", "ap50": [25.0, 24.0, 26.0],
+         "per_stage": {}, "finetune_iterations": 1000},
     ]
     folder = results_file(tmp_path, rows)
+    (folder / "headroom").mkdir()
+    fractions = [{"found_seen_before": 0.5, "found_first_time": 0.1, "recoverable": 0.25, "never_seen": 0.15},
+                 {"found_seen_before": 0.4, "found_first_time": 0.1, "recoverable": 0.3, "never_seen": 0.2},
+                 {"found_seen_before": 0.6, "found_first_time": 0.1, "recoverable": 0.2, "never_seen": 0.1}]
+    (folder / "headroom" / "hand.json").write_text(json.dumps({"commit": "abc123", "command": "tools/x.py hand", "rows": [
+        {"model": "control", "split": "test", "protocol": "scene", "headroom": [{"fractions": f} for f in fractions]}]}))
     text = write_report(str(folder), str(tmp_path / "results.md"))
     assert (tmp_path / "results.md").read_text() == text
     lines = text.splitlines()
-    assert "| model | test | ood | test: gain over control | ood: gain over control |" in lines
+    assert "| model | test | ood | test: gain over its control | ood: gain over its control |" in lines
     assert "| control | 11.00 [10.00–12.00] | 7.00 [5.00–9.00] |  |  |" in lines
     # test: 14 - 11 = +3 and 13 > 12 (ranges apart); ood: 8 - 7 = +1 and [6, 10] meets [5, 9] (overlap)
     assert ("| implicit_object | 14.00 [13.00–15.00] | 8.00 [6.00–10.00] | +3.00 (ranges apart) | "
             "+1.00 (ranges overlap) |") in lines
     assert "| implicit_object | 12.00 [11.50–12.50] |" in lines  # the episode protocol: two finite seeds
+    # 25 - 21 = +4 against control_1000 (not against the 5-iteration control's 11)
+    assert "| implicit_object_1000 | 25.00 [24.00–26.00] | – | +4.00 (ranges apart) vs control_1000 |  |" in lines
+    assert "| control_1000 | 21.00 [20.00–22.00] | – |  |  |" in lines
     assert "commit `abc123`" in text
+    # the headroom table: percent, median [min-max] over the three seeds
+    assert ("| control | test | scene | 50.00 [40.00–60.00] | 10.00 [10.00–10.00] | 25.00 [20.00–30.00] | 15.00 [10.00–20.00] |"
+            in lines)
     for kind in ("ap50", "stages"):
         image = Image.open(folder / f"hand_{kind}.png")
         assert image.size[0] > 100 and f"](results/hand_{kind}.png)" in text

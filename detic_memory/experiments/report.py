@@ -2,7 +2,8 @@
 
 Each experiment gets a section: what it asks, the commit and command that produced it, its splits, and one table per
 protocol: a row per model, a column per split, each cell the median AP50 over the seeds with its range, and for every
-model but the control its gain over the control's median and whether the two arms' seed ranges overlap. Figures (PNG,
+model but the controls its gain over its control's median (the control fine-tuned as many iterations: ``control``, or
+``control_<...>`` for arms with their own length) and whether the two arms' seed ranges overlap. Figures (PNG,
 beside the JSON files): AP50 per split (median, range as error bars) and, where the walk has several stages of the
 memory's life, AP50 per stage.
 """
@@ -58,27 +59,42 @@ def _rows(result: Dict, protocol: str) -> List[Dict]:
     return [r for r in result["rows"] if r["protocol"] == protocol]
 
 
+def _is_control(model: str) -> bool:
+    return model == CONTROL or model.startswith(CONTROL + "_")
+
+
+def _controls(result: Dict, rows: List[Dict]) -> Dict[str, Optional[str]]:
+    """Model -> its control: a control model (``control``, ``control_<...>``) fine-tuned as many iterations."""
+    default = result.get("finetune_iterations")
+    iterations = {r["model"]: r.get("finetune_iterations", default) for r in rows}
+    controls = [m for m in iterations if _is_control(m)]
+    return {m: (None if _is_control(m) else next((c for c in controls if iterations[c] == it), None))
+            for m, it in iterations.items()}
+
+
 def _table(result: Dict, protocol: str) -> List[str]:
     rows = _rows(result, protocol)
     splits = list(dict.fromkeys(r["split"] for r in rows))
     models = list(dict.fromkeys(r["model"] for r in rows))
     by_key = {(r["model"], r["split"]): summarize(r["ap50"]) for r in rows}
-    has_control = any(m == CONTROL for m in models)
+    control_of = _controls(result, rows)
+    has_control = any(c is not None for c in control_of.values())
     head = ["model"] + [f"{s}" for s in splits]
     if has_control:
-        head += [f"{s}: gain over control" for s in splits]
+        head += [f"{s}: gain over its control" for s in splits]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for model in models:
         cells = [model] + [_cell(by_key.get((model, s))) for s in splits]
         if has_control:
             for s in splits:
-                mine, control = by_key.get((model, s)), by_key.get((CONTROL, s))
-                if model == CONTROL or mine is None or control is None:
+                mine, control = by_key.get((model, s)), by_key.get((control_of[model], s))
+                if mine is None or control is None:
                     cells.append("")
                     continue
                 separate = mine["min"] > control["max"] or mine["max"] < control["min"]
                 cells.append(f"{mine['median'] - control['median']:+.2f} "
-                             f"({'ranges apart' if separate else 'ranges overlap'})")
+                             f"({'ranges apart' if separate else 'ranges overlap'})"
+                             + ("" if control_of[model] == CONTROL else f" vs {control_of[model]}"))
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
@@ -163,6 +179,36 @@ def _figure_curve(result: Dict, path: str) -> bool:
     return True
 
 
+HEADROOM_COLUMNS = (("found_seen_before", "found, seen before"), ("found_first_time", "found, first time"),
+                    ("recoverable", "recoverable: missed, seen before"), ("never_seen", "missed, never seen"))
+
+
+def _headroom_section(path: str) -> List[str]:
+    """The table of ``tools/memory_headroom.py``'s file for this experiment, if there is one."""
+    if not os.path.isfile(path):
+        return []
+    with open(path) as f:
+        try:
+            data = json.load(f)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: not valid JSON ({e})") from e
+    if not isinstance(data, dict) or not isinstance(data.get("rows"), list):
+        raise ValueError(f"{path}: not a headroom result (needs 'rows')")
+    lines = [f"What a memory of detections can recover (`python {data.get('command', 'tools/memory_headroom.py')}`, "
+             f"commit `{data.get('commit', 'unknown')}`): each ground-truth object of each frame of the walk, found "
+             "(a detection of its class above tau_s at IoU >= 0.5) or missed, and whether it was found earlier in the "
+             "walk; percent of all (frame, object) pairs, median [min–max] over the seeds.", "",
+             "| model | split | protocol | " + " | ".join(label for _, label in HEADROOM_COLUMNS) + " |",
+             "|" + " --- |" * (3 + len(HEADROOM_COLUMNS))]
+    for row in data["rows"]:
+        cells = [row["model"], row["split"], row.get("protocol", "scene")]
+        for key, _ in HEADROOM_COLUMNS:
+            cells.append(_cell(summarize([100.0 * h["fractions"][key] if h["fractions"][key] is not None else None
+                                          for h in row["headroom"]])))
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
 def write_report(results_dir: str, output: str, figures: bool = True) -> str:
     """Write ``output`` (markdown) from every result in ``results_dir``; returns its text."""
     results = load_results(results_dir)
@@ -194,6 +240,7 @@ def write_report(results_dir: str, output: str, figures: bool = True) -> str:
         lines.append("")
         for protocol in dict.fromkeys(r["protocol"] for r in result["rows"]):
             lines += [f"Protocol `{protocol}`:", ""] + _table(result, protocol) + [""]
+        lines += _headroom_section(os.path.join(results_dir, "headroom", f"{name}.json"))
         if figures:
             folder = os.path.dirname(output)
             for kind, draw in (("ap50", _figure_ap50), ("stages", _figure_stages), ("base_curve", _figure_curve)):

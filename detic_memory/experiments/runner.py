@@ -221,6 +221,19 @@ class ExperimentRunner:
             self._finetuned[arm.model, seed] = (cfg, self._train_cached(cfg, f"{arm.model} seed {seed}"))
         return self._finetuned[arm.model, seed]
 
+    def evaluation_model(self, arm: ArmSpec, seed: int, split: str, protocol: str):
+        """(config, model with the fine-tuned weights) of one arm and seed for a walk of one split."""
+        cfg, weights = self.finetune(arm, seed)
+        eval_cfg = cfg.clone()
+        eval_cfg.defrost()
+        eval_cfg.DATASETS.TEST = (self.datasets()[split],)
+        eval_cfg.TEST.MEMORY_PROTOCOL = protocol
+        eval_cfg.OUTPUT_DIR = os.path.join(cfg.OUTPUT_DIR, f"eval_{split}_{protocol}")
+        eval_cfg.freeze()
+        model = EmbodiedTrainer.build_model(eval_cfg)
+        DetectionCheckpointer(model).load(weights)
+        return eval_cfg, model
+
     def evaluate(self, arm: ArmSpec, seed: int, split: str, protocol: str) -> Dict:
         """AP50 of one fine-tuned arm on one split under one protocol (cached)."""
         cfg, weights = self.finetune(arm, seed)
@@ -231,14 +244,7 @@ class ExperimentRunner:
             return cache[key]
         dataset = self.datasets()[split]
         self.say(f"[{self.spec.name}] evaluating {arm.model} seed {seed} on {split} ({protocol})")
-        eval_cfg = cfg.clone()
-        eval_cfg.defrost()
-        eval_cfg.DATASETS.TEST = (dataset,)
-        eval_cfg.TEST.MEMORY_PROTOCOL = protocol
-        eval_cfg.OUTPUT_DIR = os.path.join(cfg.OUTPUT_DIR, f"eval_{split}_{protocol}")
-        eval_cfg.freeze()
-        model = EmbodiedTrainer.build_model(eval_cfg)
-        DetectionCheckpointer(model).load(weights)
+        eval_cfg, model = self.evaluation_model(arm, seed, split, protocol)
         EmbodiedTrainer.test(eval_cfg, model)  # the evaluator writes the whole result to OUTPUT_DIR/results.json
         del model
         result = (_read_json(os.path.join(eval_cfg.OUTPUT_DIR, "results.json")) or {}).get(dataset)
