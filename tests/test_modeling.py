@@ -569,3 +569,54 @@ def test_a_dc5_model_reads_memory_at_stride_centres_on_a_641x479_frame():
     assert captured["res5"].shape == (1, 2048, 30, 41)
     torch.testing.assert_close(captured["res5"], expected, atol=1e-3, rtol=1e-4)
     torch.testing.assert_close(captured["res5"][..., 40], base[..., 40])  # the last column reads no memory
+
+
+def test_a_c4_model_is_embodied_reads_at_stride_centres_and_embeds_with_res5():
+    """Detectron2's Faster R-CNN R50-C4 (Res5ROIHeads: pool + res5 shared, no box head; res4 at stride 16, no size
+    divisibility) on a 479 x 641 frame: memory enhances res4 by the stride rule, and z_o of each final box is res5's
+    output averaged over the box (the box predictor's input), as Res5ROIHeads computes it."""
+    cfg = get_cfg()
+    add_detic_memory_config(cfg)
+    cfg.merge_from_file(model_zoo.get_config_file("COCO-Detection/faster_rcnn_R_50_C4_1x.yaml"))
+    cfg.MODEL.DEVICE, cfg.MODEL.WEIGHTS = "cpu", ""
+    cfg.MODEL.RESNETS.NORM = "GN"  # random weights stay finite
+    cfg.MODEL.ROI_HEADS.NUM_CLASSES = 3
+    cfg.MODEL.ROI_HEADS.SCORE_THRESH_TEST = 0.0
+    cfg.MODEL.RPN.POST_NMS_TOPK_TEST = 8
+    cfg.MODEL.MEMORY.ENABLED = True
+    cfg.MODEL.MEMORY.PROJ_INIT = "xavier"
+    cfg.MODEL.MEMORY.CELL_SIZE = 0.05
+    cfg.MODEL.MEMORY.SCORE_THRESH = 0.0
+    cfg.INPUT.MIN_SIZE_TEST, cfg.INPUT.MAX_SIZE_TEST = 479, 1000
+    torch.manual_seed(0)
+    model = build_model(cfg).eval()
+    assert model.backbone.in_features == ["res4"] and model.memory.feature_dim == 2048
+    Hi, Wi = 479, 641
+    K0 = torch.tensor([[300.0, 0.0, 320.0], [0.0, 300.0, 239.0], [0.0, 0.0, 1.0]])
+    pose = pose_from_xyz_theta(0.0, 0.0, 1.25, 0.0)
+    depth = torch.full((Hi, Wi), 2.0)
+    state = model.memory_store.state("c4", 0)
+    left = torch.zeros(Hi, Wi, dtype=torch.bool)
+    left[:, :300] = True
+    features = torch.randn(2, 2048, generator=torch.Generator().manual_seed(3))
+    model.memory.write([state], depth[None], K0[None], pose[None],
+                       [ObjectObservations(features=features, scores=torch.tensor([0.9, 0.9]),
+                                           masks=torch.stack([left, ~left]))])
+    expected_z_m = stride_rule_memory(model.memory, state, depth, K0, pose, 16, 30, 41)
+    image = torch.randint(0, 256, (3, Hi, Wi), generator=torch.Generator().manual_seed(4)).float()
+    f = {"image": image, "height": Hi, "width": Wi, "depth": depth, "intrinsics": K0, "pose": pose,
+         "stream_id": "c4", "episode_id": 0, "frame_index": 0}
+    captured = {}
+    handle = model.backbone.register_forward_hook(lambda module, inputs, output: captured.update(output))
+    with torch.no_grad():
+        instances = model([f])[0]["instances"]
+        base = model.backbone.base(((image - model.pixel_mean) / model.pixel_std)[None])["res4"]
+        expected = base + model.backbone.weight * model.backbone.memory_proj(expected_z_m[None])
+    handle.remove()
+    torch.testing.assert_close(captured["res4"], expected, atol=1e-3, rtol=1e-4)
+    assert len(instances) > 0 and instances.pred_embeddings.shape == (len(instances), 2048)
+    # z_o by hand from Detectron2's parts: the final boxes pooled from the enhanced res4, through res5, averaged
+    with torch.no_grad():
+        pooled = model.roi_heads.pooler([captured["res4"]], [instances.pred_boxes])
+        by_hand = model.roi_heads.res5(pooled).mean(dim=[2, 3])
+    torch.testing.assert_close(instances.pred_embeddings, by_hand, atol=1e-4, rtol=1e-4)

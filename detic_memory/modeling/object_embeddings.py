@@ -10,7 +10,8 @@ box head, and the box feature is projected into the text space:
   ``ZeroShotClassifier``: ``linear`` and the text embeddings ``zs_weight``, D x (C + 1)): ``W x`` L2-normalised, as
   Detic's classifier normalises it before the product with the (normalised) text embeddings (``NORM_WEIGHT``);
 - a box predictor without a text space (a linear classifier, e.g. Faster R-CNN's): the box head's output feature
-  (the classifier's input, 1024 for Faster R-CNN). The explicit object memory needs a text space.
+  (the classifier's input, 1024 for Faster R-CNN FPN; for C4 models' ``Res5ROIHeads``, res5's output averaged
+  over the box, 2048). The explicit object memory needs a text space.
 
 :func:`text_embeddings` gives the classifier's L2-normalised class embeddings z_l (C x D), for the explicit memory.
 """
@@ -23,12 +24,20 @@ from torch import nn
 __all__ = ["last_box_stage", "object_embedding_dim", "text_embeddings", "compute_object_embeddings"]
 
 
+def _is_res5_heads(roi_heads: nn.Module) -> bool:
+    """Detectron2's ``Res5ROIHeads`` (C4 models) or a subclass: ROI pooling and res5 shared by boxes and masks."""
+    return hasattr(roi_heads, "_shared_roi_transform") and hasattr(roi_heads, "res5")
+
+
 def last_box_stage(roi_heads: nn.Module):
-    """(box_head, box_predictor) of the last stage of standard or cascade ROI heads."""
+    """(box_head, box_predictor) of the last stage of standard or cascade ROI heads; box_head is None for
+    ``Res5ROIHeads``, whose box feature is its shared ROI transform (pool + res5) averaged over space."""
+    if _is_res5_heads(roi_heads):
+        return None, roi_heads.box_predictor
     if not hasattr(roi_heads, "box_pooler") or not hasattr(roi_heads, "box_head"):
         raise TypeError(
             f"{type(roi_heads).__name__} has no box_pooler/box_head: embodied detection needs ROI box heads "
-            "(StandardROIHeads, CascadeROIHeads or subclasses)"
+            "(StandardROIHeads, CascadeROIHeads, Res5ROIHeads or subclasses)"
         )
     box_head, box_predictor = roi_heads.box_head, roi_heads.box_predictor
     if isinstance(box_head, nn.ModuleList):  # cascade
@@ -54,6 +63,8 @@ def object_embedding_dim(roi_heads: nn.Module) -> int:
     detic = _detic_classifier(box_predictor)
     if detic is not None:
         return int(detic.linear.out_features)
+    if box_head is None:  # Res5ROIHeads: res5's output channels, the box predictor's input
+        return int(box_predictor.cls_score.in_features)
     shape = box_head.output_shape
     return int(shape.channels * (shape.height or 1) * (shape.width or 1))
 
@@ -84,8 +95,11 @@ def _embed(box_predictor: nn.Module, x: torch.Tensor) -> torch.Tensor:
 def compute_object_embeddings(roi_heads: nn.Module, features: Dict[str, torch.Tensor], instances: List) -> List[torch.Tensor]:
     """One (N_i, d2) tensor per image for the ``pred_boxes`` of ``instances``."""
     box_head, box_predictor = last_box_stage(roi_heads)
-    pooled = roi_heads.box_pooler(
-        [features[f] for f in roi_heads.box_in_features], [inst.pred_boxes for inst in instances]
-    )
-    z = _embed(box_predictor, box_head(pooled))
+    boxes = [inst.pred_boxes for inst in instances]
+    if box_head is None:  # Res5ROIHeads: as its forward computes the box predictor's input
+        box_features = roi_heads._shared_roi_transform([features[f] for f in roi_heads.in_features], boxes)
+        box_features = box_features.mean(dim=[2, 3])
+    else:
+        box_features = box_head(roi_heads.box_pooler([features[f] for f in roi_heads.box_in_features], boxes))
+    z = _embed(box_predictor, box_features)
     return list(z.split([len(inst) for inst in instances], dim=0))
