@@ -59,7 +59,15 @@ def main(argv=None):
     if unknown:
         parser.error(f"splits {unknown} are not splits of {spec.path} ({list(spec.splits)})")
     seeds = args.seeds if args.seeds is not None else spec.seeds
+    output = args.output or os.path.join(REPO, "docs", "results", "headroom", f"{spec.name}.json")
+    command = " ".join(["tools/memory_headroom.py"] + (argv if argv is not None else sys.argv[1:]))
     rows = []
+
+    def save():  # after every row, atomically: a run that is stopped keeps the rows it finished
+        data = {"experiment": spec.name, "commit": git_commit(), "command": command, "rows": rows}
+        os.makedirs(os.path.dirname(output), exist_ok=True)
+        atomic_write(output, lambda f: f.write(json.dumps(data, indent=1, sort_keys=True).encode()))
+
     for model_name in args.models:
         arm = spec.arm(model_name)
         for split in args.splits:
@@ -75,14 +83,10 @@ def main(argv=None):
                 del model
             rows.append({"model": model_name, "split": split, "protocol": args.protocol, "seeds": seeds,
                          "headroom": per_seed})
+            save()
             print(f"{model_name} {split}: " + ", ".join(
                 f"{k} {_cell([h['fractions'][k] for h in per_seed])}" for k in HEADROOM_KEYS), flush=True)
 
-    output = args.output or os.path.join(REPO, "docs", "results", "headroom", f"{spec.name}.json")
-    data = {"experiment": spec.name, "commit": git_commit(), "command": " ".join(["tools/memory_headroom.py"] + (
-        argv if argv is not None else sys.argv[1:])), "rows": rows}
-    os.makedirs(os.path.dirname(output), exist_ok=True)
-    atomic_write(output, lambda f: f.write(json.dumps(data, indent=1, sort_keys=True).encode()))
     print("\n| model | split | " + " | ".join(HEADROOM_KEYS) + " |")
     print("| --- | --- | " + " | ".join("---" for _ in HEADROOM_KEYS) + " |")
     for r in rows:
