@@ -620,3 +620,40 @@ def test_a_c4_model_is_embodied_reads_at_stride_centres_and_embeds_with_res5():
         pooled = model.roi_heads.pooler([captured["res4"]], [instances.pred_boxes])
         by_hand = model.roi_heads.res5(pooled).mean(dim=[2, 3])
     torch.testing.assert_close(instances.pred_embeddings, by_hand, atol=1e-4, rtol=1e-4)
+
+
+def test_the_pixel_memory_writes_feature_pixels_at_their_stride_centres():
+    """The implicit pixel memory on a DC5 model (res5 at stride 16, no size divisibility), 479 x 641 frame: the
+    30 x 41 res5 features are written as the pixels of a depth image padded (no return) to 480 x 656 = 16 x (30, 41),
+    so feature pixel u' sits at image coordinate 16 u' + 7.5 -- not spread over the 641 columns."""
+    from detic_memory.modeling.memory_backbone import MemoryContext
+
+    cfg = get_cfg()
+    add_detic_memory_config(cfg)
+    cfg.merge_from_file(model_zoo.get_config_file("COCO-Detection/faster_rcnn_R_50_DC5_1x.yaml"))
+    cfg.MODEL.DEVICE, cfg.MODEL.WEIGHTS = "cpu", ""
+    cfg.MODEL.RESNETS.NORM = "GN"
+    cfg.MODEL.ROI_HEADS.NUM_CLASSES = 3
+    cfg.MODEL.MEMORY.ENABLED = True
+    cfg.MODEL.MEMORY.TYPE = "implicit_pixel"
+    cfg.MODEL.MEMORY.PIXEL_HIDDEN_DIM = 8
+    cfg.MODEL.MEMORY.CELL_SIZE = 0.05
+    torch.manual_seed(0)
+    model = build_model(cfg).eval()
+    Hi, Wi = 479, 641
+    K0 = torch.tensor([[300.0, 0.0, 320.0], [0.0, 300.0, 239.0], [0.0, 0.0, 1.0]])
+    pose = pose_from_xyz_theta(0.0, 0.0, 1.25, 0.0)
+    depth = torch.full((1, Hi, Wi), 2.0)
+    features = torch.randn(1, 2048, 30, 41, generator=torch.Generator().manual_seed(5))
+    state = model.memory.init_state()
+    context = MemoryContext(states=[state], depth=depth, intrinsics=K0[None], pose=pose[None])
+    context.base_features["res5"] = features
+    with torch.no_grad():
+        model._write_pixels(context)
+        padded = torch.zeros(1, 480, 656)
+        padded[:, :Hi, :Wi] = 2.0
+        by_hand, unpadded = model.memory.init_state(), model.memory.init_state()
+        model.memory.write([by_hand], padded, K0[None], pose[None], features)
+        model.memory.write([unpadded], depth, K0[None], pose[None], features)
+    assert same_state(state_tensors(state), state_tensors(by_hand))
+    assert not same_state(state_tensors(state), state_tensors(unpadded))  # the old spread over 641 columns
