@@ -169,6 +169,9 @@ def main(argv=None):
                              "more without memory, so both have seen the same number of iterations")
     parser.add_argument("--memory-weight", type=float, default=1.0,
                         help="lambda of Eq. 8 (default 1: chosen on validation scenes in docs/results.md; the paper: 5)")
+    parser.add_argument("--normalize-object-features", action=argparse.BooleanOptionalAction, default=False,
+                        help="MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES: write each z_o L2-normalised")
+    parser.add_argument("--score-thresh", type=float, default=0.3, help="tau_s of Eq. 4 (the paper: 0.3)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--output", default=os.path.join(REPO, "output", "demo"))
     args = parser.parse_args(argv)
@@ -193,8 +196,9 @@ def main(argv=None):
 
     print("[demo] 3/6 pre-computing the training scenes' memory with the base detector")
     memory_file = os.path.join(memory_dir, "precomputed_memory.pth")
-    opts = common_opts(args, datasets, memory_dir, args.memory_iters) + ["MODEL.WEIGHTS", base_weights,
-                                                                         "MODEL.MEMORY.WEIGHT", str(args.memory_weight)]
+    recipe = ["MODEL.MEMORY.WEIGHT", f"{args.memory_weight:g}", "MODEL.MEMORY.SCORE_THRESH", f"{args.score_thresh:g}",
+              "MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES", str(bool(args.normalize_object_features))]
+    opts = common_opts(args, datasets, memory_dir, args.memory_iters) + ["MODEL.WEIGHTS", base_weights] + recipe
     pre_cfg = load_config(MEMORY_CONFIG, opts)
     pre_model = EmbodiedTrainer.build_model(pre_cfg)
     DetectionCheckpointer(pre_model).load(base_weights)
@@ -202,7 +206,7 @@ def main(argv=None):
     del pre_model
 
     print(f"[demo] 4/6 fine-tuning it with implicit object memory ({args.memory_iters} iterations, "
-          f"lambda {args.memory_weight:g})")
+          f"{' '.join(recipe)})")
     memory_cfg, memory_model, memory_seconds = train(
         MEMORY_CONFIG, opts + ["MODEL.MEMORY.PRECOMPUTED_PATH", memory_file], "  memory")
 
@@ -266,11 +270,10 @@ def main(argv=None):
     atomic_write(os.path.join(args.output, "summary.json"), lambda f: f.write(json.dumps(summary, indent=1).encode()))
     print("\nThe same with the command-line tools:")
     print(f"  python tools/train_net.py --config-file {os.path.relpath(BASE_CONFIG, REPO)}")
-    print(f"  python tools/precompute_memory.py --config-file {os.path.relpath(MEMORY_CONFIG, REPO)}")
-    print(f"  python tools/train_net.py --config-file {os.path.relpath(MEMORY_CONFIG, REPO)} "
-          f"MODEL.MEMORY.WEIGHT {args.memory_weight:g}")
+    print(f"  python tools/precompute_memory.py --config-file {os.path.relpath(MEMORY_CONFIG, REPO)} {' '.join(recipe)}")
+    print(f"  python tools/train_net.py --config-file {os.path.relpath(MEMORY_CONFIG, REPO)} {' '.join(recipe)}")
     print(f"  python tools/train_net.py --config-file {os.path.relpath(MEMORY_CONFIG, REPO)} --eval-only "
-          f"MODEL.MEMORY.WEIGHT {args.memory_weight:g} MODEL.WEIGHTS output/synthetic/implicit_object/model_final.pth "
+          f"{' '.join(recipe)} MODEL.WEIGHTS output/synthetic/implicit_object/model_final.pth "
           "DATASETS.TEST \"('embodied_synthetic_test',)\"")
     print("\nThis demo is one seed at a small size. The full experiment (128 training scenes, a control arm fine-tuned "
           "as long, 3 seeds, the levers and the oracle bound) and its numbers: docs/results.md, made by "
