@@ -103,7 +103,8 @@ def test_tiny_experiment_end_to_end_and_cached(tmp_path):
     assert all(row["finetune_iterations"] == 1 for row in results["rows"])
     # an arm's own fine-tuning length
     longer = load_experiment(write_yaml(tmp_path, tiny_experiment(arms=[
-        {"model": "control", "config": BASE}, {"model": "control_7", "config": BASE, "iterations": 7}]), "long.yaml"))
+        {"model": "control", "config": BASE}, {"model": "control_7", "config": BASE, "iterations": 7}],
+        evaluations=[{"splits": ["test"]}]), "long.yaml"))
     long_runner = ExperimentRunner(longer, **kwargs)
     assert [long_runner.finetune_config(arm, 0).SOLVER.MAX_ITER for arm in longer.arms] == [1, 7]
     # a second run reuses every stage and gives the same numbers
