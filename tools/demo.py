@@ -196,7 +196,8 @@ def main(argv=None):
 
     print("[demo] 3/6 pre-computing the training scenes' memory with the base detector")
     memory_file = os.path.join(memory_dir, "precomputed_memory.pth")
-    recipe = ["MODEL.MEMORY.WEIGHT", f"{args.memory_weight:g}", "MODEL.MEMORY.SCORE_THRESH", f"{args.score_thresh:g}",
+    recipe = ["MODEL.MEMORY.WEIGHT", str(float(args.memory_weight)),  # floats stay floats for yacs ("1.0", not "1")
+              "MODEL.MEMORY.SCORE_THRESH", str(float(args.score_thresh)),
               "MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES", str(bool(args.normalize_object_features))]
     opts = common_opts(args, datasets, memory_dir, args.memory_iters) + ["MODEL.WEIGHTS", base_weights] + recipe
     pre_cfg = load_config(MEMORY_CONFIG, opts)
