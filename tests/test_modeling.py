@@ -462,6 +462,11 @@ def test_the_predictor_hands_the_model_the_mappers_depth_and_intrinsics(tmp_path
     torch.testing.assert_close(got["intrinsics"], expected_K)
 
 
+WALL_H, WALL_W = 479, 641  # not a multiple of 16 either way: 30 x 41 feature pixels at stride 16
+WALL_K = torch.tensor([[300.0, 0.0, 320.0], [0.0, 300.0, 239.0], [0.0, 0.0, 1.0]])
+WALL_POSE = pose_from_xyz_theta(0.0, 0.0, 1.25, 0.0)
+
+
 def stride_rule_memory(memory, state, depth, K, pose, stride, h, w):
     """z_m (d, h, w) of a stride-``stride`` level by the hand rule: feature pixel (v', u') is centred at image
     coordinate (s v' + (s - 1) / 2, s u' + (s - 1) / 2); with constant depth that is the full-resolution read at
@@ -491,7 +496,7 @@ def test_feature_pixels_are_centred_by_their_stride_on_any_image_size():
     from detic_memory.memory import ImplicitObjectMemory
     from detic_memory.modeling.memory_backbone import MemoryContext
 
-    Hi, Wi, stride = 479, 641, 16
+    Hi, Wi, K0, pose, stride = WALL_H, WALL_W, WALL_K, WALL_POSE, 16
     h, w = -(-Hi // stride), -(-Wi // stride)
 
     class Res4(Backbone):
@@ -503,8 +508,6 @@ def test_feature_pixels_are_centred_by_their_stride_on_any_image_size():
 
     memory = ImplicitObjectMemory(feature_dim=3, cell_size=0.05)
     backbone = MemoryBackbone(base=Res4(), memory=memory, weight=1.0)
-    K0 = torch.tensor([[300.0, 0.0, 320.0], [0.0, 300.0, 239.0], [0.0, 0.0, 1.0]])
-    pose = pose_from_xyz_theta(0.0, 0.0, 1.25, 0.0)
     depth = torch.full((1, Hi, Wi), 2.0)
     state = memory.init_state()
     left = torch.zeros(Hi, Wi, dtype=torch.bool)
@@ -526,98 +529,78 @@ def test_feature_pixels_are_centred_by_their_stride_on_any_image_size():
     assert {tuple(z_m[:, 0, 0].tolist()), tuple(z_m[:, 0, 39].tolist())} == {(1.0, 2.0, 3.0), (-4.0, 5.0, 0.5)}
 
 
-def test_a_dc5_model_reads_memory_at_stride_centres_on_a_641x479_frame():
-    """The same rule through the full model: Detectron2's Faster R-CNN R50-DC5 (res5 dilated, stride 16, no size
-    divisibility) on a 479 x 641 frame; the enhanced res5 is the base's plus lambda W_m z_m, z_m by the hand rule."""
-
+def stride16_model(zoo_config, *opts):
+    """A Detectron2 model-zoo model with stride-16 features and no size divisibility (C4, DC5), memory on, random
+    GroupNorm weights (they stay finite), 479-row test inputs; ``opts`` KEY VALUE pairs on top."""
     cfg = get_cfg()
     add_detic_memory_config(cfg)
-    cfg.merge_from_file(model_zoo.get_config_file("COCO-Detection/faster_rcnn_R_50_DC5_1x.yaml"))
+    cfg.merge_from_file(model_zoo.get_config_file(zoo_config))
     cfg.MODEL.DEVICE, cfg.MODEL.WEIGHTS = "cpu", ""
-    cfg.MODEL.RESNETS.NORM = "GN"  # random weights stay finite
+    cfg.MODEL.RESNETS.NORM = "GN"
     cfg.MODEL.ROI_HEADS.NUM_CLASSES = 3
     cfg.MODEL.RPN.POST_NMS_TOPK_TEST = 8
     cfg.MODEL.MEMORY.ENABLED = True
     cfg.MODEL.MEMORY.PROJ_INIT = "xavier"
     cfg.MODEL.MEMORY.CELL_SIZE = 0.05
-    cfg.INPUT.MIN_SIZE_TEST, cfg.INPUT.MAX_SIZE_TEST = 479, 1000
+    cfg.INPUT.MIN_SIZE_TEST, cfg.INPUT.MAX_SIZE_TEST = WALL_H, 1000
+    cfg.merge_from_list(list(opts))
     torch.manual_seed(0)
-    model = build_model(cfg).eval()
-    assert model.backbone.in_features == ["res5"] and model.backbone.size_divisibility == 0
-    Hi, Wi = 479, 641
-    K0 = torch.tensor([[300.0, 0.0, 320.0], [0.0, 300.0, 239.0], [0.0, 0.0, 1.0]])
-    pose = pose_from_xyz_theta(0.0, 0.0, 1.25, 0.0)
-    depth = torch.full((Hi, Wi), 2.0)
-    state = model.memory_store.state("dc5", 0)
-    left = torch.zeros(Hi, Wi, dtype=torch.bool)
+    return build_model(cfg).eval()
+
+
+def walk_up_to_the_wall(model, stream_id, level):
+    """Two objects written by hand on a wall at 2 m (columns 0-299 and the rest, random features), then one frame
+    of ``stream_id`` through the model. Returns (instances, enhanced ``level``, the base's ``level``, z_m of
+    ``level`` by the hand rule)."""
+    depth = torch.full((WALL_H, WALL_W), 2.0)
+    state = model.memory_store.state(stream_id, 0)
+    left = torch.zeros(WALL_H, WALL_W, dtype=torch.bool)
     left[:, :300] = True
     features = torch.randn(2, model.memory.feature_dim, generator=torch.Generator().manual_seed(3))
-    model.memory.write([state], depth[None], K0[None], pose[None],
+    model.memory.write([state], depth[None], WALL_K[None], WALL_POSE[None],
                        [ObjectObservations(features=features, scores=torch.tensor([0.9, 0.9]),
                                            masks=torch.stack([left, ~left]))])
-    expected_z_m = stride_rule_memory(model.memory, state, depth, K0, pose, 16, 30, 41)
-    image = torch.randint(0, 256, (3, Hi, Wi), generator=torch.Generator().manual_seed(4)).float()
-    f = {"image": image, "height": Hi, "width": Wi, "depth": depth, "intrinsics": K0, "pose": pose,
-         "stream_id": "dc5", "episode_id": 0, "frame_index": 0}
+    expected_z_m = stride_rule_memory(model.memory, state, depth, WALL_K, WALL_POSE, 16, 30, 41)
+    image = torch.randint(0, 256, (3, WALL_H, WALL_W), generator=torch.Generator().manual_seed(4)).float()
+    f = {"image": image, "height": WALL_H, "width": WALL_W, "depth": depth, "intrinsics": WALL_K, "pose": WALL_POSE,
+         "stream_id": stream_id, "episode_id": 0, "frame_index": 0}
     captured = {}
     handle = model.backbone.register_forward_hook(lambda module, inputs, output: captured.update(output))
     with torch.no_grad():
-        model([f])
-        base = model.backbone.base(((image - model.pixel_mean) / model.pixel_std)[None])["res5"]
-        expected = base + model.backbone.weight * model.backbone.memory_proj(expected_z_m[None])
+        instances = model([f])[0]["instances"]
+        base = model.backbone.base(((image - model.pixel_mean) / model.pixel_std)[None])[level]
     handle.remove()
-    assert captured["res5"].shape == (1, 2048, 30, 41)
-    torch.testing.assert_close(captured["res5"], expected, atol=1e-3, rtol=1e-4)
-    torch.testing.assert_close(captured["res5"][..., 40], base[..., 40])  # the last column reads no memory
+    return instances, captured[level], base, expected_z_m
+
+
+def test_a_dc5_model_reads_memory_at_stride_centres_on_a_641x479_frame():
+    """The same rule through the full model: Detectron2's Faster R-CNN R50-DC5 (res5 dilated, stride 16, no size
+    divisibility) on a 479 x 641 frame; the enhanced res5 is the base's plus lambda W_m z_m, z_m by the hand rule."""
+    model = stride16_model("COCO-Detection/faster_rcnn_R_50_DC5_1x.yaml")
+    assert model.backbone.in_features == ["res5"] and model.backbone.size_divisibility == 0
+    _, enhanced, base, expected_z_m = walk_up_to_the_wall(model, "dc5", "res5")
+    with torch.no_grad():
+        expected = base + model.backbone.weight * model.backbone.memory_proj(expected_z_m[None])
+    assert enhanced.shape == (1, 2048, 30, 41)
+    torch.testing.assert_close(enhanced, expected, atol=1e-3, rtol=1e-4)
+    torch.testing.assert_close(enhanced[..., 40], base[..., 40])  # the last column reads no memory
 
 
 def test_a_c4_model_is_embodied_reads_at_stride_centres_and_embeds_with_res5():
     """Detectron2's Faster R-CNN R50-C4 (Res5ROIHeads: pool + res5 shared, no box head; res4 at stride 16, no size
     divisibility) on a 479 x 641 frame: memory enhances res4 by the stride rule, and z_o of each final box is res5's
     output averaged over the box (the box predictor's input), as Res5ROIHeads computes it."""
-    cfg = get_cfg()
-    add_detic_memory_config(cfg)
-    cfg.merge_from_file(model_zoo.get_config_file("COCO-Detection/faster_rcnn_R_50_C4_1x.yaml"))
-    cfg.MODEL.DEVICE, cfg.MODEL.WEIGHTS = "cpu", ""
-    cfg.MODEL.RESNETS.NORM = "GN"  # random weights stay finite
-    cfg.MODEL.ROI_HEADS.NUM_CLASSES = 3
-    cfg.MODEL.ROI_HEADS.SCORE_THRESH_TEST = 0.0
-    cfg.MODEL.RPN.POST_NMS_TOPK_TEST = 8
-    cfg.MODEL.MEMORY.ENABLED = True
-    cfg.MODEL.MEMORY.PROJ_INIT = "xavier"
-    cfg.MODEL.MEMORY.CELL_SIZE = 0.05
-    cfg.MODEL.MEMORY.SCORE_THRESH = 0.0
-    cfg.INPUT.MIN_SIZE_TEST, cfg.INPUT.MAX_SIZE_TEST = 479, 1000
-    torch.manual_seed(0)
-    model = build_model(cfg).eval()
+    model = stride16_model("COCO-Detection/faster_rcnn_R_50_C4_1x.yaml", "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0",
+                           "MODEL.MEMORY.SCORE_THRESH", "0.0")
     assert model.backbone.in_features == ["res4"] and model.memory.feature_dim == 2048
-    Hi, Wi = 479, 641
-    K0 = torch.tensor([[300.0, 0.0, 320.0], [0.0, 300.0, 239.0], [0.0, 0.0, 1.0]])
-    pose = pose_from_xyz_theta(0.0, 0.0, 1.25, 0.0)
-    depth = torch.full((Hi, Wi), 2.0)
-    state = model.memory_store.state("c4", 0)
-    left = torch.zeros(Hi, Wi, dtype=torch.bool)
-    left[:, :300] = True
-    features = torch.randn(2, 2048, generator=torch.Generator().manual_seed(3))
-    model.memory.write([state], depth[None], K0[None], pose[None],
-                       [ObjectObservations(features=features, scores=torch.tensor([0.9, 0.9]),
-                                           masks=torch.stack([left, ~left]))])
-    expected_z_m = stride_rule_memory(model.memory, state, depth, K0, pose, 16, 30, 41)
-    image = torch.randint(0, 256, (3, Hi, Wi), generator=torch.Generator().manual_seed(4)).float()
-    f = {"image": image, "height": Hi, "width": Wi, "depth": depth, "intrinsics": K0, "pose": pose,
-         "stream_id": "c4", "episode_id": 0, "frame_index": 0}
-    captured = {}
-    handle = model.backbone.register_forward_hook(lambda module, inputs, output: captured.update(output))
+    instances, enhanced, base, expected_z_m = walk_up_to_the_wall(model, "c4", "res4")
     with torch.no_grad():
-        instances = model([f])[0]["instances"]
-        base = model.backbone.base(((image - model.pixel_mean) / model.pixel_std)[None])["res4"]
         expected = base + model.backbone.weight * model.backbone.memory_proj(expected_z_m[None])
-    handle.remove()
-    torch.testing.assert_close(captured["res4"], expected, atol=1e-3, rtol=1e-4)
+    torch.testing.assert_close(enhanced, expected, atol=1e-3, rtol=1e-4)
     assert len(instances) > 0 and instances.pred_embeddings.shape == (len(instances), 2048)
     # z_o by hand from Detectron2's parts: the final boxes pooled from the enhanced res4, through res5, averaged
     with torch.no_grad():
-        pooled = model.roi_heads.pooler([captured["res4"]], [instances.pred_boxes])
+        pooled = model.roi_heads.pooler([enhanced], [instances.pred_boxes])
         by_hand = model.roi_heads.res5(pooled).mean(dim=[2, 3])
     torch.testing.assert_close(instances.pred_embeddings, by_hand, atol=1e-4, rtol=1e-4)
 
@@ -628,21 +611,9 @@ def test_the_pixel_memory_writes_feature_pixels_at_their_stride_centres():
     so feature pixel u' sits at image coordinate 16 u' + 7.5 -- not spread over the 641 columns."""
     from detic_memory.modeling.memory_backbone import MemoryContext
 
-    cfg = get_cfg()
-    add_detic_memory_config(cfg)
-    cfg.merge_from_file(model_zoo.get_config_file("COCO-Detection/faster_rcnn_R_50_DC5_1x.yaml"))
-    cfg.MODEL.DEVICE, cfg.MODEL.WEIGHTS = "cpu", ""
-    cfg.MODEL.RESNETS.NORM = "GN"
-    cfg.MODEL.ROI_HEADS.NUM_CLASSES = 3
-    cfg.MODEL.MEMORY.ENABLED = True
-    cfg.MODEL.MEMORY.TYPE = "implicit_pixel"
-    cfg.MODEL.MEMORY.PIXEL_HIDDEN_DIM = 8
-    cfg.MODEL.MEMORY.CELL_SIZE = 0.05
-    torch.manual_seed(0)
-    model = build_model(cfg).eval()
-    Hi, Wi = 479, 641
-    K0 = torch.tensor([[300.0, 0.0, 320.0], [0.0, 300.0, 239.0], [0.0, 0.0, 1.0]])
-    pose = pose_from_xyz_theta(0.0, 0.0, 1.25, 0.0)
+    model = stride16_model("COCO-Detection/faster_rcnn_R_50_DC5_1x.yaml", "MODEL.MEMORY.TYPE", "implicit_pixel",
+                           "MODEL.MEMORY.PIXEL_HIDDEN_DIM", "8")
+    Hi, Wi, K0, pose = WALL_H, WALL_W, WALL_K, WALL_POSE
     depth = torch.full((1, Hi, Wi), 2.0)
     features = torch.randn(1, 2048, 30, 41, generator=torch.Generator().manual_seed(5))
     state = model.memory.init_state()

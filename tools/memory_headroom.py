@@ -12,7 +12,6 @@ medians [min-max] over seeds.
 import argparse
 import json
 import os
-import statistics
 import sys
 import warnings
 
@@ -26,15 +25,14 @@ import detic_memory  # noqa: E402,F401  (registers the plugin)
 from detic_memory.engine import EmbodiedTrainer  # noqa: E402
 from detic_memory.evaluation.headroom import HEADROOM_KEYS, HeadroomEvaluator  # noqa: E402
 from detic_memory.experiments import load_experiment  # noqa: E402
+from detic_memory.experiments.report import summarize  # noqa: E402
 from detic_memory.experiments.runner import ExperimentRunner, git_commit  # noqa: E402
 from detic_memory.io import atomic_write  # noqa: E402
 
 
 def _cell(values):
-    values = [100.0 * v for v in values if v is not None]
-    if not values:
-        return "-"
-    return f"{statistics.median(values):.1f} [{min(values):.1f}-{max(values):.1f}]"
+    s = summarize([100.0 * v if v is not None else None for v in values])
+    return "-" if s is None else f"{s['median']:.1f} [{s['min']:.1f}-{s['max']:.1f}]"
 
 
 def main(argv=None):

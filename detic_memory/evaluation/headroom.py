@@ -16,9 +16,8 @@ detections at every score, so a "missed" object may still add to AP50 at a lower
 memory can add at the write threshold, they are not AP50.
 """
 import itertools
-import logging
 from collections import OrderedDict
-from typing import Any, Dict, Hashable, Iterable, List, Sequence
+from typing import Any, Dict, Hashable, Iterable, List
 
 import torch
 from detectron2.data import DatasetCatalog
@@ -27,8 +26,6 @@ from detectron2.structures import Boxes, BoxMode, pairwise_iou
 from detectron2.utils import comm
 
 __all__ = ["detection_headroom", "HeadroomEvaluator", "HEADROOM_KEYS"]
-
-logger = logging.getLogger(__name__)
 
 HEADROOM_KEYS = ("found_seen_before", "found_first_time", "recoverable", "never_seen")
 
