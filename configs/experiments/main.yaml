@@ -40,6 +40,12 @@ arms:
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
     precompute: true
     opts: [MODEL.MEMORY.ORACLE_WRITE, text_embedding]
+  # lever 6 (a): the same ground-truth boxes written with the model's own z_o of them (normalised, as the text
+  # embeddings of (b) are): what detection (which objects, where) limits, beside what the z_o content limits
+  - model: oracle_model_embedding
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    opts: [MODEL.MEMORY.ORACLE_WRITE, model_embedding, MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES, true]
   # the paper's sweep of lambda (5 above)
   - model: implicit_object_lambda1
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
@@ -79,6 +85,7 @@ arms:
     iterations: 1000
 evaluations:
   - {splits: [val], protocol: scene, models: [control, implicit_object_other_episodes, oracle_text_embedding,
+                                              oracle_model_embedding,
                                               implicit_object, implicit_object_lambda1, implicit_object_lambda20,
                                               implicit_object_frozen_base_100, implicit_object_normalized,
                                               implicit_object_normalized_tau02, implicit_object_normalized_tau05,
