@@ -27,6 +27,14 @@ PAPER_MEMORY_WEIGHTS = {
 MEMORY_TYPES = ("implicit_object", "explicit_object", "implicit_pixel")
 ORACLE_WRITES = ("", "model_embedding", "text_embedding")
 PERSIST_MODES = ("scene", "episode")
+OBJECT_EMBEDDINGS = ("scored", "final_box")
+# Keys added after configs were first saved (by trainings, in checkpoints' folders), with the value a config saved
+# before the key existed behaved as: a saved config without the key is read with that value, not today's default.
+KEYS_ADDED_LATER = {
+    "MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES": False,
+    "MODEL.MEMORY.OBJECT_EMBEDDING": "final_box",
+    "MODEL.MEMORY.WRITE_STRIDE": 1,
+}
 
 
 def add_memory_config(cfg):
@@ -75,6 +83,17 @@ def add_memory_config(cfg):
     # already (its classifier normalises them); this project's zero-shot heads' are not (their classifier takes
     # the cosine, so the length carries no class evidence). Off: z_o are written as the box predictor gives them.
     m.NORMALIZE_OBJECT_FEATURES = False
+    # The object embedding z_o of a final detection (written to the object memories, and its pred_embeddings):
+    # "scored" = the feature the last box stage's classifier scored for the proposal the detection came from (Eq. 3;
+    # kept from the forward pass, no extra work); "final_box" = the final box pooled again through the last stage's
+    # box head (a second ROI pass).
+    m.OBJECT_EMBEDDING = "scored"
+    # The object memories write every WRITE_STRIDE-th pixel of the frame in each direction (the middle pixel of each
+    # stride x stride block; its depth, mask value and box test as in the full image): 1 = every pixel (Eq. 5-7
+    # exactly). A larger stride makes the write's cost fall with its square; each cell's average F is then taken
+    # over the kept pixels, and a cell seen only by skipped pixels counts no view (tools/benchmark_memory.py
+    # measures how much the written memory differs).
+    m.WRITE_STRIDE = 1
     # Box-only detectors: a box pixel belongs to the object if its depth is within this many
     # metres of the object's median depth in the box.
     m.BOX_DEPTH_TOLERANCE = 0.5
@@ -210,6 +229,10 @@ def check_memory_config(cfg):
         raise ValueError("MODEL.MEMORY.ORACLE_WRITE writes objects; the implicit pixel memory writes pixel features")
     if m.PROJ_INIT not in ("zeros", "xavier"):
         raise ValueError(f"MODEL.MEMORY.PROJ_INIT={m.PROJ_INIT!r}: expected 'zeros' or 'xavier'")
+    if not (isinstance(m.get("WRITE_STRIDE", 1), int) and m.get("WRITE_STRIDE", 1) >= 1):
+        raise ValueError(f"MODEL.MEMORY.WRITE_STRIDE={m.WRITE_STRIDE!r} must be an integer >= 1")
+    if m.get("OBJECT_EMBEDDING", "scored") not in OBJECT_EMBEDDINGS:
+        raise ValueError(f"MODEL.MEMORY.OBJECT_EMBEDDING={m.OBJECT_EMBEDDING!r}: expected one of {OBJECT_EMBEDDINGS}")
     exclude = m.get("PRECOMPUTED_EXCLUDE", "")
     if exclude not in ("", "episode"):
         raise ValueError(f"MODEL.MEMORY.PRECOMPUTED_EXCLUDE={exclude!r}: expected '' or 'episode'")

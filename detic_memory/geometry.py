@@ -121,6 +121,28 @@ def scale_intrinsics(intrinsics: Tensor, image_size: Sequence[int], size: Sequen
     return rescale_intrinsics(intrinsics, w / W, h / H)
 
 
+def subsample_pixels(depth: Tensor, intrinsics: Tensor, stride: int) -> Tuple[Tensor, Tensor]:
+    """Every ``stride``-th pixel of a depth image, as an image of its own, and its intrinsics.
+
+    Pixel ``(u', v')`` of the result is pixel ``(s u' + o, s v' + o)`` of ``depth`` (``o = s // 2``: the middle
+    pixel of each s x s block), so ``u' = (u - o) / s``::
+
+        K' = [[1/s, 0, -o/s], [0, 1/s, -o/s], [0, 0, 1]] @ K
+
+    ``depth`` (..., H, W) gives (..., ceil((H - o) / s), ceil((W - o) / s)); ``intrinsics`` (..., 3, 3). Each kept
+    pixel back-projects exactly where it did in the full image. ``stride`` 1 returns the inputs."""
+    stride = int(stride)
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
+    if stride == 1:
+        return depth, intrinsics
+    o = stride // 2
+    S = torch.tensor([[1.0 / stride, 0.0, -o / stride], [0.0, 1.0 / stride, -o / stride], [0.0, 0.0, 1.0]],
+                     dtype=torch.float64, device=intrinsics.device)
+    K = (S @ intrinsics.to(torch.float64)).to(intrinsics.dtype)
+    return depth[..., o::stride, o::stride], K
+
+
 def intrinsics_from_fov(hfov_deg: float, width: int, height: int, dtype=torch.float32, device=None) -> Tensor:
     """Square-pixel pinhole intrinsics from a horizontal field of view (Habitat's sensor model).
 

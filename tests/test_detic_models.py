@@ -127,23 +127,40 @@ def test_detic_model_two_frames_write_memory_and_save_load_is_exact(memory_type,
         assert torch.equal(x, y), field
 
 
-def test_detic_object_embeddings_are_what_its_classifier_scores():
-    model = build(detic_cfg("implicit_object"))
+@pytest.mark.parametrize("mode", ["scored", "final_box"])
+def test_detic_object_embeddings_are_what_its_classifier_scores(mode):
+    """Detic's z_o: its ZeroShotClassifier's normalised projection of the last cascade stage's box feature -- of the
+    detection's proposal (``scored``, the default: what that stage's classifier scored), or of the final box pooled
+    again (``final_box``)."""
+    cfg = detic_cfg("implicit_object")
+    cfg.MODEL.MEMORY.OBJECT_EMBEDDING = mode
+    model = build(cfg)
+    heads = model.roi_heads
+    captured = {}
+    heads.box_predictor[-1].register_forward_hook(lambda m, args, out: captured.update(x=args[0], deltas=out[1]))
+    heads.box_pooler.register_forward_pre_hook(lambda m, args: captured.update(boxes=args[1][0].tensor.clone()))
     item = frame(0)
     with torch.no_grad():
         instances = model([item])[0]["instances"]  # empty memory: the enhanced features are the base features
-        images = model.preprocess_image([item])
-        features = model.backbone.base(images.tensor)
-        heads = model.roi_heads
-        pooled = heads.box_pooler([features[f] for f in heads.box_in_features], [instances.pred_boxes])
         classifier = heads.box_predictor[-1].cls_score  # Detic's ZeroShotClassifier of the last cascade stage
-        projected = classifier.linear(torch.flatten(heads.box_head[-1](pooled), 1))
+        if mode == "final_box":
+            images = model.preprocess_image([item])
+            features = model.backbone.base(images.tensor)
+            pooled = heads.box_pooler([features[f] for f in heads.box_in_features], [instances.pred_boxes])
+            box_features = torch.flatten(heads.box_head[-1](pooled), 1)
+        else:  # the last stage's feature of the proposal whose regressed, clipped box is the detection's
+            regressed = Boxes(heads.box_predictor[-1].box2box_transform.apply_deltas(captured["deltas"],
+                                                                                    captured["boxes"]))
+            regressed.clip(instances.image_size)
+            rows = [(regressed.tensor == box).all(dim=1).nonzero().flatten()[0] for box in instances.pred_boxes.tensor]
+            box_features = captured["x"][torch.stack(rows)]
+        projected = classifier.linear(box_features)
     z_o = instances.pred_embeddings
     torch.testing.assert_close(z_o, F.normalize(projected, dim=1), rtol=1e-4, atol=1e-5)
     torch.testing.assert_close(z_o.norm(dim=1), torch.ones(len(z_o)))
     # Eq. 3's logits of the last stage are T * <z_o, z_l> with Detic's own text embeddings
-    torch.testing.assert_close(classifier.norm_temperature * z_o @ classifier.zs_weight,
-                               classifier(torch.flatten(heads.box_head[-1](pooled), 1)), rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(classifier.norm_temperature * z_o @ classifier.zs_weight, classifier(box_features),
+                               rtol=1e-4, atol=1e-4)
 
 
 def test_explicit_memory_classifies_with_detics_text_embeddings():

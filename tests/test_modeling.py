@@ -591,7 +591,7 @@ def test_a_c4_model_is_embodied_reads_at_stride_centres_and_embeds_with_res5():
     divisibility) on a 479 x 641 frame: memory enhances res4 by the stride rule, and z_o of each final box is res5's
     output averaged over the box (the box predictor's input), as Res5ROIHeads computes it."""
     model = stride16_model("COCO-Detection/faster_rcnn_R_50_C4_1x.yaml", "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0",
-                           "MODEL.MEMORY.SCORE_THRESH", "0.0")
+                           "MODEL.MEMORY.SCORE_THRESH", "0.0", "MODEL.MEMORY.OBJECT_EMBEDDING", "final_box")
     assert model.backbone.in_features == ["res4"] and model.memory.feature_dim == 2048
     instances, enhanced, base, expected_z_m = walk_up_to_the_wall(model, "c4", "res4")
     with torch.no_grad():
@@ -603,6 +603,14 @@ def test_a_c4_model_is_embodied_reads_at_stride_centres_and_embeds_with_res5():
         pooled = model.roi_heads.pooler([enhanced], [instances.pred_boxes])
         by_hand = model.roi_heads.res5(pooled).mean(dim=[2, 3])
     torch.testing.assert_close(instances.pred_embeddings, by_hand, atol=1e-4, rtol=1e-4)
+    # the default z_o: the feature each detection's proposal was scored on, so its softmax gives the detection's score
+    scored = stride16_model("COCO-Detection/faster_rcnn_R_50_C4_1x.yaml", "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0",
+                            "MODEL.MEMORY.SCORE_THRESH", "0.0")
+    instances, _, _, _ = walk_up_to_the_wall(scored, "c4", "res4")
+    with torch.no_grad():
+        probs = torch.softmax(scored.roi_heads.box_predictor.cls_score(instances.pred_embeddings), dim=1)
+    torch.testing.assert_close(probs.gather(1, instances.pred_classes[:, None])[:, 0], instances.scores,
+                               atol=1e-6, rtol=1e-4)
 
 
 def test_the_pixel_memory_writes_feature_pixels_at_their_stride_centres():

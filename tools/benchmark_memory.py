@@ -1,44 +1,70 @@
 #!/usr/bin/env python
-"""Cost of the implicit object memory relative to a base detector's forward, measured in one run.
+"""What spatial memory costs a user, end to end: the paper's detector through ``EmbodiedPredictor`` with memory
+against the same detector, same weights, through Detectron2's ``DefaultPredictor`` without it.
 
-Measures, on the chosen device (default: CUDA if available, else CPU):
+    python tools/benchmark_memory.py [--frames 10] [--device cpu|cuda] [--quick]
 
-* the median time of one R50-FPN Faster R-CNN forward (Detectron2 model zoo
-  ``COCO-Detection/faster_rcnn_R_50_FPN_1x.yaml``, random weights) on a 640x480 image;
-* the median time of one implicit-object-memory write (30 detections with masks, full-resolution depth) plus
-  one read at the FPN sizes of strides 8, 16, 32, 64, 128 on the same 640x480 frame, for maps pre-filled along a
-  simulated exploration path of 10 m, 50 m and 200 m;
-* the memory's storage per observed square metre;
-* for information, the same frame through the explicit object memory (1203 classes) and the implicit pixel
-  memory (GRU, P3 features).
+The detector is the paper's (``configs/Detic-C2_R50_FPN_MP3D15*.yaml``: CenterNet2 R50-FPN P3-P7, zero-shot cascade
+heads, d2 = 512) at 640x480, 30 detections a frame, all of them written (tau_s 0 here: a trained detector writes its
+confident detections, and 30 is the benchmark's budget). Its weights are random with GroupNorm in the ResNet and the
+FPN (FrozenBN's identity statistics let random activations grow without bound through 50 layers); W_m is
+zero-initialised, so both arms detect the same boxes and do the same work after the backbone.
 
-The last line is ``memory_overhead_ratio=<write+read at the 200 m map / detector forward>``.
-Targets: ratio <= 0.05, and per-frame time at 200 m <= 1.2x the time at 10 m.
+Frames are a synthetic indoor walk (floor 1 m below the camera, walls 2.5-7 m away, 0.25 m between frames). The
+memory arm's stream starts from a memory written along 10 m or 200 m of path; base and memory frames are
+interleaved in one run (the machine may be shared) and each figure is a median over ``--frames`` frames.
 
-Usage: python tools/benchmark_memory.py [--device cpu|cuda] [--repeats 15] [--detector-repeats 3]
+Sections (skip with --quick: only the first):
+1. the implicit object memory, box path (the headline ratio) and mask path (``MODEL.MASK_ON True``), with the time
+   split per stage: the memory read, the object embeddings z_o, the write, and the rest (geometry checks, depth
+   resize and padding);
+2. every memory type (explicit object, implicit pixel) on the box path;
+3. the per-frame time at 200 m of path over that at 10 m, and the storage per 100 m^2 observed (fp32, fp16);
+4. one training step with memory (precomputed memory read, W_m trained) over one without, and the
+   precomputation's throughput (frames/s of detection + write, nothing read).
+
+The last line is ``memory_overhead_ratio=<end-to-end time with memory / without, implicit object memory, box path,
+640x480, 200 m map>``.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
+import copy
 import math
 import os
 import statistics
 import sys
 import time
 
+import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from detic_memory.geometry import intrinsics_from_fov, pose_from_xyz_theta, scale_intrinsics  # noqa: E402
-from detic_memory.memory import (  # noqa: E402
-    ExplicitObjectMemory, ImplicitObjectMemory, ImplicitPixelMemory, ObjectObservations,
+import detic_memory  # noqa: E402,F401  (first: makes the python-only detectron2 importable)
+from detectron2.config import get_cfg  # noqa: E402
+from detectron2.engine import DefaultPredictor  # noqa: E402
+
+from detic_memory import add_detic_memory_config  # noqa: E402
+from detic_memory.geometry import (  # noqa: E402
+    intrinsics_from_fov, pose_from_xyz_theta, scale_intrinsics, subsample_pixels,
 )
+from detic_memory.memory import ObjectObservations  # noqa: E402
+from detic_memory.modeling import embodied_detector  # noqa: E402
+from detic_memory.paths import PROJECT_ROOT  # noqa: E402
+from detic_memory.predictor import EmbodiedPredictor  # noqa: E402
 
 H, W = 480, 640
-FPN_SIZES = [(math.ceil(H / s), math.ceil(W / s)) for s in (8, 16, 32, 64, 128)]
 CAMERA_HEIGHT = 1.0
 STEP = 0.25  # metres between frames along the path
+DETECTIONS = 30
+CONFIGS = {
+    None: "Detic-C2_R50_FPN_MP3D15.yaml",
+    "implicit_object": "Detic-C2_R50_FPN_MP3D15_ImplicitObjectMemory.yaml",
+    "explicit_object": "Detic-C2_R50_FPN_MP3D15_ExplicitObjectMemory.yaml",
+    "implicit_pixel": "Detic-C2_R50_FPN_MP3D15_ImplicitPixelMemory.yaml",
+}
 
 
 def sync(device):
@@ -46,25 +72,15 @@ def sync(device):
         torch.cuda.synchronize(device)
 
 
-def timed(fn, device, repeats, warmup):
-    for _ in range(warmup):
-        fn()
-    sync(device)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        sync(device)
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+def median_ms(values):
+    return 1e3 * statistics.median(values) if values else float("nan")
 
 
 # ------------------------------------------------------------------------------------------------ synthetic world
 def simulate_path(length_m, gen):
     """A smoothly wandering robot path: (x, y, theta) every STEP metres."""
     n = int(round(length_m / STEP)) + 1
-    x = y = 0.0
-    theta = 0.0
+    x = y = theta = 0.0
     out = []
     for k in range(n):
         out.append((x, y, theta))
@@ -76,183 +92,374 @@ def simulate_path(length_m, gen):
     return out
 
 
-def indoor_depth(h, w, K, gen, device):
+def indoor_depth(h, w, K, gen):
     """Depth of a camera 1 m above a floor looking horizontally at walls 2.5-7 m away."""
     fy, cy = float(K[1, 1]), float(K[1, 2])
-    v = torch.arange(h, dtype=torch.float32, device=device)[:, None]
-    u = torch.arange(w, dtype=torch.float32, device=device)[None, :]
+    v = torch.arange(h, dtype=torch.float32)[:, None]
+    u = torch.arange(w, dtype=torch.float32)[None, :]
     floor = torch.where(v > cy, CAMERA_HEIGHT * fy / (v - cy).clamp(min=1e-3), torch.full_like(v, float("inf")))
     phase = float(torch.rand((), generator=gen)) * 6.28
     wall = 4.75 + 2.25 * torch.sin(u / w * 3.0 + phase)
     return torch.minimum(floor, wall).expand(h, w).contiguous()
 
 
-def random_masks(n, h, w, min_size, max_size, gen, device):
-    masks = torch.zeros(n, h, w, dtype=torch.bool, device=device)
-    sizes = torch.randint(min_size, max_size + 1, (n, 2), generator=gen)
-    for k in range(n):  # building the synthetic input only (not timed)
-        sh, sw = int(sizes[k, 0]), int(sizes[k, 1])
-        y0 = int(torch.randint(0, max(1, h - sh), (1,), generator=gen))
-        x0 = int(torch.randint(0, max(1, w - sw), (1,), generator=gen))
-        masks[k, y0 : y0 + sh, x0 : x0 + sw] = True
-    return masks
+def make_frames(n, path_end, K, gen):
+    """n frames continuing the path from ``path_end``: (rgb uint8 HxWx3, depth HxW, pose 4x4) as numpy."""
+    x, y, theta = path_end
+    frames = []
+    for _ in range(n):
+        x, y = x + STEP * math.cos(theta), y + STEP * math.sin(theta)
+        theta += float(torch.randn((), generator=gen)) * 0.08
+        depth = indoor_depth(H, W, K, gen)
+        shade = (255 * (depth / 10.0).clamp(0, 1)).to(torch.uint8)
+        noise = torch.randint(0, 64, (H, W, 3), generator=gen, dtype=torch.uint8)
+        rgb = (shade[..., None] // 2 + noise).numpy()
+        pose = pose_from_xyz_theta(x, y, CAMERA_HEIGHT, theta).numpy()
+        frames.append((rgb, depth.numpy(), pose))
+    return frames
 
 
-def used_bytes(state):
-    """Bytes of the state's content (its state_dict tensors: only the used rows)."""
-    return sum(v.numel() * v.element_size() for v in state.state_dict().values() if torch.is_tensor(v))
-
-
-def prefill(mem, path, K_full, gen, device, checkpoints, d2=512, pixel=False):
-    """Write one low-resolution frame per path step; snapshot the state at the given path lengths (metres)."""
+def prefill(memory, path, K, gen, checkpoints, device, feature_dim):
+    """Write one 80x60 frame per path step; snapshot the state at the given path lengths (metres)."""
     h, w = 60, 80
-    Ks = scale_intrinsics(K_full, (H, W), (h, w))
-    st = mem.init_state(device=device)
+    Ks = scale_intrinsics(K, (H, W), (h, w))
+    state = memory.init_state(device=device)
     snaps = {}
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # untimed; many small ops: one thread is faster and robust to a shared CPU
     for k, (x, y, th) in enumerate(path):
-        depth = indoor_depth(h, w, Ks, gen, device)
-        pose = pose_from_xyz_theta(x, y, CAMERA_HEIGHT, th, device=device)
+        depth = indoor_depth(h, w, Ks, gen).to(device)
+        pose = pose_from_xyz_theta(x, y, CAMERA_HEIGHT, th).to(device)
         with torch.no_grad():
-            if pixel:
-                # P5-like 15 x 20 features keep the GRU prefill fast (the timed frame uses P3, 60 x 80)
-                mem.write([st], depth[None], Ks[None], pose[None], torch.randn(1, mem.pixel_dim, 15, 20, device=device))
+            if memory.kind == "implicit_pixel":
+                features = torch.randn(1, memory.pixel_dim, 15, 20, generator=gen).to(device)
+                memory.write([state], depth[None], Ks[None].to(device), pose[None], features)
             else:
-                masks = random_masks(4, h, w, 5, 20, gen, device)
-                obs = ObjectObservations(torch.randn(4, d2, device=device), torch.full((4,), 0.9, device=device), masks=masks)
-                mem.write([st], depth[None], Ks[None], pose[None], [obs])
+                boxes = torch.tensor([[5.0, 5.0, 25.0, 40.0], [30, 10, 45, 50], [50, 20, 60, 55], [62, 5, 78, 45]])
+                obs = ObjectObservations(torch.randn(4, feature_dim, generator=gen).to(device),
+                                         torch.full((4,), 0.9, device=device), boxes=boxes.to(device))
+                memory.write([state], depth[None], Ks[None].to(device), pose[None], [obs])
         travelled = k * STEP
         for c in checkpoints:
             if c not in snaps and travelled >= c - 1e-9:
-                snaps[c] = st.clone()
-    torch.set_num_threads(threads)
+                snaps[c] = state.clone()
     return snaps
 
 
-# ------------------------------------------------------------------------------------------------ detector
-def build_detector_forward(device):
-    """A callable running one no-grad forward of a random-weight model-zoo R50-FPN Faster R-CNN on 640x480."""
-    import detic_memory  # noqa: F401  (makes a python-only detectron2 importable)
-    from detectron2 import model_zoo
-    from detectron2.config import get_cfg
-    from detectron2.modeling import build_model
-
+# ------------------------------------------------------------------------------------------------ models
+def paper_config(memory_type, device, mask=False, write_stride=None):
     cfg = get_cfg()
-    cfg.merge_from_file(model_zoo.get_config_file("COCO-Detection/faster_rcnn_R_50_FPN_1x.yaml"))
+    add_detic_memory_config(cfg)
+    cfg.merge_from_file(os.path.join(PROJECT_ROOT, "configs", CONFIGS[memory_type]))
     cfg.MODEL.DEVICE = str(device)
     cfg.MODEL.WEIGHTS = ""
-    model = build_model(cfg).eval()
-    image = torch.randint(0, 256, (3, H, W), generator=torch.Generator().manual_seed(0)).float().to(device)
-    inputs = [{"image": image, "height": H, "width": W}]
+    cfg.MODEL.RESNETS.NORM = "GN"
+    cfg.MODEL.FPN.NORM = "GN"
+    cfg.MODEL.MASK_ON = bool(mask)
+    cfg.INPUT.MIN_SIZE_TEST = H
+    cfg.INPUT.MAX_SIZE_TEST = W
+    cfg.MODEL.ROI_HEADS.SCORE_THRESH_TEST = 0.0
+    cfg.TEST.DETECTIONS_PER_IMAGE = DETECTIONS
+    if memory_type is not None:
+        cfg.MODEL.MEMORY.SCORE_THRESH = 0.0
+        cfg.MODEL.MEMORY.PRECOMPUTED_PATH = ""
+        if write_stride is not None:
+            cfg.MODEL.MEMORY.WRITE_STRIDE = int(write_stride)
+    cfg.freeze()
+    return cfg
 
-    def run():
-        with torch.no_grad():
-            model(inputs)
 
-    return run
+def base_weights(device, mask):
+    torch.manual_seed(0)
+    predictor = DefaultPredictor(paper_config(None, device, mask))
+    return predictor, {k: v.clone() for k, v in predictor.model.state_dict().items()}
 
 
-def once(fn, device):
+def memory_predictor(memory_type, device, weights, mask=False, write_stride=None):
+    predictor = EmbodiedPredictor(paper_config(memory_type, device, mask, write_stride))
+    missing, unexpected = predictor.model.load_state_dict(copy.deepcopy(weights), strict=False)
+    own = ("backbone.memory_proj.", "backbone.memory.")
+    if unexpected or any(not k.startswith(own) for k in missing):
+        raise RuntimeError(f"weights do not map onto the memory model: missing {missing}, unexpected {unexpected}")
+    return predictor
+
+
+class StageTimer:
+    """Wall time of the memory's stages inside one predictor call: read, z_o embeddings, write."""
+
+    def __init__(self, predictor, device):
+        self.device = device
+        self.times = {"read": 0.0, "embeddings": 0.0, "write": 0.0}
+        memory = predictor.model.memory
+        memory.read = self._wrap("read", memory.read)
+        memory.write = self._wrap("write", memory.write)
+
+    def _wrap(self, stage, fn):
+        def timed(*args, **kwargs):
+            sync(self.device)
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                sync(self.device)
+                self.times[stage] += time.perf_counter() - t0
+        return timed
+
+    @contextlib.contextmanager
+    def embeddings(self):
+        original = embodied_detector.compute_object_embeddings
+        embodied_detector.compute_object_embeddings = self._wrap("embeddings", original)
+        try:
+            yield
+        finally:
+            embodied_detector.compute_object_embeddings = original
+
+    def take(self):
+        out, self.times = self.times, {k: 0.0 for k in self.times}
+        return out
+
+
+def timed_call(fn, device):
     sync(device)
     t0 = time.perf_counter()
-    fn()
+    out = fn()
     sync(device)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, out
+
+
+def compare(base, arms, frames, K, device, warmup=2):
+    """Interleave the base and each memory arm over the same frames. ``arms``: name -> (predictor, stream). Returns
+    per-frame times {name: [s]}, stage times {name: {stage: [s]}} and the detections per frame."""
+    times = {"base": []}
+    stages = {}
+    timers = {}
+    by_predictor = {}
+    for name, (predictor, _) in arms.items():
+        times[name] = []
+        stages[name] = {"read": [], "embeddings": [], "write": []}
+        if id(predictor) not in by_predictor:  # arms on one predictor (streams of one memory) share its timer
+            by_predictor[id(predictor)] = StageTimer(predictor, device)
+        timers[name] = by_predictor[id(predictor)]
+    detections = []
+    for k, (rgb, depth, pose) in enumerate(frames):
+        record = k >= warmup
+        t, out = timed_call(lambda: base(np.ascontiguousarray(rgb[:, :, ::-1])), device)
+        if record:
+            times["base"].append(t)
+            detections.append(len(out["instances"]))
+        for name, (predictor, stream) in arms.items():
+            timer = timers[name]
+            with timer.embeddings():
+                t, _ = timed_call(lambda: predictor(rgb, depth, K, pose, stream_id=stream), device)
+            split = timer.take()
+            if record:
+                times[name].append(t)
+                for stage, value in split.items():
+                    stages[name][stage].append(value)
+    return times, stages, detections
+
+
+def report(name, times, stages):
+    t_base, t_mem = statistics.median(times["base"]), statistics.median(times[name])
+    ratios = [m / b for m, b in zip(times[name], times["base"])]
+    split = " ".join(f"{s}={median_ms(v):7.1f} ms" for s, v in stages[name].items())
+    rest = statistics.median([m - b - sum(stages[name][s][i] for s in stages[name])
+                              for i, (m, b) in enumerate(zip(times[name], times["base"]))])
+    print(f"  {name:34s} base={t_base * 1e3:7.1f} ms memory={t_mem * 1e3:7.1f} ms "
+          f"ratio={t_mem / t_base:.3f} (per-frame ratios: median {statistics.median(ratios):.3f}, "
+          f"{min(ratios):.3f}-{max(ratios):.3f}) | {split} rest={rest * 1e3:6.1f} ms")
+    return t_mem / t_base
+
+
+# ------------------------------------------------------------------------------------------------ write stride
+def write_fidelity(predictor, frames, K, stride):
+    """The memory written at every ``stride``-th pixel against the memory written at every pixel, from the same
+    detections of the same frames: per frame (each written alone), the share of the cells seen (V > 0) and of the
+    cells holding an object feature that differ between the two; over the walk (all frames accumulated), the same
+    two shares and the relative error of |M| = M / V on the cells both hold, ||dM|| / ||M||."""
+    memory = predictor.model.memory
+
+    def cell_sets(state):
+        keys = state.keys[: state.num_cells]
+        return keys, keys[state.feature_index[: state.num_cells] >= 0]
+
+    def differing(a, b):
+        return (torch.numel(a) + torch.numel(b) - 2 * int(torch.isin(a, b).sum())) / max(torch.numel(a), 1)
+
+    per_frame = {"seen": [], "features": []}
+    walk = {1: memory.init_state(), stride: memory.init_state()}
+    for rgb, depth, pose in frames:
+        with torch.no_grad():
+            inst = predictor(rgb, depth, K, pose, stream_id="fidelity")
+        obs = ObjectObservations(inst.pred_embeddings, inst.scores, boxes=inst.pred_boxes.tensor)
+        d, k, p = torch.from_numpy(depth)[None], torch.from_numpy(K).float()[None], torch.from_numpy(pose)[None]
+        alone = {}
+        for s in (1, stride):
+            ds, ks = subsample_pixels(d, k, s)
+            alone[s] = memory.init_state()
+            memory.write([alone[s], walk[s]], ds.expand(2, -1, -1), ks.expand(2, -1, -1), p.expand(2, -1, -1),
+                         [obs.subsample(s)] * 2)
+        (seen_a, feat_a), (seen_b, feat_b) = cell_sets(alone[1]), cell_sets(alone[stride])
+        per_frame["seen"].append(differing(seen_a, seen_b))
+        per_frame["features"].append(differing(feat_a, feat_b))
+    (seen_a, feat_a), (seen_b, feat_b) = cell_sets(walk[1]), cell_sets(walk[stride])
+    common = feat_a[torch.isin(feat_a, feat_b)]
+    ma = walk[1].cell_values()[walk[1].lookup(common)]
+    mb = walk[stride].cell_values()[walk[stride].lookup(common)]
+    return {"frame_seen": statistics.median(per_frame["seen"]), "frame_features": statistics.median(per_frame["features"]),
+            "walk_seen": differing(seen_a, seen_b), "walk_features": differing(feat_a, feat_b),
+            "walk_error": float((ma - mb).norm() / ma.norm().clamp(min=1e-12))}
+
+
+# ------------------------------------------------------------------------------------------------ training
+def training_step_ratio(device, repeats, gen):
+    """Median time of one SGD step (2 frames of 640x480) with memory (precomputed memory read, W_m trained) over the
+    same step without memory."""
+    from detectron2.structures import Boxes, Instances
+    from detectron2.utils.events import EventStorage
+    from detic_memory.modeling import build_model
+
+    def batch(with_geometry):
+        K = intrinsics_from_fov(90.0, W, H)
+        items = []
+        for i in range(2):
+            inst = Instances((H, W))
+            inst.gt_boxes = Boxes(torch.tensor([[100.0, 120, 260, 400], [380, 60, 600, 300]]))
+            inst.gt_classes = torch.tensor([1, 4])
+            item = {"image": torch.randint(0, 256, (3, H, W), generator=gen).float(), "height": H, "width": W,
+                    "instances": inst}
+            if with_geometry:
+                item.update(depth=indoor_depth(H, W, K, gen), intrinsics=K.float(),
+                            pose=pose_from_xyz_theta(0.3 * i, 0.0, CAMERA_HEIGHT, 0.0).float(), stream_id="scene",
+                            episode_id=0)
+            items.append(item)
+        return items
+
+    results = {}
+    for arm in ("base", "implicit_object"):
+        cfg = paper_config(None if arm == "base" else arm, device).clone()
+        torch.manual_seed(0)
+        model = build_model(cfg)
+        model.train()
+        if arm != "base":
+            path = simulate_path(10.0, gen)
+            K = intrinsics_from_fov(90.0, W, H)
+            snaps = prefill(model.memory, path, K, gen, (10.0,), device, model.memory.out_dim)
+            model.memory_store.set("scene", snaps[10.0])
+            torch.nn.init.normal_(model.backbone.memory_proj.weight, std=0.01)
+        params = [p for p in model.parameters() if p.requires_grad]
+        optimizer = torch.optim.SGD(params, lr=1e-5, momentum=0.9)
+        data = batch(arm != "base")
+        times = []
+
+        def step():
+            losses = model(data)
+            loss = sum(losses.values())
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+
+        with EventStorage(0):
+            for k in range(repeats + 1):
+                t, _ = timed_call(step, device)
+                if k > 0:
+                    times.append(t)
+        results[arm] = statistics.median(times)
+    return results
 
 
 # ------------------------------------------------------------------------------------------------ main
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    ap.add_argument("--repeats", type=int, default=21, help="timed memory write+read per map size")
-    ap.add_argument("--detector-repeats", type=int, default=3, help="timed detector forwards (interleaved)")
+    ap.add_argument("--frames", type=int, default=10, help="timed frames per comparison (after 2 warm-up frames)")
+    ap.add_argument("--quick", action="store_true", help="only the headline comparison (section 1, box path)")
+    ap.add_argument("--training-repeats", type=int, default=3)
+    ap.add_argument("--strides", type=int, nargs="*", default=[1, 2, 4],
+                    help="MODEL.MEMORY.WRITE_STRIDE values timed beside the config's own (section 1)")
     args = ap.parse_args(argv)
     device = torch.device(args.device)
     gen = torch.Generator().manual_seed(0)
     t_start = time.perf_counter()
     print(f"device={device} torch={torch.__version__} threads={torch.get_num_threads()} image={W}x{H} "
-          f"fpn_sizes={FPN_SIZES}")
+          f"detections={DETECTIONS} frames={args.frames}")
+    K = intrinsics_from_fov(90.0, W, H)  # fx = fy = 320
+    path = simulate_path(200.0, gen)
+    frames = make_frames(args.frames + 2, path[-1], K, gen)
+    Kn = K.numpy()
 
-    K = intrinsics_from_fov(90.0, W, H, device=device)  # fx = fy = 320
-    # the timed frame: full-resolution depth and 30 mask detections (d2 = 512), at the end of the path
-    depth = indoor_depth(H, W, K, gen, device)[None]
-    masks = random_masks(30, H, W, 30, 150, gen, device)
-    feats = torch.randn(30, 512, generator=gen).to(device)
-    scores = (0.3 + 0.7 * torch.rand(30, generator=gen)).clamp(min=0.31).to(device)
-    obs = [ObjectObservations(feats, scores, masks=masks)]
-    Kb = K[None]
+    # 1. implicit object memory, box path (the headline: the config's write stride; the others beside it)
+    configured = int(paper_config("implicit_object", device).MODEL.MEMORY.WRITE_STRIDE)
+    strides = sorted({configured, *args.strides})
+    print(f"1. implicit object memory (the paper's method), 200 m map; the config's MODEL.MEMORY.WRITE_STRIDE is "
+          f"{configured}")
+    base, weights = base_weights(device, mask=False)
+    implicit = {s: memory_predictor("implicit_object", device, weights, write_stride=s) for s in strides}
+    snaps = prefill(implicit[configured].model.memory, path, K, gen, (10.0, 200.0), device,
+                    implicit[configured].model.memory.out_dim)
+    for predictor in implicit.values():
+        predictor.memory_store.set("200m", snaps[200.0].clone())
+        predictor.memory_store.set("10m", snaps[10.0].clone())
+    names = {s: f"implicit_object (box, stride {s})" for s in strides}
+    times, stages, detections = compare(base, {names[s]: (implicit[s], "200m") for s in strides}, frames, Kn, device)
+    ratios = {s: report(names[s], times, stages) for s in strides}
+    headline = ratios[configured]
+    print(f"  detections per frame: median {statistics.median(detections)}")
+    for s in strides:
+        if s > 1:
+            f = write_fidelity(implicit[1] if 1 in implicit else implicit[s], frames, Kn, s)
+            print(f"  stride {s} vs every pixel: cells seen differing {100 * f['frame_seen']:.2f} % a frame, "
+                  f"{100 * f['walk_seen']:.2f} % over the walk; cells with features differing "
+                  f"{100 * f['frame_features']:.2f} % a frame, {100 * f['walk_features']:.2f} % over the walk; "
+                  f"|M| relative error over the walk {100 * f['walk_error']:.2f} %")
+    implicit = implicit[configured]
+    if not args.quick:
+        base_m, weights_m = base_weights(device, mask=True)
+        implicit_m = memory_predictor("implicit_object", device, weights_m, mask=True, write_stride=configured)
+        implicit_m.memory_store.set("200m", snaps[200.0].clone())
+        times_m, stages_m, _ = compare(base_m, {"implicit_object (mask)": (implicit_m, "200m")}, frames, Kn, device)
+        report("implicit_object (mask)", times_m, stages_m)
+        del base_m, implicit_m
 
-    checkpoints = (10.0, 50.0, 200.0)
-    path = simulate_path(max(checkpoints), gen)
-    mem = ImplicitObjectMemory(feature_dim=512, cell_size=0.2, score_thresh=0.3, max_depth=10.0)
-    t0 = time.perf_counter()
-    snaps = prefill(mem, path, K, gen, device, checkpoints)
-    print(f"prefill: {len(path)} frames along {max(checkpoints):.0f} m in {time.perf_counter() - t0:.1f} s")
+        # 2. every memory type, box path
+        print("2. each memory type, box path, 200 m map")
+        arms = {}
+        for memory_type in ("explicit_object", "implicit_pixel"):
+            predictor = memory_predictor(memory_type, device, weights)
+            dim = predictor.model.memory.out_dim if memory_type != "implicit_pixel" else 0
+            snap = prefill(predictor.model.memory, path, K, gen, (200.0,), device, dim)[200.0]
+            predictor.memory_store.set("200m", snap)
+            arms[memory_type] = (predictor, "200m")
+        times_t, stages_t, _ = compare(base, arms, frames, Kn, device)
+        for name in arms:
+            report(name, times_t, stages_t)
+        del arms
 
-    frames = {}
-    for c in checkpoints:
-        x, y, th = path[int(round(c / STEP))]
-        frames[c] = pose_from_xyz_theta(x, y, CAMERA_HEIGHT, th, device=device)[None]
-    stats = {c: (snaps[c].num_cells, snaps[c].num_feature_rows, snaps[c].observed_area_m2, used_bytes(snaps[c]),
-                 snaps[c].nbytes()) for c in checkpoints}
+        # 3. growth with the path, storage
+        print("3. path length and storage (implicit object memory)")
+        times_g, stages_g, _ = compare(base, {"10m": (implicit, "10m"), "200m": (implicit, "200m")}, frames, Kn,
+                                       device)
+        report("10m", times_g, stages_g)
+        report("200m", times_g, stages_g)
+        growth = statistics.median(times_g["200m"]) / statistics.median(times_g["10m"])
+        print(f"  per-frame time at 200 m / at 10 m: {growth:.3f} (target <= 1.1)")
+        for length, snap in sorted(snaps.items()):
+            used = sum(v.numel() * v.element_size() for v in snap.state_dict().values() if torch.is_tensor(v))
+            half = sum(v.numel() * (2 if v.is_floating_point() else v.element_size())
+                       for v in snap.state_dict().values() if torch.is_tensor(v))
+            area = snap.observed_area_m2
+            print(f"  after {length:5.0f} m: cells={snap.num_cells} object_rows={snap.num_feature_rows} "
+                  f"area={area:.1f} m^2 | MB per 100 m^2: fp32 {used / area * 100 / 1e6:.2f}, "
+                  f"fp16 {half / area * 100 / 1e6:.2f}")
 
-    detector = build_detector_forward(device)
-    # warm-up everything, then interleave the detector forwards with the memory steps so that both see the same
-    # machine load (this machine's CPUs may be shared)
-    detector()
-    for c in checkpoints:
-        for _ in range(3):
-            mem.write([snaps[c]], depth, Kb, frames[c], obs)
-            mem.read([snaps[c]], depth, Kb, frames[c], FPN_SIZES)
-    t_det, t_w, t_r = [], {c: [] for c in checkpoints}, {c: [] for c in checkpoints}
-    per_round = max(1, args.repeats // args.detector_repeats)
-    for _ in range(args.detector_repeats):
-        t_det.append(once(detector, device))
-        for _ in range(per_round):
-            for c in checkpoints:
-                st, pose = snaps[c], frames[c]
-                t_w[c].append(once(lambda: mem.write([st], depth, Kb, pose, obs), device))
-                t_r[c].append(once(lambda: mem.read([st], depth, Kb, pose, FPN_SIZES), device))
-    t_det = statistics.median(t_det)
-    per_frame = {}
-    for c in checkpoints:
-        cells, rows, area, used, held = stats[c]
-        w_, r_ = statistics.median(t_w[c]), statistics.median(t_r[c])
-        per_frame[c] = statistics.median([a + b for a, b in zip(t_w[c], t_r[c])])
-        print(f"map after {c:5.0f} m: cells={cells:7d} object_rows={rows:6d} area={area:8.1f} m^2 | "
-              f"write={w_ * 1e3:7.2f} ms read={r_ * 1e3:6.2f} ms write+read={per_frame[c] * 1e3:7.2f} ms "
-              f"({len(t_w[c])} samples) | bytes/m^2 used={used / area:6.0f} held={held / area:6.0f}")
-    growth = per_frame[checkpoints[-1]] / per_frame[checkpoints[0]]
-    print(f"per-frame growth {checkpoints[0]:.0f} m -> {checkpoints[-1]:.0f} m: {growth:.3f}x (target <= 1.2)")
+        # 4. training and precomputation
+        print("4. training step (2 frames, SGD) and precomputation")
+        train = training_step_ratio(device, args.training_repeats, gen)
+        print(f"  step without memory {train['base'] * 1e3:.0f} ms, with memory {train['implicit_object'] * 1e3:.0f} "
+              f"ms: ratio {train['implicit_object'] / train['base']:.3f}")
+        write_only = [t - r for t, r in zip(times["implicit_object (box)"], stages["implicit_object (box)"]["read"])]
+        print(f"  precomputation (detect + write, no read): {1.0 / statistics.median(write_only):.2f} frames/s")
 
-    # informational: the baselines on the same frame (200 m maps)
-    exp = ExplicitObjectMemory(torch.randn(1203, 512, generator=gen).to(device), occupancy_thresh=0.4).to(device)
-    sx = prefill(exp, path, K, gen, device, (200.0,))[200.0]
-    pose = frames[checkpoints[-1]]
-    t_exp = timed(lambda: (exp.write([sx], depth, Kb, pose, obs), exp.read([sx], depth, Kb, pose, FPN_SIZES)),
-                  device, 5, warmup=2)
-    pix = ImplicitPixelMemory(pixel_dim=256, hidden_dim=256).to(device)
-    sp = prefill(pix, path, K, gen, device, (200.0,), pixel=True)[200.0]
-    p3 = torch.randn(1, 256, *FPN_SIZES[0], generator=gen).to(device)
-
-    def pix_step():
-        with torch.no_grad():
-            pix.write([sp], depth, Kb, pose, p3)
-            pix.read([sp], depth, Kb, pose, FPN_SIZES)
-
-    t_pix = timed(pix_step, device, 5, warmup=2)
-    print(f"explicit object memory (1203 classes), 200 m map: write+read={t_exp * 1e3:.2f} ms "
-          f"cells={sx.num_cells} bytes/m^2 used={used_bytes(sx) / sx.observed_area_m2:.0f}")
-    print(f"implicit pixel memory (GRU 256, P3 features), 200 m map: write+read={t_pix * 1e3:.2f} ms "
-          f"cells={sp.num_cells} bytes/m^2 used={used_bytes(sp) / sp.observed_area_m2:.0f}")
-
-    ratio = per_frame[checkpoints[-1]] / t_det
-    print(f"R50-FPN Faster R-CNN forward {W}x{H}: {t_det * 1e3:.1f} ms (median of {args.detector_repeats}, "
-          f"interleaved with the memory steps)")
-    print(f"implicit object memory write+read at the {checkpoints[-1]:.0f} m map: {per_frame[checkpoints[-1]] * 1e3:.2f} ms")
     print(f"total benchmark time {time.perf_counter() - t_start:.1f} s")
-    print(f"memory_overhead_ratio={ratio:.5f}")
+    print(f"memory_overhead_ratio={headline:.4f}")
 
 
 if __name__ == "__main__":

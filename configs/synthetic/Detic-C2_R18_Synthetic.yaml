@@ -30,6 +30,11 @@ MODEL:
     POST_NMS_TOPK_TRAIN: 128
     PRE_NMS_TOPK_TEST: 256
     POST_NMS_TOPK_TEST: 64
+  MEMORY:
+    # z_o of a detection re-pooled from its final box (the default "scored" takes the feature its proposal was
+    # scored on, with no second ROI pass): every result in docs/results was measured this way, and reruns reuse
+    # its cached trainings and memories. Memory off (this file) it changes nothing.
+    OBJECT_EMBEDDING: "final_box"
 DATASETS:
   TRAIN: ("embodied_synthetic_train",)
   TEST: ("embodied_synthetic_val",)

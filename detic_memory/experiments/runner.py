@@ -31,6 +31,7 @@ from ..data import register_all_embodied_synthetic
 from ..synthetic.generate import generate_split_cached
 from ..engine import EmbodiedTrainer, load_config, precompute_memory, read_eval_records, train_in_process
 from ..io import atomic_write
+from ..config import KEYS_ADDED_LATER
 from ..paths import PROJECT_ROOT
 from .spec import ArmSpec, ExperimentSpec
 
@@ -75,12 +76,24 @@ def trained_with(cfg, config_yaml: str, stamp: str) -> bool:
         saved = load_config(config_yaml)
     except (KeyError, ValueError, AssertionError):  # a key the project no longer has
         return False
-    return yaml.safe_load(saved.dump()) == yaml.safe_load(cfg.dump())  # as values (dumps differ in YAML anchors)
+    saved = yaml.safe_load(saved.dump())
+    written = yaml.safe_load(text) or {}
+    for path, legacy in KEYS_ADDED_LATER.items():  # a key the saved config predates: it ran with the legacy value
+        *parents, leaf = path.split(".")
+        node, there = written, True
+        for part in parents:
+            node = node.get(part) if isinstance(node, dict) else None
+            there = isinstance(node, dict)
+            if not there:
+                break
+        if not (there and leaf in node):
+            target = saved
+            for part in parents:
+                target = target.setdefault(part, {})
+            target[leaf] = legacy
+    return saved == yaml.safe_load(cfg.dump())  # as values (dumps differ in YAML anchors)
 
 
-# Write keys added after memories were first cached: at their default they are left out of the key, so that a memory
-# written before the key existed (which wrote exactly what the default does) stays valid.
-_WRITE_KEYS_ADDED_LATER = (("NORMALIZE_OBJECT_FEATURES", False),)
 
 
 def memory_write_config(cfg) -> str:
@@ -92,8 +105,11 @@ def memory_write_config(cfg) -> str:
     for key, neutral in (("WEIGHT", -1.0), ("PROJ_INIT", "zeros"), ("WRITE_IN_TRAINING", False),
                          ("PRECOMPUTED_PATH", "")):
         model.MEMORY[key] = neutral
-    for key, default in _WRITE_KEYS_ADDED_LATER:
-        if model.MEMORY.get(key, default) == default:
+    # keys added after memories were first cached are left out of the key at their legacy value, so that a memory
+    # written before the key existed (which wrote exactly what that value does) stays valid
+    for path, legacy in KEYS_ADDED_LATER.items():
+        key = path[len("MODEL.MEMORY."):] if path.startswith("MODEL.MEMORY.") else None
+        if key and model.MEMORY.get(key, legacy) == legacy:
             model.MEMORY.pop(key, None)
     return model.dump() + cfg.INPUT.dump() + repr(tuple(cfg.DATASETS.TRAIN))
 

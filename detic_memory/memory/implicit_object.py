@@ -7,7 +7,7 @@ import torch
 from torch import Tensor
 
 from .base import DEFAULT_MAX_CELLS, SpatialMemory
-from .observations import ObjectObservations, object_pixels, one_per_box
+from .observations import ObjectObservations, object_pixel_mask, one_per_box
 from .state import MemoryState
 
 __all__ = ["ImplicitObjectMemory"]
@@ -104,16 +104,16 @@ class ImplicitObjectMemory(SpatialMemory):
         feats = feats.index_select(0, keep).to(work)
         if self.normalize_features:
             feats = feats / feats.norm(dim=1, keepdim=True).clamp(min=1e-12)
-        obj, pix = object_pixels(obs, keep, depth, pc.valid[b], self.depth_tolerance)
-        if obj.numel() == 0:
-            return
-        n_cells = cells.numel()
-        pair = inverse[pix] * n_keep + obj  # object pixels all have a return, so inverse >= 0
-        counts = torch.bincount(pair, minlength=n_cells * n_keep).view(n_cells, n_keep)  # pixels per (cell, obj)
+        owned = object_pixel_mask(obs, keep, depth, pc.valid[b], self.depth_tolerance)  # (objects, pixels)
+        # pixels per (cell, object); a pixel without a return (inverse -1) is owned by none and adds 0 to cell 0
+        counts = torch.zeros(n_keep, cells.numel(), dtype=work, device=st.device)
+        counts.index_add_(1, inverse.clamp(min=0), owned.to(work))  # sums of 0/1: exact, in any order
+        counts = counts.t()  # (cells, objects)
         total = counts.sum(dim=1)
         hit = (total > 0).nonzero().squeeze(1)
-        weights = counts.index_select(0, hit).to(work)
-        F = (weights @ feats) / total.index_select(0, hit).to(work)[:, None]  # per-frame per-cell pixel average
+        if hit.numel() == 0:
+            return
+        F = (counts.index_select(0, hit) @ feats) / total.index_select(0, hit)[:, None]  # per-cell pixel average
         frows = st.ensure_feature_rows(rows.index_select(0, hit))
         st.features.index_add_(0, frows, F.to(st.dtype))  # M += F (frows unique: deterministic)
         self._after_write(st, frows)

@@ -7,7 +7,8 @@ from typing import Optional, Tuple
 import torch
 from torch import Tensor
 
-__all__ = ["ObjectObservations", "object_pixels", "one_per_box"]
+__all__ = ["ObjectObservations", "object_pixel_mask", "object_pixels", "one_per_box", "box_median_depths",
+           "kth_smallest_per_group", "lower_median_per_group"]
 
 
 @dataclass
@@ -46,6 +47,19 @@ class ObjectObservations:
     def __len__(self) -> int:
         return int(self.features.shape[0])
 
+    def subsample(self, stride: int) -> "ObjectObservations":
+        """The same detections on the image of every ``stride``-th pixel
+        (:func:`detic_memory.geometry.subsample_pixels`: pixel ``u'`` is pixel ``s u' + s // 2``): masks sampled at
+        those pixels, boxes moved so that a kept pixel is inside exactly when it was in the full image
+        (``x' = (x - s // 2 - 0.5) / s + 0.5``)."""
+        stride = int(stride)
+        if stride == 1:
+            return self
+        o = stride // 2
+        masks = None if self.masks is None else self.masks[:, o::stride, o::stride]
+        boxes = None if self.boxes is None else (self.boxes.to(torch.float32) - (o + 0.5)) / stride + 0.5
+        return ObjectObservations(self.features, self.scores, masks=masks, boxes=boxes)
+
     @classmethod
     def empty(cls, feature_dim: int, device=None, dtype=torch.float32) -> "ObjectObservations":
         """No detections in this frame (the frame still counts views)."""
@@ -74,14 +88,16 @@ def one_per_box(obs: ObjectObservations, keep: Tensor) -> Tensor:
     return torch.sort(keep[order[first]]).values
 
 
-def object_pixels(
+def object_pixel_mask(
     obs: ObjectObservations,
     keep: Tensor,
     depth: Tensor,
     valid: Tensor,
     depth_tolerance: float,
-) -> Tuple[Tensor, Tensor]:
-    """The valid-depth pixels of each kept object, as pairs ``(obj, pix)``.
+) -> Tensor:
+    """Which kept objects own each pixel: (K, H * W) bool, pixel ``v * W + u`` belongs to object ``keep[k]``
+    (objects first: scatter-adds over the pixels then run along contiguous rows, several times faster on CPU than
+    the transposed layout). Pixels without a return belong to no object.
 
     Args:
         obs: the frame's detections.
@@ -90,46 +106,136 @@ def object_pixels(
         valid: (H, W) bool, pixels with a return.
         depth_tolerance: metres, for box-only detections.
 
-    Returns ``obj`` (Q,) in ``[0, K)`` (position in ``keep``) and ``pix`` (Q,) flat pixel indices ``v * W + u``.
-
     Masks are used as given (float masks thresholded at 0.5).  For box-only detections, the pixels inside the box
-    (see :class:`ObjectObservations`) whose depth is within ``depth_tolerance`` metres of the object's median
-    depth -- the lower median of the valid depths inside the box -- are kept; a box without valid depth keeps
-    nothing.  Vectorised over objects (no loop over detections).
+    (see :class:`ObjectObservations`) whose depth is within ``depth_tolerance`` metres of the object's median depth
+    -- the lower median of the valid depths inside the box (:func:`box_median_depths`) -- are the object's; a box
+    without valid depth owns nothing.  Dense over (objects, pixels): no pixel-object pairs are listed, no loop over
+    detections.
     """
     H, W = depth.shape
     dev = depth.device
     K = int(keep.numel())
-    valid_flat = valid.reshape(-1)
-    empty = torch.zeros(0, dtype=torch.int64, device=dev)
-    if K == 0:
-        return empty, empty
     if obs.masks is not None:
         m = obs.masks.to(dev).index_select(0, keep)
         if m.shape[-2:] != (H, W):
             raise ValueError(f"masks are {tuple(m.shape[-2:])} but depth is {(H, W)}; give masks at image resolution")
         if m.dtype != torch.bool:
             m = m > 0.5
-        obj, pix = m.reshape(K, -1).nonzero(as_tuple=True)
-        ok = valid_flat[pix]
-        return obj[ok], pix[ok]
+        return (m & valid[None]).reshape(K, -1)
     boxes = obs.boxes.to(device=dev, dtype=torch.float32).index_select(0, keep)
-    uc = torch.arange(W, device=dev, dtype=torch.float32) + 0.5
+    uc = torch.arange(W, device=dev, dtype=torch.float32) + 0.5  # pixel centres in Detectron2's box coordinates
     vc = torch.arange(H, device=dev, dtype=torch.float32) + 0.5
     in_u = (uc[None, :] >= boxes[:, 0:1]) & (uc[None, :] <= boxes[:, 2:3])  # (K, W)
     in_v = (vc[None, :] >= boxes[:, 1:2]) & (vc[None, :] <= boxes[:, 3:4])  # (K, H)
-    inside = (in_v[:, :, None] & in_u[:, None, :] & valid[None]).reshape(K, -1)
-    obj, pix = inside.nonzero(as_tuple=True)
-    if obj.numel() == 0:
-        return obj, pix
-    d = depth.reshape(-1)[pix].to(torch.float32)
-    # per-object lower median of d: lexicographic sort by (obj, d) with two stable sorts
-    o1 = torch.sort(d, stable=True).indices
-    o2 = torch.sort(obj[o1], stable=True).indices
-    d_sorted = d[o1][o2]
-    n = torch.bincount(obj, minlength=K)
+    inside = (in_v[:, :, None] & in_u[:, None, :] & valid[None]).reshape(K, -1)  # (K, H * W)
+    d = torch.where(valid, depth, torch.zeros((), dtype=depth.dtype, device=dev)).reshape(-1).to(torch.float32)
+    med = box_median_depths(d, inside, valid.reshape(-1))
+    band = (d[None, :] - med[:, None]).abs_() <= depth_tolerance
+    return band.logical_and_(inside)
+
+
+def object_pixels(
+    obs: ObjectObservations,
+    keep: Tensor,
+    depth: Tensor,
+    valid: Tensor,
+    depth_tolerance: float,
+) -> Tuple[Tensor, Tensor]:
+    """The valid-depth pixels of each kept object (:func:`object_pixel_mask`), as pairs ``(obj, pix)``: ``obj`` (Q,)
+    in ``[0, K)`` (position in ``keep``) and ``pix`` (Q,) flat pixel indices ``v * W + u``, ordered by object, then
+    pixel."""
+    obj, pix = object_pixel_mask(obs, keep, depth, valid, depth_tolerance).nonzero(as_tuple=True)
+    return obj, pix
+
+
+def box_median_depths(depth: Tensor, inside: Tensor, candidates: Optional[Tensor] = None, bins: int = 256) -> Tensor:
+    """The lower median of ``depth`` (P,) over the True entries of each row of ``inside`` (K, P), exactly; 0 for an
+    empty row. ``candidates`` (P,) bool: the entries any row may include (default: those some row includes); the
+    others may hold anything finite.
+
+    The depths are binned once for all boxes (``bins`` bins between the minimum and maximum of the candidates); each
+    box's histogram
+    over its pixels gives the bin holding its median rank, and only that bin's (pixel, box) pairs are listed, then
+    :func:`kth_smallest_per_group` finds the rank within it. Binning is monotone in depth, so the result equals a
+    full sort's."""
+    K, P = inside.shape
+    dev = depth.device
+    if P == 0 or K == 0:
+        return torch.zeros(K, dtype=depth.dtype, device=dev)
+    included = inside.any(dim=0) if candidates is None else candidates
+    big = torch.tensor(float("inf"), dtype=depth.dtype, device=dev)
+    lo = torch.where(included, depth, big).min()
+    hi = torch.where(included, depth, -big).max()
+    span = hi - lo
+    span = torch.where(torch.isfinite(span) & (span > 0), span, torch.ones_like(span))
+    b = ((depth - lo) / span * bins).floor().clamp(min=0, max=bins - 1).to(torch.int64)  # monotone on included
+    # float sums of 0/1 are exact below 2^24 pixels, and float scatter-adds are the fast ones on CPU
+    hist = torch.zeros(K, bins, dtype=torch.float32, device=dev).index_add_(1, b, inside.to(torch.float32))
+    hist = hist.to(torch.int64)
+    n = hist.sum(dim=1)
+    rank = torch.div(n - 1, 2, rounding_mode="floor").clamp(min=0)
+    cum = torch.cumsum(hist, dim=1)
+    med_bin = (cum <= rank[:, None]).sum(dim=1).clamp(max=bins - 1)  # first bin whose cumulative count > rank
+    before = torch.where(med_bin > 0, cum.gather(1, (med_bin - 1).clamp(min=0)[:, None])[:, 0], torch.zeros_like(n))
+    k, p = (inside & (b[None, :] == med_bin[:, None])).nonzero(as_tuple=True)
+    return kth_smallest_per_group(depth[p], k, K, (rank - before).to(torch.int64))
+
+
+def lower_median_per_group(values: Tensor, group: Tensor, n_groups: int, **kwargs) -> Tensor:
+    """The lower median of each group's values (the ((n - 1) // 2)-th smallest of its n values), exactly; 0 for an
+    empty group (:func:`kth_smallest_per_group`)."""
+    n = torch.bincount(group, minlength=n_groups)
+    return kth_smallest_per_group(values, group, n_groups, torch.div(n - 1, 2, rounding_mode="floor").clamp(min=0),
+                                  **kwargs)
+
+
+def kth_smallest_per_group(values: Tensor, group: Tensor, n_groups: int, rank: Tensor, bins: int = 256,
+                           exact_below: int = 4096) -> Tensor:
+    """The ``rank[g]``-th smallest (from 0) of each group's values, exactly; 0 for an empty group.
+
+    ``values`` (Q,) finite floats, ``group`` (Q,) in ``[0, n_groups)``, ``rank`` (n_groups,) int64 below each group's
+    size. Returns (n_groups,).
+
+    A selection, not a sort of all Q values: each group's values are binned between its own minimum and maximum
+    (``bins`` bins); the bin holding the rank is found from the per-group histogram, and only that bin's values go
+    on, with the rank within the bin. Binning is monotone in the value, so the k-th smallest of a group is the
+    rank-within-bin smallest of that bin: the result equals a full sort's. A group whose remaining values are all
+    equal takes that value. Repeated until at most ``exact_below`` values remain, which are then sorted.
+    """
+    dev = values.device
+    n = torch.bincount(group, minlength=n_groups)
+    rank = rank.to(torch.int64).clamp(min=0)
+    out = torch.zeros(n_groups, dtype=values.dtype, device=dev)
+    v, g = values, group
+    for _ in range(8):  # each level divides the values by about `bins`; a few levels reach exact_below
+        if v.numel() <= exact_below:
+            break
+        lo = torch.full((n_groups,), float("inf"), dtype=v.dtype, device=dev).scatter_reduce_(0, g, v, "amin")
+        hi = torch.full((n_groups,), float("-inf"), dtype=v.dtype, device=dev).scatter_reduce_(0, g, v, "amax")
+        flat = (hi == lo) & (n > 0)  # a group whose remaining values are all equal: its value is that value
+        out = torch.where(flat, lo, out)
+        n = torch.where(flat, torch.zeros_like(n), n)
+        keep = n[g] > 0
+        v, g = v[keep], g[keep]
+        if v.numel() == 0:
+            return out
+        span = (hi - lo)[g]  # > 0: flat groups are done
+        b = ((v - lo[g]) / span * bins).floor().clamp(max=bins - 1).to(torch.int64)  # (v - lo) / span in [0, 1]
+        counts = torch.bincount(g * bins + b, minlength=n_groups * bins).view(n_groups, bins)
+        cum = torch.cumsum(counts, dim=1)
+        target = (cum <= rank[:, None]).sum(dim=1).clamp(max=bins - 1)  # first bin whose cumulative count > rank
+        before = torch.where(target > 0, cum.gather(1, (target - 1).clamp(min=0)[:, None])[:, 0],
+                             torch.zeros_like(rank))
+        rank = rank - before
+        sel = b == target[g]
+        v, g = v[sel], g[sel]
+        n = torch.bincount(g, minlength=n_groups)
+    # sort what is left by (group, value): two stable sorts
+    o1 = torch.sort(v, stable=True).indices
+    o2 = torch.sort(g[o1], stable=True).indices
+    v_sorted = v[o1][o2]
     start = torch.cumsum(n, 0) - n
-    med_idx = (start + torch.div(n - 1, 2, rounding_mode="floor")).clamp(min=0, max=d_sorted.numel() - 1)
-    med = d_sorted[med_idx]  # objects without pixels never index it below
-    ok = (d - med[obj]).abs() <= depth_tolerance
-    return obj[ok], pix[ok]
+    if v_sorted.numel():
+        idx = (start + rank).clamp(max=v_sorted.numel() - 1)
+        out = torch.where(n > 0, v_sorted[idx], out)
+    return out

@@ -44,14 +44,15 @@ import torch
 from detectron2.layers.mask_ops import paste_masks_in_image
 from detectron2.modeling import META_ARCH_REGISTRY
 from detectron2.modeling.meta_arch import GeneralizedRCNN
-from detectron2.structures import BitMasks, Instances, PolygonMasks
+from detectron2.structures import BitMasks, Boxes, Instances, PolygonMasks
 
 from ..config import EMBODIED_META_ARCHITECTURE, base_meta_architecture, check_memory_config, memory_weight
+from ..geometry import subsample_pixels
 from ..memory import ObjectObservations
 from .memory_backbone import MemoryBackbone, MemoryContext, pad_depth, resolve_memory_levels
 from .memory_factory import build_memory
 from .memory_store import MemoryStore
-from .object_embeddings import compute_object_embeddings, object_embedding_dim, text_embeddings
+from .object_embeddings import ScoredBoxFeatures, compute_object_embeddings, object_embedding_dim, text_embeddings
 
 __all__ = ["EmbodiedDetector", "embodied_class", "GEOMETRY_KEYS", "check_geometry"]
 
@@ -154,6 +155,7 @@ class EmbodiedDetector:
         self.memory_store = MemoryStore(memory, persist=m.PERSIST)
         self.memory_persist = m.PERSIST
         self.memory_write_in_training = bool(m.WRITE_IN_TRAINING)
+        self.memory_write_stride = int(m.get("WRITE_STRIDE", 1))
         self.memory_precomputed_exclude = str(m.get("PRECOMPUTED_EXCLUDE", ""))
         self.memory_oracle = m.get("ORACLE_WRITE", "")
         if self.memory_oracle == "text_embedding" and text_embeddings(roi_heads) is None:
@@ -161,6 +163,9 @@ class EmbodiedDetector:
                              "embeddings (a zero-shot head)")
         self._pending_pixel_write = None
         self._memory_pixel_level = levels[0]
+        # z_o of the final detections: the features their proposals were scored on, or their boxes pooled again
+        self._scored_box_features = (ScoredBoxFeatures(roi_heads) if m.get("OBJECT_EMBEDDING", "scored") == "scored"
+                                     else None)
         roi_heads.register_forward_hook(self._attach_object_embeddings)
 
     @property
@@ -221,7 +226,8 @@ class EmbodiedDetector:
         if context is None or roi_heads.training:
             return None
         instances = output[0]
-        for inst, z in zip(instances, compute_object_embeddings(roi_heads, context.features, instances)):
+        scored = self._scored_box_features.take() if self._scored_box_features is not None else None
+        for inst, z in zip(instances, compute_object_embeddings(roi_heads, context.features, instances, scored)):
             inst.pred_embeddings = z
         context.detections = instances
         return None
@@ -281,28 +287,29 @@ class EmbodiedDetector:
         return written
 
     def _write_objects(self, context: MemoryContext, detections: Optional[List[Instances]]):
+        """Write the detections (Eq. 4-7) with the frame's depth, at every ``MODEL.MEMORY.WRITE_STRIDE``-th pixel."""
         if detections is None:
             raise RuntimeError("the ROI heads produced no detections to write (was the forward hook bypassed?)")
+        stride = self.memory_write_stride
         height, width = context.depth.shape[-2:]
+        depth, intrinsics = subsample_pixels(context.depth, context.intrinsics, stride)
         observations = []
         for inst in detections:
-            masks = None
+            obs = ObjectObservations(features=inst.pred_embeddings.detach(), scores=inst.scores.detach(),
+                                     boxes=inst.pred_boxes.tensor.detach())
+            if stride > 1:
+                obs = obs.subsample(stride)
             if inst.has("pred_masks") and len(inst) > 0:
                 masks = inst.pred_masks
-                if masks.dim() == 4:  # N x 1 x M x M soft masks of the mask head, pasted into the image
-                    masks = paste_masks_in_image(masks[:, 0], inst.pred_boxes, inst.image_size, threshold=0.5)
-                masks = torch.nn.functional.pad(
-                    masks.bool(), (0, width - masks.shape[-1], 0, height - masks.shape[-2])
-                )
-            observations.append(
-                ObjectObservations(
-                    features=inst.pred_embeddings.detach(),
-                    scores=inst.scores.detach(),
-                    masks=masks,
-                    boxes=inst.pred_boxes.tensor.detach(),
-                )
-            )
-        self.memory.write(context.states, context.depth, context.intrinsics, context.pose, observations)
+                if masks.dim() == 4:  # N x 1 x M x M soft masks of the mask head, pasted at the kept pixels
+                    masks = paste_masks_in_image(masks[:, 0], Boxes(obs.boxes), depth.shape[-2:], threshold=0.5)
+                else:  # image masks: padded as the depth is, then sampled at the kept pixels
+                    masks = torch.nn.functional.pad(
+                        masks.bool(), (0, width - masks.shape[-1], 0, height - masks.shape[-2]))
+                    masks = masks[:, stride // 2::stride, stride // 2::stride]
+                obs = ObjectObservations(obs.features, obs.scores, masks=masks.bool(), boxes=obs.boxes)
+            observations.append(obs)
+        self.memory.write(context.states, depth, intrinsics, context.pose, observations)
 
     @torch.no_grad()
     def _write_objects_in_training(self, batched_inputs):

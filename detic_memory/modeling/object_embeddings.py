@@ -1,8 +1,17 @@
 """Object embeddings z_o of final detections, whatever the ROI heads.
 
 z_o is the embedding that the box predictor's zero-shot classifier compares with the class text embeddings (Eq. 3;
-d2 = 512 for CLIP). The final boxes are pooled again from the (memory-enhanced) features through the *last* stage's
-box head, and the box feature is projected into the text space:
+d2 = 512 for CLIP). Two ways to get the box feature it is projected from (``MODEL.MEMORY.OBJECT_EMBEDDING``):
+
+- ``"scored"`` (default; :class:`ScoredBoxFeatures`): the feature the *last* stage's classifier scored for the
+  proposal the detection came from -- the last box predictor's input, kept from the forward pass. A final box is its
+  proposal regressed by that stage, so it is matched to the proposal whose regressed (and clipped) box equals it; no
+  second ROI pass. A detection that matches no proposal (ROI heads that change boxes after the last stage) is pooled
+  again as below.
+- ``"final_box"``: the final boxes are pooled again from the (memory-enhanced) features through the last stage's box
+  head (an extra ROI pass; the experiments of ``docs/results`` were measured with it).
+
+The box feature is projected into the text space:
 
 - this project's :class:`~detic_memory.modeling.zero_shot.ZeroShotFastRCNNOutputLayers`: ``W x`` (its ``embed``;
   the classifier takes the cosine, so the length of z_o does not change a score);
@@ -19,9 +28,11 @@ from typing import Dict, List, Optional
 
 import torch
 import torch.nn.functional as F
+from detectron2.structures import Boxes, Instances
 from torch import nn
 
-__all__ = ["last_box_stage", "object_embedding_dim", "text_embeddings", "compute_object_embeddings"]
+__all__ = ["last_box_stage", "object_embedding_dim", "text_embeddings", "compute_object_embeddings",
+           "ScoredBoxFeatures"]
 
 
 def _is_res5_heads(roi_heads: nn.Module) -> bool:
@@ -92,14 +103,88 @@ def _embed(box_predictor: nn.Module, x: torch.Tensor) -> torch.Tensor:
     return x
 
 
-def compute_object_embeddings(roi_heads: nn.Module, features: Dict[str, torch.Tensor], instances: List) -> List[torch.Tensor]:
-    """One (N_i, d2) tensor per image for the ``pred_boxes`` of ``instances``."""
+def _pool_and_embed(roi_heads: nn.Module, features: Dict[str, torch.Tensor], boxes: List[Boxes]) -> torch.Tensor:
+    """z_o of ``boxes`` pooled again through the last stage's box head."""
     box_head, box_predictor = last_box_stage(roi_heads)
-    boxes = [inst.pred_boxes for inst in instances]
     if box_head is None:  # Res5ROIHeads: as its forward computes the box predictor's input
         box_features = roi_heads._shared_roi_transform([features[f] for f in roi_heads.in_features], boxes)
         box_features = box_features.mean(dim=[2, 3])
     else:
         box_features = box_head(roi_heads.box_pooler([features[f] for f in roi_heads.box_in_features], boxes))
-    z = _embed(box_predictor, box_features)
-    return list(z.split([len(inst) for inst in instances], dim=0))
+    return _embed(box_predictor, box_features)
+
+
+class ScoredBoxFeatures:
+    """Keeps, from each inference pass of ``roi_heads``, what the last box stage scored: the boxes its pooler was
+    given (the stage's proposals), its box predictor's input features and predictions. Hooks only; training passes
+    are not recorded. :meth:`take` hands the record over once."""
+
+    def __init__(self, roi_heads: nn.Module):
+        _, box_predictor = last_box_stage(roi_heads)
+        pooler = getattr(roi_heads, "box_pooler", None) or getattr(roi_heads, "pooler", None)
+        if pooler is None:
+            raise TypeError(f"{type(roi_heads).__name__} has no box_pooler or pooler")
+        self._proposal_boxes = None
+        self._record = None
+        pooler.register_forward_pre_hook(self._on_pool)
+        box_predictor.register_forward_hook(self._on_predict)
+
+    def _on_pool(self, module, args):
+        if not module.training:
+            self._proposal_boxes = args[1]
+
+    def _on_predict(self, module, args, output):
+        if not module.training and self._proposal_boxes is not None:
+            self._record = (list(self._proposal_boxes), args[0], output)
+
+    def take(self):
+        record, self._record, self._proposal_boxes = self._record, None, None
+        return record
+
+
+def _proposal_of_each_detection(box_predictor: nn.Module, record, instances: List) -> Optional[torch.Tensor]:
+    """For every final detection (all images, in order), the row of the recorded features of the proposal whose
+    regressed and clipped box is the detection's box (for a class-specific regression, its class's box), or -1."""
+    proposal_boxes, _, predictions = record
+    if len(proposal_boxes) != len(instances):
+        return None
+    proposals = [Instances(inst.image_size, proposal_boxes=b) for inst, b in zip(instances, proposal_boxes)]
+    regressed = box_predictor.predict_boxes(predictions, proposals)
+    rows, offset = [], 0
+    for inst, boxes in zip(instances, regressed):
+        n_props, n_classes = boxes.shape[0], boxes.shape[1] // 4
+        clipped = Boxes(boxes.reshape(-1, 4))
+        clipped.clip(inst.image_size)  # as fast_rcnn_inference does
+        clipped = clipped.tensor.view(n_props, n_classes, 4)
+        final = inst.pred_boxes.tensor
+        if n_classes == 1:
+            same = (final[:, None, :] == clipped[None, :, 0, :]).all(dim=2)  # (N, R)
+        else:
+            same = (final[None] == clipped[:, inst.pred_classes.clamp(max=n_classes - 1)]).all(dim=2).t()
+        found = same.any(dim=1)
+        rows.append(torch.where(found, same.to(torch.uint8).argmax(dim=1) + offset, torch.full_like(found, -1,
+                                                                                               dtype=torch.int64)))
+        offset += n_props
+    return torch.cat(rows) if rows else None
+
+
+def compute_object_embeddings(roi_heads: nn.Module, features: Dict[str, torch.Tensor], instances: List,
+                              scored=None) -> List[torch.Tensor]:
+    """One (N_i, d2) tensor per image for the ``pred_boxes`` of ``instances``.
+
+    ``scored``: a :meth:`ScoredBoxFeatures.take` record of the pass that produced ``instances``: z_o are then the
+    scored features of their proposals (detections without a proposal are pooled again); ``None``: every box is
+    pooled again."""
+    _, box_predictor = last_box_stage(roi_heads)
+    counts = [len(inst) for inst in instances]
+    rows = _proposal_of_each_detection(box_predictor, scored, instances) if scored is not None else None
+    if rows is None:
+        z = _pool_and_embed(roi_heads, features, [inst.pred_boxes for inst in instances])
+        return list(z.split(counts, dim=0))
+    found = rows >= 0
+    z = _embed(box_predictor, scored[1].index_select(0, rows.clamp(min=0)))
+    if not bool(found.all()):
+        missing = [inst[~m] for inst, m in zip(instances, found.split(counts))]
+        z = z.clone()
+        z[~found] = _pool_and_embed(roi_heads, features, [inst.pred_boxes for inst in missing]).to(z.dtype)
+    return list(z.split(counts, dim=0))
