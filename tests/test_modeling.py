@@ -229,13 +229,13 @@ def test_training_batch_reads_each_streams_state():
     from detectron2.utils.events import EventStorage
 
     seen = []
-    original_read = model.memory.read
+    original_read = model.memory.read_projected
 
     def spy_read(states, *args, **kwargs):
         seen.append(list(states))
         return original_read(states, *args, **kwargs)
 
-    model.memory.read = spy_read
+    model.memory.read_projected = spy_read
     batch = []
     for sid in ("a", "b"):
         item = frame(sid)
@@ -516,11 +516,13 @@ def test_feature_pixels_are_centred_by_their_stride_on_any_image_size():
                              masks=torch.stack([left, ~left]))
     memory.write([state], depth, K0[None], pose[None], [obs])
 
+    with torch.no_grad():  # W_m: z_m in the first 3 of the 4 channels, so the enhanced res4 shows z_m itself
+        backbone.memory_proj.weight.copy_(torch.eye(4, 3)[:, :, None, None])
     context = MemoryContext(states=[state], depth=depth.clone(), intrinsics=K0[None], pose=pose[None])
     with torch.no_grad(), backbone.memory_context(context):
-        backbone(torch.zeros(1, 3, Hi, Wi))
-    z_m = context.memory_features["res4"][0]
-    assert z_m.shape == (3, h, w) == (3, 30, 41)
+        enhanced = backbone(torch.zeros(1, 3, Hi, Wi))["res4"][0]
+    assert enhanced.shape == (4, h, w) == (4, 30, 41) and (enhanced[3] == 0).all()
+    z_m = enhanced[:3]
 
     expected = stride_rule_memory(memory, state, depth, K0, pose, stride, h, w)
     assert (expected[:, :, 40] == 0).all()  # column 40 is centred at 647.5, past the image: no return

@@ -234,13 +234,13 @@ def test_test_protocols_reset_memory_where_the_walk_says(root, tmp_path, protoco
                    "TEST.MEMORY_PROTOCOL", protocol)
     model = EmbodiedTrainer.build_model(cfg).eval()
     seen = []
-    read = model.memory.read
+    read = model.memory.read_projected
 
     def spy(states, *args, **kwargs):
         seen.append(states[0].num_cells == 0)
         return read(states, *args, **kwargs)
 
-    model.memory.read = spy
+    model.memory.read_projected = spy
     model.memory_store.state("synth_val_0000")  # left over from an earlier run: the walk's first frame resets it
     model.memory_store.get("synth_val_0000").insert(torch.tensor([7]))
     with torch.no_grad():

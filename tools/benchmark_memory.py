@@ -189,7 +189,7 @@ class StageTimer:
         self.device = device
         self.times = {"read": 0.0, "embeddings": 0.0, "write": 0.0}
         memory = predictor.model.memory
-        memory.read = self._wrap("read", memory.read)
+        memory.read_projected = self._wrap("read", memory.read_projected)  # the backbone's read (z_m and W_m z_m)
         memory.write = self._wrap("write", memory.write)
 
     def _wrap(self, stage, fn):
@@ -455,7 +455,8 @@ def main(argv=None):
         train = training_step_ratio(device, args.training_repeats, gen)
         print(f"  step without memory {train['base'] * 1e3:.0f} ms, with memory {train['implicit_object'] * 1e3:.0f} "
               f"ms: ratio {train['implicit_object'] / train['base']:.3f}")
-        write_only = [t - r for t, r in zip(times["implicit_object (box)"], stages["implicit_object (box)"]["read"])]
+        name = names[configured]
+        write_only = [t - r for t, r in zip(times[name], stages[name]["read"])]
         print(f"  precomputation (detect + write, no read): {1.0 / statistics.median(write_only):.2f} frames/s")
 
     print(f"total benchmark time {time.perf_counter() - t_start:.1f} s")

@@ -131,6 +131,42 @@ class SpatialMemory(nn.Module):
     def forward(self, states, depth, intrinsics, pose, sizes):
         return self.read(states, depth, intrinsics, pose, sizes)
 
+    def read_projected(
+        self,
+        states: Sequence[MemoryState],
+        depth: Tensor,
+        intrinsics: Tensor,
+        pose: Tensor,
+        sizes: Sequence[Sequence[int]],
+        weight: Tensor,
+    ) -> List[Tensor]:
+        """``weight`` applied to every feature pixel of :meth:`read`'s maps: one contiguous ``(B, D, h, w)`` tensor per
+        size, for a linear map without bias ``weight`` (D, out_dim) -- W_m of Eq. 8, ``W_m z_m``.
+
+        The map is applied once per memory cell the frame's pixels see rather than once per feature pixel (pixels of
+        one cell share their value), then spread to the pixels; the result equals projecting :meth:`read`'s output up
+        to float rounding. Differentiable with respect to ``weight`` (and to the states, where their values are)."""
+        self._check_batch(states, depth, intrinsics, pose)
+        sizes = [(int(s[0]), int(s[1])) for s in sizes]
+        B = depth.shape[0]
+        keys_l, valid_l = [], []
+        for hw in sizes:
+            k, v = self.pixel_cells(depth, intrinsics, pose, size=hw)
+            keys_l.append(k.reshape(B, -1))
+            valid_l.append(v.reshape(B, -1))
+        keys, valid = torch.cat(keys_l, dim=1), torch.cat(valid_l, dim=1)
+        counts = [h * w for h, w in sizes]
+        per_level = [[] for _ in sizes]
+        for b, st in enumerate(states):
+            rows = st.lookup(keys[b])
+            rows = torch.where(valid[b] & (rows >= 0), rows, torch.full_like(rows, -1))
+            cells, inverse = torch.unique(rows, return_inverse=True)  # -1 (nothing to read) is one entry
+            values = self._cell_values(st, cells, cells >= 0, out=None)  # (U, out_dim), zero for -1
+            table = weight.to(values.dtype) @ values.t()  # (D, U)
+            for l, part in enumerate(table.index_select(1, inverse).split(counts, dim=1)):
+                per_level[l].append(part)
+        return [torch.stack(v, dim=0).view(B, -1, h, w) for v, (h, w) in zip(per_level, sizes)]
+
     def _read_lookup(
         self,
         states: Sequence[MemoryState],

@@ -62,7 +62,7 @@ class MemoryContext:
     intrinsics: torch.Tensor
     pose: torch.Tensor
     # filled by the forward pass
-    memory_features: Dict[str, torch.Tensor] = field(default_factory=dict)  # z_m per level
+    projected_memory: Dict[str, torch.Tensor] = field(default_factory=dict)  # W_m z_m per level
     base_features: Dict[str, torch.Tensor] = field(default_factory=dict)  # z_p per level
     features: Dict[str, torch.Tensor] = field(default_factory=dict)  # the backbone's output
 
@@ -179,17 +179,19 @@ class MemoryBackbone(Backbone):
         step = math.lcm(*strides)
         grid_h, grid_w = -(-height // step) * step, -(-width // step) * step
         depth = pad_depth(context.depth, grid_h, grid_w)
-        maps = self.memory.read(context.states, depth, context.intrinsics, context.pose,
-                                [(grid_h // s, grid_w // s) for s in strides])
-        context.memory_features = {f: m[..., :h, :w] for f, m, (h, w) in zip(self.in_features, maps, sizes)}
+        # W_m z_m, W_m applied once per memory cell the frame sees (not per feature pixel)
+        weight = self.memory_proj.weight.view(self.memory_proj.out_channels, self.memory_proj.in_channels)
+        maps = self.memory.read_projected(context.states, depth, context.intrinsics, context.pose,
+                                          [(grid_h // s, grid_w // s) for s in strides], weight)
+        context.projected_memory = {f: m[..., :h, :w] for f, m, (h, w) in zip(self.in_features, maps, sizes)}
 
     def _enhance(self, name: str, z_p: torch.Tensor) -> torch.Tensor:
         context = self._context
         context.base_features[name] = z_p
-        z_m = context.memory_features[name].to(dtype=z_p.dtype)
-        if z_m.shape[-2:] != z_p.shape[-2:]:  # a backbone that rounds its sizes differently
-            z_m = nn.functional.interpolate(z_m, size=z_p.shape[-2:], mode="nearest")
-        return z_p + self.weight * self.memory_proj(z_m)
+        projected = context.projected_memory[name].to(dtype=z_p.dtype)
+        if projected.shape[-2:] != z_p.shape[-2:]:  # a backbone that rounds its sizes differently
+            projected = nn.functional.interpolate(projected, size=z_p.shape[-2:], mode="nearest")
+        return torch.add(z_p, projected, alpha=self.weight)
 
     def _enhance_top_block_input(self, module, args):
         if self._context is None:
