@@ -34,7 +34,9 @@ KEYS_ADDED_LATER = {
     "MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES": False,
     "MODEL.MEMORY.OBJECT_EMBEDDING": "final_box",
     "MODEL.MEMORY.WRITE_STRIDE": 1,
+    "MODEL.MEMORY.STORAGE_DTYPE": "float32",
 }
+STORAGE_DTYPES = ("float32", "float16")
 
 
 def add_memory_config(cfg):
@@ -94,6 +96,10 @@ def add_memory_config(cfg):
     # over the kept pixels, and a cell seen only by skipped pixels counts no view (tools/benchmark_memory.py
     # measures how much the written memory differs).
     m.WRITE_STRIDE = 1
+    # Storage of each stream's memory features (M, or the pixel memory's hidden states): "float32", or "float16" for
+    # half the memory (about 1.6 MB per 100 m^2 observed with d2 = 512); writes and reads compute in float32, and each
+    # write's sum is rounded to float16 (tools/benchmark_memory.py measures the error of |M| this gives).
+    m.STORAGE_DTYPE = "float32"
     # Box-only detectors: a box pixel belongs to the object if its depth is within this many
     # metres of the object's median depth in the box.
     m.BOX_DEPTH_TOLERANCE = 0.5
@@ -231,6 +237,8 @@ def check_memory_config(cfg):
         raise ValueError(f"MODEL.MEMORY.PROJ_INIT={m.PROJ_INIT!r}: expected 'zeros' or 'xavier'")
     if not (isinstance(m.get("WRITE_STRIDE", 1), int) and m.get("WRITE_STRIDE", 1) >= 1):
         raise ValueError(f"MODEL.MEMORY.WRITE_STRIDE={m.WRITE_STRIDE!r} must be an integer >= 1")
+    if m.get("STORAGE_DTYPE", "float32") not in STORAGE_DTYPES:
+        raise ValueError(f"MODEL.MEMORY.STORAGE_DTYPE={m.STORAGE_DTYPE!r}: expected one of {STORAGE_DTYPES}")
     if m.get("OBJECT_EMBEDDING", "scored") not in OBJECT_EMBEDDINGS:
         raise ValueError(f"MODEL.MEMORY.OBJECT_EMBEDDING={m.OBJECT_EMBEDDING!r}: expected one of {OBJECT_EMBEDDINGS}")
     exclude = m.get("PRECOMPUTED_EXCLUDE", "")

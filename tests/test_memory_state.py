@@ -141,3 +141,38 @@ def test_state_on_another_device_is_rejected():
     assert s.device == torch.device("meta")
     with pytest.raises(ValueError, match="state.to"):
         mem.write([s], torch.full((1, 2, 4), 2.1), K1, POSE1, [ObjectObservations.empty(4)])
+
+
+def test_float16_storage_halves_the_features_and_reads_in_float32(tmp_path):
+    """MODEL.MEMORY.STORAGE_DTYPE float16: the store creates and loads float16 states; writes compute in float32 and
+    round each frame's sum to float16, reads return float32 within float16's rounding of the float32 memory."""
+    from detic_memory.geometry import pose_from_xyz_theta
+    from detic_memory.memory import ImplicitObjectMemory, ObjectObservations
+    from detic_memory.modeling.memory_store import MemoryStore
+
+    memory = ImplicitObjectMemory(feature_dim=8)
+    full, half = MemoryStore(memory), MemoryStore(memory, dtype=torch.float16)
+    K = torch.tensor([[[40.0, 0.0, 31.5], [0.0, 40.0, 23.5], [0.0, 0.0, 1.0]]])
+    gen = torch.Generator().manual_seed(0)
+    for frame in range(5):
+        depth = 1.0 + 4.0 * torch.rand(1, 48, 64, generator=gen)
+        pose = pose_from_xyz_theta(0.2 * frame, 0.0, 1.0, 0.1 * frame)[None]
+        obs = ObjectObservations(torch.randn(3, 8, generator=gen), torch.full((3,), 0.9),
+                                 boxes=torch.tensor([[0.0, 0.0, 30.0, 40.0], [20.0, 5.0, 64.0, 30.0], [5, 30, 50, 48]]))
+        memory.write([full.state("s"), half.state("s")], depth.expand(2, -1, -1), K.expand(2, -1, -1),
+                     pose.expand(2, -1, -1), [obs, obs])
+    a, b = full.get("s"), half.get("s")
+    assert b.features.dtype == torch.float16 and torch.equal(a.cells(), b.cells())
+    assert torch.equal(a.counts[: a.num_cells], b.counts[: b.num_cells])
+    assert b.state_dict()["features"].element_size() == 2
+    depth = torch.full((1, 48, 64), 2.0)
+    pose = pose_from_xyz_theta(0.4, 0.0, 1.0, 0.2)[None]
+    za, zb = memory.read([a], depth, K, pose, [(12, 16)])[0], memory.read([b], depth, K, pose, [(12, 16)])[0]
+    assert zb.dtype == torch.float32 and za.abs().sum() > 0
+    torch.testing.assert_close(zb, za, rtol=5e-3, atol=5e-3)
+    path = str(tmp_path / "half.pth")
+    half.save(path)
+    loaded = MemoryStore(memory, dtype=torch.float16)
+    loaded.load(path)
+    assert loaded.get("s").features.dtype == torch.float16
+    assert torch.equal(loaded.get("s").cell_values(normalise=False), b.cell_values(normalise=False))

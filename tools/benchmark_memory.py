@@ -119,11 +119,11 @@ def make_frames(n, path_end, K, gen):
     return frames
 
 
-def prefill(memory, path, K, gen, checkpoints, device, feature_dim):
+def prefill(memory, path, K, gen, checkpoints, device, feature_dim, dtype=torch.float32):
     """Write one 80x60 frame per path step; snapshot the state at the given path lengths (metres)."""
     h, w = 60, 80
     Ks = scale_intrinsics(K, (H, W), (h, w))
-    state = memory.init_state(device=device)
+    state = memory.init_state(device=device, dtype=dtype)
     snaps = {}
     for k, (x, y, th) in enumerate(path):
         depth = indoor_depth(h, w, Ks, gen).to(device)
@@ -263,9 +263,11 @@ def report(name, times, stages):
     split = " ".join(f"{s}={median_ms(v):7.1f} ms" for s, v in stages[name].items())
     rest = statistics.median([m - b - sum(stages[name][s][i] for s in stages[name])
                               for i, (m, b) in enumerate(zip(times[name], times["base"]))])
+    staged = sum(statistics.median(v) for v in stages[name].values())
     print(f"  {name:34s} base={t_base * 1e3:7.1f} ms memory={t_mem * 1e3:7.1f} ms "
           f"ratio={t_mem / t_base:.3f} (per-frame ratios: median {statistics.median(ratios):.3f}, "
-          f"{min(ratios):.3f}-{max(ratios):.3f}) | {split} rest={rest * 1e3:6.1f} ms")
+          f"{min(ratios):.3f}-{max(ratios):.3f}) | {split} rest={rest * 1e3:6.1f} ms | "
+          f"1 + stages / base = {1 + staged / t_base:.3f}")
     return t_mem / t_base
 
 
@@ -441,14 +443,20 @@ def main(argv=None):
         report("200m", times_g, stages_g)
         growth = statistics.median(times_g["200m"]) / statistics.median(times_g["10m"])
         print(f"  per-frame time at 200 m / at 10 m: {growth:.3f} (target <= 1.1)")
-        for length, snap in sorted(snaps.items()):
-            used = sum(v.numel() * v.element_size() for v in snap.state_dict().values() if torch.is_tensor(v))
-            half = sum(v.numel() * (2 if v.is_floating_point() else v.element_size())
-                       for v in snap.state_dict().values() if torch.is_tensor(v))
-            area = snap.observed_area_m2
-            print(f"  after {length:5.0f} m: cells={snap.num_cells} object_rows={snap.num_feature_rows} "
-                  f"area={area:.1f} m^2 | MB per 100 m^2: fp32 {used / area * 100 / 1e6:.2f}, "
-                  f"fp16 {half / area * 100 / 1e6:.2f}")
+        # the same walk written into float32 and float16 storage (MODEL.MEMORY.STORAGE_DTYPE), identical inputs
+        memory = implicit.model.memory
+        stored = {dt: prefill(memory, path, K, torch.Generator().manual_seed(1), (10.0, 200.0), device, memory.out_dim,
+                              dtype=dt) for dt in (torch.float32, torch.float16)}
+        for length in (10.0, 200.0):
+            full, half = stored[torch.float32][length], stored[torch.float16][length]
+            area = full.observed_area_m2
+            size = {dt: sum(v.numel() * v.element_size() for v in s.state_dict().values() if torch.is_tensor(v))
+                    for dt, s in ((torch.float32, full), (torch.float16, half))}
+            m_full, m_half = full.cell_values(), half.clone().to(dtype=torch.float32).cell_values()
+            error = float((m_half - m_full).norm() / m_full.norm())
+            print(f"  after {length:5.0f} m: cells={full.num_cells} object_rows={full.num_feature_rows} "
+                  f"area={area:.1f} m^2 | MB per 100 m^2: float32 {size[torch.float32] / area * 100 / 1e6:.2f}, "
+                  f"float16 {size[torch.float16] / area * 100 / 1e6:.2f} (|M| relative error {100 * error:.3f} %)")
 
         # 4. training and precomputation
         print("4. training step (2 frames, SGD) and precomputation")

@@ -125,7 +125,7 @@ class SpatialMemory(nn.Module):
         sizes: Sequence[Sequence[int]],
     ) -> List[Tensor]:
         """Egocentric memory features z_m: one ``(B, out_dim, h, w)`` tensor per ``(h, w)`` in ``sizes``."""
-        dtype = states[0].dtype if len(states) else torch.float32
+        dtype = torch.promote_types(states[0].dtype, torch.float32) if len(states) else torch.float32
         return self._read_lookup(states, depth, intrinsics, pose, sizes, dtype)
 
     def forward(self, states, depth, intrinsics, pose, sizes):
@@ -162,7 +162,8 @@ class SpatialMemory(nn.Module):
             rows = torch.where(valid[b] & (rows >= 0), rows, torch.full_like(rows, -1))
             cells, inverse = torch.unique(rows, return_inverse=True)  # -1 (nothing to read) is one entry
             values = self._cell_values(st, cells, cells >= 0, out=None)  # (U, out_dim), zero for -1
-            table = weight.to(values.dtype) @ values.t()  # (D, U)
+            dtype = torch.promote_types(weight.dtype, values.dtype)  # float16 storage computes in float32
+            table = weight.to(dtype) @ values.to(dtype).t()  # (D, U)
             for l, part in enumerate(table.index_select(1, inverse).split(counts, dim=1)):
                 per_level[l].append(part)
         return [torch.stack(v, dim=0).view(B, -1, h, w) for v, (h, w) in zip(per_level, sizes)]

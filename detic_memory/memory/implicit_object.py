@@ -129,11 +129,15 @@ class ImplicitObjectMemory(SpatialMemory):
         rc = rows.clamp(min=0)
         fi = st.feature_index[rc]
         has = found & (fi >= 0)
-        if out is None:
-            out = torch.empty(rows.numel(), self.out_dim, dtype=st.dtype, device=st.device)
+        if out is None:  # float16 storage reads in float32
+            out = torch.empty(rows.numel(), self.out_dim, dtype=torch.promote_types(st.dtype, torch.float32),
+                              device=st.device)
         if st.num_feature_rows == 0:
             return out.zero_()
-        torch.index_select(st.features, 0, fi.clamp(min=0), out=out)
+        if out.dtype == st.features.dtype:
+            torch.index_select(st.features, 0, fi.clamp(min=0), out=out)
+        else:
+            out.copy_(st.features.index_select(0, fi.clamp(min=0)))
         v = st.counts[rc].clamp(min=1).to(out.dtype)
         scale = torch.where(has, 1.0 / v, torch.zeros_like(v))
         return out.mul_(scale[:, None])

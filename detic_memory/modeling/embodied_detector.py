@@ -152,7 +152,8 @@ class EmbodiedDetector:
         self.backbone = MemoryBackbone(
             base=self.backbone, memory=memory, in_features=levels, weight=weight, proj_init=m.PROJ_INIT
         )
-        self.memory_store = MemoryStore(memory, persist=m.PERSIST)
+        self.memory_store = MemoryStore(memory, persist=m.PERSIST,
+                                        dtype=getattr(torch, m.get("STORAGE_DTYPE", "float32")))
         self.memory_persist = m.PERSIST
         self.memory_write_in_training = bool(m.WRITE_IN_TRAINING)
         self.memory_write_stride = int(m.get("WRITE_STRIDE", 1))
@@ -338,7 +339,7 @@ class EmbodiedDetector:
         memory of the training scenes) are untouched and back in place afterwards. Evaluation during
         training uses it."""
         kept = self.memory_store
-        self.memory_store = MemoryStore(self.memory, persist=kept.persist)
+        self.memory_store = MemoryStore(self.memory, persist=kept.persist, dtype=kept.dtype)
         try:
             yield self.memory_store
         finally:

@@ -23,11 +23,12 @@ _VERSION = 1
 
 
 class MemoryStore:
-    def __init__(self, memory, persist: str = "scene"):
+    def __init__(self, memory, persist: str = "scene", dtype: torch.dtype = torch.float32):
         if persist not in ("scene", "episode"):
             raise ValueError(f"persist={persist!r}: expected 'scene' or 'episode'")
         self.memory = memory
         self.persist = persist
+        self.dtype = dtype  # of the states it creates and loads (MODEL.MEMORY.STORAGE_DTYPE)
         self._states: Dict[Hashable, object] = {}
         self._episodes: Dict[Hashable, Optional[Hashable]] = {}
         self.episode_parts: Dict[Hashable, Dict[Hashable, object]] = {}  # stream -> episode -> what it wrote
@@ -49,12 +50,13 @@ class MemoryStore:
             raise KeyError(f"no memory for stream_id={stream_id!r}; known streams: {self.stream_ids}")
         return self._states[stream_id]
 
-    def state(self, stream_id, episode_id=None, device=None, dtype=torch.float32):
-        """The state to use for a frame of ``stream_id`` / ``episode_id``, created when needed."""
+    def state(self, stream_id, episode_id=None, device=None, dtype=None):
+        """The state to use for a frame of ``stream_id`` / ``episode_id``, created when needed (``dtype``: the
+        store's by default)."""
         state = self._states.get(stream_id)
         new_episode = self.persist == "episode" and self._episodes.get(stream_id) != episode_id
         if state is None or new_episode:
-            state = self.memory.init_state(device=device, dtype=dtype)
+            state = self.memory.init_state(device=device, dtype=dtype or self.dtype)
             self._states[stream_id] = state
         elif device is not None and state.device != torch.device(device):
             state = state.to(device)
@@ -62,7 +64,7 @@ class MemoryStore:
         self._episodes[stream_id] = episode_id
         return state
 
-    def states_for(self, stream_ids: Sequence, episode_ids: Sequence, device=None, dtype=torch.float32):
+    def states_for(self, stream_ids: Sequence, episode_ids: Sequence, device=None, dtype=None):
         """One state per batch element, in batch order (elements of one stream share it)."""
         return [self.state(s, e, device=device, dtype=dtype) for s, e in zip(stream_ids, episode_ids)]
 
@@ -134,7 +136,7 @@ class MemoryStore:
         for sid, entry in streams.items():
             if not isinstance(entry, dict) or "state" not in entry:
                 raise ValueError(f"{source}: stream {sid!r} has no 'state'")
-            state = self.memory.init_state(device=device)
+            state = self.memory.init_state(device=device, dtype=self.dtype)
             try:
                 state.load_state_dict(entry["state"])
             except (KeyError, ValueError, RuntimeError, TypeError) as e:
@@ -149,7 +151,7 @@ class MemoryStore:
                 raise ValueError(f"{source}: episode_parts of stream {sid!r}, which the file has no state for")
             parts[sid] = {}
             for e, sd in episodes.items():
-                part = self.memory.init_state(device=device)
+                part = self.memory.init_state(device=device, dtype=self.dtype)
                 try:
                     part.load_state_dict(sd)
                 except (KeyError, ValueError, RuntimeError, TypeError) as err:
