@@ -80,17 +80,12 @@ def trained_with(cfg, config_yaml: str, stamp: str) -> bool:
     written = yaml.safe_load(text) or {}
     for path, legacy in KEYS_ADDED_LATER.items():  # a key the saved config predates: it ran with the legacy value
         *parents, leaf = path.split(".")
-        node, there = written, True
+        in_file, in_saved = written, saved
         for part in parents:
-            node = node.get(part) if isinstance(node, dict) else None
-            there = isinstance(node, dict)
-            if not there:
-                break
-        if not (there and leaf in node):
-            target = saved
-            for part in parents:
-                target = target.setdefault(part, {})
-            target[leaf] = legacy
+            in_file = in_file.get(part, {}) if isinstance(in_file, dict) else {}
+            in_saved = in_saved.setdefault(part, {})
+        if not (isinstance(in_file, dict) and leaf in in_file):
+            in_saved[leaf] = legacy
     return saved == yaml.safe_load(cfg.dump())  # as values (dumps differ in YAML anchors)
 
 

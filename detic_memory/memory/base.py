@@ -149,12 +149,7 @@ class SpatialMemory(nn.Module):
         self._check_batch(states, depth, intrinsics, pose)
         sizes = [(int(s[0]), int(s[1])) for s in sizes]
         B = depth.shape[0]
-        keys_l, valid_l = [], []
-        for hw in sizes:
-            k, v = self.pixel_cells(depth, intrinsics, pose, size=hw)
-            keys_l.append(k.reshape(B, -1))
-            valid_l.append(v.reshape(B, -1))
-        keys, valid = torch.cat(keys_l, dim=1), torch.cat(valid_l, dim=1)
+        keys, valid = self._pixel_keys(depth, intrinsics, pose, sizes)
         counts = [h * w for h, w in sizes]
         per_level = [[] for _ in sizes]
         for b, st in enumerate(states):
@@ -167,6 +162,17 @@ class SpatialMemory(nn.Module):
             for l, part in enumerate(table.index_select(1, inverse).split(counts, dim=1)):
                 per_level[l].append(part)
         return [torch.stack(v, dim=0).view(B, -1, h, w) for v, (h, w) in zip(per_level, sizes)]
+
+    def _pixel_keys(self, depth: Tensor, intrinsics: Tensor, pose: Tensor, sizes: Sequence[Tuple[int, int]]):
+        """(keys, valid), each (B, P): the cell key and validity of every feature pixel of every size, sizes one
+        after the other (each row-major)."""
+        B = depth.shape[0]
+        keys, valid = [], []
+        for hw in sizes:
+            k, v = self.pixel_cells(depth, intrinsics, pose, size=hw)
+            keys.append(k.reshape(B, -1))
+            valid.append(v.reshape(B, -1))
+        return torch.cat(keys, dim=1), torch.cat(valid, dim=1)
 
     def _read_lookup(
         self,
@@ -187,13 +193,7 @@ class SpatialMemory(nn.Module):
         self._check_batch(states, depth, intrinsics, pose)
         sizes = [(int(s[0]), int(s[1])) for s in sizes]
         B = depth.shape[0]
-        keys_l, valid_l = [], []
-        for hw in sizes:
-            k, v = self.pixel_cells(depth, intrinsics, pose, size=hw)
-            keys_l.append(k.reshape(B, -1))
-            valid_l.append(v.reshape(B, -1))
-        keys = torch.cat(keys_l, dim=1)  # (B, P)
-        valid = torch.cat(valid_l, dim=1)
+        keys, valid = self._pixel_keys(depth, intrinsics, pose, sizes)
         bounds = [0]
         for h, w in sizes:
             bounds.append(bounds[-1] + h * w)

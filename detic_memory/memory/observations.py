@@ -144,8 +144,17 @@ def object_pixels(
     """The valid-depth pixels of each kept object (:func:`object_pixel_mask`), as pairs ``(obj, pix)``: ``obj`` (Q,)
     in ``[0, K)`` (position in ``keep``) and ``pix`` (Q,) flat pixel indices ``v * W + u``, ordered by object, then
     pixel."""
-    obj, pix = object_pixel_mask(obs, keep, depth, valid, depth_tolerance).nonzero(as_tuple=True)
-    return obj, pix
+    return object_pixel_mask(obs, keep, depth, valid, depth_tolerance).nonzero(as_tuple=True)
+
+
+def _bin_holding(counts: Tensor, rank: Tensor) -> Tuple[Tensor, Tensor]:
+    """For per-group histograms ``counts`` (G, bins) and ranks (G,): the bin holding each group's ``rank``-th
+    smallest value (the first bin whose cumulative count exceeds the rank) and the number of values in the bins
+    before it."""
+    cum = torch.cumsum(counts, dim=1)
+    target = (cum <= rank[:, None]).sum(dim=1).clamp(max=counts.shape[1] - 1)
+    before = torch.where(target > 0, cum.gather(1, (target - 1).clamp(min=0)[:, None])[:, 0], torch.zeros_like(rank))
+    return target, before
 
 
 def box_median_depths(depth: Tensor, inside: Tensor, candidates: Optional[Tensor] = None, bins: int = 256) -> Tensor:
@@ -154,9 +163,8 @@ def box_median_depths(depth: Tensor, inside: Tensor, candidates: Optional[Tensor
     others may hold anything finite.
 
     The depths are binned once for all boxes (``bins`` bins between the minimum and maximum of the candidates); each
-    box's histogram
-    over its pixels gives the bin holding its median rank, and only that bin's (pixel, box) pairs are listed, then
-    :func:`kth_smallest_per_group` finds the rank within it. Binning is monotone in depth, so the result equals a
+    box's histogram over its pixels gives the bin holding its median rank, and only that bin's (pixel, box) pairs are
+    listed, then :func:`kth_smallest_per_group` finds the rank within it. Binning is monotone in depth, so the result equals a
     full sort's."""
     K, P = inside.shape
     dev = depth.device
@@ -174,9 +182,7 @@ def box_median_depths(depth: Tensor, inside: Tensor, candidates: Optional[Tensor
     hist = hist.to(torch.int64)
     n = hist.sum(dim=1)
     rank = torch.div(n - 1, 2, rounding_mode="floor").clamp(min=0)
-    cum = torch.cumsum(hist, dim=1)
-    med_bin = (cum <= rank[:, None]).sum(dim=1).clamp(max=bins - 1)  # first bin whose cumulative count > rank
-    before = torch.where(med_bin > 0, cum.gather(1, (med_bin - 1).clamp(min=0)[:, None])[:, 0], torch.zeros_like(n))
+    med_bin, before = _bin_holding(hist, rank)
     k, p = (inside & (b[None, :] == med_bin[:, None])).nonzero(as_tuple=True)
     return kth_smallest_per_group(depth[p], k, K, (rank - before).to(torch.int64))
 
@@ -222,10 +228,7 @@ def kth_smallest_per_group(values: Tensor, group: Tensor, n_groups: int, rank: T
         span = (hi - lo)[g]  # > 0: flat groups are done
         b = ((v - lo[g]) / span * bins).floor().clamp(max=bins - 1).to(torch.int64)  # (v - lo) / span in [0, 1]
         counts = torch.bincount(g * bins + b, minlength=n_groups * bins).view(n_groups, bins)
-        cum = torch.cumsum(counts, dim=1)
-        target = (cum <= rank[:, None]).sum(dim=1).clamp(max=bins - 1)  # first bin whose cumulative count > rank
-        before = torch.where(target > 0, cum.gather(1, (target - 1).clamp(min=0)[:, None])[:, 0],
-                             torch.zeros_like(rank))
+        target, before = _bin_holding(counts, rank)
         rank = rank - before
         sel = b == target[g]
         v, g = v[sel], g[sel]

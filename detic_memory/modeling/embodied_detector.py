@@ -296,19 +296,16 @@ class EmbodiedDetector:
         depth, intrinsics = subsample_pixels(context.depth, context.intrinsics, stride)
         observations = []
         for inst in detections:
+            masks = inst.pred_masks if inst.has("pred_masks") and len(inst) > 0 else None
+            soft = masks is not None and masks.dim() == 4  # N x 1 x M x M masks of the mask head
+            if masks is not None and not soft:  # image masks: padded as the depth is, sampled with it below
+                masks = torch.nn.functional.pad(masks.bool(), (0, width - masks.shape[-1], 0, height - masks.shape[-2]))
             obs = ObjectObservations(features=inst.pred_embeddings.detach(), scores=inst.scores.detach(),
-                                     boxes=inst.pred_boxes.tensor.detach())
-            if stride > 1:
-                obs = obs.subsample(stride)
-            if inst.has("pred_masks") and len(inst) > 0:
-                masks = inst.pred_masks
-                if masks.dim() == 4:  # N x 1 x M x M soft masks of the mask head, pasted at the kept pixels
-                    masks = paste_masks_in_image(masks[:, 0], Boxes(obs.boxes), depth.shape[-2:], threshold=0.5)
-                else:  # image masks: padded as the depth is, then sampled at the kept pixels
-                    masks = torch.nn.functional.pad(
-                        masks.bool(), (0, width - masks.shape[-1], 0, height - masks.shape[-2]))
-                    masks = masks[:, stride // 2::stride, stride // 2::stride]
-                obs = ObjectObservations(obs.features, obs.scores, masks=masks.bool(), boxes=obs.boxes)
+                                     masks=None if soft else masks, boxes=inst.pred_boxes.tensor.detach())
+            obs = obs.subsample(stride)
+            if soft:  # pasted directly at the kept pixels
+                pasted = paste_masks_in_image(masks[:, 0], Boxes(obs.boxes), depth.shape[-2:], threshold=0.5)
+                obs = ObjectObservations(obs.features, obs.scores, masks=pasted, boxes=obs.boxes)
             observations.append(obs)
         self.memory.write(context.states, depth, intrinsics, context.pose, observations)
 
