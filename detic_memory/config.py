@@ -28,6 +28,7 @@ MEMORY_TYPES = ("implicit_object", "explicit_object", "implicit_pixel")
 ORACLE_WRITES = ("", "model_embedding", "text_embedding")
 PERSIST_MODES = ("scene", "episode")
 OBJECT_EMBEDDINGS = ("scored", "final_box")
+WRITTEN_FEATURES = ("object_embedding", "class_embedding")
 # Keys added after configs were first saved (by trainings, in checkpoints' folders), with the value a config saved
 # before the key existed behaved as: a saved config without the key is read with that value, not today's default.
 KEYS_ADDED_LATER = {
@@ -35,6 +36,8 @@ KEYS_ADDED_LATER = {
     "MODEL.MEMORY.OBJECT_EMBEDDING": "final_box",
     "MODEL.MEMORY.WRITE_STRIDE": 1,
     "MODEL.MEMORY.STORAGE_DTYPE": "float32",
+    "MODEL.MEMORY.WRITTEN_FEATURE": "object_embedding",
+    "MODEL.MEMORY.DECAY": 1.0,
 }
 STORAGE_DTYPES = ("float32", "float16")
 
@@ -90,6 +93,11 @@ def add_memory_config(cfg):
     # kept from the forward pass, no extra work); "final_box" = the final box pooled again through the last stage's
     # box head (a second ROI pass).
     m.OBJECT_EMBEDDING = "scored"
+    # What the implicit object memory writes for each detection: "object_embedding" = its z_o (Eq. 4, the paper);
+    # "class_embedding" = the (L2-normalised) text embedding z_l of its predicted class, the vector its
+    # zero-shot classifier compares z_o with (beyond the paper: the write the text-embedding oracle makes, from the
+    # detector's own boxes and classes). Needs a box predictor with class text embeddings.
+    m.WRITTEN_FEATURE = "object_embedding"
     # The object memories write every WRITE_STRIDE-th pixel of the frame in each direction (the middle pixel of each
     # stride x stride block; its depth, mask value and box test as in the full image): 1 = every pixel (Eq. 5-7
     # exactly). A larger stride makes the write's cost fall with its square; each cell's average F is then taken
@@ -100,6 +108,12 @@ def add_memory_config(cfg):
     # half the memory (about 1.6 MB per 100 m^2 observed with d2 = 512); writes and reads compute in float32, and each
     # write's sum is rounded to float16 (tools/benchmark_memory.py measures the error of |M| this gives).
     m.STORAGE_DTYPE = "float32"
+    # Forgetting between visits of a place (beyond the paper): when a memory file is loaded for a new visit
+    # (EmbodiedPredictor.load_memory, tools/run_stream.py --memory), every cell's view count V and feature sum M are
+    # multiplied by DECAY (V rounded, at least 1): each cell keeps its mean M / V, and the new visit's observations
+    # weigh more against it, so that objects moved since are overwritten sooner. 1 = remember all (the paper).
+    # Object memories only.
+    m.DECAY = 1.0
     # Box-only detectors: a box pixel belongs to the object if its depth is within this many
     # metres of the object's median depth in the box.
     m.BOX_DEPTH_TOLERANCE = 0.5
@@ -241,6 +255,22 @@ def check_memory_config(cfg):
         raise ValueError(f"MODEL.MEMORY.STORAGE_DTYPE={m.STORAGE_DTYPE!r}: expected one of {STORAGE_DTYPES}")
     if m.get("OBJECT_EMBEDDING", "scored") not in OBJECT_EMBEDDINGS:
         raise ValueError(f"MODEL.MEMORY.OBJECT_EMBEDDING={m.OBJECT_EMBEDDING!r}: expected one of {OBJECT_EMBEDDINGS}")
+    decay = m.get("DECAY", 1.0)
+    if not (isinstance(decay, (int, float)) and 0 < decay <= 1):
+        raise ValueError(f"MODEL.MEMORY.DECAY={decay!r} must be in (0, 1] (1: no forgetting)")
+    if decay != 1 and m.TYPE == "implicit_pixel":
+        raise ValueError(f"MODEL.MEMORY.DECAY={decay!r} scales the object memories' M and V; MODEL.MEMORY.TYPE "
+                         "'implicit_pixel' holds GRU hidden states")
+    written = m.get("WRITTEN_FEATURE", "object_embedding")
+    if written not in WRITTEN_FEATURES:
+        raise ValueError(f"MODEL.MEMORY.WRITTEN_FEATURE={written!r}: expected one of {WRITTEN_FEATURES}")
+    if written != "object_embedding" and m.TYPE != "implicit_object":
+        raise ValueError(f"MODEL.MEMORY.WRITTEN_FEATURE={written!r} is an implicit object memory's write, not "
+                         f"MODEL.MEMORY.TYPE={m.TYPE!r}'s")
+    if written != "object_embedding" and m.get("ORACLE_WRITE", "") == "model_embedding":
+        raise ValueError(f"MODEL.MEMORY.WRITTEN_FEATURE={written!r} contradicts MODEL.MEMORY.ORACLE_WRITE="
+                         "'model_embedding' (which writes z_o); use ORACLE_WRITE 'text_embedding' for ground-truth "
+                         "boxes with their class embeddings")
     exclude = m.get("PRECOMPUTED_EXCLUDE", "")
     if exclude not in ("", "episode"):
         raise ValueError(f"MODEL.MEMORY.PRECOMPUTED_EXCLUDE={exclude!r}: expected '' or 'episode'")

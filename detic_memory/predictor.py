@@ -21,7 +21,7 @@ from .config import memory_enabled
 from .data.transforms import transform_depth, transform_intrinsics
 from .modeling import build_model
 
-__all__ = ["EmbodiedPredictor"]
+__all__ = ["EmbodiedPredictor", "BasePredictor"]
 
 
 class EmbodiedPredictor:
@@ -55,8 +55,14 @@ class EmbodiedPredictor:
     def save_memory(self, path: str, stream_ids=None):
         self.model.save_memory(path, stream_ids)
 
-    def load_memory(self, path: str):
-        self.model.load_memory(path)
+    def load_memory(self, path: str, decay: Optional[float] = None):
+        """Load the memory saved by :meth:`save_memory` (an earlier visit); its streams are then decayed by
+        ``decay`` (default ``MODEL.MEMORY.DECAY``; 1 keeps everything). Returns the loaded stream ids."""
+        loaded = self.model.load_memory(path)
+        factor = float(self.cfg.MODEL.MEMORY.get("DECAY", 1.0) if decay is None else decay)
+        if factor != 1:
+            self.model.memory_store.decay(factor, loaded)
+        return loaded
 
     @torch.no_grad()
     def __call__(self, rgb, depth, intrinsics, pose, stream_id="default", episode_id: Optional[int] = 0):
@@ -108,3 +114,26 @@ class EmbodiedPredictor:
             "frame_index": frame_index,
         }
         return self.model([inputs])[0]["instances"]
+
+
+class BasePredictor:
+    """A detector without memory behind :class:`EmbodiedPredictor`'s call (Detectron2's ``DefaultPredictor``; the
+    frame's depth and pose are not used): the base of a comparison on the same stream (``tools/run_stream.py`` with
+    a config without memory)."""
+
+    def __init__(self, cfg):
+        from detectron2.engine import DefaultPredictor
+
+        if memory_enabled(cfg):
+            raise ValueError("BasePredictor runs a detector without memory; use EmbodiedPredictor for this config")
+        self.cfg = cfg.clone()
+        self._predictor = DefaultPredictor(self.cfg)
+        self.model = self._predictor.model
+
+    @torch.no_grad()
+    def __call__(self, rgb, depth=None, intrinsics=None, pose=None, stream_id="default",
+                 episode_id: Optional[int] = 0):
+        rgb = np.asarray(rgb)
+        if rgb.ndim != 3 or rgb.shape[2] != 3:
+            raise ValueError(f"rgb must be H x W x 3, got shape {rgb.shape}")
+        return self._predictor(np.ascontiguousarray(rgb[:, :, ::-1]))["instances"]  # DefaultPredictor takes BGR

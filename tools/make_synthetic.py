@@ -6,6 +6,13 @@ builtin dataset names `embodied_synthetic_<split>` look for):
 
     python tools/make_synthetic.py --output datasets/synthetic/train --split train \
         --scenes 2 --episodes-per-scene 10 --frames-per-episode 20 --size 320x240 --seed 0
+
+With ``--format tum`` each scene's walk is written as a TUM-style RGB-D folder instead (rgb/, depth/, rgb.txt,
+depth.txt, groundtruth.txt, intrinsics.txt, and the ground truth as annotations.json), as a robot records it, for
+``tools/run_stream.py``: ``--output`` is that folder for one scene, and holds one folder per scene for several:
+
+    python tools/make_synthetic.py --format tum --output recordings/walk --split test \
+        --scenes 1 --episodes-per-scene 5 --frames-per-episode 20 --size 320x240
 """
 import argparse
 import json
@@ -14,7 +21,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from detic_memory.synthetic.generate import SPLITS, generate_split  # noqa: E402
+from detic_memory.synthetic.generate import SPLITS, generate_split, scene_id_for  # noqa: E402
 
 
 def parse_size(text):
@@ -41,7 +48,12 @@ def main(argv=None):
     p.add_argument("--camera-height", type=float, default=1.25, help="metres")
     p.add_argument("--workers", type=int, default=1, help="processes (scenes render in parallel)")
     p.add_argument("--no-validate", action="store_true", help="skip validating the written split")
+    p.add_argument("--format", choices=["dataset", "tum"], default="dataset",
+                   help="dataset: the project's format (annotations.json over rgb/, depth/); tum: a TUM-style RGB-D "
+                        "folder per scene (see above)")
     args = p.parse_args(argv)
+    if args.format == "tum":
+        return export_tum(args)
     stats = generate_split(args.output, args.split, args.scenes, args.episodes_per_scene, args.frames_per_episode,
                            args.size, args.seed, args.hfov, args.camera_height, workers=args.workers)
     print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in stats.items()}))
@@ -51,6 +63,28 @@ def main(argv=None):
         report = validate_dataset(os.path.join(args.output, "annotations.json"), check_depth_content=False)
         print(report.format(max_lines=20))
         return 0 if report.ok else 1
+    return 0
+
+
+def export_tum(args) -> int:
+    import shutil
+    import tempfile
+
+    from detic_memory.synthetic.export_tum import export_tum_folder
+
+    parent = os.path.dirname(os.path.abspath(args.output))
+    os.makedirs(parent, exist_ok=True)
+    rendered = tempfile.mkdtemp(prefix=".render_", dir=parent)
+    try:
+        generate_split(rendered, args.split, args.scenes, args.episodes_per_scene, args.frames_per_episode,
+                       args.size, args.seed, args.hfov, args.camera_height, workers=args.workers)
+        split_json = os.path.join(rendered, "annotations.json")
+        for s in range(args.scenes):
+            sid = scene_id_for(args.split, s)
+            folder = args.output if args.scenes == 1 else os.path.join(args.output, sid)
+            print(json.dumps(export_tum_folder(split_json, folder, sid)))
+    finally:
+        shutil.rmtree(rendered, ignore_errors=True)
     return 0
 
 

@@ -74,6 +74,12 @@ arms:
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
     precompute: true
     opts: [MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES, true, MODEL.MEMORY.SCORE_THRESH, 0.5]
+  # beyond the paper: each detection written as its predicted class's text embedding instead of its z_o (the
+  # text-embedding oracle's write, from the detector's own boxes and classes), z_o being what limits the oracle (a)
+  - model: implicit_object_class_embedding
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    opts: [MODEL.MEMORY.WRITTEN_FEATURE, class_embedding]
   # lever 5: fine-tuning 1000 iterations instead of 300, memory and its own control
   - model: control_1000
     config: configs/synthetic/Detic-C2_R18_Synthetic.yaml
@@ -89,6 +95,7 @@ evaluations:
                                               implicit_object, implicit_object_lambda1, implicit_object_lambda20,
                                               implicit_object_frozen_base_100, implicit_object_normalized,
                                               implicit_object_normalized_tau02, implicit_object_normalized_tau05,
+                                              implicit_object_class_embedding,
                                               control_1000, implicit_object_normalized_1000]}
   - {splits: [test, ood, train_probe], protocol: scene, models: [control, implicit_object]}
   # the lever chosen on val (lambda 1: the best val median of the memories the detector writes), touched once

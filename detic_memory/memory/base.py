@@ -36,6 +36,7 @@ class SpatialMemory(nn.Module):
 
     kind = "spatial"
     aux_fields: dict = {}
+    scaled_aux_fields: tuple = ()  # aux fields proportional to a cell's feature sum M (scaled with it by decay)
 
     def __init__(
         self,
@@ -86,6 +87,11 @@ class SpatialMemory(nn.Module):
             aux_fields=self.aux_fields,
             kind=self.kind,
         )
+
+    def decay(self, state: MemoryState, factor: float) -> MemoryState:
+        """Forgetting between visits (``MODEL.MEMORY.DECAY``): every cell's view count V and feature sum M scaled by
+        ``factor`` (V rounded, at least 1), its mean M / V kept (:meth:`MemoryState.decay_views_`)."""
+        return state.decay_views_(factor, self.scaled_aux_fields)
 
     # ---------------------------------------------------------------------------------------------- helpers
     def _check_batch(self, states: Sequence[MemoryState], depth: Tensor, intrinsics: Tensor, pose: Tensor):

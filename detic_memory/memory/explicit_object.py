@@ -43,6 +43,7 @@ class ExplicitObjectMemory(ImplicitObjectMemory):
 
     kind = "explicit_object"
     aux_fields = {"norm": torch.float32, "label": torch.int64}
+    scaled_aux_fields = ("norm",)  # |M|'s norm; the label (M's direction) is unchanged by a scale
 
     def __init__(
         self,

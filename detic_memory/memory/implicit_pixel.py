@@ -32,6 +32,12 @@ class ImplicitPixelMemory(SpatialMemory):
 
     kind = "implicit_pixel"
 
+    def decay(self, state, factor: float):
+        if factor != 1:
+            raise ValueError("MODEL.MEMORY.DECAY scales the object memories' feature sums M and view counts V; the "
+                             "implicit pixel memory holds GRU hidden states, which have neither")
+        return state
+
     def __init__(
         self,
         pixel_dim: int = 256,

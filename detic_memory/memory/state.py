@@ -18,7 +18,7 @@ A hard limit ``max_cells`` on observed cells raises :class:`MemoryCapacityError`
 from __future__ import annotations
 
 import math
-from typing import Dict, Optional
+from typing import Dict, Optional, Sequence
 
 import torch
 from torch import Tensor
@@ -347,6 +347,26 @@ class MemoryState:
         self.sorted_keys, self.sorted_rows = torch.sort(keys)
         self.num_cells, self.num_feature_rows = n, m
         self.meta = {k[5:]: str(v) for k, v in sd.items() if k.startswith("meta.")}
+        return self
+
+    def decay_views_(self, factor: float, scaled_aux: Sequence[str] = ()) -> "MemoryState":
+        """Forget a fraction of what was seen, keeping what it says: each seen cell's view count V becomes
+        max(1, round(``factor`` V)) and its feature row M (and the aux fields named in ``scaled_aux``) is scaled by
+        V_new / V, so that the mean M / V is unchanged and later observations weigh more against it (the next
+        visit of a place whose objects may have moved)."""
+        if not 0 < factor <= 1:
+            raise ValueError(f"decay factor must be in (0, 1], got {factor}")
+        n = self.num_cells
+        v = self.counts[:n]
+        new = torch.where(v > 0, torch.round(v.double() * factor).clamp(min=1).to(v.dtype), v)
+        fi = self.feature_index[:n]
+        has = (fi >= 0) & (v > 0)
+        rows = fi[has]
+        ratio = new[has].double() / v[has].double()
+        self.features[rows] = (self.features[rows].double() * ratio[:, None]).to(self.features.dtype)
+        for name in scaled_aux:
+            self.aux[name][rows] = (self.aux[name][rows].double() * ratio).to(self.aux[name].dtype)
+        self.counts[:n] = new
         return self
 
     # ------------------------------------------------------------------------------------------------ views

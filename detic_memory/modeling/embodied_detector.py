@@ -162,6 +162,10 @@ class EmbodiedDetector:
         if self.memory_oracle == "text_embedding" and text_embeddings(roi_heads) is None:
             raise ValueError("MODEL.MEMORY.ORACLE_WRITE='text_embedding' needs a box predictor with class text "
                              "embeddings (a zero-shot head)")
+        self.memory_written_feature = str(m.get("WRITTEN_FEATURE", "object_embedding"))
+        if self.memory_written_feature == "class_embedding" and text_embeddings(roi_heads) is None:
+            raise ValueError("MODEL.MEMORY.WRITTEN_FEATURE='class_embedding' needs a box predictor with class text "
+                             "embeddings (a zero-shot head)")
         self._pending_pixel_write = None
         self._memory_pixel_level = levels[0]
         # z_o of the final detections: the features their proposals were scored on, or their boxes pooled again
@@ -288,9 +292,11 @@ class EmbodiedDetector:
         return written
 
     def _write_objects(self, context: MemoryContext, detections: Optional[List[Instances]]):
-        """Write the detections (Eq. 4-7) with the frame's depth, at every ``MODEL.MEMORY.WRITE_STRIDE``-th pixel."""
+        """Write the detections (Eq. 4-7) with the frame's depth, at every ``MODEL.MEMORY.WRITE_STRIDE``-th pixel;
+        each with its z_o, or with its class's text embedding (``MODEL.MEMORY.WRITTEN_FEATURE``)."""
         if detections is None:
             raise RuntimeError("the ROI heads produced no detections to write (was the forward hook bypassed?)")
+        classes = text_embeddings(self.roi_heads) if self.memory_written_feature == "class_embedding" else None
         stride = self.memory_write_stride
         height, width = context.depth.shape[-2:]
         depth, intrinsics = subsample_pixels(context.depth, context.intrinsics, stride)
@@ -300,7 +306,8 @@ class EmbodiedDetector:
             soft = masks is not None and masks.dim() == 4  # N x 1 x M x M masks of the mask head
             if masks is not None and not soft:  # image masks: padded as the depth is, sampled with it below
                 masks = torch.nn.functional.pad(masks.bool(), (0, width - masks.shape[-1], 0, height - masks.shape[-2]))
-            obs = ObjectObservations(features=inst.pred_embeddings.detach(), scores=inst.scores.detach(),
+            features = (inst.pred_embeddings if classes is None else classes[inst.pred_classes]).detach()
+            obs = ObjectObservations(features=features, scores=inst.scores.detach(),
                                      masks=None if soft else masks, boxes=inst.pred_boxes.tensor.detach())
             obs = obs.subsample(stride)
             if soft:  # pasted directly at the kept pixels
@@ -328,7 +335,7 @@ class EmbodiedDetector:
         self.memory_store.save(path, stream_ids)
 
     def load_memory(self, path):
-        self.memory_store.load(path, device=self.device)
+        return self.memory_store.load(path, device=self.device)
 
     @contextlib.contextmanager
     def isolated_memory(self):

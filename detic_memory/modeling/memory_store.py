@@ -103,6 +103,14 @@ class MemoryStore:
         self._states[stream_id] = state
         self._episodes[stream_id] = episode_id
 
+    def decay(self, factor: float, stream_ids: Optional[Iterable] = None):
+        """Forget a fraction of every stream's memory (or of ``stream_ids``'), keeping each cell's mean: see
+        :meth:`~detic_memory.memory.base.SpatialMemory.decay`. For the next visit of a place."""
+        for sid in (self.stream_ids if stream_ids is None else list(stream_ids)):
+            self.memory.decay(self.get(sid), factor)
+            for part in self.episode_parts.get(sid, {}).values():
+                self.memory.decay(part, factor)
+
     # ------------------------------------------------------------------ files
     def state_dict(self, stream_ids: Optional[Iterable] = None):
         ids = self.stream_ids if stream_ids is None else list(stream_ids)
@@ -161,6 +169,7 @@ class MemoryStore:
             self.set(sid, state, episode)
             self.episode_parts.pop(sid, None)
         self.episode_parts.update(parts)
+        return list(loaded)
 
     def save(self, path: str, stream_ids: Optional[Iterable] = None):
         """Write the states (all, or ``stream_ids``) to ``path`` atomically."""
@@ -168,11 +177,11 @@ class MemoryStore:
         atomic_write(path, lambda f: torch.save(data, f))
 
     def load(self, path: str, device=None):
-        """Load states saved by :meth:`save` (streams in the file replace those in the store)."""
+        """Load states saved by :meth:`save` (streams in the file replace those in the store); returns their ids."""
         if not os.path.isfile(path):
             raise FileNotFoundError(f"memory file not found: {path}")
         try:
             data = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as e:  # unpickling errors have many types
             raise ValueError(f"{path}: cannot be read as a memory file ({e})") from e
-        self.load_state_dict(data, source=path, device=device)
+        return self.load_state_dict(data, source=path, device=device)

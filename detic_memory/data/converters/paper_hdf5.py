@@ -16,7 +16,7 @@ camera-to-world convention with a z-up world.  Detection strings are parsed by w
 """
 import ast
 import os
-from typing import Any, Dict, Iterable, List, Optional, Sequence
+from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -27,7 +27,7 @@ from ..classes import PAPER_15_CLASSES
 from ..format import EmbodiedCocoWriter, encode_mask, write_depth_png
 from .conventions import habitat_to_opencv_pose
 
-__all__ = ["parse_detection_literal", "convert_paper_hdf5", "read_episode_file"]
+__all__ = ["parse_detection_literal", "convert_paper_hdf5", "read_episode_file", "frame_ground_truth"]
 
 _WRAPPERS = {"tensor", "array", "asarray", "as_tensor", "Tensor", "Boxes", "list", "tuple"}
 
@@ -92,6 +92,40 @@ def _scene_and_episode(path: str, scene_from: str):
     raise ValueError(f"scene_from must be 'parent' or 'stem', got {scene_from!r}")
 
 
+def frame_ground_truth(ep: Dict[str, np.ndarray], f: int, num_classes: int, box_format: str = "xyxy",
+                       class_offset: int = 0, masks: bool = True) -> Tuple[List, int]:
+    """The ground-truth objects of frame ``f`` of an episode (:func:`read_episode_file`): a list of (0-based class,
+    (x0, y0, x1, y1) clipped to the image, instance mask (H x W bool: the class mask inside the box) or None), and
+    how many boxes were dropped (class out of range, or empty once clipped)."""
+    if box_format not in ("xyxy", "xywh"):
+        raise ValueError("box_format must be 'xyxy' or 'xywh'")
+    if "detection_data" not in ep:
+        return [], 0
+    H, W = ep["rgb"].shape[1:3]
+    det = parse_detection_literal(ep["detection_data"][f])
+    boxes = np.asarray(det.get("gt_boxes", []), dtype=np.float64).reshape(-1, 4)
+    cls = np.asarray(det.get("gt_classes", []), dtype=np.int64).reshape(-1)
+    seg = ep.get("segmentation_data") if masks else None
+    objects, skipped = [], 0
+    for box, c in zip(boxes, cls):
+        idx = int(c) + class_offset
+        if not 0 <= idx < num_classes:
+            skipped += 1
+            continue
+        x0, y0, x1, y1 = box if box_format == "xyxy" else (box[0], box[1], box[0] + box[2], box[1] + box[3])
+        x0, y0, x1, y1 = max(0.0, x0), max(0.0, y0), min(float(W), x1), min(float(H), y1)
+        if x1 <= x0 or y1 <= y0:
+            skipped += 1
+            continue
+        m = None
+        if seg is not None:
+            m = np.zeros((H, W), dtype=bool)
+            ys, xs = slice(int(np.floor(y0)), int(np.ceil(y1))), slice(int(np.floor(x0)), int(np.ceil(x1)))
+            m[ys, xs] = seg[f][ys, xs] == idx + 1
+        objects.append((idx, (x0, y0, x1, y1), m))
+    return objects, skipped
+
+
 def convert_paper_hdf5(files: Iterable[str], output_dir: str, classes: Sequence[str] = PAPER_15_CLASSES,
                        box_format: str = "xyxy", class_offset: int = 0, scene_from: str = "parent",
                        masks: bool = True, depth_multiplier: float = 10.0, hfov_deg: float = 90.0,
@@ -134,29 +168,12 @@ def convert_paper_hdf5(files: Iterable[str], output_dir: str, classes: Sequence[
             write_depth_png(os.path.join(output_dir, depth_rel), depth[f].astype(np.float64) * depth_multiplier, 1000.0)
             pose = habitat_to_opencv_pose(ep["sensor_positions"][f], ep["sensor_rotations"][f])
             image_id = writer.add_image(rgb_rel, depth_rel, H, W, K, pose, scene_id, episode_id, f, 1000.0)
-            if "detection_data" not in ep:
-                continue
-            det = parse_detection_literal(ep["detection_data"][f])
-            boxes = np.asarray(det.get("gt_boxes", []), dtype=np.float64).reshape(-1, 4)
-            cls = np.asarray(det.get("gt_classes", []), dtype=np.int64).reshape(-1)
-            seg = ep.get("segmentation_data")
-            for box, c in zip(boxes, cls):
-                idx = int(c) + class_offset
-                if not 0 <= idx < len(classes):
-                    skipped += 1
-                    continue
-                x0, y0, x1, y1 = box if box_format == "xyxy" else (box[0], box[1], box[0] + box[2], box[1] + box[3])
-                x0, y0, x1, y1 = max(0.0, x0), max(0.0, y0), min(float(W), x1), min(float(H), y1)
-                if x1 <= x0 or y1 <= y0:
-                    skipped += 1
-                    continue
+            objects, dropped = frame_ground_truth(ep, f, len(classes), box_format, class_offset, masks)
+            skipped += dropped
+            for idx, (x0, y0, x1, y1), m in objects:
                 segm, area = None, (x1 - x0) * (y1 - y0)
-                if masks and seg is not None:
-                    m = np.zeros((H, W), dtype=bool)
-                    ys, xs = slice(int(np.floor(y0)), int(np.ceil(y1))), slice(int(np.floor(x0)), int(np.ceil(x1)))
-                    m[ys, xs] = seg[f][ys, xs] == idx + 1
-                    if m.any():
-                        segm, area = encode_mask(m), float(m.sum())
+                if m is not None and m.any():
+                    segm, area = encode_mask(m), float(m.sum())
                 writer.add_annotation(image_id, idx + 1, [x0, y0, x1 - x0, y1 - y0], segm, area)
     writer.save(os.path.join(output_dir, "annotations.json"))
     return {"images": len(writer.images), "annotations": len(writer.annotations), "skipped_boxes": skipped,

@@ -23,7 +23,7 @@ from ..format import EmbodiedCocoWriter
 from .conventions import (HABITAT_WORLD_TO_ZUP, OPENGL_TO_OPENCV_CAMERA, YDOWN_WORLD_TO_ZUP, convert_pose,
                           quat_xyzw_to_matrix)
 
-__all__ = ["read_timestamp_list", "read_tum_poses", "associate", "convert_rgbd_folder"]
+__all__ = ["read_timestamp_list", "read_tum_poses", "associate", "read_rgbd_folder", "convert_rgbd_folder"]
 
 _WORLD = {"z": np.eye(3), "y": HABITAT_WORLD_TO_ZUP, "-y": YDOWN_WORLD_TO_ZUP}
 _CAMERA = {"opencv": np.eye(3), "opengl": OPENGL_TO_OPENCV_CAMERA}
@@ -84,6 +84,46 @@ def associate(times_a: Sequence[float], times_b: Sequence[float], max_dt: float)
     return pairs
 
 
+def read_rgbd_folder(folder: str, intrinsics: Sequence[float], poses_file: str = "groundtruth.txt",
+                     rgb_list: str = "rgb.txt", depth_list: str = "depth.txt", stride: int = 1, max_dt: float = 0.02,
+                     world_up: str = "z", camera: str = "opencv") -> Dict:
+    """The frames of the recording in ``folder``, matched and converted (nothing written).
+
+    Returns ``{"K": 3 x 3, "height": H, "width": W, "frames": [(rgb path, depth path (both relative to folder),
+    4 x 4 camera-to-world pose in the project's convention), ...], "unmatched_rgb": int}``."""
+    if world_up not in _WORLD or camera not in _CAMERA:
+        raise ValueError(f"world_up in {sorted(_WORLD)}, camera in {sorted(_CAMERA)}")
+    if len(intrinsics) != 4:
+        raise ValueError(f"intrinsics must be (fx, fy, cx, cy), got {list(intrinsics)}")
+    fx, fy, cx, cy = [float(v) for v in intrinsics]
+    K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+    for sub in ("rgb", "depth"):
+        if not os.path.isdir(os.path.join(folder, sub)) and not os.path.isfile(os.path.join(folder, f"{sub}.txt")):
+            raise FileNotFoundError(f"{folder}: no {sub}/ folder and no {sub}.txt list (a TUM-style RGB-D folder has "
+                                    "rgb/, depth/ and a poses file)")
+    if not os.path.isfile(os.path.join(folder, poses_file)):
+        raise FileNotFoundError(f"{os.path.join(folder, poses_file)}: no poses file ('timestamp tx ty tz qx qy qz qw' "
+                                "per line)")
+    rgbs = read_timestamp_list(folder, rgb_list, "rgb")
+    depths = read_timestamp_list(folder, depth_list, "depth")
+    poses = read_tum_poses(os.path.join(folder, poses_file))
+    rd = associate([t for t, _ in rgbs], [t for t, _ in depths], max_dt)
+    rp = dict(associate([rgbs[i][0] for i, _ in rd], [t for t, _, _ in poses], max_dt))
+    frames = []
+    for k, (i, j) in enumerate(rd):
+        if k in rp:
+            _, pos, quat = poses[rp[k]]
+            T = convert_pose(quat_xyzw_to_matrix(quat), pos, _WORLD[world_up], _CAMERA[camera])
+            frames.append((rgbs[i][1], depths[j][1], T))
+    matched = len(frames)
+    frames = frames[::max(1, stride)]
+    if not frames:
+        raise ValueError(f"{folder}: no frame has RGB, depth and a pose within {max_dt} s")
+    with Image.open(os.path.join(folder, frames[0][0])) as im:
+        W, H = im.size
+    return {"K": K, "height": H, "width": W, "frames": frames, "unmatched_rgb": len(rgbs) - matched}
+
+
 def convert_rgbd_folder(folder: str, output_json: str, intrinsics: Sequence[float], depth_scale: float = 5000.0,
                         poses_file: str = "groundtruth.txt", rgb_list: str = "rgb.txt", depth_list: str = "depth.txt",
                         scene_id: Optional[str] = None, frames_per_episode: int = 20, stride: int = 1,
@@ -99,35 +139,17 @@ def convert_rgbd_folder(folder: str, output_json: str, intrinsics: Sequence[floa
         camera: ``opencv`` (x right, y down, z forward; TUM) | ``opengl`` (x right, y up, looking along -z).
     Returns statistics (frames, episodes, unmatched frames).
     """
-    if world_up not in _WORLD or camera not in _CAMERA:
-        raise ValueError(f"world_up in {sorted(_WORLD)}, camera in {sorted(_CAMERA)}")
-    fx, fy, cx, cy = [float(v) for v in intrinsics]
-    K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
-    rgbs = read_timestamp_list(folder, rgb_list, "rgb")
-    depths = read_timestamp_list(folder, depth_list, "depth")
-    poses = read_tum_poses(os.path.join(folder, poses_file))
-    rd = associate([t for t, _ in rgbs], [t for t, _ in depths], max_dt)
-    rp = dict(associate([rgbs[i][0] for i, _ in rd], [t for t, _, _ in poses], max_dt))
-    frames = []
-    for k, (i, j) in enumerate(rd):
-        if k in rp:
-            frames.append((rgbs[i][1], depths[j][1], poses[rp[k]]))
-    matched = len(frames)
-    frames = frames[::max(1, stride)]
-    if not frames:
-        raise ValueError(f"{folder}: no frame has RGB, depth and a pose within {max_dt} s")
+    rec = read_rgbd_folder(folder, intrinsics, poses_file, rgb_list, depth_list, stride, max_dt, world_up, camera)
+    frames, K, H, W = rec["frames"], rec["K"], rec["height"], rec["width"]
     scene_id = scene_id or os.path.basename(os.path.normpath(folder))
     out_dir = os.path.dirname(os.path.abspath(output_json))
-    with Image.open(os.path.join(folder, frames[0][0])) as im:
-        W, H = im.size
     writer = EmbodiedCocoWriter(classes, info={"info": {"description": f"converted RGB-D recording {folder}"},
                                                "embedding_file": "mp3d_clip.npy"})
-    for n, (rgb_rel, depth_rel, (_, pos, quat)) in enumerate(frames):
-        T = convert_pose(quat_xyzw_to_matrix(quat), pos, _WORLD[world_up], _CAMERA[camera])
+    for n, (rgb_rel, depth_rel, T) in enumerate(frames):
         writer.add_image(
             os.path.relpath(os.path.join(folder, rgb_rel), out_dir),
             os.path.relpath(os.path.join(folder, depth_rel), out_dir),
             H, W, K, T, scene_id, n // frames_per_episode, n % frames_per_episode, depth_scale)
     writer.save(output_json)
     return {"frames": len(frames), "episodes": (len(frames) + frames_per_episode - 1) // frames_per_episode,
-            "unmatched_rgb": len(rgbs) - matched, "output": output_json}
+            "unmatched_rgb": rec["unmatched_rgb"], "output": output_json}

@@ -1,0 +1,91 @@
+#!/usr/bin/env python
+"""Run the embodied detector over a recorded RGB-D stream: a TUM-style RGB-D folder, a dataset in the project's
+format, or the paper's HDF5 episodes (read directly; see detic_memory/data/streams.py).
+
+    python tools/run_stream.py --config-file configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml \
+        --input recordings/walk --output output/stream/walk --save-memory output/stream/walk.pth \
+        MODEL.WEIGHTS output/demo/memory/model_final.pth
+
+    # the next visit, starting from the memory of the first (the same --stream-id names the place)
+    python tools/run_stream.py --config-file ... --input recordings/walk_2 --output output/stream/walk_2 \
+        --memory output/stream/walk.pth --stream-id walk MODEL.WEIGHTS ...
+
+Writes detections.json, overlays/, run.mp4 (run.gif without an MP4 encoder), memory_map.png, memory.pth,
+summary.json and, when the stream has ground truth, recall.json (the paper's object-recall task) and the run's AP50
+(in summary.json). A config without memory runs the base detector on the same stream, for comparison.
+"""
+import argparse
+import json
+import os
+import shutil
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from detic_memory.data.streams import open_stream  # noqa: E402
+from detic_memory.engine import load_config  # noqa: E402
+from detic_memory.engine.stream import run_stream  # noqa: E402
+from detic_memory.config import memory_enabled  # noqa: E402
+from detic_memory.predictor import BasePredictor, EmbodiedPredictor  # noqa: E402
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config-file", required=True, help="a config with memory (MODEL.MEMORY.ENABLED True)")
+    p.add_argument("--input", required=True, help="TUM-style folder, annotations.json (or its folder), .h5 file(s)")
+    p.add_argument("--output", required=True, help="folder for the outputs")
+    p.add_argument("--memory", default="", help="memory file to start from (e.g. an earlier visit's --save-memory)")
+    p.add_argument("--save-memory", default="", help="also save the final memory here")
+    p.add_argument("--stream-id", default=None,
+                   help="the place's name: the memory every frame reads and writes (default: the stream's scene id; "
+                        "a TUM-style folder's is its folder name). Use one name across visits of one place")
+    p.add_argument("--intrinsics", type=float, nargs=4, default=None, metavar=("FX", "FY", "CX", "CY"),
+                   help="a TUM-style folder's camera (default: its intrinsics.txt)")
+    p.add_argument("--depth-scale", type=float, default=5000.0, help="a TUM-style folder's depth units per metre")
+    p.add_argument("--frames-per-episode", type=int, default=100,
+                   help="a TUM-style folder's episode length (memory resets per episode only with "
+                        "MODEL.MEMORY.PERSIST episode)")
+    p.add_argument("--recall-episode-length", type=int, default=100, help="the object-recall task's episodes")
+    p.add_argument("--max-frames", type=int, default=0, help="only the first N frames (0: all)")
+    p.add_argument("--no-video", action="store_true")
+    p.add_argument("--no-overlays", action="store_true")
+    p.add_argument("opts", nargs=argparse.REMAINDER, help="config overrides: KEY VALUE ...")
+    args = p.parse_args(argv)
+    cfg = load_config(args.config_file, args.opts)
+    if cfg.MODEL.WEIGHTS and "://" not in cfg.MODEL.WEIGHTS and not os.path.isfile(cfg.MODEL.WEIGHTS):
+        raise FileNotFoundError(f"MODEL.WEIGHTS {cfg.MODEL.WEIGHTS}: no such file (train one, e.g. with `make demo`, "
+                                "and pass MODEL.WEIGHTS <its model_final.pth>; MODEL.WEIGHTS '' runs untrained)")
+    stream = open_stream(args.input, intrinsics=args.intrinsics, depth_scale=args.depth_scale,
+                         frames_per_episode=args.frames_per_episode)
+    print(f"[run_stream] {args.input}: {len(stream)} frames ({stream.kind}"
+          f"{', with ground truth' if stream.has_ground_truth else ''})")
+    if memory_enabled(cfg):
+        predictor = EmbodiedPredictor(cfg)
+    else:
+        if args.memory or args.save_memory:
+            raise ValueError(f"--config-file {args.config_file} has no memory (MODEL.MEMORY.ENABLED False): "
+                             "--memory / --save-memory need one")
+        predictor = BasePredictor(cfg)
+        print("[run_stream] the config has no memory: running the base detector (no memory map or file)")
+    if args.memory:
+        if not os.path.isfile(args.memory):
+            raise FileNotFoundError(f"--memory {args.memory}: no such file")
+        predictor.load_memory(args.memory)
+        print(f"[run_stream] memory of {predictor.memory_store.stream_ids} loaded from {args.memory}")
+    summary = run_stream(predictor, stream, args.output, stream_id=args.stream_id, video=not args.no_video,
+                         overlays=not args.no_overlays, max_frames=args.max_frames,
+                         recall_episode_length=args.recall_episode_length)
+    if args.save_memory:
+        os.makedirs(os.path.dirname(os.path.abspath(args.save_memory)), exist_ok=True)
+        tmp = args.save_memory + ".tmp"
+        shutil.copyfile(os.path.join(args.output, "memory.pth"), tmp)
+        os.replace(tmp, args.save_memory)
+        summary["written"]["saved_memory"] = args.save_memory
+    print(f"[run_stream] {summary['frames']} frames in {summary['seconds']:.1f} s: "
+          f"{summary['frames_per_second']:.2f} frames/s")
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
