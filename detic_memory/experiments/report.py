@@ -209,6 +209,48 @@ def _headroom_section(path: str) -> List[str]:
     return lines + [""]
 
 
+VISIT_ARMS = {
+    "base": "base (control detector, no memory)",
+    "reset": "memory reset before each visit",
+    "kept": "memory kept across visits",
+    "kept_decay": "memory kept, decayed between visits",
+}
+
+
+def _visits_section(path: str) -> List[str]:
+    """The table of ``tools/visits_experiment.py``'s file for this experiment, if there is one."""
+    if not os.path.isfile(path):
+        return []
+    with open(path) as f:
+        try:
+            data = json.load(f)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: not valid JSON ({e})") from e
+    if not isinstance(data, dict) or not isinstance(data.get("rows"), list):
+        raise ValueError(f"{path}: not a visits result (needs 'rows')")
+    places = data.get("places", [])
+    moved = "; ".join(
+        f"{p['place']} ({p['frames']} frames a visit): " + ", ".join(
+            f"visit {v + 1} swaps " + " and ".join(f"{a}/{b}" for _, _, a, b in pairs)
+            for v, pairs in enumerate(p["moved"]) if pairs)
+        for p in places)
+    lines = [f"Memory across visits (`python {data.get('command', 'tools/visits_experiment.py')}`, commit "
+             f"`{data.get('commit', 'unknown')}`, {data.get('wall_time_s', 0):.0f} s): {data.get('visits')} visits "
+             f"of each of {len(places)} synthetic places of the test style, some objects swapped between visits, "
+             "visit 3 walking the path backwards. The detectors: "
+             f"`{data.get('control')}` (base) and `{data.get('memory')}` (memory), one per seed; decay "
+             f"{data.get('decay')} (chosen beforehand, not tuned). The object-recall task (the paper's Table 4 "
+             "rules, one episode a visit) counted over the places, and AP50 (mean over the places); median "
+             "[min–max] over the seeds.", "", f"Moved: {moved}.", "",
+             "| arm | visit | recall | precision | accuracy | AP50 |", "| --- | --- | --- | --- | --- | --- |"]
+    for row in data["rows"]:
+        cells = [VISIT_ARMS.get(row["arm"], row["arm"]), str(row["visit"])]
+        for key, scale in (("recall", 100.0), ("precision", 100.0), ("accuracy", 100.0), ("ap50", 1.0)):
+            cells.append(_cell(summarize([None if v is None else scale * v for v in row[key]])))
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines + ["", "Recall, precision and accuracy in percent.", ""]
+
+
 def write_report(results_dir: str, output: str, figures: bool = True) -> str:
     """Write ``output`` (markdown) from every result in ``results_dir``; returns its text."""
     results = load_results(results_dir)
@@ -241,6 +283,7 @@ def write_report(results_dir: str, output: str, figures: bool = True) -> str:
         for protocol in dict.fromkeys(r["protocol"] for r in result["rows"]):
             lines += [f"Protocol `{protocol}`:", ""] + _table(result, protocol) + [""]
         lines += _headroom_section(os.path.join(results_dir, "headroom", f"{name}.json"))
+        lines += _visits_section(os.path.join(results_dir, "visits", f"{name}.json"))
         if figures:
             folder = os.path.dirname(output)
             for kind, draw in (("ap50", _figure_ap50), ("stages", _figure_stages), ("base_curve", _figure_curve)):

@@ -24,7 +24,7 @@ from .render import Renderer
 from .scene import build_scene
 from .styles import style_for_split
 
-__all__ = ["SPLITS", "scene_id_for", "render_episode", "generate_split", "generate_split_cached"]
+__all__ = ["SPLITS", "scene_id_for", "render_episode", "frame_annotations", "generate_split", "generate_split_cached"]
 
 SPLITS = {"train": 0, "val": 1, "test": 2, "ood": 3}
 DEPTH_SCALE = 1000.0
@@ -52,6 +52,22 @@ def render_episode(scene, renderer: Renderer, nav, seed: int, split: str, scene_
     return out
 
 
+def frame_annotations(instance: np.ndarray, scene, min_area: int) -> List[Dict]:
+    """The annotations of a rendered frame's instance map: every labelled instance with at least ``min_area``
+    visible pixels (category_id, bbox XYWH, RLE segmentation, area, instance_id, truncated)."""
+    anns = []
+    ids, counts = np.unique(instance, return_counts=True)
+    for iid, cnt in zip(ids, counts):
+        cat = int(scene.instance_category[iid]) if iid > 0 else 0
+        if cat == 0 or cnt < min_area:
+            continue
+        mask = instance == iid
+        truncated = bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
+        anns.append(dict(category_id=cat, bbox=mask_to_xywh(mask), segmentation=encode_mask(mask), area=float(cnt),
+                         instance_id=int(iid), truncated=truncated))
+    return anns
+
+
 def _scene_job(args) -> Tuple[List[Dict], List[Dict], int]:
     (output, split, seed, s_idx, episodes, frames, width, height, hfov, cam_h, quality, progress_q) = args
     style = style_for_split(split)
@@ -74,17 +90,7 @@ def _scene_job(args) -> Tuple[List[Dict], List[Dict], int]:
             images.append(dict(file_name=rgb_rel, depth_file_name=depth_rel, height=height, width=width,
                                intrinsics=fr["K"], pose=fr["pose"], scene_id=sid, episode_id=e, frame_index=f,
                                depth_scale=DEPTH_SCALE))
-            inst = fr["instance"]
-            ids, counts = np.unique(inst, return_counts=True)
-            for iid, cnt in zip(ids, counts):
-                cat = int(scene.instance_category[iid]) if iid > 0 else 0
-                if cat == 0 or cnt < min_area:
-                    continue
-                mask = inst == iid
-                box = mask_to_xywh(mask)
-                truncated = bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
-                anns.append(dict(image=local_id, category_id=cat, bbox=box, segmentation=encode_mask(mask),
-                                 area=float(cnt), instance_id=int(iid), truncated=truncated))
+            anns += [dict(image=local_id, **a) for a in frame_annotations(fr["instance"], scene, min_area)]
             if progress_q is not None:
                 progress_q.put(1)
     return images, anns, s_idx
