@@ -149,3 +149,31 @@ def test_online_oracle_writes_during_training():
         model([wall_frame()])
     z_m = read_back(model, wall_frame())
     assert torch.equal((z_m.abs().sum(0) > 0).all(0), torch.arange(W) <= 63)  # the ground-truth box, as at test
+
+
+def test_matched_oracle_writes_only_the_objects_the_detector_found():
+    from detic_memory.modeling.memory_backbone import MemoryContext
+
+    model = build_model(cfg_with_oracle("matched_text_embedding", zero_shot=True)).eval()
+    model.memory_score_thresh = 0.3
+    item = wall_frame()
+    truth = Instances((H, W))
+    truth.gt_boxes = Boxes(torch.tensor([[0.0, 0.0, 64.0, 96.0], [64.0, 0.0, 128.0, 96.0], [0.0, 0.0, 32.0, 48.0]]))
+    truth.gt_classes = torch.tensor([3, 5, 7])
+    item["instances"] = truth
+    dets = Instances((H, W))
+    # object 0: found (IoU 0.9 with box 0, its class, 0.8 > tau_s); object 1: a detection on it, wrong class;
+    # object 2: a detection of its class on it, scoring 0.2 (below tau_s)
+    dets.pred_boxes = Boxes(torch.tensor([[0.0, 0.0, 64.0, 86.4], [64.0, 0.0, 128.0, 96.0], [0.0, 0.0, 32.0, 48.0]]))
+    dets.pred_classes = torch.tensor([3, 6, 7])
+    dets.scores = torch.tensor([0.8, 0.9, 0.2])
+    context = MemoryContext(states=[], depth=torch.zeros(1, H, W), intrinsics=K[None], pose=torch.eye(4)[None])
+    context.detections = [dets]
+    (written,) = model._oracle_detections(context, [item])
+    assert written.pred_classes.tolist() == [3]
+    torch.testing.assert_close(written.pred_boxes.tensor, truth.gt_boxes.tensor[:1])
+    mp3d = torch.from_numpy(np.load(os.path.join(REPO, "datasets", "metadata", "mp3d_clip.npy")).astype(np.float32))
+    torch.testing.assert_close(written.pred_embeddings[0], F.normalize(mp3d[3], dim=0))
+    dets.scores = torch.tensor([0.3, 0.9, 0.9])  # object 0's detection now at tau_s exactly (not above); object 2's above
+    (written,) = model._oracle_detections(context, [item])
+    assert written.pred_classes.tolist() == [7]

@@ -42,6 +42,10 @@ def main(argv=None):
     p.add_argument("--intrinsics", type=float, nargs=4, default=None, metavar=("FX", "FY", "CX", "CY"),
                    help="a TUM-style folder's camera (default: its intrinsics.txt)")
     p.add_argument("--depth-scale", type=float, default=5000.0, help="a TUM-style folder's depth units per metre")
+    p.add_argument("--poses", default="groundtruth.txt", help="a TUM-style folder's poses file")
+    p.add_argument("--world-up", choices=["z", "y", "-y"], default="z", help="a TUM-style folder's world up axis")
+    p.add_argument("--camera", choices=["opencv", "opengl"], default="opencv",
+                   help="a TUM-style folder's camera axes")
     p.add_argument("--frames-per-episode", type=int, default=100,
                    help="a TUM-style folder's episode length (memory resets per episode only with "
                         "MODEL.MEMORY.PERSIST episode)")
@@ -56,7 +60,8 @@ def main(argv=None):
         raise FileNotFoundError(f"MODEL.WEIGHTS {cfg.MODEL.WEIGHTS}: no such file (train one, e.g. with `make demo`, "
                                 "and pass MODEL.WEIGHTS <its model_final.pth>; MODEL.WEIGHTS '' runs untrained)")
     stream = open_stream(args.input, intrinsics=args.intrinsics, depth_scale=args.depth_scale,
-                         frames_per_episode=args.frames_per_episode)
+                         frames_per_episode=args.frames_per_episode, poses_file=args.poses, world_up=args.world_up,
+                         camera=args.camera)
     print(f"[run_stream] {args.input}: {len(stream)} frames ({stream.kind}"
           f"{', with ground truth' if stream.has_ground_truth else ''})")
     if memory_enabled(cfg):

@@ -159,9 +159,10 @@ class EmbodiedDetector:
         self.memory_write_stride = int(m.get("WRITE_STRIDE", 1))
         self.memory_precomputed_exclude = str(m.get("PRECOMPUTED_EXCLUDE", ""))
         self.memory_oracle = m.get("ORACLE_WRITE", "")
-        if self.memory_oracle == "text_embedding" and text_embeddings(roi_heads) is None:
-            raise ValueError("MODEL.MEMORY.ORACLE_WRITE='text_embedding' needs a box predictor with class text "
-                             "embeddings (a zero-shot head)")
+        if self.memory_oracle.endswith("text_embedding") and text_embeddings(roi_heads) is None:
+            raise ValueError(f"MODEL.MEMORY.ORACLE_WRITE={self.memory_oracle!r} needs a box predictor with class "
+                             "text embeddings (a zero-shot head)")
+        self.memory_score_thresh = float(m.SCORE_THRESH)
         self.memory_written_feature = str(m.get("WRITTEN_FEATURE", "object_embedding"))
         if self.memory_written_feature == "class_embedding" and text_embeddings(roi_heads) is None:
             raise ValueError("MODEL.MEMORY.WRITTEN_FEATURE='class_embedding' needs a box predictor with class text "
@@ -268,13 +269,19 @@ class EmbodiedDetector:
     def _oracle_detections(self, context: MemoryContext, batched_inputs) -> List[Instances]:
         """The ground truth of each input as detections to write (``MODEL.MEMORY.ORACLE_WRITE``, an upper bound):
         its boxes (and masks, when the dataset has them) with score 1 and, as features, the model's own z_o of those
-        boxes (``model_embedding``) or the text embedding of their class (``text_embedding``)."""
+        boxes (``model_embedding``) or the text embedding of their class (``text_embedding``; ``matched_text_embedding``:
+        only the objects that a detection of the frame, of their class and scoring above tau_s, overlaps with
+        IoU >= 0.5)."""
         mode, written = self.memory_oracle, []
+        if mode == "matched_text_embedding" and context.detections is None:
+            raise RuntimeError("MODEL.MEMORY.ORACLE_WRITE='matched_text_embedding' needs the frame's detections")
         for i, x in enumerate(batched_inputs):
             if "instances" not in x:
                 raise KeyError(f"{_where(i, x)} has no 'instances': MODEL.MEMORY.ORACLE_WRITE={mode!r} writes the "
                                "ground truth, which the test data must carry (the embodied mapper keeps it)")
             gt = x["instances"].to(self.device)
+            if mode == "matched_text_embedding":
+                gt = gt[self._found_by_detections(gt, context.detections[i])]
             inst = Instances(gt.image_size)
             inst.pred_boxes = gt.gt_boxes
             inst.scores = torch.ones(len(gt), device=self.device)
@@ -290,6 +297,17 @@ class EmbodiedDetector:
                 inst.pred_embeddings = text_embeddings(self.roi_heads)[gt.gt_classes]
             written.append(inst)
         return written
+
+    def _found_by_detections(self, gt: Instances, detections: Instances) -> torch.Tensor:
+        """(M,) bool: the ground-truth objects a detection of their class scoring above tau_s overlaps by IoU >= 0.5."""
+        from detectron2.structures import pairwise_iou
+
+        dets = detections[detections.scores > self.memory_score_thresh]
+        if len(gt) == 0 or len(dets) == 0:
+            return torch.zeros(len(gt), dtype=torch.bool, device=self.device)
+        iou = pairwise_iou(gt.gt_boxes, dets.pred_boxes.to(self.device))  # (M, N)
+        same = gt.gt_classes[:, None] == dets.pred_classes.to(self.device)[None, :]
+        return ((iou >= 0.5) & same).any(dim=1)
 
     def _write_objects(self, context: MemoryContext, detections: Optional[List[Instances]]):
         """Write the detections (Eq. 4-7) with the frame's depth, at every ``MODEL.MEMORY.WRITE_STRIDE``-th pixel;
