@@ -230,18 +230,20 @@ def _visits_section(path: str) -> List[str]:
         raise ValueError(f"{path}: not a visits result (needs 'rows')")
     places = data.get("places", [])
     moved = "; ".join(
-        f"{p['place']} ({p['frames']} frames a visit): " + ", ".join(
+        f"{p['place']}: " + ", ".join(
             f"visit {v + 1} swaps " + " and ".join(f"{a}/{b}" for _, _, a, b in pairs)
             for v, pairs in enumerate(p["moved"]) if pairs)
         for p in places)
     lines = [f"Memory across visits (`python {data.get('command', 'tools/visits_experiment.py')}`, commit "
              f"`{data.get('commit', 'unknown')}`, {data.get('wall_time_s', 0):.0f} s): {data.get('visits')} visits "
-             f"of each of {len(places)} synthetic places of the test style, some objects swapped between visits, "
-             "visit 3 walking the path backwards. The detectors: "
+             f"of each of {len(places)} synthetic places of the test style ({data.get('frames_per_visit')} frames a "
+             f"visit, {data.get('substeps')} frames per step of the path, so that consecutive frames overlap as a "
+             "robot's recording does), some objects swapped between visits, visit 3 walking the path backwards, "
+             "memory persisting through each visit. The detectors: "
              f"`{data.get('control')}` (base) and `{data.get('memory')}` (memory), one per seed; decay "
              f"{data.get('decay')} (chosen beforehand, not tuned). The object-recall task (the paper's Table 4 "
-             "rules, one episode a visit) counted over the places, and AP50 (mean over the places); median "
-             "[min–max] over the seeds.", "", f"Moved: {moved}.", "",
+             f"rules, episodes of {data.get('recall_episode_length')} frames) counted over the places, and AP50 "
+             "(mean over the places); median [min–max] over the seeds.", "", f"Moved: {moved}.", "",
              "| arm | visit | recall | precision | accuracy | AP50 |", "| --- | --- | --- | --- | --- | --- |"]
     for row in data["rows"]:
         cells = [VISIT_ARMS.get(row["arm"], row["arm"]), str(row["visit"])]

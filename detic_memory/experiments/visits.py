@@ -35,7 +35,7 @@ def save_json(path: str, data) -> None:
     atomic_write(path, lambda f: f.write(text))
 
 
-def _places(output: str, places: int, visits: int, swaps: int, episodes: int, frames: int, size, seed: int,
+def _places(output: str, places: int, visits: int, swaps: int, frames: int, substeps: int, size, seed: int,
             say) -> List[Dict]:
     """The first ``places`` test-style scenes that have ``swaps`` pairs of movable objects per visit, rendered
     (reused when the stamp matches)."""
@@ -46,16 +46,16 @@ def _places(output: str, places: int, visits: int, swaps: int, episodes: int, fr
                                f"{index}")
         folder = os.path.join(output, "places", f"scene_{index:04d}")
         stamp_path = os.path.join(folder, "stamp.json")
-        args = {"scene_index": index, "visits": visits, "swaps": swaps, "episodes": episodes, "frames": frames,
-                "size": list(size), "seed": seed, "version": 1}
+        args = {"scene_index": index, "visits": visits, "swaps": swaps, "frames": frames, "substeps": substeps,
+                "size": list(size), "seed": seed, "version": 2}
         stamp = None
         if os.path.isfile(stamp_path):
             with open(stamp_path) as f:
                 stamp = json.load(f)
         if stamp is None or stamp.get("args") != args:
             try:
-                info = render_visits(folder, scene_index=index, visits=visits, swaps=swaps, episodes=episodes,
-                                     frames=frames, size=tuple(size), seed=seed)
+                info = render_visits(folder, scene_index=index, visits=visits, swaps=swaps, frames_per_visit=frames,
+                                     substeps=substeps, size=tuple(size), seed=seed)
             except ValueError as e:  # too few movable objects: the next scene
                 say(f"[visits] scene {index}: {e}; skipped")
                 index += 1
@@ -84,10 +84,10 @@ def _weights(cfg, weights: str):
     return cfg
 
 
-def _run(predictor, folder: str, out: str, place: str) -> Dict:
+def _run(predictor, folder: str, out: str, place: str, recall_episode_length: int) -> Dict:
     stream = open_stream(os.path.join(folder, "annotations.json"))
     summary = run_stream(predictor, stream, out, stream_id=place, video=False, overlays=False, progress=False,
-                         recall_episode_length=len(stream))
+                         recall_episode_length=recall_episode_length)
     with open(os.path.join(out, "recall.json")) as f:
         recall = json.load(f)
     overall = recall["overall"]
@@ -97,13 +97,13 @@ def _run(predictor, folder: str, out: str, place: str) -> Dict:
 
 
 def run_visits(spec: ExperimentSpec, control: str, memory: str, decay: float = 0.25, places: int = 3,
-               visits: int = 3, swaps: int = 2, episodes: int = 5, frames: int = 20, size=(160, 120),
-               seed: int = 9000, output_root: Optional[str] = None, say=print) -> Dict:
+               visits: int = 3, swaps: int = 2, frames: int = 200, substeps: int = 4, recall_episode_length: int = 100,
+               size=(160, 120), seed: int = 9000, output_root: Optional[str] = None, say=print) -> Dict:
     """Run the experiment (see the module's documentation); returns the result (rows per arm and visit)."""
     start, commit = time.time(), git_commit()
     runner = ExperimentRunner(spec, output_root=output_root, progress=False, say=say)
     output = os.path.join(runner.output, "visits")
-    made = _places(output, places, visits, swaps, episodes, frames, size, seed, say)
+    made = _places(output, places, visits, swaps, frames, substeps, size, seed, say)
     per = {arm: {v: [] for v in range(1, visits + 1)} for arm in ARMS}  # arm -> visit -> one entry per seed
     for s in runner.spec.seeds:
         control_cfg, control_weights = runner.finetune(runner.spec.arm(control), s)
@@ -115,7 +115,8 @@ def run_visits(spec: ExperimentSpec, control: str, memory: str, decay: float = 0
             say(f"[visits] seed {s}, {place}: {len(folders)} visits of {info['frames']} frames")
             base = BasePredictor(_weights(control_cfg, control_weights))
             for v, folder in enumerate(folders, start=1):
-                results["base"][v].append(_run(base, folder, os.path.join(runs, "base", f"visit_{v}"), place))
+                results["base"][v].append(_run(base, folder, os.path.join(runs, "base", f"visit_{v}"), place,
+                                                recall_episode_length))
             del base
             for arm, factor in (("reset", 1.0), ("kept", 1.0), ("kept_decay", decay)):
                 predictor = EmbodiedPredictor(_weights(_memory_config(memory_cfg, factor), memory_weights))
@@ -130,7 +131,7 @@ def run_visits(spec: ExperimentSpec, control: str, memory: str, decay: float = 0
                         previous = "reset" if v == 2 else arm
                         predictor.reset()
                         predictor.load_memory(os.path.join(runs, previous, f"visit_{v - 1}", "memory.pth"))
-                    results[arm][v].append(_run(predictor, folder, out, place))
+                    results[arm][v].append(_run(predictor, folder, out, place, recall_episode_length))
                 del predictor
         for arm in ARMS:
             for v in range(1, visits + 1):
@@ -150,8 +151,9 @@ def run_visits(spec: ExperimentSpec, control: str, memory: str, decay: float = 0
                          **{k: [e[k] for e in entries] for k in ("precision", "recall", "accuracy", "ap50")},
                          "counts": [e["counts"] for e in entries]})
     return {"experiment": spec.name, "commit": commit, "control": control, "memory": memory, "decay": decay,
-            "places": [{k: m[k] for k in ("place", "moved", "frames", "dropped_poses")} for m in made],
-            "visits": visits, "swaps_per_visit": swaps, "episodes": episodes, "frames_per_episode": frames,
+            "places": [{k: m[k] for k in ("place", "moved", "frames")} for m in made],
+            "visits": visits, "swaps_per_visit": swaps, "frames_per_visit": frames, "substeps": substeps,
+            "recall_episode_length": recall_episode_length,
             "size": list(size), "seed": seed, "rows": rows, "wall_time_s": round(time.time() - start, 1),
             "summary": {f"{r['arm']}|{r['visit']}": {k: summarize(r[k]) for k in ("recall", "precision", "ap50")}
                         for r in rows}}

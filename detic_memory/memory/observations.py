@@ -183,8 +183,13 @@ def box_median_depths(depth: Tensor, inside: Tensor, candidates: Optional[Tensor
     n = hist.sum(dim=1)
     rank = torch.div(n - 1, 2, rounding_mode="floor").clamp(min=0)
     med_bin, before = _bin_holding(hist, rank)
-    k, p = (inside & (b[None, :] == med_bin[:, None])).nonzero(as_tuple=True)
-    return kth_smallest_per_group(depth[p], k, K, (rank - before).to(torch.int64))
+    # the (box, pixel) pairs of each box's median bin: first the pixels in any box's median bin (few: one bin of
+    # `bins` per box), then the boxes they are inside -- a listing over those pixels only, not over (K, P)
+    in_a_median_bin = torch.zeros(bins, dtype=torch.bool, device=dev).index_fill_(0, med_bin, True)[b] & included
+    pixels = in_a_median_bin.nonzero().squeeze(1)
+    k, j = (inside.index_select(1, pixels) & (b.index_select(0, pixels)[None, :] == med_bin[:, None])).nonzero(
+        as_tuple=True)
+    return kth_smallest_per_group(depth.index_select(0, pixels)[j], k, K, (rank - before).to(torch.int64))
 
 
 def lower_median_per_group(values: Tensor, group: Tensor, n_groups: int, **kwargs) -> Tensor:

@@ -13,7 +13,7 @@ import numpy as np
 
 from .scene import NAV_RES, Scene
 
-__all__ = ["largest_component", "distance_field", "camera_pose", "sample_episode"]
+__all__ = ["largest_component", "distance_field", "camera_pose", "sample_episode", "interpolate_poses"]
 
 STEP = 0.25
 _NB = [(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)]
@@ -74,6 +74,26 @@ def camera_pose(x: float, y: float, heading: float, height: float = 1.25, pitch:
     T[:3, 0], T[:3, 1], T[:3, 2] = right, down, f
     T[:3, 3] = (x, y, height)
     return T
+
+
+def interpolate_poses(poses: List[np.ndarray], substeps: int) -> List[np.ndarray]:
+    """``poses`` (level cameras of :func:`camera_pose`) with ``substeps - 1`` poses inserted between each consecutive
+    pair: position linear, heading along the shorter turn, so that a walk of big steps and turns becomes the smooth
+    stream a robot's camera records (consecutive frames overlap). ``substeps`` 1: the poses as given."""
+    if substeps < 1:
+        raise ValueError(f"substeps must be >= 1, got {substeps}")
+    if substeps == 1 or len(poses) < 2:
+        return [p.copy() for p in poses]
+    out = []
+    for a, b in zip(poses[:-1], poses[1:]):
+        ha, hb = math.atan2(a[1, 2], a[0, 2]), math.atan2(b[1, 2], b[0, 2])  # the forward axis' heading
+        turn = (hb - ha + math.pi) % (2 * math.pi) - math.pi
+        for k in range(substeps):
+            t = k / substeps
+            x, y = a[:2, 3] + t * (b[:2, 3] - a[:2, 3])
+            out.append(camera_pose(float(x), float(y), ha + t * turn, float(a[2, 3])))
+    out.append(poses[-1].copy())
+    return out
 
 
 def _cell(xy):
