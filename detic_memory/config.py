@@ -23,8 +23,12 @@ PAPER_MEMORY_WEIGHTS = {
     "implicit_object": 5.0,
     "explicit_object": 100.0,
     "implicit_pixel": 20.0,
+    # MAMBA adds its attention's output as is (the residual of Sun et al.): lambda 1
+    "mamba": 1.0,
+    "mamba_pixel": 1.0,
 }
-MEMORY_TYPES = ("implicit_object", "explicit_object", "implicit_pixel")
+MEMORY_TYPES = ("implicit_object", "explicit_object", "implicit_pixel", "mamba", "mamba_pixel")
+MAMBA_TYPES = ("mamba", "mamba_pixel")
 ORACLE_WRITES = ("", "model_embedding", "text_embedding", "matched_text_embedding")
 PERSIST_MODES = ("scene", "episode")
 OBJECT_EMBEDDINGS = ("scored", "final_box")
@@ -55,7 +59,8 @@ def add_memory_config(cfg):
     # With MODEL.META_ARCHITECTURE "EmbodiedDetector": the meta-architecture it makes embodied
     # (GeneralizedRCNN, Detic's CustomRCNN, ...; any with ROI box heads).
     m.BASE_META_ARCHITECTURE = "GeneralizedRCNN"
-    # implicit_object (the paper's method), explicit_object, implicit_pixel ("mamba" reserved).
+    # implicit_object (the paper's method), explicit_object, implicit_pixel; the MAMBA baseline (feature banks and
+    # attention, no geometry): mamba (pixel and instance banks), mamba_pixel (pixel bank only).
     m.TYPE = "implicit_object"
     # Only when MODEL.BACKBONE.NAME is "MemoryBackbone" in an embodied model: the backbone it wraps
     # (the same model as MODEL.BACKBONE.NAME <that backbone>). Otherwise unused: the embodied model
@@ -140,6 +145,15 @@ def add_memory_config(cfg):
     # Memory file of tools/precompute_memory.py (the training scenes' memory written by the base
     # detector), loaded before training; "" = none (training starts from empty memories).
     m.PRECOMPUTED_PATH = ""
+    # MAMBA (TYPE mamba / mamba_pixel; Sun et al. 2021, with the settings of the paper's experiments)
+    m.MAMBA = CN()
+    m.MAMBA.HEADS = 16  # attention heads of every enhancement
+    m.MAMBA.CAPACITY = 20_000  # entries per bank; beyond it random old entries are replaced
+    m.MAMBA.READ_KEYS = 2_000  # entries sampled at random for each read
+    m.MAMBA.PIXELS_PER_BOX = 100  # random feature pixels written per detection and level
+    m.MAMBA.WRITE_SCORE = 0.2  # detections scoring at least this write their pixels
+    m.MAMBA.TOP_PROPOSALS = 75  # proposals whose box-head features the instance bank takes per frame
+    m.MAMBA.SEED = 0  # of the banks' random writes, replacements and reads
     # Learning rate of the memory layers = SOLVER.BASE_LR * SOLVER.MEMORY_LR_FACTOR
     # (the paper: 1e-5 base, 1e-4 memory).
     cfg.SOLVER.MEMORY_LR_FACTOR = 10.0
@@ -233,10 +247,6 @@ def memory_weight(cfg):
 def check_memory_config(cfg):
     """Raise a clear error for invalid ``MODEL.MEMORY`` values."""
     m = cfg.MODEL.MEMORY
-    if m.TYPE == "mamba":
-        raise NotImplementedError(
-            "MODEL.MEMORY.TYPE='mamba' is reserved for the MAMBA baseline, which is not implemented yet"
-        )
     if m.TYPE not in MEMORY_TYPES:
         raise ValueError(f"MODEL.MEMORY.TYPE={m.TYPE!r}: expected one of {MEMORY_TYPES}")
     if m.PERSIST not in PERSIST_MODES:
@@ -248,6 +258,19 @@ def check_memory_config(cfg):
         raise ValueError(f"MODEL.MEMORY.SCORE_THRESH={m.SCORE_THRESH!r} must be in [0, 1]")
     if m.get("ORACLE_WRITE", "") not in ORACLE_WRITES:
         raise ValueError(f"MODEL.MEMORY.ORACLE_WRITE={m.ORACLE_WRITE!r}: expected one of {ORACLE_WRITES}")
+    if m.TYPE in MAMBA_TYPES:
+        if m.get("ORACLE_WRITE", ""):
+            raise ValueError(f"MODEL.MEMORY.ORACLE_WRITE={m.ORACLE_WRITE!r} writes to a ground-plane object memory, "
+                             f"not MODEL.MEMORY.TYPE={m.TYPE!r}'s feature banks")
+        if m.get("PRECOMPUTED_PATH", ""):
+            raise ValueError(f"MODEL.MEMORY.TYPE={m.TYPE!r} fills its banks online (training writes each batch's "
+                             "ground-truth pixels and proposals); it reads no MODEL.MEMORY.PRECOMPUTED_PATH")
+        b = m.MAMBA
+        for key in ("HEADS", "CAPACITY", "READ_KEYS", "PIXELS_PER_BOX", "TOP_PROPOSALS"):
+            if not (isinstance(b[key], int) and b[key] >= 1):
+                raise ValueError(f"MODEL.MEMORY.MAMBA.{key}={b[key]!r} must be an integer >= 1")
+        if not 0 <= b.WRITE_SCORE <= 1:
+            raise ValueError(f"MODEL.MEMORY.MAMBA.WRITE_SCORE={b.WRITE_SCORE!r} must be in [0, 1]")
     if m.get("ORACLE_WRITE", "") and m.TYPE == "implicit_pixel":
         raise ValueError("MODEL.MEMORY.ORACLE_WRITE writes objects; the implicit pixel memory writes pixel features")
     if m.PROJ_INIT not in ("zeros", "xavier"):
@@ -261,9 +284,9 @@ def check_memory_config(cfg):
     decay = m.get("DECAY", 1.0)
     if not (isinstance(decay, (int, float)) and 0 < decay <= 1):
         raise ValueError(f"MODEL.MEMORY.DECAY={decay!r} must be in (0, 1] (1: no forgetting)")
-    if decay != 1 and m.TYPE == "implicit_pixel":
+    if decay != 1 and m.TYPE not in ("implicit_object", "explicit_object"):
         raise ValueError(f"MODEL.MEMORY.DECAY={decay!r} scales the object memories' M and V; MODEL.MEMORY.TYPE "
-                         "'implicit_pixel' holds GRU hidden states")
+                         f"{m.TYPE!r} has neither")
     written = m.get("WRITTEN_FEATURE", "object_embedding")
     if written not in WRITTEN_FEATURES:
         raise ValueError(f"MODEL.MEMORY.WRITTEN_FEATURE={written!r}: expected one of {WRITTEN_FEATURES}")

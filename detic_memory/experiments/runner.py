@@ -31,7 +31,7 @@ from ..data import register_all_embodied_synthetic
 from ..synthetic.generate import generate_split_cached
 from ..engine import EmbodiedTrainer, load_config, precompute_memory, read_eval_records, train_in_process
 from ..io import atomic_write
-from ..config import KEYS_ADDED_LATER
+from ..config import KEYS_ADDED_LATER, MAMBA_TYPES
 from ..paths import PROJECT_ROOT
 from .spec import ArmSpec, ExperimentSpec
 
@@ -106,6 +106,8 @@ def memory_write_config(cfg) -> str:
         key = path[len("MODEL.MEMORY."):] if path.startswith("MODEL.MEMORY.") else None
         if key and model.MEMORY.get(key, legacy) == legacy:
             model.MEMORY.pop(key, None)
+    if model.MEMORY.get("TYPE") not in MAMBA_TYPES:  # MAMBA's settings (added later) change no other memory
+        model.MEMORY.pop("MAMBA", None)
     return model.dump() + cfg.INPUT.dump() + repr(tuple(cfg.DATASETS.TRAIN))
 
 

@@ -3,6 +3,7 @@
 * :class:`ImplicitObjectMemory` -- the paper's implicit object memory (Eq. 4-9);
 * :class:`ExplicitObjectMemory` -- explicit semantic-map baseline (Eq. 10-12);
 * :class:`ImplicitPixelMemory` -- GRU pixel-memory baseline (Eq. 13), an ``nn.Module`` trained end to end;
+* :class:`MambaMemory` -- the MAMBA video-detection baseline's feature banks and attention (no geometry);
 * :class:`MemoryState` -- the per-stream state (reset / clone / to / state_dict / load_state_dict);
 * :class:`ObjectObservations` -- one frame's detections for the object memories.
 
@@ -12,6 +13,7 @@ from .base import DEFAULT_MAX_CELLS, SpatialMemory
 from .explicit_object import ExplicitObjectMemory
 from .implicit_object import ImplicitObjectMemory
 from .implicit_pixel import ImplicitPixelMemory
+from .mamba import MambaMemory, MambaState
 from .observations import ObjectObservations, object_pixels
 from .state import MemoryCapacityError, MemoryState
 
@@ -21,6 +23,8 @@ __all__ = [
     "ImplicitObjectMemory",
     "ExplicitObjectMemory",
     "ImplicitPixelMemory",
+    "MambaMemory",
+    "MambaState",
     "MemoryState",
     "MemoryCapacityError",
     "ObjectObservations",

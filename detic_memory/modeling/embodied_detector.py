@@ -46,12 +46,14 @@ from detectron2.modeling import META_ARCH_REGISTRY
 from detectron2.modeling.meta_arch import GeneralizedRCNN
 from detectron2.structures import BitMasks, Boxes, Instances, PolygonMasks
 
-from ..config import EMBODIED_META_ARCHITECTURE, base_meta_architecture, check_memory_config, memory_weight
+from ..config import (EMBODIED_META_ARCHITECTURE, MAMBA_TYPES, base_meta_architecture, check_memory_config,
+                      memory_weight)
 from ..geometry import subsample_pixels
 from ..memory import ObjectObservations
 from .memory_backbone import MemoryBackbone, MemoryContext, pad_depth, resolve_memory_levels
 from .memory_factory import build_memory
 from .memory_store import MemoryStore
+from .mamba_hooks import MambaInstanceHooks, box_head_output
 from .object_embeddings import ScoredBoxFeatures, compute_object_embeddings, object_embedding_dim, text_embeddings
 
 __all__ = ["EmbodiedDetector", "embodied_class", "GEOMETRY_KEYS", "check_geometry"]
@@ -143,12 +145,18 @@ class EmbodiedDetector:
             raise TypeError(f"{type(self).__name__} has no roi_heads: embodied detection needs ROI box heads")
         m = cfg.MODEL.MEMORY
         levels, pixel_dim = resolve_memory_levels(self.backbone, m.IN_FEATURES)
-        memory = build_memory(
-            cfg,
-            pixel_dim=pixel_dim,
-            feature_dim=object_embedding_dim(roi_heads),
-            class_embeddings=text_embeddings(roi_heads),
-        )
+        self.mamba = m.TYPE in MAMBA_TYPES
+        if self.mamba:
+            instance_dim, stages = box_head_output(roi_heads) if m.TYPE == "mamba" else (0, 1)
+            memory = build_memory(cfg, pixel_dim=pixel_dim, levels=levels, instance_dim=instance_dim,
+                                  instance_stages=stages)
+        else:
+            memory = build_memory(
+                cfg,
+                pixel_dim=pixel_dim,
+                feature_dim=object_embedding_dim(roi_heads),
+                class_embeddings=text_embeddings(roi_heads),
+            )
         self.backbone = MemoryBackbone(
             base=self.backbone, memory=memory, in_features=levels, weight=weight, proj_init=m.PROJ_INIT
         )
@@ -173,6 +181,7 @@ class EmbodiedDetector:
         self._scored_box_features = (ScoredBoxFeatures(roi_heads) if m.get("OBJECT_EMBEDDING", "scored") == "scored"
                                      else None)
         roi_heads.register_forward_hook(self._attach_object_embeddings)
+        self._mamba_hooks = MambaInstanceHooks(roi_heads, self) if self.mamba and memory.instance_dim > 0 else None
 
     @property
     def memory(self):
@@ -218,7 +227,9 @@ class EmbodiedDetector:
         context.detections = None
         with self.backbone.memory_context(context):
             outputs = super().forward(batched_inputs)
-        if self.memory.kind == "implicit_pixel":
+        if self.mamba:
+            self._write_banks(context, batched_inputs)
+        elif self.memory.kind == "implicit_pixel":
             self._write_pixels(context)
         elif not self.training:
             self._write_objects(context, self._oracle_detections(context, batched_inputs) if self.memory_oracle
@@ -226,6 +237,28 @@ class EmbodiedDetector:
         elif self.memory_write_in_training:
             self._write_objects_in_training(batched_inputs)
         return outputs
+
+    @torch.no_grad()
+    def _write_banks(self, context: MemoryContext, batched_inputs):
+        """MAMBA's writes after each frame: every enhanced level's pixels inside the boxes of the detections scoring
+        at least MODEL.MEMORY.MAMBA.WRITE_SCORE (in training: the ground-truth boxes, without an inference pass) and
+        the box-head features of the top proposals (in training: of the sampled foreground proposals)."""
+        shapes = self.backbone.base.output_shape()
+        for b, state in enumerate(context.states):
+            if self.training:
+                if "instances" not in batched_inputs[b]:
+                    continue
+                gt = batched_inputs[b]["instances"]
+                boxes, scores = gt.gt_boxes.tensor.to(self.device), torch.ones(len(gt), device=self.device)
+            else:
+                det = context.detections[b]
+                boxes, scores = det.pred_boxes.tensor, det.scores
+            for name in self.backbone.in_features:
+                self.memory.write_pixels(state, name, context.base_features[name][b].detach(),
+                                         int(shapes[name].stride), boxes, scores)
+        if self._mamba_hooks is not None:
+            for state, (features, scores) in zip(context.states, self._mamba_hooks.take()):
+                self.memory.write_instances(state, features, scores)
 
     def _attach_object_embeddings(self, roi_heads, inputs, output):
         context = self.backbone._context

@@ -93,7 +93,8 @@ def resolve_memory_levels(backbone: Backbone, in_features: Optional[Sequence[str
 
 
 class MemoryBackbone(Backbone):
-    """A base backbone plus ``lambda * W_m z_m`` on the configured levels."""
+    """A base backbone plus ``lambda * W_m z_m`` on the configured levels (the spatial memories), or with each level
+    enhanced by attention over its feature bank (MAMBA: the attention's residual scaled by lambda, 1 by default)."""
 
     @configurable
     def __init__(
@@ -110,14 +111,17 @@ class MemoryBackbone(Backbone):
         self.memory = memory
         self.weight = float(weight)
         self.in_features, self.pixel_dim = resolve_memory_levels(base, in_features)
-        # W_m (Eq. 8): the only new parameters of the object memories.
-        self.memory_proj = nn.Conv2d(memory.out_dim, self.pixel_dim, kernel_size=1, bias=False)
-        if proj_init == "zeros":
-            nn.init.zeros_(self.memory_proj.weight)
-        elif proj_init == "xavier":
-            nn.init.xavier_uniform_(self.memory_proj.weight)
-        else:
-            raise ValueError(f"MODEL.MEMORY.PROJ_INIT={proj_init!r}: expected 'zeros' or 'xavier'")
+        # MAMBA enhances each level by attention over its bank (its own layers); the spatial memories add W_m z_m
+        self.attends = hasattr(memory, "enhance_pixels")
+        if not self.attends:
+            # W_m (Eq. 8): the only new parameters of the object memories.
+            self.memory_proj = nn.Conv2d(memory.out_dim, self.pixel_dim, kernel_size=1, bias=False)
+            if proj_init == "zeros":
+                nn.init.zeros_(self.memory_proj.weight)
+            elif proj_init == "xavier":
+                nn.init.xavier_uniform_(self.memory_proj.weight)
+            else:
+                raise ValueError(f"MODEL.MEMORY.PROJ_INIT={proj_init!r}: expected 'zeros' or 'xavier'")
         self._context: Optional[MemoryContext] = None
 
         top_block = getattr(base, "top_block", None)
@@ -161,6 +165,8 @@ class MemoryBackbone(Backbone):
             self._context = previous
 
     def _read_memory(self, context: MemoryContext, image_size):
+        if self.attends:  # nothing to read ahead: each level attends over its bank as it is enhanced
+            return
         height, width = image_size
         dh, dw = context.depth.shape[-2:]
         if (dh, dw) != (height, width):
@@ -188,6 +194,9 @@ class MemoryBackbone(Backbone):
     def _enhance(self, name: str, z_p: torch.Tensor) -> torch.Tensor:
         context = self._context
         context.base_features[name] = z_p
+        if self.attends:  # MAMBA: z_p + lambda attention(z_p, the level's bank), image by image
+            enhanced = torch.stack([self.memory.enhance_pixels(st, name, z_p[b]) for b, st in enumerate(context.states)])
+            return enhanced if self.weight == 1 else torch.add(z_p, enhanced - z_p, alpha=self.weight)
         projected = context.projected_memory[name].to(dtype=z_p.dtype)
         if projected.shape[-2:] != z_p.shape[-2:]:  # a backbone that rounds its sizes differently
             projected = nn.functional.interpolate(projected, size=z_p.shape[-2:], mode="nearest")

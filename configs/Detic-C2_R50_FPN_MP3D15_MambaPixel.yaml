@@ -1,0 +1,15 @@
+# The paper's base detector fine-tuned with the pixel-only MAMBA baseline (Section V.A, Table 2): pixel banks per FPN
+# level, 16-head attention over 2 000 sampled entries of at most 20 000, pixels written for detections scoring
+# >= 0.2 (100 per box and level); no instance bank.
+#   python tools/train_net.py --config-file configs/Detic-C2_R50_FPN_MP3D15_MambaPixel.yaml MODEL.WEIGHTS base.pth
+_BASE_: "Detic-C2_R50_FPN_MP3D15.yaml"
+MODEL:
+  META_ARCHITECTURE: "EmbodiedDetector"
+  MEMORY:
+    ENABLED: True
+    BASE_META_ARCHITECTURE: "GeneralizedRCNN"
+    TYPE: "mamba_pixel"
+    WEIGHT: 1.0
+SOLVER:
+  MEMORY_LR_FACTOR: 10.0
+OUTPUT_DIR: "output/mp3d/mamba_pixel"
