@@ -106,7 +106,7 @@ def _memory(path):
     return data, state
 
 
-def test_run_stream_end_to_end_and_the_next_visit(walk, tmp_path):
+def test_run_stream_end_to_end_and_the_next_visit(walk, tmp_path, capsys):
     # untrained weights: W_m starts at zero, so memory changes no detection, and the second visit of the same walk
     # detects and writes exactly what the first did
     opts = ["MODEL.WEIGHTS", "", "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0", "MODEL.MEMORY.SCORE_THRESH", "0.0",
@@ -153,6 +153,12 @@ def test_run_stream_end_to_end_and_the_next_visit(walk, tmp_path):
     assert torch.equal(state3["counts"], torch.round(v1.double() * 0.5).clamp(min=1).long() + v1)
     assert not os.path.exists(os.path.join(third, "overlays")) and not any(
         name.startswith("run.") for name in os.listdir(third))
+    # a memory file of another place than the run's: said, not silently ignored
+    capsys.readouterr()
+    assert run_stream.main(["--config-file", MEMORY_CONFIG, "--input", walk, "--output", str(tmp_path / "fourth"),
+                            "--memory", saved, "--max-frames", "1", "--no-video", "--no-overlays"] + opts) == 0
+    err = capsys.readouterr().err
+    assert "WARNING: this run reads and writes the memory of ['walk']" in err and "holds ['home']" in err
 
 
 def test_run_stream_refuses_a_missing_weights_file(walk, tmp_path):

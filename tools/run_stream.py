@@ -75,8 +75,13 @@ def main(argv=None):
     if args.memory:
         if not os.path.isfile(args.memory):
             raise FileNotFoundError(f"--memory {args.memory}: no such file")
-        predictor.load_memory(args.memory)
-        print(f"[run_stream] memory of {predictor.memory_store.stream_ids} loaded from {args.memory}")
+        loaded = predictor.load_memory(args.memory)
+        print(f"[run_stream] memory of {loaded} loaded from {args.memory}")
+        used = {args.stream_id} if args.stream_id is not None else {f.scene_id for f in stream.frames}
+        if not used & set(loaded):
+            print(f"[run_stream] WARNING: this run reads and writes the memory of {sorted(used, key=str)}, and "
+                  f"{args.memory} holds {loaded}: the loaded memory will not be used. Pass --stream-id with the "
+                  "name the earlier visit saved", file=sys.stderr)
     summary = run_stream(predictor, stream, args.output, stream_id=args.stream_id, video=not args.no_video,
                          overlays=not args.no_overlays, max_frames=args.max_frames,
                          recall_episode_length=args.recall_episode_length)

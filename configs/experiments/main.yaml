@@ -101,6 +101,11 @@ arms:
     precompute: true
     opts: [MODEL.MEMORY.WRITTEN_FEATURE, class_embedding]
     iterations: 1000
+  # the paper's video-detection baseline (Table 2), fine-tuned as long as the others, banks filled online
+  - model: mamba
+    config: configs/synthetic/Detic-C2_R18_Synthetic_Mamba.yaml
+  - model: mamba_pixel
+    config: configs/synthetic/Detic-C2_R18_Synthetic_MambaPixel.yaml
 evaluations:
   - {splits: [val], protocol: scene, models: [control, implicit_object_other_episodes, oracle_text_embedding,
                                               oracle_model_embedding, oracle_matched_text_embedding,
@@ -109,7 +114,7 @@ evaluations:
                                               implicit_object_normalized_tau02, implicit_object_normalized_tau05,
                                               implicit_object_class_embedding,
                                               control_1000, implicit_object_normalized_1000,
-                                              implicit_object_class_embedding_1000]}
+                                              implicit_object_class_embedding_1000, mamba, mamba_pixel]}
   - {splits: [test, ood, train_probe], protocol: scene, models: [control, implicit_object]}
   # the lever chosen on val (lambda 1: the best val median of the memories the detector writes), touched once
   - {splits: [test, ood], protocol: scene, models: [implicit_object_lambda1]}
