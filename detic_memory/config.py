@@ -29,7 +29,7 @@ PAPER_MEMORY_WEIGHTS = {
 }
 MEMORY_TYPES = ("implicit_object", "explicit_object", "implicit_pixel", "mamba", "mamba_pixel")
 MAMBA_TYPES = ("mamba", "mamba_pixel")
-ORACLE_WRITES = ("", "model_embedding", "text_embedding", "matched_text_embedding")
+ORACLE_WRITES = ("", "model_embedding", "text_embedding", "matched_text_embedding", "true_positive_text_embedding")
 PERSIST_MODES = ("scene", "episode")
 OBJECT_EMBEDDINGS = ("scored", "final_box")
 WRITTEN_FEATURES = ("object_embedding", "class_embedding")
@@ -134,8 +134,10 @@ def add_memory_config(cfg):
     # (masks when the dataset has them) with the model's own z_o of those boxes; "text_embedding" = the same
     # pixels with the text embedding of their class; "matched_text_embedding" = as "text_embedding", but only the
     # ground-truth objects the detector found in that frame (a detection of their class scoring above SCORE_THRESH
-    # with IoU >= 0.5): the detector's own finds with nothing wrong written. The data mappers then keep annotations at
-    # test.
+    # with IoU >= 0.5): the detector's own finds with nothing wrong written; "true_positive_text_embedding" = the
+    # detector's own detections (their boxes and scores) that overlap a ground-truth object of their class by
+    # IoU >= 0.5, with their class's text embedding: its false positives left out. The data mappers then keep
+    # annotations at test.
     m.ORACLE_WRITE = ""
     # What a training frame does not read of its scene's precomputed memory. "": nothing (the paper: the whole
     # scene, this frame's own detections included). "episode": what its own episode wrote -- each training frame

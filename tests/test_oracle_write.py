@@ -177,3 +177,22 @@ def test_matched_oracle_writes_only_the_objects_the_detector_found():
     dets.scores = torch.tensor([0.3, 0.9, 0.9])  # object 0's detection now at tau_s exactly (not above); object 2's above
     (written,) = model._oracle_detections(context, [item])
     assert written.pred_classes.tolist() == [7]
+
+
+def test_true_positive_oracle_writes_the_detections_that_hit_an_object_of_their_class():
+    from detic_memory.modeling.memory_backbone import MemoryContext
+
+    model = build_model(cfg_with_oracle("true_positive_text_embedding", zero_shot=True)).eval()
+    item = wall_frame()  # one ground-truth box over columns 0..63, class 3
+    dets = Instances((H, W))
+    # a hit (IoU 0.9, class 3), the right place with the wrong class, and class 3 far off (IoU 0)
+    dets.pred_boxes = Boxes(torch.tensor([[0.0, 0.0, 64.0, 86.4], [0.0, 0.0, 64.0, 96.0], [80.0, 0.0, 128.0, 96.0]]))
+    dets.pred_classes = torch.tensor([3, 4, 3])
+    dets.scores = torch.tensor([0.8, 0.9, 0.7])
+    context = MemoryContext(states=[], depth=torch.zeros(1, H, W), intrinsics=K[None], pose=torch.eye(4)[None])
+    context.detections = [dets]
+    (written,) = model._oracle_detections(context, [item])
+    torch.testing.assert_close(written.pred_boxes.tensor, dets.pred_boxes.tensor[:1])  # the detection's own box
+    assert written.scores.tolist() == [pytest.approx(0.8)] and written.pred_classes.tolist() == [3]
+    mp3d = torch.from_numpy(np.load(os.path.join(REPO, "datasets", "metadata", "mp3d_clip.npy")).astype(np.float32))
+    torch.testing.assert_close(written.pred_embeddings[0], F.normalize(mp3d[3], dim=0))

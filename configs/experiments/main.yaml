@@ -52,6 +52,12 @@ arms:
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
     precompute: true
     opts: [MODEL.MEMORY.ORACLE_WRITE, matched_text_embedding]
+  # and the detector's own true positives (its boxes, a ground-truth object of their class at IoU >= 0.5), with their
+  # class's text embedding: the false positives left out of the class-embedding write
+  - model: oracle_true_positive_text_embedding
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    opts: [MODEL.MEMORY.ORACLE_WRITE, true_positive_text_embedding]
   # the paper's sweep of lambda (5 above)
   - model: implicit_object_lambda1
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
@@ -95,12 +101,6 @@ arms:
     precompute: true
     opts: [MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES, true]
     iterations: 1000
-  # the class-embedding write fine-tuned as long (300 iterations: +0.20 on val, inside the control's range)
-  - model: implicit_object_class_embedding_1000
-    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
-    precompute: true
-    opts: [MODEL.MEMORY.WRITTEN_FEATURE, class_embedding]
-    iterations: 1000
   # the paper's video-detection baseline (Table 2), fine-tuned as long as the others, banks filled online
   - model: mamba
     config: configs/synthetic/Detic-C2_R18_Synthetic_Mamba.yaml
@@ -109,12 +109,13 @@ arms:
 evaluations:
   - {splits: [val], protocol: scene, models: [control, implicit_object_other_episodes, oracle_text_embedding,
                                               oracle_model_embedding, oracle_matched_text_embedding,
+                                              oracle_true_positive_text_embedding,
                                               implicit_object, implicit_object_lambda1, implicit_object_lambda20,
                                               implicit_object_frozen_base_100, implicit_object_normalized,
                                               implicit_object_normalized_tau02, implicit_object_normalized_tau05,
                                               implicit_object_class_embedding,
                                               control_1000, implicit_object_normalized_1000,
-                                              implicit_object_class_embedding_1000, mamba, mamba_pixel]}
+                                              mamba, mamba_pixel]}
   - {splits: [test, ood, train_probe], protocol: scene, models: [control, implicit_object]}
   # the lever chosen on val (lambda 1: the best val median of the memories the detector writes), touched once
   - {splits: [test, ood], protocol: scene, models: [implicit_object_lambda1]}

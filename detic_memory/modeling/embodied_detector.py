@@ -304,15 +304,22 @@ class EmbodiedDetector:
         its boxes (and masks, when the dataset has them) with score 1 and, as features, the model's own z_o of those
         boxes (``model_embedding``) or the text embedding of their class (``text_embedding``; ``matched_text_embedding``:
         only the objects that a detection of the frame, of their class and scoring above tau_s, overlaps with
-        IoU >= 0.5)."""
+        IoU >= 0.5; ``true_positive_text_embedding``: the frame's own detections that overlap an object of their
+        class by IoU >= 0.5, with their boxes and scores and their class's text embedding)."""
         mode, written = self.memory_oracle, []
-        if mode == "matched_text_embedding" and context.detections is None:
-            raise RuntimeError("MODEL.MEMORY.ORACLE_WRITE='matched_text_embedding' needs the frame's detections")
+        if mode in ("matched_text_embedding", "true_positive_text_embedding") and context.detections is None:
+            raise RuntimeError(f"MODEL.MEMORY.ORACLE_WRITE={mode!r} needs the frame's detections")
         for i, x in enumerate(batched_inputs):
             if "instances" not in x:
                 raise KeyError(f"{_where(i, x)} has no 'instances': MODEL.MEMORY.ORACLE_WRITE={mode!r} writes the "
                                "ground truth, which the test data must carry (the embodied mapper keeps it)")
             gt = x["instances"].to(self.device)
+            if mode == "true_positive_text_embedding":
+                det = context.detections[i]
+                tp = det[self._found_by_detections_of(det, gt)]
+                tp.pred_embeddings = text_embeddings(self.roi_heads)[tp.pred_classes]
+                written.append(tp)
+                continue
             if mode == "matched_text_embedding":
                 gt = gt[self._found_by_detections(gt, context.detections[i])]
             inst = Instances(gt.image_size)
@@ -340,6 +347,17 @@ class EmbodiedDetector:
             return torch.zeros(len(gt), dtype=torch.bool, device=self.device)
         iou = pairwise_iou(gt.gt_boxes, dets.pred_boxes.to(self.device))  # (M, N)
         same = gt.gt_classes[:, None] == dets.pred_classes.to(self.device)[None, :]
+        return ((iou >= 0.5) & same).any(dim=1)
+
+    def _found_by_detections_of(self, detections: Instances, gt: Instances) -> torch.Tensor:
+        """(N,) bool: the detections that overlap a ground-truth object of their class by IoU >= 0.5 (true
+        positives at any score; the write applies tau_s)."""
+        from detectron2.structures import pairwise_iou
+
+        if len(gt) == 0 or len(detections) == 0:
+            return torch.zeros(len(detections), dtype=torch.bool, device=self.device)
+        iou = pairwise_iou(detections.pred_boxes.to(self.device), gt.gt_boxes)  # (N, M)
+        same = detections.pred_classes.to(self.device)[:, None] == gt.gt_classes[None, :]
         return ((iou >= 0.5) & same).any(dim=1)
 
     def _write_objects(self, context: MemoryContext, detections: Optional[List[Instances]]):
