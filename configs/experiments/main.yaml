@@ -58,6 +58,12 @@ arms:
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
     precompute: true
     opts: [MODEL.MEMORY.ORACLE_WRITE, true_positive_text_embedding]
+  # the true positives alone lift the class-embedding write from +0.2 to +4.2: the false positives are what limits it.
+  # Without ground truth, fewer of them are written at a higher tau_s (the detector's own precision/recall trade)
+  - model: implicit_object_class_embedding_tau07
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    opts: [MODEL.MEMORY.WRITTEN_FEATURE, class_embedding, MODEL.MEMORY.SCORE_THRESH, 0.7]
   # the paper's sweep of lambda (5 above)
   - model: implicit_object_lambda1
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
@@ -113,7 +119,7 @@ evaluations:
                                               implicit_object, implicit_object_lambda1, implicit_object_lambda20,
                                               implicit_object_frozen_base_100, implicit_object_normalized,
                                               implicit_object_normalized_tau02, implicit_object_normalized_tau05,
-                                              implicit_object_class_embedding,
+                                              implicit_object_class_embedding, implicit_object_class_embedding_tau07,
                                               control_1000, implicit_object_normalized_1000,
                                               mamba, mamba_pixel]}
   - {splits: [test, ood, train_probe], protocol: scene, models: [control, implicit_object]}

@@ -1,7 +1,8 @@
 """MAMBA's instance enhancement inside Detectron2's ROI heads (standard or cascade), by hooks: after each box stage's
-box head, every image's ROI features attend over its stream's instance bank (``MambaMemory.enhance_instances``);
-the last stage's features before enhancement are kept, with their proposals' objectness, for the write after the
-frame (``take``)."""
+box head, every image's ROI features attend over its stream's instance bank (``MambaMemory.enhance_instances``).
+The first stage's features before enhancement are kept, with their proposals' objectness, for the write after the
+frame (``take``): the first stage sees the proposals themselves (later cascade stages see their regressed boxes,
+empty ones removed, relabelled in training)."""
 from typing import List, Optional, Tuple
 
 import torch
@@ -30,10 +31,10 @@ class MambaInstanceHooks:
     def __init__(self, roi_heads: nn.Module, model: nn.Module):
         self._model = [model]  # not a submodule
         heads = _box_heads(roi_heads)
-        self._last = len(heads) - 1
         self._counts: Optional[List[int]] = None
         self._proposals = None
         self._raw: Optional[torch.Tensor] = None
+        self._raw_counts: Optional[List[int]] = None
         roi_heads.box_pooler.register_forward_pre_hook(self._on_pool)
         roi_heads.register_forward_pre_hook(self._on_roi_heads)
         for stage, head in enumerate(heads):
@@ -51,7 +52,7 @@ class MambaInstanceHooks:
         return self._model[0].backbone._context
 
     def _on_roi_heads(self, module, args):
-        self._raw, self._counts = None, None
+        self._raw, self._raw_counts, self._counts = None, None, None
         self._proposals = args[2] if len(args) > 2 else None
 
     def _on_pool(self, module, args):
@@ -62,8 +63,8 @@ class MambaInstanceHooks:
             context = self._context()
             if context is None or self._counts is None or output.dim() != 2:
                 return None
-            if stage == self._last:
-                self._raw = output.detach()
+            if stage == 0:
+                self._raw, self._raw_counts = output.detach(), list(self._counts)
             memory = self._model[0].memory
             parts = output.split(self._counts)
             return torch.cat([memory.enhance_instances(st, stage, x) for st, x in zip(context.states, parts)])
@@ -71,12 +72,15 @@ class MambaInstanceHooks:
         return hook
 
     def take(self) -> List[Tuple[torch.Tensor, torch.Tensor]]:
-        """Per image of the last pass: (the last stage's box-head features before enhancement, their proposals'
+        """Per image of the last pass: (the first stage's box-head features before enhancement, their proposals'
         objectness); in training only the sampled foreground proposals'. Handed over once."""
-        raw, counts, proposals = self._raw, self._counts, self._proposals
-        self._raw = self._counts = self._proposals = None
+        raw, counts, proposals = self._raw, self._raw_counts, self._proposals
+        self._raw = self._raw_counts = self._counts = self._proposals = None
         if raw is None or counts is None or proposals is None:
             return []
+        if [len(p) for p in proposals] != counts:
+            raise RuntimeError(f"MAMBA: the first box stage pooled {counts} boxes per image but the ROI heads had "
+                               f"{[len(p) for p in proposals]} proposals")
         out = []
         for features, props in zip(raw.split(counts), proposals):
             if props.has("objectness_logits"):
