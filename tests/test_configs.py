@@ -13,13 +13,14 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIGS = sorted(p for p in glob.glob(os.path.join(REPO, "configs", "**", "*.yaml"), recursive=True)
                  if os.sep + "experiments" + os.sep not in p)
 # The paper's settings (Section V.A) per memory type: (lambda, tau_s).
-PAPER = {"implicit_object": (5.0, 0.3), "explicit_object": (100.0, 0.3), "implicit_pixel": (20.0, None)}
+PAPER = {"implicit_object": (5.0, 0.3), "explicit_object": (100.0, 0.3), "implicit_pixel": (20.0, None),
+         "mamba": (1.0, None), "mamba_pixel": (1.0, None)}
 
 
 def expected_type(path):
     name = os.path.basename(path)
     for key, kind in (("ImplicitObject", "implicit_object"), ("ExplicitObject", "explicit_object"),
-                      ("ImplicitPixel", "implicit_pixel")):
+                      ("ImplicitPixel", "implicit_pixel"), ("MambaPixel", "mamba_pixel"), ("Mamba", "mamba")):
         if key in name:
             return kind
     return None
@@ -47,6 +48,11 @@ def test_config_builds_as_documented(path):
         assert model.memory.occupancy_thresh == 0.4
     if kind == "implicit_pixel":
         assert cfg.MODEL.MEMORY.PIXEL_HIDDEN_DIM == 256
+    if kind.startswith("mamba"):  # the paper's MAMBA settings
+        b = cfg.MODEL.MEMORY.MAMBA
+        assert (b.HEADS, b.CAPACITY, b.READ_KEYS, b.PIXELS_PER_BOX, b.WRITE_SCORE, b.TOP_PROPOSALS) == (
+            16, 20000, 2000, 100, 0.2, 75)
+        assert ("instance" in model.memory.init_state().banks) == (kind == "mamba")
     if "synthetic" not in path:  # the paper's recipe: SGD, base 1e-5, memory 1e-4, 10000 iterations
         assert (cfg.SOLVER.OPTIMIZER, cfg.SOLVER.BASE_LR, cfg.SOLVER.MEMORY_LR_FACTOR) == ("SGD", 1e-5, 10.0)
         assert (cfg.SOLVER.MAX_ITER, cfg.SOLVER.CHECKPOINT_PERIOD, cfg.DATALOADER.EPISODES_PER_BATCH,
