@@ -5,13 +5,31 @@ import os
 import pytest
 import torch
 
-from detic_memory.engine import EmbodiedTrainer, memory_parameter_names
-from tests.test_training import REPO, root, tiny_cfg  # noqa: F401  (the fixture)
+from detic_memory.data import register_embodied_dataset
+from detic_memory.engine import EmbodiedTrainer, load_config, memory_parameter_names
+from detic_memory.synthetic.generate import generate_split
+from tests.test_training import REPO, TINY
 
 MAMBA = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_Mamba.yaml")
 MAMBA_PIXEL = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_MambaPixel.yaml")
 SMALL = ["MODEL.WEIGHTS", "", "MODEL.MEMORY.MAMBA.CAPACITY", "500", "MODEL.MEMORY.MAMBA.READ_KEYS", "50",
          "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0", "MODEL.CENTERNET.INFERENCE_TH", "0.0"]
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    """2 training scenes and 1 validation scene, 2 episodes x 3 frames each, 64 x 48 (datasets of this module)."""
+    r = tmp_path_factory.mktemp("mamba_datasets")
+    for split, scenes in (("train", 2), ("val", 1)):
+        folder = r / split
+        generate_split(str(folder), split, scenes, 2, 3, (64, 48), seed=5, progress=False)
+        register_embodied_dataset(f"tiny_mamba_{split}", str(folder / "annotations.json"))
+    return r
+
+
+def tiny_cfg(config_file, output_dir, *opts):
+    return load_config(config_file, TINY + ["DATASETS.TRAIN", "('tiny_mamba_train',)", "DATASETS.TEST",
+                                            "('tiny_mamba_val',)", "OUTPUT_DIR", str(output_dir)] + list(opts))
 
 
 def frame(seed=0, H=48, W=64):
@@ -23,7 +41,7 @@ def frame(seed=0, H=48, W=64):
             "pose": pose_from_xyz_theta(0.0, 0.0, 1.25, 0.0), "stream_id": "room", "episode_id": 0}
 
 
-def test_mamba_from_the_config_fills_its_banks_and_starts_as_the_base(root, tmp_path):  # noqa: F811
+def test_mamba_from_the_config_fills_its_banks_and_starts_as_the_base(root, tmp_path):
     cfg = tiny_cfg(MAMBA, tmp_path, *SMALL)
     torch.manual_seed(0)
     model = EmbodiedTrainer.build_model(cfg).eval()
@@ -47,7 +65,7 @@ def test_mamba_from_the_config_fills_its_banks_and_starts_as_the_base(root, tmp_
     assert len(first) > 0
 
 
-def test_a_mamba_training_step_through_the_trainer_learns_the_output_projections(root, tmp_path):  # noqa: F811
+def test_a_mamba_training_step_through_the_trainer_learns_the_output_projections(root, tmp_path):
     cfg = tiny_cfg(MAMBA, tmp_path, *SMALL, "SOLVER.MAX_ITER", "3", "TEST.EVAL_PERIOD", "0",
                    "SOLVER.WEIGHT_DECAY", "0.0", "SOLVER.WEIGHT_DECAY_NORM", "0.0")
     trainer = EmbodiedTrainer(cfg)
@@ -63,7 +81,7 @@ def test_a_mamba_training_step_through_the_trainer_learns_the_output_projections
     assert results  # the embodied evaluation ran with MAMBA's banks
 
 
-def test_mamba_pixel_has_no_instance_bank_and_refusals(root, tmp_path):  # noqa: F811
+def test_mamba_pixel_has_no_instance_bank_and_refusals(root, tmp_path):
     model = EmbodiedTrainer.build_model(tiny_cfg(MAMBA_PIXEL, tmp_path, *SMALL)).eval()
     assert model.memory.kind == "mamba_pixel" and "instance" not in model.memory.init_state().banks
     with torch.no_grad():
