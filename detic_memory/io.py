@@ -3,11 +3,12 @@
 A write that fails (or is interrupted) leaves the previous file, if any, untouched and no partial file.
 """
 import contextlib
+import json
 import os
 import tempfile
 from typing import BinaryIO, Callable
 
-__all__ = ["atomic_write", "file_lock"]
+__all__ = ["atomic_write", "atomic_write_json", "file_lock"]
 
 
 def _current_umask() -> int:
@@ -43,6 +44,12 @@ def atomic_write(path: str, write: Callable[[BinaryIO], None]) -> None:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
+
+
+def atomic_write_json(path: str, data, indent: int = 1) -> None:
+    """``data`` as JSON at ``path``, atomically (:func:`atomic_write`; the folder is made when missing)."""
+    text = json.dumps(data, indent=indent).encode()
+    atomic_write(path, lambda f: f.write(text))
 
 
 @contextlib.contextmanager

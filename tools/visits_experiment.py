@@ -20,7 +20,8 @@ sys.path.insert(0, REPO)
 
 import detic_memory  # noqa: E402,F401  (registers the plugin)
 from detic_memory.experiments import load_experiment, write_report  # noqa: E402
-from detic_memory.experiments.visits import run_visits, save_json  # noqa: E402
+from detic_memory.experiments.visits import run_visits  # noqa: E402
+from detic_memory.io import atomic_write_json  # noqa: E402
 
 
 def main(argv=None):
@@ -42,7 +43,7 @@ def main(argv=None):
                         frames=args.frames, substeps=args.substeps, output_root=args.output_root)
     result["command"] = " ".join(["tools/visits_experiment.py"] + (argv if argv is not None else sys.argv[1:]))
     path = args.output or os.path.join(REPO, "docs", "results", "visits", f"{spec.name}.json")
-    save_json(path, result)
+    atomic_write_json(path, result)
     print(f"[visits] wrote {os.path.relpath(path, REPO)} in {time.time() - start:.0f} s")
     text = write_report(os.path.join(REPO, "docs", "results"), os.path.join(REPO, "docs", "results.md"))
     section = text.split("Memory across visits", 1)

@@ -92,6 +92,10 @@ def _records_ground_truth(records) -> Dict[str, Tuple[np.ndarray, np.ndarray]]:
     return out
 
 
+def _category_names(json_file: str) -> List[str]:
+    return [c["name"] for c in sorted(load_json(json_file).get("categories", []), key=lambda c: c["id"])]
+
+
 def _image_loader(rgb_path: str, depth_path: str, depth_scale: float):
     def load():
         return read_rgb(rgb_path), read_depth(depth_path, depth_scale).astype(np.float32)
@@ -103,7 +107,7 @@ def _open_dataset(json_file: str) -> RecordedStream:
     from .register import load_embodied_json
 
     records = load_embodied_json(json_file)
-    classes = [c["name"] for c in sorted(load_json(json_file).get("categories", []), key=lambda c: c["id"])]
+    classes = _category_names(json_file)
     truth = _records_ground_truth(records)
     root = os.path.dirname(os.path.abspath(json_file))
     frames = []
@@ -138,7 +142,7 @@ def _open_tum(folder: str, intrinsics: Optional[Sequence[float]], depth_scale: f
         from .register import load_embodied_json
 
         truth = _records_ground_truth(load_embodied_json(json_file))
-        classes = [c["name"] for c in sorted(load_json(json_file).get("categories", []), key=lambda c: c["id"])]
+        classes = _category_names(json_file)
     scene_id = os.path.basename(os.path.normpath(folder))
     frames = []
     for n, (rgb_rel, depth_rel, pose) in enumerate(rec["frames"]):

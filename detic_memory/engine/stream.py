@@ -14,7 +14,6 @@ Outputs under the output folder:
   ground truth;
 - ``summary.json``: frames, seconds, frames per second, what was written.
 """
-import json
 import os
 import time
 from typing import Dict, List, Optional
@@ -25,7 +24,7 @@ import torch
 from ..data.streams import RecordedStream
 from ..evaluation.embodied_ap50 import evaluate_ap50
 from ..evaluation.object_recall import object_recall
-from ..io import atomic_write
+from ..io import atomic_write_json
 from ..modeling.object_embeddings import text_embeddings
 from ..predictor import BasePredictor, EmbodiedPredictor
 from ..visualization import draw_detections, legend_image, memory_cell_classes, semantic_map_image
@@ -33,11 +32,6 @@ from ..visualization import draw_detections, legend_image, memory_cell_classes, 
 __all__ = ["run_stream", "VideoWriter"]
 
 PANEL_HEIGHT = 240
-
-
-def _write_json(path: str, data) -> None:
-    text = json.dumps(data, indent=1).encode()
-    atomic_write(path, lambda f: f.write(text))
 
 
 def _fit(picture: np.ndarray, height: int, width: Optional[int] = None) -> np.ndarray:
@@ -204,7 +198,7 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
                "frames_per_second": round(len(frames) / max(seconds, 1e-9), 3),
                "detector_frames_per_second": round(len(frames) / max(detect_seconds, 1e-9), 3),
                "detections": len(results), "written": {}}
-    _write_json(os.path.join(output, "detections.json"), results)
+    atomic_write_json(os.path.join(output, "detections.json"), results)
     summary["written"]["detections"] = "detections.json"
     last_sid = stream_id if stream_id is not None else frames[-1].scene_id
     drawn = _memory_map(predictor, last_sid)
@@ -228,9 +222,9 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
     if recall_frames and len(recall_frames) == len(frames):
         recall = object_recall(recall_frames, num_classes=len(names), episode_length=recall_episode_length)
         recall["classes"] = names
-        _write_json(os.path.join(output, "recall.json"), recall)
+        atomic_write_json(os.path.join(output, "recall.json"), recall)
         summary["written"]["recall"] = "recall.json"
         summary["recall"] = {k: recall["overall"][k] for k in ("precision", "recall", "accuracy")}
         summary["ap50"] = _ap50(frames, recall_frames, names)
-    _write_json(os.path.join(output, "summary.json"), summary)
+    atomic_write_json(os.path.join(output, "summary.json"), summary)
     return summary

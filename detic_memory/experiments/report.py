@@ -183,17 +183,26 @@ HEADROOM_COLUMNS = (("found_seen_before", "found, seen before"), ("found_first_t
                     ("recoverable", "recoverable: missed, seen before"), ("never_seen", "missed, never seen"))
 
 
-def _headroom_section(path: str) -> List[str]:
-    """The table of ``tools/memory_headroom.py``'s file for this experiment, if there is one."""
+def _side_result(path: str, kind: str) -> Optional[Dict]:
+    """The JSON of a tool's result beside an experiment's (``docs/results/<kind>/<name>.json``), or None when there
+    is none; a file that is not such a result raises, naming it."""
     if not os.path.isfile(path):
-        return []
+        return None
     with open(path) as f:
         try:
             data = json.load(f)
         except json.JSONDecodeError as e:
             raise ValueError(f"{path}: not valid JSON ({e})") from e
     if not isinstance(data, dict) or not isinstance(data.get("rows"), list):
-        raise ValueError(f"{path}: not a headroom result (needs 'rows')")
+        raise ValueError(f"{path}: not a {kind} result (needs 'rows')")
+    return data
+
+
+def _headroom_section(path: str) -> List[str]:
+    """The table of ``tools/memory_headroom.py``'s file for this experiment, if there is one."""
+    data = _side_result(path, "headroom")
+    if data is None:
+        return []
     lines = [f"What a memory of detections can recover (`python {data.get('command', 'tools/memory_headroom.py')}`, "
              f"commit `{data.get('commit', 'unknown')}`): each ground-truth object of each frame of the walk, found "
              "(a detection of its class above tau_s at IoU >= 0.5) or missed, and whether it was found earlier in the "
@@ -219,15 +228,9 @@ VISIT_ARMS = {
 
 def _visits_section(path: str) -> List[str]:
     """The table of ``tools/visits_experiment.py``'s file for this experiment, if there is one."""
-    if not os.path.isfile(path):
+    data = _side_result(path, "visits")
+    if data is None:
         return []
-    with open(path) as f:
-        try:
-            data = json.load(f)
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{path}: not valid JSON ({e})") from e
-    if not isinstance(data, dict) or not isinstance(data.get("rows"), list):
-        raise ValueError(f"{path}: not a visits result (needs 'rows')")
     places = data.get("places", [])
     moved = "; ".join(
         f"{p['place']}: " + ", ".join(

@@ -17,22 +17,16 @@ from typing import Dict, List, Optional
 
 from ..data.streams import open_stream
 from ..engine.stream import run_stream
-from ..io import atomic_write
+from ..io import atomic_write_json
 from ..predictor import BasePredictor, EmbodiedPredictor
 from ..synthetic.visits import render_visits
 from .report import summarize
 from .runner import ExperimentRunner, git_commit
 from .spec import ExperimentSpec
 
-__all__ = ["ARMS", "run_visits", "save_json"]
+__all__ = ["ARMS", "run_visits"]
 
 ARMS = ("base", "reset", "kept", "kept_decay")
-
-
-def save_json(path: str, data) -> None:
-    text = json.dumps(data, indent=1).encode()
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    atomic_write(path, lambda f: f.write(text))
 
 
 def _places(output: str, places: int, visits: int, swaps: int, frames: int, substeps: int, size, seed: int,
@@ -61,7 +55,7 @@ def _places(output: str, places: int, visits: int, swaps: int, frames: int, subs
                 index += 1
                 continue
             stamp = {"args": args, "info": info}
-            save_json(stamp_path, stamp)
+            atomic_write_json(stamp_path, stamp)
         made.append(stamp["info"])
         index += 1
     return made

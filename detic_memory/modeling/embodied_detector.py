@@ -316,12 +316,13 @@ class EmbodiedDetector:
             gt = x["instances"].to(self.device)
             if mode == "true_positive_text_embedding":
                 det = context.detections[i]
-                tp = det[self._found_by_detections_of(det, gt)]
+                tp = det[self._class_matches(det, gt).any(dim=1)]  # at any score: the write applies tau_s
                 tp.pred_embeddings = text_embeddings(self.roi_heads)[tp.pred_classes]
                 written.append(tp)
                 continue
             if mode == "matched_text_embedding":
-                gt = gt[self._found_by_detections(gt, context.detections[i])]
+                det = context.detections[i]
+                gt = gt[self._class_matches(det[det.scores > self.memory_score_thresh], gt).any(dim=0)]
             inst = Instances(gt.image_size)
             inst.pred_boxes = gt.gt_boxes
             inst.scores = torch.ones(len(gt), device=self.device)
@@ -338,27 +339,15 @@ class EmbodiedDetector:
             written.append(inst)
         return written
 
-    def _found_by_detections(self, gt: Instances, detections: Instances) -> torch.Tensor:
-        """(M,) bool: the ground-truth objects a detection of their class scoring above tau_s overlaps by IoU >= 0.5."""
-        from detectron2.structures import pairwise_iou
-
-        dets = detections[detections.scores > self.memory_score_thresh]
-        if len(gt) == 0 or len(dets) == 0:
-            return torch.zeros(len(gt), dtype=torch.bool, device=self.device)
-        iou = pairwise_iou(gt.gt_boxes, dets.pred_boxes.to(self.device))  # (M, N)
-        same = gt.gt_classes[:, None] == dets.pred_classes.to(self.device)[None, :]
-        return ((iou >= 0.5) & same).any(dim=1)
-
-    def _found_by_detections_of(self, detections: Instances, gt: Instances) -> torch.Tensor:
-        """(N,) bool: the detections that overlap a ground-truth object of their class by IoU >= 0.5 (true
-        positives at any score; the write applies tau_s)."""
+    def _class_matches(self, detections: Instances, gt: Instances) -> torch.Tensor:
+        """(N, M) bool: detection n overlaps ground-truth object m of its class by IoU >= 0.5."""
         from detectron2.structures import pairwise_iou
 
         if len(gt) == 0 or len(detections) == 0:
-            return torch.zeros(len(detections), dtype=torch.bool, device=self.device)
-        iou = pairwise_iou(detections.pred_boxes.to(self.device), gt.gt_boxes)  # (N, M)
+            return torch.zeros(len(detections), len(gt), dtype=torch.bool, device=self.device)
+        iou = pairwise_iou(detections.pred_boxes.to(self.device), gt.gt_boxes)
         same = detections.pred_classes.to(self.device)[:, None] == gt.gt_classes[None, :]
-        return ((iou >= 0.5) & same).any(dim=1)
+        return (iou >= 0.5) & same
 
     def _write_objects(self, context: MemoryContext, detections: Optional[List[Instances]]):
         """Write the detections (Eq. 4-7) with the frame's depth, at every ``MODEL.MEMORY.WRITE_STRIDE``-th pixel;
