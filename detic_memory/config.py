@@ -44,6 +44,7 @@ KEYS_ADDED_LATER = {
     "MODEL.MEMORY.DECAY": 1.0,
 }
 STORAGE_DTYPES = ("float32", "float16")
+NOISE_KEYS = ("DEPTH_STD", "POSITION_STD", "HEADING_STD")
 
 
 def add_memory_config(cfg):
@@ -119,6 +120,16 @@ def add_memory_config(cfg):
     # weigh more against it, so that objects moved since are overwritten sooner. 1 = remember all (the paper).
     # Object memories only.
     m.DECAY = 1.0
+    # Sensor noise on the geometry (the paper's robustness experiment; 0 = none): Gaussian noise added to every depth
+    # pixel (metres), to the camera position on the ground plane (metres, per frame) and to its heading about the up
+    # axis (radians, per frame), before the frame's memory read and write -- at test, in training and when the memory
+    # is precomputed, so that a model trained with noise sees it everywhere. The paper's sigma: 0.1 m, 0.1 m,
+    # 0.01 rad (detic_memory.geometry.perturb_depth_and_pose). SEED seeds the noise (reproducible walks).
+    m.NOISE = CN()
+    m.NOISE.DEPTH_STD = 0.0
+    m.NOISE.POSITION_STD = 0.0
+    m.NOISE.HEADING_STD = 0.0
+    m.NOISE.SEED = 0
     # Box-only detectors: a box pixel belongs to the object if its depth is within this many
     # metres of the object's median depth in the box.
     m.BOX_DEPTH_TOLERANCE = 0.5
@@ -289,6 +300,11 @@ def check_memory_config(cfg):
     if decay != 1 and m.TYPE not in ("implicit_object", "explicit_object"):
         raise ValueError(f"MODEL.MEMORY.DECAY={decay!r} scales the object memories' M and V; MODEL.MEMORY.TYPE "
                          f"{m.TYPE!r} has neither")
+    noise = m.get("NOISE", {})
+    for key in NOISE_KEYS:
+        value = noise.get(key, 0.0)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0 <= value < float("inf")):
+            raise ValueError(f"MODEL.MEMORY.NOISE.{key}={value!r} must be a finite number >= 0 (0: no noise)")
     written = m.get("WRITTEN_FEATURE", "object_embedding")
     if written not in WRITTEN_FEATURES:
         raise ValueError(f"MODEL.MEMORY.WRITTEN_FEATURE={written!r}: expected one of {WRITTEN_FEATURES}")

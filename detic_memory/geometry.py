@@ -54,6 +54,8 @@ __all__ = [
     "pose_from_xyz_theta",
     "quaternion_xyzw_to_matrix",
     "habitat_to_opencv_pose",
+    "rotation_about_axis",
+    "perturb_depth_and_pose",
     "HABITAT_WORLD_TO_Z_UP",
     "OPENGL_TO_OPENCV_CAMERA",
 ]
@@ -520,6 +522,67 @@ def pose_from_xyz_theta(x: Number, y: Number, z: Number, theta: Number, dtype=to
     T[..., 2, 3] = z
     T[..., 3, 3] = 1.0
     return T
+
+
+def rotation_about_axis(axis: int, angle: Tensor) -> Tensor:
+    """(..., 3, 3) rotations by ``angle`` (radians, counter-clockwise looking down the axis) about world axis
+    ``axis`` (0, 1, 2 = x, y, z)."""
+    c, s = torch.cos(angle), torch.sin(angle)
+    R = torch.zeros(angle.shape + (3, 3), dtype=angle.dtype, device=angle.device)
+    i, j = [a for a in range(3) if a != axis]
+    if axis == 1:  # right-handed order of the other two axes: (z, x) about y
+        i, j = j, i
+    R[..., axis, axis] = 1.0
+    R[..., i, i] = c
+    R[..., i, j] = -s
+    R[..., j, i] = s
+    R[..., j, j] = c
+    return R
+
+
+def perturb_depth_and_pose(
+    depth: Tensor,
+    pose: Tensor,
+    depth_std: float = 0.0,
+    position_std: float = 0.0,
+    heading_std: float = 0.0,
+    up_axis: str = "z",
+    generator: Optional[torch.Generator] = None,
+) -> Tuple[Tensor, Tensor]:
+    """The sensor noise of the paper's robustness experiment (Section V, Fig. "noise"): Gaussian noise on the depth
+    and on the position and heading used for the geometric projection.
+
+    * depth (B, H, W): ``depth_std`` m of independent noise per pixel with a return (depth > 0, finite); a pixel
+      without a return keeps none, and one the noise makes <= 0 loses its return (0);
+    * pose (B, 4, 4), camera-to-world: per frame, ``position_std`` m of noise on each of the two ground-plane axes
+      of the camera position (the robot's position; its height is the mounting's), and the camera turned by
+      ``heading_std`` rad of noise about the world up axis through its own centre (the robot's heading).
+
+    The paper's sigma: 0.1 m, 0.1 m, 0.01 rad. Noise is drawn on the CPU from ``generator`` (reproducible under its
+    seed) and moved to the inputs' device. Returns new tensors; the inputs are not changed.
+    """
+    if depth.dim() != 3 or pose.dim() != 3 or pose.shape[-2:] != (4, 4) or pose.shape[0] != depth.shape[0]:
+        raise ValueError(f"expected depth (B, H, W) and pose (B, 4, 4), got {tuple(depth.shape)} and "
+                         f"{tuple(pose.shape)}")
+    for name, value in (("depth_std", depth_std), ("position_std", position_std), ("heading_std", heading_std)):
+        if not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+    B = depth.shape[0]
+    if depth_std > 0:
+        noise = torch.randn(depth.shape, generator=generator, dtype=torch.float32).to(depth)
+        has_return = torch.isfinite(depth) & (depth > 0)
+        noisy = depth + depth_std * noise
+        depth = torch.where(has_return, noisy.clamp(min=0.0), depth)
+    if position_std > 0 or heading_std > 0:
+        up, _, ground = parse_up_axis(up_axis)
+        shift = torch.randn(B, 2, generator=generator, dtype=torch.float64) * position_std
+        turn = torch.randn(B, generator=generator, dtype=torch.float64) * heading_std
+        pose = pose.clone()
+        R = rotation_about_axis(up, turn).to(pose)
+        pose[:, :3, :3] = R @ pose[:, :3, :3]
+        pose[:, ground[0], 3] += shift[:, 0].to(pose)
+        pose[:, ground[1], 3] += shift[:, 1].to(pose)
+    return depth, pose
 
 
 def quaternion_xyzw_to_matrix(q: Tensor) -> Tensor:

@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import pytest
+import torch
 import yaml
 from PIL import Image
 
@@ -139,6 +140,52 @@ def test_tiny_experiment_end_to_end_and_cached(tmp_path):
     fifth.run()
     assert "train:control seed 0" in fifth.ran
 
+    # an experiment that extends this one evaluates its trainings, without training again, here with a test-time
+    # variant: the classifier's embeddings replaced by the synonyms' (no retraining)
+    synonyms = "datasets/metadata/mp3d_clip_synonyms.npy"
+    more = load_experiment(write_yaml(tmp_path, {"extends": "tiny", "evaluations": [
+        {"splits": ["test"], "models": ["control"], "name": "synonyms",
+         "opts": ["MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_PATH", synonyms]}]}, "tiny_more.yaml"))
+    assert more.name == "tiny_more" and more.cache_name == "tiny" and more.splits == spec.splits
+    assert [a.model for a in more.arms] == [a.model for a in spec.arms]
+    extended = ExperimentRunner(more, **kwargs)
+    more_results = extended.run()
+    assert sorted(extended.ran) == ["eval:control:0:test:scene", "eval:control:1:test:scene"]  # no training
+    assert more_results["cache"] == "tiny"
+    [row] = more_results["rows"]
+    assert (row["model"], row["variant"], row["eval_opts"]) == ("control", "synonyms",
+                                                                ["MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_PATH", synonyms])
+    eval_cfg, model = extended.evaluation_model(more.arm("control"), 0, "test", "scene", "synonyms",
+                                                more.evaluations[0].opts)
+    assert eval_cfg.OUTPUT_DIR.endswith(os.path.join("control", "seed0", "eval_test_scene_synonyms"))
+    # the synonyms' rows of the file, normalised, are the classifier's class embeddings (hand: numpy)
+    import numpy as np
+    rows = np.load(os.path.join(REPO, synonyms)).astype(np.float32)
+    rows = rows[list(eval_cfg.MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_ROWS)]
+    rows = rows / np.linalg.norm(rows, axis=1, keepdims=True)
+    box_predictor = model.roi_heads.box_predictor
+    box_predictor = box_predictor[-1] if isinstance(box_predictor, torch.nn.ModuleList) else box_predictor
+    assert np.allclose(box_predictor.cls_score.class_embeddings.numpy(), rows, atol=1e-6)
+    # cached as its own evaluation: the run again reuses everything
+    again = ExperimentRunner(more, **kwargs)
+    assert again.run()["rows"] == more_results["rows"] and again.ran == []
+
+
+@pytest.mark.parametrize("data, message", [
+    ({"extends": "tiny", "evaluations": [{"splits": ["test"]}], "splits": {}},
+     r"\(top level\): unknown keys \['splits'\]"),
+    ({"extends": "nowhere", "evaluations": [{"splits": ["test"]}]}, r"extends: experiment file not found"),
+    ({"extends": "child", "evaluations": [{"splits": ["test"]}]}, r"extends: an experiment cannot extend itself"),
+    ({"extends": "tiny", "evaluations": [{"splits": ["test"], "opts": ["TEST.X", "1"]}]},
+     r"evaluations\[0\].name: an evaluation with opts needs a name"),
+    ({"extends": "tiny", "arms": [{"model": "control", "config": BASE}], "evaluations": [{"splits": ["test"]}]},
+     r"arms\[2\].model: expected a new model name"),
+])
+def test_extending_experiment_errors_name_the_file_and_key(tmp_path, data, message):
+    write_yaml(tmp_path, tiny_experiment())
+    with pytest.raises(ValueError, match=r"child.yaml: " + message):
+        load_experiment(write_yaml(tmp_path, data, "child.yaml"))
+
 
 def results_file(tmp_path, rows, name="hand"):
     folder = tmp_path / "results"
@@ -195,6 +242,10 @@ def test_report_tables_and_figures_from_hand_made_results(tmp_path):
          "finetune_iterations": 1000},
         {"model": "implicit_object_1000", "split": "test", "protocol": "scene", "ap50": [25.0, 24.0, 26.0],
          "per_stage": {}, "finetune_iterations": 1000},
+        {"model": "control", "split": "test", "protocol": "scene", "ap50": [3.0, 4.0, 5.0], "per_stage": {},
+         "variant": "synonyms", "eval_opts": ["MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_PATH", "syn.npy"]},
+        {"model": "implicit_object", "split": "test", "protocol": "scene", "ap50": [6.0, 6.0, 6.0], "per_stage": {},
+         "variant": "synonyms", "eval_opts": ["MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_PATH", "syn.npy"]},
     ]
     folder = results_file(tmp_path, rows)
     (folder / "headroom").mkdir()
@@ -219,6 +270,14 @@ def test_report_tables_and_figures_from_hand_made_results(tmp_path):
     # the headroom table: percent, median [min-max] over the three seeds
     assert ("| control | test | scene | 50.00 [40.00–60.00] | 10.00 [10.00–10.00] | 25.00 [20.00–30.00] | 15.00 [10.00–20.00] |"
             in lines)
+    # a test-time variant gets its own table, headed by what it changed
+    assert ("Protocol `scene`, evaluation `synonyms` (at test time: `MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_PATH "
+            "syn.npy`):") in lines
+    at = lines.index("Protocol `scene`, evaluation `synonyms` (at test time: `MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_PATH "
+                     "syn.npy`):")
+    assert lines[at + 2] == "| model | test | test: gain over its control |"
+    assert lines[at + 4] == "| control | 4.00 [3.00–5.00] |  |"
+    assert lines[at + 5] == "| implicit_object | 6.00 [6.00–6.00] | +2.00 (ranges apart) |"
     for kind in ("ap50", "stages"):
         image = Image.open(folder / f"hand_{kind}.png")
         assert image.size[0] > 100 and f"](results/hand_{kind}.png)" in text

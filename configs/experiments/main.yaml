@@ -107,6 +107,16 @@ arms:
     precompute: true
     opts: [MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES, true]
     iterations: 1000
+  # the paper's explicit object memory (Eq. 10-12): the detections' class embeddings, read back only in cells that
+  # held an object in at least tau_o = 40 % of their views (a multi-view filter of the false positives that limit
+  # the class-embedding write), at the paper's lambda 100 and at the implicit memory's 5
+  - model: explicit_object
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ExplicitObjectMemory.yaml
+    precompute: true
+  - model: explicit_object_lambda5
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ExplicitObjectMemory.yaml
+    precompute: true
+    opts: [MODEL.MEMORY.WEIGHT, 5.0]
   # the paper's video-detection baseline (Table 2), fine-tuned as long as the others, banks filled online
   - model: mamba
     config: configs/synthetic/Detic-C2_R18_Synthetic_Mamba.yaml
@@ -121,6 +131,7 @@ evaluations:
                                               implicit_object_normalized_tau02, implicit_object_normalized_tau05,
                                               implicit_object_class_embedding, implicit_object_class_embedding_tau07,
                                               control_1000, implicit_object_normalized_1000,
+                                              explicit_object, explicit_object_lambda5,
                                               mamba, mamba_pixel]}
   - {splits: [test, ood, train_probe], protocol: scene, models: [control, implicit_object]}
   # the lever chosen on val (lambda 1: the best val median of the memories the detector writes), touched once

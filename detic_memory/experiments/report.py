@@ -55,8 +55,20 @@ def _cell(summary: Optional[Dict]) -> str:
     return f"{summary['median']:.2f} [{summary['min']:.2f}–{summary['max']:.2f}]"
 
 
-def _rows(result: Dict, protocol: str) -> List[Dict]:
-    return [r for r in result["rows"] if r["protocol"] == protocol]
+def _rows(result: Dict, protocol: str, variant: str = "") -> List[Dict]:
+    return [r for r in result["rows"] if r["protocol"] == protocol and r.get("variant", "") == variant]
+
+
+def _tables(result: Dict) -> List[str]:
+    """One table per (protocol, evaluation variant), in the order the rows come."""
+    lines = []
+    for protocol, variant in dict.fromkeys((r["protocol"], r.get("variant", "")) for r in result["rows"]):
+        head = f"Protocol `{protocol}`"
+        if variant:
+            opts = next((r.get("eval_opts") for r in result["rows"] if r.get("variant") == variant), None) or []
+            head += f", evaluation `{variant}`" + (" (at test time: `" + " ".join(opts) + "`)" if opts else "")
+        lines += [head + ":", ""] + _table(result, protocol, variant) + [""]
+    return lines
 
 
 def _is_control(model: str) -> bool:
@@ -72,8 +84,8 @@ def _controls(result: Dict, rows: List[Dict]) -> Dict[str, Optional[str]]:
             for m, it in iterations.items()}
 
 
-def _table(result: Dict, protocol: str) -> List[str]:
-    rows = _rows(result, protocol)
+def _table(result: Dict, protocol: str, variant: str = "") -> List[str]:
+    rows = _rows(result, protocol, variant)
     splits = list(dict.fromkeys(r["split"] for r in rows))
     models = list(dict.fromkeys(r["model"] for r in rows))
     by_key = {(r["model"], r["split"]): summarize(r["ap50"]) for r in rows}
@@ -116,7 +128,7 @@ def _save(plt, fig, path: str) -> None:
 
 def _figure_ap50(result: Dict, path: str) -> bool:
     plt = _pyplot()
-    rows = _rows(result, "scene") or result["rows"]
+    rows = _rows(result, "scene") or [r for r in result["rows"] if not r.get("variant")] or result["rows"]
     splits = list(dict.fromkeys(r["split"] for r in rows))
     models = list(dict.fromkeys(r["model"] for r in rows))
     if not splits or not models:
@@ -272,6 +284,9 @@ def write_report(results_dir: str, output: str, figures: bool = True) -> str:
         lines += [f"## {name}", ""]
         if result.get("description"):
             lines += [result["description"], ""]
+        if result.get("cache", name) != name:
+            lines += [f"Its arms are the trainings of `{result['cache']}` (the same splits, base and fine-tunings, "
+                      "reused), evaluated here.", ""]
         lines += [f"- command: `python tools/run_experiments.py {name}` (`{result.get('config', '')}`), "
                   f"commit `{result.get('commit', 'unknown')}`, wall time {result.get('wall_time_s', 0):.0f} s "
                   "for the stages that were not reused",
@@ -285,8 +300,7 @@ def write_report(results_dir: str, output: str, figures: bool = True) -> str:
             lines.append(f"- the base detector's AP50 on `{result['base_curve']['split']}` while it trained: " +
                          ", ".join(f"{ap:.2f} at {it}" for it, ap in curve))
         lines.append("")
-        for protocol in dict.fromkeys(r["protocol"] for r in result["rows"]):
-            lines += [f"Protocol `{protocol}`:", ""] + _table(result, protocol) + [""]
+        lines += _tables(result)
         lines += _headroom_section(os.path.join(results_dir, "headroom", f"{name}.json"))
         lines += _visits_section(os.path.join(results_dir, "visits", f"{name}.json"))
         if figures:

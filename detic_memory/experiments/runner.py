@@ -1,7 +1,8 @@
 """Run an experiment (:mod:`detic_memory.experiments.spec`) and collect its numbers.
 
-Stages, each cached under ``output/experiments/<name>/`` and reused when its inputs are the same (a stamp holds the
-full config it ran with; another config, or a missing output, runs it again):
+Stages, each cached under ``output/experiments/<name>/`` (the extended experiment's name for ``extends``) and
+reused when its inputs are the same (a stamp holds the full config it ran with; another config, or a missing output,
+runs it again):
 
 1. the synthetic splits (``datasets/synthetic/<name>_<split>``, registered as ``embodied_synthetic_<name>_<split>``);
 2. the base detector, trained once (``base/``);
@@ -21,7 +22,7 @@ import json
 import os
 import subprocess
 import time
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Sequence
 
 import torch
 import yaml
@@ -31,7 +32,7 @@ from ..data import register_all_embodied_synthetic
 from ..synthetic.generate import generate_split_cached
 from ..engine import EmbodiedTrainer, load_config, precompute_memory, read_eval_records, train_in_process
 from ..io import atomic_write
-from ..config import KEYS_ADDED_LATER, MAMBA_TYPES
+from ..config import KEYS_ADDED_LATER, MAMBA_TYPES, NOISE_KEYS
 from ..paths import PROJECT_ROOT
 from .spec import ArmSpec, ExperimentSpec
 
@@ -108,6 +109,9 @@ def memory_write_config(cfg) -> str:
             model.MEMORY.pop(key, None)
     if model.MEMORY.get("TYPE") not in MAMBA_TYPES:  # MAMBA's settings (added later) change no other memory
         model.MEMORY.pop("MAMBA", None)
+    noise = model.MEMORY.get("NOISE", {})
+    if not any(noise.get(key, 0.0) for key in NOISE_KEYS):  # no noise (added later): the seed changes nothing
+        model.MEMORY.pop("NOISE", None)
     return model.dump() + cfg.INPUT.dump() + repr(tuple(cfg.DATASETS.TRAIN))
 
 
@@ -119,7 +123,8 @@ class ExperimentRunner:
     def __init__(self, spec: ExperimentSpec, output_root: Optional[str] = None, datasets_root: Optional[str] = None,
                  progress: bool = True, say=print):
         self.spec = spec
-        self.output = os.path.join(output_root or os.path.join(PROJECT_ROOT, "output", "experiments"), spec.name)
+        self.output = os.path.join(output_root or os.path.join(PROJECT_ROOT, "output", "experiments"),
+                                   spec.cache_name)
         self.datasets_root = datasets_root or os.path.join(PROJECT_ROOT, "datasets")
         self.progress = progress
         self.say = say
@@ -138,7 +143,7 @@ class ExperimentRunner:
             return self._datasets
         width, height = self.spec.input_size
         for name, s in self.spec.splits.items():
-            folder_name = f"{self.spec.name}_{name}"
+            folder_name = f"{self.spec.cache_name}_{name}"
             folder = os.path.join(self.datasets_root, "synthetic", folder_name)
             if generate_split_cached(folder, s.style, s.scenes, s.episodes, s.frames, (width, height), s.seed,
                                      workers=min(2, os.cpu_count() or 1), progress=self.progress):
@@ -234,30 +239,40 @@ class ExperimentRunner:
             self._finetuned[arm.model, seed] = (cfg, self._train_cached(cfg, f"{arm.model} seed {seed}"))
         return self._finetuned[arm.model, seed]
 
-    def evaluation_model(self, arm: ArmSpec, seed: int, split: str, protocol: str):
-        """(config, model with the fine-tuned weights) of one arm and seed for a walk of one split."""
+    def evaluation_model(self, arm: ArmSpec, seed: int, split: str, protocol: str, variant: str = "",
+                         opts: Sequence[str] = ()):
+        """(config, model with the fine-tuned weights) of one arm and seed for a walk of one split; ``opts`` override
+        the evaluation's config (a variant named ``variant``), not the weights."""
         cfg, weights = self.finetune(arm, seed)
         eval_cfg = cfg.clone()
         eval_cfg.defrost()
+        if opts:
+            eval_cfg.merge_from_list(list(opts))
         eval_cfg.DATASETS.TEST = (self.datasets()[split],)
         eval_cfg.TEST.MEMORY_PROTOCOL = protocol
-        eval_cfg.OUTPUT_DIR = os.path.join(cfg.OUTPUT_DIR, f"eval_{split}_{protocol}")
+        eval_cfg.OUTPUT_DIR = os.path.join(cfg.OUTPUT_DIR, f"eval_{split}_{protocol}" + (f"_{variant}" if variant
+                                                                                          else ""))
         eval_cfg.freeze()
         model = EmbodiedTrainer.build_model(eval_cfg)
         DetectionCheckpointer(model).load(weights)
         return eval_cfg, model
 
-    def evaluate(self, arm: ArmSpec, seed: int, split: str, protocol: str) -> Dict:
-        """AP50 of one fine-tuned arm on one split under one protocol (cached)."""
+    def evaluate(self, arm: ArmSpec, seed: int, split: str, protocol: str, variant: str = "",
+                 opts: Sequence[str] = ()) -> Dict:
+        """AP50 of one fine-tuned arm on one split under one protocol (cached), with the test-time overrides ``opts``
+        of the evaluation variant ``variant``."""
         cfg, weights = self.finetune(arm, seed)
         cache_path = os.path.join(cfg.OUTPUT_DIR, "evaluations.json")
         cache = _read_json(cache_path) or {}
         key = f"{split}|{protocol}|{os.path.getmtime(weights)}"
+        if opts:  # the overrides are part of the key (an evaluation without any keeps the key it always had)
+            key += f"|{variant}|{_digest(repr(tuple(opts)))}"
         if key in cache:
             return cache[key]
         dataset = self.datasets()[split]
-        self.say(f"[{self.spec.name}] evaluating {arm.model} seed {seed} on {split} ({protocol})")
-        eval_cfg, model = self.evaluation_model(arm, seed, split, protocol)
+        self.say(f"[{self.spec.name}] evaluating {arm.model} seed {seed} on {split} ({protocol}"
+                 + (f", {variant}" if variant else "") + ")")
+        eval_cfg, model = self.evaluation_model(arm, seed, split, protocol, variant, opts)
         EmbodiedTrainer.test(eval_cfg, model)  # the evaluator writes the whole result to OUTPUT_DIR/results.json
         del model
         result = (_read_json(os.path.join(eval_cfg.OUTPUT_DIR, "results.json")) or {}).get(dataset)
@@ -281,7 +296,8 @@ class ExperimentRunner:
             for model in models:
                 arm = self.spec.arm(model)
                 for split in evaluation.splits:
-                    per_seed = [self.evaluate(arm, seed, split, evaluation.protocol) for seed in self.spec.seeds]
+                    per_seed = [self.evaluate(arm, seed, split, evaluation.protocol, evaluation.name,
+                                              evaluation.opts) for seed in self.spec.seeds]
                     stages = sorted({k for e in per_seed for k in e["per_stage"]},
                                     key=lambda s: int(str(s).split("-")[0]))
                     rows.append({
@@ -291,11 +307,14 @@ class ExperimentRunner:
                         "num_images": per_seed[0]["num_images"],
                         "finetune_iterations": arm.iterations or self.spec.finetune.iterations,
                     })
+                    if evaluation.name:
+                        rows[-1].update(variant=evaluation.name, eval_opts=list(evaluation.opts))
         return {
             "experiment": self.spec.name,
             "description": self.spec.description,
             "commit": commit,
             "config": os.path.relpath(self.spec.path, PROJECT_ROOT),
+            "cache": self.spec.cache_name,  # whose trainings (output/experiments/<cache>/) the rows come from
             "seeds": self.spec.seeds,
             "splits": {n: dict(style=s.style, scenes=s.scenes, episodes=s.episodes, frames=s.frames, seed=s.seed)
                        for n, s in self.spec.splits.items()},

@@ -32,6 +32,13 @@
     evaluations:
       - {splits: [val, test, ood], protocol: scene}
       - {splits: [test], protocol: episode, models: [implicit_object]}
+      # an evaluation with test-time config overrides (no retraining) names itself; its rows carry the name
+      - {splits: [test], name: synonyms, opts: [MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_PATH, <file>]}
+
+An experiment can build on another one's runs instead (``extends: main``): it then has only ``description``,
+``evaluations`` and optionally more ``arms``; the splits, base, fine-tuning, seeds, input size and arms are the other
+experiment's, and so is the cache (``output/experiments/main/``, ``datasets/synthetic/main_<split>``), so that an arm
+trained for one is evaluated by the other without training it again. An arm it adds is trained there too.
 
 Every error names the file and the key.
 """
@@ -92,6 +99,8 @@ class EvaluationSpec:
     splits: Sequence[str]
     protocol: str = "scene"
     models: Optional[Sequence[str]] = None  # None: every arm
+    name: str = ""  # set for an evaluation with test-time overrides: its rows carry it as "variant"
+    opts: Sequence[str] = ()  # KEY VALUE overrides of the evaluation's config (the trained weights are the same)
 
 
 @dataclass
@@ -106,6 +115,10 @@ class ExperimentSpec:
     seeds: List[int]
     arms: List[ArmSpec]
     evaluations: List[EvaluationSpec] = field(default_factory=list)
+    cache_name: str = ""  # whose cache (output/experiments/<cache_name>/) the runs share; "" = its own name
+
+    def __post_init__(self):
+        self.cache_name = self.cache_name or self.name
 
     def arm(self, model: str) -> ArmSpec:
         return next(a for a in self.arms if a.model == model)
@@ -155,20 +168,52 @@ class _Reader:
         return list(value)
 
 
-def load_experiment(path_or_name: str) -> ExperimentSpec:
-    """The experiment of ``configs/experiments/<name>.yaml`` (or of a YAML path)."""
+def _experiment_path(path_or_name: str, relative_to: str = "") -> str:
     path = path_or_name
     if not path.endswith((".yaml", ".yml")):
-        path = os.path.join("configs", "experiments", path + ".yaml")
-    path = resolve_project_path(path)
+        path = os.path.join(relative_to or os.path.join("configs", "experiments"), path + ".yaml")
+    return resolve_project_path(path)
+
+
+def _read_yaml(path: str):
     if not os.path.isfile(path):
         raise FileNotFoundError(f"experiment file not found: {path}")
     with open(path) as f:
         try:
-            data = yaml.safe_load(f)
+            return yaml.safe_load(f)
         except yaml.YAMLError as e:
             raise ValueError(f"{path}: not valid YAML ({e})") from e
+
+
+def load_experiment(path_or_name: str) -> ExperimentSpec:
+    """The experiment of ``configs/experiments/<name>.yaml`` (or of a YAML path)."""
+    path = _experiment_path(path_or_name)
+    data = _read_yaml(path)
     r = _Reader(path)
+    cache_name = ""
+    if isinstance(data, dict) and "extends" in data:
+        r.mapping(data, "(top level)", ["extends", "evaluations"], ["description", "arms"])
+        parent_name = data["extends"]
+        if not isinstance(parent_name, str) or not parent_name:
+            r.fail("extends", f"expected an experiment name, got {parent_name!r}")
+        parent_path = _experiment_path(parent_name, os.path.dirname(path))
+        if os.path.abspath(parent_path) == os.path.abspath(path):
+            r.fail("extends", "an experiment cannot extend itself")
+        if not os.path.isfile(parent_path):
+            r.fail("extends", f"experiment file not found: {parent_path}")
+        parent = _read_yaml(parent_path)
+        if isinstance(parent, dict) and "extends" in parent:
+            r.fail("extends", f"{parent_path} extends another experiment itself (one level only)")
+        _Reader(parent_path).mapping(parent, "(top level)", ["splits", "base", "finetune", "seeds", "arms",
+                                                             "evaluations"], ["description", "input_size"])
+        added = data.get("arms", [])
+        if not isinstance(added, list):
+            r.fail("arms", "expected a list")
+        merged = dict(parent)
+        merged.update(description=data.get("description", ""), arms=list(parent["arms"]) + added,
+                      evaluations=data["evaluations"])
+        data = merged
+        cache_name = os.path.splitext(os.path.basename(parent_path))[0]
     r.mapping(data, "(top level)", ["splits", "base", "finetune", "seeds", "arms", "evaluations"],
               ["description", "input_size"])
     size = data.get("input_size", [160, 120])
@@ -229,13 +274,17 @@ def load_experiment(path_or_name: str) -> ExperimentSpec:
         r.fail("evaluations", "expected a non-empty list")
     for i, e in enumerate(data["evaluations"]):
         key = f"evaluations[{i}]"
-        r.mapping(e, key, ["splits"], ["protocol", "models"])
+        r.mapping(e, key, ["splits"], ["protocol", "models", "name", "opts"])
         protocol = e.get("protocol", "scene")
         if protocol not in PROTOCOLS:
             r.fail(key + ".protocol", f"expected one of {PROTOCOLS}, got {protocol!r}")
+        eval_opts = tuple(r.opts(e.get("opts", []), key + ".opts"))
+        eval_name = e.get("name", "")
+        if not isinstance(eval_name, str) or (eval_opts and not eval_name.strip()):
+            r.fail(key + ".name", f"an evaluation with opts needs a name for its rows, got {eval_name!r}")
         evaluations.append(EvaluationSpec(tuple(r.names(e["splits"], key + ".splits", list(splits))), protocol,
                                           tuple(r.names(e["models"], key + ".models", models)) if "models" in e
-                                          else None))
+                                          else None, eval_name.strip(), eval_opts))
     name = os.path.splitext(os.path.basename(path))[0]
     return ExperimentSpec(name, path, str(data.get("description", "")).strip(), size, splits, base, finetune, seeds,
-                          arms, evaluations)
+                          arms, evaluations, cache_name)

@@ -46,9 +46,9 @@ from detectron2.modeling import META_ARCH_REGISTRY
 from detectron2.modeling.meta_arch import GeneralizedRCNN
 from detectron2.structures import BitMasks, Boxes, Instances, PolygonMasks
 
-from ..config import (EMBODIED_META_ARCHITECTURE, MAMBA_TYPES, base_meta_architecture, check_memory_config,
-                      memory_weight)
-from ..geometry import subsample_pixels
+from ..config import (EMBODIED_META_ARCHITECTURE, MAMBA_TYPES, NOISE_KEYS, base_meta_architecture,
+                      check_memory_config, memory_weight)
+from ..geometry import perturb_depth_and_pose, subsample_pixels
 from ..memory import ObjectObservations
 from .memory_backbone import MemoryBackbone, MemoryContext, pad_depth, resolve_memory_levels
 from .memory_factory import build_memory
@@ -177,6 +177,12 @@ class EmbodiedDetector:
                              "embeddings (a zero-shot head)")
         self._pending_pixel_write = None
         self._memory_pixel_level = levels[0]
+        noise = m.get("NOISE", {})
+        self.memory_noise = {key.lower(): float(noise.get(key, 0.0)) for key in NOISE_KEYS}
+        self.memory_up_axis = m.UP_AXIS
+        self._noise_generator = None
+        if any(self.memory_noise.values()):
+            self._noise_generator = torch.Generator().manual_seed(int(noise.get("SEED", 0)))
         # z_o of the final detections: the features their proposals were scored on, or their boxes pooled again
         self._scored_box_features = (ScoredBoxFeatures(roi_heads) if m.get("OBJECT_EMBEDDING", "scored") == "scored"
                                      else None)
@@ -213,11 +219,15 @@ class EmbodiedDetector:
         depth = torch.zeros(len(geometry), height, width)  # padding is no return
         for i, (d, _, _) in enumerate(geometry):
             depth[i, : d.shape[0], : d.shape[1]] = d
+        pose = torch.stack([p for _, _, p in geometry])
+        if self._noise_generator is not None:  # the sensor noise of MODEL.MEMORY.NOISE, once per frame
+            depth, pose = perturb_depth_and_pose(depth, pose, up_axis=self.memory_up_axis,
+                                                 generator=self._noise_generator, **self.memory_noise)
         return MemoryContext(
             states=states,
             depth=depth.to(device),
             intrinsics=torch.stack([k for _, k, _ in geometry]).to(device),
-            pose=torch.stack([p for _, _, p in geometry]).to(device),
+            pose=pose.to(device),
         )
 
     def forward(self, batched_inputs):
