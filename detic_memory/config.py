@@ -42,6 +42,7 @@ KEYS_ADDED_LATER = {
     "MODEL.MEMORY.STORAGE_DTYPE": "float32",
     "MODEL.MEMORY.WRITTEN_FEATURE": "object_embedding",
     "MODEL.MEMORY.DECAY": 1.0,
+    "MODEL.MEMORY.MIN_OCCUPANCY": 0.0,
 }
 STORAGE_DTYPES = ("float32", "float16")
 NOISE_KEYS = ("DEPTH_STD", "POSITION_STD", "HEADING_STD")
@@ -120,6 +121,11 @@ def add_memory_config(cfg):
     # weigh more against it, so that objects moved since are overwritten sooner. 1 = remember all (the paper).
     # Object memories only.
     m.DECAY = 1.0
+    # Occupancy gate of the implicit object memory (beyond the paper): a cell is read back only if an object was
+    # written there in at least this fraction of its views (W / V), so that detections one viewpoint makes and the
+    # others do not (false positives, mostly) are not read back. 0 = every cell (the paper). The explicit memory's
+    # OCCUPANCY_THRESH is the same fraction.
+    m.MIN_OCCUPANCY = 0.0
     # Sensor noise on the geometry (the paper's robustness experiment; 0 = none): Gaussian noise added to every depth
     # pixel (metres), to the camera position on the ground plane (metres, per frame) and to its heading about the up
     # axis (radians, per frame), before the frame's memory read and write -- at test, in training and when the memory
@@ -305,6 +311,13 @@ def check_memory_config(cfg):
         value = noise.get(key, 0.0)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0 <= value < float("inf")):
             raise ValueError(f"MODEL.MEMORY.NOISE.{key}={value!r} must be a finite number >= 0 (0: no noise)")
+    occupancy = m.get("MIN_OCCUPANCY", 0.0)
+    if isinstance(occupancy, bool) or not isinstance(occupancy, (int, float)) or not 0 <= occupancy <= 1:
+        raise ValueError(f"MODEL.MEMORY.MIN_OCCUPANCY={occupancy!r} must be in [0, 1] (0: no gate)")
+    if occupancy and m.TYPE != "implicit_object":
+        raise ValueError(f"MODEL.MEMORY.MIN_OCCUPANCY={occupancy!r} gates the implicit object memory's read; "
+                         f"MODEL.MEMORY.TYPE={m.TYPE!r} " + ("has OCCUPANCY_THRESH" if m.TYPE == "explicit_object"
+                                                            else "has no object cells"))
     written = m.get("WRITTEN_FEATURE", "object_embedding")
     if written not in WRITTEN_FEATURES:
         raise ValueError(f"MODEL.MEMORY.WRITTEN_FEATURE={written!r}: expected one of {WRITTEN_FEATURES}")

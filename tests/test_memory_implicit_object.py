@@ -352,3 +352,44 @@ def test_growth_keeps_earlier_cells_through_writes():
     assert s.num_cells == 4 + 4 * B and s.num_feature_rows == 2 + 2 * B
     assert s.cells()[:4].tolist() == [[10, -2], [10, -1], [10, 0], [10, 1]]  # rows of the first frame unchanged
     assert torch.equal(mem.read([s], depth1(), K1, POSE1, [(2, 4)])[0], before)
+
+
+def test_occupancy_gate_reads_only_cells_that_held_an_object_in_enough_of_their_views():
+    """Four views of the strip; object A in column 0 in all four, B in column 1 in one, C in column 2 in two.
+    W / V: column 0 4/4, column 1 1/4, column 2 2/4, column 3 (no object) 0/4."""
+    gated = ImplicitObjectMemory(feature_dim=4, score_thresh=0.3, min_occupancy=0.5)
+    plain = ImplicitObjectMemory(feature_dim=4, score_thresh=0.3)
+    s, p = gated.init_state(), plain.init_state()
+    c = torch.tensor([3.0, 0.0, 1.0, 1.0])
+    for view in range(4):
+        objects = [(a, mask((0, 0), (1, 0)))]
+        if view == 0:
+            objects.append((b, mask((0, 1), (1, 1))))
+        if view in (1, 2):
+            objects.append((c, mask((0, 2), (1, 2))))
+        o = obs([f.tolist() for f, _ in objects], [0.9] * len(objects), masks=[m for _, m in objects])
+        gated.write([s], depth1(), K1, POSE1, [o])
+        plain.write([p], depth1(), K1, POSE1, [o])
+    row = s.feature_index[s.lookup(cell_keys(torch.tensor([COL_CELL[0], COL_CELL[1], COL_CELL[2]])))]
+    assert s.aux["object_views"][row].tolist() == [4.0, 1.0, 2.0]  # W counted per view
+    z = gated.read([s], depth1(), K1, POSE1, [(2, 4)])[0][0]
+    zp = plain.read([p], depth1(), K1, POSE1, [(2, 4)])[0][0]
+    # the gate at 1/2: column 0 (4/4) and column 2 (2/4, at the fraction) read M / V as without it; column 1 (1/4)
+    # reads zeros, as column 3 does
+    torch.testing.assert_close(z[:, :, 0], a[:, None].expand(4, 2))
+    torch.testing.assert_close(z[:, :, 2], (2 * c / 4)[:, None].expand(4, 2))
+    torch.testing.assert_close(zp[:, :, 1], (b / 4)[:, None].expand(4, 2))
+    assert torch.equal(z[:, :, 1], torch.zeros(4, 2)) and torch.equal(z[:, :, 3], torch.zeros(4, 2))
+    torch.testing.assert_close(z[:, :, [0, 2]], zp[:, :, [0, 2]])
+    # decay keeps W / V: V 4 -> 2, W 2 -> 1 in column 2, still read
+    gated.decay(s, 0.5)
+    assert s.aux["object_views"][row].tolist() == [2.0, 0.5, 1.0]
+    z = gated.read([s], depth1(), K1, POSE1, [(2, 4)])[0][0]
+    torch.testing.assert_close(z[:, :, 2], (2 * c / 4)[:, None].expand(4, 2))
+    assert torch.equal(z[:, :, 1], torch.zeros(4, 2))
+    # saved and loaded with its W
+    again = gated.init_state().load_state_dict(s.state_dict())
+    assert torch.equal(gated.read([again], depth1(), K1, POSE1, [(2, 4)])[0], gated.read([s], depth1(), K1, POSE1,
+                                                                                        [(2, 4)])[0])
+    with pytest.raises(ValueError, match=r"min_occupancy must be in \[0, 1\]"):
+        ImplicitObjectMemory(feature_dim=4, min_occupancy=1.5)

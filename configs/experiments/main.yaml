@@ -117,6 +117,17 @@ arms:
     config: configs/synthetic/Detic-C2_R18_Synthetic_ExplicitObjectMemory.yaml
     precompute: true
     opts: [MODEL.MEMORY.WEIGHT, 5.0]
+  # beyond the paper, the explicit memory's multi-view filter on the implicit read: a cell is read back (M / V, as
+  # before) only if an object was written there in at least 40 % of its views (MODEL.MEMORY.MIN_OCCUPANCY), with
+  # the class-embedding write and with the normalised z_o
+  - model: implicit_object_class_embedding_occupancy04
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    opts: [MODEL.MEMORY.WRITTEN_FEATURE, class_embedding, MODEL.MEMORY.MIN_OCCUPANCY, 0.4]
+  - model: implicit_object_normalized_occupancy04
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    opts: [MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES, true, MODEL.MEMORY.MIN_OCCUPANCY, 0.4]
   # the paper's video-detection baseline (Table 2), fine-tuned as long as the others, banks filled online
   - model: mamba
     config: configs/synthetic/Detic-C2_R18_Synthetic_Mamba.yaml
@@ -132,6 +143,8 @@ evaluations:
                                               implicit_object_class_embedding, implicit_object_class_embedding_tau07,
                                               control_1000, implicit_object_normalized_1000,
                                               explicit_object, explicit_object_lambda5,
+                                              implicit_object_class_embedding_occupancy04,
+                                              implicit_object_normalized_occupancy04,
                                               mamba, mamba_pixel]}
   - {splits: [test, ood, train_probe], protocol: scene, models: [control, implicit_object]}
   # the lever chosen on val (lambda 1: the best val median of the memories the detector writes), touched once
