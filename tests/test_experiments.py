@@ -170,6 +170,23 @@ def test_tiny_experiment_end_to_end_and_cached(tmp_path):
     again = ExperimentRunner(more, **kwargs)
     assert again.run()["rows"] == more_results["rows"] and again.ran == []
 
+    # another base (here with a linear classifier), trained once under base_<name>/, and an arm fine-tuned from it
+    linear = ["MODEL.ROI_HEADS.NAME", "CustomCascadeROIHeads", "DATALOADER.FRAMES_PER_EPISODE", "2"]
+    other = load_experiment(write_yaml(tmp_path, {
+        "extends": "tiny", "bases": {"linear": {"opts": linear}},
+        "arms": [{"model": "control_linear", "config": BASE, "opts": linear, "base": "linear"}],
+        "evaluations": [{"splits": ["test"], "models": ["control_linear"]}]}, "tiny_linear.yaml"))
+    assert other.bases["linear"].iterations == spec.base.iterations and other.bases["linear"].opts == tuple(linear)
+    with_linear = ExperimentRunner(other, **kwargs)
+    [row] = with_linear.run()["rows"]
+    assert row["base"] == "linear" and with_linear.ran.count("train:base linear") == 1
+    assert "train:base" not in with_linear.ran  # the experiment's own base is reused
+    cfg = with_linear.finetune_config(other.arm("control_linear"), 0)
+    assert cfg.MODEL.WEIGHTS == os.path.join(str(tmp_path / "out"), "tiny", "base_linear", "model_final.pth")
+    from detic_memory.engine import load_config
+    trained = load_config(os.path.join(str(tmp_path / "out"), "tiny", "base_linear", "config.yaml"))
+    assert trained.MODEL.ROI_HEADS.NAME == "CustomCascadeROIHeads"
+
 
 @pytest.mark.parametrize("data, message", [
     ({"extends": "tiny", "evaluations": [{"splits": ["test"]}], "splits": {}},
@@ -180,6 +197,10 @@ def test_tiny_experiment_end_to_end_and_cached(tmp_path):
      r"evaluations\[0\].name: an evaluation with opts needs a name"),
     ({"extends": "tiny", "arms": [{"model": "control", "config": BASE}], "evaluations": [{"splits": ["test"]}]},
      r"arms\[2\].model: expected a new model name"),
+    ({"extends": "tiny", "arms": [{"model": "x", "config": BASE, "base": "linear"}],
+      "evaluations": [{"splits": ["test"]}]}, r"arms\[2\].base: not one of the bases \[\]"),
+    ({"extends": "tiny", "bases": {"linear": {"steps": [1]}}, "evaluations": [{"splits": ["test"]}]},
+     r"bases.linear: unknown keys \['steps'\]"),
 ])
 def test_extending_experiment_errors_name_the_file_and_key(tmp_path, data, message):
     write_yaml(tmp_path, tiny_experiment())

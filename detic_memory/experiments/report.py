@@ -1,11 +1,11 @@
 """``docs/results.md`` and its figures, regenerated from every ``docs/results/*.json`` (nothing typed by hand).
 
 Each experiment gets a section: what it asks, the commit and command that produced it, its splits, and one table per
-protocol: a row per model, a column per split, each cell the median AP50 over the seeds with its range, and for every
-model but the controls its gain over its control's median (the control fine-tuned as many iterations: ``control``, or
-``control_<...>`` for arms with their own length) and whether the two arms' seed ranges overlap. Figures (PNG,
-beside the JSON files): AP50 per split (median, range as error bars) and, where the walk has several stages of the
-memory's life, AP50 per stage.
+protocol (and evaluation variant): a row per model, a column per split, each cell the median AP50 over the seeds with
+its range, and for every model but the controls its gain over its control's median (the control fine-tuned as many
+iterations from the same base: ``control``, or ``control_<...>`` for arms with their own length or base) and whether
+the two arms' seed ranges overlap. Figures (PNG, beside the JSON files): AP50 per split (median, range as error bars)
+and, where the walk has several stages of the memory's life, AP50 per stage.
 """
 import glob
 import json
@@ -76,12 +76,13 @@ def _is_control(model: str) -> bool:
 
 
 def _controls(result: Dict, rows: List[Dict]) -> Dict[str, Optional[str]]:
-    """Model -> its control: a control model (``control``, ``control_<...>``) fine-tuned as many iterations."""
+    """Model -> its control: a control model (``control``, ``control_<...>``) fine-tuned as many iterations from
+    the same base."""
     default = result.get("finetune_iterations")
-    iterations = {r["model"]: r.get("finetune_iterations", default) for r in rows}
-    controls = [m for m in iterations if _is_control(m)]
-    return {m: (None if _is_control(m) else next((c for c in controls if iterations[c] == it), None))
-            for m, it in iterations.items()}
+    setting = {r["model"]: (r.get("finetune_iterations", default), r.get("base", "")) for r in rows}
+    controls = [m for m in setting if _is_control(m)]
+    return {m: (None if _is_control(m) else next((c for c in controls if setting[c] == it), None))
+            for m, it in setting.items()}
 
 
 def _table(result: Dict, protocol: str, variant: str = "") -> List[str]:

@@ -131,7 +131,7 @@ class ExperimentRunner:
         self.device = "cuda" if torch.cuda.is_available() else "cpu"
         self._datasets: Dict[str, str] = {}
         # each stage is resolved (loaded, hashed, trained if needed) once per runner
-        self._base: Optional[str] = None
+        self._bases: Dict[str, str] = {}
         self._memory: Dict[str, str] = {}
         self._finetuned: Dict = {}
         self.ran: List[str] = []  # the stages that ran (not reused), for the log and the tests
@@ -176,16 +176,18 @@ class ExperimentRunner:
         self.ran.append(f"train:{label}")
         return final
 
-    def base(self) -> str:
-        """The base detector's final checkpoint."""
-        if self._base is not None:
-            return self._base
-        b = self.spec.base
-        opts = list(b.opts) + self._opts(b.split, os.path.join(self.output, "base"), b.iterations, b.steps, b.seed)
+    def base(self, name: str = "") -> str:
+        """The final checkpoint of the base detector (``name`` "") or of the other base ``name`` (``bases``, trained
+        under ``base_<name>/``)."""
+        if name in self._bases:
+            return self._bases[name]
+        b = self.spec.bases[name] if name else self.spec.base
+        folder = f"base_{name}" if name else "base"
+        opts = list(b.opts) + self._opts(b.split, os.path.join(self.output, folder), b.iterations, b.steps, b.seed)
         if b.eval_split:  # the learning curve: AP50 on eval_split every eval_period iterations
             opts += ["DATASETS.TEST", f"('{self.datasets()[b.eval_split]}',)", "TEST.EVAL_PERIOD", str(b.eval_period)]
-        self._base = self._train_cached(load_config(b.config, opts), "base")
-        return self._base
+        self._bases[name] = self._train_cached(load_config(b.config, opts), folder.replace("_", " "))
+        return self._bases[name]
 
     def base_curve(self) -> List:
         """[iteration, AP50 on base.eval_split] pairs logged while the base trained (empty without eval_split)."""
@@ -198,7 +200,7 @@ class ExperimentRunner:
         """The fine-tuning split's memory written by the base detector, for ``arm``'s memory type."""
         if arm.model in self._memory:
             return self._memory[arm.model]
-        weights = self.base()
+        weights = self.base(arm.base)
         cfg = load_config(arm.config, list(arm.opts) + self._opts(self.spec.finetune.split, self.output, 1) +
                           ["MODEL.WEIGHTS", weights, "MODEL.MEMORY.PRECOMPUTED_PATH", ""])
         key = {"write_config_sha1": _digest(memory_write_config(cfg)), "weights_mtime": os.path.getmtime(weights)}
@@ -225,7 +227,7 @@ class ExperimentRunner:
         memory = self.precomputed_memory(arm) if arm.precompute else ""
         opts = list(arm.opts) + self._opts(ft.split, os.path.join(self.output, arm.model, f"seed{seed}"),
                                            arm.iterations or ft.iterations, (), seed)
-        opts += ["MODEL.WEIGHTS", self.base(), "SOLVER.BASE_LR", str(ft.base_lr), "SOLVER.WARMUP_ITERS", "0"]
+        opts += ["MODEL.WEIGHTS", self.base(arm.base), "SOLVER.BASE_LR", str(ft.base_lr), "SOLVER.WARMUP_ITERS", "0"]
         cfg = load_config(arm.config, opts, freeze=False)
         if "MEMORY" in cfg.MODEL:
             cfg.MODEL.MEMORY.PRECOMPUTED_PATH = memory
@@ -307,6 +309,8 @@ class ExperimentRunner:
                         "num_images": per_seed[0]["num_images"],
                         "finetune_iterations": arm.iterations or self.spec.finetune.iterations,
                     })
+                    if arm.base:
+                        rows[-1]["base"] = arm.base
                     if evaluation.name:
                         rows[-1].update(variant=evaluation.name, eval_opts=list(evaluation.opts))
         return {

@@ -20,6 +20,8 @@
       split: train
       iterations: 300
       base_lr: 0.0001
+    bases:                            # optional: more base detectors, each the base with other opts (or config)
+      linear: {opts: [MODEL.ROI_HEADS.NAME, CustomCascadeROIHeads]}
     seeds: [0, 1, 2]                  # one fine-tuning of each arm per seed
     arms:
       - model: control                # the base fine-tuned without memory
@@ -29,6 +31,7 @@
         precompute: true              # the fine-tuning reads the train split's memory, written by the base
         opts: []
         iterations: 1000              # optional: this arm fine-tunes this long (default: finetune.iterations)
+        base: linear                  # optional: it starts from that base (default: base)
     evaluations:
       - {splits: [val, test, ood], protocol: scene}
       - {splits: [test], protocol: episode, models: [implicit_object]}
@@ -36,7 +39,7 @@
       - {splits: [test], name: synonyms, opts: [MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_PATH, <file>]}
 
 An experiment can build on another one's runs instead (``extends: main``): it then has only ``description``,
-``evaluations`` and optionally more ``arms``; the splits, base, fine-tuning, seeds, input size and arms are the other
+``evaluations`` and optionally more ``arms`` and ``bases``; the splits, base, fine-tuning, seeds, input size and arms are the other
 experiment's, and so is the cache (``output/experiments/main/``, ``datasets/synthetic/main_<split>``), so that an arm
 trained for one is evaluated by the other without training it again. An arm it adds is trained there too.
 
@@ -92,6 +95,7 @@ class ArmSpec:
     precompute: bool = False
     opts: Sequence[str] = ()
     iterations: Optional[int] = None  # fine-tuning iterations of this arm; None: finetune.iterations
+    base: str = ""  # the base it starts from: "" = the experiment's base, else a name of ``bases``
 
 
 @dataclass(frozen=True)
@@ -116,6 +120,7 @@ class ExperimentSpec:
     arms: List[ArmSpec]
     evaluations: List[EvaluationSpec] = field(default_factory=list)
     cache_name: str = ""  # whose cache (output/experiments/<cache_name>/) the runs share; "" = its own name
+    bases: Dict[str, BaseSpec] = field(default_factory=dict)  # the other bases, by name
 
     def __post_init__(self):
         self.cache_name = self.cache_name or self.name
@@ -192,7 +197,7 @@ def load_experiment(path_or_name: str) -> ExperimentSpec:
     r = _Reader(path)
     cache_name = ""
     if isinstance(data, dict) and "extends" in data:
-        r.mapping(data, "(top level)", ["extends", "evaluations"], ["description", "arms"])
+        r.mapping(data, "(top level)", ["extends", "evaluations"], ["description", "arms", "bases"])
         parent_name = data["extends"]
         if not isinstance(parent_name, str) or not parent_name:
             r.fail("extends", f"expected an experiment name, got {parent_name!r}")
@@ -205,17 +210,23 @@ def load_experiment(path_or_name: str) -> ExperimentSpec:
         if isinstance(parent, dict) and "extends" in parent:
             r.fail("extends", f"{parent_path} extends another experiment itself (one level only)")
         _Reader(parent_path).mapping(parent, "(top level)", ["splits", "base", "finetune", "seeds", "arms",
-                                                             "evaluations"], ["description", "input_size"])
+                                                             "evaluations"], ["description", "input_size", "bases"])
         added = data.get("arms", [])
         if not isinstance(added, list):
             r.fail("arms", "expected a list")
+        more_bases = data.get("bases", {})
+        if not isinstance(more_bases, dict):
+            r.fail("bases", f"expected a mapping of base name -> base, got {more_bases!r}")
+        twice = sorted(set(more_bases) & set(parent.get("bases") or {}))
+        if twice:
+            r.fail("bases", f"{twice} are bases of {parent_path} already")
         merged = dict(parent)
         merged.update(description=data.get("description", ""), arms=list(parent["arms"]) + added,
-                      evaluations=data["evaluations"])
+                      evaluations=data["evaluations"], bases={**(parent.get("bases") or {}), **more_bases})
         data = merged
         cache_name = os.path.splitext(os.path.basename(parent_path))[0]
     r.mapping(data, "(top level)", ["splits", "base", "finetune", "seeds", "arms", "evaluations"],
-              ["description", "input_size"])
+              ["description", "input_size", "bases"])
     size = data.get("input_size", [160, 120])
     if not (isinstance(size, list) and len(size) == 2):
         r.fail("input_size", f"expected [W, H], got {size!r}")
@@ -245,6 +256,18 @@ def load_experiment(path_or_name: str) -> ExperimentSpec:
                     r.integer(b.get("seed", 0), "base.seed"), tuple(r.opts(b.get("opts", []), "base.opts")),
                     b.get("eval_split"), r.integer(b.get("eval_period", 0), "base.eval_period"))
 
+    bases = {}
+    if not isinstance(data.get("bases", {}), dict):
+        r.fail("bases", f"expected a mapping of base name -> base, got {data['bases']!r}")
+    for name, other in (data.get("bases") or {}).items():
+        key = f"bases.{name}"
+        if not isinstance(name, str) or not name.isidentifier():
+            r.fail(key, "a base's name must be a plain word (it names its folder)")
+        r.mapping(other, key, [], ["config", "opts"])
+        bases[name] = BaseSpec(r.config(other["config"], key + ".config") if "config" in other else base.config,
+                               base.split, base.iterations, base.steps, base.seed,
+                               tuple(r.opts(other.get("opts", []), key + ".opts")))
+
     ft = r.mapping(data["finetune"], "finetune", ["split", "iterations", "base_lr"])
     if ft["split"] not in splits:
         r.fail("finetune.split", f"not one of the splits {list(splits)}")
@@ -261,12 +284,15 @@ def load_experiment(path_or_name: str) -> ExperimentSpec:
         r.fail("arms", "expected a non-empty list")
     for i, a in enumerate(data["arms"]):
         key = f"arms[{i}]"
-        r.mapping(a, key, ["model", "config"], ["precompute", "opts", "iterations"])
+        r.mapping(a, key, ["model", "config"], ["precompute", "opts", "iterations", "base"])
         if not isinstance(a["model"], str) or a["model"] in [x.model for x in arms]:
             r.fail(key + ".model", f"expected a new model name, got {a['model']!r}")
+        if a.get("base", "") and a["base"] not in bases:
+            r.fail(key + ".base", f"not one of the bases {list(bases)}, got {a['base']!r}")
         arms.append(ArmSpec(a["model"], r.config(a["config"], key + ".config"), bool(a.get("precompute", False)),
                             tuple(r.opts(a.get("opts", []), key + ".opts")),
-                            r.integer(a["iterations"], key + ".iterations", 1) if "iterations" in a else None))
+                            r.integer(a["iterations"], key + ".iterations", 1) if "iterations" in a else None,
+                            a.get("base", "")))
     models = [a.model for a in arms]
 
     evaluations = []
@@ -287,4 +313,4 @@ def load_experiment(path_or_name: str) -> ExperimentSpec:
                                           else None, eval_name.strip(), eval_opts))
     name = os.path.splitext(os.path.basename(path))[0]
     return ExperimentSpec(name, path, str(data.get("description", "")).strip(), size, splits, base, finetune, seeds,
-                          arms, evaluations, cache_name)
+                          arms, evaluations, cache_name, bases)
