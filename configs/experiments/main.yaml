@@ -128,6 +128,16 @@ arms:
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
     precompute: true
     opts: [MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES, true, MODEL.MEMORY.MIN_OCCUPANCY, 0.4]
+  # the explicit memory gains at its lambda 100, not at 5: the class-embedding writes (unit vectors, as the
+  # explicit memory's) at lambda 100, without and with the gate (the same precomputed memories as at 5)
+  - model: implicit_object_class_embedding_lambda100
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    opts: [MODEL.MEMORY.WRITTEN_FEATURE, class_embedding, MODEL.MEMORY.WEIGHT, 100.0]
+  - model: implicit_object_class_embedding_occupancy04_lambda100
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    opts: [MODEL.MEMORY.WRITTEN_FEATURE, class_embedding, MODEL.MEMORY.MIN_OCCUPANCY, 0.4, MODEL.MEMORY.WEIGHT, 100.0]
   # the paper's video-detection baseline (Table 2), fine-tuned as long as the others, banks filled online
   - model: mamba
     config: configs/synthetic/Detic-C2_R18_Synthetic_Mamba.yaml
@@ -145,6 +155,8 @@ evaluations:
                                               explicit_object, explicit_object_lambda5,
                                               implicit_object_class_embedding_occupancy04,
                                               implicit_object_normalized_occupancy04,
+                                              implicit_object_class_embedding_lambda100,
+                                              implicit_object_class_embedding_occupancy04_lambda100,
                                               mamba, mamba_pixel]}
   - {splits: [test, ood, train_probe], protocol: scene, models: [control, implicit_object]}
   # the lever chosen on val (lambda 1: the best val median of the memories the detector writes), touched once
