@@ -12,6 +12,7 @@ from PIL import Image
 
 from detic_memory.experiments import load_experiment, run_experiment, summarize, write_report
 from detic_memory.experiments.runner import ExperimentRunner
+from detic_memory.experiments.spec import BenchmarkSpec
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BASE = "configs/synthetic/Detic-C2_R18_Synthetic.yaml"
@@ -71,8 +72,40 @@ def test_shipped_experiments_load():
     assert "main" in names
     for name in names:
         spec = load_experiment(name)
+        if isinstance(spec, BenchmarkSpec):
+            assert spec.name == name and spec.frames >= 10  # medians of at least 10 frames
+            continue
         assert spec.name == name and len(spec.seeds) >= 3  # every row is at least 3 seeds
         assert spec.arms[0].model == "control"
+    assert {"table1", "table2", "synonyms", "longterm", "noise", "cost"} <= set(names)
+
+
+def test_benchmark_experiment_and_its_report(tmp_path):
+    spec = load_experiment(write_yaml(tmp_path, {"kind": "benchmark", "frames": 12, "description": "costs"},
+                                      "cost.yaml"))
+    assert isinstance(spec, BenchmarkSpec) and (spec.name, spec.frames, spec.description) == ("cost", 12, "costs")
+    with pytest.raises(ValueError, match=r"bad.yaml: kind: expected 'benchmark'"):
+        load_experiment(write_yaml(tmp_path, {"kind": "survey"}, "bad.yaml"))
+    with pytest.raises(ValueError, match=r"bad.yaml: \(top level\): unknown keys \['seeds'\]"):
+        load_experiment(write_yaml(tmp_path, {"kind": "benchmark", "seeds": [0]}, "bad.yaml"))
+    folder = tmp_path / "results"
+    folder.mkdir()
+    row = {"model": "mamba", "base_ms": 700.0, "memory_ms": 770.0, "ratio": 1.1, "ratio_min": 1.05, "ratio_max": 1.2,
+           "stages_ms": {"read": 50.0, "embeddings": 0.0, "write": 12.5}, "rest_ms": 7.5, "stages_ratio": 1.089,
+           "frames": 10, "storage_mb_per_100m2": None}
+    (folder / "cost.json").write_text(json.dumps({
+        "experiment": "cost", "kind": "benchmark", "command": "tools/benchmark_memory.py --frames 10", "commit": "c0",
+        "device": "cpu", "threads": 2, "image": [640, 480], "detections": 30, "frames": 10, "wall_time_s": 300,
+        "rows": [row, dict(row, model="implicit_object", memory_ms=721.0, ratio=1.03, storage_mb_per_100m2=2.5)],
+        "figures": {"memory_overhead_ratio": 1.03, "mamba_banks_mb": 737.28,
+                    "implicit_object_mb_per_100m2_200m": {"float32": 2.5, "float16": 1.3,
+                                                          "float16_relative_error": 0.0001}}}))
+    lines = write_report(str(folder), str(tmp_path / "results.md")).splitlines()
+    assert "| mamba | 700.0 | 770.0 | 1.100 [1.050–1.200] | 50.0 | 0.0 | 12.5 | 1.089 | – |" in lines
+    assert "| implicit_object | 700.0 | 721.0 | 1.030 [1.050–1.200] | 50.0 | 0.0 | 12.5 | 1.089 | 2.50 |" in lines
+    assert "- end-to-end time with implicit object memory over without (box path, the headline): 1.030" in lines
+    assert ("- implicit object memory after 200m of path: float32 2.50 MB per 100 m², float16 1.30 (|M| relative "
+            "error 0.010 %)") in lines
 
 
 def test_tiny_experiment_end_to_end_and_cached(tmp_path):

@@ -18,13 +18,15 @@ Sections (skip with --quick: only the first):
 1. the implicit object memory, box path (the headline ratio) and mask path (``MODEL.MASK_ON True``), with the time
    split per stage: the memory read, the object embeddings z_o, the write, and the rest (geometry checks, depth
    resize and padding);
-2. every memory type (explicit object, implicit pixel) on the box path;
+2. every memory type (explicit object, implicit pixel, MAMBA and MAMBA pixel-only with full banks) on the box path,
+   with each one's storage;
 3. the per-frame time at 200 m of path over that at 10 m, and the storage per 100 m^2 observed (fp32, fp16);
 4. one training step with memory (precomputed memory read, W_m trained) over one without, and the
    precomputation's throughput (frames/s of detection + write, nothing read).
 
-The last line is ``memory_overhead_ratio=<end-to-end time with memory / without, implicit object memory, box path,
-640x480, 200 m map>``.
+``--json FILE`` also writes every figure to a file (``docs/results/cost.json``: the ``cost`` experiment, rendered in
+``docs/results.md``). The last line is ``memory_overhead_ratio=<end-to-end time with memory / without, implicit
+object memory, box path, 640x480, 200 m map>``.
 """
 from __future__ import annotations
 
@@ -52,6 +54,8 @@ from detic_memory.geometry import (  # noqa: E402
 )
 from detic_memory.memory import ObjectObservations  # noqa: E402
 from detic_memory.modeling import embodied_detector  # noqa: E402
+from detic_memory.experiments.runner import git_commit  # noqa: E402
+from detic_memory.io import atomic_write_json as write_json  # noqa: E402
 from detic_memory.paths import PROJECT_ROOT  # noqa: E402
 from detic_memory.predictor import EmbodiedPredictor  # noqa: E402
 
@@ -64,7 +68,10 @@ CONFIGS = {
     "implicit_object": "Detic-C2_R50_FPN_MP3D15_ImplicitObjectMemory.yaml",
     "explicit_object": "Detic-C2_R50_FPN_MP3D15_ExplicitObjectMemory.yaml",
     "implicit_pixel": "Detic-C2_R50_FPN_MP3D15_ImplicitPixelMemory.yaml",
+    "mamba": "Detic-C2_R50_FPN_MP3D15_Mamba.yaml",
+    "mamba_pixel": "Detic-C2_R50_FPN_MP3D15_MambaPixel.yaml",
 }
+MAMBA = ("mamba", "mamba_pixel")
 
 
 def sync(device):
@@ -189,8 +196,12 @@ class StageTimer:
         self.device = device
         self.times = {"read": 0.0, "embeddings": 0.0, "write": 0.0}
         memory = predictor.model.memory
-        memory.read_projected = self._wrap("read", memory.read_projected)  # the backbone's read (z_m and W_m z_m)
-        memory.write = self._wrap("write", memory.write)
+        # the spatial memories' read (z_m and W_m z_m) and write; MAMBA's attention reads and bank writes
+        for stage, names in (("read", ("read_projected", "enhance_pixels", "enhance_instances")),
+                             ("write", ("write", "write_pixels", "write_instances"))):
+            for method in names:
+                if hasattr(memory, method):
+                    setattr(memory, method, self._wrap(stage, getattr(memory, method)))
 
     def _wrap(self, stage, fn):
         def timed(*args, **kwargs):
@@ -257,7 +268,24 @@ def compare(base, arms, frames, K, device, warmup=2):
     return times, stages, detections
 
 
-def report(name, times, stages):
+RECORD = {"rows": [], "figures": {}}  # what --json writes: one row per timed arm, the other figures by name
+
+
+def full_banks(memory, device, gen):
+    """A MAMBA state whose banks are at capacity (random entries): every read samples its full READ_KEYS, as after
+    a long walk."""
+    state = memory.init_state(device=device)
+    for name, bank in state.banks.items():
+        bank.entries = torch.randn(memory.capacity, bank.dim, generator=gen).to(device)
+    return state
+
+
+def stored_bytes(state):
+    """Bytes of a memory state as saved (its state_dict's tensors: no spare capacity)."""
+    return sum(v.numel() * v.element_size() for v in state.state_dict().values() if torch.is_tensor(v))
+
+
+def report(name, times, stages, storage_mb_per_100m2=None):
     t_base, t_mem = statistics.median(times["base"]), statistics.median(times[name])
     ratios = [m / b for m, b in zip(times[name], times["base"])]
     split = " ".join(f"{s}={median_ms(v):7.1f} ms" for s, v in stages[name].items())
@@ -268,6 +296,11 @@ def report(name, times, stages):
           f"ratio={t_mem / t_base:.3f} (per-frame ratios: median {statistics.median(ratios):.3f}, "
           f"{min(ratios):.3f}-{max(ratios):.3f}) | {split} rest={rest * 1e3:6.1f} ms | "
           f"1 + stages / base = {1 + staged / t_base:.3f}")
+    RECORD["rows"].append({"model": name, "base_ms": t_base * 1e3, "memory_ms": t_mem * 1e3, "ratio": t_mem / t_base,
+                           "ratio_min": min(ratios), "ratio_max": max(ratios),
+                           "stages_ms": {s: median_ms(v) for s, v in stages[name].items()}, "rest_ms": rest * 1e3,
+                           "stages_ratio": 1 + staged / t_base, "frames": len(times[name]),
+                           "storage_mb_per_100m2": storage_mb_per_100m2})
     return t_mem / t_base
 
 
@@ -377,6 +410,7 @@ def main(argv=None):
     ap.add_argument("--training-repeats", type=int, default=3)
     ap.add_argument("--strides", type=int, nargs="*", default=[1, 2, 4],
                     help="MODEL.MEMORY.WRITE_STRIDE values timed beside the config's own (section 1)")
+    ap.add_argument("--json", default="", help="also write every figure to this JSON file (the 'cost' experiment)")
     args = ap.parse_args(argv)
     device = torch.device(args.device)
     gen = torch.Generator().manual_seed(0)
@@ -422,17 +456,27 @@ def main(argv=None):
         del base_m, implicit_m
 
         # 2. every memory type, box path
-        print("2. each memory type, box path, 200 m map")
-        arms = {}
-        for memory_type in ("explicit_object", "implicit_pixel"):
+        print("2. each memory type, box path, 200 m map (MAMBA: banks at capacity)")
+        arms, storage = {}, {}
+        for memory_type in ("explicit_object", "implicit_pixel", "mamba", "mamba_pixel"):
             predictor = memory_predictor(memory_type, device, weights)
-            dim = predictor.model.memory.out_dim if memory_type != "implicit_pixel" else 0
-            snap = prefill(predictor.model.memory, path, K, gen, (200.0,), device, dim)[200.0]
+            memory = predictor.model.memory
+            if memory_type in MAMBA:
+                snap = full_banks(memory, device, gen)
+                storage[memory_type] = None  # a fixed size, whatever the area: in the note below
+            else:
+                dim = memory.out_dim if memory_type != "implicit_pixel" else 0
+                snap = prefill(memory, path, K, gen, (200.0,), device, dim)[200.0]
+                storage[memory_type] = stored_bytes(snap) / snap.observed_area_m2 * 100 / 1e6
+            if memory_type in MAMBA:
+                print(f"  {memory_type}: banks {', '.join(f'{n} {len(b)} x {b.dim}' for n, b in snap.banks.items())}"
+                      f" = {stored_bytes(snap) / 1e6:.1f} MB (fixed: capacity {memory.capacity} per bank)")
+                RECORD["figures"][f"{memory_type}_banks_mb"] = stored_bytes(snap) / 1e6
             predictor.memory_store.set("200m", snap)
             arms[memory_type] = (predictor, "200m")
         times_t, stages_t, _ = compare(base, arms, frames, Kn, device)
         for name in arms:
-            report(name, times_t, stages_t)
+            report(name, times_t, stages_t, storage[name])
         del arms
 
         # 3. growth with the path, storage
@@ -443,6 +487,7 @@ def main(argv=None):
         report("200m", times_g, stages_g)
         growth = statistics.median(times_g["200m"]) / statistics.median(times_g["10m"])
         print(f"  per-frame time at 200 m / at 10 m: {growth:.3f} (target <= 1.1)")
+        RECORD["figures"]["growth_200m_over_10m"] = growth
         # the same walk written into float32 and float16 storage (MODEL.MEMORY.STORAGE_DTYPE), identical inputs
         memory = implicit.model.memory
         stored = {dt: prefill(memory, path, K, torch.Generator().manual_seed(1), (10.0, 200.0), device, memory.out_dim,
@@ -450,10 +495,12 @@ def main(argv=None):
         for length in (10.0, 200.0):
             full, half = stored[torch.float32][length], stored[torch.float16][length]
             area = full.observed_area_m2
-            size = {dt: sum(v.numel() * v.element_size() for v in s.state_dict().values() if torch.is_tensor(v))
-                    for dt, s in ((torch.float32, full), (torch.float16, half))}
+            size = {dt: stored_bytes(s) for dt, s in ((torch.float32, full), (torch.float16, half))}
             m_full, m_half = full.cell_values(), half.clone().to(dtype=torch.float32).cell_values()
             error = float((m_half - m_full).norm() / m_full.norm())
+            RECORD["figures"][f"implicit_object_mb_per_100m2_{length:.0f}m"] = {
+                "float32": size[torch.float32] / area * 100 / 1e6, "float16": size[torch.float16] / area * 100 / 1e6,
+                "float16_relative_error": error}
             print(f"  after {length:5.0f} m: cells={full.num_cells} object_rows={full.num_feature_rows} "
                   f"area={area:.1f} m^2 | MB per 100 m^2: float32 {size[torch.float32] / area * 100 / 1e6:.2f}, "
                   f"float16 {size[torch.float16] / area * 100 / 1e6:.2f} (|M| relative error {100 * error:.3f} %)")
@@ -466,9 +513,21 @@ def main(argv=None):
         name = names[configured]
         write_only = [t - r for t, r in zip(times[name], stages[name]["read"])]
         print(f"  precomputation (detect + write, no read): {1.0 / statistics.median(write_only):.2f} frames/s")
+        RECORD["figures"].update(training_step_ratio=train["implicit_object"] / train["base"],
+                                 precompute_frames_per_s=1.0 / statistics.median(write_only))
 
-    print(f"total benchmark time {time.perf_counter() - t_start:.1f} s")
+    total = time.perf_counter() - t_start
+    print(f"total benchmark time {total:.1f} s")
     print(f"memory_overhead_ratio={headline:.4f}")
+    if args.json:
+        RECORD["figures"]["memory_overhead_ratio"] = headline
+        write_json(args.json, {"experiment": os.path.splitext(os.path.basename(args.json))[0], "kind": "benchmark",
+                               "command": "tools/benchmark_memory.py " + " ".join(argv if argv is not None
+                                                                                   else sys.argv[1:]),
+                               "commit": git_commit(), "device": str(device), "threads": torch.get_num_threads(),
+                               "image": [W, H], "detections": DETECTIONS, "frames": args.frames,
+                               "wall_time_s": round(total, 1), **RECORD})
+        print(f"wrote {args.json}")
 
 
 if __name__ == "__main__":

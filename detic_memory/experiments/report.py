@@ -269,6 +269,47 @@ def _visits_section(path: str) -> List[str]:
     return lines + ["", "Recall, precision and accuracy in percent.", ""]
 
 
+BENCHMARK_FIGURES = (
+    ("memory_overhead_ratio", "end-to-end time with implicit object memory over without (box path, the headline)"),
+    ("growth_200m_over_10m", "per-frame time with a 200 m map over a 10 m one"),
+    ("training_step_ratio", "a training step with memory (precomputed, W_m trained) over one without"),
+    ("precompute_frames_per_s", "precomputation throughput, frames/s (detect + write)"),
+    ("mamba_banks_mb", "MAMBA's banks at capacity, MB (fixed, whatever the area)"),
+    ("mamba_pixel_banks_mb", "MAMBA pixel-only's banks at capacity, MB"),
+)
+
+
+def _benchmark_section(result: Dict) -> List[str]:
+    """The ``kind: benchmark`` result of tools/benchmark_memory.py: a row per timed arm, then its other figures."""
+    command = result.get("command", "tools/benchmark_memory.py")
+    lines = [f"- command: `python {command}` (`{result.get('config', '')}`), "
+             f"commit `{result.get('commit', 'unknown')}`, wall time {result.get('wall_time_s', 0):.0f} s; device "
+             f"{result.get('device')}, {result.get('threads')} threads, {result['image'][0]}x{result['image'][1]} "
+             f"frames, {result.get('detections')} detections a frame, medians of {result.get('frames')} frames "
+             "(base and memory frames interleaved)", "",
+             "| arm | without memory (ms) | with memory (ms) | ratio [per-frame min–max] | read (ms) | z_o (ms) | "
+             "write (ms) | 1 + stages / base | storage (MB per 100 m²) |",
+             "|" + " --- |" * 9]
+    for row in result["rows"]:
+        stage = row.get("stages_ms", {})
+        storage = row.get("storage_mb_per_100m2")
+        lines.append(f"| {row['model']} | {row['base_ms']:.1f} | {row['memory_ms']:.1f} | {row['ratio']:.3f} "
+                     f"[{row['ratio_min']:.3f}–{row['ratio_max']:.3f}] | {stage.get('read', 0):.1f} | "
+                     f"{stage.get('embeddings', 0):.1f} | {stage.get('write', 0):.1f} | {row['stages_ratio']:.3f} | "
+                     + ("–" if storage is None else f"{storage:.2f}") + " |")
+    figures = result.get("figures", {})
+    lines.append("")
+    for key, label in BENCHMARK_FIGURES:
+        if key in figures:
+            lines.append(f"- {label}: {figures[key]:.3f}")
+    for key, value in figures.items():
+        if key.startswith("implicit_object_mb_per_100m2_"):
+            lines.append(f"- implicit object memory after {key.rsplit('_', 1)[-1]} of path: float32 "
+                         f"{value['float32']:.2f} MB per 100 m², float16 {value['float16']:.2f} (|M| relative error "
+                         f"{100 * value['float16_relative_error']:.3f} %)")
+    return lines + [""]
+
+
 def write_report(results_dir: str, output: str, figures: bool = True) -> str:
     """Write ``output`` (markdown) from every result in ``results_dir``; returns its text."""
     results = load_results(results_dir)
@@ -285,6 +326,9 @@ def write_report(results_dir: str, output: str, figures: bool = True) -> str:
         lines += [f"## {name}", ""]
         if result.get("description"):
             lines += [result["description"], ""]
+        if result.get("kind") == "benchmark":
+            lines += _benchmark_section(result)
+            continue
         if result.get("cache", name) != name:
             lines += [f"Its arms are the trainings of `{result['cache']}` (the same splits, base and fine-tunings, "
                       "reused), evaluated here.", ""]

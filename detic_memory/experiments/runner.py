@@ -21,6 +21,7 @@ import hashlib
 import json
 import os
 import subprocess
+import sys
 import time
 from typing import Dict, List, Optional, Sequence
 
@@ -34,7 +35,7 @@ from ..engine import EmbodiedTrainer, load_config, precompute_memory, read_eval_
 from ..io import atomic_write
 from ..config import KEYS_ADDED_LATER, MAMBA_TYPES, NOISE_KEYS
 from ..paths import PROJECT_ROOT
-from .spec import ArmSpec, ExperimentSpec
+from .spec import ArmSpec, BenchmarkSpec, ExperimentSpec
 
 __all__ = ["ExperimentRunner", "run_experiment", "git_commit"]
 
@@ -331,9 +332,23 @@ class ExperimentRunner:
         }
 
 
-def run_experiment(spec: ExperimentSpec, results_dir: Optional[str] = None, **kwargs) -> Dict:
+def run_benchmark(spec: BenchmarkSpec, results_dir: str) -> Dict:
+    """``tools/benchmark_memory.py`` for a ``kind: benchmark`` experiment; returns (and writes) its JSON."""
+    path = os.path.join(results_dir, f"{spec.name}.json")
+    command = [sys.executable, os.path.join(PROJECT_ROOT, "tools", "benchmark_memory.py"), "--frames",
+               str(spec.frames), "--json", path]
+    subprocess.run(command, cwd=PROJECT_ROOT, check=True)
+    results = _read_json(path)
+    results.update(description=spec.description, config=os.path.relpath(spec.path, PROJECT_ROOT))
+    _write_json(path, results)
+    return results
+
+
+def run_experiment(spec, results_dir: Optional[str] = None, **kwargs) -> Dict:
     """Run ``spec`` and write ``<results_dir>/<name>.json`` (default ``docs/results/``)."""
-    results = ExperimentRunner(spec, **kwargs).run()
     results_dir = results_dir or os.path.join(PROJECT_ROOT, "docs", "results")
+    if isinstance(spec, BenchmarkSpec):
+        return run_benchmark(spec, results_dir)
+    results = ExperimentRunner(spec, **kwargs).run()
     _write_json(os.path.join(results_dir, f"{spec.name}.json"), results)
     return results

@@ -39,9 +39,13 @@
       - {splits: [test], name: synonyms, opts: [MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_PATH, <file>]}
 
 An experiment can build on another one's runs instead (``extends: main``): it then has only ``description``,
-``evaluations`` and optionally more ``arms`` and ``bases``; the splits, base, fine-tuning, seeds, input size and arms are the other
-experiment's, and so is the cache (``output/experiments/main/``, ``datasets/synthetic/main_<split>``), so that an arm
-trained for one is evaluated by the other without training it again. An arm it adds is trained there too.
+``evaluations`` and optionally more ``arms`` and ``bases``; the splits, base, fine-tuning, seeds, input size and arms
+are the other experiment's, and so is the cache (``output/experiments/main/``, ``datasets/synthetic/main_<split>``),
+so that an arm trained for one is evaluated by the other without training it again. An arm it adds is trained there
+too.
+
+A benchmark experiment (``kind: benchmark``, optional ``description`` and ``frames``) runs
+``tools/benchmark_memory.py --frames N --json docs/results/<name>.json`` instead: what each memory type costs.
 
 Every error names the file and the key.
 """
@@ -53,7 +57,8 @@ import yaml
 
 from ..paths import resolve_project_path
 
-__all__ = ["SplitSpec", "BaseSpec", "FinetuneSpec", "ArmSpec", "EvaluationSpec", "ExperimentSpec", "load_experiment"]
+__all__ = ["SplitSpec", "BaseSpec", "FinetuneSpec", "ArmSpec", "EvaluationSpec", "ExperimentSpec", "BenchmarkSpec",
+           "load_experiment"]
 
 STYLES = ("train", "val", "test", "ood")
 PROTOCOLS = ("scene", "episode", "scene_x2")
@@ -129,6 +134,15 @@ class ExperimentSpec:
         return next(a for a in self.arms if a.model == model)
 
 
+@dataclass(frozen=True)
+class BenchmarkSpec:
+    """``kind: benchmark``: tools/benchmark_memory.py's figures as an experiment's result."""
+    name: str
+    path: str
+    description: str
+    frames: int = 10
+
+
 class _Reader:
     def __init__(self, path: str):
         self.path = path
@@ -190,11 +204,19 @@ def _read_yaml(path: str):
             raise ValueError(f"{path}: not valid YAML ({e})") from e
 
 
-def load_experiment(path_or_name: str) -> ExperimentSpec:
-    """The experiment of ``configs/experiments/<name>.yaml`` (or of a YAML path)."""
+def load_experiment(path_or_name: str):
+    """The experiment of ``configs/experiments/<name>.yaml`` (or of a YAML path): an :class:`ExperimentSpec`, or a
+    :class:`BenchmarkSpec` for ``kind: benchmark``."""
     path = _experiment_path(path_or_name)
     data = _read_yaml(path)
     r = _Reader(path)
+    experiment = os.path.splitext(os.path.basename(path))[0]
+    if isinstance(data, dict) and "kind" in data:
+        r.mapping(data, "(top level)", ["kind"], ["description", "frames"])
+        if data["kind"] != "benchmark":
+            r.fail("kind", f"expected 'benchmark' (or no kind: an experiment of trainings), got {data['kind']!r}")
+        return BenchmarkSpec(experiment, path, str(data.get("description", "")).strip(),
+                             r.integer(data.get("frames", 10), "frames", 1))
     cache_name = ""
     if isinstance(data, dict) and "extends" in data:
         r.mapping(data, "(top level)", ["extends", "evaluations"], ["description", "arms", "bases"])
@@ -311,6 +333,5 @@ def load_experiment(path_or_name: str) -> ExperimentSpec:
         evaluations.append(EvaluationSpec(tuple(r.names(e["splits"], key + ".splits", list(splits))), protocol,
                                           tuple(r.names(e["models"], key + ".models", models)) if "models" in e
                                           else None, eval_name.strip(), eval_opts))
-    name = os.path.splitext(os.path.basename(path))[0]
-    return ExperimentSpec(name, path, str(data.get("description", "")).strip(), size, splits, base, finetune, seeds,
-                          arms, evaluations, cache_name, bases)
+    return ExperimentSpec(experiment, path, str(data.get("description", "")).strip(), size, splits, base, finetune,
+                          seeds, arms, evaluations, cache_name, bases)
