@@ -60,6 +60,26 @@ def test_the_tum_export_reads_back_as_the_walk_it_was(walk):
     np.testing.assert_allclose(as_dataset.frames[0].load()[1], depth, atol=2e-4)  # 1/5000 m steps
 
 
+def test_a_smooth_tum_walk_moves_a_quarter_step_between_frames(tmp_path):
+    """--substeps 4: the path's steps (0.25 m forward, or a turn of at most 50 degrees) are 4 frames each, so
+    consecutive frames are at most 0.0625 m and 12.5 degrees apart (but where the walk goes on with a new episode,
+    or a frame inside an object was left out)."""
+    folder = str(tmp_path / "smooth")
+    assert make_synthetic.main(["--format", "tum", "--output", folder, "--split", "test", "--scenes", "1",
+                                "--episodes-per-scene", "2", "--frames-per-episode", "8", "--size", "64x48",
+                                "--substeps", "4"]) == 0
+    stream = open_stream(folder)
+    assert len(stream) == 16 and stream.has_ground_truth
+    poses = np.stack([f.pose for f in stream])
+    moved = np.linalg.norm(np.diff(poses[:, :2, 3], axis=0), axis=1)
+    heading = np.arctan2(poses[:, 1, 2], poses[:, 0, 2])
+    turned = np.abs((np.diff(heading) + np.pi) % (2 * np.pi) - np.pi)
+    small = (moved <= 0.0625 + 1e-6) & (turned <= np.radians(12.5) + 1e-6)
+    assert small.mean() >= 0.8, (moved, np.degrees(turned))
+    with pytest.raises(SystemExit):  # 8 frames are not whole steps of 3
+        make_synthetic.main(["--format", "tum", "--output", folder, "--frames-per-episode", "8", "--substeps", "3"])
+
+
 def test_hdf5_episodes_are_read_directly(tmp_path):
     os.makedirs(tmp_path / "sceneA")
     rgb = _write_episode(str(tmp_path / "sceneA" / "ep1.h5"))

@@ -12,7 +12,13 @@ depth.txt, groundtruth.txt, intrinsics.txt, and the ground truth as annotations.
 ``tools/run_stream.py``: ``--output`` is that folder for one scene, and holds one folder per scene for several:
 
     python tools/make_synthetic.py --format tum --output recordings/walk --split test \
-        --scenes 1 --episodes-per-scene 5 --frames-per-episode 20 --size 320x240
+        --scenes 1 --episodes-per-scene 5 --frames-per-episode 20 --size 320x240 --substeps 4
+
+``--substeps N`` (TUM only) renders the walk smooth, as a robot's recording is: each step of the random path is N
+frames (poses interpolated), so consecutive frames overlap; an episode of ``--frames-per-episode`` F frames is then
+F / N steps. The object-recall task (``tools/run_stream.py``'s ``recall.json``) needs this: a class counts as
+encountered only when it is detected in 5 consecutive frames. Frames whose camera would stand inside an object are
+left out of such a walk.
 """
 import argparse
 import json
@@ -48,10 +54,19 @@ def main(argv=None):
     p.add_argument("--camera-height", type=float, default=1.25, help="metres")
     p.add_argument("--workers", type=int, default=1, help="processes (scenes render in parallel)")
     p.add_argument("--no-validate", action="store_true", help="skip validating the written split")
+    p.add_argument("--substeps", type=int, default=1,
+                   help="--format tum: frames per step of the path (poses interpolated; 1: the split's own frames)")
     p.add_argument("--format", choices=["dataset", "tum"], default="dataset",
                    help="dataset: the project's format (annotations.json over rgb/, depth/); tum: a TUM-style RGB-D "
                         "folder per scene (see above)")
     args = p.parse_args(argv)
+    if args.substeps < 1:
+        p.error(f"--substeps must be >= 1, got {args.substeps}")
+    if args.substeps > 1 and args.format != "tum":
+        p.error("--substeps smooths a TUM-style walk (--format tum); a dataset split keeps its episodes' frames")
+    if args.substeps > 1 and args.frames_per_episode % args.substeps:
+        p.error(f"--frames-per-episode {args.frames_per_episode} is not a whole number of steps of --substeps "
+                f"{args.substeps} frames")
     if args.format == "tum":
         return export_tum(args)
     stats = generate_split(args.output, args.split, args.scenes, args.episodes_per_scene, args.frames_per_episode,
@@ -76,11 +91,20 @@ def export_tum(args) -> int:
     os.makedirs(parent, exist_ok=True)
     rendered = tempfile.mkdtemp(prefix=".render_", dir=parent)
     try:
-        generate_split(rendered, args.split, args.scenes, args.episodes_per_scene, args.frames_per_episode,
-                       args.size, args.seed, args.hfov, args.camera_height, workers=args.workers)
-        split_json = os.path.join(rendered, "annotations.json")
+        if args.substeps == 1:
+            generate_split(rendered, args.split, args.scenes, args.episodes_per_scene, args.frames_per_episode,
+                           args.size, args.seed, args.hfov, args.camera_height, workers=args.workers)
         for s in range(args.scenes):
             sid = scene_id_for(args.split, s)
+            split_json = os.path.join(rendered, "annotations.json")
+            if args.substeps > 1:  # one smooth walk of the scene (the visits renderer, a single visit)
+                from detic_memory.synthetic.visits import render_visits
+
+                made = render_visits(os.path.join(rendered, sid), scene_index=s, split=args.split, seed=args.seed,
+                                     visits=1, frames_per_visit=args.episodes_per_scene * args.frames_per_episode,
+                                     substeps=args.substeps, episode_steps=args.frames_per_episode // args.substeps,
+                                     size=args.size, hfov=args.hfov, camera_height=args.camera_height, place=sid)
+                split_json = os.path.join(made["folders"][0], "annotations.json")
             folder = args.output if args.scenes == 1 else os.path.join(args.output, sid)
             print(json.dumps(export_tum_folder(split_json, folder, sid)))
     finally:
