@@ -313,12 +313,14 @@ def test_report_tables_and_figures_from_hand_made_results(tmp_path):
     lines = text.splitlines()
     assert "| model | test | ood | test: gain over its control | ood: gain over its control |" in lines
     assert "| control | 11.00 [10.00–12.00] | 7.00 [5.00–9.00] |  |  |" in lines
-    # test: 14 - 11 = +3 and 13 > 12 (ranges apart); ood: 8 - 7 = +1 and [6, 10] meets [5, 9] (overlap)
-    assert ("| implicit_object | 14.00 [13.00–15.00] | 8.00 [6.00–10.00] | +3.00 (ranges apart) | "
-            "+1.00 (ranges overlap) |") in lines
+    # test: 14 - 11 = +3 and 13 > 12 (ranges apart); ood: 8 - 7 = +1 and [6, 10] meets [5, 9] (overlap); per seed
+    # (0, 1, 2): test 14 - 10, 13 - 12, 15 - 11; ood 8 - 5, 6 - 9, 10 - 7
+    assert ("| implicit_object | 14.00 [13.00–15.00] | 8.00 [6.00–10.00] | +3.00 (ranges apart; per seed +4.00 "
+            "+1.00 +4.00) | +1.00 (ranges overlap; per seed +3.00 -3.00 +3.00) |") in lines
     assert "| implicit_object | 12.00 [11.50–12.50] |" in lines  # the episode protocol: two finite seeds
     # 25 - 21 = +4 against control_1000 (not against the 5-iteration control's 11)
-    assert "| implicit_object_1000 | 25.00 [24.00–26.00] | – | +4.00 (ranges apart) vs control_1000 |  |" in lines
+    assert ("| implicit_object_1000 | 25.00 [24.00–26.00] | – | +4.00 (ranges apart; per seed +5.00 +3.00 +4.00) vs "
+            "control_1000 |  |") in lines
     assert "| control_1000 | 21.00 [20.00–22.00] | – |  |  |" in lines
     assert "commit `abc123`" in text
     # the headroom table: percent, median [min-max] over the three seeds
@@ -331,7 +333,7 @@ def test_report_tables_and_figures_from_hand_made_results(tmp_path):
                      "syn.npy`):")
     assert lines[at + 2] == "| model | test | test: gain over its control |"
     assert lines[at + 4] == "| control | 4.00 [3.00–5.00] |  |"
-    assert lines[at + 5] == "| implicit_object | 6.00 [6.00–6.00] | +2.00 (ranges apart) |"
+    assert lines[at + 5] == "| implicit_object | 6.00 [6.00–6.00] | +2.00 (ranges apart; per seed +3.00 +2.00 +1.00) |"
     for kind in ("ap50", "stages"):
         image = Image.open(folder / f"hand_{kind}.png")
         assert image.size[0] > 100 and f"](results/hand_{kind}.png)" in text

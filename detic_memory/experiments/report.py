@@ -3,8 +3,8 @@
 Each experiment gets a section: what it asks, the commit and command that produced it, its splits, and one table per
 protocol (and evaluation variant): a row per model, a column per split, each cell the median AP50 over the seeds with
 its range, and for every model but the controls its gain over its control's median (the control fine-tuned as many
-iterations from the same base: ``control``, or ``control_<...>`` for arms with their own length or base) and whether
-the two arms' seed ranges overlap. Figures (PNG, beside the JSON files): AP50 per split (median, range as error bars)
+iterations from the same base: ``control``, or ``control_<...>`` for arms with their own length or base), whether
+the two arms' seed ranges overlap, and the gain at each seed (both arms fine-tuned with that seed). Figures (PNG, beside the JSON files): AP50 per split (median, range as error bars)
 and, where the walk has several stages of the memory's life, AP50 per stage.
 """
 import glob
@@ -85,11 +85,25 @@ def _controls(result: Dict, rows: List[Dict]) -> Dict[str, Optional[str]]:
             for m, it in setting.items()}
 
 
+def _paired_gains(mine: Dict, control: Dict) -> str:
+    """The gain at each seed both arms share (a fine-tuning seed fixes the data order and W_m's start for both),
+    e.g. ``+0.89 +1.62 +2.80``; empty unless every seed of ``mine`` has a finite value in both."""
+    values = []
+    for seed, value in mine.items():
+        other = control.get(seed)
+        if not _finite([value]) or not _finite([other]):
+            return ""
+        values.append(f"{float(value) - float(other):+.2f}")
+    return " ".join(values) if len(values) > 1 else ""
+
+
 def _table(result: Dict, protocol: str, variant: str = "") -> List[str]:
     rows = _rows(result, protocol, variant)
     splits = list(dict.fromkeys(r["split"] for r in rows))
     models = list(dict.fromkeys(r["model"] for r in rows))
     by_key = {(r["model"], r["split"]): summarize(r["ap50"]) for r in rows}
+    per_seed = {(r["model"], r["split"]): dict(zip(r.get("seeds") or result.get("seeds") or [], r["ap50"]))
+                for r in rows}
     control_of = _controls(result, rows)
     has_control = any(c is not None for c in control_of.values())
     head = ["model"] + [f"{s}" for s in splits]
@@ -105,8 +119,10 @@ def _table(result: Dict, protocol: str, variant: str = "") -> List[str]:
                     cells.append("")
                     continue
                 separate = mine["min"] > control["max"] or mine["max"] < control["min"]
+                paired = _paired_gains(per_seed[model, s], per_seed.get((control_of[model], s), {}))
                 cells.append(f"{mine['median'] - control['median']:+.2f} "
-                             f"({'ranges apart' if separate else 'ranges overlap'})"
+                             f"({'ranges apart' if separate else 'ranges overlap'}"
+                             + (f"; per seed {paired}" if paired else "") + ")"
                              + ("" if control_of[model] == CONTROL else f" vs {control_of[model]}"))
         lines.append("| " + " | ".join(cells) + " |")
     return lines
