@@ -138,6 +138,12 @@ arms:
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
     precompute: true
     opts: [MODEL.MEMORY.WRITTEN_FEATURE, class_embedding, MODEL.MEMORY.MIN_OCCUPANCY, 0.4, MODEL.MEMORY.WEIGHT, 100.0]
+  # the explicit memory (the best detection-written memory at 300 iterations on val: +1.5, every seed positive)
+  # fine-tuned 1000 iterations, against control_1000
+  - model: explicit_object_1000
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ExplicitObjectMemory.yaml
+    precompute: true
+    iterations: 1000
   # the paper's video-detection baseline (Table 2), fine-tuned as long as the others, banks filled online
   - model: mamba
     config: configs/synthetic/Detic-C2_R18_Synthetic_Mamba.yaml
@@ -157,6 +163,7 @@ evaluations:
                                               implicit_object_normalized_occupancy04,
                                               implicit_object_class_embedding_lambda100,
                                               implicit_object_class_embedding_occupancy04_lambda100,
+                                              explicit_object_1000,
                                               mamba, mamba_pixel]}
   - {splits: [test, ood, train_probe], protocol: scene, models: [control, implicit_object]}
   # the lever chosen on val (lambda 1: the best val median of the memories the detector writes), touched once
