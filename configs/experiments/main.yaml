@@ -144,6 +144,10 @@ arms:
     config: configs/synthetic/Detic-C2_R18_Synthetic_ExplicitObjectMemory.yaml
     precompute: true
     iterations: 1000
+  # the paper's implicit pixel memory (Table 2's third row): it learns the features it writes, so it writes online
+  # in training (no precomputation); evaluated by table2, synonyms and longterm
+  - model: implicit_pixel
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitPixelMemory.yaml
   # the paper's video-detection baseline (Table 2), fine-tuned as long as the others, banks filled online
   - model: mamba
     config: configs/synthetic/Detic-C2_R18_Synthetic_Mamba.yaml

@@ -5,6 +5,7 @@ description: >
   memories, each beside its own result with the original class names.
 extends: main
 evaluations:
-  - {splits: [test, ood], protocol: scene, models: [control, implicit_object, explicit_object]}
-  - {splits: [test, ood], protocol: scene, models: [control, implicit_object, explicit_object], name: synonyms,
+  - {splits: [test, ood], protocol: scene, models: [control, implicit_object, explicit_object, implicit_pixel]}
+  - {splits: [test, ood], protocol: scene, models: [control, implicit_object, explicit_object, implicit_pixel],
+     name: synonyms,
      opts: [MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_PATH, datasets/metadata/mp3d_clip_synonyms.npy]}
