@@ -177,5 +177,8 @@ evaluations:
   - {splits: [test, ood], protocol: scene, models: [implicit_object_normalized_tau05]}
   # fine-tuned 1000 iterations, the normalised memory against its own control (+1.7 and more on every val seed)
   - {splits: [test, ood], protocol: scene, models: [control_1000, implicit_object_normalized_1000]}
+  # the explicit memory fine-tuned 1000 iterations, the best val median of the detection-written memories (66.31 and
+  # 67.11 on the first two val seeds against control_1000's 62.06 and 63.74), touched once
+  - {splits: [test, ood], protocol: scene, models: [explicit_object_1000]}
   - {splits: [test, ood], protocol: episode, models: [implicit_object]}
   - {splits: [test], protocol: scene_x2, models: [control, implicit_object]}
