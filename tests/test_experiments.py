@@ -355,3 +355,26 @@ def test_run_experiments_tool_report_only(tmp_path):
                             capture_output=True, text=True, cwd=REPO)
     assert result.returncode == 0, result.stderr
     assert "| control | 2.00 [1.00–3.00] |" in (tmp_path / "out.md").read_text()
+
+
+def test_the_commit_stamp_ignores_the_results_the_harness_writes(tmp_path):
+    from detic_memory.experiments import git_commit
+
+    def git(*args):
+        subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path, check=True,
+                       capture_output=True)
+
+    (tmp_path / "docs" / "results").mkdir(parents=True)
+    (tmp_path / "code.py").write_text("x = 1\n")
+    (tmp_path / "docs" / "results" / "main.json").write_text("{}")
+    (tmp_path / "docs" / "results.md").write_text("# Results\n")
+    git("init", "-q")
+    git("add", "-A")
+    git("commit", "-qm", "one")
+    sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tmp_path, capture_output=True, text=True).stdout.strip()
+    assert git_commit(str(tmp_path)) == sha
+    (tmp_path / "docs" / "results" / "main.json").write_text('{"rows": []}')  # a run's own output
+    (tmp_path / "docs" / "results.md").write_text("# Results\nmore\n")
+    assert git_commit(str(tmp_path)) == sha
+    (tmp_path / "code.py").write_text("x = 2\n")  # the code differs from the commit
+    assert git_commit(str(tmp_path)) == sha + "-dirty"

@@ -414,7 +414,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     device = torch.device(args.device)
     gen = torch.Generator().manual_seed(0)
-    t_start = time.perf_counter()
+    t_start, commit = time.perf_counter(), git_commit()  # the code this run starts with
     print(f"device={device} torch={torch.__version__} threads={torch.get_num_threads()} image={W}x{H} "
           f"detections={DETECTIONS} frames={args.frames}")
     K = intrinsics_from_fov(90.0, W, H)  # fx = fy = 320
@@ -524,7 +524,7 @@ def main(argv=None):
         write_json(args.json, {"experiment": os.path.splitext(os.path.basename(args.json))[0], "kind": "benchmark",
                                "command": "tools/benchmark_memory.py " + " ".join(argv if argv is not None
                                                                                    else sys.argv[1:]),
-                               "commit": git_commit(), "device": str(device), "threads": torch.get_num_threads(),
+                               "commit": commit, "device": str(device), "threads": torch.get_num_threads(),
                                "image": [W, H], "detections": DETECTIONS, "frames": args.frames,
                                "wall_time_s": round(total, 1), **RECORD})
         print(f"wrote {args.json}")

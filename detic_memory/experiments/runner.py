@@ -40,11 +40,13 @@ from .spec import ArmSpec, BenchmarkSpec, ExperimentSpec
 __all__ = ["ExperimentRunner", "run_experiment", "git_commit"]
 
 def git_commit(root: str = PROJECT_ROOT) -> str:
-    """The commit the code runs at (``-dirty`` when tracked files differ from it), or ``unknown``."""
+    """The commit the code runs at (``-dirty`` when tracked files differ from it, other than the results the
+    harness itself writes, ``docs/results*``), or ``unknown``."""
     try:
         sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
                              check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                                ":(exclude)docs/results", ":(exclude)docs/results.md"], cwd=root,
                                capture_output=True, text=True, check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
