@@ -337,8 +337,9 @@ class ExperimentRunner:
 def run_benchmark(spec: BenchmarkSpec, results_dir: str) -> Dict:
     """``tools/benchmark_memory.py`` for a ``kind: benchmark`` experiment; returns (and writes) its JSON."""
     path = os.path.join(results_dir, f"{spec.name}.json")
-    command = [sys.executable, os.path.join(PROJECT_ROOT, "tools", "benchmark_memory.py"), "--frames",
-               str(spec.frames), "--json", path]
+    # run from the project root with relative paths, so that the command the result records is one a user can run
+    command = [sys.executable, os.path.join("tools", "benchmark_memory.py"), "--frames", str(spec.frames), "--json",
+               os.path.relpath(os.path.abspath(path), PROJECT_ROOT)]
     subprocess.run(command, cwd=PROJECT_ROOT, check=True)
     results = _read_json(path)
     results.update(description=spec.description, config=os.path.relpath(spec.path, PROJECT_ROOT))
