@@ -33,6 +33,7 @@ ORACLE_WRITES = ("", "model_embedding", "text_embedding", "matched_text_embeddin
 PERSIST_MODES = ("scene", "episode")
 OBJECT_EMBEDDINGS = ("scored", "final_box")
 WRITTEN_FEATURES = ("object_embedding", "class_embedding")
+WRITE_REGIONS = ("auto", "box")
 # Keys added after configs were first saved (by trainings, in checkpoints' folders), with the value a config saved
 # before the key existed behaved as: a saved config without the key is read with that value, not today's default.
 KEYS_ADDED_LATER = {
@@ -43,6 +44,7 @@ KEYS_ADDED_LATER = {
     "MODEL.MEMORY.WRITTEN_FEATURE": "object_embedding",
     "MODEL.MEMORY.DECAY": 1.0,
     "MODEL.MEMORY.MIN_OCCUPANCY": 0.0,
+    "MODEL.MEMORY.WRITE_REGION": "auto",
 }
 STORAGE_DTYPES = ("float32", "float16")
 NOISE_KEYS = ("DEPTH_STD", "POSITION_STD", "HEADING_STD")
@@ -111,6 +113,11 @@ def add_memory_config(cfg):
     # over the kept pixels, and a cell seen only by skipped pixels counts no view (tools/benchmark_memory.py
     # measures how much the written memory differs).
     m.WRITE_STRIDE = 1
+    # The pixels each detection writes to the object memories (Eq. 5): "auto" = the pixels of its instance mask when
+    # the detector predicts masks (MODEL.MASK_ON, the paper's write), else the pixels of its box within
+    # BOX_DEPTH_TOLERANCE of the box's median depth; "box" = always the box and depth band, masks or not (the
+    # box-only detectors' write, cheaper than pasting masks; measures what masks add).
+    m.WRITE_REGION = "auto"
     # Storage of each stream's memory features (M, or the pixel memory's hidden states): "float32", or "float16" for
     # half the memory (about 1.6 MB per 100 m^2 observed with d2 = 512); writes and reads compute in float32, and each
     # write's sum is rounded to float16 (tools/benchmark_memory.py measures the error of |M| this gives).
@@ -328,6 +335,12 @@ def check_memory_config(cfg):
         raise ValueError(f"MODEL.MEMORY.WRITTEN_FEATURE={written!r} contradicts MODEL.MEMORY.ORACLE_WRITE="
                          "'model_embedding' (which writes z_o); use ORACLE_WRITE 'text_embedding' for ground-truth "
                          "boxes with their class embeddings")
+    region = m.get("WRITE_REGION", "auto")
+    if region not in WRITE_REGIONS:
+        raise ValueError(f"MODEL.MEMORY.WRITE_REGION={region!r}: expected one of {WRITE_REGIONS}")
+    if region != "auto" and m.TYPE not in ("implicit_object", "explicit_object"):
+        raise ValueError(f"MODEL.MEMORY.WRITE_REGION={region!r} chooses the pixels the object memories write; "
+                         f"MODEL.MEMORY.TYPE={m.TYPE!r} writes none per detection")
     exclude = m.get("PRECOMPUTED_EXCLUDE", "")
     if exclude not in ("", "episode"):
         raise ValueError(f"MODEL.MEMORY.PRECOMPUTED_EXCLUDE={exclude!r}: expected '' or 'episode'")

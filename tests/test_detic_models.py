@@ -210,6 +210,15 @@ def test_the_write_uses_the_predicted_masks():
     assert torch.equal(boxes_only, columns <= 63)
 
 
+def test_write_region_box_ignores_the_predicted_masks():
+    # MODEL.MEMORY.WRITE_REGION "box": the same masked detection as above writes its whole box (columns 0..63, the
+    # hand computation above), as a box-only detector's would
+    cfg = detic_cfg("implicit_object")
+    cfg.MODEL.MEMORY.WRITE_REGION = "box"
+    model = build(cfg)
+    assert torch.equal(masks_write_case(model, with_masks=True), torch.arange(W) <= 63)
+
+
 def test_this_projects_tools_load_a_detic_config(tmp_path):
     # what a user writes beside Detic's config; tools/train_net.py, precompute_memory.py and the demo load it
     config = tmp_path / "Detic_R18_ImplicitObjectMemory.yaml"

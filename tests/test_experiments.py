@@ -220,6 +220,18 @@ def test_tiny_experiment_end_to_end_and_cached(tmp_path):
     trained = load_config(os.path.join(str(tmp_path / "out"), "tiny", "base_linear", "config.yaml"))
     assert trained.MODEL.ROI_HEADS.NAME == "CustomCascadeROIHeads"
 
+    # a base trained on from the base's final weights (start: base), for its own iterations and steps
+    more_iterations = load_experiment(write_yaml(tmp_path, {
+        "extends": "tiny", "bases": {"longer": {"start": "base", "iterations": 2, "steps": [1]}},
+        "arms": [{"model": "control_longer", "config": BASE, "base": "longer"}],
+        "evaluations": [{"splits": ["test"], "models": ["control_longer"]}]}, "tiny_longer.yaml"))
+    longer = ExperimentRunner(more_iterations, **kwargs)
+    longer.run()
+    assert longer.ran.count("train:base longer") == 1 and "train:base" not in longer.ran
+    trained = load_config(os.path.join(str(tmp_path / "out"), "tiny", "base_longer", "config.yaml"))
+    assert trained.MODEL.WEIGHTS == os.path.join(str(tmp_path / "out"), "tiny", "base", "model_final.pth")
+    assert trained.SOLVER.MAX_ITER == 2 and tuple(trained.SOLVER.STEPS) == (1,)
+
 
 @pytest.mark.parametrize("data, message", [
     ({"extends": "tiny", "evaluations": [{"splits": ["test"]}], "splits": {}},
@@ -232,8 +244,10 @@ def test_tiny_experiment_end_to_end_and_cached(tmp_path):
      r"arms\[2\].model: expected a new model name"),
     ({"extends": "tiny", "arms": [{"model": "x", "config": BASE, "base": "linear"}],
       "evaluations": [{"splits": ["test"]}]}, r"arms\[2\].base: not one of the bases \[\]"),
-    ({"extends": "tiny", "bases": {"linear": {"steps": [1]}}, "evaluations": [{"splits": ["test"]}]},
-     r"bases.linear: unknown keys \['steps'\]"),
+    ({"extends": "tiny", "bases": {"linear": {"seed": 1}}, "evaluations": [{"splits": ["test"]}]},
+     r"bases.linear: unknown keys \['seed'\]"),
+    ({"extends": "tiny", "bases": {"linear": {"start": "scratch"}}, "evaluations": [{"splits": ["test"]}]},
+     r"bases.linear.start: expected 'base' \(train on from the base's final weights\), got 'scratch'"),
 ])
 def test_extending_experiment_errors_name_the_file_and_key(tmp_path, data, message):
     write_yaml(tmp_path, tiny_experiment())

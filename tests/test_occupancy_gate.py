@@ -1,4 +1,4 @@
-"""MODEL.MEMORY.MIN_OCCUPANCY from the config: the gated implicit object memory is built, and what it cannot do is
+"""MODEL.MEMORY.MIN_OCCUPANCY (and WRITE_REGION) from the config: the gated implicit object memory is built, and what it cannot do is
 refused (the gate itself is checked by hand in test_memory_implicit_object.py)."""
 import pytest
 import torch
@@ -26,5 +26,19 @@ def test_the_gate_refuses_what_it_cannot_do(memory_type, value, message):
     cfg = cfg_with_oracle("", zero_shot=True)
     cfg.MODEL.MEMORY.TYPE = memory_type
     cfg.MODEL.MEMORY.MIN_OCCUPANCY = value
+    with pytest.raises(ValueError, match=message):
+        build_model(cfg)
+
+
+@pytest.mark.parametrize("memory_type, value, message", [
+    ("implicit_object", "mask", r"WRITE_REGION='mask': expected one of \('auto', 'box'\)"),
+    ("implicit_pixel", "box", r"WRITE_REGION='box' chooses the pixels the object memories write; MODEL.MEMORY.TYPE="
+                              r"'implicit_pixel' writes none per detection"),
+])
+def test_the_write_region_refuses_what_it_cannot_do(memory_type, value, message):
+    # (the region itself is checked by hand in test_detic_models.py)
+    cfg = cfg_with_oracle("", zero_shot=True)
+    cfg.MODEL.MEMORY.TYPE = memory_type
+    cfg.MODEL.MEMORY.WRITE_REGION = value
     with pytest.raises(ValueError, match=message):
         build_model(cfg)

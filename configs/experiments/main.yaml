@@ -22,6 +22,15 @@ finetune:
   split: train
   iterations: 300
   base_lr: 0.0001
+# lever 3: the base trained on 1000 iterations with a class-agnostic mask head (as Detic's), from the base's weights,
+# on the renderer's instance masks; its arms below write with the masks it predicts
+bases:
+  mask:
+    start: base
+    iterations: 1000
+    steps: [800]
+    opts: [MODEL.MASK_ON, true, MODEL.ROI_MASK_HEAD.NUM_CONV, 2, MODEL.ROI_MASK_HEAD.CONV_DIM, 128, MODEL.ROI_MASK_HEAD.NORM, GN,
+           MODEL.ROI_MASK_HEAD.CLS_AGNOSTIC_MASK, true, MODEL.ROI_MASK_HEAD.POOLER_SAMPLING_RATIO, 1]
 seeds: [0, 1, 2]
 arms:
   - model: control
@@ -153,7 +162,29 @@ arms:
     config: configs/synthetic/Detic-C2_R18_Synthetic_Mamba.yaml
   - model: mamba_pixel
     config: configs/synthetic/Detic-C2_R18_Synthetic_MambaPixel.yaml
+  # lever 3, the paper's mask write (Section IV.B): from the mask base, its control, the implicit object memory
+  # writing each detection's predicted mask, and the same memory writing its box and depth band instead
+  # (MODEL.MEMORY.WRITE_REGION box, the write of every arm above)
+  - model: control_mask
+    config: configs/synthetic/Detic-C2_R18_Synthetic.yaml
+    base: mask
+    opts: [MODEL.MASK_ON, true, MODEL.ROI_MASK_HEAD.NUM_CONV, 2, MODEL.ROI_MASK_HEAD.CONV_DIM, 128, MODEL.ROI_MASK_HEAD.NORM, GN,
+          MODEL.ROI_MASK_HEAD.CLS_AGNOSTIC_MASK, true, MODEL.ROI_MASK_HEAD.POOLER_SAMPLING_RATIO, 1]
+  - model: implicit_object_mask
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    base: mask
+    opts: [MODEL.MASK_ON, true, MODEL.ROI_MASK_HEAD.NUM_CONV, 2, MODEL.ROI_MASK_HEAD.CONV_DIM, 128, MODEL.ROI_MASK_HEAD.NORM, GN,
+          MODEL.ROI_MASK_HEAD.CLS_AGNOSTIC_MASK, true, MODEL.ROI_MASK_HEAD.POOLER_SAMPLING_RATIO, 1]
+  - model: implicit_object_mask_box_write
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    precompute: true
+    base: mask
+    opts: [MODEL.MASK_ON, true, MODEL.ROI_MASK_HEAD.NUM_CONV, 2, MODEL.ROI_MASK_HEAD.CONV_DIM, 128, MODEL.ROI_MASK_HEAD.NORM, GN,
+          MODEL.ROI_MASK_HEAD.CLS_AGNOSTIC_MASK, true, MODEL.ROI_MASK_HEAD.POOLER_SAMPLING_RATIO, 1,
+           MODEL.MEMORY.WRITE_REGION, box]
 evaluations:
+  - {splits: [val], protocol: scene, models: [control_mask, implicit_object_mask, implicit_object_mask_box_write]}
   - {splits: [val], protocol: scene, models: [control, implicit_object_other_episodes, oracle_text_embedding,
                                               oracle_model_embedding, oracle_matched_text_embedding,
                                               oracle_true_positive_text_embedding,

@@ -181,12 +181,14 @@ class ExperimentRunner:
 
     def base(self, name: str = "") -> str:
         """The final checkpoint of the base detector (``name`` "") or of the other base ``name`` (``bases``, trained
-        under ``base_<name>/``)."""
+        under ``base_<name>/``, from scratch or, with ``start: base``, from the base's final checkpoint)."""
         if name in self._bases:
             return self._bases[name]
         b = self.spec.bases[name] if name else self.spec.base
         folder = f"base_{name}" if name else "base"
         opts = list(b.opts) + self._opts(b.split, os.path.join(self.output, folder), b.iterations, b.steps, b.seed)
+        if b.start == "base":  # trained on from the base's final weights (a retrained base is not noticed here)
+            opts += ["MODEL.WEIGHTS", self.base("")]
         if b.eval_split:  # the learning curve: AP50 on eval_split every eval_period iterations
             opts += ["DATASETS.TEST", f"('{self.datasets()[b.eval_split]}',)", "TEST.EVAL_PERIOD", str(b.eval_period)]
         self._bases[name] = self._train_cached(load_config(b.config, opts), folder.replace("_", " "))

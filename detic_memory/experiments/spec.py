@@ -22,6 +22,8 @@
       base_lr: 0.0001
     bases:                            # optional: more base detectors, each the base with other opts (or config)
       linear: {opts: [MODEL.ROI_HEADS.NAME, CustomCascadeROIHeads]}
+      # optional: trained on from the base's final weights (start: base), for other iterations and steps
+      mask: {opts: [MODEL.MASK_ON, true], start: base, iterations: 1000, steps: [800]}
     seeds: [0, 1, 2]                  # one fine-tuning of each arm per seed
     arms:
       - model: control                # the base fine-tuned without memory
@@ -84,6 +86,7 @@ class BaseSpec:
     opts: Sequence[str] = ()
     eval_split: Optional[str] = None
     eval_period: int = 0
+    start: str = ""  # "": from the config's MODEL.WEIGHTS (from scratch); "base": from the experiment's base
 
 
 @dataclass(frozen=True)
@@ -285,10 +288,14 @@ def load_experiment(path_or_name: str):
         key = f"bases.{name}"
         if not isinstance(name, str) or not name.isidentifier():
             r.fail(key, "a base's name must be a plain word (it names its folder)")
-        r.mapping(other, key, [], ["config", "opts"])
+        r.mapping(other, key, [], ["config", "opts", "start", "iterations", "steps"])
+        if other.get("start", "") not in ("", "base"):
+            r.fail(key + ".start", f"expected 'base' (train on from the base's final weights), got {other['start']!r}")
         bases[name] = BaseSpec(r.config(other["config"], key + ".config") if "config" in other else base.config,
-                               base.split, base.iterations, base.steps, base.seed,
-                               tuple(r.opts(other.get("opts", []), key + ".opts")))
+                               base.split, r.integer(other.get("iterations", base.iterations), key + ".iterations", 1),
+                               tuple(r.integer(s, key + ".steps", 1) for s in other.get("steps", base.steps)),
+                               base.seed, tuple(r.opts(other.get("opts", []), key + ".opts")),
+                               start=other.get("start", ""))
 
     ft = r.mapping(data["finetune"], "finetune", ["split", "iterations", "base_lr"])
     if ft["split"] not in splits:

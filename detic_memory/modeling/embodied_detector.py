@@ -165,6 +165,7 @@ class EmbodiedDetector:
         self.memory_persist = m.PERSIST
         self.memory_write_in_training = bool(m.WRITE_IN_TRAINING)
         self.memory_write_stride = int(m.get("WRITE_STRIDE", 1))
+        self.memory_write_masks = m.get("WRITE_REGION", "auto") == "auto"
         self.memory_precomputed_exclude = str(m.get("PRECOMPUTED_EXCLUDE", ""))
         self.memory_oracle = m.get("ORACLE_WRITE", "")
         if self.memory_oracle.endswith("text_embedding") and text_embeddings(roi_heads) is None:
@@ -360,8 +361,8 @@ class EmbodiedDetector:
         return (iou >= 0.5) & same
 
     def _write_objects(self, context: MemoryContext, detections: Optional[List[Instances]]):
-        """Write the detections (Eq. 4-7) with the frame's depth, at every ``MODEL.MEMORY.WRITE_STRIDE``-th pixel;
-        each with its z_o, or with its class's text embedding (``MODEL.MEMORY.WRITTEN_FEATURE``)."""
+        """Write the detections (Eq. 4-7) with the frame's depth, at every ``MODEL.MEMORY.WRITE_STRIDE``-th pixel of
+        their masks or boxes (``MODEL.MEMORY.WRITE_REGION``); each with its z_o, or with its class's text embedding (``MODEL.MEMORY.WRITTEN_FEATURE``)."""
         if detections is None:
             raise RuntimeError("the ROI heads produced no detections to write (was the forward hook bypassed?)")
         classes = text_embeddings(self.roi_heads) if self.memory_written_feature == "class_embedding" else None
@@ -370,7 +371,7 @@ class EmbodiedDetector:
         depth, intrinsics = subsample_pixels(context.depth, context.intrinsics, stride)
         observations = []
         for inst in detections:
-            masks = inst.pred_masks if inst.has("pred_masks") and len(inst) > 0 else None
+            masks = inst.pred_masks if self.memory_write_masks and inst.has("pred_masks") and len(inst) > 0 else None
             soft = masks is not None and masks.dim() == 4  # N x 1 x M x M masks of the mask head
             if masks is not None and not soft:  # image masks: padded as the depth is, sampled with it below
                 masks = torch.nn.functional.pad(masks.bool(), (0, width - masks.shape[-1], 0, height - masks.shape[-2]))
