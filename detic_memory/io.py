@@ -46,9 +46,10 @@ def atomic_write(path: str, write: Callable[[BinaryIO], None]) -> None:
         raise
 
 
-def atomic_write_json(path: str, data, indent: int = 1) -> None:
-    """``data`` as JSON at ``path``, atomically (:func:`atomic_write`; the folder is made when missing)."""
-    text = json.dumps(data, indent=indent).encode()
+def atomic_write_json(path: str, data, indent: int = 1, sort_keys: bool = False) -> None:
+    """``data`` as JSON at ``path``, atomically (:func:`atomic_write`; the folder is made when missing); keys sorted
+    with ``sort_keys`` (stable files for version control)."""
+    text = json.dumps(data, indent=indent, sort_keys=sort_keys).encode()
     atomic_write(path, lambda f: f.write(text))
 
 

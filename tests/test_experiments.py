@@ -372,7 +372,7 @@ def test_run_experiments_tool_report_only(tmp_path):
 
 
 def test_the_commit_stamp_ignores_the_results_the_harness_writes(tmp_path):
-    from detic_memory.experiments import git_commit
+    from detic_memory.provenance import git_commit
 
     def git(*args):
         subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path, check=True,

@@ -123,6 +123,15 @@ def test_box_median_depths_equal_a_full_sort(case):
     k, p = inside.nonzero(as_tuple=True)
     want = lower_median_by_sorting(depth[p].numpy(), k.numpy(), K)
     assert np.array_equal(med.numpy(), want) and med[0] == 0
+    # the same rows as floats 1 / 0, and rows that also hold non-candidates (pixels without a return, depth +inf):
+    # those are not counted
+    assert np.array_equal(box_median_depths(depth, inside.float()).numpy(), want)
+    returns = torch.rand(P, generator=gen) < 0.7
+    k, p = (inside & returns).nonzero(as_tuple=True)
+    want = lower_median_by_sorting(depth[p].numpy(), k.numpy(), K)
+    no_return = torch.where(returns, depth, torch.tensor(float("inf")))
+    for rows in (inside, inside.float()):
+        assert np.array_equal(box_median_depths(no_return, rows, returns).numpy(), want)
 
 
 def test_kth_smallest_by_hand():

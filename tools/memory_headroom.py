@@ -26,7 +26,8 @@ from detic_memory.engine import EmbodiedTrainer  # noqa: E402
 from detic_memory.evaluation.headroom import HEADROOM_KEYS, HeadroomEvaluator  # noqa: E402
 from detic_memory.experiments import load_experiment  # noqa: E402
 from detic_memory.experiments.report import summarize  # noqa: E402
-from detic_memory.experiments.runner import ExperimentRunner, git_commit  # noqa: E402
+from detic_memory.experiments.runner import ExperimentRunner  # noqa: E402
+from detic_memory.provenance import git_commit  # noqa: E402
 from detic_memory.io import atomic_write  # noqa: E402
 
 

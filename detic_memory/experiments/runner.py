@@ -32,29 +32,16 @@ from detectron2.checkpoint import DetectionCheckpointer
 from ..data import register_all_embodied_synthetic
 from ..synthetic.generate import generate_split_cached
 from ..engine import EmbodiedTrainer, load_config, precompute_memory, read_eval_records, train_in_process
-from ..io import atomic_write
+from ..io import atomic_write_json
+from ..provenance import git_commit
 from ..config import KEYS_ADDED_LATER, MAMBA_TYPES, NOISE_KEYS
 from ..paths import PROJECT_ROOT
 from .spec import ArmSpec, BenchmarkSpec, ExperimentSpec
 
 __all__ = ["ExperimentRunner", "run_experiment", "git_commit"]
 
-def git_commit(root: str = PROJECT_ROOT) -> str:
-    """The commit the code runs at (``-dirty`` when tracked files differ from it, other than the results the
-    harness itself writes, ``docs/results*``), or ``unknown``."""
-    try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
-                             check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
-                                ":(exclude)docs/results", ":(exclude)docs/results.md"], cwd=root,
-                               capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return sha + ("-dirty" if dirty else "")
-
-
 def _write_json(path: str, data) -> None:
-    atomic_write(path, lambda f: f.write(json.dumps(data, indent=1, sort_keys=True).encode()))
+    atomic_write_json(path, data, sort_keys=True)
 
 
 def _read_json(path: str):

@@ -21,7 +21,8 @@ from ..io import atomic_write_json
 from ..predictor import BasePredictor, EmbodiedPredictor
 from ..synthetic.visits import render_visits
 from .report import summarize
-from .runner import ExperimentRunner, git_commit
+from ..provenance import git_commit
+from .runner import ExperimentRunner
 from .spec import ExperimentSpec
 
 __all__ = ["ARMS", "run_visits"]

@@ -7,7 +7,7 @@ import torch
 from torch import Tensor
 
 from .base import DEFAULT_MAX_CELLS, SpatialMemory
-from .observations import ObjectObservations, object_pixel_mask, one_per_box
+from .observations import ObjectObservations, object_pixel_weights, one_per_box
 from .state import MemoryState
 
 __all__ = ["ImplicitObjectMemory"]
@@ -121,10 +121,10 @@ class ImplicitObjectMemory(SpatialMemory):
         feats = feats.index_select(0, keep).to(work)
         if self.normalize_features:
             feats = feats / feats.norm(dim=1, keepdim=True).clamp(min=1e-12)
-        owned = object_pixel_mask(obs, keep, depth, pc.valid[b], self.depth_tolerance)  # (objects, pixels)
+        owned = object_pixel_weights(obs, keep, depth, pc.valid[b], self.depth_tolerance, work)  # (objects, pixels)
         # pixels per (cell, object); a pixel without a return (inverse -1) is owned by none and adds 0 to cell 0
         counts = torch.zeros(n_keep, cells.numel(), dtype=work, device=st.device)
-        counts.index_add_(1, inverse.clamp(min=0), owned.to(work))  # sums of 0/1: exact, in any order
+        counts.index_add_(1, inverse.clamp(min=0), owned)  # sums of 0/1: exact, in any order
         counts = counts.t()  # (cells, objects)
         total = counts.sum(dim=1)
         hit = (total > 0).nonzero().squeeze(1)

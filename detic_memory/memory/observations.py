@@ -7,7 +7,7 @@ from typing import Optional, Tuple
 import torch
 from torch import Tensor
 
-__all__ = ["ObjectObservations", "object_pixel_mask", "object_pixels", "one_per_box", "box_median_depths",
+__all__ = ["ObjectObservations", "object_pixel_mask", "object_pixel_weights", "object_pixels", "one_per_box", "box_median_depths",
            "kth_smallest_per_group", "lower_median_per_group"]
 
 
@@ -88,16 +88,18 @@ def one_per_box(obs: ObjectObservations, keep: Tensor) -> Tensor:
     return torch.sort(keep[order[first]]).values
 
 
-def object_pixel_mask(
+def object_pixel_weights(
     obs: ObjectObservations,
     keep: Tensor,
     depth: Tensor,
     valid: Tensor,
     depth_tolerance: float,
+    dtype: torch.dtype = torch.float32,
 ) -> Tensor:
-    """Which kept objects own each pixel: (K, H * W) bool, pixel ``v * W + u`` belongs to object ``keep[k]``
-    (objects first: scatter-adds over the pixels then run along contiguous rows, several times faster on CPU than
-    the transposed layout). Pixels without a return belong to no object.
+    """Which kept objects own each pixel, as (K, H * W) 1 / 0 of ``dtype``: 1 where pixel ``v * W + u`` belongs to
+    object ``keep[k]`` (objects first: scatter-adds over the pixels then run along contiguous rows, several times
+    faster on CPU than the transposed layout; and in the dtype the write sums them in, so that no (K, H * W) copy
+    converts them). Pixels without a return belong to no object.
 
     Args:
         obs: the frame's detections.
@@ -105,6 +107,7 @@ def object_pixel_mask(
         depth: (H, W) depth of the frame.
         valid: (H, W) bool, pixels with a return.
         depth_tolerance: metres, for box-only detections.
+        dtype: of the result.
 
     Masks are used as given (float masks thresholded at 0.5).  For box-only detections, the pixels inside the box
     (see :class:`ObjectObservations`) whose depth is within ``depth_tolerance`` metres of the object's median depth
@@ -121,17 +124,35 @@ def object_pixel_mask(
             raise ValueError(f"masks are {tuple(m.shape[-2:])} but depth is {(H, W)}; give masks at image resolution")
         if m.dtype != torch.bool:
             m = m > 0.5
-        return (m & valid[None]).reshape(K, -1)
+        return (m & valid[None]).reshape(K, -1).to(dtype)
     boxes = obs.boxes.to(device=dev, dtype=torch.float32).index_select(0, keep)
     uc = torch.arange(W, device=dev, dtype=torch.float32) + 0.5  # pixel centres in Detectron2's box coordinates
     vc = torch.arange(H, device=dev, dtype=torch.float32) + 0.5
-    in_u = (uc[None, :] >= boxes[:, 0:1]) & (uc[None, :] <= boxes[:, 2:3])  # (K, W)
-    in_v = (vc[None, :] >= boxes[:, 1:2]) & (vc[None, :] <= boxes[:, 3:4])  # (K, H)
-    inside = (in_v[:, :, None] & in_u[:, None, :] & valid[None]).reshape(K, -1)  # (K, H * W)
-    d = torch.where(valid, depth, torch.zeros((), dtype=depth.dtype, device=dev)).reshape(-1).to(torch.float32)
+    in_u = ((uc[None, :] >= boxes[:, 0:1]) & (uc[None, :] <= boxes[:, 2:3])).to(dtype)  # (K, W)
+    in_v = ((vc[None, :] >= boxes[:, 1:2]) & (vc[None, :] <= boxes[:, 3:4])).to(dtype)  # (K, H)
+    # 1 inside the box, returns or not: a pixel without a return has depth +inf below, so that the median skips it
+    # (its candidates) and the depth band excludes it, with no (K, H * W) pass for the validity
+    inside = (in_v[:, :, None] * in_u[:, None, :]).reshape(K, -1)  # (K, H * W)
+    inf = torch.tensor(float("inf"), dtype=torch.float32, device=dev)
+    d = torch.where(valid, depth.to(torch.float32), inf).reshape(-1)
     med = box_median_depths(d, inside, valid.reshape(-1))
-    band = (d[None, :] - med[:, None]).abs_() <= depth_tolerance
-    return band.logical_and_(inside)
+    if dtype == torch.bool:
+        return inside.logical_and_((d[None, :] - med[:, None]).abs_() <= depth_tolerance)
+    # |d - median| <= tolerance as 1 / 0 in place (0 where d is +inf), times inside: float passes only, each
+    # several times cheaper on CPU than a bool one and its conversion
+    band = (d[None, :] - med[:, None]).abs_().le_(depth_tolerance)
+    return band.mul_(inside) if band.dtype == dtype else inside.mul_(band.to(dtype))
+
+
+def object_pixel_mask(
+    obs: ObjectObservations,
+    keep: Tensor,
+    depth: Tensor,
+    valid: Tensor,
+    depth_tolerance: float,
+) -> Tensor:
+    """:func:`object_pixel_weights` as a (K, H * W) bool mask."""
+    return object_pixel_weights(obs, keep, depth, valid, depth_tolerance, dtype=torch.bool)
 
 
 def object_pixels(
@@ -158,37 +179,41 @@ def _bin_holding(counts: Tensor, rank: Tensor) -> Tuple[Tensor, Tensor]:
 
 
 def box_median_depths(depth: Tensor, inside: Tensor, candidates: Optional[Tensor] = None, bins: int = 256) -> Tensor:
-    """The lower median of ``depth`` (P,) over the True entries of each row of ``inside`` (K, P), exactly; 0 for an
-    empty row. ``candidates`` (P,) bool: the entries any row may include (default: those some row includes); the
-    others may hold anything finite.
+    """The lower median of ``depth`` (P,) over the entries of each row of ``inside`` (K, P; bool, or floats 1 / 0)
+    that are ``candidates`` (P,) bool, exactly; 0 for an empty row. Without ``candidates``, every entry a row holds
+    counts. Non-candidates may hold any depth (+inf included).
 
     The depths are binned once for all boxes (``bins`` bins between the minimum and maximum of the candidates); each
     box's histogram over its pixels gives the bin holding its median rank, and only that bin's (pixel, box) pairs are
-    listed, then :func:`kth_smallest_per_group` finds the rank within it. Binning is monotone in depth, so the result equals a
-    full sort's."""
+    listed, then :func:`kth_smallest_per_group` finds the rank within it. Binning is monotone in depth, so the result
+    equals a full sort's."""
     K, P = inside.shape
     dev = depth.device
     if P == 0 or K == 0:
         return torch.zeros(K, dtype=depth.dtype, device=dev)
-    included = inside.any(dim=0) if candidates is None else candidates
+    included = (inside.any(dim=0) if inside.dtype == torch.bool else (inside != 0).any(dim=0)) \
+        if candidates is None else candidates
     big = torch.tensor(float("inf"), dtype=depth.dtype, device=dev)
     lo = torch.where(included, depth, big).min()
     hi = torch.where(included, depth, -big).max()
     span = hi - lo
     span = torch.where(torch.isfinite(span) & (span > 0), span, torch.ones_like(span))
     b = ((depth - lo) / span * bins).floor().clamp(min=0, max=bins - 1).to(torch.int64)  # monotone on included
+    b = torch.where(included, b, torch.full_like(b, bins))  # the others in a bin of their own, not counted
     # float sums of 0/1 are exact below 2^24 pixels, and float scatter-adds are the fast ones on CPU
-    hist = torch.zeros(K, bins, dtype=torch.float32, device=dev).index_add_(1, b, inside.to(torch.float32))
-    hist = hist.to(torch.int64)
+    weights = inside if inside.is_floating_point() else inside.to(torch.float32)
+    hist = torch.zeros(K, bins + 1, dtype=weights.dtype, device=dev).index_add_(1, b, weights)
+    hist = hist[:, :bins].to(torch.int64)
     n = hist.sum(dim=1)
     rank = torch.div(n - 1, 2, rounding_mode="floor").clamp(min=0)
     med_bin, before = _bin_holding(hist, rank)
     # the (box, pixel) pairs of each box's median bin: first the pixels in any box's median bin (few: one bin of
     # `bins` per box), then the boxes they are inside -- a listing over those pixels only, not over (K, P)
-    in_a_median_bin = torch.zeros(bins, dtype=torch.bool, device=dev).index_fill_(0, med_bin, True)[b] & included
+    in_a_median_bin = torch.zeros(bins + 1, dtype=torch.bool, device=dev).index_fill_(0, med_bin, True)[b]
     pixels = in_a_median_bin.nonzero().squeeze(1)
-    k, j = (inside.index_select(1, pixels) & (b.index_select(0, pixels)[None, :] == med_bin[:, None])).nonzero(
-        as_tuple=True)
+    holds = inside.index_select(1, pixels)
+    k, j = ((holds if holds.dtype == torch.bool else holds != 0) &
+            (b.index_select(0, pixels)[None, :] == med_bin[:, None])).nonzero(as_tuple=True)
     return kth_smallest_per_group(depth.index_select(0, pixels)[j], k, K, (rank - before).to(torch.int64))
 
 
