@@ -232,10 +232,23 @@ def test_tiny_experiment_end_to_end_and_cached(tmp_path):
     assert trained.MODEL.WEIGHTS == os.path.join(str(tmp_path / "out"), "tiny", "base", "model_final.pth")
     assert trained.SOLVER.MAX_ITER == 2 and tuple(trained.SOLVER.STEPS) == (1,)
 
+    # a split of its own (longer walks to evaluate on), generated in the extended experiment's cache; nothing trained
+    walks = load_experiment(write_yaml(tmp_path, {
+        "extends": "tiny", "splits": {"test_long": {"style": "test", "scenes": 1, "episodes": 3, "frames": 2,
+                                                    "seed": 3}},
+        "evaluations": [{"splits": ["test_long"], "protocol": "scene_x2", "models": ["control"]}]}, "tiny_walks.yaml"))
+    assert set(walks.splits) == {"train", "test", "test_long"}
+    walking = ExperimentRunner(walks, **kwargs)
+    [row] = walking.run()["rows"]
+    assert sorted(walking.ran) == ["eval:control:0:test_long:scene_x2", "eval:control:1:test_long:scene_x2",
+                                   "split:test_long"]
+    assert row["num_images"] == 2 * 3 * 2  # its 3 episodes of 2 frames, walked twice
+    assert os.path.isdir(str(tmp_path / "datasets" / "synthetic" / "tiny_test_long"))
+
 
 @pytest.mark.parametrize("data, message", [
-    ({"extends": "tiny", "evaluations": [{"splits": ["test"]}], "splits": {}},
-     r"\(top level\): unknown keys \['splits'\]"),
+    ({"extends": "tiny", "evaluations": [{"splits": ["test"]}], "seeds": [5]},
+     r"\(top level\): unknown keys \['seeds'\]"),
     ({"extends": "nowhere", "evaluations": [{"splits": ["test"]}]}, r"extends: experiment file not found"),
     ({"extends": "child", "evaluations": [{"splits": ["test"]}]}, r"extends: an experiment cannot extend itself"),
     ({"extends": "tiny", "evaluations": [{"splits": ["test"], "opts": ["TEST.X", "1"]}]},
@@ -244,6 +257,8 @@ def test_tiny_experiment_end_to_end_and_cached(tmp_path):
      r"arms\[2\].model: expected a new model name"),
     ({"extends": "tiny", "arms": [{"model": "x", "config": BASE, "base": "linear"}],
       "evaluations": [{"splits": ["test"]}]}, r"arms\[2\].base: not one of the bases \[\]"),
+    ({"extends": "tiny", "splits": {"test": {"style": "test", "scenes": 1, "episodes": 1, "frames": 2, "seed": 1}},
+      "evaluations": [{"splits": ["test"]}]}, r"splits: \['test'\] are splits of .*tiny.yaml already"),
     ({"extends": "tiny", "bases": {"linear": {"seed": 1}}, "evaluations": [{"splits": ["test"]}]},
      r"bases.linear: unknown keys \['seed'\]"),
     ({"extends": "tiny", "bases": {"linear": {"start": "scratch"}}, "evaluations": [{"splits": ["test"]}]},

@@ -41,10 +41,10 @@
       - {splits: [test], name: synonyms, opts: [MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_PATH, <file>]}
 
 An experiment can build on another one's runs instead (``extends: main``): it then has only ``description``,
-``evaluations`` and optionally more ``arms`` and ``bases``; the splits, base, fine-tuning, seeds, input size and arms
-are the other experiment's, and so is the cache (``output/experiments/main/``, ``datasets/synthetic/main_<split>``),
-so that an arm trained for one is evaluated by the other without training it again. An arm it adds is trained there
-too.
+``evaluations`` and optionally more ``arms``, ``bases`` and ``splits`` (new names only: more data to evaluate on);
+the splits, base, fine-tuning, seeds, input size and arms are the other experiment's, and so is the cache
+(``output/experiments/main/``, ``datasets/synthetic/main_<split>``), so that an arm trained for one is evaluated by
+the other without training it again. An arm it adds is trained there too.
 
 A benchmark experiment (``kind: benchmark``, optional ``description`` and ``frames``) runs
 ``tools/benchmark_memory.py --frames N --json docs/results/<name>.json`` instead: what each memory type costs.
@@ -222,7 +222,7 @@ def load_experiment(path_or_name: str):
                              r.integer(data.get("frames", 10), "frames", 1))
     cache_name = ""
     if isinstance(data, dict) and "extends" in data:
-        r.mapping(data, "(top level)", ["extends", "evaluations"], ["description", "arms", "bases"])
+        r.mapping(data, "(top level)", ["extends", "evaluations"], ["description", "arms", "bases", "splits"])
         parent_name = data["extends"]
         if not isinstance(parent_name, str) or not parent_name:
             r.fail("extends", f"expected an experiment name, got {parent_name!r}")
@@ -245,9 +245,16 @@ def load_experiment(path_or_name: str):
         twice = sorted(set(more_bases) & set(parent.get("bases") or {}))
         if twice:
             r.fail("bases", f"{twice} are bases of {parent_path} already")
+        more_splits = data.get("splits", {})
+        if not isinstance(more_splits, dict):
+            r.fail("splits", f"expected a mapping of split name -> split, got {more_splits!r}")
+        twice = sorted(set(more_splits) & set(parent.get("splits") or {}))
+        if twice:
+            r.fail("splits", f"{twice} are splits of {parent_path} already")
         merged = dict(parent)
         merged.update(description=data.get("description", ""), arms=list(parent["arms"]) + added,
-                      evaluations=data["evaluations"], bases={**(parent.get("bases") or {}), **more_bases})
+                      evaluations=data["evaluations"], bases={**(parent.get("bases") or {}), **more_bases},
+                      splits={**(parent.get("splits") or {}), **more_splits})
         data = merged
         cache_name = os.path.splitext(os.path.basename(parent_path))[0]
     r.mapping(data, "(top level)", ["splits", "base", "finetune", "seeds", "arms", "evaluations"],
