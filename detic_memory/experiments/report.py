@@ -180,12 +180,17 @@ def _figure_stages(result: Dict, path: str) -> bool:
         return False
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 3.2))
+    # one x position per stage any row has (walks of different lengths share the axis), in the walks' order
+    every = []
+    for r in rows:
+        every += [s for s, v in r["per_stage"].items() if _finite(v) and s not in every]
     for r in rows:
         stages = [s for s, v in r["per_stage"].items() if _finite(v)]
         medians = [summarize(r["per_stage"][s])["median"] for s in stages]
-        ax.plot(range(len(stages)), medians, marker="o", label=f"{r['model']} {r['split']} ({r['protocol']})")
-        ax.set_xticks(range(len(stages)))
-        ax.set_xticklabels([f"episodes {s}" for s in stages], fontsize=8)
+        ax.plot([every.index(s) for s in stages], medians, marker="o",
+                label=f"{r['model']} {r['split']} ({r['protocol']})")
+    ax.set_xticks(range(len(every)))
+    ax.set_xticklabels([f"episodes {s}" for s in every], fontsize=8)
     ax.set_ylabel("AP50 (%), median over seeds")
     ax.set_title(f"{result['experiment']}: AP50 by stage of the memory's life", fontsize=9)
     ax.legend(fontsize=7)
