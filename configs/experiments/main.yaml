@@ -183,33 +183,20 @@ arms:
     opts: [MODEL.MASK_ON, true, MODEL.ROI_MASK_HEAD.NUM_CONV, 2, MODEL.ROI_MASK_HEAD.CONV_DIM, 128, MODEL.ROI_MASK_HEAD.NORM, GN,
           MODEL.ROI_MASK_HEAD.CLS_AGNOSTIC_MASK, true, MODEL.ROI_MASK_HEAD.POOLER_SAMPLING_RATIO, 1,
            MODEL.MEMORY.WRITE_REGION, box]
+# main runs the paper's result and the issue's sweeps (about 2.5 hours from nothing cached); the other arms above are
+# evaluated (and so trained) by the experiments that extend main: levers.yaml (the levers and bounds of the memory's
+# gain), table2, synonyms, longterm, table1, noise
 evaluations:
-  - {splits: [val], protocol: scene, models: [control_mask, implicit_object_mask, implicit_object_mask_box_write]}
-  - {splits: [val], protocol: scene, models: [control, implicit_object_other_episodes, oracle_text_embedding,
-                                              oracle_model_embedding, oracle_matched_text_embedding,
-                                              oracle_true_positive_text_embedding,
-                                              implicit_object, implicit_object_lambda1, implicit_object_lambda20,
-                                              implicit_object_frozen_base_100, implicit_object_normalized,
+  # the sweeps on val: lambda (1, 5, 20) at the paper's write, tau_s (0.2, 0.3, 0.5) at the normalised write; the bound
+  - {splits: [val], protocol: scene, models: [control, implicit_object, implicit_object_lambda1,
+                                              implicit_object_lambda20, implicit_object_normalized,
                                               implicit_object_normalized_tau02, implicit_object_normalized_tau05,
-                                              implicit_object_class_embedding, implicit_object_class_embedding_tau07,
-                                              control_1000, implicit_object_normalized_1000,
-                                              explicit_object, explicit_object_lambda5,
-                                              implicit_object_class_embedding_occupancy04,
-                                              implicit_object_normalized_occupancy04,
-                                              implicit_object_class_embedding_lambda100,
-                                              implicit_object_class_embedding_occupancy04_lambda100,
-                                              explicit_object_1000,
-                                              mamba, mamba_pixel]}
+                                              oracle_text_embedding]}
   - {splits: [test, ood, train_probe], protocol: scene, models: [control, implicit_object]}
   # the lever chosen on val (lambda 1: the best val median of the memories the detector writes), touched once
   - {splits: [test, ood], protocol: scene, models: [implicit_object_lambda1]}
   # the best val median of the detection-written memories fine-tuned 300 iterations (z_o normalised, tau_s 0.5: 60.38;
   # tau_s 0.2: 60.36, 0.3: 59.92; control 59.29), touched once
   - {splits: [test, ood], protocol: scene, models: [implicit_object_normalized_tau05]}
-  # fine-tuned 1000 iterations, the normalised memory against its own control (+1.7 and more on every val seed)
-  - {splits: [test, ood], protocol: scene, models: [control_1000, implicit_object_normalized_1000]}
-  # the explicit memory fine-tuned 1000 iterations, the best val median of the detection-written memories (66.31 and
-  # 67.11 on the first two val seeds against control_1000's 62.06 and 63.74), touched once
-  - {splits: [test, ood], protocol: scene, models: [explicit_object_1000]}
   - {splits: [test, ood], protocol: episode, models: [implicit_object]}
   - {splits: [test], protocol: scene_x2, models: [control, implicit_object]}
