@@ -7,7 +7,7 @@ extends: main
 evaluations:
   - {splits: [val], protocol: scene, models: [control,
                                               # lever 4: training memory as test memory (other episodes)
-                                              implicit_object_other_episodes,
+                                              implicit_object_other_episodes, implicit_object_online,
                                               # lever 6: the bounds
                                               oracle_text_embedding, oracle_model_embedding,
                                               oracle_matched_text_embedding, oracle_true_positive_text_embedding,

@@ -44,6 +44,11 @@ arms:
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
     precompute: true
     opts: [MODEL.MEMORY.PRECOMPUTED_EXCLUDE, episode]
+  # lever 4, online: no precomputed memory; each training batch's detections, by the model as it trains, are written
+  # to its scene's memory (an extra inference pass), and later batches of the scene read them
+  - model: implicit_object_online
+    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+    opts: [MODEL.MEMORY.WRITE_IN_TRAINING, true]
   # lever 6, the bound: ground-truth boxes written with their class's text embedding, in training and at test
   - model: oracle_text_embedding
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
