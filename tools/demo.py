@@ -277,8 +277,9 @@ def main(argv=None):
           f"{' '.join(recipe)} MODEL.WEIGHTS output/synthetic/implicit_object/model_final.pth "
           "DATASETS.TEST \"('embodied_synthetic_test',)\"")
     print("\nThis demo is one seed at a small size. The full experiment (128 training scenes, a control arm fine-tuned "
-          "as long, 3 seeds, the levers and the oracle bound) and its numbers: docs/results.md, made by "
-          "`python tools/run_experiments.py main`.")
+          "as long, 3 seeds, the sweeps and the oracle bound) and its numbers: docs/results.md, made by "
+          "`python tools/run_experiments.py main`; what limits the gain, lever by lever: "
+          "`python tools/run_experiments.py levers`.")
     print(f"[demo] done in {time.time() - start:.0f} s")
 
 
