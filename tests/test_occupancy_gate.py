@@ -1,5 +1,5 @@
-"""MODEL.MEMORY.MIN_OCCUPANCY (and WRITE_REGION) from the config: the gated implicit object memory is built, and what it cannot do is
-refused (the gate itself is checked by hand in test_memory_implicit_object.py)."""
+"""MODEL.MEMORY.MIN_OCCUPANCY (and WRITE_REGION) from the config: the gated implicit object memory is built, and what
+they cannot do is refused (the gate itself is checked by hand in test_memory_implicit_object.py)."""
 import pytest
 import torch
 
@@ -16,29 +16,19 @@ def test_the_config_builds_the_gated_memory():
     assert build_model(cfg_with_oracle("")).memory.init_state().aux_fields == {}  # off: the paper's state
 
 
-@pytest.mark.parametrize("memory_type, value, message", [
-    ("implicit_object", 1.5, r"MIN_OCCUPANCY=1.5 must be in \[0, 1\]"),
-    ("explicit_object", 0.4, r"MIN_OCCUPANCY=0.4 gates the implicit object memory's read; MODEL.MEMORY.TYPE="
-                             r"'explicit_object' has OCCUPANCY_THRESH"),
-    ("implicit_pixel", 0.4, r"'implicit_pixel' has no object cells"),
+@pytest.mark.parametrize("key, memory_type, value, message", [
+    ("MIN_OCCUPANCY", "implicit_object", 1.5, r"MIN_OCCUPANCY=1.5 must be in \[0, 1\]"),
+    ("MIN_OCCUPANCY", "explicit_object", 0.4, r"MIN_OCCUPANCY=0.4 gates the implicit object memory's read; "
+                                              r"MODEL.MEMORY.TYPE='explicit_object' has OCCUPANCY_THRESH"),
+    ("MIN_OCCUPANCY", "implicit_pixel", 0.4, r"'implicit_pixel' has no object cells"),
+    # (the write region itself is checked by hand in test_detic_models.py)
+    ("WRITE_REGION", "implicit_object", "mask", r"WRITE_REGION='mask': expected one of \('auto', 'box'\)"),
+    ("WRITE_REGION", "implicit_pixel", "box", r"WRITE_REGION='box' chooses the pixels the object memories write; "
+                                              r"MODEL.MEMORY.TYPE='implicit_pixel' writes none per detection"),
 ])
-def test_the_gate_refuses_what_it_cannot_do(memory_type, value, message):
+def test_the_config_refuses_what_the_memory_cannot_do(key, memory_type, value, message):
     cfg = cfg_with_oracle("", zero_shot=True)
     cfg.MODEL.MEMORY.TYPE = memory_type
-    cfg.MODEL.MEMORY.MIN_OCCUPANCY = value
-    with pytest.raises(ValueError, match=message):
-        build_model(cfg)
-
-
-@pytest.mark.parametrize("memory_type, value, message", [
-    ("implicit_object", "mask", r"WRITE_REGION='mask': expected one of \('auto', 'box'\)"),
-    ("implicit_pixel", "box", r"WRITE_REGION='box' chooses the pixels the object memories write; MODEL.MEMORY.TYPE="
-                              r"'implicit_pixel' writes none per detection"),
-])
-def test_the_write_region_refuses_what_it_cannot_do(memory_type, value, message):
-    # (the region itself is checked by hand in test_detic_models.py)
-    cfg = cfg_with_oracle("", zero_shot=True)
-    cfg.MODEL.MEMORY.TYPE = memory_type
-    cfg.MODEL.MEMORY.WRITE_REGION = value
+    cfg.MODEL.MEMORY[key] = value
     with pytest.raises(ValueError, match=message):
         build_model(cfg)

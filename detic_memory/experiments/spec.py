@@ -239,22 +239,19 @@ def load_experiment(path_or_name: str):
         added = data.get("arms", [])
         if not isinstance(added, list):
             r.fail("arms", "expected a list")
-        more_bases = data.get("bases", {})
-        if not isinstance(more_bases, dict):
-            r.fail("bases", f"expected a mapping of base name -> base, got {more_bases!r}")
-        twice = sorted(set(more_bases) & set(parent.get("bases") or {}))
-        if twice:
-            r.fail("bases", f"{twice} are bases of {parent_path} already")
-        more_splits = data.get("splits", {})
-        if not isinstance(more_splits, dict):
-            r.fail("splits", f"expected a mapping of split name -> split, got {more_splits!r}")
-        twice = sorted(set(more_splits) & set(parent.get("splits") or {}))
-        if twice:
-            r.fail("splits", f"{twice} are splits of {parent_path} already")
+        def merged_mapping(key: str) -> dict:  # the parent's bases or splits and the new ones (new names only)
+            more = data.get(key, {})
+            if not isinstance(more, dict):
+                r.fail(key, f"expected a mapping of {key[:-1]} name -> {key[:-1]}, got {more!r}")
+            twice = sorted(set(more) & set(parent.get(key) or {}))
+            if twice:
+                r.fail(key, f"{twice} are {key} of {parent_path} already")
+            return {**(parent.get(key) or {}), **more}
+
         merged = dict(parent)
         merged.update(description=data.get("description", ""), arms=list(parent["arms"]) + added,
-                      evaluations=data["evaluations"], bases={**(parent.get("bases") or {}), **more_bases},
-                      splits={**(parent.get("splits") or {}), **more_splits})
+                      evaluations=data["evaluations"], bases=merged_mapping("bases"),
+                      splits=merged_mapping("splits"))
         data = merged
         cache_name = os.path.splitext(os.path.basename(parent_path))[0]
     r.mapping(data, "(top level)", ["splits", "base", "finetune", "seeds", "arms", "evaluations"],
