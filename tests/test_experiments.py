@@ -363,6 +363,11 @@ def test_report_tables_and_figures_from_hand_made_results(tmp_path):
     assert lines[at + 2] == "| model | test | test: gain over its control |"
     assert lines[at + 4] == "| control | 4.00 [3.00–5.00] |  |"
     assert lines[at + 5] == "| implicit_object | 6.00 [6.00–6.00] | +2.00 (ranges apart; per seed +3.00 +2.00 +1.00) |"
+    # AP50 by stage: median [range] per stage; gains of the medians: 1-10 12 - 10 = +2, 11-25 15 - 11 = +4
+    assert ("| model | split (protocol) | episodes 1-10 | episodes 11-25 | 1-10: gain | 11-25: gain |") in lines
+    assert "| control | test (scene) | 10.00 [9.00–11.00] | 11.00 [10.00–12.00] |  |  |" in lines
+    assert ("| implicit_object | test (scene) | 12.00 [12.00–12.00] | 15.00 [14.00–16.00] | +2.00 | +4.00 |"
+            in lines)
     for kind in ("ap50", "stages"):
         image = Image.open(folder / f"hand_{kind}.png")
         assert image.size[0] > 100 and f"](results/hand_{kind}.png)" in text

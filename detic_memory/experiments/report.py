@@ -68,7 +68,33 @@ def _tables(result: Dict) -> List[str]:
             opts = next((r.get("eval_opts") for r in result["rows"] if r.get("variant") == variant), None) or []
             head += f", evaluation `{variant}`" + (" (at test time: `" + " ".join(opts) + "`)" if opts else "")
         lines += [head + ":", ""] + _table(result, protocol, variant) + [""]
-    return lines
+    return lines + _stage_table(result)
+
+
+def _stage_table(result: Dict) -> List[str]:
+    """AP50 by stage of the memory's life, for the walks with more than one stage: median [range] per stage, and the
+    gain of the median over its control's at that stage (the same split, protocol and evaluation)."""
+    rows = [r for r in result["rows"] if len([s for s, v in r.get("per_stage", {}).items() if _finite(v)]) > 1]
+    if not rows:
+        return []
+    stages = []
+    for r in rows:
+        stages += [s for s, v in r["per_stage"].items() if _finite(v) and s not in stages]
+    control_of = _controls(result, rows)
+    by_key = {(r["model"], r["split"], r["protocol"], r.get("variant", "")): r for r in rows}
+    head = ["model", "split (protocol)"] + [f"episodes {s}" for s in stages] + [f"{s}: gain" for s in stages]
+    lines = ["AP50 by stage of the memory's life (the episodes of each scene's walk, in order):", "",
+             "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for r in rows:
+        control = by_key.get((control_of.get(r["model"]), r["split"], r["protocol"], r.get("variant", "")))
+        cells = [r["model"], f"{r['split']} ({r['protocol']})"]
+        mine = {s: summarize(r["per_stage"].get(s) or []) for s in stages}
+        other = {s: summarize(control["per_stage"].get(s) or []) if control else None for s in stages}
+        cells += [_cell(mine[s]) for s in stages]
+        for s in stages:
+            cells.append(f"{mine[s]['median'] - other[s]['median']:+.2f}" if mine[s] and other[s] else "")
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines + [""]
 
 
 def _is_control(model: str) -> bool:
