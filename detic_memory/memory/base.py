@@ -165,10 +165,8 @@ class SpatialMemory(nn.Module):
             values = self._cell_values(st, cells, cells >= 0, out=None)  # (U, out_dim), zero for -1
             dtype = torch.promote_types(weight.dtype, values.dtype)  # float16 storage computes in float32
             table = weight.to(dtype) @ values.to(dtype).t()  # (D, U)
-            for l, part in enumerate(inverse.split(counts)):  # each level's (D, h * w) gathered contiguous
-                per_level[l].append(table.index_select(1, part))
-        if B == 1:  # one frame: its maps as they are, without a stacking copy
-            return [v[0].view(1, -1, h, w) for v, (h, w) in zip(per_level, sizes)]
+            for l, part in enumerate(table.index_select(1, inverse).split(counts, dim=1)):
+                per_level[l].append(part)
         return [torch.stack(v, dim=0).view(B, -1, h, w) for v, (h, w) in zip(per_level, sizes)]
 
     def _pixel_keys(self, depth: Tensor, intrinsics: Tensor, pose: Tensor, sizes: Sequence[Tuple[int, int]]):
