@@ -2,7 +2,8 @@
 written to ``docs/results/<name>.json`` and ``docs/results.md`` regenerated from them (:mod:`.report`).
 ``tools/run_experiments.py NAME`` does all three."""
 from .report import load_results, summarize, write_report
-from .runner import ExperimentRunner, git_commit, run_experiment
+from ..provenance import git_commit
+from .runner import ExperimentRunner, run_experiment
 from .spec import ExperimentSpec, load_experiment
 
 __all__ = ["ExperimentRunner", "ExperimentSpec", "git_commit", "load_experiment", "load_results", "run_experiment",

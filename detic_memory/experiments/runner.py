@@ -38,7 +38,7 @@ from ..config import KEYS_ADDED_LATER, MAMBA_TYPES, NOISE_KEYS
 from ..paths import PROJECT_ROOT
 from .spec import ArmSpec, BenchmarkSpec, ExperimentSpec
 
-__all__ = ["ExperimentRunner", "run_experiment", "git_commit"]
+__all__ = ["ExperimentRunner", "run_experiment"]
 
 def _write_json(path: str, data) -> None:
     atomic_write_json(path, data, sort_keys=True)

@@ -7,8 +7,8 @@ from typing import Optional, Tuple
 import torch
 from torch import Tensor
 
-__all__ = ["ObjectObservations", "object_pixel_mask", "object_pixel_weights", "object_pixels", "one_per_box", "box_median_depths",
-           "kth_smallest_per_group", "lower_median_per_group"]
+__all__ = ["ObjectObservations", "object_pixel_mask", "object_pixel_weights", "object_pixels", "one_per_box",
+           "box_median_depths", "kth_smallest_per_group", "lower_median_per_group"]
 
 
 @dataclass
@@ -178,6 +178,11 @@ def _bin_holding(counts: Tensor, rank: Tensor) -> Tuple[Tensor, Tensor]:
     return target, before
 
 
+def _held(rows: Tensor) -> Tensor:
+    """Bool rows as they are; 0 / 1 float rows as the bool mask of their ones."""
+    return rows if rows.dtype == torch.bool else rows != 0
+
+
 def box_median_depths(depth: Tensor, inside: Tensor, candidates: Optional[Tensor] = None, bins: int = 256) -> Tensor:
     """The lower median of ``depth`` (P,) over the entries of each row of ``inside`` (K, P; bool, or floats 1 / 0)
     that are ``candidates`` (P,) bool, exactly; 0 for an empty row. Without ``candidates``, every entry a row holds
@@ -191,8 +196,7 @@ def box_median_depths(depth: Tensor, inside: Tensor, candidates: Optional[Tensor
     dev = depth.device
     if P == 0 or K == 0:
         return torch.zeros(K, dtype=depth.dtype, device=dev)
-    included = (inside.any(dim=0) if inside.dtype == torch.bool else (inside != 0).any(dim=0)) \
-        if candidates is None else candidates
+    included = _held(inside).any(dim=0) if candidates is None else candidates
     big = torch.tensor(float("inf"), dtype=depth.dtype, device=dev)
     lo = torch.where(included, depth, big).min()
     hi = torch.where(included, depth, -big).max()
@@ -211,9 +215,8 @@ def box_median_depths(depth: Tensor, inside: Tensor, candidates: Optional[Tensor
     # `bins` per box), then the boxes they are inside -- a listing over those pixels only, not over (K, P)
     in_a_median_bin = torch.zeros(bins + 1, dtype=torch.bool, device=dev).index_fill_(0, med_bin, True)[b]
     pixels = in_a_median_bin.nonzero().squeeze(1)
-    holds = inside.index_select(1, pixels)
-    k, j = ((holds if holds.dtype == torch.bool else holds != 0) &
-            (b.index_select(0, pixels)[None, :] == med_bin[:, None])).nonzero(as_tuple=True)
+    k, j = (_held(inside.index_select(1, pixels)) & (b.index_select(0, pixels)[None, :] == med_bin[:, None])).nonzero(
+        as_tuple=True)
     return kth_smallest_per_group(depth.index_select(0, pixels)[j], k, K, (rank - before).to(torch.int64))
 
 

@@ -362,7 +362,8 @@ class EmbodiedDetector:
 
     def _write_objects(self, context: MemoryContext, detections: Optional[List[Instances]]):
         """Write the detections (Eq. 4-7) with the frame's depth, at every ``MODEL.MEMORY.WRITE_STRIDE``-th pixel of
-        their masks or boxes (``MODEL.MEMORY.WRITE_REGION``); each with its z_o, or with its class's text embedding (``MODEL.MEMORY.WRITTEN_FEATURE``)."""
+        their masks or boxes (``MODEL.MEMORY.WRITE_REGION``); each with its z_o, or with its class's text embedding
+        (``MODEL.MEMORY.WRITTEN_FEATURE``)."""
         if detections is None:
             raise RuntimeError("the ROI heads produced no detections to write (was the forward hook bypassed?)")
         classes = text_embeddings(self.roi_heads) if self.memory_written_feature == "class_embedding" else None
