@@ -300,6 +300,7 @@ class ExperimentRunner:
                         "per_stage": {s: [e["per_stage"].get(s) for e in per_seed] for s in stages},
                         "num_images": per_seed[0]["num_images"],
                         "finetune_iterations": arm.iterations or self.spec.finetune.iterations,
+                        "config": arm.config, "opts": list(arm.opts),  # what the arm trained and ran with
                     })
                     if arm.base:
                         rows[-1]["base"] = arm.base
