@@ -7,6 +7,7 @@ import torch
 from torch import Tensor
 
 from .base import DEFAULT_MAX_CELLS, SpatialMemory
+from .box_write import box_cell_counts
 from .observations import ObjectObservations, object_pixel_weights, one_per_box
 from .state import MemoryState
 
@@ -28,7 +29,8 @@ class ImplicitObjectMemory(SpatialMemory):
        (pixel-weighted: an object covering 3 pixels of a cell weighs 3x one covering 1 pixel); ``M += F``;
     4. ``V += 1`` for every cell hit by at least one valid-depth pixel of the frame, objects or not.
 
-    Writes use the full depth-image resolution.
+    Writes use the full depth-image resolution. Box-only detections are counted per (object, cell) without an
+    (objects x pixels) pass (:func:`detic_memory.memory.box_write.box_cell_counts`; the same counts exactly).
 
     **Read** (Eq. 8-9), for each requested feature-map size ``(h, w)``: depth is sampled at the feature pixels
     (nearest image pixel to the feature pixel centre, :func:`detic_memory.geometry.sample_depth_nearest`), the
@@ -121,11 +123,16 @@ class ImplicitObjectMemory(SpatialMemory):
         feats = feats.index_select(0, keep).to(work)
         if self.normalize_features:
             feats = feats / feats.norm(dim=1, keepdim=True).clamp(min=1e-12)
-        owned = object_pixel_weights(obs, keep, depth, pc.valid[b], self.depth_tolerance, work)  # (objects, pixels)
-        # pixels per (cell, object); a pixel without a return (inverse -1) is owned by none and adds 0 to cell 0
-        counts = torch.zeros(n_keep, cells.numel(), dtype=work, device=st.device)
-        counts.index_add_(1, inverse.clamp(min=0), owned)  # sums of 0/1: exact, in any order
-        counts = counts.t()  # (cells, objects)
+        counts = None  # pixels per (object, cell)
+        if obs.masks is None:  # box-only detections: no (objects x pixels) pass (box_write.py), the same counts
+            boxes = obs.boxes.to(device=depth.device, dtype=torch.float32).index_select(0, keep.to(depth.device))
+            counts = box_cell_counts(boxes, depth, pc.valid[b], inverse, cells.numel(), self.depth_tolerance, work)
+        if counts is None:  # masks (or too many distinct boxes): dense over (objects, pixels)
+            owned = object_pixel_weights(obs, keep, depth, pc.valid[b], self.depth_tolerance, work)
+            # a pixel without a return (inverse -1) is owned by none and adds 0 to cell 0
+            counts = torch.zeros(n_keep, cells.numel(), dtype=work, device=st.device)
+            counts.index_add_(1, inverse.clamp(min=0), owned)  # sums of 0/1: exact, in any order
+        counts = counts.to(st.device).t()  # (cells, objects)
         total = counts.sum(dim=1)
         hit = (total > 0).nonzero().squeeze(1)
         if hit.numel() == 0:
