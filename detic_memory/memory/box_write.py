@@ -94,7 +94,8 @@ def _bin_of(x: Tensor, lo: Tensor, scale: Tensor, bins: int) -> Tensor:
 def _box_medians(d: Tensor, in_u: Tensor, in_v: Tensor, grid: _BoxGrid, bins: int):
     """The exact lower median of the finite values of ``d`` (H * W,) in each box, 0 for a box without any; and
     :func:`_depth_bins` of ``d`` (each pixel's bin, ``lo``, ``scale``). Per-rectangle histograms summed per box (one
-    ``bincount`` and a small matmul) locate each box's median bin; the rank within it comes from the pixels in some box's median bin."""
+    ``bincount`` and a small matmul) locate each box's median bin; the rank within it comes from the pixels in some
+    box's median bin."""
     K, W = in_u.shape
     dev = d.device
     b, lo, scale = _depth_bins(d, bins)
