@@ -11,6 +11,7 @@ import yaml
 from PIL import Image
 
 from detic_memory.experiments import load_experiment, run_experiment, summarize, write_report
+from detic_memory.experiments.report import noise_factor
 from detic_memory.experiments.runner import ExperimentRunner
 from detic_memory.experiments.spec import BenchmarkSpec
 
@@ -371,6 +372,31 @@ def test_report_tables_and_figures_from_hand_made_results(tmp_path):
     for kind in ("ap50", "stages"):
         image = Image.open(folder / f"hand_{kind}.png")
         assert image.size[0] > 100 and f"](results/hand_{kind}.png)" in text
+
+
+def test_noise_factor_and_the_noise_figure(tmp_path):
+    keys = ["MODEL.MEMORY.NOISE.DEPTH_STD", "MODEL.MEMORY.NOISE.POSITION_STD", "MODEL.MEMORY.NOISE.HEADING_STD"]
+
+    def opts(depth, position, heading):
+        return [keys[0], depth, keys[1], position, keys[2], heading]
+
+    assert noise_factor([]) == 0.0 and noise_factor(["MODEL.MEMORY.SCORE_THRESH", "0.3"]) == 0.0
+    assert noise_factor(opts(0.2, 0.2, 0.02)) == pytest.approx(2.0)  # twice 0.1 m, 0.1 m, 0.01 rad
+    assert noise_factor(opts("1.0", "1.0", "0.1")) == pytest.approx(10.0)  # opts as the command line gives them
+    assert noise_factor(opts(0.2, 0.1, 0.01)) is None  # not one multiple of the paper's sigma
+    assert noise_factor([keys[0], 0.5]) is None  # depth noise alone
+    rows = [{"model": "control", "split": "test", "protocol": "scene", "ap50": [10.0, 11.0, 12.0], "per_stage": {},
+             "opts": []}]
+    rows += [{"model": f"implicit_object_noise{f}", "split": "test", "protocol": "scene", "per_stage": {},
+              "ap50": [14.0 - f, 15.0 - f, 16.0 - f], "opts": opts(0.1 * f, 0.1 * f, 0.01 * f)} for f in (1, 2, 5)]
+    folder = results_file(tmp_path, rows)
+    text = write_report(str(folder), str(tmp_path / "results.md"))
+    assert "](results/hand_noise.png)" in text and Image.open(folder / "hand_noise.png").size[0] > 100
+    # results without noise opts have no noise figure
+    (tmp_path / "plain").mkdir()
+    plain = results_file(tmp_path / "plain", [dict(r, opts=[]) for r in rows])
+    assert "hand_noise.png" not in write_report(str(plain), str(tmp_path / "plain.md"))
+    assert not (plain / "hand_noise.png").exists()
 
 
 def test_report_rejects_a_file_that_is_not_a_result(tmp_path):

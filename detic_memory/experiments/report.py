@@ -4,8 +4,10 @@ Each experiment gets a section: what it asks, the commit and command that produc
 protocol (and evaluation variant): a row per model, a column per split, each cell the median AP50 over the seeds with
 its range, and for every model but the controls its gain over its control's median (the control fine-tuned as many
 iterations from the same base: ``control``, or ``control_<...>`` for arms with their own length or base), whether
-the two arms' seed ranges overlap, and the gain at each seed (both arms fine-tuned with that seed). Figures (PNG, beside the JSON files): AP50 per split (median, range as error bars)
-and, where the walk has several stages of the memory's life, AP50 per stage.
+the two arms' seed ranges overlap, and the gain at each seed (both arms fine-tuned with that seed). Figures (PNG,
+beside the JSON files): AP50 per split (median, range as error bars); where the walk has several stages of the
+memory's life, AP50 per stage; where arms ran with geometric noise (``MODEL.MEMORY.NOISE.*`` in their opts), AP50
+against the noise factor.
 """
 import glob
 import json
@@ -14,6 +16,7 @@ import os
 import statistics
 from typing import Dict, List, Optional, Sequence
 
+from ..data.config import PAPER_NOISE
 from ..io import atomic_write
 
 __all__ = ["load_results", "summarize", "write_report"]
@@ -224,6 +227,51 @@ def _figure_stages(result: Dict, path: str) -> bool:
     return True
 
 
+NOISE_OPTS = {"MODEL.MEMORY.NOISE.DEPTH_STD": "depth", "MODEL.MEMORY.NOISE.POSITION_STD": "position",
+              "MODEL.MEMORY.NOISE.HEADING_STD": "heading"}
+
+
+def noise_factor(opts: Sequence[str]) -> Optional[float]:
+    """The multiple of the paper's sigma (0.1 m, 0.1 m, 0.01 rad) an arm's ``MODEL.MEMORY.NOISE.*`` opts ask for:
+    0 without any, None when the three are not one multiple of the paper's."""
+    pairs = dict(zip(opts[0::2], opts[1::2]))
+    factors = [float(pairs.get(key, 0.0)) / PAPER_NOISE[kind] for key, kind in NOISE_OPTS.items()]
+    return factors[0] if max(factors) - min(factors) <= 1e-6 * max(1.0, max(factors)) else None
+
+
+def _figure_noise(result: Dict, path: str) -> bool:
+    """AP50 against the noise factor (the paper's robustness figure), for results whose arms record noise opts:
+    per split, the memory arms' medians (range as error bars) by factor, the control as a dashed line."""
+    rows = [r for r in _rows(result, "scene") if "opts" in r]
+    factors = {id(r): noise_factor(r["opts"]) for r in rows}
+    if not any(f for f in factors.values()):
+        return False
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.0, 3.2))
+    xs_all = sorted({f for r in rows if not _is_control(r["model"]) for f in [factors[id(r)]] if f is not None})
+    for i, split in enumerate(dict.fromkeys(r["split"] for r in rows)):
+        colour = f"C{i}"
+        memory = sorted(((factors[id(r)], summarize(r["ap50"])) for r in rows
+                         if r["split"] == split and not _is_control(r["model"]) and factors[id(r)] is not None
+                         and summarize(r["ap50"])), key=lambda p: p[0])
+        if memory:
+            pos = [xs_all.index(f) for f, _ in memory]
+            med = [s["median"] for _, s in memory]
+            err = [[s["median"] - s["min"] for _, s in memory], [s["max"] - s["median"] for _, s in memory]]
+            ax.errorbar(pos, med, yerr=err, marker="o", capsize=3, color=colour, label=f"memory, {split}")
+        for r in rows:
+            if r["split"] == split and _is_control(r["model"]) and summarize(r["ap50"]):
+                ax.axhline(summarize(r["ap50"])["median"], linestyle="--", color=colour, label=f"control, {split}")
+    ax.set_xticks(range(len(xs_all)))
+    ax.set_xticklabels([f"{f:g}x" for f in xs_all])
+    ax.set_xlabel("noise, times the paper's sigma (0.1 m depth, 0.1 m position, 0.01 rad heading)", fontsize=7)
+    ax.set_ylabel("AP50 (%), median [range] over seeds")
+    ax.set_title(f"{result['experiment']}: AP50 against geometric noise", fontsize=9)
+    ax.legend(fontsize=7)
+    _save(plt, fig, path)
+    return True
+
+
 def _figure_curve(result: Dict, path: str) -> bool:
     curve = result.get("base_curve") or {}
     points = [(it, ap) for it, ap in curve.get("points", []) if ap is not None]
@@ -397,7 +445,8 @@ def write_report(results_dir: str, output: str, figures: bool = True) -> str:
         lines += _visits_section(os.path.join(results_dir, "visits", f"{name}.json"))
         if figures:
             folder = os.path.dirname(output)
-            for kind, draw in (("ap50", _figure_ap50), ("stages", _figure_stages), ("base_curve", _figure_curve)):
+            for kind, draw in (("ap50", _figure_ap50), ("stages", _figure_stages), ("noise", _figure_noise),
+                               ("base_curve", _figure_curve)):
                 path = os.path.join(results_dir, f"{name}_{kind}.png")
                 if draw(result, path):
                     lines += [f"![{name} {kind}]({os.path.relpath(path, folder)})", ""]
