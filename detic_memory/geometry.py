@@ -481,7 +481,7 @@ class PixelCells:
         present = torch.bincount(local, minlength=window + 1)[:window] > 0
         lut = torch.cumsum(present, 0) - 1
         lut = torch.cat([lut, lut.new_full((1,), -1)])
-        inverse = lut[local]
+        inverse = lut.index_select(0, local)  # index_select: several times faster on CPU than lut[local]
         ids = present.nonzero().squeeze(1)
         i = torch.div(ids, span_j, rounding_mode="floor") + lo_i
         j = ids - (i - lo_i) * span_j + lo_j
