@@ -246,6 +246,18 @@ def test_tiny_experiment_end_to_end_and_cached(tmp_path):
     assert row["num_images"] == 2 * 3 * 2  # its 3 episodes of 2 frames, walked twice
     assert os.path.isdir(str(tmp_path / "datasets" / "synthetic" / "tiny_test_long"))
 
+    # the base retrained (here: its checkpoint rewritten later): what started from it trains again, nothing else
+    base_final = os.path.join(str(tmp_path / "out"), "tiny", "base", "model_final.pth")
+    later = os.path.getmtime(base_final) + 60
+    os.utime(base_final, (later, later))
+    retrained = ExperimentRunner(more_iterations, **kwargs)
+    retrained.run()
+    assert sorted(s for s in retrained.ran if s.startswith("train:")) == [
+        "train:base longer", "train:control_longer seed 0", "train:control_longer seed 1"]
+    unchanged = ExperimentRunner(more_iterations, **kwargs)
+    unchanged.run()
+    assert unchanged.ran == []
+
 
 @pytest.mark.parametrize("data, message", [
     ({"extends": "tiny", "evaluations": [{"splits": ["test"]}], "seeds": [5]},

@@ -154,15 +154,21 @@ class ExperimentRunner:
                 "MODEL.DEVICE", self.device]
 
     def _train_cached(self, cfg, label: str) -> str:
-        """Train ``cfg`` unless ``OUTPUT_DIR`` holds a final checkpoint trained with exactly this config."""
+        """Train ``cfg`` unless ``OUTPUT_DIR`` holds a final checkpoint trained with exactly this config, from the
+        same starting weights: the stamp records the modification time of ``MODEL.WEIGHTS`` (a base retrained since
+        makes the trainings started from it stale; a stamp from before it recorded this is trusted as before)."""
         final = os.path.join(cfg.OUTPUT_DIR, "model_final.pth")
         stamp = os.path.join(cfg.OUTPUT_DIR, "stamp.json")
-        if os.path.isfile(final) and trained_with(cfg, os.path.join(cfg.OUTPUT_DIR, "config.yaml"), stamp):
+        start = cfg.MODEL.WEIGHTS
+        start_mtime = os.path.getmtime(start) if start and os.path.isfile(start) else None
+        if (os.path.isfile(final) and trained_with(cfg, os.path.join(cfg.OUTPUT_DIR, "config.yaml"), stamp)
+                and (_read_json(stamp) or {}).get("weights_mtime", start_mtime) == start_mtime):
             return final
         self.say(f"[{self.spec.name}] training {label} ({cfg.SOLVER.MAX_ITER} iterations)")
         model, seconds = train_in_process(cfg, f"  {label}" if self.progress else label)
         del model
-        _write_json(stamp, {"config_sha1": _digest(cfg.dump()), "seconds": round(seconds, 1)})
+        _write_json(stamp, {"config_sha1": _digest(cfg.dump()), "seconds": round(seconds, 1),
+                            "weights_mtime": start_mtime})
         self.ran.append(f"train:{label}")
         return final
 
@@ -174,7 +180,7 @@ class ExperimentRunner:
         b = self.spec.bases[name] if name else self.spec.base
         folder = f"base_{name}" if name else "base"
         opts = list(b.opts) + self._opts(b.split, os.path.join(self.output, folder), b.iterations, b.steps, b.seed)
-        if b.start == "base":  # trained on from the base's final weights (a retrained base is not noticed here)
+        if b.start == "base":  # trained on from the base's final weights (retrained when the base is)
             opts += ["MODEL.WEIGHTS", self.base("")]
         if b.eval_split:  # the learning curve: AP50 on eval_split every eval_period iterations
             opts += ["DATASETS.TEST", f"('{self.datasets()[b.eval_split]}',)", "TEST.EVAL_PERIOD", str(b.eval_period)]
