@@ -16,8 +16,8 @@ is a pass over (objects x pixels) per step; here every step is a pass over the p
   (signature, cell) by one ``bincount``, and a matmul of the signatures (K x S, 0 / 1) with those counts gives the
   (K, cells) counts.
 
-Every count is an integer sum, exact in float32 below 2^24 pixels: the result equals the dense computation's
-exactly. When the grid or the signature table would be too large for this to pay (many distinct boxes),
+Every count is an integer sum (the matmuls in float64, exact on any device): the result equals the dense
+computation's exactly. When the grid or the signature table would be too large for this to pay (many distinct boxes),
 :func:`box_cell_counts` returns ``None`` and the caller writes densely.
 """
 from __future__ import annotations
@@ -101,8 +101,8 @@ def _box_medians(d: Tensor, in_u: Tensor, in_v: Tensor, grid: _BoxGrid, bins: in
     b, lo, scale = _depth_bins(d, bins)
     per_rect = torch.bincount(grid.keys(bins + 1).add_(b), minlength=grid.count * (bins + 1))
     per_rect = per_rect.view(grid.count, bins + 1)[:, :bins]
-    # integer counts below 2^24: exact in float32, and the float matmul is the fast one
-    hist = (grid.member.to(torch.float32) @ per_rect.to(torch.float32)).to(torch.int64)
+    # integer counts: exact in float64 on any device (a float32 matmul may run in TF32 on CUDA)
+    hist = (grid.member.to(torch.float64) @ per_rect.to(torch.float64)).to(torch.int64)
     n = hist.sum(dim=1)
     rank = torch.div(n - 1, 2, rounding_mode="floor").clamp(min=0)
     med_bin, before = _bin_holding(hist, rank)
@@ -263,5 +263,5 @@ def box_cell_counts(boxes: Tensor, depth: Tensor, valid: Tensor, cell_index: Ten
     keys = lut.index_select(0, cls).add_(cell_index.to(torch.int32))
     per_signature = torch.bincount(keys, minlength=signatures.shape[0] * (n_cells + 1)).view(-1, n_cells + 1)
     per_signature = per_signature[:, 1:]
-    counts = signatures.t().to(torch.float32) @ per_signature.to(torch.float32)  # integer sums: exact
+    counts = signatures.t().to(torch.float64) @ per_signature.to(torch.float64)  # integer sums: exact in float64
     return counts.to(dtype)
