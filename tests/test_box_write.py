@@ -6,9 +6,9 @@ import pytest
 import torch
 
 from detic_memory.memory import ImplicitObjectMemory, ObjectObservations
-from detic_memory.memory.box_write import band_limits, box_cell_counts, box_median_depths_on_grid, box_spans
+from detic_memory.memory.box_write import band_limits, box_cell_counts, box_median_depths_on_grid
 from detic_memory.memory import box_write
-from detic_memory.memory.observations import object_pixel_weights
+from detic_memory.memory.observations import box_spans, object_pixel_weights
 
 
 def dense_counts(boxes, depth, valid, cell_index, n_cells, tolerance):

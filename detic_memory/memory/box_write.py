@@ -27,22 +27,11 @@ from typing import Optional, Tuple
 import torch
 from torch import Tensor
 
-from .observations import _bin_holding, kth_smallest_per_group
+from .observations import _bin_holding, box_spans, kth_smallest_per_group
 
-__all__ = ["box_spans", "box_median_depths_on_grid", "band_limits", "box_cell_counts"]
+__all__ = ["box_median_depths_on_grid", "band_limits", "box_cell_counts"]
 
 _TABLE_LIMIT = 1 << 22  # most bins of a (rectangle x depth bin) or (signature x cell) table before writing densely
-
-
-def box_spans(boxes: Tensor, H: int, W: int) -> Tuple[Tensor, Tensor]:
-    """Which columns (K, W) and rows (K, H) each box holds, bool: pixel (u, v) is inside when ``x0 <= u + 0.5 <= x1``
-    and ``y0 <= v + 0.5 <= y1`` (Detectron2's continuous box coordinates, float32)."""
-    boxes = boxes.to(torch.float32)
-    uc = torch.arange(W, device=boxes.device, dtype=torch.float32) + 0.5
-    vc = torch.arange(H, device=boxes.device, dtype=torch.float32) + 0.5
-    in_u = (uc[None, :] >= boxes[:, 0:1]) & (uc[None, :] <= boxes[:, 2:3])
-    in_v = (vc[None, :] >= boxes[:, 1:2]) & (vc[None, :] <= boxes[:, 3:4])
-    return in_u, in_v
 
 
 def _segments(held: Tensor) -> Tuple[Tensor, Tensor]:

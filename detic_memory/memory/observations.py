@@ -8,7 +8,7 @@ import torch
 from torch import Tensor
 
 __all__ = ["ObjectObservations", "object_pixel_mask", "object_pixel_weights", "object_pixels", "one_per_box",
-           "box_median_depths", "kth_smallest_per_group", "lower_median_per_group"]
+           "box_spans", "box_median_depths", "kth_smallest_per_group", "lower_median_per_group"]
 
 
 @dataclass
@@ -88,6 +88,17 @@ def one_per_box(obs: ObjectObservations, keep: Tensor) -> Tensor:
     return torch.sort(keep[order[first]]).values
 
 
+def box_spans(boxes: Tensor, H: int, W: int) -> Tuple[Tensor, Tensor]:
+    """Which columns (K, W) and rows (K, H) each box holds, bool: pixel (u, v) is inside when ``x0 <= u + 0.5 <= x1``
+    and ``y0 <= v + 0.5 <= y1`` (Detectron2's continuous box coordinates, float32)."""
+    boxes = boxes.to(torch.float32)
+    uc = torch.arange(W, device=boxes.device, dtype=torch.float32) + 0.5  # pixel centres
+    vc = torch.arange(H, device=boxes.device, dtype=torch.float32) + 0.5
+    in_u = (uc[None, :] >= boxes[:, 0:1]) & (uc[None, :] <= boxes[:, 2:3])
+    in_v = (vc[None, :] >= boxes[:, 1:2]) & (vc[None, :] <= boxes[:, 3:4])
+    return in_u, in_v
+
+
 def object_pixel_weights(
     obs: ObjectObservations,
     keep: Tensor,
@@ -126,10 +137,8 @@ def object_pixel_weights(
             m = m > 0.5
         return (m & valid[None]).reshape(K, -1).to(dtype)
     boxes = obs.boxes.to(device=dev, dtype=torch.float32).index_select(0, keep)
-    uc = torch.arange(W, device=dev, dtype=torch.float32) + 0.5  # pixel centres in Detectron2's box coordinates
-    vc = torch.arange(H, device=dev, dtype=torch.float32) + 0.5
-    in_u = ((uc[None, :] >= boxes[:, 0:1]) & (uc[None, :] <= boxes[:, 2:3])).to(dtype)  # (K, W)
-    in_v = ((vc[None, :] >= boxes[:, 1:2]) & (vc[None, :] <= boxes[:, 3:4])).to(dtype)  # (K, H)
+    in_u, in_v = box_spans(boxes, H, W)
+    in_u, in_v = in_u.to(dtype), in_v.to(dtype)  # (K, W), (K, H)
     # 1 inside the box, returns or not: a pixel without a return has depth +inf below, so that the median skips it
     # (its candidates) and the depth band excludes it, with no (K, H * W) pass for the validity
     inside = (in_v[:, :, None] * in_u[:, None, :]).reshape(K, -1)  # (K, H * W)
