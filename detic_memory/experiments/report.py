@@ -248,7 +248,7 @@ def _figure_noise(result: Dict, path: str) -> bool:
         return False
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.0, 3.2))
-    xs_all = sorted({f for r in rows if not _is_control(r["model"]) for f in [factors[id(r)]] if f is not None})
+    xs_all = sorted({factors[id(r)] for r in rows if not _is_control(r["model"]) and factors[id(r)] is not None})
     for i, split in enumerate(dict.fromkeys(r["split"] for r in rows)):
         colour = f"C{i}"
         memory = sorted(((factors[id(r)], summarize(r["ap50"])) for r in rows

@@ -51,13 +51,24 @@ def _read_json(path: str):
         return json.load(f)
 
 
+def _weights_mtime(cfg) -> Optional[float]:
+    """The modification time of the weights ``cfg`` starts from (None when it starts from none)."""
+    start = cfg.MODEL.WEIGHTS
+    return os.path.getmtime(start) if start and os.path.isfile(start) else None
+
+
 def trained_with(cfg, config_yaml: str, stamp: str) -> bool:
     """Whether the training that saved ``config_yaml`` (its config, written when it started) finished -- ``stamp``
-    holds the digest of that file, written when it ended -- and had the config ``cfg``. The saved config is read
-    with today's defaults, so a key added to the project since (at its default) does not make a finished training
-    stale; any value that differs does."""
-    recorded = (_read_json(stamp) or {}).get("config_sha1")
+    holds the digest of that file, written when it ended -- and had the config ``cfg``, from the same starting
+    weights (the stamp's ``weights_mtime``: a base retrained since makes what started from it stale; a stamp from
+    before it recorded this is trusted as before). The saved config is read with today's defaults, so a key added
+    to the project since (at its default) does not make a finished training stale; any value that differs does."""
+    record = _read_json(stamp) or {}
+    recorded = record.get("config_sha1")
     if not recorded or not os.path.isfile(config_yaml):
+        return False
+    start_mtime = _weights_mtime(cfg)
+    if record.get("weights_mtime", start_mtime) != start_mtime:
         return False
     with open(config_yaml) as f:
         text = f.read()
@@ -154,15 +165,12 @@ class ExperimentRunner:
                 "MODEL.DEVICE", self.device]
 
     def _train_cached(self, cfg, label: str) -> str:
-        """Train ``cfg`` unless ``OUTPUT_DIR`` holds a final checkpoint trained with exactly this config, from the
-        same starting weights: the stamp records the modification time of ``MODEL.WEIGHTS`` (a base retrained since
-        makes the trainings started from it stale; a stamp from before it recorded this is trusted as before)."""
+        """Train ``cfg`` unless ``OUTPUT_DIR`` holds a final checkpoint trained with exactly this config from the same
+        starting weights (:func:`trained_with`)."""
         final = os.path.join(cfg.OUTPUT_DIR, "model_final.pth")
         stamp = os.path.join(cfg.OUTPUT_DIR, "stamp.json")
-        start = cfg.MODEL.WEIGHTS
-        start_mtime = os.path.getmtime(start) if start and os.path.isfile(start) else None
-        if (os.path.isfile(final) and trained_with(cfg, os.path.join(cfg.OUTPUT_DIR, "config.yaml"), stamp)
-                and (_read_json(stamp) or {}).get("weights_mtime", start_mtime) == start_mtime):
+        start_mtime = _weights_mtime(cfg)  # before training: the stamp records what it started from
+        if os.path.isfile(final) and trained_with(cfg, os.path.join(cfg.OUTPUT_DIR, "config.yaml"), stamp):
             return final
         self.say(f"[{self.spec.name}] training {label} ({cfg.SOLVER.MAX_ITER} iterations)")
         model, seconds = train_in_process(cfg, f"  {label}" if self.progress else label)
