@@ -35,6 +35,7 @@ from torch import Tensor
 __all__ = [
     "GroundGrid",
     "PixelCells",
+    "FrameCells",
     "parse_up_axis",
     "valid_depth_mask",
     "scale_intrinsics",
@@ -371,13 +372,12 @@ class GroundGrid:
         d = sample_depth_nearest(depth, (h, w)).to(dtype)
         K = scale_intrinsics(intrinsics.to(torch.float64), (H, W), (h, w))
         pose = pose.to(torch.float64)
-        if max_depth is not None and math.isfinite(max_depth):
-            valid = (d > 0) & (d <= max_depth)  # also rejects NaN and +-inf
-        else:
-            valid = (d > 0) & torch.isfinite(d)
-        # a frame whose pose or intrinsics are not finite has no usable return at all
+        # a frame whose pose or intrinsics are not finite has no usable return at all: its depth limit is below 0
         frame_ok = torch.isfinite(pose).flatten(1).all(dim=1) & torch.isfinite(K).flatten(1).all(dim=1)
-        valid &= frame_ok[:, None, None]
+        bounded = max_depth is not None and math.isfinite(max_depth)
+        limit = torch.where(frame_ok, float(max_depth) if bounded else math.inf, -1.0).to(dtype)[:, None, None]
+        # 0 < d <= max_depth (or d < inf when unbounded): also rejects NaN and +-inf
+        valid = (d > 0) & ((d <= limit) if bounded else (d < limit))
         eye = torch.eye(4, dtype=torch.float64, device=pose.device)
         pose = torch.where(frame_ok[:, None, None], pose, eye)
         K = torch.where(frame_ok[:, None, None], K, eye[:3, :3])
@@ -392,7 +392,7 @@ class GroundGrid:
             col = (rays[:, k, 0, None] * u).to(dtype)  # (B,w)
             row = (rays[:, k, 1, None] * v + rays[:, k, 2, None]).to(dtype)  # (B,h)
             ray = row[:, :, None] + col[:, None, :]
-            x = torch.addcmul(origin[:, k, None, None].to(dtype), ray, d)
+            x = torch.addcmul(origin[:, k, None, None].to(dtype), ray, d, out=ray)  # in place: no second buffer
             x.floor_().clamp_(-MAX_CELL_COORD, MAX_CELL_COORD - 1)
             coords.append(x)
         return PixelCells(coords[0], coords[1], valid, rays, origin, max_depth, d, self)
@@ -460,10 +460,16 @@ class PixelCells:
 
     def frame_cells(self, b: int) -> Tuple[Tensor, Tensor]:
         """Cells seen by batch element ``b``: ``(keys, inverse)`` -- the sorted unique int64 keys (Nc,) of the
-        cells of its valid pixels, and for every pixel (h*w,) its index into ``keys`` (-1 where invalid).
+        cells of its valid pixels, and for every pixel (h*w,) its index into ``keys`` (-1 where invalid)."""
+        fc = self.frame_slots(b)
+        return fc.keys, fc.index()
 
-        Bins pixels into a dense window bounded by the depth range (O(pixels), no sort); falls back to
-        :func:`torch.unique` when that window would be huge (unbounded depth)."""
+    def frame_slots(self, b: int) -> "FrameCells":
+        """Cells seen by batch element ``b`` as a :class:`FrameCells`: the sorted unique keys and every pixel's slot.
+
+        Bins pixels into a dense window of cells bounded by the depth range (O(pixels), no sort): a pixel's slot is
+        its cell's position in the window. Falls back to :func:`torch.unique` when that window would be huge
+        (unbounded depth); the slots are then the cells' indices."""
         valid = self.valid[b].reshape(-1)
         dev = valid.device
         (lo_i, hi_i), (lo_j, hi_j) = self._window_bounds()[b].tolist()
@@ -472,20 +478,48 @@ class PixelCells:
         if window > _WINDOW_LIMIT:
             keys = self.keys()[b].reshape(-1)
             uniq, inv = torch.unique(keys[valid], sorted=True, return_inverse=True)
-            inverse = torch.full_like(keys, -1)
-            inverse[valid] = inv
-            return uniq, inverse
+            slot = torch.full_like(keys, uniq.numel(), dtype=torch.int32)
+            slot[valid] = inv.to(torch.int32)
+            return FrameCells(uniq, slot, torch.arange(uniq.numel(), device=dev))
         ci, cj = self.ci[b].reshape(-1), self.cj[b].reshape(-1)
-        local = torch.addcmul(cj - lo_j, ci - lo_i, torch.full((), float(span_j), dtype=ci.dtype, device=dev))
-        local = torch.where(valid, local, torch.full((), float(window), dtype=ci.dtype, device=dev)).to(torch.int64)
-        present = torch.bincount(local, minlength=window + 1)[:window] > 0
-        lut = torch.cumsum(present, 0) - 1
-        lut = torch.cat([lut, lut.new_full((1,), -1)])
-        inverse = lut.index_select(0, local)  # index_select: several times faster on CPU than lut[local]
+        # slot (i - lo_i) * span_j + (j - lo_j): the cell coordinates are integral floats, so the products and sums
+        # are exact while they stay below 2^24 (float32); far from the world origin the offsets go first
+        reach = max(abs(lo_i), abs(hi_i)) * span_j + max(abs(lo_j), abs(hi_j))
+        exact = 2 ** (53 if ci.dtype == torch.float64 else 24)
+        if reach < exact:
+            slot = torch.add(cj, ci, alpha=span_j).to(torch.int32)
+            offset = lo_i * span_j + lo_j
+        else:
+            slot = torch.add(cj - lo_j, ci - lo_i, alpha=span_j).to(torch.int32)
+            offset = 0
+        # pixels without a return (any value so far) -> slot `window`: (slot - offset - window) * valid + window
+        slot.sub_(offset + window).mul_(valid).add_(window)
+        present = torch.bincount(slot, minlength=window + 1)[:window] > 0
         ids = present.nonzero().squeeze(1)
         i = torch.div(ids, span_j, rounding_mode="floor") + lo_i
         j = ids - (i - lo_i) * span_j + lo_j
-        return (i + KEY_OFFSET) * _KEY_SHIFT + (j + KEY_OFFSET), inverse
+        return FrameCells((i + KEY_OFFSET) * _KEY_SHIFT + (j + KEY_OFFSET), slot, ids, window)
+
+
+class FrameCells:
+    """The cells one frame sees (:meth:`PixelCells.frame_slots`).
+
+    Attributes:
+        keys: (Nc,) int64 sorted unique cell keys of the frame's valid pixels.
+        slot: (h*w,) int32 each pixel's slot in ``[0, n_slots)``, ``n_slots`` for a pixel without a return.
+        cell_slot: (Nc,) int64 increasing, the slot of each cell of ``keys`` (slots without a cell hold no pixel).
+        n_slots: number of slots (``Nc`` when the slots are the cells' indices).
+    """
+
+    def __init__(self, keys: Tensor, slot: Tensor, cell_slot: Tensor, n_slots: Optional[int] = None):
+        self.keys, self.slot, self.cell_slot = keys, slot, cell_slot
+        self.n_slots = int(keys.numel()) if n_slots is None else int(n_slots)
+
+    def index(self) -> Tensor:
+        """(h*w,) int64 each pixel's index into ``keys``, -1 for a pixel without a return."""
+        lut = torch.full((self.n_slots + 1,), -1, dtype=torch.int64, device=self.keys.device)
+        lut[self.cell_slot] = torch.arange(self.keys.numel(), device=self.keys.device)
+        return lut.index_select(0, self.slot)  # index_select: several times faster on CPU than lut[slot]
 
 
 # ----------------------------------------------------------------------------------------------------------------

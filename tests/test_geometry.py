@@ -44,6 +44,28 @@ def test_fronto_parallel_plane_lands_in_known_cells():
     assert torch.allclose(pts[0, :, 1], torch.tensor([0.315, 0.105, -0.105, -0.315]))
 
 
+def test_frame_slots_by_hand_near_and_far_from_the_world_origin():
+    # a wide strip (fx = fy = 2): camera at (0, 0, 1) looking along +x, depth 2.1 -> i = 10; world y = -X_cam =
+    # -2.1 (u - 1.5) / 2 = 1.575, 0.525, -0.525, -1.575 -> j = 7, 2, -3, -8; one pixel without a return. Then the same
+    # camera 200 km away (i + 1,000,000: past 2^24 / the window's width, so the slots take their offsets first)
+    K = torch.tensor([[2.0, 0.0, 1.5], [0.0, 2.0, 0.5], [0.0, 0.0, 1.0]])
+    depth = torch.full((1, 2, 4), 2.1)
+    depth[0, 1, 3] = 0.0
+    grid = G.GroundGrid(0.2, "z")
+    for x, di in ((0.0, 0), (200000.0, 1000000)):
+        pose = G.pose_from_xyz_theta(x, 0.0, 1.0, 0.0)
+        pc = grid.pixel_cell_coords(depth, K[None], pose[None], max_depth=10.0)
+        fc = pc.frame_slots(0)
+        assert torch.equal(G.decode_cell_keys(fc.keys), torch.tensor([[10 + di, j] for j in (-8, -3, 2, 7)]))
+        index = fc.index()
+        assert index.tolist() == [3, 2, 1, 0, 3, 2, 1, -1]  # row-major pixels; the last has no return
+        assert fc.slot.dtype == torch.int32 and int(fc.slot[7]) == fc.n_slots  # no return: slot n_slots
+        assert torch.equal(fc.cell_slot.index_select(0, index[:7]), fc.slot[:7].long())  # cells' slots, in order
+        assert bool((fc.cell_slot[1:] > fc.cell_slot[:-1]).all()) and int(fc.cell_slot.max()) < fc.n_slots
+        keys, inverse = pc.frame_cells(0)
+        assert torch.equal(keys, fc.keys) and torch.equal(inverse, index)
+
+
 def test_known_rotation_and_translation_move_cells():
     # heading 90 deg at (1, 2, 1): forward = +y, right = +x, down = -z.
     # world x = 1 + X_cam = 0.685, 0.895, 1.105, 1.315 -> i = 3, 4, 5, 6; world y = 2 + 2.1 = 4.1 -> j = 20

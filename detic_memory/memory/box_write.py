@@ -12,9 +12,14 @@ is a pass over (objects x pixels) per step; here every step is a pass over the p
   (:func:`~detic_memory.memory.observations.kth_smallest_per_group`): the exact lower median;
 * a pixel is in object k's depth band when ``|d - m_k| <= tolerance`` in float32, which (rounding being monotone)
   holds on an interval of floats ``[L_k, U_k]``, found exactly; the 2K limits cut the depth axis into segments;
-* a pixel's rectangle and depth segment decide which objects own it (its *signature*); the pixels are counted per
-  (signature, cell) by one ``bincount``, and a matmul of the signatures (K x S, 0 / 1) with those counts gives the
-  (K, cells) counts.
+* a pixel's rectangle and depth segment decide which objects own it (its *signature*). A depth bin holding no
+  limit lies inside one segment, so the (rectangle, bin) the pixel was histogrammed by gives its signature through
+  one table gather; only the pixels in a bin that holds a limit are placed among the limits one by one. The pixels
+  are counted per (signature, cell) by one ``bincount``, and a matmul of the signatures (K x S, 0 / 1) with those
+  counts gives the (K, cells) counts.
+
+Pixels without a return go to a bin of their own by integer arithmetic (no masked copy of the depth), past every
+limit. With ``depth_range`` (the memory's ``(0, max_depth)``) the depths are binned without a pass for their extremes.
 
 Every count is an integer sum (the matmuls in float64, exact on any device): the result equals the dense
 computation's exactly. When the grid or the signature table would be too large for this to pay (many distinct boxes),
@@ -56,57 +61,73 @@ class _BoxGrid:
         self.member = (in_v.index_select(1, row_first)[:, :, None]
                        & in_u.index_select(1, col_first)[:, None, :]).reshape(in_u.shape[0], -1)
 
-    def keys(self, per_rect: int) -> Tensor:
-        """(H * W,) int32: ``rectangle * per_rect`` of every pixel (one broadcast pass)."""
-        r = (self.row * (self.cols * per_rect)).to(torch.int32)
-        c = (self.col * per_rect).to(torch.int32)
-        return (r[:, None] + c[None, :]).reshape(-1)
+    def add_rectangles_(self, key: Tensor, scale: int) -> Tensor:
+        """``key`` (H * W,) int32 plus every pixel's rectangle times ``scale``, in place (two broadcast passes)."""
+        view = key.view(self.row.numel(), self.col.numel())
+        view.add_((self.row * (self.cols * scale)).to(torch.int32)[:, None])
+        view.add_((self.col * scale).to(torch.int32)[None, :])
+        return key
 
 
-def _depth_bins(d: Tensor, bins: int) -> Tuple[Tensor, Tensor, Tensor]:
-    """A monotone binning of the finite depths of ``d`` (+inf where not a candidate) into ``bins`` bins between
-    their extremes, +inf into bin ``bins``: each pixel's bin (int32), and ``lo``, ``scale`` to bin other values
-    alike (:func:`_bin_of`)."""
-    lo = d.min()
-    hi = torch.nan_to_num(d, posinf=float("-inf")).max()
-    span = hi - lo
+def _depth_scale(d: Tensor, ok: Tensor, depth_range, bins: int) -> Tuple[Tensor, Tensor]:
+    """``lo`` and ``scale`` of the binning (:func:`_bin_of`): ``bins`` bins between ``depth_range`` (a bound on the
+    depths of the pixels with a return; any bound is exact, a tight one leaves fewer pixels per bin), or between the
+    extremes of the depths of the pixels ``ok`` when it is ``None``."""
+    if depth_range is None:
+        inf = torch.tensor(float("inf"), dtype=d.dtype, device=d.device)
+        lo, hi = torch.where(ok, d, inf).min(), torch.where(ok, d, -inf).max()
+    else:
+        lo, hi = (torch.tensor(float(x), dtype=torch.float32, device=d.device) for x in depth_range)
+    lo = torch.where(torch.isfinite(lo), lo, torch.zeros_like(lo)).to(torch.float32)
+    span = (hi - lo).to(torch.float32)
     span = torch.where(torch.isfinite(span) & (span > 0), span, torch.ones_like(span))
-    scale = (bins - 0.5) / span  # finite depths land below bins - 1/2 (rounding included): bins 0 .. bins - 1
-    return _bin_of(d, lo, scale, bins), lo, scale
+    return lo, bins / span
 
 
-def _bin_of(x: Tensor, lo: Tensor, scale: Tensor, bins: int) -> Tensor:
-    """One monotone function of x (so comparing bins orders values, ties aside): +inf into bin ``bins``."""
-    return (x - lo).mul_(scale).clamp_(min=0, max=bins).to(torch.int32)  # truncation = floor on x >= 0
+def _bin_of(x: Tensor, lo: Tensor, scale: Tensor, top: int) -> Tensor:
+    """A non-decreasing function of float32 ``x`` into ``[0, top]`` (int32): ``floor((x - lo) scale)`` clamped.
+    Comparing bins orders values (a value in a lower bin is smaller), ties aside; the pixels and the band edges are
+    binned by this one function (the same two IEEE operations), so their bins compare consistently."""
+    return (x - lo).mul_(scale).clamp_(min=0, max=top).to(torch.int32)  # truncation = floor on x >= 0
 
 
-def _box_medians(d: Tensor, in_u: Tensor, in_v: Tensor, grid: _BoxGrid, bins: int):
-    """The exact lower median of the finite values of ``d`` (H * W,) in each box, 0 for a box without any; and
-    :func:`_depth_bins` of ``d`` (each pixel's bin, ``lo``, ``scale``). Per-rectangle histograms summed per box (one
-    ``bincount`` and a small matmul) locate each box's median bin; the rank within it comes from the pixels in some
-    box's median bin."""
-    K, W = in_u.shape
+def _pixel_keys(d: Tensor, ok: Tensor, lo: Tensor, scale: Tensor, bins: int, grid: _BoxGrid) -> Tensor:
+    """Each pixel's (rectangle, bin), ``rectangle * (bins + 1) + bin`` (int32): the pixels ``ok`` (bool, with a
+    return) in bins ``[0, bins - 1]``, the others in bin ``bins`` (whatever their depth: NaN, +-inf or any number),
+    by integer arithmetic on the whole image."""
+    b = _bin_of(d, lo, scale, bins - 1).sub_(bins).mul_(ok).add_(bins)
+    return grid.add_rectangles_(b, bins + 1)
+
+
+def _box_medians(d: Tensor, key: Tensor, grid: _BoxGrid, bins: int) -> Tuple[Tensor, Tensor]:
+    """The exact lower median of the depths with a return in each box (0 for a box without any), and the pixels'
+    histogram per (rectangle, bin), (rectangles, bins + 1) int64. ``key`` (H * W,) int32 is each pixel's
+    ``rectangle * (bins + 1) + bin`` (:func:`_pixel_keys`). The rectangles' histograms summed per box (a small
+    matmul) locate each box's median bin; the rank within it comes from the pixels in the median bin of a box holding
+    their rectangle."""
+    member = grid.member
+    K = member.shape[0]
     dev = d.device
-    b, lo, scale = _depth_bins(d, bins)
-    per_rect = torch.bincount(grid.keys(bins + 1).add_(b), minlength=grid.count * (bins + 1))
-    per_rect = per_rect.view(grid.count, bins + 1)[:, :bins]
+    per_rect = torch.bincount(key, minlength=grid.count * (bins + 1)).view(grid.count, bins + 1)
     # integer counts: exact in float64 on any device (a float32 matmul may run in TF32 on CUDA)
-    hist = (grid.member.to(torch.float64) @ per_rect.to(torch.float64)).to(torch.int64)
+    hist = (member.to(torch.float64) @ per_rect[:, :bins].to(torch.float64)).to(torch.int64)
     n = hist.sum(dim=1)
     rank = torch.div(n - 1, 2, rounding_mode="floor").clamp(min=0)
     med_bin, before = _bin_holding(hist, rank)
-    median_bins = torch.zeros(bins + 1, dtype=torch.bool, device=dev).index_fill_(0, med_bin, True)
-    pixels = median_bins.index_select(0, b).nonzero().squeeze(1)
-    v, u = torch.div(pixels, W, rounding_mode="floor"), pixels % W
-    held = (in_v.index_select(1, v) & in_u.index_select(1, u)
-            & (b.index_select(0, pixels)[None, :].to(torch.int64) == med_bin[:, None]))
+    k_of, r_of = member.nonzero(as_tuple=True)
+    wanted = torch.zeros(grid.count * (bins + 1), dtype=torch.bool, device=dev)
+    wanted[r_of * (bins + 1) + med_bin.index_select(0, k_of)] = True
+    pixels = wanted.index_select(0, key).nonzero().squeeze(1)
+    pixel_key = key.index_select(0, pixels)
+    rect = torch.div(pixel_key, bins + 1, rounding_mode="floor")
+    held = member.index_select(1, rect) & ((pixel_key - rect * (bins + 1))[None, :] == med_bin[:, None])
     k, j = held.nonzero(as_tuple=True)
     med = kth_smallest_per_group(d.index_select(0, pixels.index_select(0, j)), k, K, (rank - before).to(torch.int64))
-    return med, (b, lo, scale)
+    return med, per_rect
 
 
 def box_median_depths_on_grid(depth: Tensor, candidates: Tensor, in_u: Tensor, in_v: Tensor,
-                              bins: int = 256) -> Tensor:
+                              bins: int = 512) -> Tensor:
     """The lower median of the ``candidates`` (H * W,) bool among ``depth`` (H * W,) inside each box (``in_u`` (K, W),
     ``in_v`` (K, H), :func:`box_spans`), exactly; 0 for a box without candidates. Non-candidates may hold any depth;
     candidates must be finite.
@@ -114,11 +135,14 @@ def box_median_depths_on_grid(depth: Tensor, candidates: Tensor, in_u: Tensor, i
     Equal to :func:`detic_memory.memory.observations.box_median_depths` on the boxes' dense (K, H * W) masks, with no
     (K, H * W) pass: per-rectangle histograms (:class:`_BoxGrid`) instead of per-box ones."""
     K = in_u.shape[0]
-    if K == 0 or not bool(candidates.any()):
+    if K == 0:
         return torch.zeros(K, dtype=depth.dtype, device=depth.device)
-    d = torch.where(candidates, depth, torch.tensor(float("inf"), dtype=depth.dtype, device=depth.device))
     grid = _BoxGrid(in_u, in_v)
-    return _box_medians(d, in_u, in_v, grid, _grid_bins(grid, bins))[0]
+    bins = _grid_bins(grid, bins)
+    d = depth.reshape(-1).to(torch.float32)
+    lo, scale = _depth_scale(d, candidates, None, bins)
+    key = _pixel_keys(d, candidates, lo, scale, bins, grid)
+    return _box_medians(d, key, grid, bins)[0].to(depth.dtype)
 
 
 def _grid_bins(grid: _BoxGrid, bins: int) -> int:
@@ -174,21 +198,6 @@ def band_limits(m: Tensor, tolerance: float, steps: int = 2) -> Tuple[Tensor, Te
     return edge[:m.numel()], edge[m.numel():]
 
 
-def _depth_segments(d: Tensor, b: Tensor, cuts: Tensor, lo: Tensor, scale: Tensor, bins: int) -> Tensor:
-    """``#{cuts <= d}`` for every pixel (int32), as ``torch.searchsorted(cuts, d, right=True)`` but from the pixels'
-    bins (:func:`_depth_bins`): a cut in a lower bin is below the pixel, one in a higher bin above it; only the pixels
-    sharing a bin with a cut are compared one by one. ``cuts`` sorted, finite."""
-    cut_bin = _bin_of(cuts, lo, scale, bins).clamp_(max=bins - 1).to(torch.int64)  # +inf pixels: above all
-    per_bin = torch.bincount(cut_bin, minlength=bins + 1)
-    below = torch.cumsum(per_bin, 0) - per_bin  # cuts in lower bins
-    # one gather: the cuts below, and whether a cut shares the bin
-    code = (below * 2 + (per_bin > 0)).to(torch.int32).index_select(0, b)
-    shared = (code & 1).nonzero().squeeze(1)
-    segment = code.bitwise_right_shift_(1)
-    exact = torch.searchsorted(cuts, d.index_select(0, shared), right=True).to(torch.int32)
-    return segment.index_copy_(0, shared, exact)
-
-
 def _unique_columns(owners: Tensor) -> Tuple[Tensor, Tensor]:
     """The distinct columns of ``owners`` (K, G) bool, as rows (S, K), and each column's row (G,). Columns of at most
     62 bits are packed into int64 codes (a 1-D unique: a sort of G codes); wider ones go through ``unique(dim=0)``."""
@@ -202,55 +211,81 @@ def _unique_columns(owners: Tensor) -> Tuple[Tensor, Tensor]:
 
 
 def box_cell_counts(boxes: Tensor, depth: Tensor, valid: Tensor, cell_index: Tensor, n_cells: int,
-                    depth_tolerance: float, dtype: torch.dtype = torch.float32, bins: int = 256) -> Optional[Tensor]:
+                    depth_tolerance: float, dtype: torch.dtype = torch.float32, bins: int = 512,
+                    columns: Optional[Tensor] = None, depth_range: Optional[Tuple[float, float]] = None
+                    ) -> Optional[Tensor]:
     """How many of each box detection's pixels land in each cell, (K, n_cells) of ``dtype``: the dense write's
     ``object_pixel_weights(...)`` summed per cell, exactly, without a (K, H * W) pass.
 
     Args:
         boxes: (K, 4) ``x0, y0, x1, y1`` in image pixels.
         depth: (H, W) depth of the frame.
-        valid: (H, W) bool, pixels with a return.
-        cell_index: (H * W,) int64, each pixel's cell in ``[0, n_cells)`` (-1 where not valid).
+        valid: (H, W) bool, pixels with a return (their depths finite).
+        cell_index: (H * W,) integer, each pixel's cell in ``[0, n_cells)``; a pixel without a return may hold any
+            value in ``[-1, n_cells]``.
         n_cells: cells of the frame.
         depth_tolerance: metres.
+        columns: (C,) int64, return only these cells' columns, (K, C).
+        depth_range: ``(lo, hi)`` metres holding every depth with a return (``(0, max_depth)``), to bin depths
+            without a pass for their extremes; any range gives the same counts.
 
     Returns ``None`` when it would not pay (the rectangle grid or the signature table over ``_TABLE_LIMIT``: many
     distinct boxes): the caller then uses the dense path."""
     H, W = depth.shape
     dev = depth.device
     K = int(boxes.shape[0])
-    cand = valid.reshape(-1)
-    d = torch.where(cand, depth.reshape(-1).to(torch.float32), torch.tensor(float("inf"), device=dev))
-    if K == 0 or depth_tolerance < 0 or not bool(torch.isfinite(d.min())):
-        return torch.zeros(K, n_cells, dtype=dtype, device=dev)  # no pixel is within a negative tolerance
+    n_out = n_cells if columns is None else int(columns.numel())
+    if K == 0 or depth_tolerance < 0:
+        return torch.zeros(K, n_out, dtype=dtype, device=dev)  # no pixel is within a negative tolerance
     in_u, in_v = box_spans(boxes.to(dev), H, W)
     grid = _BoxGrid(in_u, in_v)
     if grid.count * 17 > _TABLE_LIMIT:
         return None
     bins = _grid_bins(grid, bins)
-    med, (b, d_lo, d_scale) = _box_medians(d, in_u, in_v, grid, bins)
-    lo, hi = band_limits(med, depth_tolerance)
-    above = torch.nextafter(hi, torch.tensor(float("inf"), device=dev))  # d < above  <=>  d <= hi
-    cuts = torch.unique(torch.cat([lo, above]))  # sorted
+    d, ok = depth.reshape(-1).to(torch.float32), valid.reshape(-1)
+    lo, scale = _depth_scale(d, ok, depth_range, bins)
+    key = _pixel_keys(d, ok, lo, scale, bins, grid)  # each pixel's (rectangle, bin)
+    med, per_rect = _box_medians(d, key, grid, bins)
+    # object k's band is the floats [lo_k, hi_k]; the cuts lo_k and above_k (the float after hi_k) split the depths
+    # into segments, and segment s is in band k when lo_k <= its values < above_k
+    band_lo, band_hi = band_limits(med, depth_tolerance)
+    above = torch.nextafter(band_hi, torch.tensor(float("inf"), device=dev))
+    cuts = torch.unique(torch.cat([band_lo, above]))  # sorted
     n_seg = cuts.numel() + 1
-    seg_lo = torch.searchsorted(cuts, lo, right=True)
-    seg_hi = torch.searchsorted(cuts, above, right=True)
     s = torch.arange(n_seg, device=dev)[None, :]
-    in_band = (s >= seg_lo[:, None]) & (s < seg_hi[:, None])  # (K, segments): segment s is in object k's band
-    # a pixel's class: its rectangle and depth segment (+inf, no return: past every band); the classes present, and
-    # which objects own each
-    cls = grid.keys(n_seg).add_(_depth_segments(d, b, cuts, d_lo, d_scale, bins))
-    present = (torch.bincount(cls, minlength=grid.count * n_seg) > 0).nonzero().squeeze(1)
+    in_band = ((s >= torch.searchsorted(cuts, band_lo, right=True)[:, None])
+               & (s < torch.searchsorted(cuts, above, right=True)[:, None]))  # (K, segments)
+    # a bin's values lie above the cuts in lower bins and below those in higher bins (binning is monotone): a bin
+    # without a cut is one segment, `below` (bin `bins`, no return, is past every cut); a bin with cuts spans the
+    # segments from `below` to just above its last cut, and its pixels are placed one by one
+    cut_bin = _bin_of(cuts, lo, scale, bins - 1).to(torch.int64)
+    per_bin = torch.bincount(cut_bin, minlength=bins + 1)
+    below = torch.cumsum(per_bin, 0) - per_bin
+    # the (rectangle, segment) classes that may hold pixels: segment s's values lie in the bins from the bin of the
+    # cut below it to that of the cut above it (bin 0 and bin `bins` at the ends); and which objects own each class
+    first = torch.cat([cut_bin.new_zeros(1), cut_bin])
+    last = torch.cat([cut_bin, cut_bin.new_full((1,), bins)])
+    cum = torch.cumsum(per_rect, dim=1)
+    held = cum.index_select(1, last) - torch.where(first > 0, cum.index_select(1, (first - 1).clamp(min=0)), 0)
+    present = (held.view(-1) > 0).nonzero().squeeze(1)
     owners = grid.member.index_select(1, present // n_seg) & in_band.index_select(1, present % n_seg)  # (K, classes)
     signatures, class_signature = _unique_columns(owners)  # (S, K), (classes,)
-    if signatures.shape[0] * n_cells > _TABLE_LIMIT:
+    stride = n_cells + 2  # a signature's columns: cell + 1, so that cells -1 and n_cells (no return) are dropped
+    if signatures.shape[0] * stride > _TABLE_LIMIT:
         return None
-    # key: signature * (cells + 1) + cell + 1, the LUT scaled before the gather; a pixel without a return (cell -1)
-    # lands in column 0, dropped (and owns nothing: +inf depth is past every band)
-    lut = torch.zeros(grid.count * n_seg, dtype=torch.int32, device=dev)
-    lut.index_copy_(0, present, (class_signature * (n_cells + 1) + 1).to(torch.int32))
-    keys = lut.index_select(0, cls).add_(cell_index.to(torch.int32))
-    per_signature = torch.bincount(keys, minlength=signatures.shape[0] * (n_cells + 1)).view(-1, n_cells + 1)
-    per_signature = per_signature[:, 1:]
+    class_key = torch.zeros(grid.count * n_seg, dtype=torch.int32, device=dev)
+    class_key.index_copy_(0, present, (class_signature * stride + 1).to(torch.int32))
+    # per (rectangle, bin): its segment's class key, doubled, + 1 where a cut shares the bin; one gather per pixel,
+    # then the pixels of shared bins take their own segment's (an exact search among the cuts)
+    shared = (per_bin > 0).to(torch.int32)
+    lut = torch.gather(class_key.view(grid.count, n_seg), 1, below[None, :].expand(grid.count, -1))
+    keys = lut.mul_(2).add_(shared[None, :]).view(-1).index_select(0, key)
+    fix = (keys & 1).nonzero().squeeze(1)
+    segment = torch.searchsorted(cuts, d.index_select(0, fix), right=True)
+    rect = torch.div(key.index_select(0, fix), bins + 1, rounding_mode="floor").to(torch.int64)
+    keys.index_copy_(0, fix, class_key.index_select(0, rect * n_seg + segment).mul_(2))
+    keys.bitwise_right_shift_(1).add_(cell_index.to(torch.int32))
+    per_signature = torch.bincount(keys, minlength=signatures.shape[0] * stride).view(-1, stride)
+    per_signature = per_signature[:, 1:n_cells + 1] if columns is None else per_signature.index_select(1, columns + 1)
     counts = signatures.t().to(torch.float64) @ per_signature.to(torch.float64)  # integer sums: exact in float64
     return counts.to(dtype)

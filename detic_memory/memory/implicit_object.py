@@ -1,6 +1,7 @@
 """``ImplicitObjectMemory``: the paper's implicit object memory (Section IV, Eq. 4-9)."""
 from __future__ import annotations
 
+import math
 from typing import List, Optional, Sequence
 
 import torch
@@ -104,7 +105,8 @@ class ImplicitObjectMemory(SpatialMemory):
             self._write_one(st, pc, b, depth[b], observations[b])
 
     def _write_one(self, st: MemoryState, pc, b: int, depth: Tensor, obs: ObjectObservations) -> None:
-        cells, inverse = pc.frame_cells(b)  # sorted unique cells seen; per-pixel index (-1 = no return)
+        frame = pc.frame_slots(b)  # the sorted unique cells seen, and every pixel's slot
+        cells = frame.keys
         if cells.numel() == 0:
             return  # nothing seen: no view counted, nothing written
         rows = st.insert(cells)
@@ -126,12 +128,14 @@ class ImplicitObjectMemory(SpatialMemory):
         counts = None  # pixels per (object, cell)
         if obs.masks is None:  # box-only detections: no (objects x pixels) pass (box_write.py), the same counts
             boxes = obs.boxes.to(device=depth.device, dtype=torch.float32).index_select(0, keep.to(depth.device))
-            counts = box_cell_counts(boxes, depth, pc.valid[b], inverse, cells.numel(), self.depth_tolerance, work)
+            bounded = self.max_depth is not None and math.isfinite(self.max_depth)
+            counts = box_cell_counts(boxes, depth, pc.valid[b], frame.slot, frame.n_slots, self.depth_tolerance, work,
+                                     columns=frame.cell_slot, depth_range=(0.0, self.max_depth) if bounded else None)
         if counts is None:  # masks (or too many distinct boxes): dense over (objects, pixels)
             owned = object_pixel_weights(obs, keep, depth, pc.valid[b], self.depth_tolerance, work)
-            # a pixel without a return (inverse -1) is owned by none and adds 0 to cell 0
+            # a pixel without a return (index -1) is owned by none and adds 0 to cell 0
             counts = torch.zeros(n_keep, cells.numel(), dtype=work, device=st.device)
-            counts.index_add_(1, inverse.clamp(min=0), owned)  # sums of 0/1: exact, in any order
+            counts.index_add_(1, frame.index().clamp(min=0), owned)  # sums of 0/1: exact, in any order
         counts = counts.to(st.device).t()  # (cells, objects)
         total = counts.sum(dim=1)
         hit = (total > 0).nonzero().squeeze(1)

@@ -238,7 +238,7 @@ def lower_median_per_group(values: Tensor, group: Tensor, n_groups: int, **kwarg
 
 
 def kth_smallest_per_group(values: Tensor, group: Tensor, n_groups: int, rank: Tensor, bins: int = 256,
-                           exact_below: int = 4096) -> Tensor:
+                           exact_below: int = 1024) -> Tensor:
     """The ``rank[g]``-th smallest (from 0) of each group's values, exactly; 0 for an empty group.
 
     ``values`` (Q,) finite floats, ``group`` (Q,) in ``[0, n_groups)``, ``rank`` (n_groups,) int64 below each group's
