@@ -25,9 +25,10 @@ Nothing in this module imports Detectron2.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
-from typing import Optional, Sequence, Tuple, Union
+from typing import NamedTuple, Optional, Sequence, Tuple, Union
 
 import torch
 from torch import Tensor
@@ -364,38 +365,87 @@ class GroundGrid:
         """
         if depth.dim() == 2:
             depth, intrinsics, pose = depth[None], intrinsics[None], pose[None]
+        H, W = depth.shape[-2:]
+        h, w = (H, W) if size is None else (int(size[0]), int(size[1]))
+        frame = self._frame(depth, intrinsics, pose, max_depth)
+        d = sample_depth_nearest(depth, (h, w)).to(frame.dtype)
+        rays = self._rays(frame, (H, W), (h, w))
+        return self._cell_coords(frame, d, self._ray_maps(rays, h, w, frame.dtype), rays, (w, h))
+
+    def feature_cell_coords(
+        self,
+        depth: Tensor,
+        intrinsics: Tensor,
+        pose: Tensor,
+        sizes: Sequence[Sequence[int]],
+        max_depth: Optional[float] = None,
+    ) -> "PixelCells":
+        """The pixels of several maps of one image (the levels of a feature pyramid) as one :class:`PixelCells` of
+        shape (B, 1, sum h w): each map's pixels row-major, the maps in the order of ``sizes``.
+
+        Every pixel's cell and validity are those :meth:`pixel_cell_coords` gives it at its map's size (the same
+        operations, element by element); the maps share one pass over their pixels and one frame window."""
         B, H, W = depth.shape
-        if size is None:
-            size = (H, W)
-        h, w = int(size[0]), int(size[1])
+        frame = self._frame(depth, intrinsics, pose, max_depth)
+        sizes = tuple((int(h), int(w)) for h, w in sizes)
+        level, u, v, source = _map_pixels((H, W), sizes, depth.device)
+        d = depth.reshape(B, -1).index_select(1, source).to(frame.dtype)[:, None, :]  # sample_depth_nearest's pixels
+        # every map's rays at once (and the image's own, last, which bounds the window)
+        sx = torch.tensor([w / W for _, w in sizes] + [1.0], dtype=torch.float64, device=depth.device)
+        sy = torch.tensor([h / H for h, _ in sizes] + [1.0], dtype=torch.float64, device=depth.device)
+        K = rescale_intrinsics(frame.K.expand(len(sizes) + 1, *frame.K.shape), sx[:, None], sy[:, None])
+        rays = (frame.pose[:, :3, :3] @ torch.linalg.inv(K))[..., list(self.ground_axes), :] / self.cell_size
+        ray_maps = []
+        for k in range(2):  # as _ray_maps, pixel by pixel: (a u).to(dtype) + (b v + c).to(dtype), a, b, c of its map
+            a, b, c = (rays[:-1, :, k, i].t().index_select(1, level) for i in range(3))  # (B, P)
+            ray_maps.append(((b * v + c).to(frame.dtype) + (a * u).to(frame.dtype))[:, None, :])
+        # the window: every map's pixel centres lie in the image's extent [-0.5, W - 0.5] x [-0.5, H - 0.5]
+        return self._cell_coords(frame, d, ray_maps, rays[-1], (W, H), first=-0.5)
+
+    # ---------------------------------------------------------------------------------------------- pieces
+    def _frame(self, depth: Tensor, intrinsics: Tensor, pose: Tensor, max_depth: Optional[float]) -> "_Frame":
+        """The frame's intrinsics and pose in float64 (identity where not finite) and its depth limit."""
         dtype = torch.float64 if depth.dtype == torch.float64 else torch.float32
-        d = sample_depth_nearest(depth, (h, w)).to(dtype)
-        K = scale_intrinsics(intrinsics.to(torch.float64), (H, W), (h, w))
-        pose = pose.to(torch.float64)
+        K, pose = intrinsics.to(torch.float64), pose.to(torch.float64)
         # a frame whose pose or intrinsics are not finite has no usable return at all: its depth limit is below 0
         frame_ok = torch.isfinite(pose).flatten(1).all(dim=1) & torch.isfinite(K).flatten(1).all(dim=1)
         bounded = max_depth is not None and math.isfinite(max_depth)
         limit = torch.where(frame_ok, float(max_depth) if bounded else math.inf, -1.0).to(dtype)[:, None, None]
-        # 0 < d <= max_depth (or d < inf when unbounded): also rejects NaN and +-inf
-        valid = (d > 0) & ((d <= limit) if bounded else (d < limit))
         eye = torch.eye(4, dtype=torch.float64, device=pose.device)
         pose = torch.where(frame_ok[:, None, None], pose, eye)
         K = torch.where(frame_ok[:, None, None], K, eye[:3, :3])
-        axes = list(self.ground_axes)
-        rays = (pose[:, :3, :3] @ torch.linalg.inv(K))[:, axes] / self.cell_size  # (B,2,3) cells per [u v 1]
-        origin = pose[:, axes, 3] / self.cell_size  # (B,2) camera position in cells
-        u = torch.arange(w, device=d.device, dtype=torch.float64)
-        v = torch.arange(h, device=d.device, dtype=torch.float64)
-        coords = []
+        return _Frame(dtype, K, pose, limit, bounded, max_depth)
+
+    def _rays(self, frame: "_Frame", image_size, size) -> Tensor:
+        """(B, 2, 3): the ground-plane cell offsets per metre of depth of ``[u v 1]`` at a map of ``size``."""
+        K = scale_intrinsics(frame.K, image_size, size)
+        return (frame.pose[:, :3, :3] @ torch.linalg.inv(K))[:, list(self.ground_axes)] / self.cell_size
+
+    @staticmethod
+    def _ray_maps(rays: Tensor, h: int, w: int, dtype) -> list:
+        """The two (B, h, w) ray components ``a u + b v + c``, each an outer sum of a row and a column term."""
+        u = torch.arange(w, device=rays.device, dtype=torch.float64)
+        v = torch.arange(h, device=rays.device, dtype=torch.float64)
+        out = []
         for k in range(2):
-            # ray (B,h,w) = a u + b v + c, built as an outer sum of a row and a column term
             col = (rays[:, k, 0, None] * u).to(dtype)  # (B,w)
             row = (rays[:, k, 1, None] * v + rays[:, k, 2, None]).to(dtype)  # (B,h)
-            ray = row[:, :, None] + col[:, None, :]
-            x = torch.addcmul(origin[:, k, None, None].to(dtype), ray, d, out=ray)  # in place: no second buffer
+            out.append(row[:, :, None] + col[:, None, :])
+        return out
+
+    def _cell_coords(self, frame: "_Frame", d: Tensor, ray_maps, rays: Tensor, extent, first: float = 0.0):
+        """:class:`PixelCells` of depths ``d`` (B, h, w) along ``ray_maps`` (consumed: the coordinates are computed in
+        them). ``rays`` at pixels ``first .. extent - 1 - first`` bound the frame window."""
+        # 0 < d <= max_depth (or d < inf when unbounded): also rejects NaN and +-inf
+        valid = (d > 0) & ((d <= frame.limit) if frame.bounded else (d < frame.limit))
+        origin = frame.pose[:, list(self.ground_axes), 3] / self.cell_size  # (B,2) camera position in cells
+        coords = []
+        for k, ray in enumerate(ray_maps):
+            x = torch.addcmul(origin[:, k, None, None].to(frame.dtype), ray, d, out=ray)  # in place: no second buffer
             x.floor_().clamp_(-MAX_CELL_COORD, MAX_CELL_COORD - 1)
             coords.append(x)
-        return PixelCells(coords[0], coords[1], valid, rays, origin, max_depth, d, self)
+        return PixelCells(coords[0], coords[1], valid, rays, origin, frame.max_depth, d, self,
+                          corners=(first, extent[0] - 1.0 - first, first, extent[1] - 1.0 - first))
 
     def seen_cells(
         self, depth: Tensor, intrinsics: Tensor, pose: Tensor, size=None, max_depth: Optional[float] = None
@@ -404,6 +454,31 @@ class GroundGrid:
         cell coordinates of all valid-depth pixels."""
         pc = self.pixel_cell_coords(depth, intrinsics, pose, size=size, max_depth=max_depth)
         return [decode_cell_keys(pc.frame_cells(b)[0]) for b in range(pc.shape[0])]
+
+
+@functools.lru_cache(maxsize=32)
+def _map_pixels(image_size: Tuple[int, int], sizes: Tuple[Tuple[int, int], ...], device) -> Tuple[Tensor, ...]:
+    """The pixels of the maps ``sizes`` of an ``image_size`` image, concatenated (each map row-major): each pixel's
+    map (int64), column u and row v (float64), and the image pixel :func:`sample_depth_nearest` samples for it."""
+    H, W = image_size
+    level, u, v, source = [], [], [], []
+    for l, (h, w) in enumerate(sizes):
+        vv, uu = torch.meshgrid(torch.arange(h, device=device), torch.arange(w, device=device), indexing="ij")
+        level.append(torch.full((h * w,), l, dtype=torch.int64, device=device))
+        u.append(uu.reshape(-1).to(torch.float64))
+        v.append(vv.reshape(-1).to(torch.float64))
+        rows, cols = nearest_source_index(h, H, device), nearest_source_index(w, W, device)
+        source.append((rows[:, None] * W + cols[None, :]).reshape(-1))
+    return tuple(torch.cat(x) for x in (level, u, v, source))
+
+
+class _Frame(NamedTuple):
+    dtype: torch.dtype
+    K: Tensor  # (B, 3, 3) float64
+    pose: Tensor  # (B, 4, 4) float64
+    limit: Tensor  # (B, 1, 1): the depth limit, -1 for a frame without a finite pose and intrinsics
+    bounded: bool
+    max_depth: Optional[float]
 
 
 _WINDOW_LIMIT = 1 << 21  # largest dense per-frame cell window (bins) before falling back to torch.unique
@@ -416,9 +491,11 @@ class PixelCells:
     where not valid) and ``valid`` (B, h, w) bool.
     """
 
-    def __init__(self, ci, cj, valid, rays, origin, max_depth, depth, grid):
+    def __init__(self, ci, cj, valid, rays, origin, max_depth, depth, grid, corners=None):
         self.ci, self.cj, self.valid = ci, cj, valid
         self._rays, self._origin, self._max_depth, self._depth, self.grid = rays, origin, max_depth, depth, grid
+        h, w = valid.shape[-2:]
+        self._corners = (0.0, w - 1.0, 0.0, h - 1.0) if corners is None else corners  # u0, u1, v0, v1 of `rays`
         self._bounds = None
 
     @property
@@ -440,15 +517,16 @@ class PixelCells:
         linear in (u, v), so its extremes are at the image corners (one small device->host copy, no reduction
         over pixels unless ``max_depth`` is unbounded)."""
         if self._bounds is None:
-            B, h, w = self.valid.shape
+            B = self.valid.shape[0]
             if self._max_depth is not None and math.isfinite(self._max_depth):
                 dmax = torch.full((B,), float(self._max_depth), dtype=torch.float64)
             else:
                 dmax = torch.where(self.valid, self._depth, torch.zeros_like(self._depth)).flatten(1).amax(1)
                 dmax = dmax.to(torch.float64).cpu()
             rays, origin = self._rays.cpu(), self._origin.cpu()
-            cu = torch.tensor([0.0, w - 1.0, 0.0, w - 1.0], dtype=torch.float64)
-            cv = torch.tensor([0.0, 0.0, h - 1.0, h - 1.0], dtype=torch.float64)
+            u0, u1, v0, v1 = self._corners
+            cu = torch.tensor([u0, u1, u0, u1], dtype=torch.float64)
+            cv = torch.tensor([v0, v0, v1, v1], dtype=torch.float64)
             corner = rays[..., 0:1] * cu + rays[..., 1:2] * cv + rays[..., 2:3]  # (B,2,4)
             lo = origin + dmax[:, None] * corner.amin(-1).clamp(max=0)
             hi = origin + dmax[:, None] * corner.amax(-1).clamp(min=0)

@@ -66,6 +66,35 @@ def test_frame_slots_by_hand_near_and_far_from_the_world_origin():
         assert torch.equal(keys, fc.keys) and torch.equal(inverse, index)
 
 
+@pytest.mark.parametrize("max_depth", [10.0, None])
+def test_feature_cell_coords_are_each_maps_pixel_cell_coords(max_depth):
+    # several maps of one image in one PixelCells: each pixel's cell and validity as pixel_cell_coords gives it at its
+    # own map's size (odd sizes, one not dividing the image), a frame without a finite pose, far and invalid depths
+    gen = torch.Generator().manual_seed(2)
+    B, H, W = 3, 24, 30
+    depth = 0.5 + 12.0 * torch.rand(B, H, W, generator=gen)
+    depth[:, 0, :4] = torch.tensor([0.0, -1.0, float("nan"), float("inf")])
+    K = torch.tensor([[25.0, 0.3, 14.5], [0.0, 24.0, 11.5], [0.0, 0.0, 1.0]]).expand(B, 3, 3).clone()
+    pose = torch.stack([G.pose_from_xyz_theta(float(i), 2.0 - i, 1.0, 0.7 * i) for i in range(B)])
+    pose[2, 1, 1] = float("nan")
+    grid = G.GroundGrid(0.2, "z")
+    sizes = [(8, 10), (3, 5), (5, 7), (1, 1)]
+    pc = grid.feature_cell_coords(depth, K, pose, sizes, max_depth=max_depth)
+    parts = [grid.pixel_cell_coords(depth, K, pose, size=s, max_depth=max_depth) for s in sizes]
+    assert pc.shape == (B, 1, sum(h * w for h, w in sizes))
+    valid = torch.cat([p.valid.reshape(B, -1) for p in parts], dim=1)
+    assert torch.equal(pc.valid[:, 0], valid) and not bool(valid[2].any()) and bool(valid[:2].any())
+    for name in ("ci", "cj"):
+        want = torch.cat([getattr(p, name).reshape(B, -1) for p in parts], dim=1)
+        assert torch.equal(getattr(pc, name)[:, 0][valid], want[valid])
+    keys = torch.cat([p.keys().reshape(B, -1) for p in parts], dim=1)
+    for b in range(B):
+        fc = pc.frame_slots(b)
+        assert torch.equal(fc.keys, torch.unique(keys[b][valid[b]]))
+        index = fc.index()
+        assert torch.equal(fc.keys[index[valid[b]]], keys[b][valid[b]]) and bool((index[~valid[b]] == -1).all())
+
+
 def test_known_rotation_and_translation_move_cells():
     # heading 90 deg at (1, 2, 1): forward = +y, right = +x, down = -z.
     # world x = 1 + X_cam = 0.685, 0.895, 1.105, 1.315 -> i = 3, 4, 5, 6; world y = 2 + 2.1 = 4.1 -> j = 20

@@ -291,6 +291,45 @@ def test_read_at_feature_resolution():
     assert torch.equal(z[0, :, :, 1], torch.zeros(16, 2)) and z[0, :, :, [0, 2, 3]].abs().sum() > 0
 
 
+def test_projected_read_is_the_read_projected_per_pixel():
+    # W_m z_m computed once per cell (read_projected) against W_m applied to every pixel of read's maps: two streams,
+    # a frame each written with random boxes, read at three map sizes (one not dividing the image), one frame of the
+    # read without a finite pose; with autograd the same values, and W_m's gradient flows
+    gen = torch.Generator().manual_seed(0)
+    H, W = 24, 32
+    K = torch.tensor([[[20.0, 0.0, 15.5], [0.0, 20.0, 11.5], [0.0, 0.0, 1.0]]]).expand(2, 3, 3)
+    poses = torch.stack([pose_from_xyz_theta(0.0, 0.0, 1.0, 0.0), pose_from_xyz_theta(0.3, -0.2, 1.0, 0.4)])
+    mem = ImplicitObjectMemory(feature_dim=6, score_thresh=0.0)
+    states = [mem.init_state(), mem.init_state()]
+    depth = 1.0 + 4.0 * torch.rand(2, H, W, generator=gen)
+    depth[:, :3, :5] = 0.0
+    boxes = torch.tensor([[0.0, 0.0, 16.0, 24.0], [8.0, 4.0, 32.0, 20.0], [20.0, 0.0, 30.0, 10.0]])
+    observations = [ObjectObservations(torch.randn(3, 6, generator=gen), torch.ones(3), boxes=boxes) for _ in range(2)]
+    mem.write(states, depth, K, poses, observations)
+    read_depth = depth.flip(-1)
+    read_poses = poses.clone()
+    read_poses[1, 0, 3] = float("nan")
+    sizes = [(6, 8), (3, 4), (5, 7)]
+    weight = torch.randn(5, 6, generator=gen)
+    maps = mem.read(states, read_depth, K, poses, sizes)
+    with torch.no_grad():
+        projected = mem.read_projected(states, read_depth, K, poses, sizes, weight)
+    for z, p in zip(maps, projected):
+        assert p.shape == (2, 5) + z.shape[-2:]
+        assert torch.allclose(p, torch.einsum("dc,bchw->bdhw", weight, z), atol=1e-6)
+        assert z.abs().sum() > 0
+    w = weight.clone().requires_grad_(True)
+    tracked = mem.read_projected(states, read_depth, K, poses, sizes, w)
+    assert all(torch.equal(a, b) for a, b in zip(tracked, projected))
+    sum(t.sum() for t in tracked).backward()
+    want = sum(z.sum(dim=(0, 2, 3)) for z in maps)  # d/dW of the sum of W z over every pixel: the sum of z
+    assert torch.allclose(w.grad, want.expand(5, 6), atol=1e-5)
+    # the frame without a finite pose reads nothing
+    bad = mem.read_projected(states, read_depth, K, read_poses, sizes, weight)
+    assert all(torch.equal(b[1], torch.zeros_like(b[1])) for b in bad) and all(torch.equal(a[0], b[0]) for a, b in
+                                                                               zip(bad, projected))
+
+
 def test_batch_of_streams_and_shared_states_apply_in_order():
     mem = ImplicitObjectMemory(feature_dim=4)
     frames = [

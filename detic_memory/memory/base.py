@@ -146,39 +146,64 @@ class SpatialMemory(nn.Module):
         sizes: Sequence[Sequence[int]],
         weight: Tensor,
     ) -> List[Tensor]:
-        """``weight`` applied to every feature pixel of :meth:`read`'s maps: one contiguous ``(B, D, h, w)`` tensor per
-        size, for a linear map without bias ``weight`` (D, out_dim) -- W_m of Eq. 8, ``W_m z_m``.
+        """``weight`` applied to every feature pixel of :meth:`read`'s maps: one ``(B, D, h, w)`` tensor per size, for
+        a linear map without bias ``weight`` (D, out_dim) -- W_m of Eq. 8, ``W_m z_m``.
 
         The map is applied once per memory cell the frame's pixels see rather than once per feature pixel (pixels of
         one cell share their value), then spread to the pixels; the result equals projecting :meth:`read`'s output up
-        to float rounding. Differentiable with respect to ``weight`` (and to the states, where their values are)."""
+        to float rounding. Differentiable with respect to ``weight`` (and to the states, where their values are).
+        Without autograd the maps are views into one (B, D, sum h w) buffer (each row of a map contiguous)."""
         self._check_batch(states, depth, intrinsics, pose)
         sizes = [(int(s[0]), int(s[1])) for s in sizes]
         B = depth.shape[0]
-        keys, valid = self._pixel_keys(depth, intrinsics, pose, sizes)
-        counts = [h * w for h, w in sizes]
-        per_level = [[] for _ in sizes]
+        pc = self.grid.feature_cell_coords(depth, intrinsics, pose, sizes, max_depth=self.max_depth)
+        P = pc.shape[-1]
+        D = weight.shape[0]
+        track = torch.is_grad_enabled()
+        if not track:  # float16 storage projects in float32
+            dtype = torch.promote_types(weight.dtype, states[0].dtype if states else torch.float32)
+            out = torch.empty(B, D, P, dtype=torch.promote_types(dtype, torch.float32), device=depth.device)
+        parts = []
         for b, st in enumerate(states):
-            rows = st.lookup(keys[b])
-            rows = torch.where(valid[b] & (rows >= 0), rows, torch.full_like(rows, -1))
-            cells, inverse = torch.unique(rows, return_inverse=True)  # -1 (nothing to read) is one entry
-            values = self._cell_values(st, cells, cells >= 0, out=None)  # (U, out_dim), zero for -1
-            dtype = torch.promote_types(weight.dtype, values.dtype)  # float16 storage computes in float32
-            table = weight.to(dtype) @ values.to(dtype).t()  # (D, U)
-            for l, part in enumerate(table.index_select(1, inverse).split(counts, dim=1)):
-                per_level[l].append(part)
-        return [torch.stack(v, dim=0).view(B, -1, h, w) for v, (h, w) in zip(per_level, sizes)]
+            table, column = self._frame_table(st, pc, b)  # (U + 1, out_dim) values, the last zero; (P,) columns
+            dtype = torch.promote_types(weight.dtype, table.dtype)  # float16 storage computes in float32
+            projected = weight.to(dtype) @ table.to(dtype).t()  # (D, U + 1)
+            if track:
+                parts.append(projected.index_select(1, column))
+            else:
+                torch.index_select(projected.to(out.dtype), 1, column, out=out[b])
+        if track:
+            out = torch.stack(parts, dim=0) if B > 1 else parts[0][None]
+        return self._split(out, sizes, channels_last=False)
 
-    def _pixel_keys(self, depth: Tensor, intrinsics: Tensor, pose: Tensor, sizes: Sequence[Tuple[int, int]]):
-        """(keys, valid), each (B, P): the cell key and validity of every feature pixel of every size, sizes one
-        after the other (each row-major)."""
-        B = depth.shape[0]
-        keys, valid = [], []
-        for hw in sizes:
-            k, v = self.pixel_cells(depth, intrinsics, pose, size=hw)
-            keys.append(k.reshape(B, -1))
-            valid.append(v.reshape(B, -1))
-        return torch.cat(keys, dim=1), torch.cat(valid, dim=1)
+    def _frame_table(self, st: MemoryState, pc: PixelCells, b: int) -> Tuple[Tensor, Tensor]:
+        """The values of the cells batch element ``b``'s pixels see, once per cell, and each pixel's row (P,) in
+        them: ``(L + 1, out_dim)``, the L cells holding a feature row, then a zero row for every other pixel (no
+        return, a cell never observed or never written: each memory reads zeros there)."""
+        fc = pc.frame_slots(b)
+        rows = st.lookup(fc.keys)
+        live = (rows >= 0) & (st.feature_index.index_select(0, rows.clamp(min=0)) >= 0)
+        live = live.nonzero().squeeze(1)
+        L = live.numel()
+        values = self._cell_values(st, rows.index_select(0, live), torch.ones_like(live, dtype=torch.bool), out=None)
+        table = torch.cat([values, values.new_zeros(1, values.shape[1])], dim=0)
+        lut = torch.full((fc.n_slots + 1,), L, dtype=torch.int64, device=fc.keys.device)
+        lut[fc.cell_slot.index_select(0, live)] = torch.arange(L, device=fc.keys.device)
+        return table, lut.index_select(0, fc.slot)
+
+    @staticmethod
+    def _split(out: Tensor, sizes: Sequence[Tuple[int, int]], channels_last: bool) -> List[Tensor]:
+        """Per-size ``(B, C, h, w)`` views of ``out``: (B, C, P) channels first, or (B, P, C) channels last."""
+        maps, start = [], 0
+        B = out.shape[0]
+        for h, w in sizes:
+            if channels_last:
+                part = out[:, start:start + h * w].view(B, h, w, -1).permute(0, 3, 1, 2)
+            else:
+                part = out[:, :, start:start + h * w].view(B, -1, h, w)
+            maps.append(part)
+            start += h * w
+        return maps
 
     def _read_lookup(
         self,
@@ -191,33 +216,26 @@ class SpatialMemory(nn.Module):
     ) -> List[Tensor]:
         """Look up the cell of every feature pixel at every requested size and fill ``(B, out_dim, h, w)`` maps.
 
-        ``self._cell_values(state, rows, found, out)`` gets the (P,) cell rows of the pixels (-1 = unseen or
-        invalid) and returns (P, out_dim) values, zero where ``found`` is False.  One lookup per state covers all
-        sizes.  The returned maps are channels-last in memory (``(B, h, w, C)`` storage viewed as ``(B, C, h, w)``,
-        i.e. ``torch.channels_last``), which saves a transpose copy.
+        ``self._cell_values(state, rows, found, out)`` gets (U,) cell rows (-1 = never observed) and returns (U,
+        out_dim) values, zero where ``found`` is False; each cell the frame sees is looked up once for all sizes,
+        then spread to its pixels. The returned maps are channels-last in memory (views of one ``(B, sum h w, C)``
+        buffer: ``(B, h, w, C)`` storage viewed as ``(B, C, h, w)``, i.e. ``torch.channels_last``), which saves a
+        transpose copy.
         """
         self._check_batch(states, depth, intrinsics, pose)
         sizes = [(int(s[0]), int(s[1])) for s in sizes]
         B = depth.shape[0]
-        keys, valid = self._pixel_keys(depth, intrinsics, pose, sizes)
-        bounds = [0]
-        for h, w in sizes:
-            bounds.append(bounds[-1] + h * w)
-        C = self.out_dim
-        dev = depth.device
-        if self._values_fill_out:
-            outs = [torch.empty(B, h * w, C, dtype=dtype, device=dev) for h, w in sizes]
-        else:
-            per_level = [[] for _ in sizes]
+        pc = self.grid.feature_cell_coords(depth, intrinsics, pose, sizes, max_depth=self.max_depth)
+        P = pc.shape[-1]
+        fill = self._values_fill_out
+        out = torch.empty(B, P, self.out_dim, dtype=dtype, device=depth.device) if fill else None
+        parts = []
         for b, st in enumerate(states):
-            rows = st.lookup(keys[b])
-            found = valid[b] & (rows >= 0)
-            for l in range(len(sizes)):
-                r, f = rows[bounds[l] : bounds[l + 1]], found[bounds[l] : bounds[l + 1]]
-                if self._values_fill_out:
-                    self._cell_values(st, r, f, out=outs[l][b])
-                else:
-                    per_level[l].append(self._cell_values(st, r, f, out=None).to(dtype))
-        if not self._values_fill_out:
-            outs = [torch.stack(v, dim=0) for v in per_level]
-        return [o.view(B, h, w, C).permute(0, 3, 1, 2) for o, (h, w) in zip(outs, sizes)]
+            table, column = self._frame_table(st, pc, b)
+            if fill:
+                torch.index_select(table.to(dtype), 0, column, out=out[b])
+            else:
+                parts.append(table.to(dtype).index_select(0, column))
+        if not fill:
+            out = torch.stack(parts, dim=0)
+        return self._split(out, sizes, channels_last=True)
