@@ -593,10 +593,10 @@ class FrameCells:
         self.keys, self.slot, self.cell_slot = keys, slot, cell_slot
         self.n_slots = int(keys.numel()) if n_slots is None else int(n_slots)
 
-    def index(self) -> Tensor:
-        """(h*w,) int64 each pixel's index into ``keys``, -1 for a pixel without a return."""
-        lut = torch.full((self.n_slots + 1,), -1, dtype=torch.int64, device=self.keys.device)
-        lut[self.cell_slot] = torch.arange(self.keys.numel(), device=self.keys.device)
+    def index(self, missing: int = -1, dtype: torch.dtype = torch.int64) -> Tensor:
+        """(h*w,) each pixel's index into ``keys``, ``missing`` for a pixel without a return."""
+        lut = torch.full((self.n_slots + 1,), missing, dtype=dtype, device=self.keys.device)
+        lut[self.cell_slot] = torch.arange(self.keys.numel(), dtype=dtype, device=self.keys.device)
         return lut.index_select(0, self.slot)  # index_select: several times faster on CPU than lut[slot]
 
 

@@ -69,10 +69,9 @@ def test_counts_equal_the_dense_definition_on_random_frames(seed):
     boxes[0] = torch.tensor([-3.0, -2.0, W + 3.0, H + 2.0])  # the whole image
     if n_boxes > 2:
         boxes[1] = torch.tensor([4.0, 4.0, 3.0, 9.0])  # x1 < x0: empty
-    # pixels without a return may also hold cell n_cells (the frame slots' convention); any depth range bins the
-    # same counts (a range that clamps most depths included); a subset of the columns
+    # pixels without a return may also hold cell n_cells (the write's convention); any depth range bins the
+    # same counts (a range that clamps most depths included), as do fewer bins
     slot_index = torch.where(valid.reshape(-1), cell_index, torch.tensor(n_cells))
-    columns = torch.tensor([0, 3, 4, 16])
     for tolerance in (0.0, 0.3, 0.5, 100.0):
         want = dense_counts(boxes, depth, valid, cell_index, n_cells, tolerance)
         got = box_cell_counts(boxes, depth, valid, cell_index, n_cells, tolerance)
@@ -81,8 +80,8 @@ def test_counts_equal_the_dense_definition_on_random_frames(seed):
         for depth_range in ((0.0, 10.0), (2.0, 2.6), (-1.0, 100.0)):
             got = box_cell_counts(boxes, depth, valid, slot_index, n_cells, tolerance, depth_range=depth_range)
             assert torch.equal(got, want), (tolerance, depth_range)
-        got = box_cell_counts(boxes, depth, valid, slot_index, n_cells, tolerance, columns=columns, bins=64)
-        assert torch.equal(got, want[:, columns]), tolerance
+        got = box_cell_counts(boxes, depth, valid, slot_index, n_cells, tolerance, bins=64)
+        assert torch.equal(got, want), tolerance
     d = torch.where(valid, depth, torch.tensor(float("inf"))).reshape(-1)
     med = box_median_depths_on_grid(d, valid.reshape(-1), *box_spans(boxes, H, W))
     assert torch.equal(med, sorted_lower_medians(boxes, depth, valid))

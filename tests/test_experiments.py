@@ -91,20 +91,24 @@ def test_benchmark_experiment_and_its_report(tmp_path):
         load_experiment(write_yaml(tmp_path, {"kind": "benchmark", "seeds": [0]}, "bad.yaml"))
     folder = tmp_path / "results"
     folder.mkdir()
-    row = {"model": "mamba", "base_ms": 700.0, "memory_ms": 770.0, "ratio": 1.1, "ratio_min": 1.05, "ratio_max": 1.2,
+    row = {"model": "mamba", "base_ms": 700.0, "memory_ms": 770.0, "ratio": 1.08, "ratio_of_medians": 1.1,
+           "ratio_min": 1.05, "ratio_max": 1.2,
            "stages_ms": {"read": 50.0, "embeddings": 0.0, "write": 12.5}, "rest_ms": 7.5, "stages_ratio": 1.089,
            "frames": 10, "storage_mb_per_100m2": None}
     (folder / "cost.json").write_text(json.dumps({
         "experiment": "cost", "kind": "benchmark", "command": "tools/benchmark_memory.py --frames 10", "commit": "c0",
         "device": "cpu", "threads": 2, "image": [640, 480], "detections": 30, "frames": 10, "wall_time_s": 300,
-        "rows": [row, dict(row, model="implicit_object", memory_ms=721.0, ratio=1.03, storage_mb_per_100m2=2.5)],
+        # the second row as results before the paired ratio recorded it: its ratio is the ratio of the medians
+        "rows": [row, {k: v for k, v in dict(row, model="implicit_object", memory_ms=721.0, ratio=1.03,
+                                              storage_mb_per_100m2=2.5).items() if k != "ratio_of_medians"}],
         "figures": {"memory_overhead_ratio": 1.03, "mamba_banks_mb": 737.28,
                     "implicit_object_mb_per_100m2_200m": {"float32": 2.5, "float16": 1.3,
                                                           "float16_relative_error": 0.0001}}}))
     lines = write_report(str(folder), str(tmp_path / "results.md")).splitlines()
-    assert "| mamba | 700.0 | 770.0 | 1.100 [1.050–1.200] | 50.0 | 0.0 | 12.5 | 1.089 | – |" in lines
-    assert "| implicit_object | 700.0 | 721.0 | 1.030 [1.050–1.200] | 50.0 | 0.0 | 12.5 | 1.089 | 2.50 |" in lines
-    assert "- end-to-end time with implicit object memory over without (box path, the headline): 1.030" in lines
+    assert "| mamba | 700.0 | 770.0 | 1.080 [1.050–1.200] | 1.100 | 50.0 | 0.0 | 12.5 | 1.089 | – |" in lines
+    assert "| implicit_object | 700.0 | 721.0 | – [1.050–1.200] | 1.030 | 50.0 | 0.0 | 12.5 | 1.089 | 2.50 |" in lines
+    assert ("- end-to-end time with implicit object memory over without (box path, the headline; the median of the "
+            "per-frame ratios): 1.030") in lines
     assert ("- implicit object memory after 200m of path: float32 2.50 MB per 100 m², float16 1.30 (|M| relative "
             "error 0.010 %)") in lines
 

@@ -12,7 +12,9 @@ zero-initialised, so both arms detect the same boxes and do the same work after 
 
 Frames are a synthetic indoor walk (floor 1 m below the camera, walls 2.5-7 m away, 0.25 m between frames). The
 memory arm's stream starts from a memory written along 10 m or 200 m of path; base and memory frames are
-interleaved in one run (the machine may be shared) and each figure is a median over ``--frames`` frames.
+interleaved in one run (the machine may be shared) and each figure is a median over ``--frames`` frames. A ratio is
+the median of the per-frame ratios (each frame's two arms timed one after the other); the ratio of the two arms'
+medians is printed and recorded beside it.
 
 Sections (skip with --quick: only the first):
 1. the implicit object memory, box path (the headline ratio) and mask path (``MODEL.MASK_ON True``), with the time
@@ -285,23 +287,32 @@ def stored_bytes(state):
     return sum(v.numel() * v.element_size() for v in state.state_dict().values() if torch.is_tensor(v))
 
 
+def paired_ratio(times, name, reference="base"):
+    """The median over frames of ``name``'s time over ``reference``'s on the same frame (timed one after the other):
+    the estimate of the ratio that the interleaving makes robust. A ratio of the two arms' separate medians also
+    carries the difference between the frames each median falls on (single frames vary by up to +-20 % here)."""
+    return statistics.median([m / b for m, b in zip(times[name], times[reference])])
+
+
 def report(name, times, stages, storage_mb_per_100m2=None):
+    """Print and record one arm; returns its paired ratio (:func:`paired_ratio`)."""
     t_base, t_mem = statistics.median(times["base"]), statistics.median(times[name])
     ratios = [m / b for m, b in zip(times[name], times["base"])]
     split = " ".join(f"{s}={median_ms(v):7.1f} ms" for s, v in stages[name].items())
     rest = statistics.median([m - b - sum(stages[name][s][i] for s in stages[name])
                               for i, (m, b) in enumerate(zip(times[name], times["base"]))])
     staged = sum(statistics.median(v) for v in stages[name].values())
+    paired = paired_ratio(times, name)
     print(f"  {name:34s} base={t_base * 1e3:7.1f} ms memory={t_mem * 1e3:7.1f} ms "
-          f"ratio={t_mem / t_base:.3f} (per-frame ratios: median {statistics.median(ratios):.3f}, "
-          f"{min(ratios):.3f}-{max(ratios):.3f}) | {split} rest={rest * 1e3:6.1f} ms | "
+          f"ratio={paired:.3f} (per-frame ratios' median; {min(ratios):.3f}-{max(ratios):.3f}; ratio of the "
+          f"medians {t_mem / t_base:.3f}) | {split} rest={rest * 1e3:6.1f} ms | "
           f"1 + stages / base = {1 + staged / t_base:.3f}")
-    RECORD["rows"].append({"model": name, "base_ms": t_base * 1e3, "memory_ms": t_mem * 1e3, "ratio": t_mem / t_base,
-                           "ratio_min": min(ratios), "ratio_max": max(ratios),
+    RECORD["rows"].append({"model": name, "base_ms": t_base * 1e3, "memory_ms": t_mem * 1e3, "ratio": paired,
+                           "ratio_of_medians": t_mem / t_base, "ratio_min": min(ratios), "ratio_max": max(ratios),
                            "stages_ms": {s: median_ms(v) for s, v in stages[name].items()}, "rest_ms": rest * 1e3,
                            "stages_ratio": 1 + staged / t_base, "frames": len(times[name]),
                            "storage_mb_per_100m2": storage_mb_per_100m2})
-    return t_mem / t_base
+    return paired
 
 
 # ------------------------------------------------------------------------------------------------ write stride
@@ -485,7 +496,7 @@ def main(argv=None):
                                        device)
         report("10m", times_g, stages_g)
         report("200m", times_g, stages_g)
-        growth = statistics.median(times_g["200m"]) / statistics.median(times_g["10m"])
+        growth = paired_ratio(times_g, "200m", "10m")
         print(f"  per-frame time at 200 m / at 10 m: {growth:.3f} (target <= 1.1)")
         RECORD["figures"]["growth_200m_over_10m"] = growth
         # the same walk written into float32 and float16 storage (MODEL.MEMORY.STORAGE_DTYPE), identical inputs

@@ -365,8 +365,9 @@ def _visits_section(path: str) -> List[str]:
 
 
 BENCHMARK_FIGURES = (
-    ("memory_overhead_ratio", "end-to-end time with implicit object memory over without (box path, the headline)"),
-    ("growth_200m_over_10m", "per-frame time with a 200 m map over a 10 m one"),
+    ("memory_overhead_ratio", "end-to-end time with implicit object memory over without (box path, the headline; "
+                              "the median of the per-frame ratios)"),
+    ("growth_200m_over_10m", "per-frame time with a 200 m map over a 10 m one (the median of the per-frame ratios)"),
     ("training_step_ratio", "a training step with memory (precomputed, W_m trained) over one without"),
     ("precompute_frames_per_s", "precomputation throughput, frames/s (detect + write)"),
     ("mamba_banks_mb", "MAMBA's banks at capacity, MB (fixed, whatever the area)"),
@@ -382,14 +383,17 @@ def _benchmark_section(result: Dict) -> List[str]:
              f"{result.get('device')}, {result.get('threads')} threads, {result['image'][0]}x{result['image'][1]} "
              f"frames, {result.get('detections')} detections a frame, medians of {result.get('frames')} frames "
              "(base and memory frames interleaved)", "",
-             "| arm | without memory (ms) | with memory (ms) | ratio [per-frame min–max] | read (ms) | z_o (ms) | "
-             "write (ms) | 1 + stages / base | storage (MB per 100 m²) |",
-             "|" + " --- |" * 9]
+             "| arm | without memory (ms) | with memory (ms) | ratio: per-frame median [min–max] | ratio of the medians "
+             "| read (ms) | z_o (ms) | write (ms) | 1 + stages / base | storage (MB per 100 m²) |",
+             "|" + " --- |" * 10]
     for row in result["rows"]:
         stage = row.get("stages_ms", {})
         storage = row.get("storage_mb_per_100m2")
-        lines.append(f"| {row['model']} | {row['base_ms']:.1f} | {row['memory_ms']:.1f} | {row['ratio']:.3f} "
-                     f"[{row['ratio_min']:.3f}–{row['ratio_max']:.3f}] | {stage.get('read', 0):.1f} | "
+        of_medians = row.get("ratio_of_medians")  # results before the paired ratio recorded only this, as "ratio"
+        lines.append(f"| {row['model']} | {row['base_ms']:.1f} | {row['memory_ms']:.1f} | "
+                     + ("– " if of_medians is None else f"{row['ratio']:.3f} ")
+                     + f"[{row['ratio_min']:.3f}–{row['ratio_max']:.3f}] | "
+                     + f"{row['ratio'] if of_medians is None else of_medians:.3f} | {stage.get('read', 0):.1f} | "
                      f"{stage.get('embeddings', 0):.1f} | {stage.get('write', 0):.1f} | {row['stages_ratio']:.3f} | "
                      + ("–" if storage is None else f"{storage:.2f}") + " |")
     figures = result.get("figures", {})

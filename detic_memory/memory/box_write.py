@@ -212,8 +212,7 @@ def _unique_columns(owners: Tensor) -> Tuple[Tensor, Tensor]:
 
 def box_cell_counts(boxes: Tensor, depth: Tensor, valid: Tensor, cell_index: Tensor, n_cells: int,
                     depth_tolerance: float, dtype: torch.dtype = torch.float32, bins: int = 512,
-                    columns: Optional[Tensor] = None, depth_range: Optional[Tuple[float, float]] = None
-                    ) -> Optional[Tensor]:
+                    depth_range: Optional[Tuple[float, float]] = None) -> Optional[Tensor]:
     """How many of each box detection's pixels land in each cell, (K, n_cells) of ``dtype``: the dense write's
     ``object_pixel_weights(...)`` summed per cell, exactly, without a (K, H * W) pass.
 
@@ -225,7 +224,6 @@ def box_cell_counts(boxes: Tensor, depth: Tensor, valid: Tensor, cell_index: Ten
             value in ``[-1, n_cells]``.
         n_cells: cells of the frame.
         depth_tolerance: metres.
-        columns: (C,) int64, return only these cells' columns, (K, C).
         depth_range: ``(lo, hi)`` metres holding every depth with a return (``(0, max_depth)``), to bin depths
             without a pass for their extremes; any range gives the same counts.
 
@@ -234,9 +232,8 @@ def box_cell_counts(boxes: Tensor, depth: Tensor, valid: Tensor, cell_index: Ten
     H, W = depth.shape
     dev = depth.device
     K = int(boxes.shape[0])
-    n_out = n_cells if columns is None else int(columns.numel())
     if K == 0 or depth_tolerance < 0:
-        return torch.zeros(K, n_out, dtype=dtype, device=dev)  # no pixel is within a negative tolerance
+        return torch.zeros(K, n_cells, dtype=dtype, device=dev)  # no pixel is within a negative tolerance
     in_u, in_v = box_spans(boxes.to(dev), H, W)
     grid = _BoxGrid(in_u, in_v)
     if grid.count * 17 > _TABLE_LIMIT:
@@ -286,6 +283,6 @@ def box_cell_counts(boxes: Tensor, depth: Tensor, valid: Tensor, cell_index: Ten
     keys.index_copy_(0, fix, class_key.index_select(0, rect * n_seg + segment).mul_(2))
     keys.bitwise_right_shift_(1).add_(cell_index.to(torch.int32))
     per_signature = torch.bincount(keys, minlength=signatures.shape[0] * stride).view(-1, stride)
-    per_signature = per_signature[:, 1:n_cells + 1] if columns is None else per_signature.index_select(1, columns + 1)
+    per_signature = per_signature[:, 1:n_cells + 1]
     counts = signatures.t().to(torch.float64) @ per_signature.to(torch.float64)  # integer sums: exact in float64
     return counts.to(dtype)

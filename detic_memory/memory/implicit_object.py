@@ -129,8 +129,10 @@ class ImplicitObjectMemory(SpatialMemory):
         if obs.masks is None:  # box-only detections: no (objects x pixels) pass (box_write.py), the same counts
             boxes = obs.boxes.to(device=depth.device, dtype=torch.float32).index_select(0, keep.to(depth.device))
             bounded = self.max_depth is not None and math.isfinite(self.max_depth)
-            counts = box_cell_counts(boxes, depth, pc.valid[b], frame.slot, frame.n_slots, self.depth_tolerance, work,
-                                     columns=frame.cell_slot, depth_range=(0.0, self.max_depth) if bounded else None)
+            # each pixel's cell, int32, cells.numel() without a return (a compact table for the per-cell counting)
+            index = frame.index(missing=cells.numel(), dtype=torch.int32)
+            counts = box_cell_counts(boxes, depth, pc.valid[b], index, cells.numel(), self.depth_tolerance, work,
+                                     depth_range=(0.0, self.max_depth) if bounded else None)
         if counts is None:  # masks (or too many distinct boxes): dense over (objects, pixels)
             owned = object_pixel_weights(obs, keep, depth, pc.valid[b], self.depth_tolerance, work)
             # a pixel without a return (index -1) is owned by none and adds 0 to cell 0
