@@ -27,7 +27,8 @@ computation's exactly. When the grid or the signature table would be too large f
 """
 from __future__ import annotations
 
-from typing import Optional, Tuple
+import math
+from typing import Optional, Tuple, Union
 
 import torch
 from torch import Tensor
@@ -69,29 +70,29 @@ class _BoxGrid:
         return key
 
 
-def _depth_scale(d: Tensor, ok: Tensor, depth_range, bins: int) -> Tuple[Tensor, Tensor]:
+def _depth_scale(d: Tensor, ok: Tensor, depth_range, bins: int) -> Tuple[Union[Tensor, float], Union[Tensor, float]]:
     """``lo`` and ``scale`` of the binning (:func:`_bin_of`): ``bins`` bins between ``depth_range`` (a bound on the
     depths of the pixels with a return; any bound is exact, a tight one leaves fewer pixels per bin), or between the
     extremes of the depths of the pixels ``ok`` when it is ``None``."""
-    if depth_range is None:
-        inf = torch.tensor(float("inf"), dtype=d.dtype, device=d.device)
-        lo, hi = torch.where(ok, d, inf).min(), torch.where(ok, d, -inf).max()
-    else:
-        lo, hi = (torch.tensor(float(x), dtype=torch.float32, device=d.device) for x in depth_range)
+    if depth_range is not None:  # numbers: one scalar each for every pass
+        lo, hi = float(depth_range[0]), float(depth_range[1])
+        return lo, bins / (hi - lo if math.isfinite(hi - lo) and hi > lo else 1.0)
+    inf = torch.tensor(float("inf"), dtype=d.dtype, device=d.device)
+    lo, hi = torch.where(ok, d, inf).min(), torch.where(ok, d, -inf).max()
     lo = torch.where(torch.isfinite(lo), lo, torch.zeros_like(lo)).to(torch.float32)
     span = (hi - lo).to(torch.float32)
     span = torch.where(torch.isfinite(span) & (span > 0), span, torch.ones_like(span))
     return lo, bins / span
 
 
-def _bin_of(x: Tensor, lo: Tensor, scale: Tensor, top: int) -> Tensor:
+def _bin_of(x: Tensor, lo, scale, top: int) -> Tensor:
     """A non-decreasing function of float32 ``x`` into ``[0, top]`` (int32): ``floor((x - lo) scale)`` clamped.
     Comparing bins orders values (a value in a lower bin is smaller), ties aside; the pixels and the band edges are
     binned by this one function (the same two IEEE operations), so their bins compare consistently."""
     return (x - lo).mul_(scale).clamp_(min=0, max=top).to(torch.int32)  # truncation = floor on x >= 0
 
 
-def _pixel_keys(d: Tensor, ok: Tensor, lo: Tensor, scale: Tensor, bins: int, grid: _BoxGrid) -> Tensor:
+def _pixel_keys(d: Tensor, ok: Tensor, lo, scale, bins: int, grid: _BoxGrid) -> Tensor:
     """Each pixel's (rectangle, bin), ``rectangle * (bins + 1) + bin`` (int32): the pixels ``ok`` (bool, with a
     return) in bins ``[0, bins - 1]``, the others in bin ``bins`` (whatever their depth: NaN, +-inf or any number),
     by integer arithmetic on the whole image."""
@@ -171,20 +172,18 @@ def band_limits(m: Tensor, tolerance: float, steps: int = 2) -> Tuple[Tensor, Te
     an edge (near ``m - tolerance = 0`` the floats are far denser than the differences' rounding), by bisection over
     the floats between m (inside) and ``m -/+ (2 tolerance + 1)`` (outside). ``tolerance >= 0``."""
     m = m.to(torch.float32)
-    up, down = torch.tensor(float("inf"), device=m.device), torch.tensor(float("-inf"), device=m.device)
-    lo, hi = m - tolerance, m + tolerance
+    K = m.numel()
+    mm = torch.cat([m, m])  # the lower edges, then the upper ones
+    inf = torch.full((K,), float("inf"), device=m.device)
+    outward = torch.cat([-inf, inf])
+    edge = mm + torch.cat([-inf.new_ones(K), inf.new_ones(K)]) * tolerance  # m - tolerance, m + tolerance
     for _ in range(steps):  # into the band, then out to its edge
-        lo = torch.where(_in_band(lo, m, tolerance), lo, torch.nextafter(lo, up))
-        hi = torch.where(_in_band(hi, m, tolerance), hi, torch.nextafter(hi, down))
+        edge = torch.where(_in_band(edge, mm, tolerance), edge, torch.nextafter(edge, -outward))
     for _ in range(steps):
-        below, above = torch.nextafter(lo, down), torch.nextafter(hi, up)
-        lo = torch.where(_in_band(below, m, tolerance), below, lo)
-        hi = torch.where(_in_band(above, m, tolerance), above, hi)
-    edge = torch.cat([lo, hi])
-    mm = torch.cat([m, m])
-    outward = torch.cat([torch.nextafter(lo, down), torch.nextafter(hi, up)])
-    if bool((_in_band(edge, mm, tolerance) & ~_in_band(outward, mm, tolerance)).all()):
-        return lo, hi
+        beyond = torch.nextafter(edge, outward)
+        edge = torch.where(_in_band(beyond, mm, tolerance), beyond, edge)
+    if bool((_in_band(edge, mm, tolerance) & ~_in_band(torch.nextafter(edge, outward), mm, tolerance)).all()):
+        return edge[:K], edge[K:]
     # bisection: `inside` keeps a float in the band, `outside` one past it; 33 halvings close any float32 gap
     reach = 2.0 * tolerance + 1.0
     inside = _ordered(mm)
