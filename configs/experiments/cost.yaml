@@ -4,4 +4,4 @@ description: >
   weights without memory, frames interleaved in one run; the time per stage, the storage per area observed, the
   growth with the map, a training step and the precomputation's throughput (tools/benchmark_memory.py).
 kind: benchmark
-frames: 20  # medians of 20 frames: single frames vary by up to +-20 % on a shared machine
+frames: 30  # medians of 30 frames: single frames vary by up to +-20 % on a shared machine
