@@ -310,6 +310,33 @@ def test_swapping_to_synonym_embeddings_needs_no_code_change():
         assert torch.allclose(original[i], swapped[i]) == same_word, name
 
 
+def test_a_resized_frame_writes_its_detections_at_the_input_resolution():
+    # the predictor resizes 96x128 frames to 64x85: the memory writes against the resized depth, so the boxes it
+    # writes are the detector's at 64x85, not the output's at 96x128 (which Detectron2's postprocessing scales in place)
+    cfg = faster_rcnn_cfg()
+    cfg.MODEL.MEMORY.ENABLED = True
+    cfg.INPUT.MIN_SIZE_TEST = 64
+    torch.manual_seed(0)
+    predictor = EmbodiedPredictor(cfg)
+    written = []
+    write = predictor.model.memory.write
+
+    def spy(states, depth, intrinsics, pose, observations):
+        written.append((depth.shape[-2:], observations[0].boxes.clone()))
+        return write(states, depth, intrinsics, pose, observations)
+
+    predictor.model.memory.write = spy
+    f = frame("kitchen")
+    out = predictor(f["image"].permute(1, 2, 0).numpy().astype(np.uint8), f["depth"].numpy(), K.numpy(),
+                    f["pose"].numpy(), stream_id="kitchen")
+    (depth_size, boxes), = written
+    assert tuple(depth_size) == (64, 96)  # 64 x 85, padded to the FPN's multiple of 32
+    assert out.image_size == (H, W) and len(out) == len(boxes) > 0
+    assert float(boxes[:, 2].max()) <= 85 + 1e-3 and float(boxes[:, 3].max()) <= 64 + 1e-3
+    scale = torch.tensor([128 / 85, 96 / 64, 128 / 85, 96 / 64])  # the output is the input scaled back
+    torch.testing.assert_close(boxes * scale, out.pred_boxes.tensor, atol=1e-3, rtol=1e-5)
+
+
 def test_embodied_predictor_save_load_predict_is_identical(tmp_path):
     cfg = faster_rcnn_cfg()
     cfg.MODEL.MEMORY.ENABLED = True

@@ -106,6 +106,14 @@ def check_geometry(index: int, item: dict, persist: str = "scene"):
     return depth, intrinsics, pose
 
 
+def _with_own_boxes(inst: Instances) -> Instances:
+    """The same detections with a copy of their boxes (the other fields shared)."""
+    out = Instances(inst.image_size, **inst.get_fields())
+    if out.has("pred_boxes"):
+        out.pred_boxes = out.pred_boxes.clone()
+    return out
+
+
 @META_ARCH_REGISTRY.register()
 class EmbodiedDetector:
     """``MODEL.MEMORY.BASE_META_ARCHITECTURE`` with spatial memory (see the module docstring).
@@ -279,7 +287,9 @@ class EmbodiedDetector:
         scored = self._scored_box_features.take() if self._scored_box_features is not None else None
         for inst, z in zip(instances, compute_object_embeddings(roi_heads, context.features, instances, scored)):
             inst.pred_embeddings = z
-        context.detections = instances
+        # what the memory writes, at the input resolution: the base model's postprocessing scales and clips its
+        # output boxes in place (detector_postprocess), which would otherwise move these to the output resolution
+        context.detections = [_with_own_boxes(inst) for inst in instances]
         return None
 
     def _write_pixels(self, context: MemoryContext):
