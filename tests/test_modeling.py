@@ -337,6 +337,37 @@ def test_a_resized_frame_writes_its_detections_at_the_input_resolution():
     torch.testing.assert_close(boxes * scale, out.pred_boxes.tensor, atol=1e-3, rtol=1e-5)
 
 
+@pytest.mark.parametrize("min_size", [H, 64])
+def test_mask_writes_take_the_outputs_masks_only_where_they_are_what_the_write_pastes(min_size, monkeypatch):
+    # Mask R-CNN (ResNet-18, random weights): the write's masks are the mask head's, pasted in the detections' boxes at
+    # the depth's resolution. At scale 1 the output's masks are those (taken, not pasted again); resized (96x128 ->
+    # 64x85) they are not, and the write pastes its own. Either way the memory equals one written from its own paste.
+    from detic_memory.modeling import embodied_detector
+
+    cfg = faster_rcnn_cfg()
+    cfg.merge_from_file(model_zoo.get_config_file("COCO-InstanceSegmentation/mask_rcnn_R_50_FPN_1x.yaml"))
+    cfg.MODEL.WEIGHTS = ""
+    cfg.MODEL.RESNETS.DEPTH, cfg.MODEL.RESNETS.RES2_OUT_CHANNELS = 18, 64
+    cfg.MODEL.ROI_HEADS.NUM_CLASSES = 3
+    cfg.MODEL.MEMORY.ENABLED = True
+    cfg.INPUT.MIN_SIZE_TEST = min_size
+    torch.manual_seed(0)
+    predictor = EmbodiedPredictor(cfg)
+    f = frame("kitchen")
+    args = (f["image"].permute(1, 2, 0).numpy().astype(np.uint8), f["depth"].numpy(), K.numpy(), f["pose"].numpy())
+    taken = []
+    original = embodied_detector._output_masks
+    monkeypatch.setattr(embodied_detector, "_output_masks", lambda *a: taken.append(original(*a)) or taken[-1])
+    predictor(*args, stream_id="kitchen")
+    assert len(taken) == 1 and (taken[0] is not None) == (min_size == H)
+    monkeypatch.setattr(embodied_detector, "_output_masks", lambda *a: None)  # always paste
+    predictor(*args, stream_id="pasted")
+    got, want = predictor.model.memory_store.get("kitchen"), predictor.model.memory_store.get("pasted")
+    assert torch.equal(got.cells(), want.cells())
+    assert torch.equal(got.cell_values(normalise=False), want.cell_values(normalise=False))
+    assert got.cell_values(normalise=False).abs().sum() > 0
+
+
 def test_embodied_predictor_save_load_predict_is_identical(tmp_path):
     cfg = faster_rcnn_cfg()
     cfg.MODEL.MEMORY.ENABLED = True

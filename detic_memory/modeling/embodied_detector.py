@@ -114,6 +114,24 @@ def _with_own_boxes(inst: Instances) -> Instances:
     return out
 
 
+def _output_masks(inst: Instances, output, size) -> Optional[torch.Tensor]:
+    """The masks the write would paste for ``inst`` (its mask head's, in its boxes, at threshold 0.5, on a canvas of
+    ``size``), taken from the model's output where Detectron2's postprocessing pasted exactly those: the output at
+    the input's resolution (scale 1) with the same boxes, less the empty ones it drops. ``None`` otherwise."""
+    out = output.get("instances") if isinstance(output, dict) else None
+    if out is None or not out.has("pred_masks") or tuple(out.image_size) != tuple(inst.image_size):
+        return None
+    masks = out.pred_masks
+    keep = inst.pred_boxes.nonempty()
+    if masks.dim() != 3 or masks.dtype != torch.bool or len(out) != int(keep.sum()):
+        return None
+    if not torch.equal(out.pred_boxes.tensor, inst.pred_boxes.tensor[keep]):
+        return None
+    pasted = torch.zeros(len(inst), *size, dtype=torch.bool, device=masks.device)
+    pasted[keep, : masks.shape[1], : masks.shape[2]] = masks  # an empty box pastes nothing
+    return pasted
+
+
 @META_ARCH_REGISTRY.register()
 class EmbodiedDetector:
     """``MODEL.MEMORY.BASE_META_ARCHITECTURE`` with spatial memory (see the module docstring).
@@ -252,7 +270,9 @@ class EmbodiedDetector:
             self._write_pixels(context)
         elif not self.training:
             self._write_objects(context, self._oracle_detections(context, batched_inputs) if self.memory_oracle
-                                else context.detections)
+                                else context.detections,
+                                # GeneralizedRCNN's postprocessing pastes the mask head's masks as the write does
+                                outputs if isinstance(self, GeneralizedRCNN) and not self.memory_oracle else None)
         elif self.memory_write_in_training:
             self._write_objects_in_training(batched_inputs)
         return outputs
@@ -370,10 +390,11 @@ class EmbodiedDetector:
         same = detections.pred_classes.to(self.device)[:, None] == gt.gt_classes[None, :]
         return (iou >= 0.5) & same
 
-    def _write_objects(self, context: MemoryContext, detections: Optional[List[Instances]]):
+    def _write_objects(self, context: MemoryContext, detections: Optional[List[Instances]], outputs=None):
         """Write the detections (Eq. 4-7) with the frame's depth, at every ``MODEL.MEMORY.WRITE_STRIDE``-th pixel of
         their masks or boxes (``MODEL.MEMORY.WRITE_REGION``); each with its z_o, or with its class's text embedding
-        (``MODEL.MEMORY.WRITTEN_FEATURE``)."""
+        (``MODEL.MEMORY.WRITTEN_FEATURE``). ``outputs``: the model's outputs for these detections, whose masks the
+        write takes where they are what it would paste (:func:`_output_masks`)."""
         if detections is None:
             raise RuntimeError("the ROI heads produced no detections to write (was the forward hook bypassed?)")
         classes = text_embeddings(self.roi_heads) if self.memory_written_feature == "class_embedding" else None
@@ -381,7 +402,7 @@ class EmbodiedDetector:
         height, width = context.depth.shape[-2:]
         depth, intrinsics = subsample_pixels(context.depth, context.intrinsics, stride)
         observations = []
-        for inst in detections:
+        for b, inst in enumerate(detections):
             masks = inst.pred_masks if self.memory_write_masks and inst.has("pred_masks") and len(inst) > 0 else None
             soft = masks is not None and masks.dim() == 4  # N x 1 x M x M masks of the mask head
             if masks is not None and not soft:  # image masks: padded as the depth is, sampled with it below
@@ -390,8 +411,10 @@ class EmbodiedDetector:
             obs = ObjectObservations(features=features, scores=inst.scores.detach(),
                                      masks=None if soft else masks, boxes=inst.pred_boxes.tensor.detach())
             obs = obs.subsample(stride)
-            if soft:  # pasted directly at the kept pixels
-                pasted = paste_masks_in_image(masks[:, 0], Boxes(obs.boxes), depth.shape[-2:], threshold=0.5)
+            if soft:  # pasted directly at the kept pixels (or the output's, pasted the same way already)
+                pasted = _output_masks(inst, outputs[b], depth.shape[-2:]) if outputs and stride == 1 else None
+                if pasted is None:
+                    pasted = paste_masks_in_image(masks[:, 0], Boxes(obs.boxes), depth.shape[-2:], threshold=0.5)
                 obs = ObjectObservations(obs.features, obs.scores, masks=pasted, boxes=obs.boxes)
             observations.append(obs)
         self.memory.write(context.states, depth, intrinsics, context.pose, observations)
