@@ -12,9 +12,9 @@ zero-initialised, so both arms detect the same boxes and do the same work after 
 
 Frames are a synthetic indoor walk (floor 1 m below the camera, walls 2.5-7 m away, 0.25 m between frames). The
 memory arm's stream starts from a memory written along 10 m or 200 m of path; base and memory frames are
-interleaved in one run (the machine may be shared) and each figure is a median over ``--frames`` frames. A ratio is
-the median of the per-frame ratios (each frame's two arms timed one after the other); the ratio of the two arms'
-medians is printed and recorded beside it.
+interleaved in one run (the machine may be shared; the base first on even frames and last on odd ones) and each
+figure is a median over ``--frames`` frames. A ratio is the median of the per-frame ratios (each frame's arms timed
+one after the other); the ratio of the two arms' medians is printed and recorded beside it.
 
 Sections (skip with --quick: only the first):
 1. the implicit object memory, box path (the headline ratio) and mask path (``MODEL.MASK_ON True``), with the time
@@ -254,10 +254,17 @@ def compare(base, arms, frames, K, device, warmup=2):
     detections = []
     for k, (rgb, depth, pose) in enumerate(frames):
         record = k >= warmup
-        t, out = timed_call(lambda: base(np.ascontiguousarray(rgb[:, :, ::-1])), device)
-        if record:
-            times["base"].append(t)
-            detections.append(len(out["instances"]))
+
+        def run_base():
+            t, out = timed_call(lambda: base(np.ascontiguousarray(rgb[:, :, ::-1])), device)
+            if record:
+                times["base"].append(t)
+                detections.append(len(out["instances"]))
+
+        # the base first on even frames, last on odd ones: a drift or an after-effect of the arm before (caches, the
+        # allocator, the clock) falls on both sides alike
+        if k % 2 == 0:
+            run_base()
         for name, (predictor, stream) in arms.items():
             timer = timers[name]
             with timer.embeddings():
@@ -267,6 +274,8 @@ def compare(base, arms, frames, K, device, warmup=2):
                 times[name].append(t)
                 for stage, value in split.items():
                     stages[name][stage].append(value)
+        if k % 2 == 1:
+            run_base()
     return times, stages, detections
 
 
