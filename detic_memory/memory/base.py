@@ -119,7 +119,7 @@ class SpatialMemory(nn.Module):
     def pixel_cell_coords(self, depth: Tensor, intrinsics: Tensor, pose: Tensor, size=None) -> PixelCells:
         return self.grid.pixel_cell_coords(depth, intrinsics, pose, size=size, max_depth=self.max_depth)
 
-    #: subclasses whose ``_cell_values`` can write into a preallocated ``out`` (no autograd) set this
+    #: subclasses whose values carry no autograd set this: their read fills one preallocated buffer (``out=``)
     _values_fill_out = False
 
     def read(
@@ -165,9 +165,9 @@ class SpatialMemory(nn.Module):
             out = torch.empty(B, D, P, dtype=torch.promote_types(dtype, torch.float32), device=depth.device)
         parts = []
         for b, st in enumerate(states):
-            table, column = self._frame_table(st, pc, b)  # (U + 1, out_dim) values, the last zero; (P,) columns
+            table, column = self._frame_table(st, pc, b)  # (L + 1, out_dim) values, the last zero; (P,) rows
             dtype = torch.promote_types(weight.dtype, table.dtype)  # float16 storage computes in float32
-            projected = weight.to(dtype) @ table.to(dtype).t()  # (D, U + 1)
+            projected = weight.to(dtype) @ table.to(dtype).t()  # (D, L + 1)
             if track:
                 parts.append(projected.index_select(1, column))
             else:
@@ -216,9 +216,9 @@ class SpatialMemory(nn.Module):
     ) -> List[Tensor]:
         """Look up the cell of every feature pixel at every requested size and fill ``(B, out_dim, h, w)`` maps.
 
-        ``self._cell_values(state, rows, found, out)`` gets (U,) cell rows (-1 = never observed) and returns (U,
-        out_dim) values, zero where ``found`` is False; each cell the frame sees is looked up once for all sizes,
-        then spread to its pixels. The returned maps are channels-last in memory (views of one ``(B, sum h w, C)``
+        ``self._cell_values(state, rows, found, out)`` gets the rows of the cells the frame sees that hold a feature
+        row (``found`` all True) and returns their values; each such cell is valued once for all sizes, then spread
+        to its pixels (:meth:`_frame_table`). The returned maps are channels-last in memory (views of one ``(B, sum h w, C)``
         buffer: ``(B, h, w, C)`` storage viewed as ``(B, C, h, w)``, i.e. ``torch.channels_last``), which saves a
         transpose copy.
         """
