@@ -194,7 +194,7 @@ def band_limits(m: Tensor, tolerance: float, steps: int = 2) -> Tuple[Tensor, Te
         inside = torch.where(ok, mid, inside)
         outside = torch.where(ok, outside, mid)
     edge = _from_ordered(inside)
-    return edge[:m.numel()], edge[m.numel():]
+    return edge[:K], edge[K:]
 
 
 def _unique_columns(owners: Tensor) -> Tuple[Tensor, Tensor]:
