@@ -18,7 +18,7 @@ setup(
     description="Embodied object detection with an implicit object memory, as a Detectron2 plugin",
     long_description=open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "README.md")).read(),
     long_description_content_type="text/markdown",
-    packages=find_packages(include=["detic_memory", "detic_memory.*"]),
+    packages=find_packages(include=["detic_memory", "detic_memory.*", "embodied_bench", "embodied_bench.*"]),
     python_requires=">=3.9",
     # torch>=1.13 is the tested lower bound; detectron2 (not on PyPI) is not listed on purpose.
     install_requires=["torch>=1.13", "torchvision>=0.14"] + read_requirements("requirements.txt"),

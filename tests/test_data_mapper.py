@@ -12,7 +12,7 @@ from detic_memory.data.config import add_embodied_data_config
 from detic_memory.data.format import EmbodiedCocoWriter, encode_mask, write_depth_png
 from detic_memory.data.mapper import MAPPER_REGISTRY, EmbodiedDatasetMapper, build_dataset_mapper
 from detic_memory.data.register import load_embodied_json
-from detic_memory.synthetic.generate import generate_split
+from embodied_bench.synthetic.generate import generate_split
 from detic_memory.data.transforms import GeometryTransformError
 
 W, H = 96, 72

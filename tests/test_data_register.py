@@ -9,7 +9,7 @@ from detectron2.data import DatasetCatalog, MetadataCatalog
 from detic_memory.data import (add_embodied_data_config, build_embodied_test_loader, build_embodied_train_loader,
                                register_all_embodied_synthetic, register_embodied_dataset)
 from detic_memory.data.classes import PAPER_15_CLASSES
-from detic_memory.synthetic.generate import generate_split
+from embodied_bench.synthetic.generate import generate_split
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

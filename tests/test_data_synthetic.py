@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from detic_memory.data.format import decode_segmentation, load_json, read_depth
-from detic_memory.synthetic.generate import SPLITS, generate_split
-from detic_memory.synthetic.paths import camera_pose, largest_component
-from detic_memory.synthetic.scene import build_scene
-from detic_memory.synthetic.styles import style_for_split
+from embodied_bench.synthetic.generate import SPLITS, generate_split
+from embodied_bench.synthetic.paths import camera_pose, largest_component
+from embodied_bench.synthetic.scene import build_scene
+from embodied_bench.synthetic.styles import style_for_split
 from detic_memory.data.validate import validate_dataset
 
 W, H = 96, 72
@@ -115,7 +115,7 @@ def test_depth_of_floor_matches_camera_height():
     """A camera 1.25 m above the floor, looking horizontally: the floor at pixel row v is at depth
     1.25 f / (v - cy).  Nothing is seen beyond the floor, and in the most open view most of the image's lower
     background is floor at exactly that depth."""
-    from detic_memory.synthetic.render import Renderer
+    from embodied_bench.synthetic.render import Renderer
 
     scene = build_scene(np.random.default_rng(0), style_for_split("train"))
     free = np.argwhere(largest_component(scene.nav_free))

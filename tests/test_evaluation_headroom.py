@@ -1,7 +1,7 @@
 """detection_headroom against a hand-made walk."""
 import pytest
 
-from detic_memory.evaluation.headroom import detection_headroom
+from embodied_bench.headroom import detection_headroom
 
 A, B = [0.0, 0.0, 10.0, 10.0], [20.0, 20.0, 30.0, 30.0]
 

@@ -10,10 +10,10 @@ import torch
 import yaml
 from PIL import Image
 
-from detic_memory.experiments import load_experiment, run_experiment, summarize, write_report
-from detic_memory.experiments.report import noise_factor
-from detic_memory.experiments.runner import ExperimentRunner
-from detic_memory.experiments.spec import BenchmarkSpec
+from embodied_bench.experiments import load_experiment, run_experiment, summarize, write_report
+from embodied_bench.experiments.report import noise_factor
+from embodied_bench.experiments.runner import ExperimentRunner
+from embodied_bench.experiments.spec import BenchmarkSpec
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BASE = "configs/synthetic/Detic-C2_R18_Synthetic.yaml"
@@ -299,7 +299,7 @@ def results_file(tmp_path, rows, name="hand"):
 
 def test_precomputed_memory_is_shared_by_arms_that_write_the_same_memory():
     from detic_memory.engine import load_config
-    from detic_memory.experiments.runner import memory_write_config
+    from embodied_bench.experiments.runner import memory_write_config
 
     config = "configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml"
 
@@ -434,7 +434,7 @@ def test_run_experiments_tool_report_only(tmp_path):
 
 
 def test_the_commit_stamp_ignores_the_results_the_harness_writes(tmp_path):
-    from detic_memory.provenance import git_commit
+    from embodied_bench.provenance import git_commit
 
     def git(*args):
         subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path, check=True,

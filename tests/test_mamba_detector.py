@@ -7,7 +7,7 @@ import torch
 
 from detic_memory.data import register_embodied_dataset
 from detic_memory.engine import EmbodiedTrainer, load_config, memory_parameter_names
-from detic_memory.synthetic.generate import generate_split
+from embodied_bench.synthetic.generate import generate_split
 from tests.test_training import REPO, TINY
 
 MAMBA = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_Mamba.yaml")

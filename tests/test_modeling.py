@@ -494,7 +494,7 @@ def test_the_predictor_hands_the_model_the_mappers_depth_and_intrinsics(tmp_path
     from detic_memory.data import register_embodied_dataset
     from detic_memory.data.format import read_depth, read_rgb
     from detic_memory.data.mapper import build_dataset_mapper
-    from detic_memory.synthetic.generate import generate_split
+    from embodied_bench.synthetic.generate import generate_split
 
     folder = tmp_path / "split"
     generate_split(str(folder), "test", 1, 1, 1, (96, 72), seed=4, progress=False)

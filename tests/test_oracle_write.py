@@ -12,7 +12,7 @@ from detectron2.structures import Boxes, Instances
 
 from detic_memory import add_detic_memory_config, build_model
 from detic_memory.data import build_dataset_mapper, register_embodied_dataset
-from detic_memory.synthetic.generate import generate_split
+from embodied_bench.synthetic.generate import generate_split
 from detic_memory.geometry import pose_from_xyz_theta
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -11,7 +11,7 @@ from detectron2.checkpoint import DetectionCheckpointer
 
 from detic_memory.data import build_embodied_test_loader, register_embodied_dataset
 from detic_memory.data.classes import PAPER_15_CLASSES
-from detic_memory.synthetic.generate import generate_split
+from embodied_bench.synthetic.generate import generate_split
 from detic_memory.engine import (EmbodiedTrainer, load_config, memory_parameter_names, memory_reading_disabled,
                                  precompute_memory, read_eval_records, select_checkpoint)
 from detic_memory.modeling import MemoryStore

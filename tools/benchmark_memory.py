@@ -56,7 +56,7 @@ from detic_memory.geometry import (  # noqa: E402
 )
 from detic_memory.memory import ObjectObservations  # noqa: E402
 from detic_memory.modeling import embodied_detector  # noqa: E402
-from detic_memory.provenance import git_commit  # noqa: E402
+from embodied_bench.provenance import git_commit  # noqa: E402
 from detic_memory.io import atomic_write_json as write_json  # noqa: E402
 from detic_memory.paths import PROJECT_ROOT  # noqa: E402
 from detic_memory.predictor import EmbodiedPredictor  # noqa: E402

@@ -27,7 +27,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from detic_memory.synthetic.generate import SPLITS, generate_split, scene_id_for  # noqa: E402
+from embodied_bench.synthetic.generate import SPLITS, generate_split, scene_id_for  # noqa: E402
 
 
 def parse_size(text):
@@ -85,7 +85,7 @@ def export_tum(args) -> int:
     import shutil
     import tempfile
 
-    from detic_memory.synthetic.export_tum import export_tum_folder
+    from embodied_bench.synthetic.export_tum import export_tum_folder
 
     parent = os.path.dirname(os.path.abspath(args.output))
     os.makedirs(parent, exist_ok=True)
@@ -98,7 +98,7 @@ def export_tum(args) -> int:
             sid = scene_id_for(args.split, s)
             split_json = os.path.join(rendered, "annotations.json")
             if args.substeps > 1:  # one smooth walk of the scene (the visits renderer, a single visit)
-                from detic_memory.synthetic.visits import render_visits
+                from embodied_bench.synthetic.visits import render_visits
 
                 made = render_visits(os.path.join(rendered, sid), scene_index=s, split=args.split, seed=args.seed,
                                      visits=1, frames_per_visit=args.episodes_per_scene * args.frames_per_episode,

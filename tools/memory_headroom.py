@@ -6,7 +6,7 @@
 For each model, seed and split: the fine-tuned model of ``tools/run_experiments.py`` (trained first if it is not
 cached) walks the split under the protocol, and every ground-truth object of every frame is counted as found (seen
 before, or first time), recoverable (missed now, found earlier in the walk) or never seen
-(:mod:`detic_memory.evaluation.headroom`). Writes ``docs/results/headroom/<experiment>.json`` (docs/results.md shows it) and prints a table of
+(:mod:`embodied_bench.headroom`). Writes ``docs/results/headroom/<experiment>.json`` (docs/results.md shows it) and prints a table of
 medians [min-max] over seeds.
 """
 import argparse
@@ -23,11 +23,11 @@ sys.path.insert(0, REPO)
 
 import detic_memory  # noqa: E402,F401  (registers the plugin)
 from detic_memory.engine import EmbodiedTrainer  # noqa: E402
-from detic_memory.evaluation.headroom import HEADROOM_KEYS, HeadroomEvaluator  # noqa: E402
-from detic_memory.experiments import load_experiment  # noqa: E402
-from detic_memory.experiments.report import summarize  # noqa: E402
-from detic_memory.experiments.runner import ExperimentRunner  # noqa: E402
-from detic_memory.provenance import git_commit  # noqa: E402
+from embodied_bench.headroom import HEADROOM_KEYS, HeadroomEvaluator  # noqa: E402
+from embodied_bench.experiments import load_experiment  # noqa: E402
+from embodied_bench.experiments.report import summarize  # noqa: E402
+from embodied_bench.experiments.runner import ExperimentRunner  # noqa: E402
+from embodied_bench.provenance import git_commit  # noqa: E402
 from detic_memory.io import atomic_write  # noqa: E402
 
 

@@ -5,7 +5,7 @@ and AP50 per visit for the base, memory reset per visit, memory kept, and memory
     python tools/visits_experiment.py main      # the fine-tuned arms of configs/experiments/main.yaml
 
 Writes docs/results/visits/<experiment>.json and regenerates docs/results.md. Renders and runs are kept under
-output/experiments/<experiment>/visits/ (see detic_memory/experiments/visits.py).
+output/experiments/<experiment>/visits/ (see embodied_bench/experiments/visits.py).
 """
 import argparse
 import os
@@ -19,8 +19,8 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
 import detic_memory  # noqa: E402,F401  (registers the plugin)
-from detic_memory.experiments import load_experiment, write_report  # noqa: E402
-from detic_memory.experiments.visits import run_visits  # noqa: E402
+from embodied_bench.experiments import load_experiment, write_report  # noqa: E402
+from embodied_bench.experiments.visits import run_visits  # noqa: E402
 from detic_memory.io import atomic_write_json  # noqa: E402
 
 

@@ -1,5 +1,5 @@
 """Embodied RGB-D episode data: format, validation, Detectron2 registration, mapper, samplers, loaders and
-converters (the synthetic scene generator is its own package, :mod:`detic_memory.synthetic`).
+converters (the synthetic scene generator is its own package, :mod:`embodied_bench.synthetic`).
 
 Importing this package registers ``EmbodiedDatasetMapper`` (``MAPPER_REGISTRY``, selected by
 ``cfg.INPUT.DATASET_MAPPER_NAME``) and the builtin synthetic splits ``embodied_synthetic_{train,val,test,ood}``

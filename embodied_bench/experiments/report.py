@@ -16,8 +16,8 @@ import os
 import statistics
 from typing import Dict, List, Optional, Sequence
 
-from ..data.config import PAPER_NOISE
-from ..io import atomic_write
+from detic_memory.data.config import PAPER_NOISE
+from detic_memory.io import atomic_write
 
 __all__ = ["load_results", "summarize", "write_report"]
 

@@ -40,7 +40,7 @@ def _instance_boxes(scene: Scene) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def movable_instances(scene: Scene, classes=MOVABLE_CLASSES) -> List[int]:
     """Instances of ``classes`` standing on the floor with no other object's primitive resting on or above them."""
-    from ..data.classes import PAPER_15_CLASSES
+    from detic_memory.data.classes import PAPER_15_CLASSES
 
     wanted = np.array([PAPER_15_CLASSES.index(c) + 1 for c in classes])
     ids, lo, hi = _instance_boxes(scene)

@@ -14,7 +14,7 @@ from typing import Dict, Optional
 import numpy as np
 import torch
 
-from ..geometry import intrinsics_from_fov
+from detic_memory.geometry import intrinsics_from_fov
 from .objects import BOX, CYLINDER, ELLIPSOID
 from .scene import WALL_MATERIAL, Scene
 from .styles import Pattern

@@ -17,8 +17,8 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 from PIL import Image
 
-from ..data.classes import PAPER_15_CLASSES
-from ..data.format import EmbodiedCocoWriter, encode_mask, mask_to_xywh, write_depth_png
+from detic_memory.data.classes import PAPER_15_CLASSES
+from detic_memory.data.format import EmbodiedCocoWriter, encode_mask, mask_to_xywh, write_depth_png
 from .paths import largest_component, sample_episode
 from .render import Renderer
 from .scene import build_scene
@@ -182,7 +182,7 @@ def generate_split_cached(output: str, split: str, scenes: int, episodes_per_sce
     them next to ``annotations.json``). Returns True when it generated the split."""
     import json
 
-    from ..io import atomic_write
+    from detic_memory.io import atomic_write
 
     key = dict(split=split, scenes=scenes, episodes=episodes_per_scene, frames=frames_per_episode, size=list(size),
                seed=seed)

@@ -15,10 +15,10 @@ from typing import Dict, Optional
 
 import numpy as np
 
-from ..data.converters.conventions import matrix_to_quat_xyzw
-from ..data.format import EmbodiedCocoWriter, load_json, read_depth, write_depth_png
-from ..data.register import episode_sort_key
-from ..io import atomic_write
+from detic_memory.data.converters.conventions import matrix_to_quat_xyzw
+from detic_memory.data.format import EmbodiedCocoWriter, load_json, read_depth, write_depth_png
+from detic_memory.data.register import episode_sort_key
+from detic_memory.io import atomic_write
 
 __all__ = ["export_tum_folder"]
 

@@ -1,7 +1,7 @@
 """Where a result comes from: the commit of the code that produced it."""
 import subprocess
 
-from .paths import PROJECT_ROOT
+from detic_memory.paths import PROJECT_ROOT
 
 __all__ = ["git_commit"]
 

@@ -7,7 +7,7 @@ times (two clockwise, one anti-clockwise) with some objects moved (Section VI).
 - visit 1: the scene as built, walked along a path of random episodes made smooth as a robot's camera records it
   (``substeps`` frames for each step of the path: consecutive frames overlap, as the paper's 16 Hz recordings do,
   and the object-recall task's 5-consecutive-frame rule can be met), cut to ``frames_per_visit`` frames;
-- visit 2: ``swaps`` pairs of movable objects swapped (:func:`~detic_memory.synthetic.rearrange.swap_objects`),
+- visit 2: ``swaps`` pairs of movable objects swapped (:func:`~embodied_bench.synthetic.rearrange.swap_objects`),
   the same path;
 - visit 3: ``swaps`` more pairs swapped, the path walked backwards (the camera turned to face the other way).
 
@@ -21,8 +21,8 @@ from typing import Dict, List
 import numpy as np
 from PIL import Image
 
-from ..data.classes import PAPER_15_CLASSES
-from ..data.format import EmbodiedCocoWriter, write_depth_png
+from detic_memory.data.classes import PAPER_15_CLASSES
+from detic_memory.data.format import EmbodiedCocoWriter, write_depth_png
 from .generate import DEPTH_SCALE, SPLITS, frame_annotations, min_instance_area
 from .paths import interpolate_poses, largest_component, sample_episode
 from .rearrange import _instance_boxes, swap_objects

@@ -1,4 +1,4 @@
-"""Run an experiment (:mod:`detic_memory.experiments.spec`) and collect its numbers.
+"""Run an experiment (:mod:`embodied_bench.experiments.spec`) and collect its numbers.
 
 Stages, each cached under ``output/experiments/<name>/`` (the extended experiment's name for ``extends``) and
 reused when its inputs are the same (a stamp holds the full config it ran with; another config, or a missing output,
@@ -29,13 +29,13 @@ import torch
 import yaml
 from detectron2.checkpoint import DetectionCheckpointer
 
-from ..data import register_all_embodied_synthetic
+from detic_memory.data import register_all_embodied_synthetic
 from ..synthetic.generate import generate_split_cached
-from ..engine import EmbodiedTrainer, load_config, precompute_memory, read_eval_records, train_in_process
-from ..io import atomic_write_json
+from detic_memory.engine import EmbodiedTrainer, load_config, precompute_memory, read_eval_records, train_in_process
+from detic_memory.io import atomic_write_json
 from ..provenance import git_commit
-from ..config import KEYS_ADDED_LATER, MAMBA_TYPES, NOISE_KEYS
-from ..paths import PROJECT_ROOT
+from detic_memory.config import KEYS_ADDED_LATER, MAMBA_TYPES, NOISE_KEYS
+from detic_memory.paths import PROJECT_ROOT
 from .spec import ArmSpec, BenchmarkSpec, ExperimentSpec
 
 __all__ = ["ExperimentRunner", "run_experiment"]

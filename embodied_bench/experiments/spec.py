@@ -57,7 +57,7 @@ from typing import Dict, List, Optional, Sequence
 
 import yaml
 
-from ..paths import resolve_project_path
+from detic_memory.paths import resolve_project_path
 
 __all__ = ["SplitSpec", "BaseSpec", "FinetuneSpec", "ArmSpec", "EvaluationSpec", "ExperimentSpec", "BenchmarkSpec",
            "load_experiment"]
