@@ -13,7 +13,7 @@ compat.install_detectron2_stand_in()
 compat.install_centernet_fix()
 
 from . import data  # noqa: E402  (registers the mapper and the builtin synthetic splits)
-from .config import add_detic_memory_config, add_memory_config, add_zero_shot_config  # noqa: E402
+from .config import add_detic_memory_config  # noqa: E402
 from .modeling import EmbodiedDetector, MemoryBackbone, MemoryStore, build_model  # noqa: E402
 from .predictor import EmbodiedPredictor  # noqa: E402
 
@@ -21,8 +21,6 @@ __version__ = "0.1.0"
 
 __all__ = [
     "add_detic_memory_config",
-    "add_memory_config",
-    "add_zero_shot_config",
     "build_model",
     "EmbodiedDetector",
     "MemoryBackbone",

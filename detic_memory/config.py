@@ -1,4 +1,5 @@
-"""Config keys of the plugin, Detectron2 style: ``add_*_config(cfg)`` functions that add defaults.
+"""The plugin's config keys, Detectron2 style: one function, :func:`add_detic_memory_config`, adds every key with its
+default (each default is defined here, once, where its key is added).
 
 Typical use::
 
@@ -8,13 +9,11 @@ Typical use::
     cfg = get_cfg()
     add_detic_memory_config(cfg)       # all of the plugin's keys (and CenterNet2's, if installed)
     cfg.merge_from_file("configs/...yaml")
-    cfg.MODEL.MEMORY.ENABLED = True    # for detic_memory's tools and detic_memory.build_model
 
-Memory is on in either of two equivalent ways (:func:`memory_enabled`):
-
-- ``MODEL.META_ARCHITECTURE: EmbodiedDetector`` with ``MODEL.MEMORY.BASE_META_ARCHITECTURE`` the detector to make
-  embodied: Detectron2's own ``build_model`` (so ``DefaultTrainer`` and any project's ``train_net.py``) builds it;
-- ``MODEL.MEMORY.ENABLED: True``: ``detic_memory.build_model`` makes ``MODEL.META_ARCHITECTURE`` embodied.
+A config asks for memory with ``MODEL.META_ARCHITECTURE: EmbodiedDetector`` and names the detector it makes embodied
+in ``MODEL.MEMORY.BASE_META_ARCHITECTURE``: Detectron2's own ``build_model`` (so ``DefaultTrainer`` and any project's
+``train_net.py``) builds it. ``MODEL.MEMORY.ENABLED True`` is a shorthand of this project's tools and of
+:func:`detic_memory.build_model`: it makes ``MODEL.META_ARCHITECTURE`` itself embodied (:func:`memory_enabled`).
 """
 from detectron2.config import CfgNode as CN
 
@@ -29,36 +28,20 @@ PAPER_MEMORY_WEIGHTS = {
 }
 MEMORY_TYPES = ("implicit_object", "explicit_object", "implicit_pixel", "mamba", "mamba_pixel")
 MAMBA_TYPES = ("mamba", "mamba_pixel")
-ORACLE_WRITES = ("", "model_embedding", "text_embedding", "matched_text_embedding", "true_positive_text_embedding")
+OBJECT_MEMORY_TYPES = ("implicit_object", "explicit_object")
 PERSIST_MODES = ("scene", "episode")
 OBJECT_EMBEDDINGS = ("scored", "final_box")
-WRITTEN_FEATURES = ("object_embedding", "class_embedding")
 WRITE_REGIONS = ("auto", "box")
-# Keys added after configs were first saved (by trainings, in checkpoints' folders), with the value a config saved
-# before the key existed behaved as: a saved config without the key is read with that value, not today's default.
-KEYS_ADDED_LATER = {
-    "MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES": False,
-    "MODEL.MEMORY.OBJECT_EMBEDDING": "final_box",
-    "MODEL.MEMORY.WRITE_STRIDE": 1,
-    "MODEL.MEMORY.STORAGE_DTYPE": "float32",
-    "MODEL.MEMORY.WRITTEN_FEATURE": "object_embedding",
-    "MODEL.MEMORY.DECAY": 1.0,
-    "MODEL.MEMORY.MIN_OCCUPANCY": 0.0,
-    "MODEL.MEMORY.WRITE_REGION": "auto",
-}
 STORAGE_DTYPES = ("float32", "float16")
 NOISE_KEYS = ("DEPTH_STD", "POSITION_STD", "HEADING_STD")
 
 
-def add_memory_config(cfg):
-    """Add ``MODEL.MEMORY.*``, ``SOLVER.MEMORY_LR_FACTOR`` and ``SOLVER.MEMORY_ONLY_ITERS`` (no-op for keys that
-    exist)."""
-    if "MEMORY" in cfg.MODEL:
-        return cfg
+def _add_memory_keys(cfg):
+    """``MODEL.MEMORY.*``, ``SOLVER.MEMORY_LR_FACTOR`` and ``SOLVER.MEMORY_ONLY_ITERS``."""
     cfg.MODEL.MEMORY = CN()
     m = cfg.MODEL.MEMORY
-    # Off: detic_memory.build_model(cfg) returns exactly the base model. MODEL.META_ARCHITECTURE
-    # "EmbodiedDetector" is memory on whatever this says.
+    # The shorthand of this project's tools and of detic_memory.build_model: True makes MODEL.META_ARCHITECTURE
+    # embodied. MODEL.META_ARCHITECTURE "EmbodiedDetector" (the shipped configs' way) is memory on whatever this says.
     m.ENABLED = False
     # With MODEL.META_ARCHITECTURE "EmbodiedDetector": the meta-architecture it makes embodied
     # (GeneralizedRCNN, Detic's CustomRCNN, ...; any with ROI box heads).
@@ -102,11 +85,6 @@ def add_memory_config(cfg):
     # kept from the forward pass, no extra work); "final_box" = the final box pooled again through the last stage's
     # box head (a second ROI pass).
     m.OBJECT_EMBEDDING = "scored"
-    # What the implicit object memory writes for each detection: "object_embedding" = its z_o (Eq. 4, the paper);
-    # "class_embedding" = the (L2-normalised) text embedding z_l of its predicted class, the vector its
-    # zero-shot classifier compares z_o with (beyond the paper: the write the text-embedding oracle makes, from the
-    # detector's own boxes and classes). Needs a box predictor with class text embeddings.
-    m.WRITTEN_FEATURE = "object_embedding"
     # The object memories write every WRITE_STRIDE-th pixel of the frame in each direction (the middle pixel of each
     # stride x stride block; its depth, mask value and box test as in the full image): 1 = every pixel (Eq. 5-7
     # exactly). A larger stride makes the write's cost fall with its square; each cell's average F is then taken
@@ -128,11 +106,6 @@ def add_memory_config(cfg):
     # weigh more against it, so that objects moved since are overwritten sooner. 1 = remember all (the paper).
     # Object memories only.
     m.DECAY = 1.0
-    # Occupancy gate of the implicit object memory (beyond the paper): a cell is read back only if an object was
-    # written there in at least this fraction of its views (W / V), so that detections one viewpoint makes and the
-    # others do not (false positives, mostly) are not read back. 0 = every cell (the paper). The explicit memory's
-    # OCCUPANCY_THRESH is the same fraction.
-    m.MIN_OCCUPANCY = 0.0
     # Sensor noise on the geometry (the paper's robustness experiment; 0 = none): Gaussian noise added to every depth
     # pixel (metres), to the camera position on the ground plane (metres, per frame) and to its heading about the up
     # axis (radians, per frame), before the frame's memory read and write -- at test, in training and when the memory
@@ -150,24 +123,6 @@ def add_memory_config(cfg):
     m.MAX_CELLS = 4_000_000
     # Initialisation of W_m: "zeros" (the wrapped model starts as the base model) or "xavier".
     m.PROJ_INIT = "zeros"
-    # In training, also write this batch's detections (an extra no-grad inference pass).
-    # Off: training reads memory states loaded from tools/precompute_memory.py, as the paper.
-    m.WRITE_IN_TRAINING = False
-    # Upper bounds (not for deployment): write ground truth instead of the detections, at test and when the
-    # memory is precomputed. "" = the detections (the method); "model_embedding" = the ground-truth boxes
-    # (masks when the dataset has them) with the model's own z_o of those boxes; "text_embedding" = the same
-    # pixels with the text embedding of their class; "matched_text_embedding" = as "text_embedding", but only the
-    # ground-truth objects the detector found in that frame (a detection of their class scoring above SCORE_THRESH
-    # with IoU >= 0.5): the detector's own finds with nothing wrong written; "true_positive_text_embedding" = the
-    # detector's own detections (their boxes and scores) that overlap a ground-truth object of their class by
-    # IoU >= 0.5, with their class's text embedding: its false positives left out. The data mappers then keep
-    # annotations at test.
-    m.ORACLE_WRITE = ""
-    # What a training frame does not read of its scene's precomputed memory. "": nothing (the paper: the whole
-    # scene, this frame's own detections included). "episode": what its own episode wrote -- each training frame
-    # reads the memory its scene's other episodes wrote, as a test frame reads memory written by other views,
-    # never by itself. The precomputation then also saves each episode's part (implicit object memory only).
-    m.PRECOMPUTED_EXCLUDE = ""
     # Memory file of tools/precompute_memory.py (the training scenes' memory written by the base
     # detector), loaded before training; "" = none (training starts from empty memories).
     m.PRECOMPUTED_PATH = ""
@@ -192,8 +147,9 @@ def add_memory_config(cfg):
     return cfg
 
 
-def add_zero_shot_config(cfg):
-    """Add the DETIC-style zero-shot classifier keys under ``MODEL.ROI_BOX_HEAD`` (Detic's names)."""
+def _add_zero_shot_keys(cfg):
+    """The DETIC-style zero-shot classifier's keys under ``MODEL.ROI_BOX_HEAD``, with Detic's names: each is added
+    unless Detic's own ``add_detic_config`` added it already."""
     h = cfg.MODEL.ROI_BOX_HEAD
     if "ZEROSHOT_WEIGHT_PATH" not in h:
         # .npy file, one row per class (C x D): text embeddings of the class names.
@@ -213,8 +169,8 @@ def add_zero_shot_config(cfg):
 
 
 def add_detic_memory_config(cfg):
-    """Add every key the plugin uses (memory, zero-shot head, embodied data and evaluation), and
-    CenterNet2's keys when ``centernet2`` is installed."""
+    """Add every key the plugin uses (memory, zero-shot head, embodied data and evaluation), and CenterNet2's keys
+    when ``centernet2`` is installed. Calling it again leaves the config as it is."""
     from .data.config import add_embodied_data_config
 
     try:
@@ -223,8 +179,9 @@ def add_detic_memory_config(cfg):
         add_centernet_config = None
     if add_centernet_config is not None and "CENTERNET" not in cfg.MODEL:
         add_centernet_config(cfg)
-    add_zero_shot_config(cfg)
-    add_memory_config(cfg)
+    _add_zero_shot_keys(cfg)
+    if "MEMORY" not in cfg.MODEL:
+        _add_memory_keys(cfg)
     add_embodied_data_config(cfg)
     return cfg
 
@@ -232,25 +189,37 @@ def add_detic_memory_config(cfg):
 EMBODIED_META_ARCHITECTURE = "EmbodiedDetector"
 
 
+def is_embodied_meta_architecture(name: str) -> bool:
+    """Whether ``name`` is ``EmbodiedDetector`` or another registered subclass of it (e.g. a benchmark's)."""
+    if name == EMBODIED_META_ARCHITECTURE:
+        return True
+    from detectron2.modeling import META_ARCH_REGISTRY
+
+    from .modeling.embodied_detector import EmbodiedDetector
+
+    registered = META_ARCH_REGISTRY.get(name) if name in META_ARCH_REGISTRY else None
+    return isinstance(registered, type) and issubclass(registered, EmbodiedDetector)
+
+
 def memory_enabled(cfg) -> bool:
-    """True when ``cfg`` builds a model with memory: ``MODEL.META_ARCHITECTURE EmbodiedDetector`` or
-    ``MODEL.MEMORY.ENABLED True``."""
-    if cfg.MODEL.META_ARCHITECTURE == EMBODIED_META_ARCHITECTURE:
+    """True when ``cfg`` builds a model with memory: ``MODEL.META_ARCHITECTURE EmbodiedDetector`` (or a registered
+    subclass of it), or the tools' shorthand ``MODEL.MEMORY.ENABLED True``."""
+    if is_embodied_meta_architecture(cfg.MODEL.META_ARCHITECTURE):
         return True
     return "MEMORY" in cfg.MODEL and bool(cfg.MODEL.MEMORY.ENABLED)
 
 
 def base_meta_architecture(cfg) -> str:
     """The name of the meta-architecture an embodied model of ``cfg`` wraps."""
-    if cfg.MODEL.META_ARCHITECTURE != EMBODIED_META_ARCHITECTURE:
+    if not is_embodied_meta_architecture(cfg.MODEL.META_ARCHITECTURE):
         return cfg.MODEL.META_ARCHITECTURE
     if "MEMORY" not in cfg.MODEL:
         raise KeyError(
-            "MODEL.META_ARCHITECTURE='EmbodiedDetector' needs detic_memory's config keys: call "
-            "detic_memory.add_detic_memory_config(cfg) (or add_memory_config) before merging the config file"
+            f"MODEL.META_ARCHITECTURE={cfg.MODEL.META_ARCHITECTURE!r} needs detic_memory's config keys: call "
+            "detic_memory.add_detic_memory_config(cfg) before merging the config file"
         )
     name = cfg.MODEL.MEMORY.BASE_META_ARCHITECTURE
-    if not name or name == EMBODIED_META_ARCHITECTURE:
+    if not name or is_embodied_meta_architecture(name):
         raise ValueError(
             f"MODEL.MEMORY.BASE_META_ARCHITECTURE={name!r}: name the meta-architecture that EmbodiedDetector makes "
             "embodied, e.g. 'GeneralizedRCNN' or Detic's 'CustomRCNN'"
@@ -270,6 +239,10 @@ def memory_weight(cfg):
     return PAPER_MEMORY_WEIGHTS[m.TYPE]
 
 
+def _number(value) -> bool:
+    return not isinstance(value, bool) and isinstance(value, (int, float))
+
+
 def check_memory_config(cfg):
     """Raise a clear error for invalid ``MODEL.MEMORY`` values."""
     m = cfg.MODEL.MEMORY
@@ -282,13 +255,8 @@ def check_memory_config(cfg):
             raise ValueError(f"MODEL.MEMORY.{key}={m[key]!r} must be > 0")
     if not 0 <= m.SCORE_THRESH <= 1:
         raise ValueError(f"MODEL.MEMORY.SCORE_THRESH={m.SCORE_THRESH!r} must be in [0, 1]")
-    if m.get("ORACLE_WRITE", "") not in ORACLE_WRITES:
-        raise ValueError(f"MODEL.MEMORY.ORACLE_WRITE={m.ORACLE_WRITE!r}: expected one of {ORACLE_WRITES}")
     if m.TYPE in MAMBA_TYPES:
-        if m.get("ORACLE_WRITE", ""):
-            raise ValueError(f"MODEL.MEMORY.ORACLE_WRITE={m.ORACLE_WRITE!r} writes to a ground-plane object memory, "
-                             f"not MODEL.MEMORY.TYPE={m.TYPE!r}'s feature banks")
-        if m.get("PRECOMPUTED_PATH", ""):
+        if m.PRECOMPUTED_PATH:
             raise ValueError(f"MODEL.MEMORY.TYPE={m.TYPE!r} fills its banks online (training writes each batch's "
                              "ground-truth pixels and proposals); it reads no MODEL.MEMORY.PRECOMPUTED_PATH")
         b = m.MAMBA
@@ -297,60 +265,28 @@ def check_memory_config(cfg):
                 raise ValueError(f"MODEL.MEMORY.MAMBA.{key}={b[key]!r} must be an integer >= 1")
         if not 0 <= b.WRITE_SCORE <= 1:
             raise ValueError(f"MODEL.MEMORY.MAMBA.WRITE_SCORE={b.WRITE_SCORE!r} must be in [0, 1]")
-    if m.get("ORACLE_WRITE", "") and m.TYPE == "implicit_pixel":
-        raise ValueError("MODEL.MEMORY.ORACLE_WRITE writes objects; the implicit pixel memory writes pixel features")
     if m.PROJ_INIT not in ("zeros", "xavier"):
         raise ValueError(f"MODEL.MEMORY.PROJ_INIT={m.PROJ_INIT!r}: expected 'zeros' or 'xavier'")
-    if not (isinstance(m.get("WRITE_STRIDE", 1), int) and m.get("WRITE_STRIDE", 1) >= 1):
+    if not (isinstance(m.WRITE_STRIDE, int) and m.WRITE_STRIDE >= 1):
         raise ValueError(f"MODEL.MEMORY.WRITE_STRIDE={m.WRITE_STRIDE!r} must be an integer >= 1")
-    if m.get("STORAGE_DTYPE", "float32") not in STORAGE_DTYPES:
+    if m.STORAGE_DTYPE not in STORAGE_DTYPES:
         raise ValueError(f"MODEL.MEMORY.STORAGE_DTYPE={m.STORAGE_DTYPE!r}: expected one of {STORAGE_DTYPES}")
-    if m.get("OBJECT_EMBEDDING", "scored") not in OBJECT_EMBEDDINGS:
+    if m.OBJECT_EMBEDDING not in OBJECT_EMBEDDINGS:
         raise ValueError(f"MODEL.MEMORY.OBJECT_EMBEDDING={m.OBJECT_EMBEDDING!r}: expected one of {OBJECT_EMBEDDINGS}")
-    decay = m.get("DECAY", 1.0)
-    if not (isinstance(decay, (int, float)) and 0 < decay <= 1):
-        raise ValueError(f"MODEL.MEMORY.DECAY={decay!r} must be in (0, 1] (1: no forgetting)")
-    if decay != 1 and m.TYPE not in ("implicit_object", "explicit_object"):
-        raise ValueError(f"MODEL.MEMORY.DECAY={decay!r} scales the object memories' M and V; MODEL.MEMORY.TYPE "
+    if not (_number(m.DECAY) and 0 < m.DECAY <= 1):
+        raise ValueError(f"MODEL.MEMORY.DECAY={m.DECAY!r} must be in (0, 1] (1: no forgetting)")
+    if m.DECAY != 1 and m.TYPE not in OBJECT_MEMORY_TYPES:
+        raise ValueError(f"MODEL.MEMORY.DECAY={m.DECAY!r} scales the object memories' M and V; MODEL.MEMORY.TYPE "
                          f"{m.TYPE!r} has neither")
-    noise = m.get("NOISE", {})
     for key in NOISE_KEYS:
-        value = noise.get(key, 0.0)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0 <= value < float("inf")):
+        value = m.NOISE[key]
+        if not (_number(value) and 0 <= value < float("inf")):
             raise ValueError(f"MODEL.MEMORY.NOISE.{key}={value!r} must be a finite number >= 0 (0: no noise)")
-    occupancy = m.get("MIN_OCCUPANCY", 0.0)
-    if isinstance(occupancy, bool) or not isinstance(occupancy, (int, float)) or not 0 <= occupancy <= 1:
-        raise ValueError(f"MODEL.MEMORY.MIN_OCCUPANCY={occupancy!r} must be in [0, 1] (0: no gate)")
-    if occupancy and m.TYPE != "implicit_object":
-        raise ValueError(f"MODEL.MEMORY.MIN_OCCUPANCY={occupancy!r} gates the implicit object memory's read; "
-                         f"MODEL.MEMORY.TYPE={m.TYPE!r} " + ("has OCCUPANCY_THRESH" if m.TYPE == "explicit_object"
-                                                            else "has no object cells"))
-    written = m.get("WRITTEN_FEATURE", "object_embedding")
-    if written not in WRITTEN_FEATURES:
-        raise ValueError(f"MODEL.MEMORY.WRITTEN_FEATURE={written!r}: expected one of {WRITTEN_FEATURES}")
-    if written != "object_embedding" and m.TYPE != "implicit_object":
-        raise ValueError(f"MODEL.MEMORY.WRITTEN_FEATURE={written!r} is an implicit object memory's write, not "
-                         f"MODEL.MEMORY.TYPE={m.TYPE!r}'s")
-    if written != "object_embedding" and m.get("ORACLE_WRITE", "") == "model_embedding":
-        raise ValueError(f"MODEL.MEMORY.WRITTEN_FEATURE={written!r} contradicts MODEL.MEMORY.ORACLE_WRITE="
-                         "'model_embedding' (which writes z_o); use ORACLE_WRITE 'text_embedding' for ground-truth "
-                         "boxes with their class embeddings")
-    region = m.get("WRITE_REGION", "auto")
-    if region not in WRITE_REGIONS:
-        raise ValueError(f"MODEL.MEMORY.WRITE_REGION={region!r}: expected one of {WRITE_REGIONS}")
-    if region != "auto" and m.TYPE not in ("implicit_object", "explicit_object"):
-        raise ValueError(f"MODEL.MEMORY.WRITE_REGION={region!r} chooses the pixels the object memories write; "
-                         f"MODEL.MEMORY.TYPE={m.TYPE!r} writes none per detection")
-    exclude = m.get("PRECOMPUTED_EXCLUDE", "")
-    if exclude not in ("", "episode"):
-        raise ValueError(f"MODEL.MEMORY.PRECOMPUTED_EXCLUDE={exclude!r}: expected '' or 'episode'")
-    if exclude and m.TYPE != "implicit_object":
-        raise ValueError(f"MODEL.MEMORY.PRECOMPUTED_EXCLUDE={exclude!r} subtracts an episode's (M, V) from its "
-                         f"scene's: the implicit object memory's, not MODEL.MEMORY.TYPE={m.TYPE!r}")
-    if exclude and m.WRITE_IN_TRAINING:
-        raise ValueError(f"MODEL.MEMORY.PRECOMPUTED_EXCLUDE={exclude!r} reads a fresh copy of the scene's memory "
-                         "for every training frame, where MODEL.MEMORY.WRITE_IN_TRAINING's writes would be lost; "
-                         "use one or the other")
+    if m.WRITE_REGION not in WRITE_REGIONS:
+        raise ValueError(f"MODEL.MEMORY.WRITE_REGION={m.WRITE_REGION!r}: expected one of {WRITE_REGIONS}")
+    if m.WRITE_REGION != "auto" and m.TYPE not in OBJECT_MEMORY_TYPES:
+        raise ValueError(f"MODEL.MEMORY.WRITE_REGION={m.WRITE_REGION!r} chooses the pixels the object memories "
+                         f"write; MODEL.MEMORY.TYPE={m.TYPE!r} writes none per detection")
     if m.PERSIST == "episode" and m.PRECOMPUTED_PATH:
         raise ValueError(
             f"MODEL.MEMORY.PERSIST='episode' with MODEL.MEMORY.PRECOMPUTED_PATH={m.PRECOMPUTED_PATH!r}: a precomputed "

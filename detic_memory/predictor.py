@@ -59,7 +59,7 @@ class EmbodiedPredictor:
         """Load the memory saved by :meth:`save_memory` (an earlier visit); its streams are then decayed by
         ``decay`` (default ``MODEL.MEMORY.DECAY``; 1 keeps everything). Returns the loaded stream ids."""
         loaded = self.model.load_memory(path)
-        factor = float(self.cfg.MODEL.MEMORY.get("DECAY", 1.0) if decay is None else decay)
+        factor = float(self.cfg.MODEL.MEMORY.DECAY if decay is None else decay)
         if factor != 1:
             self.model.memory_store.decay(factor, loaded)
         return loaded

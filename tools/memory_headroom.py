@@ -22,7 +22,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
 import detic_memory  # noqa: E402,F401  (registers the plugin)
-from detic_memory.engine import EmbodiedTrainer  # noqa: E402
+from embodied_bench.diagnostics import BenchmarkTrainer  # noqa: E402
 from embodied_bench.headroom import HEADROOM_KEYS, HeadroomEvaluator  # noqa: E402
 from embodied_bench.experiments import load_experiment  # noqa: E402
 from embodied_bench.experiments.report import summarize  # noqa: E402
@@ -77,7 +77,7 @@ def main(argv=None):
                 if thresh is None:
                     thresh = cfg.MODEL.MEMORY.SCORE_THRESH if "MEMORY" in cfg.MODEL else 0.3
                 evaluator = HeadroomEvaluator(cfg.DATASETS.TEST[0], args.protocol, score_thresh=thresh)
-                EmbodiedTrainer.test(cfg, model, evaluators=[evaluator])
+                BenchmarkTrainer.test(cfg, model, evaluators=[evaluator])
                 per_seed.append(evaluator.result)
                 del model
             rows.append({"model": model_name, "split": split, "protocol": args.protocol, "seeds": seeds,

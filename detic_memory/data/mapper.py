@@ -68,7 +68,7 @@ class EmbodiedDatasetMapper:
 
     Args:
         is_train: keep annotations as ``instances`` (test: annotations are dropped, as Detectron2 does).
-        keep_test_annotations: keep them at test too (the oracle writes of ``MODEL.MEMORY.ORACLE_WRITE``).
+        keep_test_annotations: keep them at test too (e.g. for diagnostics that write the ground truth).
         augmentations: Detectron2 augmentations; only resize and crop are allowed (flips raise
             :class:`~detic_memory.data.transforms.GeometryTransformError`).
         image_format: e.g. "BGR" (``cfg.INPUT.FORMAT``).
@@ -119,7 +119,6 @@ class EmbodiedDatasetMapper:
             "position_noise": pos,
             "heading_noise": head,
             "noise_seed": int(cfg.INPUT.get("NOISE_SEED", 0)),
-            "keep_test_annotations": bool("MEMORY" in cfg.MODEL and cfg.MODEL.MEMORY.get("ORACLE_WRITE", "")),
         }
 
     def _rng(self, image_id) -> np.random.Generator:

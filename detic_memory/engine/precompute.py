@@ -11,7 +11,7 @@ own object embeddings and thresholds.
 import contextlib
 import logging
 import time
-from typing import Dict, Sequence
+from typing import Callable, Dict, Optional, Sequence
 
 import torch
 
@@ -34,14 +34,16 @@ def memory_reading_disabled(model):
         backbone.weight = weight
 
 
-def precompute_memory(cfg, model, dataset_names: Sequence[str], output_path: str, progress: bool = True) -> Dict:
+def precompute_memory(cfg, model, dataset_names: Sequence[str], output_path: str, progress: bool = True,
+                      mapper=None, walk_observer: Optional[Callable] = None) -> Dict:
     """Walk ``dataset_names`` scene by scene (memory persisting over each scene's episodes), write the base
     detector's detections, and save every scene's memory to ``output_path`` (atomically).
 
     ``model`` is a memory model (``MODEL.MEMORY.ENABLED``) holding base weights. Returns statistics.
 
-    With ``MODEL.MEMORY.PRECOMPUTED_EXCLUDE 'episode'`` the file also holds what each episode wrote (the state at
-    its end less the state at its start), so that training can read each scene without the frame's own episode.
+    ``mapper``: the test loader's mapper (default: the config's). ``walk_observer(store)``, when given, returns an
+    object whose ``before(batch)`` is called before each batch of the walk and ``finish()`` after the last one,
+    before the store is saved (e.g. to record what each episode wrote).
     """
     inner = unwrap_model(model)
     if not hasattr(inner, "memory_store"):
@@ -49,7 +51,7 @@ def precompute_memory(cfg, model, dataset_names: Sequence[str], output_path: str
     if inner.memory.kind == "implicit_pixel":
         raise ValueError("MODEL.MEMORY.TYPE='implicit_pixel' is trained end to end with its memory written "
                          "online; it has no precomputed memory (train it without MODEL.MEMORY.PRECOMPUTED_PATH)")
-    loader = build_embodied_test_loader(cfg, list(dataset_names), protocol="scene")
+    loader = build_embodied_test_loader(cfg, list(dataset_names), mapper=mapper, protocol="scene")
     frames = len(loader.dataset)
     bar = None
     if progress:
@@ -60,17 +62,16 @@ def precompute_memory(cfg, model, dataset_names: Sequence[str], output_path: str
     was_training = inner.training
     inner.eval()
     try:
-        exclude = str(cfg.MODEL.MEMORY.get("PRECOMPUTED_EXCLUDE", ""))
         with torch.no_grad(), memory_reading_disabled(inner), inner.isolated_memory() as store:
-            parts = _EpisodeParts(store) if exclude == "episode" else None
+            observer = walk_observer(store) if walk_observer is not None else None
             for batch in loader:
-                if parts is not None:
-                    parts.before(batch)
+                if observer is not None:
+                    observer.before(batch)
                 inner(batch)
                 if bar is not None:
                     bar.update(len(batch))
-            if parts is not None:
-                parts.finish()
+            if observer is not None:
+                observer.finish()
             store.save(output_path)
             streams = store.stream_ids
             cells = sum(int(store.get(s).num_cells) for s in streams)
@@ -82,37 +83,3 @@ def precompute_memory(cfg, model, dataset_names: Sequence[str], output_path: str
              "cells": cells, "seconds": round(time.perf_counter() - start, 2)}
     logger.info("Precomputed memory: %s", stats)
     return stats
-
-
-class _EpisodeParts:
-    """Records into ``store.episode_parts`` what each (stream, episode) of a walk wrote: at each episode's first frame
-    the stream's state is copied; when the next episode (or the walk's end) comes, the part is the state less that
-    copy."""
-
-    def __init__(self, store):
-        self.store = store
-        self.current = {}  # stream -> (episode, copy of the state at the episode's start, or None: empty)
-
-    def _close(self, stream):
-        episode, start = self.current.pop(stream)
-        state = self.store.get(stream)
-        part = state.clone() if start is None else state.difference(start)
-        self.store.episode_parts.setdefault(stream, {})[episode] = part
-
-    def before(self, batch):
-        for x in batch:
-            stream, episode = x["stream_id"], x.get("episode_id")
-            if stream in self.current and self.current[stream][0] == episode and not x.get("memory_reset", False):
-                continue
-            if stream in self.current:
-                self._close(stream)
-            if x.get("memory_reset", False) or stream not in self.store:
-                self.store.episode_parts.pop(stream, None)
-                start = None
-            else:
-                start = self.store.get(stream).clone()
-            self.current[stream] = (episode, start)
-
-    def finish(self):
-        for stream in list(self.current):
-            self._close(stream)

@@ -1,6 +1,6 @@
 """The config of a run: Detectron2's defaults, the plugin's keys, a config file and ``KEY VALUE`` overrides."""
 import logging
-from typing import Sequence
+from typing import Callable, Sequence
 
 import torch
 from detectron2.config import CfgNode, get_cfg
@@ -37,8 +37,9 @@ def _unknown_keys(cfg, data: dict, prefix: str = ""):
     return unknown
 
 
-def new_config(config_file: str = ""):
-    """Detectron2's defaults and the plugin's keys (:func:`add_detic_memory_config`), for ``config_file``.
+def new_config(config_file: str = "", add_keys: Sequence[Callable] = ()):
+    """Detectron2's defaults and the plugin's keys (:func:`add_detic_memory_config`), then each ``add_keys``
+    function's (another package's ``add_*_config``), for ``config_file``.
 
     A Detic config (one that uses keys Detic adds, e.g. ``MODEL.TIMM`` or ``WITH_IMAGE_LABELS``) gets Detic's keys and
     defaults first, as Detic's own ``train_net.py`` gives them, when Detic is installed; other configs keep the
@@ -47,18 +48,23 @@ def new_config(config_file: str = ""):
     if config_file:
         probe = get_cfg()
         add_detic_memory_config(probe)
+        for add in add_keys:
+            add(probe)
         if _unknown_keys(probe, CfgNode.load_yaml_with_base(config_file, allow_unsafe=True)):
             _add_detic_keys(cfg)  # without Detic the merge below names the unknown key
     add_detic_memory_config(cfg)
+    for add in add_keys:
+        add(cfg)
     return cfg
 
 
-def load_config(config_file: str = "", opts: Sequence[str] = (), freeze: bool = True):
-    """:func:`new_config` + ``config_file`` + ``opts`` (a flat KEY VALUE list).
+def load_config(config_file: str = "", opts: Sequence[str] = (), freeze: bool = True,
+                add_keys: Sequence[Callable] = ()):
+    """:func:`new_config` (with ``add_keys``) + ``config_file`` + ``opts`` (a flat KEY VALUE list).
 
     A CUDA device on a machine without CUDA falls back to the CPU (with a warning), so every config runs
     anywhere."""
-    cfg = new_config(config_file)
+    cfg = new_config(config_file, add_keys)
     if config_file:
         cfg.merge_from_file(config_file)
     cfg.merge_from_list(list(opts))

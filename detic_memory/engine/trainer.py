@@ -99,7 +99,7 @@ def build_embodied_optimizer(cfg, model: torch.nn.Module) -> torch.optim.Optimiz
         bias_lr_factor=cfg.SOLVER.BIAS_LR_FACTOR,
         weight_decay_bias=cfg.SOLVER.WEIGHT_DECAY_BIAS,
     )
-    factor = float(cfg.SOLVER.get("MEMORY_LR_FACTOR", 1.0))
+    factor = float(cfg.SOLVER.MEMORY_LR_FACTOR)
     split = []  # Detectron2 merges parameters of equal settings into one group: take the memory ones out
     for group in groups:
         base = [p for p in group["params"] if id(p) not in memory_params]
@@ -111,7 +111,7 @@ def build_embodied_optimizer(cfg, model: torch.nn.Module) -> torch.optim.Optimiz
     groups = split
     if memory_names:
         logger.info("Memory layers at lr x %s: %s", factor, sorted(memory_names))
-    name = str(cfg.SOLVER.get("OPTIMIZER", "SGD")).upper()
+    name = str(cfg.SOLVER.OPTIMIZER).upper()
     if name == "SGD":
         return with_gradient_clipping(cfg, torch.optim.SGD)(
             groups,
@@ -158,7 +158,10 @@ class EmbodiedTrainer(DefaultTrainer):
 
     @classmethod
     def build_model(cls, cfg):
-        model = build_model(cfg)
+        return cls._log_model(build_model(cfg))
+
+    @staticmethod
+    def _log_model(model):
         logger.info("Model: %s (%.2f M parameters)", type(model).__name__,
                     sum(p.numel() for p in model.parameters()) / 1e6)
         return model
@@ -166,7 +169,7 @@ class EmbodiedTrainer(DefaultTrainer):
     @staticmethod
     def load_precomputed_memory(cfg, model):
         """Load ``MODEL.MEMORY.PRECOMPUTED_PATH`` into the model's memory store (when memory is on)."""
-        path = cfg.MODEL.MEMORY.get("PRECOMPUTED_PATH", "") if "MEMORY" in cfg.MODEL else ""
+        path = cfg.MODEL.MEMORY.PRECOMPUTED_PATH if "MEMORY" in cfg.MODEL else ""
         if not path:
             return
         if not memory_enabled(cfg):
@@ -184,7 +187,7 @@ class EmbodiedTrainer(DefaultTrainer):
 
     def build_hooks(self):
         hooks = super().build_hooks()
-        warmup = int(self.cfg.SOLVER.get("MEMORY_ONLY_ITERS", 0))
+        warmup = int(self.cfg.SOLVER.MEMORY_ONLY_ITERS)
         if warmup > 0:
             from .hooks import FrozenBaseWarmupHook
 
@@ -213,10 +216,11 @@ class EmbodiedTrainer(DefaultTrainer):
             return super().test(cfg, model, evaluators)
 
 
-def train_in_process(cfg, description: str = "train"):
+def train_in_process(cfg, description: str = "train", trainer_class=None):
     """Train ``cfg`` here, as ``tools/train_net.py`` does on one process, with a progress bar: ``config.yaml``
     written (atomically) to ``OUTPUT_DIR``, the RNGs seeded with ``cfg.SEED`` (the same episodes in the same order
-    every run). Returns (the trained model, seconds)."""
+    every run). ``trainer_class``: :class:`EmbodiedTrainer` or a subclass of it. Returns (the trained model,
+    seconds)."""
     from detectron2.utils.env import seed_all_rng
 
     from ..io import atomic_write
@@ -224,7 +228,7 @@ def train_in_process(cfg, description: str = "train"):
 
     atomic_write(os.path.join(cfg.OUTPUT_DIR, "config.yaml"), lambda f: f.write(cfg.dump().encode()))
     seed_all_rng(cfg.SEED)
-    trainer = EmbodiedTrainer(cfg)
+    trainer = (trainer_class or EmbodiedTrainer)(cfg)
     trainer.register_hooks([ProgressBarHook(description)])
     trainer.resume_or_load(resume=False)
     start = time.perf_counter()

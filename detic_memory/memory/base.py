@@ -185,7 +185,7 @@ class SpatialMemory(nn.Module):
         live = (rows >= 0) & (st.feature_index.index_select(0, rows.clamp(min=0)) >= 0)
         live = live.nonzero().squeeze(1)
         L = live.numel()
-        values = self._cell_values(st, rows.index_select(0, live), torch.ones_like(live, dtype=torch.bool), out=None)
+        values = self._cell_values(st, rows.index_select(0, live))
         table = torch.cat([values, values.new_zeros(1, values.shape[1])], dim=0)
         lut = torch.full((fc.n_slots + 1,), L, dtype=torch.int64, device=fc.keys.device)
         lut[fc.cell_slot.index_select(0, live)] = torch.arange(L, device=fc.keys.device)
@@ -216,8 +216,8 @@ class SpatialMemory(nn.Module):
     ) -> List[Tensor]:
         """Look up the cell of every feature pixel at every requested size and fill ``(B, out_dim, h, w)`` maps.
 
-        ``self._cell_values(state, rows, found, out)`` gets the rows of the cells the frame sees that hold a feature
-        row (``found`` all True) and returns their values; each such cell is valued once for all sizes, then spread
+        ``self._cell_values(state, rows)`` gets the rows of the cells the frame sees that hold a feature row and
+        returns their values; each such cell is valued once for all sizes, then spread
         to its pixels (:meth:`_frame_table`). The returned maps are channels-last in memory (views of one ``(B, sum h w, C)``
         buffer: ``(B, h, w, C)`` storage viewed as ``(B, C, h, w)``, i.e. ``torch.channels_last``), which saves a
         transpose copy.

@@ -126,16 +126,15 @@ class ExplicitObjectMemory(ImplicitObjectMemory):
         lab = st.aux["label"][fi.clamp(min=0)]
         return torch.where(occ, lab, torch.full_like(lab, -1))
 
-    def _cell_values(self, st: MemoryState, rows: Tensor, found: Tensor, out: Optional[Tensor] = None) -> Tensor:
-        """Normalised class embedding of each occupied cell (zeros elsewhere)."""
+    def _cell_values(self, st: MemoryState, rows: Tensor) -> Tensor:
+        """Normalised class embedding of each occupied cell of ``rows`` (zeros elsewhere)."""
         self._sync_vocab(st)
         rc = rows.clamp(min=0)
         fi = st.feature_index[rc]
         fc = fi.clamp(min=0)
         r_o = st.aux["norm"][fc] / st.counts[rc].clamp(min=1).to(torch.float32)
-        occ = found & (fi >= 0) & (r_o >= self.occupancy_thresh)
-        if out is None:
-            out = torch.empty(rows.numel(), self.out_dim, dtype=st.dtype, device=st.device)
+        occ = (fi >= 0) & (r_o >= self.occupancy_thresh)
+        out = torch.empty(rows.numel(), self.out_dim, dtype=st.dtype, device=st.device)
         emb = self.class_embeddings.to(device=out.device, dtype=out.dtype)
         torch.index_select(emb, 0, st.aux["label"][fc], out=out)
         return out.mul_(occ.to(out.dtype)[:, None])

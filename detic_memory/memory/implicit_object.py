@@ -39,19 +39,11 @@ class ImplicitObjectMemory(SpatialMemory):
     gets ``|M| = M / V`` of its cell.  Pixels with invalid depth, unseen cells and cells where no object was ever
     written read zeros.  Returns one ``(B, out_dim, h, w)`` tensor per size.
 
-    **Occupancy gate** (beyond the paper; ``min_occupancy`` > 0): each cell also counts ``W``, the views in which an
-    object was written there, and reads zeros unless ``W / V >= min_occupancy``: a cell read back must have held an
-    object in that fraction of its views. A detection that fires in few of the views of the place it marks (a
-    false positive of one viewpoint) is then not read back, however confident; an object detected in most views is
-    read as before (``M / V``, unchanged). The explicit memory's tau_o (Eq. 11) is this fraction, measured there on
-    normalised features.
-
     Args:
         feature_dim: d2, the object-feature size (512 for DETIC).
         score_thresh: tau_s (0.3).
         depth_tolerance: metres, for box-only detections.
         normalize_features: L2-normalise object features before writing (off: the paper writes z_o as is).
-        min_occupancy: the occupancy gate's fraction (0: off, the paper's read).
         cell_size, up_axis, max_depth, max_cells: see :class:`SpatialMemory`.
     """
 
@@ -67,23 +59,14 @@ class ImplicitObjectMemory(SpatialMemory):
         max_cells: int = DEFAULT_MAX_CELLS,
         depth_tolerance: float = 0.5,
         normalize_features: bool = False,
-        min_occupancy: float = 0.0,
     ):
         super().__init__(feature_dim, cell_size=cell_size, up_axis=up_axis, max_depth=max_depth, max_cells=max_cells)
         self.score_thresh = float(score_thresh)
         self.depth_tolerance = float(depth_tolerance)
         self.normalize_features = bool(normalize_features)
-        self.min_occupancy = float(min_occupancy)
-        if not 0.0 <= self.min_occupancy <= 1.0:
-            raise ValueError(f"min_occupancy must be in [0, 1], got {min_occupancy!r}")
-        if self.min_occupancy > 0:  # W per feature row; scaled with M by decay, so that W / V is kept
-            self.aux_fields = {"object_views": torch.float32}
-            self.scaled_aux_fields = ("object_views",)
 
     def extra_repr(self) -> str:
-        gate = f", min_occupancy={self.min_occupancy}" if self.min_occupancy > 0 else ""
-        return (super().extra_repr() + f", score_thresh={self.score_thresh}, depth_tolerance={self.depth_tolerance}"
-                + gate)
+        return super().extra_repr() + f", score_thresh={self.score_thresh}, depth_tolerance={self.depth_tolerance}"
 
     # ---------------------------------------------------------------------------------------------- write
     @torch.no_grad()
@@ -146,24 +129,21 @@ class ImplicitObjectMemory(SpatialMemory):
         F = (counts.index_select(0, hit) @ feats) / total.index_select(0, hit)[:, None]  # per-cell pixel average
         frows = st.ensure_feature_rows(rows.index_select(0, hit))
         st.features.index_add_(0, frows, F.to(st.dtype))  # M += F (frows unique: deterministic)
-        if self.min_occupancy > 0:
-            st.aux["object_views"][frows] += 1.0  # W += 1 where an object was written in this view
         self._after_write(st, frows)
 
     def _after_write(self, st: MemoryState, frows: Tensor) -> None:
-        """Hook for subclasses (the explicit memory refreshes its cached labels)."""
+        """Hook for subclasses, given the feature rows this frame wrote (the explicit memory refreshes its cached
+        labels)."""
 
     # ---------------------------------------------------------------------------------------------- read
     _values_fill_out = True
 
-    def _cell_values(self, st: MemoryState, rows: Tensor, found: Tensor, out: Optional[Tensor] = None) -> Tensor:
-        """|M| = M / V of the given cell rows (zeros where not found or without a feature row)."""
+    def _cell_values(self, st: MemoryState, rows: Tensor) -> Tensor:
+        """|M| = M / V of the given cell rows (zeros where a cell has no feature row, or :meth:`_readable` says no)."""
         rc = rows.clamp(min=0)
         fi = st.feature_index[rc]
-        has = found & (fi >= 0)
-        if out is None:  # float16 storage reads in float32
-            out = torch.empty(rows.numel(), self.out_dim, dtype=torch.promote_types(st.dtype, torch.float32),
-                              device=st.device)
+        out = torch.empty(rows.numel(), self.out_dim, dtype=torch.promote_types(st.dtype, torch.float32),
+                          device=st.device)  # float16 storage reads in float32
         if st.num_feature_rows == 0:
             return out.zero_()
         if out.dtype == st.features.dtype:
@@ -171,11 +151,15 @@ class ImplicitObjectMemory(SpatialMemory):
         else:
             out.copy_(st.features.index_select(0, fi.clamp(min=0)))
         v = st.counts[rc].clamp(min=1).to(out.dtype)
-        if self.min_occupancy > 0:  # the gate: W / V >= min_occupancy (a relative tolerance for W / V's rounding)
-            w = st.aux["object_views"][fi.clamp(min=0)].to(out.dtype)
-            has = has & (w >= (self.min_occupancy - 1e-6) * v)
+        has = self._readable(st, fi, fi >= 0, v)
         scale = torch.where(has, 1.0 / v, torch.zeros_like(v))
         return out.mul_(scale[:, None])
+
+    def _readable(self, st: MemoryState, feature_rows: Tensor, has: Tensor, views: Tensor) -> Tensor:
+        """Hook for subclasses: which of the cells (their feature rows, ``-1`` for none; ``has``: holding a feature row;
+        ``views``: V as the read's dtype) read back ``M / V``; the others read zeros. Every cell holding a feature row
+        (Eq. 9)."""
+        return has
 
     @torch.no_grad()
     def read(

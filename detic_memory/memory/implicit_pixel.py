@@ -95,10 +95,11 @@ class ImplicitPixelMemory(SpatialMemory):
             h_new = self.gru(G, h_old)
             st.features.index_copy_(0, frows, h_new.to(st.dtype))
 
-    def _cell_values(self, st: MemoryState, rows: Tensor, found: Tensor, out=None) -> Tensor:
+    def _cell_values(self, st: MemoryState, rows: Tensor) -> Tensor:
+        """The hidden state of each cell of ``rows`` (zeros where it has none)."""
         rc = rows.clamp(min=0)
         fi = st.feature_index[rc]
-        has = found & (fi >= 0)
+        has = fi >= 0
         vals = st.features.index_select(0, fi.clamp(min=0))
         return vals * has.to(vals.dtype)[:, None]
 

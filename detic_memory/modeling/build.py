@@ -2,9 +2,12 @@
 import logging
 
 import torch
+from typing import Optional
+
+from detectron2.modeling import META_ARCH_REGISTRY
 from detectron2.modeling import build_model as build_base_model
 
-from ..config import memory_enabled, memory_weight
+from ..config import is_embodied_meta_architecture, memory_enabled, memory_weight
 from .embodied_detector import EmbodiedDetector
 
 __all__ = ["build_model"]
@@ -12,18 +15,23 @@ __all__ = ["build_model"]
 logger = logging.getLogger(__name__)
 
 
-def build_model(cfg):
+def build_model(cfg, embodied: Optional[type] = None):
     """Build the model of ``cfg``.
 
     Memory off (:func:`~detic_memory.config.memory_enabled`): exactly Detectron2's ``build_model(cfg)``.
-    Memory on (``MODEL.MEMORY.ENABLED True``, or ``MODEL.META_ARCHITECTURE EmbodiedDetector``): the config's base
-    meta-architecture made embodied (:class:`~detic_memory.modeling.embodied_detector.EmbodiedDetector`): its
-    backbone is wrapped by a :class:`MemoryBackbone` and its forward reads and writes the memory of each stream.
-    Both ways of asking for memory build the same model.
+    Memory on (``MODEL.META_ARCHITECTURE EmbodiedDetector``, or the tools' shorthand ``MODEL.MEMORY.ENABLED True``):
+    the config's base meta-architecture made embodied
+    (:class:`~detic_memory.modeling.embodied_detector.EmbodiedDetector`): its backbone is wrapped by a
+    :class:`MemoryBackbone` and its forward reads and writes the memory of each stream. Both ways of asking for
+    memory build the same model. ``embodied``: the embodied class to build (a registered subclass of
+    EmbodiedDetector); default: the one ``MODEL.META_ARCHITECTURE`` names, else EmbodiedDetector.
     """
     if not memory_enabled(cfg):
         return build_base_model(cfg)
-    model = EmbodiedDetector(cfg)
+    if embodied is None:
+        name = cfg.MODEL.META_ARCHITECTURE
+        embodied = META_ARCH_REGISTRY.get(name) if is_embodied_meta_architecture(name) else EmbodiedDetector
+    model = embodied(cfg)
     model.to(torch.device(cfg.MODEL.DEVICE))
     logger.info("Embodied model (memory %s, lambda=%s):\n%s", cfg.MODEL.MEMORY.TYPE, memory_weight(cfg), model)
     return model

@@ -14,8 +14,9 @@ whose forward pass
    :class:`~detic_memory.modeling.memory_store.MemoryStore`;
 2. runs the base forward inside the :class:`MemoryBackbone` context: the backbone reads the memory and
    enhances its features (Eq. 8-9) before the heads see them;
-3. at inference, attaches ``pred_embeddings`` (z_o of every final detection) to the outputs and writes
-   the frame's detections to memory (Eq. 4-7); the pixel memory writes the frame's pixel features.
+3. at inference, attaches ``pred_embeddings`` (z_o of every final detection) to the outputs; then the memory
+   type's writer (:mod:`~detic_memory.modeling.memory_writers`) writes the frame: its detections to an object
+   memory (Eq. 4-7), its pixel features to the pixel memory, boxes and proposals to MAMBA's banks.
 
 The subclass keeps the base class's parameters and names (the backbone's keys move under
 ``backbone.base``, mapped on load), so the base's checkpoints load into it.
@@ -38,22 +39,21 @@ Within one batch all reads happen before the writes: feed one frame per batch fo
 import contextlib
 import functools
 import logging
-from typing import Dict, List, Optional
+from typing import Dict, Optional
 
 import torch
-from detectron2.layers.mask_ops import paste_masks_in_image
 from detectron2.modeling import META_ARCH_REGISTRY
 from detectron2.modeling.meta_arch import GeneralizedRCNN
-from detectron2.structures import BitMasks, Boxes, Instances, PolygonMasks
+from detectron2.structures import Instances
 
 from ..config import (EMBODIED_META_ARCHITECTURE, MAMBA_TYPES, NOISE_KEYS, base_meta_architecture,
                       check_memory_config, memory_weight)
-from ..geometry import perturb_depth_and_pose, subsample_pixels
-from ..memory import ObjectObservations
-from .memory_backbone import MemoryBackbone, MemoryContext, pad_depth, resolve_memory_levels
+from ..geometry import perturb_depth_and_pose
+from .mamba_hooks import box_head_output
+from .memory_backbone import MemoryBackbone, MemoryContext, resolve_memory_levels
 from .memory_factory import build_memory
 from .memory_store import MemoryStore
-from .mamba_hooks import MambaInstanceHooks, box_head_output
+from .memory_writers import build_memory_writer
 from .object_embeddings import ScoredBoxFeatures, compute_object_embeddings, object_embedding_dim, text_embeddings
 
 __all__ = ["EmbodiedDetector", "embodied_class", "GEOMETRY_KEYS", "check_geometry"]
@@ -61,7 +61,7 @@ __all__ = ["EmbodiedDetector", "embodied_class", "GEOMETRY_KEYS", "check_geometr
 logger = logging.getLogger(__name__)
 
 GEOMETRY_KEYS = ("depth", "intrinsics", "pose", "stream_id")
-_CLASSES: Dict[type, type] = {}
+_CLASSES: Dict[tuple, type] = {}
 
 
 def _where(index: int, item: dict) -> str:
@@ -114,24 +114,6 @@ def _with_own_boxes(inst: Instances) -> Instances:
     return out
 
 
-def _output_masks(inst: Instances, output, size) -> Optional[torch.Tensor]:
-    """The masks the write would paste for ``inst`` (its mask head's, in its boxes, at threshold 0.5, on a canvas of
-    ``size``), taken from the model's output where Detectron2's postprocessing pasted exactly those: the output at
-    the input's resolution (scale 1) with the same boxes, less the empty ones it drops. ``None`` otherwise."""
-    out = output.get("instances") if isinstance(output, dict) else None
-    if out is None or not out.has("pred_masks") or tuple(out.image_size) != tuple(inst.image_size):
-        return None
-    masks = out.pred_masks
-    keep = inst.pred_boxes.nonempty()
-    if masks.dim() != 3 or masks.dtype != torch.bool or len(out) != int(keep.sum()):
-        return None
-    if not torch.equal(out.pred_boxes.tensor, inst.pred_boxes.tensor[keep]):
-        return None
-    pasted = torch.zeros(len(inst), *size, dtype=torch.bool, device=masks.device)
-    pasted[keep, : masks.shape[1], : masks.shape[2]] = masks  # an empty box pastes nothing
-    return pasted
-
-
 @META_ARCH_REGISTRY.register()
 class EmbodiedDetector:
     """``MODEL.MEMORY.BASE_META_ARCHITECTURE`` with spatial memory (see the module docstring).
@@ -139,12 +121,20 @@ class EmbodiedDetector:
     ``EmbodiedDetector(cfg)`` returns an ``Embodied<X>`` (:func:`embodied_class`) of the config's base
     meta-architecture ``X``: ``MODEL.MEMORY.BASE_META_ARCHITECTURE`` when ``MODEL.META_ARCHITECTURE`` is
     ``EmbodiedDetector``, else ``MODEL.META_ARCHITECTURE`` itself. Every embodied model is built from a config.
+
+    A subclass (registered under its own name, e.g. a benchmark's diagnostics) is made embodied the same way, and may
+    override the documented hooks: :meth:`build_spatial_memory` (the memory module), :meth:`memory_states` (the
+    states a batch reads) and :meth:`detections_to_write` (what a frame writes to an object memory);
+    ``memory_store_class`` is the class of its store.
     """
 
+    memory_store_class = MemoryStore
+    _wraps: Optional[type] = None  # the base meta-architecture of a class made by embodied_class
+
     def __new__(cls, *args, **kwargs):
-        if cls is EmbodiedDetector:  # the registry's entry point: pick the embodied class of the config's base
+        if cls._wraps is None:  # a registry entry point: pick the embodied class of the config's base
             cfg = args[0] if args else kwargs["cfg"]
-            cls = embodied_class(META_ARCH_REGISTRY.get(base_meta_architecture(cfg)))
+            cls = embodied_class(META_ARCH_REGISTRY.get(base_meta_architecture(cfg)), cls)
         return super(EmbodiedDetector, cls).__new__(cls)
 
     def __init__(self, cfg):
@@ -171,74 +161,55 @@ class EmbodiedDetector:
             raise TypeError(f"{type(self).__name__} has no roi_heads: embodied detection needs ROI box heads")
         m = cfg.MODEL.MEMORY
         levels, pixel_dim = resolve_memory_levels(self.backbone, m.IN_FEATURES)
-        self.mamba = m.TYPE in MAMBA_TYPES
-        if self.mamba:
+        if m.TYPE in MAMBA_TYPES:
             instance_dim, stages = box_head_output(roi_heads) if m.TYPE == "mamba" else (0, 1)
-            memory = build_memory(cfg, pixel_dim=pixel_dim, levels=levels, instance_dim=instance_dim,
-                                  instance_stages=stages)
+            memory = self.build_spatial_memory(cfg, pixel_dim=pixel_dim, levels=levels, instance_dim=instance_dim,
+                                               instance_stages=stages)
         else:
-            memory = build_memory(
-                cfg,
-                pixel_dim=pixel_dim,
-                feature_dim=object_embedding_dim(roi_heads),
-                class_embeddings=text_embeddings(roi_heads),
-            )
+            memory = self.build_spatial_memory(cfg, pixel_dim=pixel_dim, feature_dim=object_embedding_dim(roi_heads),
+                                               class_embeddings=text_embeddings(roi_heads))
         self.backbone = MemoryBackbone(
             base=self.backbone, memory=memory, in_features=levels, weight=weight, proj_init=m.PROJ_INIT
         )
-        self.memory_store = MemoryStore(memory, persist=m.PERSIST,
-                                        dtype=getattr(torch, m.get("STORAGE_DTYPE", "float32")))
+        self.memory_store = self.memory_store_class(memory, persist=m.PERSIST, dtype=getattr(torch, m.STORAGE_DTYPE))
         self.memory_persist = m.PERSIST
-        self.memory_write_in_training = bool(m.WRITE_IN_TRAINING)
-        self.memory_write_stride = int(m.get("WRITE_STRIDE", 1))
-        self.memory_write_masks = m.get("WRITE_REGION", "auto") == "auto"
-        self.memory_precomputed_exclude = str(m.get("PRECOMPUTED_EXCLUDE", ""))
-        self.memory_oracle = m.get("ORACLE_WRITE", "")
-        if self.memory_oracle.endswith("text_embedding") and text_embeddings(roi_heads) is None:
-            raise ValueError(f"MODEL.MEMORY.ORACLE_WRITE={self.memory_oracle!r} needs a box predictor with class "
-                             "text embeddings (a zero-shot head)")
         self.memory_score_thresh = float(m.SCORE_THRESH)
-        self.memory_written_feature = str(m.get("WRITTEN_FEATURE", "object_embedding"))
-        if self.memory_written_feature == "class_embedding" and text_embeddings(roi_heads) is None:
-            raise ValueError("MODEL.MEMORY.WRITTEN_FEATURE='class_embedding' needs a box predictor with class text "
-                             "embeddings (a zero-shot head)")
-        self._pending_pixel_write = None
-        self._memory_pixel_level = levels[0]
-        noise = m.get("NOISE", {})
-        self.memory_noise = {key.lower(): float(noise.get(key, 0.0)) for key in NOISE_KEYS}
+        self.memory_noise = {key.lower(): float(m.NOISE[key]) for key in NOISE_KEYS}
         self.memory_up_axis = m.UP_AXIS
         self._noise_generator = None
         if any(self.memory_noise.values()):
-            self._noise_generator = torch.Generator().manual_seed(int(noise.get("SEED", 0)))
+            self._noise_generator = torch.Generator().manual_seed(int(m.NOISE.SEED))
+        # the context of the forward pass in progress (None between passes): the ROI heads' hooks read it
+        self.frame_context: Optional[MemoryContext] = None
         # z_o of the final detections: the features their proposals were scored on, or their boxes pooled again
-        self._scored_box_features = (ScoredBoxFeatures(roi_heads) if m.get("OBJECT_EMBEDDING", "scored") == "scored"
-                                     else None)
+        self._scored_box_features = ScoredBoxFeatures(roi_heads) if m.OBJECT_EMBEDDING == "scored" else None
         roi_heads.register_forward_hook(self._attach_object_embeddings)
-        self._mamba_hooks = MambaInstanceHooks(roi_heads, self) if self.mamba and memory.instance_dim > 0 else None
+        self.memory_writer = build_memory_writer(self, cfg)
+
+    def build_spatial_memory(self, cfg, **kwargs):
+        """The memory module of ``MODEL.MEMORY.TYPE`` (:func:`~detic_memory.modeling.memory_factory.build_memory`,
+        given the backbone's and the heads' sizes)."""
+        return build_memory(cfg, **kwargs)
 
     @property
     def memory(self):
         return self.backbone.memory
 
     # -------------------------------------------------------------------------------- forward
+    def memory_states(self, batched_inputs) -> list:
+        """One memory state per input, in batch order: its stream's, from the model's store (inputs of one stream
+        share it)."""
+        return self.memory_store.states_for(
+            [x["stream_id"] for x in batched_inputs], [x.get("episode_id") for x in batched_inputs],
+            device=self.device)
+
     def _memory_context(self, batched_inputs) -> MemoryContext:
         device = self.device
         geometry = [check_geometry(i, x, self.memory_persist) for i, x in enumerate(batched_inputs)]
         for x in batched_inputs:
             if x.get("memory_reset", False):
                 self.memory_store.reset(x["stream_id"])
-        if self.training and self.memory_precomputed_exclude == "episode":
-            # each frame reads its scene as the other episodes wrote it (one copy per episode of the batch)
-            copies = {}
-            for x in batched_inputs:
-                key = (x["stream_id"], x.get("episode_id"))
-                if key not in copies:
-                    copies[key] = self.memory_store.state_without_episode(*key, device=device)
-            states = [copies[x["stream_id"], x.get("episode_id")] for x in batched_inputs]
-        else:
-            states = self.memory_store.states_for(
-                [x["stream_id"] for x in batched_inputs], [x.get("episode_id") for x in batched_inputs],
-                device=device)
+        states = self.memory_states(batched_inputs)
         height = max(d.shape[0] for d, _, _ in geometry)
         width = max(d.shape[1] for d, _, _ in geometry)
         divisor = max(int(self.backbone.size_divisibility), 1)
@@ -258,49 +229,27 @@ class EmbodiedDetector:
         )
 
     def forward(self, batched_inputs):
-        if self.training and self.memory.kind == "implicit_pixel":
-            self._apply_pending_pixel_write()
+        self.memory_writer.before_forward(self)
         context = self._memory_context(batched_inputs)
-        context.detections = None
-        with self.backbone.memory_context(context):
-            outputs = super().forward(batched_inputs)
-        if self.mamba:
-            self._write_banks(context, batched_inputs)
-        elif self.memory.kind == "implicit_pixel":
-            self._write_pixels(context)
-        elif not self.training:
-            self._write_objects(context, self._oracle_detections(context, batched_inputs) if self.memory_oracle
-                                else context.detections,
-                                # GeneralizedRCNN's postprocessing pastes the mask head's masks as the write does
-                                outputs if isinstance(self, GeneralizedRCNN) and not self.memory_oracle else None)
-        elif self.memory_write_in_training:
-            self._write_objects_in_training(batched_inputs)
+        self.frame_context = context
+        try:
+            with self.backbone.memory_context(context):
+                outputs = super().forward(batched_inputs)
+        finally:
+            self.frame_context = None
+        self.memory_writer.after_forward(self, context, batched_inputs, outputs)
         return outputs
 
-    @torch.no_grad()
-    def _write_banks(self, context: MemoryContext, batched_inputs):
-        """MAMBA's writes after each frame: every enhanced level's pixels inside the boxes of the detections scoring
-        at least MODEL.MEMORY.MAMBA.WRITE_SCORE (in training: the ground-truth boxes, without an inference pass) and
-        the box-head features of the top proposals (in training: of the sampled foreground proposals)."""
-        shapes = self.backbone.base.output_shape()
-        for b, state in enumerate(context.states):
-            if self.training:
-                if "instances" not in batched_inputs[b]:
-                    continue
-                gt = batched_inputs[b]["instances"]
-                boxes, scores = gt.gt_boxes.tensor.to(self.device), torch.ones(len(gt), device=self.device)
-            else:
-                det = context.detections[b]
-                boxes, scores = det.pred_boxes.tensor, det.scores
-            for name in self.backbone.in_features:
-                self.memory.write_pixels(state, name, context.base_features[name][b].detach(),
-                                         int(shapes[name].stride), boxes, scores)
-        if self._mamba_hooks is not None:
-            for state, (features, scores) in zip(context.states, self._mamba_hooks.take()):
-                self.memory.write_instances(state, features, scores)
+    def detections_to_write(self, context: MemoryContext, batched_inputs, outputs):
+        """What a frame writes to an object memory: ``(detections, outputs)``, one ``Instances`` per input with
+        ``pred_boxes``, ``scores``, ``pred_classes``, ``pred_embeddings`` (the written features) and optionally
+        ``pred_masks``, and the model's outputs whose pasted masks the write may take (or None). Here: the frame's
+        final detections with their z_o (Eq. 4); GeneralizedRCNN's postprocessing pastes the mask head's masks as
+        the write does."""
+        return context.detections, outputs if isinstance(self, GeneralizedRCNN) else None
 
     def _attach_object_embeddings(self, roi_heads, inputs, output):
-        context = self.backbone._context
+        context = self.frame_context
         if context is None or roi_heads.training:
             return None
         instances = output[0]
@@ -311,124 +260,6 @@ class EmbodiedDetector:
         # output boxes in place (detector_postprocess), which would otherwise move these to the output resolution
         context.detections = [_with_own_boxes(inst) for inst in instances]
         return None
-
-    def _write_pixels(self, context: MemoryContext):
-        """P^t = GRU(G^t, P^{t-1}) (Eq. 13).
-
-        At inference the frame's pixel features are written at once. In training the write is deferred to
-        the start of the next training step and made there with that step's weights, from the detached
-        previous state and this frame's detached features: the next step's loss trains the GRU through
-        exactly one update (truncated back-propagation), and no graph outlives an optimizer step (the
-        optimizer changes the GRU's weights in place between steps).
-        """
-        features = context.base_features[self._memory_pixel_level]
-        # the depth padded to whole feature pixels, so that feature pixel u' (stride s) lands where its centre
-        # s (u' + 0.5) - 0.5 is (as MemoryBackbone's reads)
-        stride = int(self.backbone.base.output_shape()[self._memory_pixel_level].stride)
-        h, w = features.shape[-2:]
-        dh, dw = context.depth.shape[-2:]
-        depth = pad_depth(context.depth, max(h * stride, dh), max(w * stride, dw))
-        if self.training:
-            self._pending_pixel_write = (context.states, depth, context.intrinsics, context.pose, features.detach())
-            return
-        self.memory.write(context.states, depth, context.intrinsics, context.pose, features)
-
-    def _apply_pending_pixel_write(self):
-        for stream_id in self.memory_store.stream_ids:  # cut every stream's history at this step
-            self.memory_store.get(stream_id).detach_()
-        pending, self._pending_pixel_write = self._pending_pixel_write, None
-        if pending is not None:
-            self.memory.write(*pending)
-
-    def _oracle_detections(self, context: MemoryContext, batched_inputs) -> List[Instances]:
-        """The ground truth of each input as detections to write (``MODEL.MEMORY.ORACLE_WRITE``, an upper bound):
-        its boxes (and masks, when the dataset has them) with score 1 and, as features, the model's own z_o of those
-        boxes (``model_embedding``) or the text embedding of their class (``text_embedding``; ``matched_text_embedding``:
-        only the objects that a detection of the frame, of their class and scoring above tau_s, overlaps with
-        IoU >= 0.5; ``true_positive_text_embedding``: the frame's own detections that overlap an object of their
-        class by IoU >= 0.5, with their boxes and scores and their class's text embedding)."""
-        mode, written = self.memory_oracle, []
-        if mode in ("matched_text_embedding", "true_positive_text_embedding") and context.detections is None:
-            raise RuntimeError(f"MODEL.MEMORY.ORACLE_WRITE={mode!r} needs the frame's detections")
-        for i, x in enumerate(batched_inputs):
-            if "instances" not in x:
-                raise KeyError(f"{_where(i, x)} has no 'instances': MODEL.MEMORY.ORACLE_WRITE={mode!r} writes the "
-                               "ground truth, which the test data must carry (the embodied mapper keeps it)")
-            gt = x["instances"].to(self.device)
-            if mode == "true_positive_text_embedding":
-                det = context.detections[i]
-                tp = det[self._class_matches(det, gt).any(dim=1)]  # at any score: the write applies tau_s
-                tp.pred_embeddings = text_embeddings(self.roi_heads)[tp.pred_classes]
-                written.append(tp)
-                continue
-            if mode == "matched_text_embedding":
-                det = context.detections[i]
-                gt = gt[self._class_matches(det[det.scores > self.memory_score_thresh], gt).any(dim=0)]
-            inst = Instances(gt.image_size)
-            inst.pred_boxes = gt.gt_boxes
-            inst.scores = torch.ones(len(gt), device=self.device)
-            inst.pred_classes = gt.gt_classes
-            if gt.has("gt_masks"):
-                masks = gt.gt_masks
-                if isinstance(masks, PolygonMasks):
-                    masks = BitMasks.from_polygon_masks(masks, *gt.image_size)
-                inst.pred_masks = masks.tensor.bool()
-            if mode == "model_embedding":
-                inst.pred_embeddings = compute_object_embeddings(self.roi_heads, context.features, [inst])[0]
-            else:
-                inst.pred_embeddings = text_embeddings(self.roi_heads)[gt.gt_classes]
-            written.append(inst)
-        return written
-
-    def _class_matches(self, detections: Instances, gt: Instances) -> torch.Tensor:
-        """(N, M) bool: detection n overlaps ground-truth object m of its class by IoU >= 0.5."""
-        from detectron2.structures import pairwise_iou
-
-        if len(gt) == 0 or len(detections) == 0:
-            return torch.zeros(len(detections), len(gt), dtype=torch.bool, device=self.device)
-        iou = pairwise_iou(detections.pred_boxes.to(self.device), gt.gt_boxes)
-        same = detections.pred_classes.to(self.device)[:, None] == gt.gt_classes[None, :]
-        return (iou >= 0.5) & same
-
-    def _write_objects(self, context: MemoryContext, detections: Optional[List[Instances]], outputs=None):
-        """Write the detections (Eq. 4-7) with the frame's depth, at every ``MODEL.MEMORY.WRITE_STRIDE``-th pixel of
-        their masks or boxes (``MODEL.MEMORY.WRITE_REGION``); each with its z_o, or with its class's text embedding
-        (``MODEL.MEMORY.WRITTEN_FEATURE``). ``outputs``: the model's outputs for these detections, whose masks the
-        write takes where they are what it would paste (:func:`_output_masks`)."""
-        if detections is None:
-            raise RuntimeError("the ROI heads produced no detections to write (was the forward hook bypassed?)")
-        classes = text_embeddings(self.roi_heads) if self.memory_written_feature == "class_embedding" else None
-        stride = self.memory_write_stride
-        height, width = context.depth.shape[-2:]
-        depth, intrinsics = subsample_pixels(context.depth, context.intrinsics, stride)
-        observations = []
-        for b, inst in enumerate(detections):
-            masks = inst.pred_masks if self.memory_write_masks and inst.has("pred_masks") and len(inst) > 0 else None
-            soft = masks is not None and masks.dim() == 4  # N x 1 x M x M masks of the mask head
-            if masks is not None and not soft:  # image masks: padded as the depth is, sampled with it below
-                masks = torch.nn.functional.pad(masks.bool(), (0, width - masks.shape[-1], 0, height - masks.shape[-2]))
-            features = (inst.pred_embeddings if classes is None else classes[inst.pred_classes]).detach()
-            obs = ObjectObservations(features=features, scores=inst.scores.detach(),
-                                     masks=None if soft else masks, boxes=inst.pred_boxes.tensor.detach())
-            obs = obs.subsample(stride)
-            if soft:  # pasted directly at the kept pixels (or the output's, pasted the same way already)
-                pasted = _output_masks(inst, outputs[b], depth.shape[-2:]) if outputs and stride == 1 else None
-                if pasted is None:
-                    pasted = paste_masks_in_image(masks[:, 0], Boxes(obs.boxes), depth.shape[-2:], threshold=0.5)
-                obs = ObjectObservations(obs.features, obs.scores, masks=pasted, boxes=obs.boxes)
-            observations.append(obs)
-        self.memory.write(context.states, depth, intrinsics, context.pose, observations)
-
-    @torch.no_grad()
-    def _write_objects_in_training(self, batched_inputs):
-        # the oracle writes the ground truth; the method writes what inference detects without it
-        stripped = batched_inputs if self.memory_oracle else [
-            {k: v for k, v in x.items() if k != "instances"} for x in batched_inputs]
-        self.train(False)
-        try:
-            self.forward(stripped)  # inference pass: writes this batch's detections (or ground truth)
-        finally:
-            self.train(True)
 
     # -------------------------------------------------------------------------------- streams
     def reset_memory(self, stream_id=None):
@@ -446,24 +277,31 @@ class EmbodiedDetector:
         memory of the training scenes) are untouched and back in place afterwards. Evaluation during
         training uses it."""
         kept = self.memory_store
-        self.memory_store = MemoryStore(self.memory, persist=kept.persist, dtype=kept.dtype)
+        self.memory_store = type(kept)(self.memory, persist=kept.persist, dtype=kept.dtype)
         try:
             yield self.memory_store
         finally:
             self.memory_store = kept
 
 
-def embodied_class(meta_arch: type) -> type:
-    """The embodied subclass of ``meta_arch`` (made once per class)."""
+def embodied_class(meta_arch: type, embodied: type = None) -> type:
+    """The subclass of ``embodied`` (:class:`EmbodiedDetector` or a subclass of it) and ``meta_arch``, made once
+    per pair: ``Embodied<X>`` for EmbodiedDetector, ``<Prefix>Embodied<X>`` for a subclass ``<Prefix>EmbodiedDetector``."""
+    embodied = EmbodiedDetector if embodied is None else embodied
     if issubclass(meta_arch, EmbodiedDetector):
         raise ValueError(f"{meta_arch.__name__} is already embodied")
-    if meta_arch not in _CLASSES:
-        _CLASSES[meta_arch] = type(
-            f"Embodied{meta_arch.__name__}",
-            (EmbodiedDetector, meta_arch),
-            {"__module__": __name__, "__doc__": f"{meta_arch.__name__} with spatial memory (detic_memory)."},
+    if not (isinstance(embodied, type) and issubclass(embodied, EmbodiedDetector)) or embodied._wraps is not None:
+        raise TypeError(f"{embodied!r} is not EmbodiedDetector or a registered subclass of it")
+    key = (embodied, meta_arch)
+    if key not in _CLASSES:
+        prefix = embodied.__name__[: -len("Detector")] if embodied.__name__.endswith("Detector") else embodied.__name__
+        _CLASSES[key] = type(
+            f"{prefix}{meta_arch.__name__}",
+            (embodied, meta_arch),
+            {"__module__": embodied.__module__, "_wraps": meta_arch,
+             "__doc__": f"{meta_arch.__name__} with spatial memory ({embodied.__name__})."},
         )
-    return _CLASSES[meta_arch]
+    return _CLASSES[key]
 
 
 def _warn_when_memory_is_ignored(from_config):

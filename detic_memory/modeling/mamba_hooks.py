@@ -49,7 +49,7 @@ class MambaInstanceHooks:
         self._num_classes = int(getattr(roi_heads, "num_classes", 0))
 
     def _context(self):
-        return self._model[0].backbone._context
+        return self._model[0].frame_context
 
     def _on_roi_heads(self, module, args):
         self._raw, self._raw_counts, self._counts = None, None, None

@@ -33,6 +33,7 @@ from typing import Dict, List, Optional, Sequence
 import torch
 from detectron2.config import configurable
 from detectron2.modeling import BACKBONE_REGISTRY, Backbone
+from detectron2.structures import Instances
 from torch import nn
 
 __all__ = ["MemoryBackbone", "MemoryContext", "default_memory_levels", "resolve_memory_levels", "pad_depth"]
@@ -65,6 +66,9 @@ class MemoryContext:
     projected_memory: Dict[str, torch.Tensor] = field(default_factory=dict)  # W_m z_m per level
     base_features: Dict[str, torch.Tensor] = field(default_factory=dict)  # z_p per level
     features: Dict[str, torch.Tensor] = field(default_factory=dict)  # the backbone's output
+    # at inference, the final detections of each input (with pred_embeddings, at the input's resolution), set by
+    # the embodied model's hook on its ROI heads
+    detections: Optional[List[Instances]] = None
 
 
 def default_memory_levels(backbone: Backbone) -> List[str]:

@@ -60,5 +60,4 @@ def build_memory(
         return ExplicitObjectMemory(class_embeddings, occupancy_thresh=m.OCCUPANCY_THRESH, **objects)
     if feature_dim is None:
         raise ValueError("MODEL.MEMORY.FEATURE_DIM must be > 0 when the object embedding size is unknown")
-    return ImplicitObjectMemory(feature_dim=feature_dim, normalize_features=m.NORMALIZE_OBJECT_FEATURES,
-                                min_occupancy=m.get("MIN_OCCUPANCY", 0.0), **objects)
+    return ImplicitObjectMemory(feature_dim=feature_dim, normalize_features=m.NORMALIZE_OBJECT_FEATURES, **objects)

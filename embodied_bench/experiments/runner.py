@@ -31,14 +31,38 @@ from detectron2.checkpoint import DetectionCheckpointer
 
 from detic_memory.data import register_all_embodied_synthetic
 from ..synthetic.generate import generate_split_cached
-from detic_memory.engine import EmbodiedTrainer, load_config, precompute_memory, read_eval_records, train_in_process
+from detic_memory.config import MAMBA_TYPES, NOISE_KEYS, is_embodied_meta_architecture
+from detic_memory.engine import read_eval_records, train_in_process
 from detic_memory.io import atomic_write_json
-from ..provenance import git_commit
-from detic_memory.config import KEYS_ADDED_LATER, MAMBA_TYPES, NOISE_KEYS
 from detic_memory.paths import PROJECT_ROOT
+from ..diagnostics import BenchmarkTrainer, load_config, precompute_benchmark_memory
+from ..provenance import git_commit
 from .spec import ArmSpec, BenchmarkSpec, ExperimentSpec
 
-__all__ = ["ExperimentRunner", "run_experiment"]
+__all__ = ["ExperimentRunner", "run_experiment", "KEYS_ADDED_LATER"]
+
+# The cache's key mapping. Keys added after configs were first saved (by trainings, in checkpoints' folders), with
+# the value a config saved without the key behaved as: such a config is read with that value, not the default.
+KEYS_ADDED_LATER = {
+    "MODEL.MEMORY.NORMALIZE_OBJECT_FEATURES": False,
+    "MODEL.MEMORY.OBJECT_EMBEDDING": "final_box",
+    "MODEL.MEMORY.WRITE_STRIDE": 1,
+    "MODEL.MEMORY.STORAGE_DTYPE": "float32",
+    "MODEL.MEMORY.WRITTEN_FEATURE": "object_embedding",
+    "MODEL.MEMORY.DECAY": 1.0,
+    "MODEL.MEMORY.MIN_OCCUPANCY": 0.0,
+    "MODEL.MEMORY.WRITE_REGION": "auto",
+}
+
+
+def _memory_switched_on_one_way(config: dict) -> dict:
+    """``config`` (a config as a dict) with ``MODEL.MEMORY.ENABLED`` True where ``MODEL.META_ARCHITECTURE`` names an
+    embodied meta-architecture: a config that switched memory on by both keys and one that uses the meta-architecture
+    alone build the same model, and are the same config to the cache."""
+    model = config.get("MODEL", {})
+    if is_embodied_meta_architecture(model.get("META_ARCHITECTURE", "")) and "MEMORY" in model:
+        model["MEMORY"]["ENABLED"] = True
+    return config
 
 def _write_json(path: str, data) -> None:
     atomic_write_json(path, data, sort_keys=True)
@@ -88,7 +112,8 @@ def trained_with(cfg, config_yaml: str, stamp: str) -> bool:
             in_saved = in_saved.setdefault(part, {})
         if not (isinstance(in_file, dict) and leaf in in_file):
             in_saved[leaf] = legacy
-    return saved == yaml.safe_load(cfg.dump())  # as values (dumps differ in YAML anchors)
+    # as values (dumps differ in YAML anchors)
+    return _memory_switched_on_one_way(saved) == _memory_switched_on_one_way(yaml.safe_load(cfg.dump()))
 
 
 
@@ -99,6 +124,8 @@ def memory_write_config(cfg) -> str:
     initialisation, online writes in training, the precomputed path itself)."""
     model = cfg.MODEL.clone()
     model.defrost()
+    if is_embodied_meta_architecture(model.META_ARCHITECTURE):  # memory on one way or two: the same memory
+        model.MEMORY.ENABLED = True
     for key, neutral in (("WEIGHT", -1.0), ("PROJ_INIT", "zeros"), ("WRITE_IN_TRAINING", False),
                          ("PRECOMPUTED_PATH", "")):
         model.MEMORY[key] = neutral
@@ -106,12 +133,11 @@ def memory_write_config(cfg) -> str:
     # written before the key existed (which wrote exactly what that value does) stays valid
     for path, legacy in KEYS_ADDED_LATER.items():
         key = path[len("MODEL.MEMORY."):] if path.startswith("MODEL.MEMORY.") else None
-        if key and model.MEMORY.get(key, legacy) == legacy:
+        if key and model.MEMORY[key] == legacy:
             model.MEMORY.pop(key, None)
-    if model.MEMORY.get("TYPE") not in MAMBA_TYPES:  # MAMBA's settings (added later) change no other memory
+    if model.MEMORY.TYPE not in MAMBA_TYPES:  # MAMBA's settings (added later) change no other memory
         model.MEMORY.pop("MAMBA", None)
-    noise = model.MEMORY.get("NOISE", {})
-    if not any(noise.get(key, 0.0) for key in NOISE_KEYS):  # no noise (added later): the seed changes nothing
+    if not any(model.MEMORY.NOISE[key] for key in NOISE_KEYS):  # no noise (added later): the seed changes nothing
         model.MEMORY.pop("NOISE", None)
     return model.dump() + cfg.INPUT.dump() + repr(tuple(cfg.DATASETS.TRAIN))
 
@@ -173,7 +199,7 @@ class ExperimentRunner:
         if os.path.isfile(final) and trained_with(cfg, os.path.join(cfg.OUTPUT_DIR, "config.yaml"), stamp):
             return final
         self.say(f"[{self.spec.name}] training {label} ({cfg.SOLVER.MAX_ITER} iterations)")
-        model, seconds = train_in_process(cfg, f"  {label}" if self.progress else label)
+        model, seconds = train_in_process(cfg, f"  {label}" if self.progress else label, BenchmarkTrainer)
         del model
         _write_json(stamp, {"config_sha1": _digest(cfg.dump()), "seconds": round(seconds, 1),
                             "weights_mtime": start_mtime})
@@ -219,9 +245,10 @@ class ExperimentRunner:
         cfg.defrost()
         cfg.OUTPUT_DIR = folder
         cfg.freeze()
-        model = EmbodiedTrainer.build_model(cfg)
+        model = BenchmarkTrainer.build_model(cfg)
         DetectionCheckpointer(model).load(weights)
-        precompute_memory(cfg, model, [self.datasets()[self.spec.finetune.split]], path, progress=self.progress)
+        precompute_benchmark_memory(cfg, model, [self.datasets()[self.spec.finetune.split]], path,
+                                    progress=self.progress)
         del model
         _write_json(stamp, key)
         self.ran.append(f"precompute:{arm.model}")
@@ -261,7 +288,7 @@ class ExperimentRunner:
         eval_cfg.OUTPUT_DIR = os.path.join(cfg.OUTPUT_DIR, f"eval_{split}_{protocol}" + (f"_{variant}" if variant
                                                                                           else ""))
         eval_cfg.freeze()
-        model = EmbodiedTrainer.build_model(eval_cfg)
+        model = BenchmarkTrainer.build_model(eval_cfg)
         DetectionCheckpointer(model).load(weights)
         return eval_cfg, model
 
@@ -281,7 +308,7 @@ class ExperimentRunner:
         self.say(f"[{self.spec.name}] evaluating {arm.model} seed {seed} on {split} ({protocol}"
                  + (f", {variant}" if variant else "") + ")")
         eval_cfg, model = self.evaluation_model(arm, seed, split, protocol, variant, opts)
-        EmbodiedTrainer.test(eval_cfg, model)  # the evaluator writes the whole result to OUTPUT_DIR/results.json
+        BenchmarkTrainer.test(eval_cfg, model)  # the evaluator writes the whole result to OUTPUT_DIR/results.json
         del model
         result = (_read_json(os.path.join(eval_cfg.OUTPUT_DIR, "results.json")) or {}).get(dataset)
         if result is None:
