@@ -5,10 +5,9 @@
 _BASE_: "Detic-C2_R50_FPN_MP3D15.yaml"
 MODEL:
   # Memory from the config alone: Detectron2's own build_model (DefaultTrainer, any train_net.py) builds
-  # the base meta-architecture made embodied; detic_memory's tools do the same (MEMORY.ENABLED).
+  # the base meta-architecture (MEMORY.BASE_META_ARCHITECTURE) made embodied.
   META_ARCHITECTURE: "EmbodiedDetector"
   MEMORY:
-    ENABLED: True
     BASE_META_ARCHITECTURE: "GeneralizedRCNN"
     TYPE: "explicit_object"
     WEIGHT: 100.0

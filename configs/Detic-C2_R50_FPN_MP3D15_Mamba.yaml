@@ -6,7 +6,6 @@ _BASE_: "Detic-C2_R50_FPN_MP3D15.yaml"
 MODEL:
   META_ARCHITECTURE: "EmbodiedDetector"
   MEMORY:
-    ENABLED: True
     BASE_META_ARCHITECTURE: "GeneralizedRCNN"
     TYPE: "mamba"
     WEIGHT: 1.0

@@ -5,6 +5,7 @@ import os
 import pytest
 from detectron2.modeling import build_model as detectron2_build_model
 
+from detic_memory.config import memory_enabled
 from detic_memory.engine import load_config
 from detic_memory.modeling import MemoryBackbone, build_model
 
@@ -30,9 +31,10 @@ def expected_type(path):
 def test_config_builds_as_documented(path):
     cfg = load_config(path, ["MODEL.WEIGHTS", "", "MODEL.MEMORY.PRECOMPUTED_PATH", "", "MODEL.DEVICE", "cpu"])
     kind = expected_type(path)
-    assert cfg.MODEL.MEMORY.ENABLED == (kind is not None)
-    # memory configs name the embodied meta-architecture: the config alone gives memory, whoever builds it
-    assert (cfg.MODEL.META_ARCHITECTURE == "EmbodiedDetector") == (kind is not None)
+    # memory configs switch memory on one way, by naming the embodied meta-architecture: the config alone gives
+    # memory, whoever builds it (MODEL.MEMORY.ENABLED is the tools' shorthand, left off)
+    assert cfg.MODEL.MEMORY.ENABLED is False
+    assert (cfg.MODEL.META_ARCHITECTURE == "EmbodiedDetector") == (kind is not None) == memory_enabled(cfg)
     if "Detic" in os.path.basename(path):
         assert cfg.MODEL.ROI_HEADS.NUM_CLASSES == 15 and cfg.MODEL.ROI_BOX_HEAD.NORM_TEMP == 50.0
     if kind is None:
@@ -57,3 +59,17 @@ def test_config_builds_as_documented(path):
         assert (cfg.SOLVER.OPTIMIZER, cfg.SOLVER.BASE_LR, cfg.SOLVER.MEMORY_LR_FACTOR) == ("SGD", 1e-5, 10.0)
         assert (cfg.SOLVER.MAX_ITER, cfg.SOLVER.CHECKPOINT_PERIOD, cfg.DATALOADER.EPISODES_PER_BATCH,
                 cfg.DATALOADER.FRAMES_PER_EPISODE) == (10000, 1000, 2, 20)
+
+
+@pytest.mark.parametrize("memory_type, value, message", [
+    # (the write region itself is checked by hand in test_detic_models.py)
+    ("implicit_object", "mask", r"WRITE_REGION='mask': expected one of \('auto', 'box'\)"),
+    ("implicit_pixel", "box", r"WRITE_REGION='box' chooses the pixels the object memories write; "
+                              r"MODEL.MEMORY.TYPE='implicit_pixel' writes none per detection"),
+])
+def test_the_write_region_refuses_what_the_memory_cannot_do(memory_type, value, message):
+    config = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
+    cfg = load_config(config, ["MODEL.WEIGHTS", "", "MODEL.MEMORY.PRECOMPUTED_PATH", "", "MODEL.MEMORY.TYPE",
+                               memory_type, "MODEL.MEMORY.WRITE_REGION", value])
+    with pytest.raises(ValueError, match=message):
+        build_model(cfg)

@@ -189,7 +189,7 @@ def masks_write_case(model, with_masks):
         mask[..., :14] = 1.0
         detections.pred_masks = mask
     context = MemoryContext(states=[state], depth=depth, intrinsics=intrinsics, pose=pose)
-    model._write_objects(context, [detections])
+    model.memory_writer.write(model.memory, context, [detections])
     z_m = model.memory.read([state], depth, intrinsics, pose, [(H, W)])[0][0]  # (512, H, W)
     return (z_m.abs().sum(0) > 0).all(0)  # per column: every row reads the cell (all rows lie in one cell)
 

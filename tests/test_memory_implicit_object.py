@@ -395,8 +395,11 @@ def test_growth_keeps_earlier_cells_through_writes():
 
 def test_occupancy_gate_reads_only_cells_that_held_an_object_in_enough_of_their_views():
     """Four views of the strip; object A in column 0 in all four, B in column 1 in one, C in column 2 in two.
-    W / V: column 0 4/4, column 1 1/4, column 2 2/4, column 3 (no object) 0/4."""
-    gated = ImplicitObjectMemory(feature_dim=4, score_thresh=0.3, min_occupancy=0.5)
+    W / V: column 0 4/4, column 1 1/4, column 2 2/4, column 3 (no object) 0/4. (The benchmark's gated memory, a
+    subclass of the plugin's through its read and write hooks.)"""
+    from embodied_bench.diagnostics import OccupancyGatedObjectMemory
+
+    gated = OccupancyGatedObjectMemory(0.5, feature_dim=4, score_thresh=0.3)
     plain = ImplicitObjectMemory(feature_dim=4, score_thresh=0.3)
     s, p = gated.init_state(), plain.init_state()
     c = torch.tensor([3.0, 0.0, 1.0, 1.0])
@@ -431,4 +434,4 @@ def test_occupancy_gate_reads_only_cells_that_held_an_object_in_enough_of_their_
     assert torch.equal(gated.read([again], depth1(), K1, POSE1, [(2, 4)])[0], gated.read([s], depth1(), K1, POSE1,
                                                                                         [(2, 4)])[0])
     with pytest.raises(ValueError, match=r"min_occupancy must be in \[0, 1\]"):
-        ImplicitObjectMemory(feature_dim=4, min_occupancy=1.5)
+        OccupancyGatedObjectMemory(1.5, feature_dim=4)

@@ -342,7 +342,7 @@ def test_mask_writes_take_the_outputs_masks_only_where_they_are_what_the_write_p
     # Mask R-CNN (ResNet-18, random weights): the write's masks are the mask head's, pasted in the detections' boxes at
     # the depth's resolution. At scale 1 the output's masks are those (taken, not pasted again); resized (96x128 ->
     # 64x85) they are not, and the write pastes its own. Either way the memory equals one written from its own paste.
-    from detic_memory.modeling import embodied_detector
+    from detic_memory.modeling import memory_writers
 
     cfg = faster_rcnn_cfg()
     cfg.merge_from_file(model_zoo.get_config_file("COCO-InstanceSegmentation/mask_rcnn_R_50_FPN_1x.yaml"))
@@ -356,11 +356,11 @@ def test_mask_writes_take_the_outputs_masks_only_where_they_are_what_the_write_p
     f = frame("kitchen")
     args = (f["image"].permute(1, 2, 0).numpy().astype(np.uint8), f["depth"].numpy(), K.numpy(), f["pose"].numpy())
     taken = []
-    original = embodied_detector._output_masks
-    monkeypatch.setattr(embodied_detector, "_output_masks", lambda *a: taken.append(original(*a)) or taken[-1])
+    original = memory_writers.output_masks
+    monkeypatch.setattr(memory_writers, "output_masks", lambda *a: taken.append(original(*a)) or taken[-1])
     predictor(*args, stream_id="kitchen")
     assert len(taken) == 1 and (taken[0] is not None) == (min_size == H)
-    monkeypatch.setattr(embodied_detector, "_output_masks", lambda *a: None)  # always paste
+    monkeypatch.setattr(memory_writers, "output_masks", lambda *a: None)  # always paste
     predictor(*args, stream_id="pasted")
     got, want = predictor.model.memory_store.get("kitchen"), predictor.model.memory_store.get("pasted")
     assert torch.equal(got.cells(), want.cells())
@@ -688,7 +688,7 @@ def test_the_pixel_memory_writes_feature_pixels_at_their_stride_centres():
     context = MemoryContext(states=[state], depth=depth, intrinsics=K0[None], pose=pose[None])
     context.base_features["res5"] = features
     with torch.no_grad():
-        model._write_pixels(context)
+        model.memory_writer.after_forward(model, context, None, None)
         padded = torch.zeros(1, 480, 656)
         padded[:, :Hi, :Wi] = 2.0
         by_hand, unpadded = model.memory.init_state(), model.memory.init_state()

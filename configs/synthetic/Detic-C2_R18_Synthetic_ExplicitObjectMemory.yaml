@@ -5,11 +5,10 @@
 _BASE_: "Detic-C2_R18_Synthetic.yaml"
 MODEL:
   # Memory from the config alone: Detectron2's own build_model (DefaultTrainer, any train_net.py) builds
-  # the base meta-architecture made embodied; detic_memory's tools do the same (MEMORY.ENABLED).
+  # the base meta-architecture (MEMORY.BASE_META_ARCHITECTURE) made embodied.
   META_ARCHITECTURE: "EmbodiedDetector"
   WEIGHTS: "output/synthetic/base/model_final.pth"
   MEMORY:
-    ENABLED: True
     BASE_META_ARCHITECTURE: "GeneralizedRCNN"
     TYPE: "explicit_object"
     WEIGHT: -1.0  # the paper's 100

@@ -9,7 +9,6 @@ MODEL:
   META_ARCHITECTURE: "EmbodiedDetector"
   WEIGHTS: "output/synthetic/base/model_final.pth"
   MEMORY:
-    ENABLED: True
     BASE_META_ARCHITECTURE: "GeneralizedRCNN"
     TYPE: "mamba"
     WEIGHT: -1.0  # 1: the attention's residual as is

@@ -25,8 +25,8 @@ class OccupancyGatedObjectMemory(ImplicitObjectMemory):
     def __init__(self, min_occupancy: float, **kwargs):
         super().__init__(**kwargs)
         self.min_occupancy = float(min_occupancy)
-        if not 0.0 < self.min_occupancy <= 1.0:
-            raise ValueError(f"min_occupancy must be in (0, 1], got {min_occupancy!r}")
+        if not 0.0 <= self.min_occupancy <= 1.0:
+            raise ValueError(f"min_occupancy must be in [0, 1], got {min_occupancy!r}")
 
     def extra_repr(self) -> str:
         return super().extra_repr() + f", min_occupancy={self.min_occupancy}"

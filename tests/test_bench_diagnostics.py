@@ -1,4 +1,7 @@
-"""MODEL.MEMORY.ORACLE_WRITE: the upper bounds that write ground truth instead of detections, checked by hand."""
+"""The benchmark's research switches (embodied_bench.diagnostics), checked by hand: MODEL.MEMORY.ORACLE_WRITE (the
+upper bounds that write ground truth instead of detections), WRITTEN_FEATURE (a detection written as its class text
+embedding), MIN_OCCUPANCY (the gated memory from the config; the gate itself in test_memory_implicit_object.py),
+WRITE_IN_TRAINING; and, with every switch off, the plugin's own model output for output and write for write."""
 import os
 
 import numpy as np
@@ -10,10 +13,13 @@ from detectron2.config import get_cfg
 from detectron2.data import DatasetCatalog
 from detectron2.structures import Boxes, Instances
 
-from detic_memory import add_detic_memory_config, build_model
+from detic_memory import add_detic_memory_config
+from detic_memory import build_model as build_plugin_model
 from detic_memory.data import build_dataset_mapper, register_embodied_dataset
-from embodied_bench.synthetic.generate import generate_split
 from detic_memory.geometry import pose_from_xyz_theta
+from embodied_bench.diagnostics import add_benchmark_config, benchmark_test_mapper
+from embodied_bench.diagnostics import build_benchmark_model as build_model
+from embodied_bench.synthetic.generate import generate_split
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 H, W = 96, 128
@@ -23,6 +29,7 @@ K = torch.tensor([[64.0, 0.0, 63.5], [0.0, 64.0, 47.5], [0.0, 0.0, 1.0]])
 def cfg_with_oracle(mode, zero_shot=False):
     cfg = get_cfg()
     add_detic_memory_config(cfg)
+    add_benchmark_config(cfg)
     cfg.merge_from_file(model_zoo.get_config_file("COCO-Detection/faster_rcnn_R_50_FPN_1x.yaml"))
     cfg.MODEL.DEVICE, cfg.MODEL.WEIGHTS = "cpu", ""
     cfg.MODEL.RESNETS.DEPTH, cfg.MODEL.RESNETS.RES2_OUT_CHANNELS = 18, 64
@@ -125,17 +132,18 @@ def test_contradictory_memory_configs_are_refused():
         build_model(cfg)
 
 
-def test_the_test_mapper_keeps_annotations_only_for_the_oracle(tmp_path):
+def test_the_benchmarks_test_mapper_keeps_annotations_only_for_the_oracle(tmp_path):
     folder = tmp_path / "split"
     generate_split(str(folder), "test", 1, 1, 2, (64, 48), seed=3, progress=False)
     register_embodied_dataset("oracle_mapper_split", str(folder / "annotations.json"))
     record = next(d for d in DatasetCatalog.get("oracle_mapper_split") if d["annotations"])
     cfg = cfg_with_oracle("model_embedding")
     cfg.INPUT.MIN_SIZE_TEST, cfg.INPUT.MAX_SIZE_TEST = 48, 64
-    kept = build_dataset_mapper(cfg, is_train=False)(record)
+    kept = benchmark_test_mapper(cfg)(record)
     assert len(kept["instances"]) == len([a for a in record["annotations"] if not a.get("iscrowd", 0)])
+    assert "instances" not in build_dataset_mapper(cfg, is_train=False)(record)  # the plugin's mapper: never
     cfg.MODEL.MEMORY.ORACLE_WRITE = ""
-    assert "instances" not in build_dataset_mapper(cfg, is_train=False)(record)
+    assert benchmark_test_mapper(cfg) is None  # the plugin's mapper then
 
 
 def test_online_oracle_writes_during_training():
@@ -196,3 +204,97 @@ def test_true_positive_oracle_writes_the_detections_that_hit_an_object_of_their_
     assert written.scores.tolist() == [pytest.approx(0.8)] and written.pred_classes.tolist() == [3]
     mp3d = torch.from_numpy(np.load(os.path.join(REPO, "datasets", "metadata", "mp3d_clip.npy")).astype(np.float32))
     torch.testing.assert_close(written.pred_embeddings[0], F.normalize(mp3d[3], dim=0))
+
+
+def class_embedding_cfg():
+    cfg = cfg_with_oracle("", zero_shot=True)  # the detector's own detections, no ground truth
+    cfg.MODEL.MEMORY.WRITTEN_FEATURE = "class_embedding"
+    cfg.TEST.DETECTIONS_PER_IMAGE = 1  # one detection: every cell it covers holds exactly its vector
+    return cfg
+
+
+def test_a_detection_is_written_as_its_class_text_embedding():
+    torch.manual_seed(0)
+    model = build_model(class_embedding_cfg()).eval()
+    item = wall_frame(with_truth=False)
+    with torch.no_grad():
+        det = model([item])[0]["instances"]
+    assert len(det) == 1
+    mp3d = torch.from_numpy(np.load(os.path.join(REPO, "datasets", "metadata", "mp3d_clip.npy")).astype(np.float32))
+    expected = F.normalize(mp3d[int(det.pred_classes[0])], dim=0)
+    z_m = read_back(model, item)
+    written = (z_m.abs().sum(0) > 0).all(0)  # the columns whose cells the box's wall pixels landed in
+    assert written.any()
+    column = int(torch.nonzero(written)[0])
+    torch.testing.assert_close(z_m[:, 48, column], expected)
+    # and not z_o: the detection's own embedding points elsewhere
+    assert F.cosine_similarity(det.pred_embeddings[0], expected, dim=0) < 0.99
+
+
+def test_class_embedding_write_refuses_what_it_cannot_do():
+    cfg = cfg_with_oracle("")  # a linear classifier: no class text embeddings
+    cfg.MODEL.MEMORY.WRITTEN_FEATURE = "class_embedding"
+    with pytest.raises(ValueError, match="WRITTEN_FEATURE='class_embedding' needs a box predictor with class text"):
+        build_model(cfg)
+    cfg = class_embedding_cfg()
+    cfg.MODEL.MEMORY.WRITTEN_FEATURE = "logits"
+    with pytest.raises(ValueError, match="WRITTEN_FEATURE='logits': expected one of"):
+        build_model(cfg)
+    cfg = class_embedding_cfg()
+    cfg.MODEL.MEMORY.ORACLE_WRITE = "model_embedding"
+    with pytest.raises(ValueError, match="contradicts MODEL.MEMORY.ORACLE_WRITE='model_embedding'"):
+        build_model(cfg)
+    cfg = class_embedding_cfg()
+    cfg.MODEL.MEMORY.TYPE = "explicit_object"
+    with pytest.raises(ValueError, match="not\\s+MODEL.MEMORY.TYPE='explicit_object'"):
+        build_model(cfg)
+
+
+def test_the_config_builds_the_occupancy_gated_memory():
+    cfg = cfg_with_oracle("")
+    cfg.MODEL.MEMORY.MIN_OCCUPANCY = 0.4
+    model = build_model(cfg)
+    assert model.memory.min_occupancy == 0.4
+    assert model.memory.init_state().aux_fields == {"object_views": torch.float32}
+    assert build_model(cfg_with_oracle("")).memory.init_state().aux_fields == {}  # off: the paper's state
+
+
+@pytest.mark.parametrize("key, memory_type, value, message", [
+    ("MIN_OCCUPANCY", "implicit_object", 1.5, r"MIN_OCCUPANCY=1.5 must be in \[0, 1\]"),
+    ("MIN_OCCUPANCY", "explicit_object", 0.4, r"MIN_OCCUPANCY=0.4 gates the implicit object memory's read; "
+                                              r"MODEL.MEMORY.TYPE='explicit_object' has OCCUPANCY_THRESH"),
+    ("MIN_OCCUPANCY", "implicit_pixel", 0.4, r"'implicit_pixel' has no object cells"),
+])
+def test_the_occupancy_gate_refuses_what_the_memory_cannot_do(key, memory_type, value, message):
+    cfg = cfg_with_oracle("", zero_shot=True)
+    cfg.MODEL.MEMORY.TYPE = memory_type
+    cfg.MODEL.MEMORY[key] = value
+    with pytest.raises(ValueError, match=message):
+        build_model(cfg)
+
+
+def test_with_every_switch_off_it_is_the_plugins_model():
+    """The same weights and frames: the same detections and the same memory, bit for bit, as the plugin's own
+    EmbodiedDetector (its hooks at their defaults)."""
+    for zero_shot in (False, True):
+        cfg = cfg_with_oracle("", zero_shot=zero_shot)
+        torch.manual_seed(0)
+        plugin = build_plugin_model(cfg).eval()
+        bench = build_model(cfg).eval()
+        assert type(plugin).__name__ == "EmbodiedGeneralizedRCNN"
+        assert type(bench).__name__ == "DiagnosticEmbodiedGeneralizedRCNN"
+        bench.load_state_dict(plugin.state_dict())
+        frames = [wall_frame(with_truth=False), dict(wall_frame(with_truth=False),
+                                                     pose=pose_from_xyz_theta(0.3, 0.1, 1.25, 0.2))]
+        with torch.no_grad():
+            for item in frames:
+                a, b = plugin([item])[0]["instances"], bench([item])[0]["instances"]
+                assert len(a) > 0
+                for name in ("pred_boxes", "scores", "pred_classes", "pred_embeddings"):
+                    x, y = a.get(name), b.get(name)
+                    x, y = getattr(x, "tensor", x), getattr(y, "tensor", y)
+                    assert torch.equal(x, y), name
+        got, want = bench.memory_store.get("room").state_dict(), plugin.memory_store.get("room").state_dict()
+        assert set(got) == set(want)
+        assert all(torch.equal(got[k], want[k]) if torch.is_tensor(want[k]) else got[k] == want[k] for k in want)
+        assert plugin.memory_store.get("room").num_feature_rows > 0
