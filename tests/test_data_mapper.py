@@ -1,4 +1,4 @@
-"""EmbodiedDatasetMapper: resized images keep their geometry; flips are refused; noise as configured."""
+"""EmbodiedDatasetMapper: resized images keep their geometry; flips are refused; built from the config by name."""
 import os
 
 import numpy as np
@@ -99,51 +99,10 @@ def test_mapper_from_config_and_registry(tmp_path):
     assert cfg.TEST.MEMORY_PROTOCOL == "scene"
     cfg.INPUT.MIN_SIZE_TEST = 36
     cfg.INPUT.MAX_SIZE_TEST = 1000
-    cfg.INPUT.GEOMETRY_NOISE_FACTOR = 2.0
     mapper = build_dataset_mapper(cfg, False)
     assert isinstance(mapper, EmbodiedDatasetMapper) and "EmbodiedDatasetMapper" in MAPPER_REGISTRY
-    assert (mapper.depth_noise, mapper.position_noise, mapper.heading_noise) == pytest.approx((0.2, 0.2, 0.02))
     d, _, _ = _plane_frame(tmp_path)
-    a, b = mapper(d), mapper(d)
+    a = mapper(d)
     assert a["image"].shape[1] == 36 and "instances" not in a
-    assert torch.equal(a["depth"], b["depth"]) and torch.equal(a["pose"], b["pose"])  # test noise is repeatable
     cfg.INPUT.DATASET_MAPPER_NAME = "DatasetMapper"
     assert type(build_dataset_mapper(cfg, False)).__name__ == "DatasetMapper"
-
-
-def test_noise_statistics(tmp_path):
-    d, K, pose = _plane_frame(tmp_path, depth_value=3.0)
-    m = EmbodiedDatasetMapper(True, augmentations=[], image_format="RGB", depth_noise=0.1, position_noise=0.1,
-                              heading_noise=0.01)
-    outs = [m(d) for _ in range(200)]
-    depth = np.stack([o["depth"].numpy() for o in outs])
-    assert depth.std() == pytest.approx(0.1, rel=0.05) and depth.mean() == pytest.approx(3.0, abs=0.002)
-    poses = np.stack([o["pose"].numpy().astype(np.float64) for o in outs])
-    dxy = poses[:, :2, 3] - pose[:2, 3]
-    assert dxy.std(0) == pytest.approx([0.1, 0.1], rel=0.2)
-    np.testing.assert_allclose(poses[:, 2, 3], 1.25, atol=1e-6)  # height untouched
-    for p in poses[:5]:
-        R = p[:3, :3]
-        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-5)
-        assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-5)
-    yaw = np.arctan2(poses[:, 1, 0], poses[:, 0, 0])  # heading change: rotation of the camera x axis about z
-    assert yaw.std() == pytest.approx(0.01, rel=0.2)
-
-
-def test_test_noise_of_a_string_image_id_is_the_same_in_every_process():
-    import os
-    import subprocess
-    import sys
-    import zlib
-
-    import numpy as np
-
-    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    code = ("import sys; sys.path.insert(0, %r)\n"
-            "from detic_memory.data.mapper import EmbodiedDatasetMapper\n"
-            "m = EmbodiedDatasetMapper(False, augmentations=[], image_format='RGB', depth_noise=0.1, noise_seed=7)\n"
-            "print(repr(float(m._rng('kitchen/ep0/frame3').normal())))" % repo)
-    draws = {subprocess.run([sys.executable, "-c", code], env=dict(os.environ, PYTHONHASHSEED=seed), text=True,
-                            capture_output=True, check=True).stdout.strip() for seed in ("1", "2", "3")}
-    expected = np.random.default_rng([7, zlib.crc32(b"kitchen/ep0/frame3")]).normal()
-    assert draws == {repr(float(expected))}

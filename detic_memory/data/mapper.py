@@ -11,9 +11,7 @@ Configs select a mapper by name with ``INPUT.DATASET_MAPPER_NAME`` (see :func:`b
 """
 import copy
 import logging
-import math
-import zlib
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List
 
 import numpy as np
 import torch
@@ -23,11 +21,10 @@ from detectron2.data import detection_utils as utils
 from detectron2.data import transforms as T
 from detectron2.utils.registry import Registry
 
-from .config import effective_noise
 from .format import read_depth
 from .transforms import transform_depth, transform_intrinsics
 
-__all__ = ["MAPPER_REGISTRY", "EmbodiedDatasetMapper", "build_dataset_mapper", "apply_pose_noise"]
+__all__ = ["MAPPER_REGISTRY", "EmbodiedDatasetMapper", "build_dataset_mapper"]
 
 logger = logging.getLogger(__name__)
 
@@ -44,24 +41,6 @@ def build_dataset_mapper(cfg, is_train: bool):
     return MAPPER_REGISTRY.get(name)(cfg, is_train)
 
 
-def apply_pose_noise(pose: np.ndarray, rng: np.random.Generator, position_sigma: float, heading_sigma: float,
-                     up_axis: int = 2) -> np.ndarray:
-    """Pose with Gaussian noise on the ground-plane position and on the heading (rotation about the world up
-    axis through the camera centre).  The result stays rigid."""
-    pose = np.array(pose, dtype=np.float64, copy=True)
-    if position_sigma > 0:
-        plane = [a for a in range(3) if a != up_axis]
-        pose[plane, 3] += rng.normal(0.0, position_sigma, 2)
-    if heading_sigma > 0:
-        a = float(rng.normal(0.0, heading_sigma))
-        c, s = math.cos(a), math.sin(a)
-        i, j = [ax for ax in range(3) if ax != up_axis]
-        Rz = np.eye(3)
-        Rz[i, i], Rz[i, j], Rz[j, i], Rz[j, j] = c, -s, s, c
-        pose[:3, :3] = Rz @ pose[:3, :3]
-    return pose
-
-
 @MAPPER_REGISTRY.register()
 class EmbodiedDatasetMapper:
     """Loads RGB, depth, intrinsics and pose of a frame and applies geometry-consistent augmentations.
@@ -74,15 +53,12 @@ class EmbodiedDatasetMapper:
         image_format: e.g. "BGR" (``cfg.INPUT.FORMAT``).
         use_instance_mask: produce ``gt_masks``; ``instance_mask_format`` "polygon" or "bitmask" (RLE
             segmentations always use "bitmask").
-        depth_noise / position_noise / heading_noise: Gaussian sigmas (metres, metres, radians).
-        noise_seed: test-time noise is drawn from a generator seeded by (noise_seed, image_id).
     """
 
     @configurable
     def __init__(self, is_train: bool = True, *, augmentations: List = (), image_format: str = "BGR",
                  use_instance_mask: bool = False, instance_mask_format: str = "polygon",
-                 recompute_boxes: bool = False, depth_noise: float = 0.0, position_noise: float = 0.0,
-                 heading_noise: float = 0.0, noise_seed: int = 0, keep_test_annotations: bool = False):
+                 recompute_boxes: bool = False, keep_test_annotations: bool = False):
         self.is_train = is_train
         self.keep_test_annotations = keep_test_annotations
         self.augmentations = T.AugmentationList(list(augmentations))
@@ -90,9 +66,6 @@ class EmbodiedDatasetMapper:
         self.use_instance_mask = use_instance_mask
         self.instance_mask_format = instance_mask_format
         self.recompute_boxes = recompute_boxes
-        self.depth_noise, self.position_noise, self.heading_noise = depth_noise, position_noise, heading_noise
-        self.noise_seed = noise_seed
-        self._train_rng: Optional[np.random.Generator] = None
 
     @classmethod
     def from_config(cls, cfg, is_train: bool = True):
@@ -107,7 +80,6 @@ class EmbodiedDatasetMapper:
                                cfg.INPUT.RANDOM_FLIP)
         else:
             augs = [T.ResizeShortestEdge(cfg.INPUT.MIN_SIZE_TEST, cfg.INPUT.MAX_SIZE_TEST, "choice")]
-        depth, pos, head = effective_noise(cfg) if "GEOMETRY_NOISE_FACTOR" in cfg.INPUT else (0.0, 0.0, 0.0)
         return {
             "is_train": is_train,
             "augmentations": augs,
@@ -115,21 +87,8 @@ class EmbodiedDatasetMapper:
             "use_instance_mask": cfg.MODEL.MASK_ON,
             "instance_mask_format": cfg.INPUT.MASK_FORMAT,
             "recompute_boxes": cfg.MODEL.MASK_ON and cfg.INPUT.CROP.ENABLED,
-            "depth_noise": depth,
-            "position_noise": pos,
-            "heading_noise": head,
-            "noise_seed": int(cfg.INPUT.get("NOISE_SEED", 0)),
             "keep_test_annotations": bool("MEMORY" in cfg.MODEL and cfg.MODEL.MEMORY.get("ORACLE_WRITE", "")),
         }
-
-    def _rng(self, image_id) -> np.random.Generator:
-        if self.is_train:
-            if self._train_rng is None:  # one stream per data-loader worker (workers are seeded by Detectron2)
-                self._train_rng = np.random.default_rng(np.random.randint(0, 2 ** 31 - 1))
-            return self._train_rng
-        # a stable hash: Python's hash() of a string differs between processes (PYTHONHASHSEED)
-        key = image_id if isinstance(image_id, int) else zlib.crc32(str(image_id).encode("utf-8"))
-        return np.random.default_rng([self.noise_seed, key])
 
     def __call__(self, dataset_dict: Dict[str, Any]) -> Dict[str, Any]:
         d = copy.deepcopy(dataset_dict)
@@ -145,14 +104,6 @@ class EmbodiedDatasetMapper:
         K = transform_intrinsics(np.asarray(d["intrinsics"], dtype=np.float64), transforms)
         depth = transform_depth(depth, transforms)
         pose = np.asarray(d["pose"], dtype=np.float64)
-
-        if self.depth_noise > 0 or self.position_noise > 0 or self.heading_noise > 0:
-            rng = self._rng(d.get("image_id"))
-            if self.depth_noise > 0:
-                valid = depth > 0
-                noisy = depth + rng.normal(0.0, self.depth_noise, depth.shape).astype(np.float32)
-                depth = np.where(valid & (noisy > 0), noisy, 0.0).astype(np.float32)
-            pose = apply_pose_noise(pose, rng, self.position_noise, self.heading_noise)
 
         h, w = image.shape[:2]
         out = {

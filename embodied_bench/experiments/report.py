@@ -16,7 +16,6 @@ import os
 import statistics
 from typing import Dict, List, Optional, Sequence
 
-from detic_memory.data.config import PAPER_NOISE
 from detic_memory.io import atomic_write
 
 __all__ = ["load_results", "summarize", "write_report"]
@@ -227,6 +226,8 @@ def _figure_stages(result: Dict, path: str) -> bool:
     return True
 
 
+# the paper's sigma of the robustness study (Section V): depth (m), ground-plane position (m), heading (rad)
+PAPER_NOISE = {"depth": 0.1, "position": 0.1, "heading": 0.01}
 NOISE_OPTS = {"MODEL.MEMORY.NOISE.DEPTH_STD": "depth", "MODEL.MEMORY.NOISE.POSITION_STD": "position",
               "MODEL.MEMORY.NOISE.HEADING_STD": "heading"}
 
