@@ -321,6 +321,40 @@ def test_precomputed_memory_is_shared_by_arms_that_write_the_same_memory():
         assert key(*opts) != paper, opts
 
 
+def test_a_saved_config_with_the_mappers_noise_keys_at_zero_is_the_same_training(tmp_path):
+    """INPUT.DEPTH_NOISE, INPUT.POSE_NOISE_POSITION, INPUT.POSE_NOISE_HEADING, INPUT.GEOMETRY_NOISE_FACTOR and
+    INPUT.NOISE_SEED (keys configs saved by trainings may hold, which the project's configs do not) at 0 change nothing:
+    the training that saved them is today's config's; any of them at another value made another training; and the
+    key of a precomputed memory is the one the memories cached with those keys (at 0) have."""
+    from detic_memory.engine import load_config
+    from embodied_bench.experiments.runner import memory_write_config, trained_with
+
+    cfg = load_config(MEMORY)
+    config_yaml, stamp = str(tmp_path / "config.yaml"), str(tmp_path / "stamp.json")
+
+    def saved_with(**keys):
+        text = yaml.safe_load(cfg.dump())
+        text["INPUT"].update(keys)
+        text = yaml.safe_dump(text)
+        with open(config_yaml, "w") as f:
+            f.write(text)
+        with open(stamp, "w") as f:
+            json.dump({"config_sha1": hashlib.sha1(text.encode()).hexdigest()}, f)
+        return trained_with(cfg, config_yaml, stamp)
+
+    zero = dict(DEPTH_NOISE=0.0, POSE_NOISE_POSITION=0.0, POSE_NOISE_HEADING=0.0, GEOMETRY_NOISE_FACTOR=0.0,
+                NOISE_SEED=0)
+    assert saved_with() and saved_with(**zero)
+    assert not saved_with(**dict(zero, GEOMETRY_NOISE_FACTOR=2.0))
+    assert not saved_with(**dict(zero, DEPTH_NOISE=0.1))
+    assert not saved_with(**dict(zero, MIN_SIZE_TEST=cfg.INPUT.MIN_SIZE_TEST + 1))  # another value of a kept key
+    # the memory's key: the INPUT part as it was dumped with those keys at 0 (hand: YAML keys in sorted order)
+    key = memory_write_config(cfg)
+    inputs = yaml.safe_load(cfg.INPUT.dump())
+    inputs.update(zero)
+    assert yaml.safe_dump(inputs) in key
+
+
 def test_summary_is_median_and_range():
     assert summarize([10.0, 12.0, 11.0]) == {"median": 11.0, "min": 10.0, "max": 12.0, "n": 3}
     assert summarize([None, 5.0, float("nan"), 7.0]) == {"median": 6.0, "min": 5.0, "max": 7.0, "n": 2}

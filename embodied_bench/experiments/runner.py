@@ -22,6 +22,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from typing import Dict, List, Optional, Sequence
 
@@ -40,6 +41,14 @@ from .spec import ArmSpec, BenchmarkSpec, ExperimentSpec
 
 __all__ = ["ExperimentRunner", "run_experiment"]
 
+# Keys that configs saved by trainings (and the keys of cached memories) may hold but the project's configs do not:
+# sensor noise set in the data mapper's INPUT.* (sensor noise is the model's, MODEL.MEMORY.NOISE.*), each with the
+# value at which it changed nothing. A saved config holding one at that value ran as today's config without it; at
+# any other value it is stale.
+KEYS_REMOVED = {"INPUT.DEPTH_NOISE": 0.0, "INPUT.POSE_NOISE_POSITION": 0.0, "INPUT.POSE_NOISE_HEADING": 0.0,
+                "INPUT.GEOMETRY_NOISE_FACTOR": 0.0, "INPUT.NOISE_SEED": 0}
+
+
 def _write_json(path: str, data) -> None:
     atomic_write_json(path, data, sort_keys=True)
 
@@ -57,12 +66,23 @@ def _weights_mtime(cfg) -> Optional[float]:
     return os.path.getmtime(start) if start and os.path.isfile(start) else None
 
 
+def _load_config_dict(written: Dict):
+    """The config ``written`` (a saved config's YAML as a dict, complete: no ``_BASE_``) read with today's
+    defaults."""
+    with tempfile.TemporaryDirectory() as folder:
+        path = os.path.join(folder, "config.yaml")
+        with open(path, "w") as f:
+            yaml.safe_dump(written, f)
+        return load_config(path)
+
+
 def trained_with(cfg, config_yaml: str, stamp: str) -> bool:
     """Whether the training that saved ``config_yaml`` (its config, written when it started) finished -- ``stamp``
     holds the digest of that file, written when it ended -- and had the config ``cfg``, from the same starting
     weights (the stamp's ``weights_mtime``: a base retrained since makes what started from it stale; a stamp from
     before it recorded this is trusted as before). The saved config is read with today's defaults, so a key added
-    to the project since (at its default) does not make a finished training stale; any value that differs does."""
+    to the project since (at its default) does not make a finished training stale, nor does a key of
+    :data:`KEYS_REMOVED` at the value where it changed nothing; any value that differs does."""
     record = _read_json(stamp) or {}
     recorded = record.get("config_sha1")
     if not recorded or not os.path.isfile(config_yaml):
@@ -74,12 +94,22 @@ def trained_with(cfg, config_yaml: str, stamp: str) -> bool:
         text = f.read()
     if _digest(text) != recorded:
         return False  # another config started there since that training finished
+    written = yaml.safe_load(text) or {}
+    removed = False
+    for path, neutral in KEYS_REMOVED.items():
+        *parents, leaf = path.split(".")
+        node = written
+        for part in parents:
+            node = node.get(part, {}) if isinstance(node, dict) else {}
+        if isinstance(node, dict) and leaf in node:
+            if node.pop(leaf) != neutral:
+                return False  # it ran with a setting the project does not have
+            removed = True
     try:
-        saved = load_config(config_yaml)
+        saved = _load_config_dict(written) if removed else load_config(config_yaml)
     except (KeyError, ValueError, AssertionError):  # a key the project no longer has
         return False
     saved = yaml.safe_load(saved.dump())
-    written = yaml.safe_load(text) or {}
     for path, legacy in KEYS_ADDED_LATER.items():  # a key the saved config predates: it ran with the legacy value
         *parents, leaf = path.split(".")
         in_file, in_saved = written, saved
@@ -113,7 +143,11 @@ def memory_write_config(cfg) -> str:
     noise = model.MEMORY.get("NOISE", {})
     if not any(noise.get(key, 0.0) for key in NOISE_KEYS):  # no noise (added later): the seed changes nothing
         model.MEMORY.pop("NOISE", None)
-    return model.dump() + cfg.INPUT.dump() + repr(tuple(cfg.DATASETS.TRAIN))
+    inputs = cfg.INPUT.clone()
+    inputs.defrost()
+    for path, neutral in KEYS_REMOVED.items():  # keyed as the memories cached while these keys existed
+        inputs[path[len("INPUT."):]] = neutral
+    return model.dump() + inputs.dump() + repr(tuple(cfg.DATASETS.TRAIN))
 
 
 def _digest(text: str) -> str:
