@@ -1,7 +1,8 @@
 """detic_memory: embodied object detection with an implicit object memory, as a Detectron2 plugin.
 
-Importing this package makes a python-only detectron2 usable (see :mod:`detic_memory.compat`) and
-registers the plugin's components in Detectron2's registries:
+Importing this package applies the changes it makes to other packages (all in :mod:`detic_memory.compat`: a
+python-only detectron2 made usable, CenterNet2 fixed for current PyTorch, a warning when Detectron2's
+``build_model`` ignores ``MODEL.MEMORY.ENABLED``) and registers the plugin's components in Detectron2's registries:
 
 - ``META_ARCH_REGISTRY``: ``EmbodiedDetector`` (``MODEL.MEMORY.BASE_META_ARCHITECTURE`` made embodied);
 - ``BACKBONE_REGISTRY``: ``MemoryBackbone``;
@@ -11,6 +12,7 @@ from . import compat
 
 compat.install_detectron2_stand_in()
 compat.install_centernet_fix()
+compat.install_memory_flag_warning()
 
 from . import data  # noqa: E402  (registers the mapper and the builtin synthetic splits)
 from .config import add_detic_memory_config, add_memory_config, add_zero_shot_config  # noqa: E402

@@ -1,7 +1,17 @@
-"""Compatibility with a python-only detectron2 and with the PyPI ``centernet2`` code.
+"""Every change detic_memory makes to another package: compatibility with a python-only detectron2 and with the
+PyPI ``centernet2`` code, and a warning in Detectron2's ``GeneralizedRCNN``.
 
-Two independent fixes live here; both are applied by ``import detic_memory`` and do
-nothing where they are not needed.
+``import detic_memory`` applies them all, in this order, each by its ``install_*`` function (idempotent); the
+first two do nothing where they are not needed. No other module of the plugin changes another package's classes,
+functions or imports (registering components in Detectron2's registries is Detectron2's plugin API).
+
+- :func:`install_detectron2_stand_in`: a finder on ``sys.meta_path`` that answers for ``detectron2._C``
+  when no compiled extension exists (1.);
+- :func:`install_centernet_fix`: an import hook on ``sys.meta_path`` for
+  ``centernet.modeling.dense_heads.centernet``, or the loaded ``CenterNet.predict_single_level.__code__``
+  replaced (2.);
+- :func:`install_memory_flag_warning`: ``detectron2.modeling.meta_arch.GeneralizedRCNN.from_config`` wrapped
+  (3.).
 
 1. **Missing compiled ops.** A detectron2 installed from the ``pb1-detectron2``
    source distribution has no ``detectron2._C`` extension, which ``detectron2.layers``
@@ -23,11 +33,22 @@ nothing where they are not needed.
    when it is imported after ``detic_memory``; when ``centernet`` was imported first,
    the loaded ``CenterNet.predict_single_level`` gets the fixed code in place. If the
    line is not found (a fixed or different release) the module stays unchanged.
+
+3. **A memory flag Detectron2 ignores.** ``MODEL.MEMORY.ENABLED True`` makes
+   ``detic_memory.build_model`` build the embodied model; Detectron2's own ``build_model`` (``DefaultTrainer``,
+   other projects' scripts) does not read that flag and builds the plain model. :func:`install_memory_flag_warning`
+   wraps ``GeneralizedRCNN.from_config`` (CenterNet2's configs use ``GeneralizedRCNN`` itself; subclasses that call
+   ``super().from_config``, such as Detic's ``CustomRCNN``, go through it too) so that building a plain (not
+   embodied) model from such a config logs a warning saying what to set instead: ``MODEL.META_ARCHITECTURE
+   EmbodiedDetector`` with ``MODEL.MEMORY.BASE_META_ARCHITECTURE``, or ``detic_memory.build_model``. The built model
+   is unchanged.
 """
+import functools
 import importlib.abc
 import importlib.machinery
 import importlib.util
 import inspect
+import logging
 import sys
 import types
 
@@ -39,8 +60,11 @@ __all__ = [
     "compiled_detectron2_available",
     "install_detectron2_stand_in",
     "install_centernet_fix",
+    "install_memory_flag_warning",
     "CENTERNET_PATCHED_MODULE",
 ]
+
+logger = logging.getLogger(__name__)
 
 
 def _is_stand_in(module) -> bool:
@@ -183,3 +207,37 @@ def install_centernet_fix():
 def centernet_fix_applied():
     """True if CenterNet2's dense head runs with the fix."""
     return _centernet_fixed
+
+
+def _warn_when_memory_is_ignored(from_config):
+    """``GeneralizedRCNN.from_config`` (the function under the classmethod) wrapped: a plain (not embodied) model
+    built from a config that asks for memory (``MODEL.MEMORY.ENABLED True``, e.g. by Detectron2's own
+    ``build_model``) logs a warning saying what to set."""
+    if getattr(from_config, "_detic_memory_warns", False):
+        return from_config
+
+    @functools.wraps(from_config)
+    def wrapped(cls, cfg, *args, **kwargs):
+        from .config import EMBODIED_META_ARCHITECTURE
+        from .modeling.embodied_detector import EmbodiedDetector  # here: that module imports detectron2.modeling
+
+        memory = cfg.MODEL.get("MEMORY")
+        if memory is not None and memory.get("ENABLED", False) and not issubclass(cls, EmbodiedDetector):
+            logger.warning(
+                "MODEL.MEMORY.ENABLED is True but a plain %s without memory is being built (Detectron2's own "
+                "build_model ignores that flag). Set MODEL.META_ARCHITECTURE %s and "
+                "MODEL.MEMORY.BASE_META_ARCHITECTURE %s, or build with detic_memory.build_model(cfg).",
+                cls.__name__, EMBODIED_META_ARCHITECTURE, cfg.MODEL.META_ARCHITECTURE,
+            )
+        return from_config(cls, cfg, *args, **kwargs)
+
+    wrapped._detic_memory_warns = True
+    return wrapped
+
+
+def install_memory_flag_warning():
+    """Wrap ``GeneralizedRCNN.from_config`` with the warning of a memory flag Detectron2 ignores (idempotent).
+    Imports ``detectron2.modeling``: call it after :func:`install_detectron2_stand_in`."""
+    from detectron2.modeling.meta_arch import GeneralizedRCNN
+
+    GeneralizedRCNN.from_config = classmethod(_warn_when_memory_is_ignored(GeneralizedRCNN.from_config.__func__))

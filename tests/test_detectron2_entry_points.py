@@ -139,6 +139,16 @@ def test_stock_build_model_warns_when_the_flag_is_ignored(caplog):
     assert not [r for r in caplog.records if "MODEL.MEMORY.ENABLED" in r.getMessage()]
 
 
+def test_the_warning_is_one_wrapper_however_often_it_is_installed(caplog):
+    from detic_memory import compat
+
+    compat.install_memory_flag_warning()
+    compat.install_memory_flag_warning()
+    with caplog.at_level(logging.WARNING):
+        detectron2_build_model(embodied_by_flag(small_faster_rcnn_cfg()))
+    assert len([r for r in caplog.records if "MODEL.MEMORY.ENABLED is True" in r.getMessage()]) == 1
+
+
 def test_fresh_interpreter_detectron2_first_builds_and_writes_memory(tmp_path):
     # another project's script: detectron2 imported first, a config file naming EmbodiedDetector, stock build_model
     config = tmp_path / "embodied.yaml"

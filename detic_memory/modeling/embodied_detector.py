@@ -36,7 +36,6 @@ Input contract: each dict of ``batched_inputs`` holds Detectron2's ``image`` (C 
 Within one batch all reads happen before the writes: feed one frame per batch for strict frame order.
 """
 import contextlib
-import functools
 import logging
 from typing import Dict, List, Optional
 
@@ -46,7 +45,7 @@ from detectron2.modeling import META_ARCH_REGISTRY
 from detectron2.modeling.meta_arch import GeneralizedRCNN
 from detectron2.structures import BitMasks, Boxes, Instances, PolygonMasks
 
-from ..config import (EMBODIED_META_ARCHITECTURE, MAMBA_TYPES, NOISE_KEYS, base_meta_architecture,
+from ..config import (MAMBA_TYPES, NOISE_KEYS, base_meta_architecture,
                       check_memory_config, memory_weight)
 from ..geometry import perturb_depth_and_pose, subsample_pixels
 from ..memory import ObjectObservations
@@ -465,27 +464,3 @@ def embodied_class(meta_arch: type) -> type:
         )
     return _CLASSES[meta_arch]
 
-
-def _warn_when_memory_is_ignored(from_config):
-    """Wrap ``GeneralizedRCNN.from_config``: a plain (not embodied) model built from a config that asks for memory
-    (``MODEL.MEMORY.ENABLED True``, e.g. by Detectron2's own ``build_model``) logs a warning saying what to set."""
-    if getattr(from_config, "_detic_memory_warns", False):
-        return from_config
-
-    @functools.wraps(from_config)
-    def wrapped(cls, cfg, *args, **kwargs):
-        memory = cfg.MODEL.get("MEMORY")
-        if memory is not None and memory.get("ENABLED", False) and not issubclass(cls, EmbodiedDetector):
-            logger.warning(
-                "MODEL.MEMORY.ENABLED is True but a plain %s without memory is being built (Detectron2's own "
-                "build_model ignores that flag). Set MODEL.META_ARCHITECTURE %s and "
-                "MODEL.MEMORY.BASE_META_ARCHITECTURE %s, or build with detic_memory.build_model(cfg).",
-                cls.__name__, EMBODIED_META_ARCHITECTURE, cfg.MODEL.META_ARCHITECTURE,
-            )
-        return from_config(cls, cfg, *args, **kwargs)
-
-    wrapped._detic_memory_warns = True
-    return wrapped
-
-
-GeneralizedRCNN.from_config = classmethod(_warn_when_memory_is_ignored(GeneralizedRCNN.from_config.__func__))
