@@ -74,8 +74,12 @@ def check_geometry(index: int, item: dict, persist: str = "scene"):
     for key in GEOMETRY_KEYS:
         if key not in item:
             raise KeyError(
-                f"{where} has no '{key}': MODEL.MEMORY.ENABLED needs 'depth', 'intrinsics', 'pose' and "
-                "'stream_id' in every input (see detic_memory.modeling.embodied_detector)"
+                f"{where} has no '{key}': a model with memory needs 'depth', 'intrinsics', 'pose' and 'stream_id' "
+                "in every input (see detic_memory.modeling.embodied_detector), which Detectron2's own DatasetMapper "
+                "(DefaultTrainer's loaders) does not give. Train with detic_memory.engine.EmbodiedTrainer, or in "
+                "your own DefaultTrainer subclass return detic_memory.data.build_embodied_train_loader(cfg) from "
+                "build_train_loader and detic_memory.data.build_embodied_test_loader(cfg, dataset_name) from "
+                "build_test_loader"
             )
     if persist == "episode" and "episode_id" not in item:
         raise KeyError(f"{where} has no 'episode_id', which MODEL.MEMORY.PERSIST='episode' needs")
