@@ -38,7 +38,7 @@ def build_embodied_train_loader(cfg, mapper=None, dataset: Optional[List[Dict]] 
         raise ValueError(f"DATALOADER.EPISODES_PER_BATCH ({episodes}) must be divisible by the number of workers "
                          f"({world})")
     sampler = EpisodeBatchSampler(dataset, episodes // world, int(cfg.DATALOADER.FRAMES_PER_EPISODE), True, seed,
-                                  world, rank, cfg.DATALOADER.get("EPISODE_CLIP", "random"))
+                                  world, rank, cfg.DATALOADER.EPISODE_CLIP)
     return torch.utils.data.DataLoader(MappedList(dataset, mapper), batch_sampler=sampler,
                                        num_workers=cfg.DATALOADER.NUM_WORKERS, collate_fn=trivial_batch_collator,
                                        worker_init_fn=worker_init_reset_seed)
@@ -74,7 +74,7 @@ def build_embodied_test_loader(cfg, dataset_name, mapper=None, protocol: Optiona
     ``protocol`` (default ``cfg.TEST.MEMORY_PROTOCOL``)."""
     names = [dataset_name] if isinstance(dataset_name, str) else list(dataset_name)
     dicts = [d for n in names for d in DatasetCatalog.get(n)]
-    protocol = protocol or cfg.TEST.get("MEMORY_PROTOCOL", "scene")
+    protocol = protocol or cfg.TEST.MEMORY_PROTOCOL
     items = stream_dataset(dicts, protocol)
     mapper = mapper if mapper is not None else build_dataset_mapper(cfg, False)
     batch = torch.utils.data.BatchSampler(_InOrder(len(items)), 1, drop_last=False)

@@ -52,5 +52,5 @@ def build_embodied_evaluator(cfg, dataset_name: str, output_folder=None) -> Embo
         dataset_name,
         output_dir=output_folder if output_folder is not None else cfg.OUTPUT_DIR,
         stages=cfg.TEST.get("AP50_STAGES", DEFAULT_STAGES),
-        protocol=cfg.TEST.get("MEMORY_PROTOCOL", "scene"),
+        protocol=cfg.TEST.MEMORY_PROTOCOL,
     )
