@@ -27,7 +27,7 @@ evaluations:
                                               mamba, mamba_pixel]}
   # lever 3: the paper's mask write, from a base with a mask head (its own control)
   - {splits: [val], protocol: scene, models: [control_mask, implicit_object_mask, implicit_object_mask_box_write]}
-  # fine-tuned 1000 iterations, the normalised memory against its own control (+1.7 and more on every val seed)
+  # fine-tuned 1000 iterations, the normalised memory against its own control (+1.75, +1.69, +0.61 on the val seeds)
   - {splits: [test, ood], protocol: scene, models: [control_1000, implicit_object_normalized_1000]}
   # the explicit memory fine-tuned 1000 iterations, the best val median of the detection-written memories (66.31 and
   # 67.11 on the first two val seeds against control_1000's 62.06 and 63.74), touched once

@@ -132,8 +132,8 @@ arms:
     precompute: true
     opts: [MODEL.MEMORY.WEIGHT, 5.0]
   # beyond the paper, the explicit memory's multi-view filter on the implicit read: a cell is read back (M / V, as
-  # before) only if an object was written there in at least 40 % of its views (MODEL.MEMORY.MIN_OCCUPANCY), with
-  # the class-embedding write and with the normalised z_o
+  # the plain read does) only if an object was written there in at least 40 % of its views
+  # (MODEL.MEMORY.MIN_OCCUPANCY), with the class-embedding write and with the normalised z_o
   - model: implicit_object_class_embedding_occupancy04
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
     precompute: true
@@ -188,9 +188,9 @@ arms:
     opts: [MODEL.MASK_ON, true, MODEL.ROI_MASK_HEAD.NUM_CONV, 2, MODEL.ROI_MASK_HEAD.CONV_DIM, 128, MODEL.ROI_MASK_HEAD.NORM, GN,
           MODEL.ROI_MASK_HEAD.CLS_AGNOSTIC_MASK, true, MODEL.ROI_MASK_HEAD.POOLER_SAMPLING_RATIO, 1,
            MODEL.MEMORY.WRITE_REGION, box]
-# main runs the paper's result and the issue's sweeps (about 2.5 hours from nothing cached); the other arms above are
-# evaluated (and so trained) by the experiments that extend main: levers.yaml (the levers and bounds of the memory's
-# gain), table2, synonyms, longterm, table1, noise
+# main runs the paper's result and the lambda and tau_s sweeps (about 2.5 hours from nothing cached); the other arms
+# above are evaluated (and so trained) by the experiments that extend main: levers.yaml (the levers and bounds of the
+# memory's gain), table2, synonyms, longterm, table1, noise
 evaluations:
   # the sweeps on val: lambda (1, 5, 20) at the paper's write, tau_s (0.2, 0.3, 0.5) at the normalised write; the bound
   - {splits: [val], protocol: scene, models: [control, implicit_object, implicit_object_lambda1,
