@@ -42,13 +42,20 @@ def root(tmp_path_factory):
     return r
 
 
-def tiny_cfg(config_file, output_dir, *opts):
-    return load_config(config_file, TINY + ["DATASETS.TRAIN", "('tiny_train',)", "DATASETS.TEST", "('tiny_val',)",
-                                            "OUTPUT_DIR", str(output_dir)] + list(opts))
+def tiny_cfg(config_file, output_dir, *opts, load=load_config):
+    return load(config_file, TINY + ["DATASETS.TRAIN", "('tiny_train',)", "DATASETS.TEST", "('tiny_val',)",
+                                     "OUTPUT_DIR", str(output_dir)] + list(opts))
 
 
-def train(cfg):
-    trainer = EmbodiedTrainer(cfg)
+def bench_cfg(config_file, output_dir, *opts):
+    """A config with the benchmark's research switches (embodied_bench.diagnostics)."""
+    from embodied_bench.diagnostics import load_config as load_bench_config
+
+    return tiny_cfg(config_file, output_dir, *opts, load=load_bench_config)
+
+
+def train(cfg, trainer_class=EmbodiedTrainer):
+    trainer = trainer_class(cfg)
     trainer.resume_or_load(resume=False)
     trainer.train()
     return trainer
@@ -166,15 +173,18 @@ def test_precompute_then_train_with_memory(root, base_run, tmp_path):
 
 
 def test_precompute_episode_parts_then_train_without_the_frames_own_episode(root, base_run, tmp_path, monkeypatch):
+    """The benchmark's PRECOMPUTED_EXCLUDE 'episode'."""
+    from embodied_bench.diagnostics import BenchmarkTrainer, EpisodePartsStore, precompute_benchmark_memory
+
     weights = str(base_run / "model_final.pth")
     memory_file = str(tmp_path / "memory" / "train_memory.pth")
     exclude = ["MODEL.MEMORY.PRECOMPUTED_EXCLUDE", "episode"]
-    cfg = tiny_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", weights, "MODEL.MEMORY.PRECOMPUTED_PATH", "", *KEEP_ALL,
-                   *exclude)
-    model = EmbodiedTrainer.build_model(cfg)
+    cfg = bench_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", weights, "MODEL.MEMORY.PRECOMPUTED_PATH", "", *KEEP_ALL,
+                    *exclude)
+    model = BenchmarkTrainer.build_model(cfg)
     DetectionCheckpointer(model).load(weights)
-    precompute_memory(cfg, model, ["tiny_train"], memory_file, progress=False)
-    store = MemoryStore(model.memory)
+    precompute_benchmark_memory(cfg, model, ["tiny_train"], memory_file, progress=False)
+    store = EpisodePartsStore(model.memory)
     store.load(memory_file)
     for sid in store.stream_ids:  # 2 episodes a scene: its parts partition its walk
         full = store.get(sid)
@@ -199,29 +209,27 @@ def test_precompute_episode_parts_then_train_without_the_frames_own_episode(root
         store.state_without_episode(store.stream_ids[0], 7)
 
     read_without = []
-    original = MemoryStore.state_without_episode
+    original = EpisodePartsStore.state_without_episode
 
     def spy(self, stream_id, episode_id, device=None):
         read_without.append((stream_id, episode_id))
         return original(self, stream_id, episode_id, device)
 
-    monkeypatch.setattr(MemoryStore, "state_without_episode", spy)
-    cfg = tiny_cfg(IMPLICIT, tmp_path / "train", "MODEL.WEIGHTS", weights, "MODEL.MEMORY.PRECOMPUTED_PATH",
-                   memory_file, "SOLVER.MAX_ITER", "2", "TEST.EVAL_PERIOD", "0", *KEEP_ALL, *exclude)
-    trainer = train(cfg)
+    monkeypatch.setattr(EpisodePartsStore, "state_without_episode", spy)
+    cfg = bench_cfg(IMPLICIT, tmp_path / "train", "MODEL.WEIGHTS", weights, "MODEL.MEMORY.PRECOMPUTED_PATH",
+                    memory_file, "SOLVER.MAX_ITER", "2", "TEST.EVAL_PERIOD", "0", *KEEP_ALL, *exclude)
+    trainer = train(cfg, BenchmarkTrainer)
     assert len(read_without) == 4  # 2 steps x 2 episodes, each frame without its own episode
     assert trainer.model.backbone.memory_proj.weight.abs().sum() > 0
     # a memory file made without the parts is refused by name
     plain = str(tmp_path / "memory" / "plain.pth")
-    MemoryStore(model.memory).save(plain)
-    store_only = MemoryStore(model.memory)
+    store_only = MemoryStore(model.memory)  # the plugin's store: it loads the states and leaves the parts out
     store_only.load(memory_file)
-    store_only.episode_parts.clear()
     store_only.save(plain)
-    cfg = tiny_cfg(IMPLICIT, tmp_path / "train2", "MODEL.WEIGHTS", weights, "MODEL.MEMORY.PRECOMPUTED_PATH",
-                   plain, "SOLVER.MAX_ITER", "1", "TEST.EVAL_PERIOD", "0", *KEEP_ALL, *exclude)
+    cfg = bench_cfg(IMPLICIT, tmp_path / "train2", "MODEL.WEIGHTS", weights, "MODEL.MEMORY.PRECOMPUTED_PATH",
+                    plain, "SOLVER.MAX_ITER", "1", "TEST.EVAL_PERIOD", "0", *KEEP_ALL, *exclude)
     with pytest.raises(KeyError, match="made without MODEL.MEMORY.PRECOMPUTED_EXCLUDE 'episode'"):
-        train(cfg)
+        train(cfg, BenchmarkTrainer)
 
 
 @pytest.mark.parametrize("protocol, empty_reads", [
@@ -303,11 +311,14 @@ def test_precompute_memory_tool(root, base_run, tmp_path):
 
 
 def test_online_memory_during_training(root, base_run, tmp_path):
-    """WRITE_IN_TRAINING: no precomputed file; each batch's detections are written to its scene's memory."""
-    cfg = tiny_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", str(base_run / "model_final.pth"),
-                   "MODEL.MEMORY.PRECOMPUTED_PATH", "", "MODEL.MEMORY.WRITE_IN_TRAINING", "True",
-                   "SOLVER.MAX_ITER", "2", "TEST.EVAL_PERIOD", "0", *KEEP_ALL)
-    trainer = train(cfg)
+    """The benchmark's WRITE_IN_TRAINING: no precomputed file; each batch's detections are written to its scene's
+    memory."""
+    from embodied_bench.diagnostics import BenchmarkTrainer
+
+    cfg = bench_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", str(base_run / "model_final.pth"),
+                    "MODEL.MEMORY.PRECOMPUTED_PATH", "", "MODEL.MEMORY.WRITE_IN_TRAINING", "True",
+                    "SOLVER.MAX_ITER", "2", "TEST.EVAL_PERIOD", "0", *KEEP_ALL)
+    trainer = train(cfg, BenchmarkTrainer)
     store = trainer.model.memory_store
     assert set(store.stream_ids) <= {"synth_train_0000", "synth_train_0001"} and len(store) >= 1
     assert all(store.get(s).cell_values().abs().sum() > 0 for s in store.stream_ids)
