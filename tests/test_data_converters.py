@@ -2,7 +2,6 @@
 import math
 import os
 
-import h5py
 import numpy as np
 import pytest
 from PIL import Image
@@ -12,6 +11,7 @@ from detic_memory.data.converters.paper_hdf5 import convert_paper_hdf5, parse_de
 from detic_memory.data.converters.rgbd_folder import convert_rgbd_folder
 from detic_memory.data.format import decode_segmentation, load_json, read_depth
 from detic_memory.data.validate import validate_dataset
+from helpers import write_paper_hdf5_episode
 
 
 def test_detection_literal_is_parsed_without_eval():
@@ -39,27 +39,9 @@ def test_habitat_pose_conversion_hand_computed():
     assert np.linalg.det(T[:3, :3]) == pytest.approx(1.0)
 
 
-def _write_episode(path, F=3, H=48, W=64):
-    yy, xx = np.mgrid[0:H, 0:W]
-    rgb = np.stack([np.stack([xx * 3, yy * 4, (xx + yy + 40 * f) % 255], -1) for f in range(F)]).astype(np.uint8)
-    depth = np.full((F, H, W), 0.2, np.float32)  # 2 m
-    depth[:, 0, 0] = 0.0
-    seg = np.zeros((F, H, W), np.uint8)
-    seg[:, 5:25, 10:20] = 4  # class index 3 ("picture") + 1, inside the box's left half
-    dets = [b"{'gt_boxes': tensor([[10., 5., 30., 25.]]), 'gt_classes': tensor([3])}"] * F
-    with h5py.File(path, "w") as f:
-        f["rgb"] = rgb
-        f["depth"] = depth
-        f["sensor_positions"] = np.array([[1.0, 1.25, -2.0]] * F)
-        f["sensor_rotations"] = np.array([[0, 0, 0, 1.0]] * F)
-        f["segmentation_data"] = seg
-        f["detection_data"] = np.array(dets, dtype=h5py.string_dtype())
-    return rgb
-
-
 def test_convert_paper_hdf5(tmp_path):
     os.makedirs(tmp_path / "raw" / "sceneA")
-    rgb = _write_episode(str(tmp_path / "raw" / "sceneA" / "ep7.h5"))
+    rgb = write_paper_hdf5_episode(str(tmp_path / "raw" / "sceneA" / "ep7.h5"))
     out = str(tmp_path / "out")
     stats = convert_paper_hdf5([str(tmp_path / "raw" / "sceneA" / "ep7.h5")], out)
     assert stats["images"] == 3 and stats["annotations"] == 3

@@ -1,35 +1,17 @@
 """MAMBA inside the embodied detector: from the config, inference (banks filled, the base's detections while the
-output projections are zero) and a training step through the trainer."""
+output projections are zero) and a training step through the trainer, on the tiny datasets (conftest.py)."""
 import os
 
 import pytest
 import torch
 
-from detic_memory.data import register_embodied_dataset
-from detic_memory.engine import EmbodiedTrainer, load_config, memory_parameter_names
-from embodied_bench.synthetic.generate import generate_split
-from tests.test_training import REPO, TINY
+from detic_memory.engine import EmbodiedTrainer, memory_parameter_names
+from helpers import REPO, SYNTHETIC_BASE, tiny_cfg
 
 MAMBA = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_Mamba.yaml")
 MAMBA_PIXEL = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_MambaPixel.yaml")
 SMALL = ["MODEL.WEIGHTS", "", "MODEL.MEMORY.MAMBA.CAPACITY", "500", "MODEL.MEMORY.MAMBA.READ_KEYS", "50",
          "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0", "MODEL.CENTERNET.INFERENCE_TH", "0.0"]
-
-
-@pytest.fixture(scope="module")
-def root(tmp_path_factory):
-    """2 training scenes and 1 validation scene, 2 episodes x 3 frames each, 64 x 48 (datasets of this module)."""
-    r = tmp_path_factory.mktemp("mamba_datasets")
-    for split, scenes in (("train", 2), ("val", 1)):
-        folder = r / split
-        generate_split(str(folder), split, scenes, 2, 3, (64, 48), seed=5, progress=False)
-        register_embodied_dataset(f"tiny_mamba_{split}", str(folder / "annotations.json"))
-    return r
-
-
-def tiny_cfg(config_file, output_dir, *opts):
-    return load_config(config_file, TINY + ["DATASETS.TRAIN", "('tiny_mamba_train',)", "DATASETS.TEST",
-                                            "('tiny_mamba_val',)", "OUTPUT_DIR", str(output_dir)] + list(opts))
 
 
 def frame(seed=0, H=48, W=64):
@@ -41,11 +23,11 @@ def frame(seed=0, H=48, W=64):
             "pose": pose_from_xyz_theta(0.0, 0.0, 1.25, 0.0), "stream_id": "room", "episode_id": 0}
 
 
-def test_mamba_from_the_config_fills_its_banks_and_starts_as_the_base(root, tmp_path):
+def test_mamba_from_the_config_fills_its_banks_and_starts_as_the_base(tiny_datasets, tmp_path):
     cfg = tiny_cfg(MAMBA, tmp_path, *SMALL)
     torch.manual_seed(0)
     model = EmbodiedTrainer.build_model(cfg).eval()
-    base_cfg = tiny_cfg(os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic.yaml"), tmp_path,
+    base_cfg = tiny_cfg(SYNTHETIC_BASE, tmp_path,
                         *[v for v in SMALL if not v.startswith("MODEL.MEMORY") and v not in ("500", "50")])
     base = EmbodiedTrainer.build_model(base_cfg).eval()
     missing, unexpected = base.load_state_dict({k.replace("backbone.base.", "backbone."): v
@@ -65,7 +47,7 @@ def test_mamba_from_the_config_fills_its_banks_and_starts_as_the_base(root, tmp_
     assert len(first) > 0
 
 
-def test_a_mamba_training_step_through_the_trainer_learns_the_output_projections(root, tmp_path):
+def test_a_mamba_training_step_through_the_trainer_learns_the_output_projections(tiny_datasets, tmp_path):
     cfg = tiny_cfg(MAMBA, tmp_path, *SMALL, "SOLVER.MAX_ITER", "3", "TEST.EVAL_PERIOD", "0",
                    "SOLVER.WEIGHT_DECAY", "0.0", "SOLVER.WEIGHT_DECAY_NORM", "0.0")
     trainer = EmbodiedTrainer(cfg)
@@ -81,7 +63,7 @@ def test_a_mamba_training_step_through_the_trainer_learns_the_output_projections
     assert results  # the embodied evaluation ran with MAMBA's banks
 
 
-def test_mamba_pixel_has_no_instance_bank_and_refusals(root, tmp_path):
+def test_mamba_pixel_has_no_instance_bank_and_refusals(tiny_datasets, tmp_path):
     model = EmbodiedTrainer.build_model(tiny_cfg(MAMBA_PIXEL, tmp_path, *SMALL)).eval()
     assert model.memory.kind == "mamba_pixel" and "instance" not in model.memory.init_state().banks
     with torch.no_grad():

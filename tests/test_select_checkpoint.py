@@ -13,8 +13,8 @@ from detic_memory.engine.checkpoint_selection import (
     read_eval_records,
     select_checkpoint,
 )
+from helpers import REPO, load_tool
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TOOL = os.path.join(REPO, "tools", "select_checkpoint.py")
 
 
@@ -205,11 +205,7 @@ def test_cli_without_eval_records_exits_2(tmp_path):
 
 
 def test_cli_errors_exit_1_with_the_reason(tmp_path, capsys):
-    sys.path.insert(0, os.path.dirname(TOOL))
-    try:
-        import select_checkpoint as tool
-    finally:
-        sys.path.remove(os.path.dirname(TOOL))
+    tool = load_tool("select_checkpoint")
     out = _training_dir(tmp_path)
     (out / "model_0001999.pth").unlink()
     assert tool.main(["--output-dir", str(out)]) == 1

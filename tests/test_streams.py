@@ -1,7 +1,5 @@
 """Recorded streams (detic_memory.data.streams), the TUM-style export, and tools/run_stream.py end to end."""
-import json
 import os
-import sys
 
 import numpy as np
 import pytest
@@ -10,12 +8,10 @@ import torch
 from detic_memory.data.converters.conventions import matrix_to_quat_xyzw, quat_xyzw_to_matrix
 from detic_memory.data.format import load_json
 from detic_memory.data.streams import open_stream, read_intrinsics_file
-from tests.test_data_converters import _write_episode
+from helpers import REPO, load_tool, write_paper_hdf5_episode
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.join(REPO, "tools"))
-import make_synthetic  # noqa: E402
-import run_stream  # noqa: E402
+make_synthetic = load_tool("make_synthetic")
+run_stream = load_tool("run_stream")
 
 MEMORY_CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
 
@@ -82,8 +78,8 @@ def test_a_smooth_tum_walk_moves_a_quarter_step_between_frames(tmp_path):
 
 def test_hdf5_episodes_are_read_directly(tmp_path):
     os.makedirs(tmp_path / "sceneA")
-    rgb = _write_episode(str(tmp_path / "sceneA" / "ep1.h5"))
-    _write_episode(str(tmp_path / "sceneA" / "ep2.h5"), F=2)
+    rgb = write_paper_hdf5_episode(str(tmp_path / "sceneA" / "ep1.h5"))
+    write_paper_hdf5_episode(str(tmp_path / "sceneA" / "ep2.h5"), F=2)
     stream = open_stream(str(tmp_path / "sceneA"))
     assert stream.kind == "hdf5" and len(stream) == 5
     assert [(f.scene_id, f.episode_id, f.frame_index) for f in stream][:4] == [

@@ -9,42 +9,16 @@ import pytest
 import torch
 from detectron2.checkpoint import DetectionCheckpointer
 
-from detic_memory.data import build_embodied_test_loader, register_embodied_dataset
+from detic_memory.data import build_embodied_test_loader
 from detic_memory.data.classes import PAPER_15_CLASSES
-from embodied_bench.synthetic.generate import generate_split
-from detic_memory.engine import (EmbodiedTrainer, load_config, memory_parameter_names, memory_reading_disabled,
-                                 precompute_memory, read_eval_records, select_checkpoint)
+from detic_memory.engine import (EmbodiedTrainer, memory_parameter_names, memory_reading_disabled, precompute_memory,
+                                 read_eval_records, select_checkpoint)
 from detic_memory.modeling import MemoryStore
-
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-BASE = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic.yaml")
-IMPLICIT = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
-TINY = [
-    "INPUT.MIN_SIZE_TRAIN", "(48,)", "INPUT.MAX_SIZE_TRAIN", "64", "INPUT.MIN_SIZE_TEST", "48",
-    "INPUT.MAX_SIZE_TEST", "64", "DATALOADER.FRAMES_PER_EPISODE", "2", "SOLVER.WARMUP_ITERS", "1",
-    "SOLVER.STEPS", "()", "SOLVER.MAX_ITER", "3", "SOLVER.CHECKPOINT_PERIOD", "2", "TEST.EVAL_PERIOD", "2",
-    "SOLVER.BASE_LR", "0.001", "SEED", "0",
-]
+from helpers import REPO, SYNTHETIC_BASE as BASE, SYNTHETIC_IMPLICIT_OBJECT as IMPLICIT, TINY, tiny_cfg
 
 # An untrained detector's scores are low: keep every detection, so that memory gets written.
 KEEP_ALL = ["MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0", "MODEL.CENTERNET.INFERENCE_TH", "0.0",
             "MODEL.MEMORY.SCORE_THRESH", "0.0"]
-
-
-@pytest.fixture(scope="module")
-def root(tmp_path_factory):
-    """2 training scenes and 1 validation scene, 2 episodes x 3 frames each, 64 x 48."""
-    r = tmp_path_factory.mktemp("training_datasets")
-    for split, scenes in (("train", 2), ("val", 1)):
-        folder = r / "synthetic" / split
-        generate_split(str(folder), split, scenes, 2, 3, (64, 48), seed=5, progress=False)
-        register_embodied_dataset(f"tiny_{split}", str(folder / "annotations.json"))
-    return r
-
-
-def tiny_cfg(config_file, output_dir, *opts):
-    return load_config(config_file, TINY + ["DATASETS.TRAIN", "('tiny_train',)", "DATASETS.TEST", "('tiny_val',)",
-                                            "OUTPUT_DIR", str(output_dir)] + list(opts))
 
 
 def train(cfg):
@@ -66,7 +40,7 @@ def check_results(output_dir, dataset="tiny_val", protocol="scene"):
 
 
 @pytest.fixture(scope="module")
-def base_run(root, tmp_path_factory):
+def base_run(tiny_datasets, tmp_path_factory):
     out = tmp_path_factory.mktemp("base_run")
     train(tiny_cfg(BASE, out))
     return out
@@ -82,7 +56,7 @@ def test_base_training_writes_checkpoints_metrics_and_results(base_run):
     check_results(base_run)
 
 
-def test_memory_layers_get_their_own_learning_rate(root, tmp_path):
+def test_memory_layers_get_their_own_learning_rate(tiny_datasets, tmp_path):
     cfg = tiny_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", "", "MODEL.MEMORY.PRECOMPUTED_PATH", "",
                    "SOLVER.BASE_LR", "0.001", "SOLVER.MEMORY_LR_FACTOR", "10.0")
     model = EmbodiedTrainer.build_model(cfg)
@@ -93,7 +67,7 @@ def test_memory_layers_get_their_own_learning_rate(root, tmp_path):
     assert lr_of[id(model.backbone.base.bottom_up.stem.conv1.weight)] == pytest.approx(0.001)
 
 
-def test_memory_only_warmup_freezes_the_base_then_trains_everything(root, base_run, tmp_path):
+def test_memory_only_warmup_freezes_the_base_then_trains_everything(tiny_datasets, base_run, tmp_path):
     weights = str(base_run / "model_final.pth")
 
     def run(iterations, warmup):
@@ -117,7 +91,7 @@ def test_memory_only_warmup_freezes_the_base_then_trains_everything(root, base_r
         train(tiny_cfg(BASE, tmp_path / "plain", "SOLVER.MEMORY_ONLY_ITERS", "2", "TEST.EVAL_PERIOD", "0"))
 
 
-def test_reading_disabled_is_exactly_the_base_detector(root, base_run, tmp_path):
+def test_reading_disabled_is_exactly_the_base_detector(tiny_datasets, base_run, tmp_path):
     base_cfg = tiny_cfg(BASE, tmp_path, "MODEL.WEIGHTS", str(base_run / "model_final.pth"), *KEEP_ALL)
     base = EmbodiedTrainer.build_model(base_cfg).eval()
     DetectionCheckpointer(base).load(base_cfg.MODEL.WEIGHTS)
@@ -140,7 +114,7 @@ def test_reading_disabled_is_exactly_the_base_detector(root, base_run, tmp_path)
     assert not (len(enhanced) == len(expected) and torch.equal(enhanced.scores, expected.scores))
 
 
-def test_precompute_then_train_with_memory(root, base_run, tmp_path):
+def test_precompute_then_train_with_memory(tiny_datasets, base_run, tmp_path):
     weights = str(base_run / "model_final.pth")
     memory_file = str(tmp_path / "memory" / "train_memory.pth")
     cfg = tiny_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", weights, "MODEL.MEMORY.PRECOMPUTED_PATH", "", *KEEP_ALL)
@@ -165,7 +139,8 @@ def test_precompute_then_train_with_memory(root, base_run, tmp_path):
     check_results(tmp_path)
 
 
-def test_precompute_episode_parts_then_train_without_the_frames_own_episode(root, base_run, tmp_path, monkeypatch):
+def test_precompute_episode_parts_then_train_without_the_frames_own_episode(tiny_datasets, base_run, tmp_path,
+                                                                            monkeypatch):
     weights = str(base_run / "model_final.pth")
     memory_file = str(tmp_path / "memory" / "train_memory.pth")
     exclude = ["MODEL.MEMORY.PRECOMPUTED_EXCLUDE", "episode"]
@@ -229,7 +204,7 @@ def test_precompute_episode_parts_then_train_without_the_frames_own_episode(root
     ("episode", [True, False, False, True, False, False]),
     ("scene_x2", [True] + [False] * 11),  # the second pass reads what the first one wrote
 ])
-def test_test_protocols_reset_memory_where_the_walk_says(root, tmp_path, protocol, empty_reads):
+def test_test_protocols_reset_memory_where_the_walk_says(tiny_datasets, tmp_path, protocol, empty_reads):
     cfg = tiny_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", "", "MODEL.MEMORY.PRECOMPUTED_PATH", "",
                    "TEST.MEMORY_PROTOCOL", protocol)
     model = EmbodiedTrainer.build_model(cfg).eval()
@@ -249,9 +224,9 @@ def test_test_protocols_reset_memory_where_the_walk_says(root, tmp_path, protoco
     assert seen == empty_reads
 
 
-def test_two_process_cpu_training_run(root, tmp_path):
+def test_two_process_cpu_training_run(tiny_datasets, tmp_path):
     out = tmp_path / "ddp"
-    env = dict(os.environ, DETIC_MEMORY_DATASETS=str(root), OMP_NUM_THREADS="1")
+    env = dict(os.environ, DETIC_MEMORY_DATASETS=str(tiny_datasets), OMP_NUM_THREADS="1")
     cmd = [sys.executable, os.path.join(REPO, "tools", "train_net.py"), "--num-gpus", "2", "--dist-url", "auto",
            "--config-file", BASE, *TINY, "SOLVER.MAX_ITER", "2", "TEST.EVAL_PERIOD", "0",
            "DATASETS.TEST", "('embodied_synthetic_train',)", "OUTPUT_DIR", str(out)]  # 2 scenes: one per worker
@@ -264,8 +239,8 @@ def test_two_process_cpu_training_run(root, tmp_path):
     assert entry["num_images"] == 12  # both workers' scenes (2 x 6 frames) gathered on the main process
 
 
-def test_eval_only_reproduces_the_final_evaluation(root, base_run, tmp_path):
-    env = dict(os.environ, DETIC_MEMORY_DATASETS=str(root))
+def test_eval_only_reproduces_the_final_evaluation(tiny_datasets, base_run, tmp_path):
+    env = dict(os.environ, DETIC_MEMORY_DATASETS=str(tiny_datasets))
     cmd = [sys.executable, os.path.join(REPO, "tools", "train_net.py"), "--eval-only", "--config-file", BASE, *TINY,
            "MODEL.WEIGHTS", str(base_run / "model_final.pth"), "DATASETS.TEST", "('embodied_synthetic_val',)",
            "OUTPUT_DIR", str(tmp_path)]
@@ -276,7 +251,7 @@ def test_eval_only_reproduces_the_final_evaluation(root, base_run, tmp_path):
     assert again["AP50"] == trained["AP50"] and again["per_class"] == trained["per_class"]
 
 
-def test_adamw_optimizer_keeps_the_memory_learning_rate(root, tmp_path):
+def test_adamw_optimizer_keeps_the_memory_learning_rate(tiny_datasets, tmp_path):
     cfg = tiny_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", "", "MODEL.MEMORY.PRECOMPUTED_PATH", "",
                    "SOLVER.OPTIMIZER", "ADAMW", "SOLVER.BASE_LR", "0.0002", "SOLVER.MEMORY_LR_FACTOR", "10.0")
     model = EmbodiedTrainer.build_model(cfg)
@@ -288,8 +263,8 @@ def test_adamw_optimizer_keeps_the_memory_learning_rate(root, tmp_path):
         EmbodiedTrainer.build_optimizer(tiny_cfg(BASE, tmp_path, "SOLVER.OPTIMIZER", "LION"), model)
 
 
-def test_precompute_memory_tool(root, base_run, tmp_path):
-    env = dict(os.environ, DETIC_MEMORY_DATASETS=str(root))
+def test_precompute_memory_tool(tiny_datasets, base_run, tmp_path):
+    env = dict(os.environ, DETIC_MEMORY_DATASETS=str(tiny_datasets))
     output = tmp_path / "precomputed.pth"
     cmd = [sys.executable, os.path.join(REPO, "tools", "precompute_memory.py"), "--no-progress", "--config-file",
            IMPLICIT, "--output", str(output), *TINY, "MODEL.WEIGHTS", str(base_run / "model_final.pth"),
@@ -302,7 +277,7 @@ def test_precompute_memory_tool(root, base_run, tmp_path):
     assert no_weights.returncode == 2 and "MODEL.WEIGHTS is empty" in no_weights.stderr
 
 
-def test_online_memory_during_training(root, base_run, tmp_path):
+def test_online_memory_during_training(tiny_datasets, base_run, tmp_path):
     """WRITE_IN_TRAINING: no precomputed file; each batch's detections are written to its scene's memory."""
     cfg = tiny_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", str(base_run / "model_final.pth"),
                    "MODEL.MEMORY.PRECOMPUTED_PATH", "", "MODEL.MEMORY.WRITE_IN_TRAINING", "True",
@@ -313,7 +288,7 @@ def test_online_memory_during_training(root, base_run, tmp_path):
     assert all(store.get(s).cell_values().abs().sum() > 0 for s in store.stream_ids)
 
 
-def test_pixel_memory_config_trains_its_gru_end_to_end(root, base_run, tmp_path):
+def test_pixel_memory_config_trains_its_gru_end_to_end(tiny_datasets, base_run, tmp_path):
     pixel = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitPixelMemory.yaml")
     cfg = tiny_cfg(pixel, tmp_path, "MODEL.WEIGHTS", str(base_run / "model_final.pth"), "SOLVER.MAX_ITER", "3",
                    "TEST.EVAL_PERIOD", "0", "MODEL.MEMORY.PIXEL_HIDDEN_DIM", "16",
