@@ -65,14 +65,19 @@ def test_a_process_killed_mid_write_leaves_the_previous_file(tmp_path):
     assert path.read_bytes() == b'{"old": 1}'  # intact and loadable; the orphaned temporary is a dot-file beside it
 
 
-def _write_entries(args):
-    import time
+_START = None  # each writer's multiprocessing.Barrier, set by _wait_for_the_others
 
-    path, worker, start = args
+
+def _wait_for_the_others(start):
+    global _START
+    _START = start
+
+
+def _write_entries(args):
+    path, worker = args
     from detic_memory.evaluation.embodied_ap50 import write_results_json
 
-    while time.time() < start:  # all workers begin together
-        time.sleep(0.005)
+    _START.wait()  # all writers begin together, once each has imported what it writes with
     for i in range(60):
         write_results_json(path, f"dataset_{worker}_{i}", {"AP50": float(i)}, protocol="scene")
 
@@ -81,12 +86,13 @@ def test_processes_writing_results_json_at_once_lose_no_entry(tmp_path):
     import json
     import multiprocessing
 
-    import time
-
     path = str(tmp_path / "results.json")
-    start = time.time() + 20  # after the workers' imports
-    with multiprocessing.get_context("spawn").Pool(3) as pool:
-        pool.map(_write_entries, [(path, w, start) for w in range(3)])
+    context = multiprocessing.get_context("spawn")
+    # one writer per pool process: each blocks on the barrier until all 3 wait there, so no process takes 2 tasks;
+    # the timeout only turns a writer that never arrives (it died) into a BrokenBarrierError instead of a hang
+    start = context.Barrier(3, timeout=600)
+    with context.Pool(3, initializer=_wait_for_the_others, initargs=(start,)) as pool:
+        pool.map(_write_entries, [(path, w) for w in range(3)], chunksize=1)
     with open(path) as f:
         data = json.load(f)
     assert sorted(data) == sorted(f"dataset_{w}_{i}" for w in range(3) for i in range(60))
