@@ -12,11 +12,16 @@ import torch.multiprocessing as mp
 
 import detic_memory  # noqa: F401  (before detectron2.engine; the workers import this module on their own)
 from detectron2.utils import comm
-from detic_memory.engine.launch import create_ddp_model, cpu_threads_per_process, launch
+from detic_memory.engine.launch import _resolve_dist_url, create_ddp_model, cpu_threads_per_process, launch
 
 # Two processes on CPU, even where GPUs are visible: more processes than GPUs takes the gloo path
 # (and without CUDA it always does).
 NUM_PROCESSES = max(2, torch.cuda.device_count() + 1) if torch.cuda.is_available() else 2
+
+
+def rendezvous(tmp_path):
+    """A file:// init method: the workers meet in a file of ``tmp_path``, so no TCP port is picked (and raced for)."""
+    return (tmp_path / "rendezvous").as_uri()
 
 
 def _two_process_job(out_dir):
@@ -53,7 +58,7 @@ def _failing_job():
 
 def test_two_cpu_processes_ranks_all_reduce_and_ddp_gradients(tmp_path, monkeypatch):
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)  # let the launcher pick the thread count
-    launch(_two_process_job, NUM_PROCESSES, dist_url="auto", args=(str(tmp_path),))
+    launch(_two_process_job, NUM_PROCESSES, dist_url=rendezvous(tmp_path), args=(str(tmp_path),))
 
     results = [json.loads((tmp_path / f"rank{r}.json").read_text()) for r in range(NUM_PROCESSES)]
     n = NUM_PROCESSES
@@ -71,9 +76,15 @@ def test_two_cpu_processes_ranks_all_reduce_and_ddp_gradients(tmp_path, monkeypa
         assert res["bias_grad"] == pytest.approx([1.0])
 
 
-def test_worker_error_propagates_with_its_message():
+def test_worker_error_propagates_with_its_message(tmp_path):
     with pytest.raises(mp.ProcessRaisedException, match="worker one fails on purpose"):
-        launch(_failing_job, NUM_PROCESSES, dist_url="auto")
+        launch(_failing_job, NUM_PROCESSES, dist_url=rendezvous(tmp_path))
+
+
+def test_auto_dist_url_is_a_localhost_tcp_port():
+    # what "auto" gives the workers (the spawning tests above meet in a file instead: no port to race for)
+    scheme, host, port = _resolve_dist_url("auto", 1).split(":")
+    assert (scheme, host) == ("tcp", "//127.0.0.1") and 0 < int(port) < 65536
 
 
 def test_world_size_one_calls_main_func_in_this_process():

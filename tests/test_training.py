@@ -227,8 +227,10 @@ def test_test_protocols_reset_memory_where_the_walk_says(tiny_datasets, tmp_path
 def test_two_process_cpu_training_run(tiny_datasets, tmp_path):
     out = tmp_path / "ddp"
     env = dict(os.environ, DETIC_MEMORY_DATASETS=str(tiny_datasets), OMP_NUM_THREADS="1")
-    cmd = [sys.executable, os.path.join(REPO, "tools", "train_net.py"), "--num-gpus", "2", "--dist-url", "auto",
-           "--config-file", BASE, *TINY, "SOLVER.MAX_ITER", "2", "TEST.EVAL_PERIOD", "0",
+    # the workers meet in a file (no TCP port to pick, and race for)
+    cmd = [sys.executable, os.path.join(REPO, "tools", "train_net.py"), "--num-gpus", "2",
+           "--dist-url", (tmp_path / "rendezvous").as_uri(), "--config-file", BASE, *TINY, "SOLVER.MAX_ITER", "2",
+           "TEST.EVAL_PERIOD", "0",
            "DATASETS.TEST", "('embodied_synthetic_train',)", "OUTPUT_DIR", str(out)]  # 2 scenes: one per worker
     proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
