@@ -1,11 +1,12 @@
 # Two commands for a new user: `make demo` and `make test`. Both install what is missing first.
+# `make test-fast` runs the tests without the end-to-end trainings (the tests marked slow).
 VENV ?= .venv
 PY := $(VENV)/bin/python
 export VENV
 STAMP := $(VENV)/.detic_memory_setup
 PYTEST_ARGS ?=
 
-.PHONY: install test demo clean
+.PHONY: install test test-fast demo clean
 
 install: $(STAMP)
 
@@ -15,6 +16,9 @@ $(STAMP): tools/setup_env.sh tools/install_detectron2.py setup.py requirements.t
 
 test: install
 	$(PY) -m pytest -q tests $(PYTEST_ARGS)
+
+test-fast: install
+	$(PY) -m pytest -q tests -m "not slow" $(PYTEST_ARGS)
 
 demo: install
 	$(PY) tools/demo.py

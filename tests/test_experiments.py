@@ -113,6 +113,7 @@ def test_benchmark_experiment_and_its_report(tmp_path):
             "error 0.010 %)") in lines
 
 
+@pytest.mark.slow
 def test_tiny_experiment_end_to_end_and_cached(tmp_path):
     spec = load_experiment(write_yaml(tmp_path, tiny_experiment()))
     kwargs = dict(output_root=str(tmp_path / "out"), datasets_root=str(tmp_path / "datasets"), progress=False,

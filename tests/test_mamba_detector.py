@@ -47,6 +47,7 @@ def test_mamba_from_the_config_fills_its_banks_and_starts_as_the_base(tiny_datas
     assert len(first) > 0
 
 
+@pytest.mark.slow
 def test_a_mamba_training_step_through_the_trainer_learns_the_output_projections(tiny_datasets, tmp_path):
     cfg = tiny_cfg(MAMBA, tmp_path, *SMALL, "SOLVER.MAX_ITER", "3", "TEST.EVAL_PERIOD", "0",
                    "SOLVER.WEIGHT_DECAY", "0.0", "SOLVER.WEIGHT_DECAY_NORM", "0.0")

@@ -39,6 +39,7 @@ def check_results(output_dir, dataset="tiny_val", protocol="scene"):
     return entry
 
 
+# A training: every test that uses it is marked slow.
 @pytest.fixture(scope="module")
 def base_run(tiny_datasets, tmp_path_factory):
     out = tmp_path_factory.mktemp("base_run")
@@ -46,6 +47,7 @@ def base_run(tiny_datasets, tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_base_training_writes_checkpoints_metrics_and_results(base_run):
     for name in ("model_0000001.pth", "model_final.pth", "metrics.json", "last_checkpoint"):
         assert os.path.isfile(os.path.join(base_run, name)), name
@@ -67,6 +69,7 @@ def test_memory_layers_get_their_own_learning_rate(tiny_datasets, tmp_path):
     assert lr_of[id(model.backbone.base.bottom_up.stem.conv1.weight)] == pytest.approx(0.001)
 
 
+@pytest.mark.slow
 def test_memory_only_warmup_freezes_the_base_then_trains_everything(tiny_datasets, base_run, tmp_path):
     weights = str(base_run / "model_final.pth")
 
@@ -91,6 +94,7 @@ def test_memory_only_warmup_freezes_the_base_then_trains_everything(tiny_dataset
         train(tiny_cfg(BASE, tmp_path / "plain", "SOLVER.MEMORY_ONLY_ITERS", "2", "TEST.EVAL_PERIOD", "0"))
 
 
+@pytest.mark.slow
 def test_reading_disabled_is_exactly_the_base_detector(tiny_datasets, base_run, tmp_path):
     base_cfg = tiny_cfg(BASE, tmp_path, "MODEL.WEIGHTS", str(base_run / "model_final.pth"), *KEEP_ALL)
     base = EmbodiedTrainer.build_model(base_cfg).eval()
@@ -114,6 +118,7 @@ def test_reading_disabled_is_exactly_the_base_detector(tiny_datasets, base_run, 
     assert not (len(enhanced) == len(expected) and torch.equal(enhanced.scores, expected.scores))
 
 
+@pytest.mark.slow
 def test_precompute_then_train_with_memory(tiny_datasets, base_run, tmp_path):
     weights = str(base_run / "model_final.pth")
     memory_file = str(tmp_path / "memory" / "train_memory.pth")
@@ -139,6 +144,7 @@ def test_precompute_then_train_with_memory(tiny_datasets, base_run, tmp_path):
     check_results(tmp_path)
 
 
+@pytest.mark.slow
 def test_precompute_episode_parts_then_train_without_the_frames_own_episode(tiny_datasets, base_run, tmp_path,
                                                                             monkeypatch):
     weights = str(base_run / "model_final.pth")
@@ -224,6 +230,7 @@ def test_test_protocols_reset_memory_where_the_walk_says(tiny_datasets, tmp_path
     assert seen == empty_reads
 
 
+@pytest.mark.slow
 def test_two_process_cpu_training_run(tiny_datasets, tmp_path):
     out = tmp_path / "ddp"
     env = dict(os.environ, DETIC_MEMORY_DATASETS=str(tiny_datasets), OMP_NUM_THREADS="1")
@@ -241,6 +248,7 @@ def test_two_process_cpu_training_run(tiny_datasets, tmp_path):
     assert entry["num_images"] == 12  # both workers' scenes (2 x 6 frames) gathered on the main process
 
 
+@pytest.mark.slow
 def test_eval_only_reproduces_the_final_evaluation(tiny_datasets, base_run, tmp_path):
     env = dict(os.environ, DETIC_MEMORY_DATASETS=str(tiny_datasets))
     cmd = [sys.executable, os.path.join(REPO, "tools", "train_net.py"), "--eval-only", "--config-file", BASE, *TINY,
@@ -265,6 +273,7 @@ def test_adamw_optimizer_keeps_the_memory_learning_rate(tiny_datasets, tmp_path)
         EmbodiedTrainer.build_optimizer(tiny_cfg(BASE, tmp_path, "SOLVER.OPTIMIZER", "LION"), model)
 
 
+@pytest.mark.slow
 def test_precompute_memory_tool(tiny_datasets, base_run, tmp_path):
     env = dict(os.environ, DETIC_MEMORY_DATASETS=str(tiny_datasets))
     output = tmp_path / "precomputed.pth"
@@ -279,6 +288,7 @@ def test_precompute_memory_tool(tiny_datasets, base_run, tmp_path):
     assert no_weights.returncode == 2 and "MODEL.WEIGHTS is empty" in no_weights.stderr
 
 
+@pytest.mark.slow
 def test_online_memory_during_training(tiny_datasets, base_run, tmp_path):
     """WRITE_IN_TRAINING: no precomputed file; each batch's detections are written to its scene's memory."""
     cfg = tiny_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", str(base_run / "model_final.pth"),
@@ -290,6 +300,7 @@ def test_online_memory_during_training(tiny_datasets, base_run, tmp_path):
     assert all(store.get(s).cell_values().abs().sum() > 0 for s in store.stream_ids)
 
 
+@pytest.mark.slow
 def test_pixel_memory_config_trains_its_gru_end_to_end(tiny_datasets, base_run, tmp_path):
     pixel = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitPixelMemory.yaml")
     cfg = tiny_cfg(pixel, tmp_path, "MODEL.WEIGHTS", str(base_run / "model_final.pth"), "SOLVER.MAX_ITER", "3",
