@@ -113,6 +113,7 @@ def test_benchmark_experiment_and_its_report(tmp_path):
             "error 0.010 %)") in lines
 
 
+@pytest.mark.slow
 def test_tiny_experiment_end_to_end_and_cached(tmp_path):
     spec = load_experiment(write_yaml(tmp_path, tiny_experiment()))
     kwargs = dict(output_root=str(tmp_path / "out"), datasets_root=str(tmp_path / "datasets"), progress=False,
@@ -221,7 +222,7 @@ def test_tiny_experiment_end_to_end_and_cached(tmp_path):
     assert "train:base" not in with_linear.ran  # the experiment's own base is reused
     cfg = with_linear.finetune_config(other.arm("control_linear"), 0)
     assert cfg.MODEL.WEIGHTS == os.path.join(str(tmp_path / "out"), "tiny", "base_linear", "model_final.pth")
-    from detic_memory.engine import load_config
+    from embodied_bench.diagnostics import load_config
     trained = load_config(os.path.join(str(tmp_path / "out"), "tiny", "base_linear", "config.yaml"))
     assert trained.MODEL.ROI_HEADS.NAME == "CustomCascadeROIHeads"
 
@@ -326,15 +327,16 @@ def test_a_saved_config_with_the_mappers_noise_keys_at_zero_is_the_same_training
     INPUT.NOISE_SEED (keys configs saved by trainings may hold, which the project's configs do not) at 0 change nothing:
     the training that saved them is today's config's; any of them at another value made another training; and the
     key of a precomputed memory is the one the memories cached with those keys (at 0) have."""
-    from detic_memory.engine import load_config
+    from embodied_bench.diagnostics import load_config
     from embodied_bench.experiments.runner import memory_write_config, trained_with
 
     cfg = load_config(MEMORY)
     config_yaml, stamp = str(tmp_path / "config.yaml"), str(tmp_path / "stamp.json")
 
-    def saved_with(**keys):
+    def saved_with(memory_enabled=False, **keys):
         text = yaml.safe_load(cfg.dump())
         text["INPUT"].update(keys)
+        text["MODEL"]["MEMORY"]["ENABLED"] = memory_enabled
         text = yaml.safe_dump(text)
         with open(config_yaml, "w") as f:
             f.write(text)
@@ -345,6 +347,12 @@ def test_a_saved_config_with_the_mappers_noise_keys_at_zero_is_the_same_training
     zero = dict(DEPTH_NOISE=0.0, POSE_NOISE_POSITION=0.0, POSE_NOISE_HEADING=0.0, GEOMETRY_NOISE_FACTOR=0.0,
                 NOISE_SEED=0)
     assert saved_with() and saved_with(**zero)
+    # memory switched on both ways (the meta-architecture and MODEL.MEMORY.ENABLED) is the same training
+    assert cfg.MODEL.META_ARCHITECTURE == "EmbodiedDetector" and saved_with(memory_enabled=True)
+    enabled = cfg.clone()
+    enabled.defrost()
+    enabled.MODEL.MEMORY.ENABLED = True
+    assert memory_write_config(enabled) == memory_write_config(cfg)
     assert not saved_with(**dict(zero, GEOMETRY_NOISE_FACTOR=2.0))
     assert not saved_with(**dict(zero, DEPTH_NOISE=0.1))
     assert not saved_with(**dict(zero, MIN_SIZE_TEST=cfg.INPUT.MIN_SIZE_TEST + 1))  # another value of a kept key
