@@ -171,7 +171,7 @@ def _add_zero_shot_keys(cfg):
 def add_detic_memory_config(cfg):
     """Add every key the plugin uses (memory, zero-shot head, embodied data and evaluation), and CenterNet2's keys
     when ``centernet2`` is installed. Calling it again leaves the config as it is."""
-    from .data.config import add_embodied_data_config
+    from .data.config import add_data_keys
 
     try:
         from centernet.config import add_centernet_config
@@ -182,7 +182,7 @@ def add_detic_memory_config(cfg):
     _add_zero_shot_keys(cfg)
     if "MEMORY" not in cfg.MODEL:
         _add_memory_keys(cfg)
-    add_embodied_data_config(cfg)
+    add_data_keys(cfg)
     return cfg
 
 

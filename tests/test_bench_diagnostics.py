@@ -8,59 +8,16 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
-from detectron2 import model_zoo
-from detectron2.config import get_cfg
 from detectron2.data import DatasetCatalog
 from detectron2.structures import Boxes, Instances
 
-from detic_memory import add_detic_memory_config
 from detic_memory import build_model as build_plugin_model
 from detic_memory.data import build_dataset_mapper, register_embodied_dataset
 from detic_memory.geometry import pose_from_xyz_theta
-from embodied_bench.diagnostics import add_benchmark_config, benchmark_test_mapper
+from embodied_bench.diagnostics import benchmark_test_mapper
 from embodied_bench.diagnostics import build_benchmark_model as build_model
 from embodied_bench.synthetic.generate import generate_split
-
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-H, W = 96, 128
-K = torch.tensor([[64.0, 0.0, 63.5], [0.0, 64.0, 47.5], [0.0, 0.0, 1.0]])
-
-
-def cfg_with_oracle(mode, zero_shot=False):
-    cfg = get_cfg()
-    add_detic_memory_config(cfg)
-    add_benchmark_config(cfg)
-    cfg.merge_from_file(model_zoo.get_config_file("COCO-Detection/faster_rcnn_R_50_FPN_1x.yaml"))
-    cfg.MODEL.DEVICE, cfg.MODEL.WEIGHTS = "cpu", ""
-    cfg.MODEL.RESNETS.DEPTH, cfg.MODEL.RESNETS.RES2_OUT_CHANNELS = 18, 64
-    cfg.MODEL.ROI_HEADS.NUM_CLASSES = 20 if zero_shot else 3
-    cfg.MODEL.ROI_HEADS.SCORE_THRESH_TEST = 0.0
-    if zero_shot:  # DETIC-style classifier over the 20 Matterport3D rows
-        cfg.MODEL.ROI_HEADS.NAME = "ZeroShotROIHeads"
-        cfg.MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_PATH = "datasets/metadata/mp3d_clip.npy"
-    cfg.MODEL.MEMORY.ENABLED = True
-    cfg.MODEL.MEMORY.SCORE_THRESH = 0.0  # every detection would be written, were the oracle not on
-    cfg.MODEL.MEMORY.ORACLE_WRITE = mode
-    return cfg
-
-
-def wall_frame(with_truth=True):
-    """A wall at 2 m (depth is z-distance); one ground-truth box over image columns 0..63, class 3."""
-    item = {"image": torch.rand(3, H, W, generator=torch.Generator().manual_seed(0)) * 255, "height": H, "width": W,
-            "depth": torch.full((H, W), 2.0), "intrinsics": K.clone(), "pose": pose_from_xyz_theta(0.0, 0.0, 1.25, 0.0),
-            "stream_id": "room", "episode_id": 0}
-    if with_truth:
-        truth = Instances((H, W))
-        truth.gt_boxes = Boxes(torch.tensor([[0.0, 0.0, 64.0, 96.0]]))
-        truth.gt_classes = torch.tensor([3])
-        item["instances"] = truth
-    return item
-
-
-def read_back(model, item):
-    state = model.memory_store.get("room")
-    return model.memory.read([state], item["depth"][None], item["intrinsics"][None], item["pose"][None], [(H, W)])[0][0]
-
+from helpers import REPO, H, K, W, cfg_with_oracle, read_back, wall_frame
 
 def test_ground_truth_boxes_with_the_models_own_embeddings():
     torch.manual_seed(0)

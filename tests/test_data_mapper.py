@@ -8,7 +8,7 @@ from detectron2.config import get_cfg
 from detectron2.data import transforms as T
 from PIL import Image
 
-from detic_memory.data.config import add_embodied_data_config
+from detic_memory import add_detic_memory_config
 from detic_memory.data.format import EmbodiedCocoWriter, encode_mask, write_depth_png
 from detic_memory.data.mapper import MAPPER_REGISTRY, EmbodiedDatasetMapper, build_dataset_mapper
 from detic_memory.data.register import load_embodied_json
@@ -94,7 +94,7 @@ def test_flips_are_refused(tmp_path):
 
 def test_mapper_from_config_and_registry(tmp_path):
     cfg = get_cfg()
-    add_embodied_data_config(cfg)
+    add_detic_memory_config(cfg)
     assert cfg.DATALOADER.EPISODES_PER_BATCH == 2 and cfg.DATALOADER.FRAMES_PER_EPISODE == 20
     assert cfg.TEST.MEMORY_PROTOCOL == "scene"
     cfg.INPUT.MIN_SIZE_TEST = 36

@@ -6,7 +6,8 @@ import pytest
 from detectron2.config import get_cfg
 from detectron2.data import DatasetCatalog, MetadataCatalog
 
-from detic_memory.data import (add_embodied_data_config, build_embodied_test_loader, build_embodied_train_loader,
+from detic_memory import add_detic_memory_config
+from detic_memory.data import (build_embodied_test_loader, build_embodied_train_loader,
                                register_all_embodied_synthetic, register_embodied_dataset)
 from detic_memory.data.classes import PAPER_15_CLASSES
 from embodied_bench.synthetic.generate import generate_split
@@ -42,7 +43,7 @@ def test_builtin_names_and_metadata(root):
 def test_episode_loaders(root):
     register_embodied_dataset("mini_for_loader", os.path.join(root, "synthetic", "mini", "annotations.json"))
     cfg = get_cfg()
-    add_embodied_data_config(cfg)
+    add_detic_memory_config(cfg)
     cfg.DATASETS.TRAIN = ("mini_for_loader",)
     cfg.DATALOADER.FRAMES_PER_EPISODE = 3
     cfg.DATALOADER.NUM_WORKERS = 0

@@ -8,7 +8,6 @@ Importing this package registers ``EmbodiedDatasetMapper`` (``MAPPER_REGISTRY``,
 are imported on use only (``.converters``).
 """
 from .classes import PAPER_15_CLASSES, embedding_metadata, load_class_info
-from .config import add_embodied_data_config
 from .format import encode_mask, read_depth, read_rgb, write_depth
 from .validate import ValidationReport, validate_dataset
 

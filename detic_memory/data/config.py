@@ -1,4 +1,5 @@
-"""Config keys of the embodied data pipeline (``add_embodied_data_config(cfg)``; no-op for keys that exist).
+"""Config keys of the embodied data pipeline, added by :func:`detic_memory.add_detic_memory_config` (through
+``add_data_keys``; keys that exist are kept).
 
 ``INPUT.DATASET_MAPPER_NAME``  mapper from ``detic_memory.data.mapper.MAPPER_REGISTRY``
                                ("EmbodiedDatasetMapper", or Detectron2's "DatasetMapper")
@@ -10,12 +11,12 @@
 ``TEST.AP50_STAGES``           episode ranges [first, last] (1-based, inclusive) of the per-stage AP50 of
                                long-term runs (default 1-10, 11-25, 26-50, 51-100)
 """
-__all__ = ["add_embodied_data_config", "MEMORY_PROTOCOLS"]
+__all__ = ["add_data_keys", "MEMORY_PROTOCOLS"]
 
 MEMORY_PROTOCOLS = ("scene", "episode", "scene_x2")
 
 
-def add_embodied_data_config(cfg):
+def add_data_keys(cfg):
     i, d, t = cfg.INPUT, cfg.DATALOADER, cfg.TEST
     defaults = [
         (i, "DATASET_MAPPER_NAME", "EmbodiedDatasetMapper"),
