@@ -368,7 +368,9 @@ def test_corrupt_results_json_is_kept_and_named(dataset, tmp_path):
 
 
 def test_build_embodied_evaluator(dataset, tmp_path):
-    cfg = get_cfg()
+    from detic_memory import add_detic_memory_config
+
+    cfg = add_detic_memory_config(get_cfg())
     cfg.OUTPUT_DIR = str(tmp_path)
     cfg.TEST.AP50_STAGES = [[1, 5], [6, 10]]
     ev = build_embodied_evaluator(cfg, dataset)

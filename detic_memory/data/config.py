@@ -11,6 +11,8 @@
 ``TEST.AP50_STAGES``           episode ranges [first, last] (1-based, inclusive) of the per-stage AP50 of
                                long-term runs (default 1-10, 11-25, 26-50, 51-100)
 """
+from ..evaluation.embodied_ap50 import DEFAULT_STAGES
+
 __all__ = ["add_data_keys", "MEMORY_PROTOCOLS"]
 
 MEMORY_PROTOCOLS = ("scene", "episode", "scene_x2")
@@ -24,7 +26,7 @@ def add_data_keys(cfg):
         (d, "FRAMES_PER_EPISODE", 20),
         (d, "EPISODE_CLIP", "random"),
         (t, "MEMORY_PROTOCOL", "scene"),
-        (t, "AP50_STAGES", [[1, 10], [11, 25], [26, 50], [51, 100]]),
+        (t, "AP50_STAGES", [list(stage) for stage in DEFAULT_STAGES]),
     ]
     for node, key, value in defaults:
         if key not in node:

@@ -40,9 +40,8 @@ __all__ = [
 def build_embodied_evaluator(cfg, dataset_name: str, output_folder=None) -> EmbodiedAP50Evaluator:
     """The evaluator of ``dataset_name`` per its metadata's ``evaluator_type`` (only "embodied_ap50").
 
-    Stages come from ``cfg.TEST.AP50_STAGES`` (a list of ``[first, last]``) when the key exists, else
-    :data:`DEFAULT_STAGES`; the protocol from ``cfg.TEST.MEMORY_PROTOCOL`` (default "scene"); results.json goes
-    to ``output_folder``, by default ``cfg.OUTPUT_DIR``.
+    Stages come from ``cfg.TEST.AP50_STAGES`` (a list of ``[first, last]``), the protocol from
+    ``cfg.TEST.MEMORY_PROTOCOL``; results.json goes to ``output_folder``, by default ``cfg.OUTPUT_DIR``.
     """
     evaluator_type = MetadataCatalog.get(dataset_name).get("evaluator_type")
     if evaluator_type != EVALUATOR_TYPE:
@@ -51,6 +50,6 @@ def build_embodied_evaluator(cfg, dataset_name: str, output_folder=None) -> Embo
     return EmbodiedAP50Evaluator(
         dataset_name,
         output_dir=output_folder if output_folder is not None else cfg.OUTPUT_DIR,
-        stages=cfg.TEST.get("AP50_STAGES", DEFAULT_STAGES),
+        stages=cfg.TEST.AP50_STAGES,
         protocol=cfg.TEST.MEMORY_PROTOCOL,
     )

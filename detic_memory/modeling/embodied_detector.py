@@ -55,7 +55,7 @@ from .memory_store import MemoryStore
 from .memory_writers import build_memory_writer
 from .object_embeddings import ScoredBoxFeatures, compute_object_embeddings, object_embedding_dim, text_embeddings
 
-__all__ = ["EmbodiedDetector", "embodied_class", "GEOMETRY_KEYS", "check_geometry"]
+__all__ = ["EmbodiedDetector", "embodied_class", "GEOMETRY_KEYS", "check_geometry", "describe_input"]
 
 logger = logging.getLogger(__name__)
 
@@ -63,14 +63,15 @@ GEOMETRY_KEYS = ("depth", "intrinsics", "pose", "stream_id")
 _CLASSES: Dict[tuple, type] = {}
 
 
-def _where(index: int, item: dict) -> str:
+def describe_input(index: int, item: dict) -> str:
+    """How an error names input ``index`` of a batch: its position and, when it has one, its file name or image id."""
     name = item.get("file_name", item.get("image_id"))
     return f"batched_inputs[{index}]" + (f" ({name})" if name is not None else "")
 
 
 def check_geometry(index: int, item: dict, persist: str = "scene"):
     """Validated (depth, intrinsics, pose) float32 tensors of one input dict, or a clear error."""
-    where = _where(index, item)
+    where = describe_input(index, item)
     for key in GEOMETRY_KEYS:
         if key not in item:
             raise KeyError(

@@ -8,17 +8,13 @@ from detectron2.modeling import META_ARCH_REGISTRY
 from detectron2.structures import BitMasks, Instances, PolygonMasks, pairwise_iou
 
 from detic_memory.modeling import EmbodiedDetector, build_memory, compute_object_embeddings
+from detic_memory.modeling.embodied_detector import describe_input
 from detic_memory.modeling.object_embeddings import text_embeddings
 
 from .config import check_benchmark_config
 from .memory import EpisodePartsStore, OccupancyGatedObjectMemory
 
 __all__ = ["DiagnosticEmbodiedDetector"]
-
-
-def _where(index: int, item: dict) -> str:
-    name = item.get("file_name", item.get("image_id"))
-    return f"batched_inputs[{index}]" + (f" ({name})" if name is not None else "")
 
 
 def _with_fields(inst: Instances, **fields) -> Instances:
@@ -115,7 +111,7 @@ class DiagnosticEmbodiedDetector(EmbodiedDetector):
             raise RuntimeError(f"MODEL.MEMORY.ORACLE_WRITE={mode!r} needs the frame's detections")
         for i, x in enumerate(batched_inputs):
             if "instances" not in x:
-                raise KeyError(f"{_where(i, x)} has no 'instances': MODEL.MEMORY.ORACLE_WRITE={mode!r} writes the "
+                raise KeyError(f"{describe_input(i, x)} has no 'instances': MODEL.MEMORY.ORACLE_WRITE={mode!r} writes the "
                                "ground truth, which the test data must carry (the benchmark's test mapper keeps it)")
             gt = x["instances"].to(self.device)
             if mode == "true_positive_text_embedding":
