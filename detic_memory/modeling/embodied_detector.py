@@ -45,8 +45,7 @@ from detectron2.modeling import META_ARCH_REGISTRY
 from detectron2.modeling.meta_arch import GeneralizedRCNN
 from detectron2.structures import Instances
 
-from ..config import (MAMBA_TYPES, NOISE_KEYS, base_meta_architecture,
-                      check_memory_config, memory_weight)
+from ..config import MAMBA_TYPES, NOISE_KEYS, base_meta_architecture, check_memory_config, memory_weight
 from ..geometry import perturb_depth_and_pose
 from .mamba_hooks import box_head_output
 from .memory_backbone import MemoryBackbone, MemoryContext, resolve_memory_levels
