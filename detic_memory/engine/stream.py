@@ -12,10 +12,12 @@ Outputs under the output folder:
 - ``memory.pth``: the memory at the end (load it for the next visit);
 - ``recall.json``: the object-recall task (:mod:`~detic_memory.evaluation.object_recall`), when the stream has
   ground truth;
-- ``summary.json``: frames, seconds, frames per second, what was written.
+- ``summary.json``: frames, seconds, frames per second, what was written, and for a stream that leaves frames out
+  (a ROS bag: frames without a depth partner or a pose) the counts it skipped (``skipped``).
 """
 import os
 import time
+from itertools import islice
 from typing import Dict, List, Optional
 
 import numpy as np
@@ -113,10 +115,10 @@ def _class_names(predictor, stream: RecordedStream) -> List[str]:
     return list(stream.classes) if len(stream.classes) == n else [f"class {k}" for k in range(n)]
 
 
-def _ap50(frames, recall_frames, names) -> Optional[float]:
+def _ap50(recall_frames, names) -> Optional[float]:
     """AP50 (percent, COCO at IoU 0.5) of the run's detections on the stream's ground truth."""
     images, detections = [], []
-    for n, (frame, r) in enumerate(zip(frames, recall_frames)):
+    for n, r in enumerate(recall_frames):
         gt = r["gt_boxes"]
         images.append({"eval_id": n, "height": 1, "width": 1, "episode_number": 1, "annotations": [
             {"bbox": [b[0], b[1], b[2] - b[0], b[3] - b[1]], "category_id": int(c)}
@@ -130,7 +132,8 @@ def _ap50(frames, recall_frames, names) -> Optional[float]:
 def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
                video: bool = True, overlays: bool = True, max_frames: int = 0, recall_episode_length: int = 100,
                progress: bool = True, say=print) -> Dict:
-    """Run ``predictor`` over ``stream`` (every frame, or the first ``max_frames``); write the outputs listed in the
+    """Run ``predictor`` over ``stream`` (every frame, or the first ``max_frames``, in the order iterating it gives:
+    a stream read lazily, such as a ROS bag's, is read once); write the outputs listed in the
     module's documentation under ``output``; return the summary. ``stream_id``: the memory every frame reads and
     writes (default: each frame's scene id); name the place, and load the memory of an earlier visit into the
     predictor under that id, to continue it. ``predictor``: an :class:`EmbodiedPredictor`, or a
@@ -140,8 +143,8 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
     if overlays:
         os.makedirs(os.path.join(output, "overlays"), exist_ok=True)
     names = _class_names(predictor, stream)
-    frames = stream.frames[:max_frames] if max_frames else stream.frames
-    if not frames:
+    total = min(len(stream), max_frames) if max_frames else len(stream)
+    if not total:
         raise ValueError(f"{stream.source}: the stream has no frames")
     writer = VideoWriter(os.path.join(output, "run")) if video else None
     # boxes drawn: those the memory would write (tau_s), or the paper's 0.3 for a model without memory
@@ -151,11 +154,13 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(frames), desc="run stream", unit="frame")
+        bar = tqdm(total=total, desc="run stream", unit="frame")
     start = time.perf_counter()
     detect_seconds = 0.0
-    for n, frame in enumerate(frames):
+    count, last_scene = 0, None
+    for n, frame in enumerate(islice(stream, total)):
         rgb, depth = frame.load()
+        count, last_scene = n + 1, frame.scene_id
         sid = stream_id if stream_id is not None else frame.scene_id
         t0 = time.perf_counter()
         instances = predictor(rgb, depth, frame.intrinsics, frame.pose, stream_id=sid, episode_id=frame.episode_id)
@@ -172,7 +177,7 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
             recall_frames.append({"boxes": boxes, "scores": scores, "classes": classes,
                                   "gt_boxes": frame.gt_boxes, "gt_classes": frame.gt_classes})
         if overlays or writer is not None:
-            picture = draw_detections(rgb, boxes, classes, names, scores, title=f"{n + 1}/{len(frames)} {frame.name}",
+            picture = draw_detections(rgb, boxes, classes, names, scores, title=f"{n + 1}/{total} {frame.name}",
                                       min_score=min_score)
             if overlays:
                 from PIL import Image
@@ -194,13 +199,16 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
     if bar is not None:
         bar.close()
     seconds = time.perf_counter() - start
-    summary = {"source": stream.source, "kind": stream.kind, "frames": len(frames), "seconds": round(seconds, 3),
-               "frames_per_second": round(len(frames) / max(seconds, 1e-9), 3),
-               "detector_frames_per_second": round(len(frames) / max(detect_seconds, 1e-9), 3),
+    summary = {"source": stream.source, "kind": stream.kind, "frames": count, "seconds": round(seconds, 3),
+               "frames_per_second": round(count / max(seconds, 1e-9), 3),
+               "detector_frames_per_second": round(count / max(detect_seconds, 1e-9), 3),
                "detections": len(results), "written": {}}
+    skipped = getattr(stream, "skipped", None)
+    if skipped is not None:
+        summary["skipped"] = {k: int(v) for k, v in skipped.items()}
     atomic_write_json(os.path.join(output, "detections.json"), results)
     summary["written"]["detections"] = "detections.json"
-    last_sid = stream_id if stream_id is not None else frames[-1].scene_id
+    last_sid = stream_id if stream_id is not None else last_scene
     drawn = _memory_map(predictor, last_sid)
     if drawn is not None:
         from PIL import Image
@@ -219,12 +227,12 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
         summary["written"]["overlays"] = "overlays/"
     if writer is not None:
         summary["written"]["video"] = os.path.basename(writer.close())
-    if recall_frames and len(recall_frames) == len(frames):
+    if recall_frames and len(recall_frames) == count:
         recall = object_recall(recall_frames, num_classes=len(names), episode_length=recall_episode_length)
         recall["classes"] = names
         atomic_write_json(os.path.join(output, "recall.json"), recall)
         summary["written"]["recall"] = "recall.json"
         summary["recall"] = {k: recall["overall"][k] for k in ("precision", "recall", "accuracy")}
-        summary["ap50"] = _ap50(frames, recall_frames, names)
+        summary["ap50"] = _ap50(recall_frames, names)
     atomic_write_json(os.path.join(output, "summary.json"), summary)
     return summary
