@@ -1,6 +1,7 @@
 #!/usr/bin/env python
 """Run the embodied detector over a recorded RGB-D stream: a TUM-style RGB-D folder, a dataset in the project's
-format, or the paper's HDF5 episodes (read directly; see detic_memory/data/streams.py).
+format, the paper's HDF5 episodes, or a ROS bag as a robot records it (a ROS 1 .bag, a ROS 2 bag folder with sqlite3
+or MCAP storage, a standalone .mcap), all read directly (see detic_memory/data/streams.py and rosbag.py).
 
     python tools/run_stream.py --config-file configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml \
         --input recordings/walk --output output/stream/walk --save-memory output/stream/walk.pth \
@@ -10,9 +11,17 @@ format, or the paper's HDF5 episodes (read directly; see detic_memory/data/strea
     python tools/run_stream.py --config-file ... --input recordings/walk_2 --output output/stream/walk_2 \
         --memory output/stream/walk.pth --stream-id walk MODEL.WEIGHTS ...
 
+    # a ROS bag: colour, depth, CameraInfo and TF found by type (name them where there are several); poses from TF
+    # (map -> ... -> the colour image's optical frame), or from a pose topic composed with the static transforms
+    python tools/run_stream.py --config-file ... --input recordings/robot.bag --output output/stream/robot \
+        --world-frame map --start 30 --duration 60 MODEL.WEIGHTS ...
+    python tools/run_stream.py --config-file ... --input recordings/robot_ros2/ --output output/stream/robot2 \
+        --pose-topic /odom MODEL.WEIGHTS ...
+
 Writes detections.json, overlays/, run.mp4 (run.gif without an MP4 encoder), memory_map.png, memory.pth,
-summary.json and, when the stream has ground truth, recall.json (the paper's object-recall task) and the run's AP50
-(in summary.json). A config without memory runs the base detector on the same stream, for comparison.
+summary.json (with a bag, the frames it skipped: without a depth partner, without a pose) and, when the stream has
+ground truth, recall.json (the paper's object-recall task) and the run's AP50 (in summary.json). A config without
+memory runs the base detector on the same stream, for comparison.
 """
 import argparse
 import json
@@ -32,7 +41,9 @@ from detic_memory.predictor import BasePredictor, EmbodiedPredictor  # noqa: E40
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config-file", required=True, help="a config with memory (MODEL.MEMORY.ENABLED True)")
-    p.add_argument("--input", required=True, help="TUM-style folder, annotations.json (or its folder), .h5 file(s)")
+    p.add_argument("--input", required=True,
+                   help="TUM-style folder, annotations.json (or its folder), .h5 file(s), or a ROS bag (.bag file, "
+                        "ROS 2 bag folder, .mcap or .db3 file)")
     p.add_argument("--output", required=True, help="folder for the outputs")
     p.add_argument("--memory", default="", help="memory file to start from (e.g. an earlier visit's --save-memory)")
     p.add_argument("--save-memory", default="", help="also save the final memory here")
@@ -41,7 +52,9 @@ def main(argv=None):
                         "a TUM-style folder's is its folder name). Use one name across visits of one place")
     p.add_argument("--intrinsics", type=float, nargs=4, default=None, metavar=("FX", "FY", "CX", "CY"),
                    help="a TUM-style folder's camera (default: its intrinsics.txt)")
-    p.add_argument("--depth-scale", type=float, default=5000.0, help="a TUM-style folder's depth units per metre")
+    p.add_argument("--depth-scale", type=float, default=None,
+                   help="depth units per metre (default: a TUM-style folder's 5000; a bag's 16UC1 1000, millimetres; "
+                        "a bag's 32FC1 depth is metres)")
     p.add_argument("--poses", default="groundtruth.txt", help="a TUM-style folder's poses file")
     p.add_argument("--world-up", choices=["z", "y", "-y"], default="z", help="a TUM-style folder's world up axis")
     p.add_argument("--camera", choices=["opencv", "opengl"], default="opencv",
@@ -49,6 +62,32 @@ def main(argv=None):
     p.add_argument("--frames-per-episode", type=int, default=100,
                    help="a TUM-style folder's episode length (memory resets per episode only with "
                         "MODEL.MEMORY.PERSIST episode)")
+    bag = p.add_argument_group("ROS bags")
+    bag.add_argument("--color-topic", default=None,
+                     help="colour topic: sensor_msgs/Image (rgb8, bgr8, rgba8, bgra8, mono8) or CompressedImage "
+                          "(JPEG / PNG) (default: the bag's only one)")
+    bag.add_argument("--depth-topic", default=None,
+                     help="depth topic: sensor_msgs/Image 16UC1 or 32FC1, registered to the colour image (default: the "
+                          "bag's only one; RealSense's aligned_depth_to_color preferred)")
+    bag.add_argument("--info-topic", default=None,
+                     help="sensor_msgs/CameraInfo of the colour camera (default: the bag's only one, or the one in the "
+                          "colour topic's namespace)")
+    bag.add_argument("--pose-topic", default=None,
+                     help="poses from this geometry_msgs/PoseStamped, PoseWithCovarianceStamped or nav_msgs/Odometry "
+                          "topic (composed with /tf_static down to the camera) instead of TF")
+    bag.add_argument("--pose-frame", default=None,
+                     help="the body frame a PoseStamped / PoseWithCovarianceStamped topic gives the pose of (default "
+                          "base_link; an Odometry's is its child_frame_id)")
+    bag.add_argument("--world-frame", default=None,
+                     help="the fixed frame of the poses (default: map if the TF tree has it, else odom, else its root; "
+                          "with --pose-topic: the pose topic's header frame). Its up axis must be MODEL.MEMORY.UP_AXIS")
+    bag.add_argument("--max-time-diff", type=float, default=None,
+                     help="seconds a transform may be held beyond its first or last one at an image's stamp (no "
+                          "extrapolation beyond; default 0.1): frames outside are skipped (no pose)")
+    bag.add_argument("--pair-tolerance", type=float, default=None,
+                     help="seconds between the colour and depth stamps of a pair (default half the frame period)")
+    bag.add_argument("--start", type=float, default=None, help="seconds from the bag's start to begin at (default 0)")
+    bag.add_argument("--duration", type=float, default=None, help="seconds to read from --start (default: to the end)")
     p.add_argument("--recall-episode-length", type=int, default=100, help="the object-recall task's episodes")
     p.add_argument("--max-frames", type=int, default=0, help="only the first N frames (0: all)")
     p.add_argument("--no-video", action="store_true")
@@ -61,9 +100,15 @@ def main(argv=None):
                                 "and pass MODEL.WEIGHTS <its model_final.pth>; MODEL.WEIGHTS '' runs untrained)")
     stream = open_stream(args.input, intrinsics=args.intrinsics, depth_scale=args.depth_scale,
                          frames_per_episode=args.frames_per_episode, poses_file=args.poses, world_up=args.world_up,
-                         camera=args.camera)
+                         camera=args.camera, up_axis=cfg.MODEL.MEMORY.UP_AXIS, color_topic=args.color_topic,
+                         depth_topic=args.depth_topic, info_topic=args.info_topic, pose_topic=args.pose_topic,
+                         pose_frame=args.pose_frame, world_frame=args.world_frame, max_time_diff=args.max_time_diff,
+                         pair_tolerance=args.pair_tolerance, start=args.start, duration=args.duration)
     print(f"[run_stream] {args.input}: {len(stream)} frames ({stream.kind}"
           f"{', with ground truth' if stream.has_ground_truth else ''})")
+    if getattr(stream, "skipped", None) is not None:
+        print(f"[run_stream] topics {stream.topics}, poses of {stream.camera_frame!r} in {stream.world_frame!r}; "
+              f"skipped {stream.skipped}")
     if memory_enabled(cfg):
         predictor = EmbodiedPredictor(cfg)
     else:
