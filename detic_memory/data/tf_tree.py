@@ -12,7 +12,7 @@ edges hold at every time.
 Frame names are normalised as ``tf2`` does: without a leading ``/`` (ROS 1 recordings often carry one).
 Times are integer nanoseconds.
 """
-from typing import Dict, Iterable, List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
@@ -58,7 +58,8 @@ class _Edge:
             quats = np.asarray(self.quaternions, dtype=np.float64)[keep].reshape(-1, 4)
             norms = np.linalg.norm(quats, axis=1)
             if np.any(~np.isfinite(norms) | (norms < 1e-9)):
-                raise TFError(f"TF {self.parent} -> {self.child}: a quaternion of zero length or not finite ({self.source})")
+                raise TFError(f"TF {self.parent} -> {self.child}: a quaternion of zero length or not finite "
+                              f"({self.source})")
             self._arrays = (stamps_sorted, np.asarray(self.translations, dtype=np.float64)[keep].reshape(-1, 3),
                             Rotation.from_quat(quats))
         return self._arrays
