@@ -197,9 +197,9 @@ def write_walk(path, fmt="ros1", color="rgb8", depth="16UC1", frames=FRAMES, tf=
                                                                ("camera_link", OPTICAL, LINK_OPTICAL)]
         w.tf("/tf_static", T0 - S, links)
     if tf:
-        for k in range(3):  # map -> odom: constant, a few times
-            w.tf("/tf", T0 - S + k * S, [("map", "odom", MAP_ODOM)])
         end = tf_end if tf_end is not None else T0 + frames * PERIOD + S // 2
+        for t in (T0 - S, (T0 + end) // 2, end):  # map -> odom: constant, a few times over the walk
+            w.tf("/tf", t, [("map", "odom", MAP_ODOM)])
         for t in range(T0 - S // 2, end + 1, PERIOD // 2):  # odom -> base_link at twice the camera rate
             w.tf("/tf", t, [("odom", "base_link", odom_base(t))])
     if pose is not None:
