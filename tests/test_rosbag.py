@@ -71,7 +71,8 @@ def depth_of(k):  # the wall at 2 m + 0.1 m per frame; pixel (0, 0) no return
 
 
 class BagWriter:
-    """One bag of the walk in ``fmt``: ros1 (.bag), sqlite3 / mcap (ROS 2 folders), mcap-file (the .mcap alone)."""
+    """One bag of the walk in ``fmt``: ros1 (.bag), sqlite3 / mcap (ROS 2 folders), mcap-file / sqlite3-file (the
+    storage file alone, without its folder's metadata.yaml)."""
 
     def __init__(self, path, fmt):
         from rosbags.typesys import Stores, get_typestore
@@ -91,8 +92,8 @@ class BagWriter:
         else:
             from rosbags.rosbag2 import StoragePlugin, Writer
 
-            self.folder = self.final.with_suffix("") if fmt == "mcap-file" else self.final
-            plugin = StoragePlugin.SQLITE3 if fmt == "sqlite3" else StoragePlugin.MCAP
+            self.folder = self.final.with_suffix("") if fmt.endswith("-file") else self.final
+            plugin = StoragePlugin.SQLITE3 if fmt.startswith("sqlite3") else StoragePlugin.MCAP
             self.writer = Writer(self.folder, version=9, storage_plugin=plugin)
         self.writer.open()
         self.conns = {}
@@ -178,9 +179,9 @@ class BagWriter:
 
     def close(self):
         self.writer.close()
-        if self.fmt == "mcap-file":  # the storage file alone, without its metadata.yaml
-            (mcap,) = self.folder.glob("*.mcap")
-            shutil.move(str(mcap), str(self.final))
+        if self.fmt.endswith("-file"):  # the storage file alone, without its metadata.yaml
+            (storage,) = self.folder.glob("*.mcap" if self.fmt == "mcap-file" else "*.db3")
+            shutil.move(str(storage), str(self.final))
             shutil.rmtree(self.folder)
         return str(self.final)
 
@@ -255,12 +256,12 @@ def assert_walk(stream, ks, world="map", depth_atol=1e-3):
     return loaded
 
 
-@pytest.mark.parametrize("fmt", ["ros1", "sqlite3", "mcap", "mcap-file"])
+@pytest.mark.parametrize("fmt", ["ros1", "sqlite3", "mcap", "mcap-file", "sqlite3-file"])
 def test_each_bag_format_reads_back_as_the_walk(tmp_path, fmt):
-    name = {"ros1": "walk.bag", "mcap-file": "walk.mcap"}.get(fmt, "walk")
+    name = {"ros1": "walk.bag", "mcap-file": "walk.mcap", "sqlite3-file": "walk.db3"}.get(fmt, "walk")
     path = write_walk(str(tmp_path / name), fmt)
     stream = open_stream(path)
-    assert stream.kind == {"ros1": "rosbag1", "mcap-file": "mcap"}.get(fmt, "rosbag2")
+    assert stream.kind == {"ros1": "rosbag1", "mcap-file": "mcap", "sqlite3-file": "sqlite3"}.get(fmt, "rosbag2")
     assert stream.topics == {"color": "/camera/color/image_raw", "depth": "/camera/aligned_depth_to_color/image_raw",
                              "info": "/camera/color/camera_info"}
     assert stream.world_frame == "map" and stream.camera_frame == OPTICAL and not stream.has_ground_truth
