@@ -60,7 +60,7 @@ from .streams import RecordedStream, StreamFrame
 from .tf_tree import TFError, TransformTree, frame_name, stamp_ns
 
 __all__ = ["BagError", "BagStream", "BAG_DEPTH_SCALE", "is_bag", "open_bag", "parse_image_header",
-           "decode_color", "decode_depth", "check_world_up"]
+           "decode_color", "decode_depth", "check_world_up", "pair_by_stamp"]
 
 BAG_DEPTH_SCALE = 1000.0  # 16UC1 depth: millimetres (REP 118)
 DEFAULT_MAX_TIME_DIFF = 0.1
@@ -436,6 +436,17 @@ def _describe_topics(topics: Dict[str, str], firsts: Dict[str, "ImageHeader"]) -
                      for t, m in sorted(topics.items())) or "no topics"
 
 
+def pair_by_stamp(color_stamps, depth_stamps, tolerance: float) -> Tuple[np.ndarray, np.ndarray]:
+    """For each colour stamp (ns), the index of the nearest of the sorted ``depth_stamps`` (ns) and whether it is
+    within ``tolerance`` seconds."""
+    color_stamps, depth_stamps = np.asarray(color_stamps, np.int64), np.asarray(depth_stamps, np.int64)
+    j = np.searchsorted(depth_stamps, color_stamps)
+    below, above = np.clip(j - 1, 0, len(depth_stamps) - 1), np.clip(j, 0, len(depth_stamps) - 1)
+    nearest = np.where(np.abs(color_stamps - depth_stamps[below]) <= np.abs(depth_stamps[above] - color_stamps),
+                       below, above)
+    return nearest, np.abs(depth_stamps[nearest] - color_stamps) <= int(round(tolerance * 1e9))
+
+
 def _add_tf(tree: TransformTree, msg, static: bool, topic: str, path: str) -> None:
     try:
         tree.add_tf_message(msg, static, topic)
@@ -460,6 +471,51 @@ def _pose_samples(msgs, msgtype: str, pose_frame: str, topic: str, path: str):
         if len(names) != 1 or "" in names:
             raise BagError(f"{path}: the pose topic {topic} has the {what} {sorted(names)}; one non-empty frame needed")
     return parents.pop(), bodies.pop(), stamps, positions, quats
+
+
+def _choose_topics(reader, path: str, ros2: bool, color_topic, depth_topic, info_topic, pose_topic):
+    """(topic -> type, image topic -> its first header, (colour, depth, CameraInfo topics)): the given topics checked,
+    the others chosen (see the module's documentation)."""
+    topics = {name: info.msgtype for name, info in reader.topics.items()}
+    counts = {name: info.msgcount for name, info in reader.topics.items()}
+    # what each image topic holds: its first message's header
+    firsts: Dict[str, ImageHeader] = {}
+    for topic, msgtype in topics.items():
+        if msgtype in (IMAGE, COMPRESSED) and not topic.endswith("/compressedDepth"):
+            raw = _first_message(reader, topic)
+            if raw is not None:
+                firsts[topic] = parse_image_header(raw, ros2, msgtype == COMPRESSED, f"{path}: {topic}")
+    color_candidates = [t for t, h in firsts.items() if
+                        (topics[t] == COMPRESSED and "compresseddepth" not in h.encoding.lower())
+                        or h.encoding in COLOR_ENCODINGS]
+    if color_topic and color_topic in firsts and color_topic not in color_candidates:
+        raise BagError(f"{path}: {color_topic}: unknown colour encoding {firsts[color_topic].encoding!r} "
+                       f"(expected one of {list(COLOR_ENCODINGS)}, or a JPEG / PNG CompressedImage)")
+    raw_rgb = [t for t in color_candidates if topics[t] == IMAGE and firsts[t].encoding != "mono8"]
+    prefer = raw_rgb or [t for t in color_candidates if topics[t] == IMAGE] or color_candidates
+    prefer = [t for t in prefer if not (t.endswith("/compressed") and t[: -len("/compressed")] in prefer)]
+    color_topic = _choose("colour", color_topic, color_candidates, prefer, topics, "--color-topic", path,
+                          "a sensor_msgs/Image in " + "/".join(COLOR_ENCODINGS) + " or a CompressedImage", firsts)
+    depth_candidates = [t for t, h in firsts.items() if topics[t] == IMAGE and h.encoding in DEPTH_ENCODINGS]
+    if depth_topic and depth_topic in firsts and depth_topic not in depth_candidates:
+        raise BagError(f"{path}: {depth_topic}: unknown depth encoding {firsts[depth_topic].encoding!r} "
+                       f"(expected one of {sorted(DEPTH_ENCODINGS)})")
+    depth_topic = _choose("depth", depth_topic, depth_candidates,
+                          [t for t in depth_candidates if "aligned_depth_to_color" in t], topics,
+                          "--depth-topic", path, "a sensor_msgs/Image in " + "/".join(sorted(DEPTH_ENCODINGS)),
+                          firsts)
+    info_candidates = [t for t, m in topics.items() if m == CAMERA_INFO and counts[t]]
+    info_topic = _choose("CameraInfo", info_topic, info_candidates,
+                         [t for t in info_candidates if _namespace(t) == _namespace(color_topic)], topics,
+                         "--info-topic", path, "a sensor_msgs/CameraInfo", firsts)
+    if pose_topic:
+        if pose_topic not in topics:
+            raise BagError(f"{path}: --pose-topic {pose_topic}: no such topic; the bag's pose topics are "
+                           f"{[t for t, m in topics.items() if m in POSE_TYPES] or 'none'}")
+        if topics[pose_topic] not in POSE_TYPES:
+            raise BagError(f"{path}: --pose-topic {pose_topic} is a {topics[pose_topic]}, not one of "
+                           f"{list(POSE_TYPES)}")
+    return topics, firsts, (color_topic, depth_topic, info_topic)
 
 
 def open_bag(path: str, color_topic: Optional[str] = None, depth_topic: Optional[str] = None,
@@ -495,45 +551,8 @@ def open_bag(path: str, color_topic: Optional[str] = None, depth_topic: Optional
     kind = _bag_kind(path)
     ros2 = kind != "rosbag1"
     with _open_reader(path) as reader:
-        topics = {name: info.msgtype for name, info in reader.topics.items()}
-        counts = {name: info.msgcount for name, info in reader.topics.items()}
-        # what each image topic holds: its first message's header
-        firsts: Dict[str, ImageHeader] = {}
-        for topic, msgtype in topics.items():
-            if msgtype in (IMAGE, COMPRESSED) and not topic.endswith("/compressedDepth"):
-                raw = _first_message(reader, topic)
-                if raw is not None:
-                    firsts[topic] = parse_image_header(raw, ros2, msgtype == COMPRESSED, f"{path}: {topic}")
-        color_candidates = [t for t, h in firsts.items() if
-                            (topics[t] == COMPRESSED and "compresseddepth" not in h.encoding.lower())
-                            or h.encoding in COLOR_ENCODINGS]
-        if color_topic and color_topic in firsts and color_topic not in color_candidates:
-            raise BagError(f"{path}: {color_topic}: unknown colour encoding {firsts[color_topic].encoding!r} "
-                           f"(expected one of {list(COLOR_ENCODINGS)}, or a JPEG / PNG CompressedImage)")
-        raw_rgb = [t for t in color_candidates if topics[t] == IMAGE and firsts[t].encoding != "mono8"]
-        prefer = raw_rgb or [t for t in color_candidates if topics[t] == IMAGE] or color_candidates
-        prefer = [t for t in prefer if not (t.endswith("/compressed") and t[: -len("/compressed")] in prefer)]
-        color_topic = _choose("colour", color_topic, color_candidates, prefer, topics, "--color-topic", path,
-                              "a sensor_msgs/Image in " + "/".join(COLOR_ENCODINGS) + " or a CompressedImage", firsts)
-        depth_candidates = [t for t, h in firsts.items() if topics[t] == IMAGE and h.encoding in DEPTH_ENCODINGS]
-        if depth_topic and depth_topic in firsts and depth_topic not in depth_candidates:
-            raise BagError(f"{path}: {depth_topic}: unknown depth encoding {firsts[depth_topic].encoding!r} "
-                           f"(expected one of {sorted(DEPTH_ENCODINGS)})")
-        depth_topic = _choose("depth", depth_topic, depth_candidates,
-                              [t for t in depth_candidates if "aligned_depth_to_color" in t], topics,
-                              "--depth-topic", path, "a sensor_msgs/Image in " + "/".join(sorted(DEPTH_ENCODINGS)),
-                              firsts)
-        info_candidates = [t for t, m in topics.items() if m == CAMERA_INFO and counts[t]]
-        info_topic = _choose("CameraInfo", info_topic, info_candidates,
-                             [t for t in info_candidates if _namespace(t) == _namespace(color_topic)], topics,
-                             "--info-topic", path, "a sensor_msgs/CameraInfo", firsts)
-        if pose_topic:
-            if pose_topic not in topics:
-                raise BagError(f"{path}: --pose-topic {pose_topic}: no such topic; the bag's pose topics are "
-                               f"{[t for t, m in topics.items() if m in POSE_TYPES] or 'none'}")
-            if topics[pose_topic] not in POSE_TYPES:
-                raise BagError(f"{path}: --pose-topic {pose_topic} is a {topics[pose_topic]}, not one of "
-                               f"{list(POSE_TYPES)}")
+        topics, firsts, (color_topic, depth_topic, info_topic) = _choose_topics(
+            reader, path, ros2, color_topic, depth_topic, info_topic, pose_topic)
         compressed = topics[color_topic] == COMPRESSED
         color_first, depth_first = firsts[color_topic], firsts[depth_topic]
         if compressed:  # its size: the first image decoded
@@ -619,14 +638,10 @@ def open_bag(path: str, color_topic: Optional[str] = None, depth_topic: Optional
     color_rows.sort()
     color = np.asarray(color_rows, dtype=np.int64).reshape(-1, 2)
     depth = np.asarray(sorted(depth_rows, key=lambda r: r[1]), dtype=np.int64).reshape(-1, 2)
-    if pair_tolerance is None:
+    if pair_tolerance is None:  # half the colour frame period
         steps = np.diff(np.unique(color[:, 1]))
         pair_tolerance = 0.5 * float(np.median(steps)) * 1e-9 if len(steps) else 0.01
-    tol = int(round(pair_tolerance * 1e9))
-    j = np.searchsorted(depth[:, 1], color[:, 1])
-    below, above = np.clip(j - 1, 0, len(depth) - 1), np.clip(j, 0, len(depth) - 1)
-    nearest = np.where(np.abs(color[:, 1] - depth[below, 1]) <= np.abs(depth[above, 1] - color[:, 1]), below, above)
-    paired = np.abs(depth[nearest, 1] - color[:, 1]) <= tol
+    nearest, paired = pair_by_stamp(color[:, 1], depth[:, 1], pair_tolerance)
 
     # poses
     if pose_topic:
