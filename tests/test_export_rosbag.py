@@ -1,5 +1,5 @@
-"""The synthetic walk exported as a robot's recording (embodied_bench/synthetic/export_rosbag.py, tools/make_synthetic.py
---format rosbag/rosbag2/mcap), read back with rosbags' own reader and checked by hand: topics and counts, encodings,
+"""The synthetic walk exported as a robot's recording (embodied_bench/synthetic/export_rosbag.py,
+tools/make_synthetic.py --format rosbag/rosbag2/mcap), read back with rosbags' own reader and checked by hand: topics and counts, encodings,
 the camera's calibration, depth, and the TF tree composed here with NumPy against the walk's poses."""
 import io
 import os
@@ -196,7 +196,8 @@ def test_a_bag_reads_back_with_rosbags_as_the_walk_it_was(split, tmp_path, case)
         assert [stamp(m.header) for _, _, m in poses] == camera_ns
         for (_, _, msg), im in zip(poses, images):
             assert msg.header.frame_id == "map"
-            assert_pose_close(to_matrix(msg.pose.position, msg.pose.orientation) @ mount @ optical, np.array(im["pose"]))
+            base_in_map = to_matrix(msg.pose.position, msg.pose.orientation)
+            assert_pose_close(base_in_map @ mount @ optical, np.array(im["pose"]))
         odometry = topics["/odom"]
         assert [stamp(m.header) for _, _, m in odometry] == odom_ns
         for (_, _, msg), (_, T) in zip(odometry, odom):
