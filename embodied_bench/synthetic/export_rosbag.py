@@ -283,6 +283,9 @@ class _BagWriter:
     def close(self) -> None:
         self.writer.close()
 
+    def abort(self) -> None:
+        self.writer.abort()
+
 
 def _encode(rgb: np.ndarray, source: str, color: str) -> bytes:
     if color == "jpeg" and os.path.splitext(source)[1].lower() in (".jpg", ".jpeg"):
@@ -368,6 +371,7 @@ def export_rosbag(split_json: str, output: str, fmt: str = "rosbag", scene_id: O
     bag_path = os.path.join(staging, os.path.splitext(os.path.basename(output))[0]) if staging else output
     color_topic = TOPICS["color"] if color == "raw" else TOPICS["color_compressed"]
     counts = {}
+    bag = None
     try:
         bag = _BagWriter(bag_path, fmt, messages)
         conns = {
@@ -412,9 +416,12 @@ def export_rosbag(split_json: str, output: str, fmt: str = "rosbag", scene_id: O
             bag.write(conn, t, msg)
             counts[conn.topic] = counts.get(conn.topic, 0) + 1
         bag.close()
+        bag = None
         if standalone_mcap:
             os.replace(os.path.join(bag_path, os.path.basename(bag_path) + ".mcap"), output)
     except BaseException:  # no half-written bag is left behind
+        if bag is not None:
+            bag.abort()
         if os.path.isdir(output):
             shutil.rmtree(output, ignore_errors=True)
         elif os.path.lexists(output):
