@@ -10,7 +10,7 @@ import pytest
 
 from detic_memory.data.converters.conventions import matrix_to_quat_xyzw
 from detic_memory.data.format import load_json
-from detic_memory.data.rosbag import BagError, BagStream, parse_image_header
+from detic_memory.data.rosbag import BagError, BagStream, image_header
 from detic_memory.data.streams import open_stream
 from helpers import REPO, load_tool
 
@@ -357,14 +357,14 @@ def test_start_and_duration_select_a_part(tmp_path):
     assert_walk(part, [3, 4, 5])
 
 
-def test_the_header_is_parsed_from_the_serialised_bytes(tmp_path):
+def test_the_header_of_a_deserialised_image(tmp_path):
     from rosbags.highlevel import AnyReader
 
     path = write_walk(str(tmp_path / "walk.bag"), frames=1)
     with AnyReader([Path(path)]) as reader:
         conns = [c for c in reader.connections if c.topic == "/camera/color/image_raw"]
-        raw = next(d for _, _, d in reader.messages(conns))
-    h = parse_image_header(raw, False, False)
+        conn, _, raw = next(reader.messages(conns))
+        h = image_header(reader.deserialize(raw, conn.msgtype), compressed=False)
     assert (h.stamp, h.frame_id, h.height, h.width, h.encoding) == (image_stamp(0), OPTICAL, H, W, "rgb8")
 
 

@@ -40,13 +40,12 @@ accepted.
 Frames without a depth partner or without a pose are skipped and counted (``stream.skipped``); nothing is guessed.
 
 The bag is read in two passes and never held in memory: opening reads the small messages (TF, the first
-CameraInfo, the pose topic) and only the header of every image message (parsed from the serialised bytes, ROS 1
-and CDR both start with it), to build the frame index; iterating the stream reads the images in bag order, holding
-only the messages of frames not yet yielded, and each frame decodes its pixels when loaded. ``stream.frames[k].load()``
+CameraInfo, the pose topic) and the header of every image message (deserialised by rosbags, the pixels a view of
+the message's bytes, not decoded), to build the frame index; iterating the stream reads the images in bag order,
+holding only the messages of frames not yet yielded, and each frame decodes its pixels when loaded. ``stream.frames[k].load()``
 also works outside an iteration (a seek through the bag's index: for a few frames).
 """
 import os
-import struct
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
@@ -59,7 +58,7 @@ from .classes import PAPER_15_CLASSES
 from .streams import RecordedStream, StreamFrame
 from .tf_tree import TFError, TransformTree, frame_name, stamp_ns
 
-__all__ = ["BagError", "BagStream", "BAG_DEPTH_SCALE", "is_bag", "open_bag", "parse_image_header",
+__all__ = ["BagError", "BagStream", "BAG_DEPTH_SCALE", "is_bag", "open_bag", "image_header",
            "decode_color", "decode_depth", "check_world_up", "pair_by_stamp"]
 
 BAG_DEPTH_SCALE = 1000.0  # 16UC1 depth: millimetres (REP 118)
@@ -91,60 +90,7 @@ def is_bag(path: str) -> bool:
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# serialised messages: the header and the fields of images, without deserialising pixels
-
-
-class _Cursor:
-    """Reads ROS 1 (little endian, packed) or CDR (ROS 2: a 4-byte encapsulation header, then fields aligned to
-    their size from the end of that header, little or big endian as the header says) primitives from raw bytes."""
-
-    def __init__(self, raw, ros2: bool, what: str):
-        self.raw, self.ros2, self.what = memoryview(raw), ros2, what
-        if ros2:
-            if len(raw) < 4:
-                raise BagError(f"{what}: a message of {len(raw)} bytes (no CDR header)")
-            self.endian = "<" if raw[1] & 1 else ">"
-            self.pos, self.base = 4, 4
-        else:
-            self.endian, self.pos, self.base = "<", 0, 0
-
-    def _take(self, size: int, align: int):
-        if self.ros2 and align > 1:
-            self.pos += (-(self.pos - self.base)) % align
-        if self.pos + size > len(self.raw):
-            raise BagError(f"{self.what}: the message ends at byte {len(self.raw)}, before its field at {self.pos} "
-                           f"(+{size}); is it the type its topic says?")
-        out = self.raw[self.pos: self.pos + size]
-        self.pos += size
-        return out
-
-    def u8(self) -> int:
-        return self._take(1, 1)[0]
-
-    def u32(self) -> int:
-        return struct.unpack(self.endian + "I", self._take(4, 4))[0]
-
-    def i32(self) -> int:
-        return struct.unpack(self.endian + "i", self._take(4, 4))[0]
-
-    def string(self) -> str:
-        n = self.u32()
-        data = bytes(self._take(n, 1))
-        if self.ros2:  # CDR strings count their terminating NUL
-            data = data.rstrip(b"\x00")
-        return data.decode("utf-8", errors="replace")
-
-    def blob(self):
-        return self._take(self.u32(), 1)
-
-
-def _read_header(c: _Cursor) -> Tuple[int, str]:
-    if not c.ros2:
-        c.u32()  # seq
-        sec, nsec = c.u32(), c.u32()
-    else:
-        sec, nsec = c.i32(), c.u32()
-    return sec * 1_000_000_000 + nsec, frame_name(c.string())
+# images: their header, and their pixels decoded
 
 
 @dataclass
@@ -156,55 +102,40 @@ class ImageHeader:
     encoding: str = ""  # Image's encoding, or CompressedImage's format
 
 
-def parse_image_header(raw, ros2: bool, compressed: bool, what: str = "image") -> ImageHeader:
-    """The header and the size fields of a serialised ``sensor_msgs/Image`` or ``CompressedImage`` (the pixels are
-    not read)."""
-    c = _Cursor(raw, ros2, what)
-    stamp, frame_id = _read_header(c)
+def image_header(msg, compressed: bool) -> ImageHeader:
+    """The header and the size fields of a deserialised ``sensor_msgs/Image`` or ``CompressedImage``."""
+    stamp, frame_id = stamp_ns(msg.header.stamp), frame_name(msg.header.frame_id)
     if compressed:
-        return ImageHeader(stamp, frame_id, encoding=c.string())
-    height, width = c.u32(), c.u32()
-    return ImageHeader(stamp, frame_id, height, width, c.string())
-
-
-def _image_fields(raw, ros2: bool, what: str):
-    """(header, is_bigendian, step, data memoryview) of a serialised ``sensor_msgs/Image``."""
-    c = _Cursor(raw, ros2, what)
-    stamp, frame_id = _read_header(c)
-    height, width, encoding = c.u32(), c.u32(), c.string()
-    big, step = c.u8(), c.u32()
-    return ImageHeader(stamp, frame_id, height, width, encoding), big, step, c.blob()
+        return ImageHeader(stamp, frame_id, encoding=msg.format)
+    return ImageHeader(stamp, frame_id, int(msg.height), int(msg.width), msg.encoding)
 
 
 def _rows(data, dtype, height: int, width: int, channels: int, step: int, what: str) -> np.ndarray:
     item = np.dtype(dtype).itemsize
+    data = np.asarray(data, dtype=np.uint8).reshape(-1)
     if step < width * channels * item or len(data) < step * height:
         raise BagError(f"{what}: {len(data)} bytes with step {step} do not hold {height} x {width} x {channels} "
                        f"of {np.dtype(dtype).name}")
-    rows = np.frombuffer(data, dtype=np.uint8, count=step * height).reshape(height, step)
+    rows = data[: step * height].reshape(height, step)
     return rows[:, : width * channels * item].view(dtype).reshape(height, width, channels)
 
 
-def decode_color(raw, ros2: bool, compressed: bool, what: str = "colour image") -> np.ndarray:
-    """H x W x 3 uint8 RGB of a serialised colour ``Image`` or ``CompressedImage`` (JPEG / PNG)."""
+def decode_color(msg, compressed: bool, what: str = "colour image") -> np.ndarray:
+    """H x W x 3 uint8 RGB of a deserialised colour ``Image`` or ``CompressedImage`` (JPEG / PNG)."""
     if compressed:
         from PIL import Image
 
-        c = _Cursor(raw, ros2, what)
-        _read_header(c)
-        fmt = c.string()
-        data = c.blob()
+        fmt = msg.format
         try:
-            picture = Image.open(BytesIO(bytes(data)))
+            picture = Image.open(BytesIO(np.asarray(msg.data, dtype=np.uint8).tobytes()))
             picture.load()
         except Exception as err:
             raise BagError(f"{what}: cannot decode the compressed image (format {fmt!r}): {err}") from None
         return np.asarray(picture.convert("RGB"))
-    header, _, step, data = _image_fields(raw, ros2, what)
-    enc = header.encoding
+    enc = msg.encoding
     if enc not in _CHANNELS:
         raise BagError(f"{what}: unknown colour encoding {enc!r} (expected one of {list(COLOR_ENCODINGS)})")
-    pixels = _rows(data, np.uint8, header.height, header.width, _CHANNELS[enc], step, what)
+    pixels = _rows(msg.data, np.uint8, int(msg.height), int(msg.width), _CHANNELS[enc], int(msg.step), what)
     # a copy in every case: the frame owns its pixels (the message's bytes are not kept)
     if enc == "rgb8":
         return np.array(pixels)
@@ -217,15 +148,15 @@ def decode_color(raw, ros2: bool, compressed: bool, what: str = "colour image") 
     return np.repeat(pixels, 3, axis=2)  # mono8
 
 
-def decode_depth(raw, ros2: bool, depth_scale: float = BAG_DEPTH_SCALE, what: str = "depth image") -> np.ndarray:
-    """H x W float32 metres of a serialised depth ``Image``: 16UC1 / mono16 divided by ``depth_scale`` (units per
+def decode_depth(msg, depth_scale: float = BAG_DEPTH_SCALE, what: str = "depth image") -> np.ndarray:
+    """H x W float32 metres of a deserialised depth ``Image``: 16UC1 / mono16 divided by ``depth_scale`` (units per
     metre), 32FC1 as it is (metres). No return stays 0 or NaN."""
-    header, big, step, data = _image_fields(raw, ros2, what)
-    kind = DEPTH_ENCODINGS.get(header.encoding)
+    kind = DEPTH_ENCODINGS.get(msg.encoding)
     if kind is None:
-        raise BagError(f"{what}: unknown depth encoding {header.encoding!r} (expected one of "
+        raise BagError(f"{what}: unknown depth encoding {msg.encoding!r} (expected one of "
                        f"{sorted(DEPTH_ENCODINGS)})")
-    values = _rows(data, (">" if big else "<") + kind, header.height, header.width, 1, step, what)[..., 0]
+    values = _rows(msg.data, (">" if msg.is_bigendian else "<") + kind, int(msg.height), int(msg.width), 1,
+                   int(msg.step), what)[..., 0]
     if kind == "u2":
         return (values.astype(np.float32) / np.float32(depth_scale)).astype(np.float32)
     return values.astype(np.float32)
@@ -288,14 +219,13 @@ class BagStream(RecordedStream):
     def _reader(self):
         return _open_reader(self.source)
 
-    def _decoder(self, color_raw, depth_raw, name: str):
-        ros2, compressed, scale = self.kind != "rosbag1", self._compressed, self.depth_scale
+    def _decoder(self, color_msg, depth_msg, name: str):
+        compressed, scale = self._compressed, self.depth_scale
         color_what = f"{self.source}: {self.topics['color']} at {name}"
         depth_what = f"{self.source}: {self.topics['depth']} at {name}"
 
         def load():
-            return (decode_color(color_raw, ros2, compressed, color_what),
-                    decode_depth(depth_raw, ros2, scale, depth_what))
+            return (decode_color(color_msg, compressed, color_what), decode_depth(depth_msg, scale, depth_what))
 
         return load
 
@@ -303,15 +233,16 @@ class BagStream(RecordedStream):
         def load():
             entry, name = self._index[k], self.frames[k].name
             with self._reader() as reader:
-                raws = []
+                msgs = []
                 for key, (bag_time, stamp) in (("color", entry.color), ("depth", entry.depth)):
                     conns = [c for c in reader.connections if c.topic == self.topics[key]]
-                    raw = next((d for _, _, d in reader.messages(conns, start=bag_time, stop=bag_time + 1)
-                                if _header_stamp(d, reader.is2) == stamp), None)
-                    if raw is None:
+                    found = (reader.deserialize(d, c.msgtype) for c, _, d in
+                             reader.messages(conns, start=bag_time, stop=bag_time + 1))
+                    msg = next((m for m in found if stamp_ns(m.header.stamp) == stamp), None)
+                    if msg is None:
                         raise BagError(f"{self.source}: the message of {self.topics[key]} at {name} is gone")
-                    raws.append(raw)
-            return self._decoder(raws[0], raws[1], name)()
+                    msgs.append(msg)
+            return self._decoder(msgs[0], msgs[1], name)()
 
         return load
 
@@ -332,10 +263,11 @@ class BagStream(RecordedStream):
             role = {self.topics["color"]: "color", self.topics["depth"]: "depth"}
             conns = [c for c in reader.connections if c.topic in role]
             for conn, bag_time, raw in reader.messages(conns, start=first, stop=last + 1):
-                key = (role[conn.topic], bag_time, _header_stamp(raw, reader.is2))
+                msg = reader.deserialize(raw, conn.msgtype)
+                key = (role[conn.topic], bag_time, stamp_ns(msg.header.stamp))
                 if key not in wanted or key in held:
                     continue
-                held[key] = raw
+                held[key] = msg
                 while k < len(self._index):
                     entry = self._index[k]
                     ckey, dkey = ("color",) + entry.color, ("depth",) + entry.depth
@@ -353,11 +285,6 @@ class BagStream(RecordedStream):
         if k < len(self._index):
             raise BagError(f"{self.source}: the bag ended before the messages of frame {self.frames[k].name} "
                            f"({self.topics['color']}, {self.topics['depth']})")
-
-
-def _header_stamp(raw, ros2: bool) -> int:
-    c = _Cursor(raw, ros2, "image")
-    return _read_header(c)[0]
 
 
 def _open_reader(path: str):
@@ -405,8 +332,9 @@ def _namespace(topic: str) -> str:
 
 
 def _first_message(reader, topic: str):
+    """The first message of ``topic``, deserialised (None when it has none)."""
     conns = [c for c in reader.connections if c.topic == topic]
-    return next((d for _, _, d in reader.messages(conns)), None)
+    return next((reader.deserialize(d, c.msgtype) for c, _, d in reader.messages(conns)), None)
 
 
 def _choose(kind: str, given: Optional[str], candidates: List[str], preferred: List[str], topics: Dict[str, str],
@@ -473,7 +401,7 @@ def _pose_samples(msgs, msgtype: str, pose_frame: str, topic: str, path: str):
     return parents.pop(), bodies.pop(), stamps, positions, quats
 
 
-def _choose_topics(reader, path: str, ros2: bool, color_topic, depth_topic, info_topic, pose_topic):
+def _choose_topics(reader, path: str, color_topic, depth_topic, info_topic, pose_topic):
     """(topic -> type, image topic -> its first header, (colour, depth, CameraInfo topics)): the given topics checked,
     the others chosen (see the module's documentation)."""
     topics = {name: info.msgtype for name, info in reader.topics.items()}
@@ -482,9 +410,9 @@ def _choose_topics(reader, path: str, ros2: bool, color_topic, depth_topic, info
     firsts: Dict[str, ImageHeader] = {}
     for topic, msgtype in topics.items():
         if msgtype in (IMAGE, COMPRESSED) and not topic.endswith("/compressedDepth"):
-            raw = _first_message(reader, topic)
-            if raw is not None:
-                firsts[topic] = parse_image_header(raw, ros2, msgtype == COMPRESSED, f"{path}: {topic}")
+            msg = _first_message(reader, topic)
+            if msg is not None:
+                firsts[topic] = image_header(msg, msgtype == COMPRESSED)
     color_candidates = [t for t, h in firsts.items() if
                         (topics[t] == COMPRESSED and "compresseddepth" not in h.encoding.lower())
                         or h.encoding in COLOR_ENCODINGS]
@@ -549,14 +477,13 @@ def open_bag(path: str, color_topic: Optional[str] = None, depth_topic: Optional
     if depth_scale <= 0 or max_time_diff < 0:
         raise BagError(f"{path}: depth_scale must be > 0 and max_time_diff >= 0 (got {depth_scale}, {max_time_diff})")
     kind = _bag_kind(path)
-    ros2 = kind != "rosbag1"
     with _open_reader(path) as reader:
         topics, firsts, (color_topic, depth_topic, info_topic) = _choose_topics(
-            reader, path, ros2, color_topic, depth_topic, info_topic, pose_topic)
+            reader, path, color_topic, depth_topic, info_topic, pose_topic)
         compressed = topics[color_topic] == COMPRESSED
         color_first, depth_first = firsts[color_topic], firsts[depth_topic]
         if compressed:  # its size: the first image decoded
-            picture = decode_color(_first_message(reader, color_topic), ros2, True, f"{path}: {color_topic}")
+            picture = decode_color(_first_message(reader, color_topic), True, f"{path}: {color_topic}")
             color_first.height, color_first.width = picture.shape[:2]
         camera_frame = color_first.frame_id
         if not camera_frame:
@@ -589,7 +516,7 @@ def open_bag(path: str, color_topic: Optional[str] = None, depth_topic: Optional
                                                    stop=hi + margin if windowed else None):
             topic = conn.topic
             if topic in (color_topic, depth_topic):
-                h = parse_image_header(raw, ros2, topic == color_topic and compressed, f"{path}: {topic}")
+                h = image_header(reader.deserialize(raw, conn.msgtype), topic == color_topic and compressed)
                 if topic == color_topic:
                     if lo <= bag_time < hi:
                         color_rows.append((bag_time, h.stamp))
