@@ -10,6 +10,7 @@ Odometry topic) gives base_link's pose in the topic's frame, composed with the s
 the poses are TF's. tools/run_stream.py takes a bag as ``--input`` with ``--pose-topic`` and ``--max-time-diff``
 (seconds, colour to depth pairing).
 """
+import json
 import os
 import subprocess
 import sys
@@ -81,6 +82,28 @@ def test_open_stream_reads_a_bag_as_the_walk_it_was(split, tmp_path, case):
         assert metres.shape == (H, W) and metres.dtype == np.float32
         assert np.all(np.isfinite(metres)) and np.array_equal(metres == 0, truth == 0)
         assert np.abs(metres - truth).max() <= 1e-3 + 1e-6
+    # the ground truth beside the bag, matched by stamp: each frame's boxes (XYXY) and 0-based classes
+    assert stream.has_ground_truth
+    data = load_json(split_json)
+    category = {c["id"]: k for k, c in enumerate(sorted(data["categories"], key=lambda c: c["id"]))}
+    for frame, im in zip(stream.frames, images):
+        anns = [a for a in data["annotations"] if a["image_id"] == im["id"] and not a.get("iscrowd", 0)]
+        want = np.array([[x, y, x + w, y + h] for x, y, w, h in (a["bbox"] for a in anns)]).reshape(-1, 4)
+        np.testing.assert_allclose(frame.gt_boxes, want, atol=1e-6)
+        assert frame.gt_classes.tolist() == [category[a["category_id"]] for a in anns]
+
+
+def test_ground_truth_without_stamps_is_refused_by_name(split, tmp_path):
+    from detic_memory.data.rosbag import BagError, ground_truth_file
+
+    bag = str(tmp_path / "walk.bag")
+    export_rosbag(split[0], bag, "rosbag")
+    truth = load_json(ground_truth_file(bag))
+    del truth["images"][2]["stamp_ns"]
+    with open(ground_truth_file(bag), "w") as f:
+        json.dump(truth, f)
+    with pytest.raises(BagError, match=r"walk.annotations.json: image .* has no integer 'stamp_ns'"):
+        open_stream(bag)
 
 
 def test_a_compressed_jpeg_bag_decodes_to_the_rendered_frames(split, tmp_path):
@@ -130,7 +153,9 @@ def test_run_stream_on_a_bag_end_to_end_and_the_next_visit(split, tmp_path):
         assert os.path.isfile(os.path.join(first, name)), name
     assert sorted(os.listdir(os.path.join(first, "overlays"))) == [f"{k:06d}.jpg" for k in range(N)]
     assert load_json(os.path.join(first, "detections.json"))
-    assert load_json(os.path.join(first, "summary.json"))["frames"] == N
+    summary = load_json(os.path.join(first, "summary.json"))
+    assert summary["frames"] == N and summary["skipped"] == {"no_depth_partner": 0, "no_pose": 0}
+    assert os.path.isfile(os.path.join(first, "recall.json"))  # the bag's ground truth: the object-recall task
     data1, state1 = _memory(saved)
     assert list(data1["streams"]) == ["home"]
     # the next visit, from the first visit's memory: every cell's V and M now count both visits

@@ -39,6 +39,10 @@ accepted.
 
 Frames without a depth partner or without a pose are skipped and counted (``stream.skipped``); nothing is guessed.
 
+Ground truth, when the bag has it in the project's format (:func:`ground_truth_file`: ``annotations.json`` inside a
+bag folder, ``<name>.annotations.json`` beside a bag file; ``tools/make_synthetic.py --format rosbag`` writes one),
+is matched to the frames by each image's ``stamp_ns`` (the colour image's ``header.stamp`` in nanoseconds).
+
 The bag is read in two passes and never held in memory: opening reads the small messages (TF, the first
 CameraInfo, the pose topic) and the header of every image message (deserialised by rosbags, the pixels a view of
 the message's bytes, not decoded), to build the frame index; iterating the stream reads the images in bag order,
@@ -46,7 +50,7 @@ holding only the messages of frames not yet yielded, and each frame decodes its 
 also works outside an iteration (a seek through the bag's index: for a few frames).
 """
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from io import BytesIO
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
@@ -58,7 +62,7 @@ from .classes import PAPER_15_CLASSES
 from .streams import RecordedStream, StreamFrame
 from .tf_tree import TFError, TransformTree, frame_name, stamp_ns
 
-__all__ = ["BagError", "BagStream", "BAG_DEPTH_SCALE", "is_bag", "open_bag", "image_header",
+__all__ = ["BagError", "BagStream", "BAG_DEPTH_SCALE", "is_bag", "open_bag", "ground_truth_file", "image_header",
            "decode_color", "decode_depth", "check_world_up", "pair_by_stamp"]
 
 BAG_DEPTH_SCALE = 1000.0  # 16UC1 depth: millimetres (REP 118)
@@ -87,6 +91,34 @@ def is_bag(path: str) -> bool:
     if os.path.isfile(path):
         return path.endswith((".bag", ".mcap", ".db3"))
     return os.path.isdir(path) and os.path.isfile(os.path.join(path, "metadata.yaml"))
+
+
+def ground_truth_file(path: str) -> str:
+    """Where the ground truth of the bag ``path`` is, when it has one: ``<path>/annotations.json`` for a bag folder,
+    ``<path without its extension>.annotations.json`` for a bag file."""
+    root, ext = os.path.splitext(os.fspath(path))
+    if ext in (".bag", ".mcap", ".db3"):
+        return root + ".annotations.json"
+    return os.path.join(os.fspath(path), "annotations.json")
+
+
+def _ground_truth_by_stamp(json_file: str):
+    """(class names, {stamp_ns: (boxes M x 4 XYXY, classes M)}) of a ground-truth file in the project's format whose
+    images carry ``stamp_ns``."""
+    from .format import load_json
+    from .register import load_embodied_json
+    from .streams import _category_names, _records_ground_truth
+
+    stamps = {}
+    for im in load_json(json_file).get("images", []):
+        if not isinstance(im.get("stamp_ns"), int):
+            raise BagError(f"{json_file}: image {im.get('file_name')!r} has no integer 'stamp_ns' (the colour image's "
+                           "header stamp in nanoseconds), which matches the ground truth to the bag's frames")
+        stamps[im["id"]] = im["stamp_ns"]
+    records = load_embodied_json(json_file)
+    truth = _records_ground_truth(records)
+    return _category_names(json_file), {stamps[r["image_id"]]: truth[os.path.normpath(r["file_name"])]
+                                        for r in records}
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -274,9 +306,7 @@ class BagStream(RecordedStream):
                     if ckey not in held or dkey not in held:
                         break
                     frame = self.frames[k]
-                    yield StreamFrame(frame.name, frame.scene_id, frame.episode_id, frame.frame_index,
-                                      frame.intrinsics, frame.pose, self._decoder(held[ckey], held[dkey], frame.name),
-                                      stamp=frame.stamp)
+                    yield replace(frame, loader=self._decoder(held[ckey], held[dkey], frame.name))
                     for used in (ckey, dkey):
                         wanted[used] -= 1
                         if not wanted[used]:
@@ -620,4 +650,13 @@ def open_bag(path: str, color_topic: Optional[str] = None, depth_topic: Optional
             name=f"{stamp // 1_000_000_000}.{stamp % 1_000_000_000:09d}", scene_id=scene_id,
             episode_id=n // frames_per_episode, frame_index=n % frames_per_episode, intrinsics=K,
             pose=poses[i], loader=stream._seeker(n), stamp=stamp / 1e9))
+    truth_file = ground_truth_file(path)
+    if os.path.isfile(truth_file):
+        stream.classes, truth = _ground_truth_by_stamp(truth_file)
+        for frame, entry in zip(stream.frames, stream._index):
+            if entry.color[1] not in truth:
+                raise BagError(f"{truth_file}: no image with stamp_ns {entry.color[1]} (frame {frame.name} of "
+                               f"{path}); the ground truth must list every frame (an image without objects has no "
+                               "annotations)")
+            frame.gt_boxes, frame.gt_classes = truth[entry.color[1]]
     return stream

@@ -49,6 +49,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from detic_memory.data.format import EmbodiedCocoWriter, load_json, read_depth, read_rgb
 from detic_memory.data.register import episode_sort_key
+from detic_memory.data.rosbag import ground_truth_file
 
 __all__ = ["export_rosbag", "ground_truth_path", "check_output", "FORMATS", "COLOR_ENCODINGS", "DEPTH_ENCODINGS",
            "CAMERA_MOUNT", "MAP_TO_ODOM", "OPTICAL_ROTATION", "TOPICS", "FRAMES"]
@@ -92,12 +93,9 @@ DEFAULT_START = 1_700_000_000.0  # seconds; ROS time 0 means "latest" to a TF lo
 
 
 def ground_truth_path(output: str) -> str:
-    """Where :func:`export_rosbag` writes the ground truth of the bag ``output``: ``<output>/annotations.json`` for a
-    bag folder, ``<output without .bag / .mcap>.annotations.json`` for a bag file."""
-    root, ext = os.path.splitext(output)
-    if ext in (".bag", ".mcap"):
-        return root + ".annotations.json"
-    return os.path.join(output, "annotations.json")
+    """Where :func:`export_rosbag` writes the ground truth of the bag ``output``: where the plugin's reader looks for
+    it (:func:`detic_memory.data.rosbag.ground_truth_file`)."""
+    return ground_truth_file(output)
 
 
 def check_output(output: str, fmt: str) -> None:
