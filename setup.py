@@ -19,7 +19,7 @@ setup(
     long_description=open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "README.md")).read(),
     long_description_content_type="text/markdown",
     packages=find_packages(include=["detic_memory", "detic_memory.*", "embodied_bench", "embodied_bench.*"]),
-    python_requires=">=3.9",
+    python_requires=">=3.10",  # rosbags (ROS bag reading) needs 3.10
     # torch>=1.13 is the tested lower bound; detectron2 (not on PyPI) is not listed on purpose.
     install_requires=["torch>=1.13", "torchvision>=0.14"] + read_requirements("requirements.txt"),
     extras_require={
