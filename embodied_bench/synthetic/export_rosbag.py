@@ -48,8 +48,9 @@ from PIL import Image
 from scipy.spatial.transform import Rotation, Slerp
 
 from detic_memory.data.format import EmbodiedCocoWriter, load_json, read_depth, read_rgb
-from detic_memory.data.register import episode_sort_key
 from detic_memory.data.rosbag import ground_truth_file
+
+from .export_tum import scene_frames
 
 __all__ = ["export_rosbag", "ground_truth_path", "check_output", "FORMATS", "COLOR_ENCODINGS", "DEPTH_ENCODINGS",
            "CAMERA_MOUNT", "MAP_TO_ODOM", "OPTICAL_ROTATION", "TOPICS", "FRAMES"]
@@ -112,21 +113,6 @@ def check_output(output: str, fmt: str) -> None:
     for path in (output, ground_truth_path(output)):
         if os.path.lexists(path):
             raise FileExistsError(f"{path} exists already; a bag is written new (remove it first)")
-
-
-def _scene_frames(data: Dict, split_json: str, scene_id: Optional[str]):
-    images = data["images"]
-    scene_id = scene_id or (images[0]["scene_id"] if images else None)
-    frames = sorted((im for im in images if im["scene_id"] == scene_id),
-                    key=lambda im: (episode_sort_key(im["episode_id"]), im["frame_index"]))
-    if not frames:
-        raise ValueError(f"{split_json}: no frames of scene {scene_id!r}")
-    K = np.asarray(frames[0]["intrinsics"], dtype=np.float64)
-    size = (frames[0]["height"], frames[0]["width"])
-    if any(not np.allclose(np.asarray(im["intrinsics"]), K) or (im["height"], im["width"]) != size for im in frames):
-        raise ValueError(f"{split_json}: the frames of scene {scene_id!r} have different intrinsics or sizes; a "
-                         "recording has one camera")
-    return scene_id, frames, K
 
 
 def odometry_poses(camera_poses: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
@@ -337,7 +323,7 @@ def export_rosbag(split_json: str, output: str, fmt: str = "rosbag", scene_id: O
     check_output(output, fmt)
     data = load_json(split_json)
     root = os.path.dirname(os.path.abspath(split_json))
-    scene_id, frames, K = _scene_frames(data, split_json, scene_id)
+    scene_id, frames, K = scene_frames(data, split_json, scene_id)
     n = len(frames)
     height, width = int(frames[0]["height"]), int(frames[0]["width"])
 

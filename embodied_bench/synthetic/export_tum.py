@@ -20,7 +20,25 @@ from detic_memory.data.format import EmbodiedCocoWriter, load_json, read_depth, 
 from detic_memory.data.register import episode_sort_key
 from detic_memory.io import atomic_write
 
-__all__ = ["export_tum_folder"]
+__all__ = ["export_tum_folder", "scene_frames"]
+
+
+def scene_frames(data: Dict, split_json: str, scene_id: Optional[str] = None):
+    """(scene id, its frames in walk order, their one K) of the split ``data`` (loaded from ``split_json``): the
+    scene ``scene_id``, by default the first; a clear error when it has no frames or more than one camera (another K
+    or image size), which a recording cannot have."""
+    images = data["images"]
+    scene_id = scene_id or (images[0]["scene_id"] if images else None)
+    frames = sorted((im for im in images if im["scene_id"] == scene_id),
+                    key=lambda im: (episode_sort_key(im["episode_id"]), im["frame_index"]))
+    if not frames:
+        raise ValueError(f"{split_json}: no frames of scene {scene_id!r}")
+    K = np.asarray(frames[0]["intrinsics"], dtype=np.float64)
+    size = (frames[0]["height"], frames[0]["width"])
+    if any(not np.allclose(np.asarray(im["intrinsics"]), K) or (im["height"], im["width"]) != size for im in frames):
+        raise ValueError(f"{split_json}: the frames of scene {scene_id!r} have different intrinsics or sizes; a "
+                         "recording has one camera")
+    return scene_id, frames, K
 
 
 def _write_lines(path: str, header: str, lines) -> None:
@@ -33,16 +51,7 @@ def export_tum_folder(split_json: str, output: str, scene_id: Optional[str] = No
     """Write ``output`` for one scene of the split ``split_json`` (default: its first scene); returns statistics."""
     data = load_json(split_json)
     root = os.path.dirname(os.path.abspath(split_json))
-    images = data["images"]
-    scene_id = scene_id or (images[0]["scene_id"] if images else None)
-    frames = sorted((im for im in images if im["scene_id"] == scene_id),
-                    key=lambda im: (episode_sort_key(im["episode_id"]), im["frame_index"]))
-    if not frames:
-        raise ValueError(f"{split_json}: no frames of scene {scene_id!r}")
-    K = np.asarray(frames[0]["intrinsics"], dtype=np.float64)
-    if any(not np.allclose(np.asarray(im["intrinsics"]), K) for im in frames):
-        raise ValueError(f"{split_json}: the frames of scene {scene_id!r} have different intrinsics; a TUM-style "
-                         "folder has one camera")
+    scene_id, frames, K = scene_frames(data, split_json, scene_id)
     for sub in ("rgb", "depth"):
         os.makedirs(os.path.join(output, sub), exist_ok=True)
     anns_by_image: Dict[int, list] = {}
