@@ -177,3 +177,20 @@ def test_run_stream_on_a_bag_end_to_end_and_the_next_visit(split, tmp_path):
     assert load_json(os.path.join(third, "summary.json"))["frames"] == N
     _, state3 = _memory(os.path.join(third, "memory.pth"))
     assert len(state3["keys"]) > 0
+
+
+def test_run_stream_read_only_reads_every_frame_of_a_bag_without_a_model(split, tmp_path):
+    bag = str(tmp_path / "walk.bag")
+    export_rosbag(split[0], bag, "rosbag", color="png")
+    env = dict(os.environ, PYTHONPATH=REPO, OMP_NUM_THREADS="1")
+    tool = os.path.join(REPO, "tools", "run_stream.py")
+    done = subprocess.run([sys.executable, tool, "--input", bag, "--read-only"], env=env, cwd=REPO,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    report = json.loads(done.stdout.strip().splitlines()[-1])
+    assert report["frames"] == N and report["kind"] == "rosbag1"
+    assert report["skipped"] == {"no_depth_partner": 0, "no_pose": 0}
+    assert report["seconds"] >= 0 and report["open_seconds"] >= 0
+    missing = subprocess.run([sys.executable, tool, "--input", bag], env=env, cwd=REPO, capture_output=True,
+                             text=True, timeout=300)
+    assert missing.returncode == 2 and "--config-file and --output are needed (or --read-only)" in missing.stderr

@@ -24,10 +24,12 @@ ground truth, recall.json (the paper's object-recall task) and the run's AP50 (i
 memory runs the base detector on the same stream, for comparison.
 """
 import argparse
+import itertools
 import json
 import os
 import shutil
 import sys
+import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -38,13 +40,30 @@ from detic_memory.config import memory_enabled  # noqa: E402
 from detic_memory.predictor import BasePredictor, EmbodiedPredictor  # noqa: E402
 
 
+def read_frames(stream, max_frames: int = 0) -> dict:
+    """Read and decode the stream's frames (the first ``max_frames``, or all) as a run would, without a model: how
+    many, in how many seconds, and what a bag skipped."""
+    start = time.perf_counter()
+    frames = 0
+    for frame in itertools.islice(stream, max_frames or None):
+        frame.load()
+        frames += 1
+    seconds = time.perf_counter() - start
+    out = {"source": stream.source, "kind": stream.kind, "frames": frames, "seconds": round(seconds, 3),
+           "frames_per_second": round(frames / seconds, 1) if seconds > 0 else None}
+    if getattr(stream, "skipped", None) is not None:
+        out["skipped"] = stream.skipped
+    return out
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--config-file", required=True, help="a config with memory (MODEL.MEMORY.ENABLED True)")
+    p.add_argument("--config-file", default="",
+                   help="the detector's config (with memory: MODEL.META_ARCHITECTURE EmbodiedDetector)")
     p.add_argument("--input", required=True,
                    help="TUM-style folder, annotations.json (or its folder), .h5 file(s), or a ROS bag (.bag file, "
                         "ROS 2 bag folder, .mcap or .db3 file)")
-    p.add_argument("--output", required=True, help="folder for the outputs")
+    p.add_argument("--output", default="", help="folder for the outputs")
     p.add_argument("--memory", default="", help="memory file to start from (e.g. an earlier visit's --save-memory)")
     p.add_argument("--save-memory", default="", help="also save the final memory here")
     p.add_argument("--stream-id", default=None,
@@ -92,23 +111,33 @@ def main(argv=None):
     p.add_argument("--max-frames", type=int, default=0, help="only the first N frames (0: all)")
     p.add_argument("--no-video", action="store_true")
     p.add_argument("--no-overlays", action="store_true")
+    p.add_argument("--read-only", action="store_true",
+                   help="only read and decode the stream's frames (no model, no outputs) and print how fast: a check "
+                        "of a recording before a run (--config-file, when given, gives MODEL.MEMORY.UP_AXIS)")
     p.add_argument("opts", nargs=argparse.REMAINDER, help="config overrides: KEY VALUE ...")
     args = p.parse_args(argv)
+    if not args.read_only and not (args.config_file and args.output):
+        p.error("--config-file and --output are needed (or --read-only)")
     cfg = load_config(args.config_file, args.opts)
     if cfg.MODEL.WEIGHTS and "://" not in cfg.MODEL.WEIGHTS and not os.path.isfile(cfg.MODEL.WEIGHTS):
         raise FileNotFoundError(f"MODEL.WEIGHTS {cfg.MODEL.WEIGHTS}: no such file (train one, e.g. with `make demo`, "
                                 "and pass MODEL.WEIGHTS <its model_final.pth>; MODEL.WEIGHTS '' runs untrained)")
+    opened = time.perf_counter()
     stream = open_stream(args.input, intrinsics=args.intrinsics, depth_scale=args.depth_scale,
                          frames_per_episode=args.frames_per_episode, poses_file=args.poses, world_up=args.world_up,
                          camera=args.camera, up_axis=cfg.MODEL.MEMORY.UP_AXIS, color_topic=args.color_topic,
                          depth_topic=args.depth_topic, info_topic=args.info_topic, pose_topic=args.pose_topic,
                          pose_frame=args.pose_frame, world_frame=args.world_frame, max_time_diff=args.max_time_diff,
                          pair_tolerance=args.pair_tolerance, start=args.start, duration=args.duration)
+    open_seconds = time.perf_counter() - opened  # a bag's index pass
     print(f"[run_stream] {args.input}: {len(stream)} frames ({stream.kind}"
           f"{', with ground truth' if stream.has_ground_truth else ''})")
     if getattr(stream, "skipped", None) is not None:
         print(f"[run_stream] topics {stream.topics}, poses of {stream.camera_frame!r} in {stream.world_frame!r}; "
               f"skipped {stream.skipped}")
+    if args.read_only:
+        print(json.dumps(dict(read_frames(stream, args.max_frames), open_seconds=round(open_seconds, 3))))
+        return 0
     if memory_enabled(cfg):
         predictor = EmbodiedPredictor(cfg)
     else:
