@@ -156,12 +156,13 @@ class EmbodiedTrainer(DefaultTrainer):
         self.cfg = cfg
         self.register_hooks(self.build_hooks())
 
+    #: the embodied class its models are built as (:func:`detic_memory.build_model`'s ``embodied``): None, the one
+    #: the config names; a trainer subclass may name a registered subclass of EmbodiedDetector
+    embodied_class = None
+
     @classmethod
     def build_model(cls, cfg):
-        return cls._log_model(build_model(cfg))
-
-    @staticmethod
-    def _log_model(model):
+        model = build_model(cfg, embodied=cls.embodied_class)
         logger.info("Model: %s (%.2f M parameters)", type(model).__name__,
                     sum(p.numel() for p in model.parameters()) / 1e6)
         return model

@@ -31,11 +31,10 @@ def precompute_benchmark_memory(cfg, model, dataset_names, output_path, progress
 
 
 class BenchmarkTrainer(EmbodiedTrainer):
-    """:class:`EmbodiedTrainer` building :func:`build_benchmark_model` and the benchmark's test mapper."""
+    """:class:`EmbodiedTrainer` building :class:`DiagnosticEmbodiedDetector` models (as
+    :func:`build_benchmark_model`) and the benchmark's test mapper."""
 
-    @classmethod
-    def build_model(cls, cfg):
-        return cls._log_model(build_benchmark_model(cfg))
+    embodied_class = DiagnosticEmbodiedDetector
 
     @classmethod
     def build_test_loader(cls, cfg, dataset_name):

@@ -47,6 +47,7 @@ import numpy as np
 from PIL import Image
 from scipy.spatial.transform import Rotation, Slerp
 
+from detic_memory.data.converters.conventions import matrix_to_quat_xyzw
 from detic_memory.data.format import EmbodiedCocoWriter, load_json, read_depth, read_rgb
 from detic_memory.data.rosbag import ground_truth_file
 
@@ -129,12 +130,6 @@ def odometry_poses(camera_poses: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     return at, half
 
 
-def _quat_xyzw(R: np.ndarray) -> np.ndarray:
-    """Unit quaternions (x, y, z, w), w >= 0, of rotation matrices (... x 3 x 3)."""
-    q = Rotation.from_matrix(np.asarray(R).reshape(-1, 3, 3)).as_quat()
-    return np.where(q[:, 3:] < 0, -q, q)
-
-
 def _twists(stamps_ns: np.ndarray, poses: np.ndarray) -> np.ndarray:
     """(M x 6) linear and angular velocity of base_link in its own axes: forward differences (the last sample
     repeats the one before; a single sample is at rest)."""
@@ -187,14 +182,14 @@ class _Messages:
     def _pose(self, T):
         p = T[:3, 3]
         return self.T["geometry_msgs/msg/Pose"](position=self.T["geometry_msgs/msg/Point"](
-            x=float(p[0]), y=float(p[1]), z=float(p[2])), orientation=self._quaternion(_quat_xyzw(T[:3, :3])[0]))
+            x=float(p[0]), y=float(p[1]), z=float(p[2])), orientation=self._quaternion(matrix_to_quat_xyzw(T[:3, :3])))
 
     def tf(self, topic: str, stamp_ns: int, transforms: Sequence[Tuple[str, str, np.ndarray]]):
         """A TFMessage of (parent, child, 4 x 4 child-to-parent) transforms."""
         return self.T["tf2_msgs/msg/TFMessage"](transforms=[self.T["geometry_msgs/msg/TransformStamped"](
             header=self.header(stamp_ns, parent, topic), child_frame_id=child,
             transform=self.T["geometry_msgs/msg/Transform"](translation=self._vector(T[:3, 3]),
-                                                            rotation=self._quaternion(_quat_xyzw(T[:3, :3])[0])))
+                                                            rotation=self._quaternion(matrix_to_quat_xyzw(T[:3, :3]))))
             for parent, child, T in transforms])
 
     def image(self, topic: str, stamp_ns: int, array: np.ndarray, encoding: str):
