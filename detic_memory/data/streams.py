@@ -236,7 +236,7 @@ def open_stream(path: str, intrinsics: Optional[Sequence[float]] = None, depth_s
     bag_options = dict(color_topic=color_topic, depth_topic=depth_topic, info_topic=info_topic,
                        pose_topic=pose_topic, pose_frame=pose_frame, world_frame=world_frame,
                        max_time_diff=max_time_diff, pair_tolerance=pair_tolerance, start=start, duration=duration)
-    if os.path.exists(path) and is_bag(path):
+    if is_bag(path):
         return open_bag(path, depth_scale=depth_scale, up_axis=up_axis, frames_per_episode=frames_per_episode,
                         **bag_options)
     given = [k for k, v in bag_options.items() if v is not None]
