@@ -5,6 +5,7 @@
         instances = predictor(rgb, depth, K, pose, stream_id="kitchen")
     predictor.save_memory("kitchen.pth")            # the memory of the place, for the next visit
     predictor.load_memory("kitchen.pth")
+    predictor.set_vocabulary(["mug", "laptop"], clip_weights="ViT-B-32.pt")   # detect other classes from now on
 
 Each call resizes the frame as ``cfg.INPUT`` says (depth with nearest-neighbour sampling, the
 intrinsics rescaled to match), reads and writes the stream's memory, and returns the detections in the
@@ -20,11 +21,52 @@ from detectron2.data import transforms as T
 from .config import memory_enabled
 from .data.transforms import transform_depth, transform_intrinsics
 from .modeling import build_model
+from .vocabulary import DETIC_PROMPT, Vocabulary, encode_vocabulary, set_model_vocabulary, vocabulary_from_file
 
 __all__ = ["EmbodiedPredictor", "BasePredictor"]
 
 
-class EmbodiedPredictor:
+class _VocabularyMixin:
+    """``set_vocabulary`` and ``class_names`` of both predictors."""
+
+    vocabulary: Optional[Vocabulary] = None
+
+    @property
+    def class_names(self) -> Optional[list]:
+        """The names of the run-time vocabulary (None: the config's classes, unnamed here)."""
+        return None if self.vocabulary is None else list(self.vocabulary.names)
+
+    def set_vocabulary(self, names=None, embeddings=None, clip_weights: Optional[str] = None,
+                       prompt: str = DETIC_PROMPT, cache_dir: Optional[str] = None) -> Vocabulary:
+        """Detect ``names`` from the next frame on; returns the :class:`~detic_memory.vocabulary.Vocabulary`.
+
+        ``names``: class names (a list) or a :class:`Vocabulary`. Their text embeddings: ``embeddings`` (C x D, an
+        array or a ``.npy`` path) when given, else CLIP's text encoder from ``clip_weights`` (default
+        ``$DETIC_MEMORY_CLIP_WEIGHTS``) applied to ``prompt`` (Detic's ``"a {}"``), cached on disk in ``cache_dir``.
+        The memories are kept: what they hold is read over the new vocabulary."""
+        if isinstance(names, Vocabulary):
+            vocabulary = names
+        elif names is None:
+            raise ValueError("set_vocabulary needs the class names")
+        elif isinstance(embeddings, str):
+            vocabulary = vocabulary_from_file(list(names), embeddings)
+        elif embeddings is not None:
+            vocabulary = Vocabulary(list(names), torch.as_tensor(np.asarray(embeddings, dtype=np.float32)),
+                                    source="embeddings")
+        else:
+            vocabulary = encode_vocabulary(list(names), clip_weights, prompt, cache_dir,
+                                           device=self.cfg.MODEL.DEVICE)
+        set_model_vocabulary(self.model, vocabulary.embeddings)
+        self.vocabulary = vocabulary
+        frozen = self.cfg.is_frozen()
+        self.cfg.defrost()
+        self.cfg.MODEL.ROI_HEADS.NUM_CLASSES = len(vocabulary)
+        if frozen:
+            self.cfg.freeze()
+        return vocabulary
+
+
+class EmbodiedPredictor(_VocabularyMixin):
     def __init__(self, cfg):
         if not memory_enabled(cfg):
             raise ValueError("EmbodiedPredictor needs memory: MODEL.MEMORY.ENABLED True or MODEL.META_ARCHITECTURE "
@@ -116,7 +158,7 @@ class EmbodiedPredictor:
         return self.model([inputs])[0]["instances"]
 
 
-class BasePredictor:
+class BasePredictor(_VocabularyMixin):
     """A detector without memory behind :class:`EmbodiedPredictor`'s call (Detectron2's ``DefaultPredictor``; the
     frame's depth and pose are not used): the base of a comparison on the same stream (``tools/run_stream.py`` with
     a config without memory)."""

@@ -11,3 +11,9 @@ def tiny_datasets(tmp_path_factory):
     """The root of helpers.generate_tiny_datasets (registered as helpers.TINY_TRAIN and helpers.TINY_VAL); also a
     DETIC_MEMORY_DATASETS root, where they are embodied_synthetic_train and embodied_synthetic_val."""
     return helpers.generate_tiny_datasets(tmp_path_factory.mktemp("tiny_datasets"))
+
+
+@pytest.fixture(scope="session")
+def tiny_clip(tmp_path_factory):
+    """A small random CLIP model's weights file (helpers.write_tiny_clip), read by the same loader as real weights."""
+    return helpers.write_tiny_clip(str(tmp_path_factory.mktemp("clip") / "tiny_clip.pt"))

@@ -138,3 +138,20 @@ def read_back(model, item):
     """The memory of stream "room" read back at the frame's own pixels."""
     state = model.memory_store.get("room")
     return model.memory.read([state], item["depth"][None], item["intrinsics"][None], item["pose"][None], [(H, W)])[0][0]
+
+
+def write_tiny_clip(path, jit=False, seed=0):
+    """A CLIP model of the real architecture family (512-d text projection, CLIP's 49 408-token vocabulary and 77-token
+    context) with one small random text and vision layer, saved where ``clip.load`` reads real weights: a state dict,
+    or with ``jit`` a traced TorchScript archive, as OpenAI's ViT-B-32.pt is."""
+    import clip.model
+
+    torch.manual_seed(seed)
+    model = clip.model.CLIP(embed_dim=512, image_resolution=32, vision_layers=1, vision_width=64, vision_patch_size=16,
+                            context_length=77, vocab_size=49408, transformer_width=64, transformer_heads=1,
+                            transformer_layers=1).eval()
+    if jit:
+        torch.jit.trace_module(model, {"encode_text": torch.zeros(1, 77, dtype=torch.long)}).save(path)
+    else:
+        torch.save(model.state_dict(), path)
+    return path

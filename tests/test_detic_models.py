@@ -273,3 +273,26 @@ def test_a_detic_checkpoint_loads_into_the_embodied_model_with_another_vocabular
             assert torch.equal(model.state_dict()[target], value), key
     mp3d = torch.from_numpy(np.load(os.path.join(REPO, "datasets", "metadata", "mp3d_clip.npy")).astype(np.float32))
     torch.testing.assert_close(model.roi_heads.box_predictor[-1].cls_score.zs_weight[:, :-1].t(), F.normalize(mp3d, dim=1))
+
+
+def test_a_detic_model_takes_a_run_time_vocabulary(tiny_clip, tmp_path):
+    cfg = detic_cfg("explicit_object")
+    cfg.INPUT.MIN_SIZE_TEST, cfg.INPUT.MAX_SIZE_TEST = 96, 128
+    torch.manual_seed(0)
+    predictor = EmbodiedPredictor(cfg)
+    rgb = np.random.default_rng(0).integers(0, 256, (96, 128, 3), dtype=np.uint8)
+    depth, pose = np.full((96, 128), 2.0, dtype=np.float32), pose_from_xyz_theta(0.0, 0.0, 1.25, 0.0).numpy()
+    predictor(rgb, depth, K.numpy(), pose, stream_id="lab")  # written under the 1203 LVIS classes
+    vocabulary = predictor.set_vocabulary(["mug", "laptop", "office chair"], clip_weights=tiny_clip,
+                                          cache_dir=str(tmp_path))
+    # every cascade stage: Detic's layout, D x (C + 1) with an all-zero background column, unit columns
+    for stage in predictor.model.roi_heads.box_predictor:
+        weight = stage.cls_score.zs_weight
+        assert weight.shape == (512, 4) and torch.equal(weight[:, 3], torch.zeros(512))
+        torch.testing.assert_close(weight[:, :3].t(), vocabulary.embeddings)
+    assert predictor.model.roi_heads.num_classes == 3
+    torch.testing.assert_close(predictor.model.memory.class_embeddings, vocabulary.embeddings)
+    instances = predictor(rgb, depth, K.numpy(), pose, stream_id="lab")
+    assert len(instances) > 0 and set(instances.pred_classes.tolist()) <= {0, 1, 2}
+    labels = predictor.model.memory.cell_labels(predictor.memory_store.get("lab"))
+    assert labels.max() <= 2 and (labels >= 0).any()

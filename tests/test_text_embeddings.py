@@ -1,4 +1,5 @@
-"""tools/dump_text_embeddings.py with the offline encoder, and loading its file into a zero-shot head."""
+"""tools/dump_text_embeddings.py with the offline MiniLM encoder, and loading its file into a zero-shot head (the CLIP
+path: tests/test_vocabulary.py)."""
 import os
 import subprocess
 import sys
@@ -20,7 +21,7 @@ def run_tool(*args):
 
 def test_dump_embeddings_and_use_them_as_a_vocabulary(tmp_path):
     out = str(tmp_path / "vocab.npy")
-    result = run_tool("--names", "sofa,couch,bathtub", "--output", out)
+    result = run_tool("--encoder", "minilm", "--names", "sofa,couch,bathtub", "--output", out)
     assert result.returncode == 0, result.stderr
     emb = np.load(out)
     assert emb.shape == (3, 384) and emb.dtype == np.float32
@@ -57,7 +58,7 @@ def test_dump_tool_rejects_bad_input(tmp_path):
     result = run_tool("--names-file", str(tmp_path / "nope.txt"), "--output", str(tmp_path / "x.npy"))
     assert result.returncode != 0 and "nope.txt" in result.stderr
     result = run_tool("--names", "bed,bed", "--output", str(tmp_path / "x.npy"))
-    assert result.returncode != 0 and "duplicate class names: ['bed']" in result.stderr
+    assert result.returncode != 0 and "duplicate class names ['bed']" in result.stderr
     assert not os.path.exists(tmp_path / "x.npy")
 
 

@@ -11,6 +11,10 @@ or MCAP storage, a standalone .mcap), all read directly (see detic_memory/data/s
     python tools/run_stream.py --config-file ... --input recordings/walk_2 --output output/stream/walk_2 \
         --memory output/stream/walk.pth --stream-id walk MODEL.WEIGHTS ...
 
+    # detect other classes: names encoded by CLIP's text encoder (weights never downloaded), or a built-in vocabulary
+    python tools/run_stream.py --config-file ... --input recordings/walk --output output/stream/walk_mugs \
+        --vocabulary "mug,laptop,chair" --clip-weights ViT-B-32.pt MODEL.WEIGHTS ...
+
     # a ROS bag: colour, depth, CameraInfo and TF found by type (name them where there are several); poses from TF
     # (map -> ... -> the colour image's optical frame), or from a pose topic composed with the static transforms
     python tools/run_stream.py --config-file ... --input recordings/robot.bag --output output/stream/robot \
@@ -38,6 +42,7 @@ from detic_memory.engine import load_config  # noqa: E402
 from detic_memory.engine.stream import run_stream  # noqa: E402
 from detic_memory.config import memory_enabled  # noqa: E402
 from detic_memory.predictor import BasePredictor, EmbodiedPredictor  # noqa: E402
+from detic_memory.vocabulary import add_vocabulary_arguments, vocabulary_from_args, vocabulary_requested  # noqa: E402
 
 
 def read_frames(stream, max_frames: int = 0) -> dict:
@@ -107,6 +112,7 @@ def main(argv=None):
                      help="seconds between the colour and depth stamps of a pair (default half the frame period)")
     bag.add_argument("--start", type=float, default=None, help="seconds from the bag's start to begin at (default 0)")
     bag.add_argument("--duration", type=float, default=None, help="seconds to read from --start (default: to the end)")
+    add_vocabulary_arguments(p)
     p.add_argument("--recall-episode-length", type=int, default=100, help="the object-recall task's episodes")
     p.add_argument("--max-frames", type=int, default=0, help="only the first N frames (0: all)")
     p.add_argument("--no-video", action="store_true")
@@ -138,6 +144,8 @@ def main(argv=None):
     if args.read_only:
         print(json.dumps(dict(read_frames(stream, args.max_frames), open_seconds=round(open_seconds, 3))))
         return 0
+    # the vocabulary first: a missing CLIP weights file is reported before the model is built
+    vocabulary = vocabulary_from_args(cfg, args) if vocabulary_requested(args) or args.vocabulary_embeddings else None
     if memory_enabled(cfg):
         predictor = EmbodiedPredictor(cfg)
     else:
@@ -146,6 +154,10 @@ def main(argv=None):
                              "--memory / --save-memory need one")
         predictor = BasePredictor(cfg)
         print("[run_stream] the config has no memory: running the base detector (no memory map or file)")
+    if vocabulary is not None:
+        predictor.set_vocabulary(vocabulary)
+        print(f"[run_stream] vocabulary of {len(vocabulary)} classes ({vocabulary.source}): "
+              f"{', '.join(vocabulary.names[:10])}{' ...' if len(vocabulary) > 10 else ''}")
     if args.memory:
         if not os.path.isfile(args.memory):
             raise FileNotFoundError(f"--memory {args.memory}: no such file")

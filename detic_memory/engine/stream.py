@@ -29,6 +29,7 @@ from ..evaluation.object_recall import object_recall
 from ..io import atomic_write_json
 from ..modeling.object_embeddings import text_embeddings
 from ..predictor import BasePredictor, EmbodiedPredictor
+from ..vocabulary import dataset_class_names
 from ..visualization import draw_detections, legend_image, memory_cell_classes, semantic_map_image
 
 __all__ = ["run_stream", "VideoWriter"]
@@ -111,8 +112,12 @@ def _memory_map(predictor, stream_id) -> Optional[tuple]:
 
 
 def _class_names(predictor, stream: RecordedStream) -> List[str]:
+    """The run's class names: the predictor's run-time vocabulary, else the stream's classes when there are as many
+    as the model's, else the config's test dataset's (``class k`` when unnamed)."""
+    if getattr(predictor, "class_names", None):
+        return list(predictor.class_names)
     n = int(predictor.cfg.MODEL.ROI_HEADS.NUM_CLASSES)
-    return list(stream.classes) if len(stream.classes) == n else [f"class {k}" for k in range(n)]
+    return list(stream.classes) if len(stream.classes) == n else dataset_class_names(predictor.cfg, n)
 
 
 def _ap50(recall_frames, names) -> Optional[float]:
@@ -227,7 +232,14 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
         summary["written"]["overlays"] = "overlays/"
     if writer is not None:
         summary["written"]["video"] = os.path.basename(writer.close())
-    if recall_frames and len(recall_frames) == count:
+    vocabulary = getattr(predictor, "vocabulary", None)
+    summary["vocabulary"] = vocabulary.describe() if vocabulary is not None else {"names": names, "source": "config"}
+    # ground truth is in the stream's classes: the detections are compared with it only in the same vocabulary
+    comparable = vocabulary is None or list(vocabulary.names) == list(stream.classes)
+    if recall_frames and not comparable:
+        summary["ground_truth"] = ("not evaluated: the run's vocabulary is not the stream's classes "
+                                   f"({len(stream.classes)} classes)")
+    if recall_frames and len(recall_frames) == count and comparable:
         recall = object_recall(recall_frames, num_classes=len(names), episode_length=recall_episode_length)
         recall["classes"] = names
         atomic_write_json(os.path.join(output, "recall.json"), recall)
