@@ -257,3 +257,22 @@ def test_an_empty_memory_has_no_map(tmp_path):
     assert len(smap) == 0 and smap.objects == [] and smap.query(e[0]) == {"objects": [], "cells": []}
     with pytest.raises(ValueError, match="no observed cell"):
         export_semantic_map(smap, str(tmp_path))
+
+
+def test_the_map_modules_import_no_detectron2():
+    import ast
+    import os
+
+    import detic_memory
+
+    allowed = {"geometry", "io", "semantic_map", "visualization"}  # plugin modules free of Detectron2
+    folder = os.path.dirname(detic_memory.__file__)
+    for module in ("semantic_map.py", "map_export.py"):
+        tree = ast.parse(open(os.path.join(folder, module)).read())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                assert not any(a.name.split(".")[0] == "detectron2" for a in node.names), module
+            elif isinstance(node, ast.ImportFrom):
+                assert (node.module or "").split(".")[0] != "detectron2", module
+                if node.level:
+                    assert node.module in allowed, (module, node.module)

@@ -1,0 +1,136 @@
+"""Semantic maps and spatial queries of an embodied model's memory (:mod:`detic_memory.semantic_map`,
+:mod:`detic_memory.map_export`), from a model or a predictor.
+
+    model = build_model(cfg); model.load_memory("kitchen.pth")        # or predictor = EmbodiedPredictor(cfg)
+    export_memory_map(model, "kitchen", "output/maps/kitchen", vocabulary)
+    query_memory(model, "kitchen", clip_text_embeddings(["a red mug"])[0], top=5)
+
+``vocabulary``: an object with ``names`` (C) and ``embeddings`` (C x D) (:class:`detic_memory.vocabulary.Vocabulary`),
+or None for the model's own classifier (its class text embeddings; names from the predictor's config's test
+dataset when it has as many, else ``"class k"``).
+"""
+import os
+from typing import Dict, Hashable, List, Sequence, Tuple
+
+import torch
+
+from ..map_export import export_semantic_map
+from ..semantic_map import OBJECT_MEMORY_KINDS, SemanticMap, build_semantic_map, check_memory_kind
+
+__all__ = ["load_memory_model", "has_semantic_map", "model_vocabulary", "resolve_stream_id", "memory_semantic_map",
+           "export_memory_map", "query_memory"]
+
+
+def _model_and_cfg(model_or_predictor):
+    """(the embodied model, the predictor's config or None)."""
+    model = getattr(model_or_predictor, "model", model_or_predictor)
+    cfg = getattr(model_or_predictor, "cfg", None)
+    if not hasattr(model, "memory") or not hasattr(model, "memory_store"):
+        raise ValueError(f"{type(model).__name__} has no memory: semantic maps need an embodied model with an object "
+                         "memory (MODEL.META_ARCHITECTURE EmbodiedDetector)")
+    return model, cfg
+
+
+def load_memory_model(config_file: str, memory_path: str, opts: Sequence[str] = ()):
+    """(cfg, model): the model of ``config_file`` (built for its memory module and classifier: no weights are
+    loaded) with the memory file ``memory_path`` loaded. Errors name the file at fault: a missing memory file, a
+    config without memory or with a memory type that stores no object embeddings, a file of another memory type."""
+    from ..config import memory_enabled
+    from ..modeling import build_model
+    from .setup import load_config
+
+    if not os.path.isfile(memory_path):
+        raise FileNotFoundError(f"memory file {memory_path}: no such file (save one with tools/run_stream.py "
+                                "--save-memory)")
+    cfg = load_config(config_file, list(opts))
+    if not memory_enabled(cfg):
+        raise ValueError(f"config {config_file} has no memory (MODEL.META_ARCHITECTURE EmbodiedDetector)")
+    try:
+        check_memory_kind(cfg.MODEL.MEMORY.TYPE)
+    except ValueError as e:
+        raise ValueError(f"config {config_file}: {e}") from None
+    model = build_model(cfg)
+    model.eval()
+    model.load_memory(memory_path)
+    return cfg, model
+
+
+def has_semantic_map(model_or_predictor) -> bool:
+    """Whether the model's memory stores object embeddings (and so has a semantic map)."""
+    model = getattr(model_or_predictor, "model", model_or_predictor)
+    return getattr(getattr(model, "memory", None), "kind", None) in OBJECT_MEMORY_KINDS
+
+
+def model_vocabulary(model_or_predictor, vocabulary=None) -> Tuple[List[str], torch.Tensor]:
+    """(names, (C, D) embeddings) of ``vocabulary``, or of the model's classifier when it is None."""
+    if vocabulary is not None:
+        names = [str(n) for n in vocabulary.names]
+        emb = torch.as_tensor(vocabulary.embeddings).detach().to("cpu", torch.float32)
+        return names, emb
+    from ..modeling.object_embeddings import text_embeddings
+
+    model, cfg = _model_and_cfg(model_or_predictor)
+    emb = text_embeddings(model.roi_heads)
+    if emb is None:
+        raise ValueError("the model's classifier has no class text embeddings: pass a vocabulary")
+    emb = emb.detach().to("cpu", torch.float32)
+    names = [f"class {k}" for k in range(emb.shape[0])]
+    if cfg is not None and len(cfg.DATASETS.TEST):
+        from detectron2.data import MetadataCatalog
+
+        classes = MetadataCatalog.get(cfg.DATASETS.TEST[0]).get("thing_classes", None)
+        if classes is not None and len(classes) == emb.shape[0]:
+            names = [str(n) for n in classes]
+    return names, emb
+
+
+def resolve_stream_id(store, stream_id, source: str = "the memory") -> Hashable:
+    """The key of ``store`` meaning ``stream_id`` (itself, or the one whose ``str`` it is: ids from a command line
+    are strings); a KeyError naming ``source`` and the streams it has otherwise."""
+    if stream_id in store:
+        return stream_id
+    matches = [sid for sid in store.stream_ids if str(sid) == str(stream_id)]
+    if len(matches) == 1:
+        return matches[0]
+    raise KeyError(f"{source} has no stream {stream_id!r}; its streams: {[str(s) for s in store.stream_ids]}")
+
+
+def memory_semantic_map(model_or_predictor, stream_id, vocabulary=None) -> SemanticMap:
+    """The :class:`~detic_memory.semantic_map.SemanticMap` of the memory of ``stream_id`` read with ``vocabulary``.
+
+    The explicit memory's labels are its own (Eq. 11-12) under ``vocabulary``: it is set on the memory module
+    (``set_class_embeddings``) for the read and the memory's vocabulary put back afterwards. The model's states
+    are not changed (the map reads a copy)."""
+    model, _ = _model_and_cfg(model_or_predictor)
+    memory = model.memory
+    check_memory_kind(getattr(memory, "kind", type(memory).__name__))
+    sid = resolve_stream_id(model.memory_store, stream_id)
+    state = model.memory_store.get(sid).clone().to("cpu")
+    names, emb = model_vocabulary(model_or_predictor, vocabulary)
+    labels = None
+    if memory.kind == "explicit_object":
+        kept = memory.class_embeddings.clone()
+        try:
+            memory.set_class_embeddings(emb.to(kept.device))
+            labels = memory.cell_labels(state)
+        finally:
+            memory.set_class_embeddings(kept)
+    return build_semantic_map(state, memory.kind, names, emb, cell_labels=labels)
+
+
+def export_memory_map(model_or_predictor, stream_id, output_dir: str, vocabulary=None) -> Dict[str, str]:
+    """Write the map files of the memory of ``stream_id`` (:func:`detic_memory.map_export.export_semantic_map`:
+    ``map.pgm``, ``map.yaml``, ``semantic_map.png``, ``cells.npz``, ``objects.json``, ``objects.ply``) into
+    ``output_dir``; returns their paths by key.
+
+    Raises a ValueError for a memory without object embeddings (see :func:`has_semantic_map`) or without an
+    observed cell, a KeyError for a stream the model has no memory of."""
+    smap = memory_semantic_map(model_or_predictor, stream_id, vocabulary)
+    return export_semantic_map(smap, output_dir, title=f"memory of {stream_id}")
+
+
+def query_memory(model_or_predictor, stream_id, embedding, top: int = 5, vocabulary=None) -> Dict[str, List[Dict]]:
+    """The ``top`` objects and cells of the memory of ``stream_id`` most cosine-similar to ``embedding`` (D,)
+    (:meth:`detic_memory.semantic_map.SemanticMap.query`): world positions (metres) and similarities. The objects
+    are those of the map under ``vocabulary`` (default the model's classifier)."""
+    return memory_semantic_map(model_or_predictor, stream_id, vocabulary).query(embedding, top=top)
