@@ -96,8 +96,9 @@ class SemanticMap:
         names: the C class names.
         cell_size, up_axis: the grid (:class:`detic_memory.geometry.GroundGrid`).
         kind: the memory type.
-        features: (N, D) float32 M per cell (0 without a feature), for queries; None for a map read back from
-            ``cells.npz``.
+        features: (F, D) float32 the M of the cells holding a feature (F <= N: storage proportional to the
+            object cells, as the memory's), for queries; None for a map read back from ``cells.npz``.
+        feature_rows: (N,) int64 each cell's row in ``features``, -1 for none.
         objects: the instances (:meth:`find_objects` runs on construction).
         object_of_cell: (N,) int64 each cell's object id, -1 for none.
     """
@@ -111,6 +112,7 @@ class SemanticMap:
     up_axis: str = "z"
     kind: str = ""
     features: Optional[torch.Tensor] = None
+    feature_rows: Optional[np.ndarray] = None
     objects: List[MapObject] = field(default_factory=list)
     object_of_cell: Optional[np.ndarray] = None
 
@@ -123,8 +125,12 @@ class SemanticMap:
         self.names = [str(s) for s in self.names]
         self.cell_size = float(self.cell_size)
         parse_up_axis(self.up_axis)
-        if self.features is not None and self.features.shape[0] != n:
-            raise ValueError(f"features has {self.features.shape[0]} rows for {n} cells")
+        if self.features is not None:
+            if self.feature_rows is None:
+                raise ValueError("features need their feature_rows")
+            self.feature_rows = np.asarray(self.feature_rows, dtype=np.int64).reshape(n)
+            if self.feature_rows.max(initial=-1) >= self.features.shape[0]:
+                raise ValueError(f"feature_rows name rows beyond the {self.features.shape[0]} of features")
         if self.object_of_cell is None:
             self.find_objects()
 
@@ -224,11 +230,12 @@ class SemanticMap:
                              "to query it")
         n_obj = len(self.objects)
         sums = torch.zeros(n_obj, self.features.shape[1], dtype=torch.float32)
-        has = torch.from_numpy(self.object_of_cell >= 0)
-        sums.index_add_(0, torch.from_numpy(self.object_of_cell)[has], self.features[has].to(torch.float32))
+        obj = torch.from_numpy(self.object_of_cell)
+        rows = torch.from_numpy(self.feature_rows)
+        written = (obj >= 0) & (rows >= 0)  # an explicit memory's object cell always holds a feature
+        sums.index_add_(0, obj[written], self.features[rows[written]].to(torch.float32))
         views = torch.zeros(n_obj, dtype=torch.float32)
-        views.index_add_(0, torch.from_numpy(self.object_of_cell)[has],
-                         torch.from_numpy(self.views)[has].to(torch.float32))
+        views.index_add_(0, obj[obj >= 0], torch.from_numpy(self.views)[obj >= 0].to(torch.float32))
         mean = sums / views.clamp(min=1)[:, None]
         return torch.nn.functional.normalize(mean, dim=1)
 
@@ -258,12 +265,13 @@ class SemanticMap:
                                 "position": _floats(o.centroid), "position_3d": _floats(o.position),
                                 "extent": {"min": _floats(o.extent_min), "max": _floats(o.extent_max)},
                                 "cells": len(o.cells), "views": o.views, "score": round(o.score, 6)})
-        feats = self.features.to(torch.float32)
-        has = (feats != 0).any(dim=1)
-        rows = has.nonzero().squeeze(1)
+        rows = torch.from_numpy(np.flatnonzero(self.feature_rows >= 0))
+        feats = self.features[torch.from_numpy(self.feature_rows)[rows]].to(torch.float32)
+        nonzero = (feats != 0).any(dim=1)
+        rows, feats = rows[nonzero], feats[nonzero]
         cells = []
         if rows.numel():
-            sim = torch.nn.functional.normalize(feats[rows], dim=1) @ q  # M / V has M's direction
+            sim = torch.nn.functional.normalize(feats, dim=1) @ q  # M / V has M's direction
             best = rows[torch.argsort(sim, descending=True, stable=True)[:top]]
             sims = torch.full((len(self),), float("nan"))
             sims[rows] = sim
@@ -318,14 +326,16 @@ def build_semantic_map(state, kind: str, names: Sequence[str], class_embeddings,
     views = state.counts[:n].detach().to("cpu")
     seen = views > 0
     cells = state.cells().detach().to("cpu")[seen]
-    fi = state.feature_index[:n].detach().to("cpu")
-    M = torch.zeros(n, state.feature_dim, dtype=torch.float32)
-    has = fi >= 0
-    M[has] = state.features[: state.num_feature_rows].detach().to("cpu", torch.float32)[fi[has]]
-    M = M[seen]
+    fi = state.feature_index[:n].detach().to("cpu")[seen]
     views = views[seen]
-    holds = (M != 0).any(dim=1)
-    scores = torch.nn.functional.normalize(M, dim=1) @ emb.t()  # cosine of M / V: M's direction; 0 for M = 0
+    has = fi >= 0
+    table = state.features[: state.num_feature_rows].detach().to("cpu", torch.float32)[fi[has]]  # (F, D)
+    rows = torch.full((len(fi),), -1, dtype=torch.int64)
+    rows[has] = torch.arange(int(has.sum()))
+    holds = torch.zeros(len(fi), dtype=torch.bool)
+    holds[has] = (table != 0).any(dim=1)
+    scores = torch.zeros(len(fi), emb.shape[0], dtype=torch.float32)
+    scores[has] = torch.nn.functional.normalize(table, dim=1) @ emb.t()  # cosine of M / V: M's direction
     if cell_labels is not None:
         labels = torch.as_tensor(cell_labels).detach().to("cpu", torch.int64).reshape(-1)
         if labels.numel() != n:
@@ -334,7 +344,8 @@ def build_semantic_map(state, kind: str, names: Sequence[str], class_embeddings,
         if bool((labels >= len(names)).any()):
             raise ValueError(f"cell_labels name classes beyond the {len(names)} of the vocabulary")
     else:
-        best = scores.argmax(dim=1) if len(names) else torch.zeros(len(M), dtype=torch.int64)
+        best = scores.argmax(dim=1)
         labels = torch.where(holds, best, torch.full_like(best, -1))
     return SemanticMap(cells=cells.numpy(), views=views.numpy(), scores=scores.numpy(), labels=labels.numpy(),
-                       names=names, cell_size=state.cell_size, up_axis=state.up_axis, kind=kind, features=M)
+                       names=names, cell_size=state.cell_size, up_axis=state.up_axis, kind=kind, features=table,
+                       feature_rows=rows.numpy())

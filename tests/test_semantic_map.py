@@ -147,7 +147,9 @@ def test_query_with_a_class_embedding_finds_its_object_first(make):
 
 
 def test_object_embedding_is_the_normalised_sum_over_its_cells():
-    emb = implicit_map().object_embeddings()
+    smap = implicit_map()
+    assert smap.features.shape == (4, 4)  # the cells holding a feature row only: (2, 3), (3, 3), (-1, -2), (1, 1)
+    emb = smap.object_embeddings()
     chair = 2 * (e[0] + 0.2 * e[1]) + 4 * (e[0] + 0.1 * e[2])
     assert torch.allclose(emb[0], chair / chair.norm(), atol=1e-6)
 
