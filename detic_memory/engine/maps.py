@@ -62,25 +62,25 @@ def has_semantic_map(model_or_predictor) -> bool:
 
 
 def model_vocabulary(model_or_predictor, vocabulary=None) -> Tuple[List[str], torch.Tensor]:
-    """(names, (C, D) embeddings) of ``vocabulary``, or of the model's classifier when it is None."""
+    """(names, (C, D) embeddings) of ``vocabulary``; when it is None, of the predictor's run-time vocabulary
+    (``set_vocabulary``), else of the model's classifier (named by the predictor's config's test dataset when it has
+    as many classes, else ``class k``)."""
+    if vocabulary is None:
+        vocabulary = getattr(model_or_predictor, "vocabulary", None)
     if vocabulary is not None:
         names = [str(n) for n in vocabulary.names]
         emb = torch.as_tensor(vocabulary.embeddings).detach().to("cpu", torch.float32)
         return names, emb
     from ..modeling.object_embeddings import text_embeddings
+    from ..vocabulary import dataset_class_names
 
     model, cfg = _model_and_cfg(model_or_predictor)
     emb = text_embeddings(model.roi_heads)
     if emb is None:
         raise ValueError("the model's classifier has no class text embeddings: pass a vocabulary")
     emb = emb.detach().to("cpu", torch.float32)
-    names = [f"class {k}" for k in range(emb.shape[0])]
-    if cfg is not None and len(cfg.DATASETS.TEST):
-        from detectron2.data import MetadataCatalog
-
-        classes = MetadataCatalog.get(cfg.DATASETS.TEST[0]).get("thing_classes", None)
-        if classes is not None and len(classes) == emb.shape[0]:
-            names = [str(n) for n in classes]
+    names = dataset_class_names(cfg, emb.shape[0]) if cfg is not None else [f"class {k}" for k in
+                                                                             range(emb.shape[0])]
     return names, emb
 
 
