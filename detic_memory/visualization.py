@@ -1,17 +1,19 @@
-"""Pictures of detections and of memory: detection overlays, and a memory drawn as a semantic map (Section VI).
+"""Pictures of detections and of memory: detection overlays (detectron2's ``Visualizer``), and a memory drawn as a
+semantic map (Section VI).
 
 An implicit object memory stores, per ground-plane cell, the mean object embedding |M| = M / V of what was seen
 there (Eq. 9). Its embeddings live in the classifier's text-embedding space, so the memory can be read as an
 explicit semantic map: each cell that holds an object feature takes the class whose text embedding is most
 cosine-similar to |M|. The explicit object memory's own labels (Eq. 11-12) are drawn the same way.
 """
+import functools
 from typing import List, Optional, Sequence
 
 import numpy as np
 import torch
 
-__all__ = ["PALETTE", "class_color", "draw_detections", "legend", "legend_image", "memory_cell_classes",
-           "semantic_map_image"]
+__all__ = ["PALETTE", "add_title", "class_color", "draw_boxes", "draw_instances", "legend", "legend_image",
+           "memory_cell_classes", "semantic_map_image"]
 
 PALETTE = np.array(
     [[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180], [70, 240, 240],
@@ -25,27 +27,85 @@ def class_color(index: int):
     return tuple(int(c) for c in PALETTE[int(index) % len(PALETTE)])
 
 
-def draw_detections(rgb: np.ndarray, boxes, classes, names: Sequence[str], scores=None, title: str = "",
-                    min_score: float = 0.0) -> np.ndarray:
-    """``rgb`` (H x W x 3 uint8) with XYXY ``boxes`` outlined in their class colour and labelled."""
-    from PIL import Image, ImageDraw
+OVERLAY_SHORT_SIDE = 480  # pixels: small frames are drawn enlarged to this, so labels stay readable
 
-    picture = Image.fromarray(np.ascontiguousarray(rgb))
-    draw = ImageDraw.Draw(picture)
+
+def _metadata(names: Sequence[str]):
+    """Detectron2 metadata (not registered in the ``MetadataCatalog``): the class names and their palette colours."""
+    from detectron2.data import Metadata
+
+    return Metadata(thing_classes=list(names), thing_colors=[class_color(k) for k in range(len(names))])
+
+
+@functools.lru_cache(maxsize=None)
+def _visualizer_class():
+    """detectron2's ``Visualizer`` drawing ``ColorMode.SEGMENTATION``'s class colours as they are (not jittered), its
+    text as large on an enlarged small frame as on an unscaled one."""
+    from detectron2.utils.visualizer import ColorMode, Visualizer
+
+    class ClassColourVisualizer(Visualizer):
+        def __init__(self, img_rgb, metadata, scale):
+            super().__init__(img_rgb, metadata, scale=scale, instance_mode=ColorMode.SEGMENTATION)
+            # text at least the 10 points an unscaled picture gets (the base class rounds 10 / scale down)
+            self._default_font_size = max(self._default_font_size, 10.0 / scale)
+
+        def _jitter(self, color):
+            return tuple(color)
+
+    return ClassColourVisualizer
+
+
+def _visualizer(rgb: np.ndarray, names: Sequence[str], short_side: int):
+    """A detectron2 ``Visualizer`` of ``rgb`` that colours each instance with its class's palette colour (the
+    colours of the memory map and its legend), enlarged so its short side is at least ``short_side`` pixels."""
+    scale = max(1.0, short_side / max(1, min(rgb.shape[:2])))
+    return _visualizer_class()(rgb, _metadata(names), scale)
+
+
+def _title(visualizer, title: str) -> None:
+    if title:
+        visualizer.draw_text(title, (1, 1), color="white", horizontal_alignment="left",
+                             font_size=visualizer._default_font_size * 0.9)
+
+
+def draw_instances(rgb: np.ndarray, instances, names: Sequence[str], min_score: float = 0.0, title: str = "",
+                   short_side: int = OVERLAY_SHORT_SIDE) -> np.ndarray:
+    """``rgb`` (H x W x 3 uint8) with a detector's ``instances`` scoring at least ``min_score`` drawn by detectron2's
+    ``Visualizer``: boxes, masks where the instances have ``pred_masks``, "class score%" labels, in class colours.
+
+    Returns an RGB uint8 picture, enlarged (``short_side``) from a small frame; ``title`` at its top left."""
+    instances = instances.to("cpu")
+    if instances.has("scores"):
+        instances = instances[instances.scores >= min_score]
+    visualizer = _visualizer(rgb, names, short_side)
+    visualizer.draw_instance_predictions(instances)
+    _title(visualizer, title)
+    return visualizer.get_output().get_image()
+
+
+def draw_boxes(rgb: np.ndarray, boxes, classes, names: Sequence[str], title: str = "",
+               short_side: int = OVERLAY_SHORT_SIDE) -> np.ndarray:
+    """``rgb`` with XYXY ``boxes`` (ground truth: no scores) labelled with their class names, drawn as
+    :func:`draw_instances` draws detections."""
     boxes = np.asarray(boxes, dtype=np.float32).reshape(-1, 4)
     classes = np.asarray(classes, dtype=np.int64).reshape(-1)
-    scores = None if scores is None else np.asarray(scores, dtype=np.float32).reshape(-1)
-    for i, (box, cls) in enumerate(zip(boxes, classes)):
-        if scores is not None and scores[i] < min_score:
-            continue
-        color = class_color(cls)
-        draw.rectangle([float(v) for v in box], outline=color, width=2)
-        label = names[cls] if scores is None else f"{names[cls]} {scores[i]:.2f}"
-        draw.text((float(box[0]) + 2, float(box[1]) + 1), label, fill=color)
-    if title:
-        draw.rectangle([0, 0, 8 * len(title) + 6, 12], fill=(0, 0, 0))
-        draw.text((3, 0), title, fill=(255, 255, 255))
-    return np.asarray(picture)
+    visualizer = _visualizer(rgb, names, short_side)
+    visualizer.overlay_instances(boxes=boxes, labels=[names[c] for c in classes],
+                                 assigned_colors=[tuple(c / 255.0 for c in class_color(k)) for k in classes])
+    _title(visualizer, title)
+    return visualizer.get_output().get_image()
+
+
+def add_title(picture: np.ndarray, title: str) -> np.ndarray:
+    """A copy of ``picture`` (H x W x 3 uint8) with ``title`` in white on a black bar at its top left."""
+    from PIL import Image, ImageDraw
+
+    out = Image.fromarray(np.ascontiguousarray(picture))
+    draw = ImageDraw.Draw(out)
+    _, _, right, bottom = draw.textbbox((3, 1), title)
+    draw.rectangle([0, 0, right + 3, bottom + 2], fill=(0, 0, 0))
+    draw.text((3, 1), title, fill=(255, 255, 255))
+    return np.asarray(out)
 
 
 def memory_cell_classes(state, class_embeddings: torch.Tensor, cell_labels: Optional[torch.Tensor] = None):

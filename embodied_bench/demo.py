@@ -50,8 +50,8 @@ from detic_memory.evaluation import EmbodiedAP50Evaluator  # noqa: E402
 from detic_memory.io import atomic_write  # noqa: E402
 from detic_memory.memory import ImplicitObjectMemory, ObjectObservations  # noqa: E402
 from detic_memory.modeling.object_embeddings import last_box_stage  # noqa: E402
-from detic_memory.visualization import (draw_detections, legend, legend_image, memory_cell_classes,  # noqa: E402
-                                        semantic_map_image)
+from detic_memory.visualization import (add_title, draw_boxes, draw_instances, legend, legend_image,  # noqa: E402
+                                        memory_cell_classes, semantic_map_image)
 
 BASE_CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic.yaml")
 MEMORY_CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
@@ -141,12 +141,10 @@ def overlay_rows(dataset, frames, names, base_kept, memory_kept, min_score):
         rgb = read_rgb(d["file_name"])
         gt = [a["bbox"] for a in d["annotations"]]
         gt = [[x, y, x + w, y + h] for x, y, w, h in gt]
-        panels = [draw_detections(rgb, gt, [a["category_id"] for a in d["annotations"]], names, title="ground truth")]
+        panels = [draw_boxes(rgb, gt, [a["category_id"] for a in d["annotations"]], names, title="ground truth")]
         for title, kept in (("base", base_kept), ("with memory", memory_kept)):
-            inst = kept[image_id]
-            panels.append(draw_detections(rgb, inst.pred_boxes.tensor.numpy(), inst.pred_classes.numpy(), names,
-                                          inst.scores.numpy(), title=f"{title} (score>={min_score})",
-                                          min_score=min_score))
+            panels.append(draw_instances(rgb, kept[image_id], names, min_score=min_score,
+                                         title=f"{title} (score>={min_score})"))
         rows.append(np.concatenate(panels, axis=1))
     return np.concatenate(rows, axis=0)
 
@@ -238,8 +236,7 @@ def main(argv=None):
         detector_map, truth_map = semantic_map_image(cells, labels), semantic_map_image(gt_cells, gt_labels)
         height = max(detector_map.shape[0], truth_map.shape[0])
         pad = [np.pad(m, ((0, height - m.shape[0]), (0, 8), (0, 0)), constant_values=255)
-               for m in (draw_detections(detector_map, [], [], names, title="memory of the detector"),
-                         draw_detections(truth_map, [], [], names, title="from ground truth"))]
+               for m in (add_title(detector_map, "memory of the detector"), add_title(truth_map, "from ground truth"))]
         maps = np.concatenate(pad, axis=1)
         key = legend_image(names, labels[labels >= 0].tolist() + gt_labels[gt_labels >= 0].tolist(), maps.shape[1])
         path = os.path.join(args.output, f"semantic_map_{split}.png")

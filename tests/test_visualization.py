@@ -1,9 +1,9 @@
-"""Memory drawn as a semantic map, and detection overlays, against hand-made cases."""
+"""Memory drawn as a semantic map, and detection overlays (detectron2's Visualizer), against hand-made cases."""
 import numpy as np
 import torch
 
-from detic_memory.visualization import (FREE, PALETTE, UNSEEN, draw_detections, legend, memory_cell_classes,
-                                        semantic_map_image)
+from detic_memory.visualization import (FREE, PALETTE, UNSEEN, add_title, draw_boxes, draw_instances, legend,
+                                        memory_cell_classes, semantic_map_image)
 
 
 class FakeState:
@@ -37,11 +37,72 @@ def test_semantic_map_is_top_down_with_x_right_and_y_up():
     assert semantic_map_image(cells, torch.tensor([2, 0, -1]), scale=4).shape == (8, 12, 3)
 
 
-def test_detection_overlay_draws_only_boxes_above_the_score():
-    rgb = np.zeros((40, 60, 3), dtype=np.uint8)
-    out = draw_detections(rgb, [[10, 10, 30, 30], [35, 5, 55, 35]], [1, 3], ["a", "b", "c", "d"], [0.9, 0.1],
-                          min_score=0.5)
-    assert tuple(out[20, 10]) == tuple(PALETTE[1])  # left edge of the kept box
-    assert tuple(out[30, 55]) == (0, 0, 0) and tuple(out[34, 45]) == (0, 0, 0)  # the low-score box is not drawn
-    assert rgb.sum() == 0  # the input is not modified
+BACKGROUND = np.array([100, 100, 100])
+
+
+def _instances(boxes, classes, scores, masks=None, size=(48, 64)):
+    from detectron2.structures import Boxes, Instances
+
+    instances = Instances(size)
+    instances.pred_boxes = Boxes(torch.tensor(boxes, dtype=torch.float32))
+    instances.pred_classes = torch.tensor(classes)
+    instances.scores = torch.tensor(scores)
+    if masks is not None:
+        instances.pred_masks = masks
+    return instances
+
+
+def _grey_frame():
+    return np.broadcast_to(BACKGROUND.astype(np.uint8), (48, 64, 3)).copy()
+
+
+def test_draw_instances_outlines_the_boxes_above_the_score_in_their_class_colour():
+    rgb = _grey_frame()
+    instances = _instances([[10, 10, 30, 30], [40, 5, 60, 40]], [1, 3], [0.9, 0.1])
+    out = draw_instances(rgb, instances, ["a", "b", "c", "d"], min_score=0.5)
+    # enlarged 10x (the short side to 480 pixels): frame pixel (y, x) is output block (10 y.., 10 x..)
+    assert out.shape == (480, 640, 3) and out.dtype == np.uint8
+    # the kept box's left edge (frame x = 10), away from its corners and its label: the class colour drawn at
+    # alpha 0.5 over the grey
+    edge = out[130:270, 100].astype(float)
+    blend = 0.5 * PALETTE[1] + 0.5 * BACKGROUND
+    assert np.abs(np.median(edge, axis=0) - blend).max() <= 8, np.median(edge, axis=0)
+    # inside the box (no mask) and everything right of frame column 35 (the low-score box) unchanged
+    assert (out[150:250, 150:250] == BACKGROUND).all()
+    assert (out[:, 350:] == BACKGROUND).all()
+    assert (rgb == BACKGROUND).all()  # the input is not modified
+    # no detection above the score: the frame itself, enlarged
+    nothing = draw_instances(rgb, instances, ["a", "b", "c", "d"], min_score=0.95)
+    assert (nothing == BACKGROUND).all()
+
+
+def test_draw_instances_tints_a_mask_with_its_class_colour():
+    masks = torch.zeros(1, 48, 64, dtype=torch.bool)
+    masks[0, 15:25, 15:25] = True  # a square inside the box [10, 10, 30, 30]
+    out = draw_instances(_grey_frame(), _instances([[10, 10, 30, 30]], [2], [0.9], masks), ["a", "b", "c"])
+    inside = out[170:230, 170:230].reshape(-1, 3).astype(float)  # the mask's interior, enlarged
+    tint = 0.8 * PALETTE[2] + 0.2 * BACKGROUND  # ColorMode.SEGMENTATION: masks at alpha 0.8
+    assert np.abs(inside - tint).max() <= 3, inside.mean(0)
+    assert (out[115:140, 115:285] == BACKGROUND).all()  # between the box's top edge and the mask: untouched
+    assert (out[:, 350:] == BACKGROUND).all()
+
+
+def test_draw_boxes_labels_ground_truth_in_class_colours():
+    out = draw_boxes(_grey_frame(), [[10, 10, 30, 30]], [4], ["a", "b", "c", "d", "e"], title="ground truth")
+    edge = out[130:270, 300].astype(float)  # the right edge (frame x = 30)
+    assert np.abs(np.median(edge, axis=0) - (0.5 * PALETTE[4] + 0.5 * BACKGROUND)).max() <= 8
+    assert (out[150:250, 150:250] == BACKGROUND).all() and (out[:, 350:] == BACKGROUND).all()
+    assert (out[2:20, 2:60] != BACKGROUND).any()  # the title, top left
+
+
+def test_add_title_puts_white_text_on_a_black_bar_at_the_top_left():
+    picture = np.full((60, 200, 3), 200, dtype=np.uint8)
+    out = add_title(picture, "memory of room")
+    assert out.shape == picture.shape and (picture == 200).all()
+    bar = out[:10, :60]
+    assert (bar == 0).all(2).mean() > 0.5 and (bar == 255).all(2).any()  # black bar, white text
+    assert (out[20:] == 200).all() and (out[:, 150:] == 200).all()
+
+
+def test_legend_names_the_classes_present_in_class_order():
     assert legend(["a", "b", "c"], [2, 0, 2]) == "a, c"

@@ -5,7 +5,8 @@ Outputs under the output folder:
 
 - ``detections.json``: COCO results (``image_id`` = position in the stream + 1, ``file_name``, ``category_id`` =
   class index + 1, ``bbox`` XYWH, ``score``);
-- ``overlays/<position>.jpg``: each frame with its detections;
+- ``overlays/<position>.jpg``: each frame with its detections (boxes, masks where the model predicts them, class
+  names, scores) drawn by detectron2's ``Visualizer``;
 - ``run.mp4`` (or ``run.gif`` where no MP4 encoder works): the frames beside the memory map as it grows;
 - ``memory_map.png``: the memory drawn as a semantic map (the paper's Fig. 5: each cell the class whose text
   embedding is nearest its mean feature) with a legend;
@@ -29,7 +30,7 @@ from ..evaluation.object_recall import object_recall
 from ..io import atomic_write_json
 from ..modeling.object_embeddings import text_embeddings
 from ..predictor import BasePredictor, EmbodiedPredictor
-from ..visualization import draw_detections, legend_image, memory_cell_classes, semantic_map_image
+from ..visualization import add_title, draw_instances, legend_image, memory_cell_classes, semantic_map_image
 
 __all__ = ["run_stream", "VideoWriter"]
 
@@ -37,14 +38,16 @@ PANEL_HEIGHT = 240
 
 
 def _fit(picture: np.ndarray, height: int, width: Optional[int] = None) -> np.ndarray:
-    """``picture`` scaled (nearest) to ``height`` rows, keeping its aspect, then padded (black) to ``width``."""
+    """``picture`` scaled to ``height`` rows, keeping its aspect (enlarged: nearest; shrunk: box filter, so text
+    stays legible), then padded (black) to ``width``."""
     from PIL import Image
 
     h, w = picture.shape[:2]
     new_h, new_w = height, max(1, int(round(w * height / h)))
     if width is not None and new_w > width:
         new_h, new_w = max(1, int(round(h * width / w))), width
-    out = np.asarray(Image.fromarray(picture).resize((new_w, new_h), Image.NEAREST))
+    resample = Image.NEAREST if new_h >= h else Image.BOX
+    out = np.asarray(Image.fromarray(picture).resize((new_w, new_h), resample))
     width = width or new_w
     canvas = np.zeros((height, width, 3), dtype=np.uint8)
     canvas[: out.shape[0], : out.shape[1]] = out
@@ -177,8 +180,7 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
             recall_frames.append({"boxes": boxes, "scores": scores, "classes": classes,
                                   "gt_boxes": frame.gt_boxes, "gt_classes": frame.gt_classes})
         if overlays or writer is not None:
-            picture = draw_detections(rgb, boxes, classes, names, scores, title=f"{n + 1}/{total} {frame.name}",
-                                      min_score=min_score)
+            picture = draw_instances(rgb, instances, names, min_score=min_score, title=f"{n + 1}/{total} {frame.name}")
             if overlays:
                 from PIL import Image
 
@@ -214,7 +216,7 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
         from PIL import Image
 
         cells, labels = drawn
-        picture = draw_detections(semantic_map_image(cells, labels), [], [], names, title=f"memory of {last_sid}")
+        picture = add_title(semantic_map_image(cells, labels), f"memory of {last_sid}")
         key = legend_image(names, labels[labels >= 0].tolist(), picture.shape[1])
         path = os.path.join(output, "memory_map.png")
         Image.fromarray(np.concatenate([picture, key], axis=0)).save(path + ".tmp.png")
