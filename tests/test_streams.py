@@ -4,6 +4,7 @@ import os
 import numpy as np
 import pytest
 import torch
+from pycocotools.coco import COCO
 
 from detic_memory.data.converters.conventions import matrix_to_quat_xyzw, quat_xyzw_to_matrix
 from detic_memory.data.format import load_json
@@ -131,7 +132,8 @@ def test_run_stream_end_to_end_and_the_next_visit(walk, tmp_path, capsys):
     torch.manual_seed(0)
     assert run_stream.main(["--config-file", MEMORY_CONFIG, "--input", walk, "--output", first, "--save-memory",
                             saved, "--stream-id", "home"] + opts) == 0
-    for name in ("detections.json", "memory_map.png", "memory.pth", "recall.json", "summary.json"):
+    for name in ("detections.json", "detections_coco.json", "memory_map.png", "memory.pth", "recall.json",
+                 "summary.json"):
         assert os.path.isfile(os.path.join(first, name)), name
     video = [n for n in os.listdir(first) if n.startswith("run.")]
     assert video in (["run.mp4"], ["run.gif"]) and os.path.getsize(os.path.join(first, video[0])) > 0
@@ -144,6 +146,11 @@ def test_run_stream_end_to_end_and_the_next_visit(walk, tmp_path, capsys):
     assert summary["frames"] == 6 and summary["frames_per_second"] > 0 and "ap50" in summary
     recall = load_json(os.path.join(first, "recall.json"))
     assert recall["overall"]["episodes"] == 1 and recall["rules"]["num_classes"] == 15
+    coco = COCO(os.path.join(first, "detections_coco.json"))  # the same detections as a full COCO file
+    assert len(coco.dataset["annotations"]) == len(detections) and summary["written"]["detections_coco"]
+    assert [(c["id"], c["name"]) for c in coco.dataset["categories"]] == list(enumerate(recall["classes"], 1))
+    assert [(im["id"], im["file_name"], im["height"], im["width"]) for im in coco.dataset["images"]] == [
+        (k + 1, f.name, 48, 64) for k, f in enumerate(open_stream(walk))]
     data1, state1 = _memory(saved)
     assert list(data1["streams"]) == ["home"]
     # the next visit, from the first visit's memory: every cell's V and M now count both visits

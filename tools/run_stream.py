@@ -18,8 +18,9 @@ or MCAP storage, a standalone .mcap), all read directly (see detic_memory/data/s
     python tools/run_stream.py --config-file ... --input recordings/robot_ros2/ --output output/stream/robot2 \
         --pose-topic /odom MODEL.WEIGHTS ...
 
-Writes detections.json, overlays/ (drawn by detectron2's Visualizer), run.mp4 (run.gif without an MP4 encoder),
-memory_map.png, memory.pth, summary.json (with a bag, the frames it skipped:
+Writes detections.json (COCO results), detections_coco.json (a full COCO file: images, categories, annotations
+with scores and, for a model with masks, RLE segmentations), overlays/ (drawn by detectron2's Visualizer), run.mp4
+(run.gif without an MP4 encoder), memory_map.png, memory.pth, summary.json (with a bag, the frames it skipped:
 without a depth partner, without a pose) and, when the stream has ground truth, recall.json (the paper's
 object-recall task) and the run's AP50 (in summary.json). A config without memory runs the base detector on the
 same stream, for comparison.

@@ -5,6 +5,9 @@ Outputs under the output folder:
 
 - ``detections.json``: COCO results (``image_id`` = position in the stream + 1, ``file_name``, ``category_id`` =
   class index + 1, ``bbox`` XYWH, ``score``);
+- ``detections_coco.json``: the same detections as a full COCO file (``images`` with the frames' ids, file names and
+  sizes, ``categories``, ``annotations`` with ``score``, and ``segmentation`` RLE where the model predicts masks;
+  :class:`~detic_memory.data.coco_results.CocoDetections`), which ``pycocotools.coco.COCO`` loads;
 - ``overlays/<position>.jpg``: each frame with its detections (boxes, masks where the model predicts them, class
   names, scores) drawn by detectron2's ``Visualizer``;
 - ``run.mp4`` (or ``run.gif`` where no MP4 encoder works): the frames beside the memory map as it grows;
@@ -24,6 +27,7 @@ from typing import Dict, List, Optional
 import numpy as np
 import torch
 
+from ..data.coco_results import CocoDetections
 from ..data.streams import RecordedStream
 from ..evaluation.embodied_ap50 import evaluate_ap50
 from ..evaluation.object_recall import object_recall
@@ -153,6 +157,7 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
     # boxes drawn: those the memory would write (tau_s), or the paper's 0.3 for a model without memory
     min_score = float(predictor.cfg.MODEL.MEMORY.SCORE_THRESH) if has_memory else 0.3
     results, recall_frames, seen_classes = [], [], set()
+    coco = CocoDetections(names, description=f"detections of run_stream on {stream.source}")
     bar = None
     if progress:
         from tqdm import tqdm
@@ -176,6 +181,7 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
         results += [{"image_id": n + 1, "file_name": frame.name, "category_id": int(c) + 1,
                      "bbox": [round(float(v), 2) for v in b], "score": round(float(s), 5)}
                     for b, c, s in zip(xywh, classes, scores)]
+        coco.add(n + 1, frame.name, rgb.shape[0], rgb.shape[1], instances)
         if frame.gt_boxes is not None:
             recall_frames.append({"boxes": boxes, "scores": scores, "classes": classes,
                                   "gt_boxes": frame.gt_boxes, "gt_classes": frame.gt_classes})
@@ -210,6 +216,8 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
         summary["skipped"] = {k: int(v) for k, v in skipped.items()}
     atomic_write_json(os.path.join(output, "detections.json"), results)
     summary["written"]["detections"] = "detections.json"
+    coco.write(os.path.join(output, "detections_coco.json"))
+    summary["written"]["detections_coco"] = "detections_coco.json"
     last_sid = stream_id if stream_id is not None else last_scene
     drawn = _memory_map(predictor, last_sid)
     if drawn is not None:
