@@ -29,7 +29,7 @@ import torch
 
 from .io import atomic_write, atomic_write_json
 from .semantic_map import SemanticMap
-from .visualization import PALETTE, draw_detections, legend_image, semantic_map_image
+from .visualization import PALETTE, add_title, legend_image, semantic_map_image
 
 __all__ = ["MAP_FILES", "OCCUPIED", "FREE_PIXEL", "UNKNOWN", "occupancy_image", "map_yaml", "write_pgm",
            "semantic_map_picture", "scale_bar_length", "write_cells", "load_cells", "write_objects_ply",
@@ -104,7 +104,7 @@ def semantic_map_picture(smap: SemanticMap, title: str = "", target: int = 480) 
     span = int(hi[0] - lo[0] + 1)
     scale = picture.shape[1] // span  # pixels per cell
     if title:
-        picture = draw_detections(picture, [], [], smap.names, title=title)
+        picture = add_title(picture, title)
     width = max(picture.shape[1], 160)
     canvas = np.full((picture.shape[0], width, 3), 255, dtype=np.uint8)
     canvas[:, : picture.shape[1]] = picture

@@ -13,6 +13,9 @@ Outputs under the output folder:
 - ``run.mp4`` (or ``run.gif`` where no MP4 encoder works): the frames beside the memory map as it grows;
 - ``memory_map.png``: the memory drawn as a semantic map (the paper's Fig. 5: each cell the class whose text
   embedding is nearest its mean feature) with a legend;
+- ``map/``: for an object memory, the map at the end in files a robot uses
+  (:func:`~detic_memory.engine.maps.export_memory_map`): ``map.pgm`` + ``map.yaml`` (ROS ``map_server``),
+  ``semantic_map.png``, ``cells.npz``, ``objects.json``, ``objects.ply``;
 - ``memory.pth``: the memory at the end (load it for the next visit);
 - ``recall.json``: the object-recall task (:mod:`~detic_memory.evaluation.object_recall`), when the stream has
   ground truth;
@@ -33,9 +36,11 @@ from ..evaluation.embodied_ap50 import evaluate_ap50
 from ..evaluation.object_recall import object_recall
 from ..io import atomic_write_json
 from ..modeling.object_embeddings import text_embeddings
-from ..predictor import BasePredictor, EmbodiedPredictor
+from ..predictor import EmbodiedPredictor
+from ..semantic_map import OBJECT_MEMORY_KINDS
 from ..visualization import add_title, draw_instances, legend_image, memory_cell_classes, semantic_map_image
-from ..vocabulary import dataset_class_names
+from ..vocabulary import Vocabulary, dataset_class_names
+from .maps import export_memory_map, has_semantic_map
 
 __all__ = ["run_stream", "VideoWriter"]
 
@@ -104,18 +109,22 @@ class VideoWriter:
 
 
 def _memory_map(predictor, stream_id) -> Optional[tuple]:
-    """(cells, labels) of the stream's memory drawn as classes, or None when it has none (yet, or at all)."""
+    """(cells, labels) on the CPU of the stream's memory drawn as classes (the explicit memory's own labels, Eq. 11-12;
+    an implicit object memory's cells the class nearest their mean feature), or None when it has none (yet, or at
+    all). The state is read where it lives, not moved."""
     store = getattr(predictor, "memory_store", None)
     if store is None or stream_id not in store:
         return None
     state = store.get(stream_id)
-    model = predictor.model
-    text = text_embeddings(model.roi_heads)
-    if model.memory.kind == "implicit_pixel" or text is None:  # no object features: the seen cells only
+    memory = predictor.model.memory
+    text = text_embeddings(predictor.model.roi_heads)
+    if memory.kind not in OBJECT_MEMORY_KINDS or text is None:  # no object features: the seen cells only
         cells = state.cells().cpu()
         return cells, torch.full((len(cells),), -1, dtype=torch.long)
-    cells, labels = memory_cell_classes(state.to("cpu"), text.detach().cpu())
-    return cells, labels
+    if memory.kind == "explicit_object":
+        return state.cells().cpu(), memory.cell_labels(state).cpu()
+    cells, labels = memory_cell_classes(state, text.detach())
+    return cells.cpu(), labels.cpu()
 
 
 def _class_names(predictor, stream: RecordedStream) -> List[str]:
@@ -149,7 +158,7 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
     module's documentation under ``output``; return the summary. ``stream_id``: the memory every frame reads and
     writes (default: each frame's scene id); name the place, and load the memory of an earlier visit into the
     predictor under that id, to continue it. ``predictor``: an :class:`EmbodiedPredictor`, or a
-    :class:`BasePredictor` (no memory: no memory map or file)."""
+    :class:`~detic_memory.predictor.BasePredictor` (no memory: no memory map or file)."""
     has_memory = isinstance(predictor, EmbodiedPredictor)
     os.makedirs(output, exist_ok=True)
     if overlays:
@@ -238,6 +247,10 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
     if has_memory:
         predictor.save_memory(os.path.join(output, "memory.pth"))
         summary["written"]["memory"] = "memory.pth"
+    if drawn is not None and len(drawn[0]) and has_semantic_map(predictor):
+        text = text_embeddings(predictor.model.roi_heads).detach()
+        written = export_memory_map(predictor, last_sid, os.path.join(output, "map"), Vocabulary(names, text))
+        summary["written"]["map"] = {key: os.path.relpath(path, output) for key, path in written.items()}
     if overlays:
         summary["written"]["overlays"] = "overlays/"
     if writer is not None:
