@@ -7,10 +7,15 @@
     predictor.load_memory("kitchen.pth")
     predictor.set_vocabulary(["mug", "laptop"], clip_weights="ViT-B-32.pt")   # detect other classes from now on
 
+A predictor may be called from several threads (a ROS node's callbacks): its calls are serialised by a lock, one
+frame at a time through the model, and each stream's memory is what the same calls made one after another give.
+
 Each call resizes the frame as ``cfg.INPUT`` says (depth with nearest-neighbour sampling, the
 intrinsics rescaled to match), reads and writes the stream's memory, and returns the detections in the
 input frame's resolution, with ``pred_embeddings``.
 """
+import functools
+import threading
 from typing import Optional
 
 import numpy as np
@@ -26,6 +31,18 @@ from .vocabulary import DETIC_PROMPT, Vocabulary, encode_vocabulary, set_model_v
 __all__ = ["EmbodiedPredictor", "BasePredictor"]
 
 
+def _serialised(method):
+    """Run ``method`` holding the predictor's lock: the model keeps per-call state (the scored box features, the
+    memory states it reads and writes), so one call at a time goes through it."""
+
+    @functools.wraps(method)
+    def locked(self, *args, **kwargs):
+        with self._lock:
+            return method(self, *args, **kwargs)
+
+    return locked
+
+
 class _VocabularyMixin:
     """``set_vocabulary`` and ``class_names`` of both predictors."""
 
@@ -36,6 +53,7 @@ class _VocabularyMixin:
         """The names of the run-time vocabulary (None: the config's classes, unnamed here)."""
         return None if self.vocabulary is None else list(self.vocabulary.names)
 
+    @_serialised
     def set_vocabulary(self, names=None, embeddings=None, clip_weights: Optional[str] = None,
                        prompt: str = DETIC_PROMPT, cache_dir: Optional[str] = None) -> Vocabulary:
         """Detect ``names`` from the next frame on; returns the :class:`~detic_memory.vocabulary.Vocabulary`.
@@ -81,11 +99,13 @@ class EmbodiedPredictor(_VocabularyMixin):
         if self.input_format not in ("RGB", "BGR"):
             raise ValueError(f"INPUT.FORMAT={self.input_format!r}: EmbodiedPredictor supports RGB or BGR")
         self._frame_index = {}
+        self._lock = threading.RLock()
 
     @property
     def memory_store(self):
         return self.model.memory_store
 
+    @_serialised
     def reset(self, stream_id=None):
         """Forget the memory of one stream, or of all streams."""
         self.model.reset_memory(stream_id)
@@ -94,9 +114,11 @@ class EmbodiedPredictor(_VocabularyMixin):
         else:
             self._frame_index.pop(stream_id, None)
 
+    @_serialised
     def save_memory(self, path: str, stream_ids=None):
         self.model.save_memory(path, stream_ids)
 
+    @_serialised
     def load_memory(self, path: str, decay: Optional[float] = None):
         """Load the memory saved by :meth:`save_memory` (an earlier visit); its streams are then decayed by
         ``decay`` (default ``MODEL.MEMORY.DECAY``; 1 keeps everything). Returns the loaded stream ids."""
@@ -106,6 +128,7 @@ class EmbodiedPredictor(_VocabularyMixin):
             self.model.memory_store.decay(factor, loaded)
         return loaded
 
+    @_serialised
     @torch.no_grad()
     def __call__(self, rgb, depth, intrinsics, pose, stream_id="default", episode_id: Optional[int] = 0):
         """Detect objects in one frame.
@@ -171,7 +194,9 @@ class BasePredictor(_VocabularyMixin):
         self.cfg = cfg.clone()
         self._predictor = DefaultPredictor(self.cfg)
         self.model = self._predictor.model
+        self._lock = threading.RLock()
 
+    @_serialised
     @torch.no_grad()
     def __call__(self, rgb, depth=None, intrinsics=None, pose=None, stream_id="default",
                  episode_id: Optional[int] = 0):

@@ -52,7 +52,8 @@ def ground_axis_names(up_axis: str) -> List[str]:
 
 
 def _floats(values) -> List[float]:
-    return [float(v) for v in np.asarray(values).reshape(-1)]
+    """For JSON: coordinates in metres rounded to the micrometre (no float noise such as 0.09999999999999999)."""
+    return [round(float(v), 6) for v in np.asarray(values).reshape(-1)]
 
 
 @dataclass
