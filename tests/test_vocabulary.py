@@ -278,3 +278,22 @@ def test_models_a_vocabulary_cannot_change_say_why():
     with pytest.raises(ValueError, match="regresses boxes per class .20 classes.*CLS_AGNOSTIC_BBOX_REG True"):
         vocab.set_model_vocabulary(model, coco.embeddings[:3])
     assert torch.equal(text_embeddings(model.roi_heads), before)  # refused: nothing changed
+
+
+def test_a_vocabulary_that_names_every_class_of_the_ground_truth_is_scored_on_it(walk, tmp_path):
+    from detic_memory.engine.stream import _in_truth_classes
+
+    # by hand: run classes [sofa, lamp, bed] onto ground-truth classes [bed, sofa]: lamp's detection is dropped
+    frame = {"boxes": np.arange(12.0).reshape(3, 4), "scores": np.array([0.9, 0.8, 0.7]),
+             "classes": np.array([0, 1, 2]), "gt_boxes": np.zeros((0, 4)), "gt_classes": np.zeros(0)}
+    mapped = _in_truth_classes(frame, np.array([1, -1, 0]))
+    assert mapped["classes"].tolist() == [1, 0] and mapped["scores"].tolist() == [0.9, 0.7]
+    assert mapped["boxes"].tolist() == [[0, 1, 2, 3], [8, 9, 10, 11]]
+    # the 20 Matterport3D rows hold the stream's 15 classes: AP50 and object recall over those 15
+    out = str(tmp_path / "mp3d")
+    assert run_stream.main(["--config-file", IMPLICIT, "--input", walk, "--output", out, "--vocabulary", "mp3d",
+                            "--no-video", "--no-overlays"] + OPTS) == 0
+    summary = load_json(os.path.join(out, "summary.json"))
+    assert len(summary["vocabulary"]["names"]) == 20 and "ap50" in summary and "ground_truth" not in summary
+    assert load_json(os.path.join(out, "recall.json"))["classes"] == list(load_json(
+        os.path.join(walk, "annotations.json"))["categories"][k]["name"] for k in range(15))

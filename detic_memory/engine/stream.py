@@ -136,6 +136,14 @@ def _class_names(predictor, stream: RecordedStream) -> List[str]:
     return list(stream.classes) if len(stream.classes) == n else dataset_class_names(predictor.cfg, n)
 
 
+def _in_truth_classes(frame: dict, to_truth: np.ndarray) -> dict:
+    """A frame's detections with their classes as the ground truth's indices (``to_truth``: the run's class index ->
+    the ground truth's, -1 for a class it does not have: those detections are dropped)."""
+    classes = to_truth[frame["classes"]]
+    keep = classes >= 0
+    return dict(frame, boxes=frame["boxes"][keep], scores=frame["scores"][keep], classes=classes[keep])
+
+
 def _ap50(recall_frames, names) -> Optional[float]:
     """AP50 (percent, COCO at IoU 0.5) of the run's detections on the stream's ground truth."""
     images, detections = [], []
@@ -257,12 +265,18 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
         summary["written"]["video"] = os.path.basename(writer.close())
     vocabulary = getattr(predictor, "vocabulary", None)
     summary["vocabulary"] = vocabulary.describe() if vocabulary is not None else {"names": names, "source": "config"}
-    # ground truth is in the stream's classes: the detections are compared with it only in the same vocabulary
-    comparable = vocabulary is None or list(vocabulary.names) == list(stream.classes)
+    # ground truth is in the stream's classes: scored when the run's vocabulary names all of them (by name; detections
+    # of the vocabulary's other classes are left out of the scores)
+    truth_names = list(stream.classes)
+    to_truth = np.array([truth_names.index(n) if n in truth_names else -1 for n in names], dtype=np.int64)
+    comparable = vocabulary is None or (bool(truth_names) and set(truth_names) <= set(names))
     if recall_frames and not comparable:
-        summary["ground_truth"] = ("not evaluated: the run's vocabulary is not the stream's classes "
-                                   f"({len(stream.classes)} classes)")
+        summary["ground_truth"] = (f"not evaluated: the run's vocabulary does not name all {len(truth_names)} of "
+                                   "the stream's classes")
     if recall_frames and len(recall_frames) == count and comparable:
+        if vocabulary is not None:
+            recall_frames = [_in_truth_classes(r, to_truth) for r in recall_frames]
+            names = truth_names
         recall = object_recall(recall_frames, num_classes=len(names), episode_length=recall_episode_length)
         recall["classes"] = names
         atomic_write_json(os.path.join(output, "recall.json"), recall)
