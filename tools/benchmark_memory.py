@@ -3,6 +3,7 @@
 against the same detector, same weights, through Detectron2's ``DefaultPredictor`` without it.
 
     python tools/benchmark_memory.py [--frames 10] [--device cpu|cuda] [--quick]
+    python tools/benchmark_memory.py --soak 10000 [--json docs/results/soak.json]   # a long run's memory and time
 
 The detector is the paper's (``configs/Detic-C2_R50_FPN_MP3D15*.yaml``: CenterNet2 R50-FPN P3-P7, zero-shot cascade
 heads, d2 = 512) at 640x480, 30 detections a frame, all of them written (tau_s 0 here: a trained detector writes its
@@ -35,6 +36,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import copy
+import json
 import math
 import os
 import statistics
@@ -431,7 +433,23 @@ def main(argv=None):
     ap.add_argument("--strides", type=int, nargs="*", default=[1, 2, 4],
                     help="MODEL.MEMORY.WRITE_STRIDE values timed beside the config's own (section 1)")
     ap.add_argument("--json", default="", help="also write every figure to this JSON file (the 'cost' experiment)")
+    ap.add_argument("--soak", type=int, default=0, metavar="N",
+                    help="instead: a soak run of N frames looping over one area (embodied_bench/soak.py): resident "
+                         "memory after the warm-up and at the end, the memory's own bytes, per-frame time drift")
+    ap.add_argument("--soak-period", type=int, default=200, help="frames of one lap of the soak's loop")
+    ap.add_argument("--soak-weights", default="", help="the soak detector's weights (default random)")
     args = ap.parse_args(argv)
+    if args.soak:
+        from embodied_bench.soak import run_soak
+
+        figures = dict(run_soak(args.soak, period=args.soak_period, weights=args.soak_weights, device=args.device),
+                       commit=git_commit())
+        print(json.dumps(figures))
+        if args.json:
+            write_json(args.json, figures)
+        print(f"soak_growth_beyond_memory_mb={figures.get('growth_beyond_memory_mb')} "
+              f"soak_time_drift_percent={figures['time_drift_percent']}")
+        return 0
     device = torch.device(args.device)
     gen = torch.Generator().manual_seed(0)
     t_start, commit = time.perf_counter(), git_commit()  # the code this run starts with

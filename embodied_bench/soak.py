@@ -1,0 +1,110 @@
+"""A soak run: one ``EmbodiedPredictor`` over many frames looping over one area, as a robot patrolling a room for
+hours (``tools/benchmark_memory.py --soak N``).
+
+The detector is the synthetic benchmark's (``configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml``,
+160 x 120 frames; random weights unless ``--weights``), every detection written (tau_s 0; the config's 50 a frame).
+The camera walks a circle of ``radius`` metres in ``period`` frames, looking outwards at walls 2.5-7 m away over a
+floor 1.25 m below, so after the first lap the memory holds the area and stops growing: what grows after that is a
+leak. Frames are made once per position of the lap and reused.
+
+Reported: the process's resident memory (``/proc/self/statm``) after the warm-up (the first tenth) and at the end, the
+memory state's own bytes at both, the growth of the resident memory beyond the memory's own growth, and the median
+per-frame time of the first and last tenths (their ratio: the drift).
+"""
+import gc
+import math
+import os
+import statistics
+import time
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+import torch
+
+from detic_memory import EmbodiedPredictor
+from detic_memory.engine import load_config
+from detic_memory.geometry import intrinsics_from_fov, pose_from_xyz_theta
+from detic_memory.paths import resolve_project_path
+
+__all__ = ["SOAK_CONFIG", "resident_bytes", "lap_frames", "run_soak"]
+
+SOAK_CONFIG = "configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml"
+W, H = 160, 120
+CAMERA_HEIGHT = 1.25
+
+
+def resident_bytes() -> Optional[int]:
+    """The process's resident set size in bytes (Linux ``/proc/self/statm``), or None where it cannot be read."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def lap_frames(period: int, radius: float = 1.5, seed: int = 0) -> List[tuple]:
+    """The ``period`` frames of one lap: (rgb uint8 H x W x 3, depth H x W metres, K 3 x 3, pose 4 x 4)."""
+    gen = np.random.default_rng(seed)
+    K = intrinsics_from_fov(90.0, W, H).numpy()
+    v = np.arange(H, dtype=np.float32)[:, None]
+    u = np.arange(W, dtype=np.float32)[None, :]
+    floor = np.where(v > K[1, 2], CAMERA_HEIGHT * K[1, 1] / np.maximum(v - K[1, 2], 1e-3), np.inf)
+    frames = []
+    for k in range(period):
+        angle = 2 * math.pi * k / period
+        wall = 4.75 + 2.25 * np.sin(u / W * 3.0 + 2.0 * angle)
+        depth = np.minimum(floor, wall).astype(np.float32)
+        shade = (255 * np.clip(depth / 10.0, 0, 1)).astype(np.uint8)
+        rgb = (shade[..., None] // 2 + gen.integers(0, 64, (H, W, 3), dtype=np.uint8)).astype(np.uint8)
+        pose = pose_from_xyz_theta(radius * math.cos(angle), radius * math.sin(angle), CAMERA_HEIGHT, angle).numpy()
+        frames.append((rgb, depth, K, pose))
+    return frames
+
+
+def _median_ms(values: Sequence[float]) -> float:
+    return round(1e3 * statistics.median(values), 3)
+
+
+def run_soak(frames: int, period: int = 200, weights: str = "", device: str = "cpu", config_file: str = SOAK_CONFIG,
+             opts: Sequence[str] = (), say=print) -> Dict:
+    """Run the soak (see the module's documentation) over ``frames`` frames; returns the figures."""
+    if frames < 20:
+        raise ValueError(f"--soak {frames}: at least 20 frames (a tenth of them is the warm-up)")
+    cfg = load_config(resolve_project_path(config_file),
+                      ["MODEL.WEIGHTS", weights, "MODEL.DEVICE", device, "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0",
+                       "MODEL.MEMORY.SCORE_THRESH", "0.0", *opts])
+    torch.manual_seed(0)
+    predictor = EmbodiedPredictor(cfg)
+    lap = lap_frames(period)
+    tenth = frames // 10
+    seconds: List[float] = []
+    marks = {}
+    start = time.perf_counter()
+    for n in range(frames):
+        rgb, depth, K, pose = lap[n % period]
+        t0 = time.perf_counter()
+        instances = predictor(rgb, depth, K, pose, stream_id="patrol")
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        seconds.append(time.perf_counter() - t0)
+        del instances
+        if n + 1 in (tenth, frames):
+            gc.collect()
+            state = predictor.memory_store.get("patrol")
+            marks[n + 1] = {"resident_bytes": resident_bytes(), "memory_bytes": state.nbytes(),
+                            "cells": state.num_cells, "feature_rows": state.num_feature_rows}
+            say(f"[soak] frame {n + 1}/{frames}: resident {marks[n + 1]['resident_bytes'] / 2 ** 20:.1f} MiB, "
+                f"memory {marks[n + 1]['memory_bytes'] / 2 ** 20:.2f} MiB, {state.num_cells} cells, "
+                f"{time.perf_counter() - start:.0f} s")
+    warm, end = marks[tenth], marks[frames]
+    first, last = _median_ms(seconds[:tenth]), _median_ms(seconds[-tenth:])
+    out = {"frames": frames, "period": period, "device": device, "image": f"{W}x{H}",
+           "threads": torch.get_num_threads(), "weights": weights or "random", "after_warmup": warm, "end": end,
+           "first_tenth_ms": first, "last_tenth_ms": last, "seconds": round(time.perf_counter() - start, 1)}
+    if warm["resident_bytes"] is not None:
+        growth = end["resident_bytes"] - warm["resident_bytes"]
+        out["resident_growth_mb"] = round(growth / 1e6, 3)
+        out["memory_growth_mb"] = round((end["memory_bytes"] - warm["memory_bytes"]) / 1e6, 3)
+        out["growth_beyond_memory_mb"] = round((growth - (end["memory_bytes"] - warm["memory_bytes"])) / 1e6, 3)
+    out["time_drift_percent"] = round(100 * (last / first - 1), 2)
+    return out
