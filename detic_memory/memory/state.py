@@ -3,17 +3,32 @@
 Storage is proportional to the observed area, not to a bounding square of the path:
 
 * a **cell table** with one row per observed cell: ``keys`` (int64 cell key, see
-  :func:`detic_memory.geometry.cell_keys`), ``counts`` (the view count V, int64) and ``feature_index`` (row in the
-  feature table, or -1 when nothing was ever written to the cell);
+  :func:`detic_memory.geometry.cell_keys`), ``counts`` (the view count V, int64), ``feature_index`` (row in the
+  feature table, or -1 when nothing was ever written to the cell) and ``last_seen`` (int64, the value of the state's
+  frame counter ``frame`` at the last frame that viewed the cell; 0 for a cell no frame has viewed);
 * a **feature table** ``features`` (rows x feature_dim) holding M (object memories: only for cells where an
   object was written; pixel memory: the GRU hidden state of every touched cell), plus optional per-row
   auxiliary columns (e.g. the explicit memory's cached class label).
 
-Both tables grow by amortised doubling of a capacity buffer.  Row indices never change once assigned, and a key
-always means the same (i, j) cell, so growth never changes earlier cells.  Lookup is vectorised: a sorted copy of
-the keys with their rows, searched with :func:`torch.searchsorted`; inserting k new keys merges them in O(n + k).
+Both tables grow by amortised doubling of a capacity buffer (the cell table up to ``max_cells`` rows).  A key always
+means the same (i, j) cell, and growth never changes earlier cells.  Lookup is vectorised: a sorted copy of the keys
+with their rows, searched with :func:`torch.searchsorted`; inserting k new keys merges them in O(n + k).
 
-A hard limit ``max_cells`` on observed cells raises :class:`MemoryCapacityError` naming the limit.
+``frame`` counts the frames the state has viewed (each :meth:`MemoryState.observe` with at least one cell, i.e. each
+frame of a memory's write that sees something); the cells of the i-th such frame get ``last_seen = i``.
+
+**Capacity.** At most ``max_cells`` cells.  A write whose new cells would pass it does what ``on_full`` says:
+
+* ``"error"``: raises :class:`MemoryCapacityError` naming the limit; the state is unchanged;
+* ``"evict"``: first drops, in one batch, the cells seen least recently among those the frame does not view: the
+  write's shortfall (``num_cells + new cells - max_cells``) plus ``round(evict_fraction * max_cells)`` more, so that
+  the following writes find room (fewer when fewer cells lie outside the frame).  Cells are ranked by ``last_seen``,
+  ties by row (the cell first inserted goes first).  Eviction removes the cells' rows and their feature rows (features
+  and aux fields) and compacts both tables: the surviving rows keep their relative order and their values bit for bit,
+  and the freed rows are reused.  A frame viewing more than ``max_cells`` cells raises :class:`MemoryCapacityError`
+  either way, with the state unchanged.
+
+Row indices never change except by an eviction's compaction.
 """
 from __future__ import annotations
 
@@ -23,10 +38,11 @@ from typing import Dict, Optional, Sequence
 import torch
 from torch import Tensor
 
-__all__ = ["MemoryState", "MemoryCapacityError"]
+__all__ = ["MemoryState", "MemoryCapacityError", "ON_FULL_MODES"]
 
 _STATE_VERSION = 1
 _MIN_CAPACITY = 256
+ON_FULL_MODES = ("evict", "error")
 
 
 def _resolve_device(device) -> torch.device:
@@ -37,15 +53,28 @@ def _resolve_device(device) -> torch.device:
 
 
 class MemoryCapacityError(RuntimeError):
-    """Raised when a write would exceed a state's ``max_cells``."""
+    """Raised when a write would exceed a state's ``max_cells`` (always with ``on_full="error"``; with ``"evict"``
+    when one frame alone views more cells)."""
+
+
+def _kept_rows(keep: Tensor, count: int):
+    """For ``keep`` (n,) bool holding ``count`` True: the indices of the True entries in order (count,), and each
+    entry's position among them (n,), -1 where False.  No host sync (``count`` is given)."""
+    order = torch.sort(keep.logical_not().to(torch.int8), stable=True).indices[:count]
+    position = torch.where(keep, torch.cumsum(keep, 0) - 1, torch.full(keep.shape, -1, dtype=torch.int64,
+                                                                      device=keep.device))
+    return order, position
 
 
 class MemoryState:
     """Sparse, growable memory of one stream.  Create it with ``memory.init_state()``.
 
     Attributes (first ``num_cells`` / ``num_feature_rows`` rows are meaningful):
-        keys (cap,) int64, counts (cap,) int64, feature_index (cap,) int64, features (fcap, feature_dim),
-        aux: dict name -> (fcap,) tensor.
+        keys (cap,) int64, counts (cap,) int64, feature_index (cap,) int64, last_seen (cap,) int64,
+        features (fcap, feature_dim), aux: dict name -> (fcap,) tensor; ``frame`` (int) the frames viewed.
+
+    ``on_full`` (``"evict"`` or ``"error"``) and ``evict_fraction`` (in [0, 1]) say what a write past ``max_cells``
+    does (see the module's docstring).
     """
 
     def __init__(
@@ -58,9 +87,17 @@ class MemoryState:
         dtype: torch.dtype = torch.float32,
         aux_fields: Optional[Dict[str, torch.dtype]] = None,
         kind: str = "",
+        on_full: str = "evict",
+        evict_fraction: float = 0.1,
     ):
         if max_cells < 1:
             raise ValueError(f"max_cells must be >= 1, got {max_cells}")
+        if on_full not in ON_FULL_MODES:
+            raise ValueError(f"on_full={on_full!r}: expected one of {ON_FULL_MODES}")
+        if not 0 <= evict_fraction <= 1:
+            raise ValueError(f"evict_fraction must be in [0, 1], got {evict_fraction}")
+        self.on_full = str(on_full)
+        self.evict_fraction = float(evict_fraction)
         self.feature_dim = int(feature_dim)
         self.cell_size = float(cell_size)
         self.up_axis = str(up_axis)
@@ -79,9 +116,11 @@ class MemoryState:
         cap = min(_MIN_CAPACITY, self.max_cells)
         self.num_cells = 0
         self.num_feature_rows = 0
+        self.frame = 0
         self.keys = torch.zeros(cap, dtype=torch.int64, device=dev)
         self.counts = torch.zeros(cap, dtype=torch.int64, device=dev)
         self.feature_index = torch.full((cap,), -1, dtype=torch.int64, device=dev)
+        self.last_seen = torch.zeros(cap, dtype=torch.int64, device=dev)
         self.features = torch.zeros(_MIN_CAPACITY, self.feature_dim, dtype=self.dtype, device=dev)
         self.aux = {k: torch.zeros(_MIN_CAPACITY, dtype=dt, device=dev) for k, dt in self.aux_fields.items()}
         self.sorted_keys = torch.zeros(0, dtype=torch.int64, device=dev)
@@ -105,7 +144,8 @@ class MemoryState:
 
     def nbytes(self) -> int:
         """Bytes of tensor storage held (capacity buffers included)."""
-        ts = [self.keys, self.counts, self.feature_index, self.features, self.sorted_keys, self.sorted_rows]
+        ts = [self.keys, self.counts, self.feature_index, self.last_seen, self.features, self.sorted_keys,
+              self.sorted_rows]
         ts += list(self.aux.values())
         return int(sum(t.numel() * t.element_size() for t in ts))
 
@@ -121,7 +161,11 @@ class MemoryState:
         return rows.view(keys.shape)
 
     def insert(self, keys: Tensor) -> Tensor:
-        """Rows of ``keys`` (1-D, unique), adding the cells not yet present (new rows numbered in input order).
+        """Rows of ``keys`` (1-D, unique), adding the cells not yet present (new rows after the existing ones, in input
+        order; V = 0, no feature row, ``last_seen`` 0).  When the new cells would pass ``max_cells``, ``on_full``
+        decides: ``"evict"`` first evicts cells not in ``keys`` (the least recently seen; the rows of the cells kept
+        may move down, see the module's docstring), ``"error"`` raises :class:`MemoryCapacityError`.  Raises it either
+        way, leaving the state unchanged, when ``keys`` alone are more than ``max_cells``.
 
         Returns (k,) int64 rows."""
         rows = self.lookup(keys)
@@ -132,17 +176,28 @@ class MemoryState:
             return rows
         n = self.num_cells
         if n + k > self.max_cells:
-            raise MemoryCapacityError(
-                f"spatial memory is full: writing this frame needs {n + k} observed cells but max_cells={self.max_cells}"
-                f" (cell_size={self.cell_size} m, i.e. {self.max_cells * self.cell_size ** 2:.0f} m^2). Raise the limit"
-                f" with the memory's max_cells argument, use a larger cell_size, or reset the state."
-            )
+            in_frame = int(keys.numel())
+            if self.on_full == "error" or in_frame > self.max_cells:
+                evicting = "" if self.on_full == "error" else (
+                    f"; evicting every other cell cannot make room: the frame alone views {in_frame} cells")
+                raise MemoryCapacityError(
+                    f"spatial memory is full: writing this frame needs {n + k} observed cells but "
+                    f"max_cells={self.max_cells} (cell_size={self.cell_size} m, i.e. "
+                    f"{self.max_cells * self.cell_size ** 2:.0f} m^2){evicting}. Raise the limit with the memory's "
+                    f"max_cells argument, use a larger cell_size, or reset the state."
+                )
+            shortfall = n + k - self.max_cells
+            count = min(n - (in_frame - k), shortfall + self.evict_headroom)
+            new_row = self._evict_least_recent(rows, count)
+            rows = torch.where(missing, rows, new_row.index_select(0, rows.clamp(min=0)))
+            n = self.num_cells
         self._reserve_cells(n + k)
         dev = keys.device
         new_rows = torch.arange(n, n + k, device=dev, dtype=torch.int64)  # new cells get rows in input order
         self.keys[n : n + k] = new_keys
         self.counts[n : n + k] = 0
         self.feature_index[n : n + k] = -1
+        self.last_seen[n : n + k] = 0
         # merge the (sorted) new keys into the sorted table in O(n + k)
         sorted_new, order = torch.sort(new_keys)
         pos_new = torch.searchsorted(self.sorted_keys, sorted_new) + torch.arange(k, device=dev)
@@ -159,6 +214,70 @@ class MemoryState:
         rows = rows.clone()
         rows[missing] = new_rows
         return rows
+
+    def observe(self, keys: Tensor) -> Tensor:
+        """One frame's view of the cells ``keys`` (1-D, unique): :meth:`insert` them, then ``V += 1`` on each, count
+        the frame (``frame += 1``) and set their ``last_seen`` to it.  No keys: nothing changes (no frame counted).
+
+        Returns their (k,) int64 rows."""
+        if keys.numel() == 0:
+            return torch.zeros(0, dtype=torch.int64, device=keys.device)
+        rows = self.insert(keys)
+        self.counts.index_add_(0, rows, torch.ones_like(rows))  # rows unique
+        self.frame += 1
+        self.last_seen.index_fill_(0, rows, self.frame)
+        return rows
+
+    @property
+    def evict_headroom(self) -> int:
+        """Cells an eviction drops beyond a write's shortfall: ``evict_fraction * max_cells``, rounded half up."""
+        return int(math.floor(self.evict_fraction * self.max_cells + 0.5))
+
+    # ------------------------------------------------------------------------------------------------ eviction
+    def _evict_least_recent(self, protected: Tensor, count: int) -> Tensor:
+        """Evict the ``count`` cells of lowest ``last_seen`` (ties: lowest row first) among the rows not in
+        ``protected`` (rows; -1 entries ignored), of which there must be at least ``count``.  Returns the old -> new
+        row map (num_cells,), -1 for the evicted rows."""
+        n = self.num_cells
+        rank = torch.cat([self.last_seen[:n], self.last_seen.new_zeros(1)])  # entry n: where -1 rows point
+        rank.index_fill_(0, torch.where(protected >= 0, protected, torch.full_like(protected, n)),
+                         torch.iinfo(torch.int64).max)
+        order = torch.sort(rank[:n], stable=True).indices  # stable: equal last_seen in row order
+        keep = torch.ones(n, dtype=torch.bool, device=rank.device)
+        keep.index_fill_(0, order[:count], False)
+        return self._compact(keep, n - count)
+
+    def _compact(self, keep: Tensor, n_keep: int) -> Tensor:
+        """Keep only the cells ``keep`` (num_cells,) bool, ``n_keep`` of them, and their feature rows: both tables
+        compacted, the rows kept in their relative order with their values unchanged, the sorted lookup table
+        rebuilt.  Returns the old -> new row map (num_cells,), -1 for the rows dropped."""
+        n, m = self.num_cells, self.num_feature_rows
+        dev = self.keys.device
+        kept, new_row = _kept_rows(keep, n_keep)
+        fi = self.feature_index[:n].index_select(0, kept)
+        has = fi >= 0
+        # the feature rows of the kept cells (each feature row belongs to one cell)
+        held = torch.zeros(m + 1, dtype=torch.bool, device=dev)
+        held.index_fill_(0, torch.where(has, fi, torch.full_like(fi, m)), True)
+        held = held[:m]
+        m_keep = int(held.sum())
+        kept_f, new_frow = _kept_rows(held, m_keep)
+        new_frow = torch.cat([new_frow, new_frow.new_full((1,), -1)])  # row m: none
+        fi = new_frow.index_select(0, torch.where(has, fi, torch.full_like(fi, m)))
+        for name, value in (("keys", 0), ("counts", 0), ("feature_index", -1), ("last_seen", 0)):
+            t = getattr(self, name)
+            t[:n_keep] = fi if name == "feature_index" else t[:n].index_select(0, kept)
+            t[n_keep:n] = value
+        # out of place: the pixel memory's features may carry autograd history
+        fcap = self.features.shape[0]
+        self.features = torch.cat([self.features.index_select(0, kept_f),
+                                   self.features.new_zeros((fcap - m_keep,) + tuple(self.features.shape[1:]))])
+        self.aux = {k: torch.cat([v.index_select(0, kept_f), v.new_zeros(fcap - m_keep)]) for k, v in self.aux.items()}
+        sorted_kept, _ = _kept_rows(keep.index_select(0, self.sorted_rows), n_keep)
+        self.sorted_keys = self.sorted_keys.index_select(0, sorted_kept)
+        self.sorted_rows = new_row.index_select(0, self.sorted_rows.index_select(0, sorted_kept))
+        self.num_cells, self.num_feature_rows = n_keep, m_keep
+        return new_row
 
     def ensure_feature_rows(self, rows: Tensor) -> Tensor:
         """Feature-table rows of cell ``rows`` (1-D, unique), allocating zero rows where missing."""
@@ -191,12 +310,13 @@ class MemoryState:
         self.keys = self._grow(self.keys, new_cap)
         self.counts = self._grow(self.counts, new_cap)
         self.feature_index = self._grow(self.feature_index, new_cap, fill=-1)
+        self.last_seen = self._grow(self.last_seen, new_cap)
 
     def _reserve_features(self, needed: int) -> None:
         cap = self.features.shape[0]
         if needed <= cap:
             return
-        new_cap = max(needed, 2 * cap)
+        new_cap = max(needed, min(2 * cap, self.max_cells))  # a cell holds at most one feature row
         self.features = self._grow(self.features, new_cap)
         self.aux = {k: self._grow(v, new_cap) for k, v in self.aux.items()}
 
@@ -205,7 +325,7 @@ class MemoryState:
         """Independent copy (tensors cloned; autograd history, if any, is kept)."""
         other = MemoryState.__new__(MemoryState)
         other.__dict__.update(self.__dict__)
-        for name in ("keys", "counts", "feature_index", "features", "sorted_keys", "sorted_rows"):
+        for name in ("keys", "counts", "feature_index", "last_seen", "features", "sorted_keys", "sorted_rows"):
             setattr(other, name, getattr(self, name).clone())
         other.aux = {k: v.clone() for k, v in self.aux.items()}
         other.aux_fields = dict(self.aux_fields)
@@ -223,7 +343,9 @@ class MemoryState:
 
     def difference(self, earlier: "MemoryState") -> "MemoryState":
         """What was written into this state since it was ``earlier`` (a copy taken before; ``M`` and ``V`` only
-        grow): a new, compact state with ``V - V_earlier`` and ``M - M_earlier`` on the cells viewed since."""
+        grow): a new, compact state with ``V - V_earlier`` and ``M - M_earlier`` on the cells viewed since, their
+        ``last_seen`` this state's and its ``frame`` this state's (frame numbers stay those of this state's history).
+        A ValueError when ``earlier`` is not an earlier copy, which includes a state that evicted cells since."""
         self._check_same_grid(earlier, "difference")
         n = self.num_cells
         keys = self.keys[:n]
@@ -240,9 +362,11 @@ class MemoryState:
         M[fb >= 0] -= earlier.features[fb[fb >= 0]].to(self.dtype)
         seen = counts > 0  # a cell written since was viewed since (a write counts a view of every seen cell)
         out = MemoryState(self.feature_dim, self.cell_size, self.up_axis, self.max_cells, self.device, self.dtype,
-                          kind=self.kind)
+                          kind=self.kind, on_full=self.on_full, evict_fraction=self.evict_fraction)
         rows = out.insert(keys[seen])
         out.counts[rows] = counts[seen]
+        out.last_seen[rows] = self.last_seen[:n][seen]
+        out.frame = self.frame
         written = (fi[seen] >= 0) & (M[seen] != 0).any(dim=1)
         frows = out.ensure_feature_rows(rows[written])
         out.features[frows] = M[seen][written]
@@ -251,7 +375,9 @@ class MemoryState:
     def subtract(self, part: "MemoryState") -> "MemoryState":
         """A new state: this one without ``part`` (e.g. a scene's memory without what one of its episodes wrote,
         ``part`` from :meth:`difference`): ``V - V_part`` and ``M - M_part``; a cell left with no view holds no
-        feature."""
+        feature and has ``last_seen`` 0 (it is the first to be evicted). The other cells keep this state's
+        ``last_seen`` (the part's frames may have been their latest views: the frame counter is not rewound), and the
+        state its ``frame``."""
         self._check_same_grid(part, "subtract")
         out = self.clone()
         k = part.num_cells
@@ -270,8 +396,10 @@ class MemoryState:
         if bool((of < 0).any()):
             raise ValueError("subtract: the part has features on cells where this state has none")
         out.features[of] -= part.features[pf[has]].to(out.dtype)
-        empty = out.feature_index[rows[counts == 0]]
+        unviewed = rows[counts == 0]
+        empty = out.feature_index[unviewed]
         out.features[empty[empty >= 0]] = 0  # rounding leftovers of cells only the part saw
+        out.last_seen[unviewed] = 0
         return out
 
     def to(self, device=None, dtype: Optional[torch.dtype] = None) -> "MemoryState":
@@ -280,7 +408,7 @@ class MemoryState:
             self.device = _resolve_device(device)
         if dtype is not None:
             self.dtype = dtype
-        for name in ("keys", "counts", "feature_index", "sorted_keys", "sorted_rows"):
+        for name in ("keys", "counts", "feature_index", "last_seen", "sorted_keys", "sorted_rows"):
             setattr(self, name, getattr(self, name).to(self.device))
         self.features = self.features.to(device=self.device, dtype=self.dtype)
         self.aux = {k: v.to(self.device) for k, v in self.aux.items()}
@@ -307,6 +435,8 @@ class MemoryState:
             "keys": self.keys[:n].detach().cpu().clone(),
             "counts": self.counts[:n].detach().cpu().clone(),
             "feature_index": self.feature_index[:n].detach().cpu().clone(),
+            "last_seen": self.last_seen[:n].detach().cpu().clone(),
+            "frame": int(self.frame),
             "features": self.features[:m].detach().cpu().clone(),
         }
         for k, v in self.aux.items():
@@ -317,7 +447,8 @@ class MemoryState:
 
     def load_state_dict(self, sd: dict) -> "MemoryState":
         """Restore from :meth:`state_dict` (onto this state's device/dtype).  The saved grid (cell size, up axis)
-        and feature size must match this state's."""
+        and feature size must match this state's.  A state dict without ``last_seen`` loads with ``last_seen`` 0;
+        without ``frame``, the counter is the largest ``last_seen`` (0 without either)."""
         if int(sd.get("version", -1)) != _STATE_VERSION:
             raise ValueError(f"unsupported MemoryState version {sd.get('version')!r} (expected {_STATE_VERSION})")
         for name in ("feature_dim", "up_axis"):
@@ -331,6 +462,9 @@ class MemoryState:
         n = int(sd["keys"].numel())
         if n > self.max_cells:
             raise MemoryCapacityError(f"saved state has {n} cells, more than max_cells={self.max_cells}; raise max_cells")
+        last_seen = sd.get("last_seen")
+        if last_seen is not None and tuple(last_seen.shape) != (n,):
+            raise ValueError(f"MemoryState mismatch: saved last_seen has shape {tuple(last_seen.shape)}, expected ({n},)")
         self.kind = str(sd.get("kind", self.kind))
         self.reset()
         m = int(sd["features"].shape[0])
@@ -341,6 +475,12 @@ class MemoryState:
         self.keys[:n] = keys
         self.counts[:n] = sd["counts"].to(device=dev, dtype=torch.int64)
         self.feature_index[:n] = sd["feature_index"].to(device=dev, dtype=torch.int64)
+        if last_seen is not None:
+            self.last_seen[:n] = last_seen.to(device=dev, dtype=torch.int64)
+        frame = sd.get("frame")
+        if frame is None:
+            frame = int(last_seen.max()) if last_seen is not None and n > 0 else 0
+        self.frame = int(frame)
         self.features[:m] = sd["features"].to(device=dev, dtype=self.dtype)
         for k in self.aux_fields:
             self.aux[k][:m] = sd["aux." + k].to(device=dev, dtype=self.aux[k].dtype)
@@ -353,7 +493,8 @@ class MemoryState:
         """Forget a fraction of what was seen, keeping what it says: each seen cell's view count V becomes
         max(1, round(``factor`` V)) and its feature row M (and the aux fields named in ``scaled_aux``) is scaled by
         V_new / V, so that the mean M / V is unchanged and later observations weigh more against it (the next
-        visit of a place whose objects may have moved)."""
+        visit of a place whose objects may have moved).  ``last_seen`` and ``frame`` are unchanged: decay forgets
+        weight, not recency."""
         if not 0 < factor <= 1:
             raise ValueError(f"decay factor must be in (0, 1], got {factor}")
         n = self.num_cells
