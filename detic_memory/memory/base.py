@@ -7,11 +7,12 @@ import torch
 from torch import Tensor, nn
 
 from ..geometry import GroundGrid, PixelCells
-from .state import MemoryState
+from .state import ON_FULL_MODES, MemoryState
 
-__all__ = ["SpatialMemory", "DEFAULT_MAX_CELLS"]
+__all__ = ["SpatialMemory", "DEFAULT_MAX_CELLS", "DEFAULT_EVICT_FRACTION"]
 
 DEFAULT_MAX_CELLS = 10_000_000  # 400,000 m^2 at 0.2 m cells
+DEFAULT_EVICT_FRACTION = 0.1
 
 
 class SpatialMemory(nn.Module):
@@ -22,7 +23,10 @@ class SpatialMemory(nn.Module):
         cell_size: cell side in metres (paper: 0.2).
         up_axis: world up axis, see :mod:`detic_memory.geometry`.
         max_depth: depths beyond it (metres) are no return.  ``None`` = no limit.
-        max_cells: hard limit on observed cells per state; exceeding it raises ``MemoryCapacityError``.
+        max_cells: limit on observed cells per state.
+        on_full: what a write past ``max_cells`` does: ``"evict"`` drops the cells seen least recently (not those of
+            the frame) first, ``"error"`` raises ``MemoryCapacityError`` (see :mod:`detic_memory.memory.state`).
+        evict_fraction: an eviction drops the write's shortfall plus this fraction of ``max_cells``.
 
     ``read``/``write`` take a batch whose elements may belong to different streams, or to the same stream (the
     same :class:`MemoryState` object repeated): geometry is computed for the whole batch at once, then the
@@ -45,12 +49,20 @@ class SpatialMemory(nn.Module):
         up_axis: str = "z",
         max_depth: Optional[float] = 10.0,
         max_cells: int = DEFAULT_MAX_CELLS,
+        on_full: str = "evict",
+        evict_fraction: float = DEFAULT_EVICT_FRACTION,
     ):
         super().__init__()
         self.feature_dim = int(feature_dim)
         self.grid = GroundGrid(float(cell_size), str(up_axis))
         self.max_depth = None if max_depth is None else float(max_depth)
         self.max_cells = int(max_cells)
+        if on_full not in ON_FULL_MODES:
+            raise ValueError(f"on_full={on_full!r}: expected one of {ON_FULL_MODES}")
+        if not 0 <= evict_fraction <= 1:
+            raise ValueError(f"evict_fraction must be in [0, 1], got {evict_fraction}")
+        self.on_full = str(on_full)
+        self.evict_fraction = float(evict_fraction)
 
     @property
     def cell_size(self) -> float:
@@ -72,7 +84,8 @@ class SpatialMemory(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"feature_dim={self.feature_dim}, cell_size={self.cell_size}, up_axis={self.up_axis!r}, "
-            f"max_depth={self.max_depth}, max_cells={self.max_cells}"
+            f"max_depth={self.max_depth}, max_cells={self.max_cells}, on_full={self.on_full!r}"
+            + (f", evict_fraction={self.evict_fraction}" if self.on_full == "evict" else "")
         )
 
     def init_state(self, device=None, dtype: torch.dtype = torch.float32) -> MemoryState:
@@ -86,6 +99,8 @@ class SpatialMemory(nn.Module):
             dtype=dtype,
             aux_fields=self.aux_fields,
             kind=self.kind,
+            on_full=self.on_full,
+            evict_fraction=self.evict_fraction,
         )
 
     def decay(self, state: MemoryState, factor: float) -> MemoryState:

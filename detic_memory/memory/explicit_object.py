@@ -7,7 +7,7 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-from .base import DEFAULT_MAX_CELLS
+from .base import DEFAULT_EVICT_FRACTION, DEFAULT_MAX_CELLS
 from .implicit_object import ImplicitObjectMemory
 from .state import MemoryState
 
@@ -56,6 +56,8 @@ class ExplicitObjectMemory(ImplicitObjectMemory):
         max_depth: Optional[float] = 10.0,
         max_cells: int = DEFAULT_MAX_CELLS,
         depth_tolerance: float = 0.5,
+        on_full: str = "evict",
+        evict_fraction: float = DEFAULT_EVICT_FRACTION,
     ):
         class_embeddings = torch.as_tensor(class_embeddings)
         if class_embeddings.dim() != 2:
@@ -72,6 +74,8 @@ class ExplicitObjectMemory(ImplicitObjectMemory):
             max_cells=max_cells,
             depth_tolerance=depth_tolerance,
             normalize_features=True,
+            on_full=on_full,
+            evict_fraction=evict_fraction,
         )
         self.occupancy_thresh = float(occupancy_thresh)
         self.register_buffer("class_embeddings", torch.zeros(0, d2), persistent=False)

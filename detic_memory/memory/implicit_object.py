@@ -7,7 +7,7 @@ from typing import List, Optional, Sequence
 import torch
 from torch import Tensor
 
-from .base import DEFAULT_MAX_CELLS, SpatialMemory
+from .base import DEFAULT_EVICT_FRACTION, DEFAULT_MAX_CELLS, SpatialMemory
 from .box_write import box_cell_counts
 from .observations import ObjectObservations, object_pixel_weights, one_per_box
 from .state import MemoryState
@@ -28,7 +28,8 @@ class ImplicitObjectMemory(SpatialMemory):
        dropped into ground cells;
     3. ``F``: per cell, the average over all object pixels landing in it in this frame of their object's feature
        (pixel-weighted: an object covering 3 pixels of a cell weighs 3x one covering 1 pixel); ``M += F``;
-    4. ``V += 1`` for every cell hit by at least one valid-depth pixel of the frame, objects or not.
+    4. ``V += 1`` for every cell hit by at least one valid-depth pixel of the frame, objects or not (and their
+       ``last_seen`` set to the frame: :meth:`MemoryState.observe`).
 
     Writes use the full depth-image resolution. Box-only detections are counted per (object, cell) without an
     (objects x pixels) pass (:func:`detic_memory.memory.box_write.box_cell_counts`; the same counts exactly).
@@ -44,7 +45,7 @@ class ImplicitObjectMemory(SpatialMemory):
         score_thresh: tau_s (0.3).
         depth_tolerance: metres, for box-only detections.
         normalize_features: L2-normalise object features before writing (off: the paper writes z_o as is).
-        cell_size, up_axis, max_depth, max_cells: see :class:`SpatialMemory`.
+        cell_size, up_axis, max_depth, max_cells, on_full, evict_fraction: see :class:`SpatialMemory`.
     """
 
     kind = "implicit_object"
@@ -59,8 +60,11 @@ class ImplicitObjectMemory(SpatialMemory):
         max_cells: int = DEFAULT_MAX_CELLS,
         depth_tolerance: float = 0.5,
         normalize_features: bool = False,
+        on_full: str = "evict",
+        evict_fraction: float = DEFAULT_EVICT_FRACTION,
     ):
-        super().__init__(feature_dim, cell_size=cell_size, up_axis=up_axis, max_depth=max_depth, max_cells=max_cells)
+        super().__init__(feature_dim, cell_size=cell_size, up_axis=up_axis, max_depth=max_depth, max_cells=max_cells,
+                         on_full=on_full, evict_fraction=evict_fraction)
         self.score_thresh = float(score_thresh)
         self.depth_tolerance = float(depth_tolerance)
         self.normalize_features = bool(normalize_features)
@@ -92,8 +96,7 @@ class ImplicitObjectMemory(SpatialMemory):
         cells = frame.keys
         if cells.numel() == 0:
             return  # nothing seen: no view counted, nothing written
-        rows = st.insert(cells)
-        st.counts.index_add_(0, rows, torch.ones_like(rows))  # rows unique: V += 1 for every seen cell
+        rows = st.observe(cells)  # V += 1 and last_seen = this frame for every seen cell (evicting others if full)
 
         if len(obs) == 0:
             return

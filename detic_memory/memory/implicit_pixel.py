@@ -6,7 +6,7 @@ from typing import Optional, Sequence
 import torch
 from torch import Tensor, nn
 
-from .base import DEFAULT_MAX_CELLS, SpatialMemory
+from .base import DEFAULT_EVICT_FRACTION, DEFAULT_MAX_CELLS, SpatialMemory
 from .state import MemoryState
 
 __all__ = ["ImplicitPixelMemory"]
@@ -46,8 +46,11 @@ class ImplicitPixelMemory(SpatialMemory):
         up_axis: str = "z",
         max_depth: Optional[float] = 10.0,
         max_cells: int = DEFAULT_MAX_CELLS,
+        on_full: str = "evict",
+        evict_fraction: float = DEFAULT_EVICT_FRACTION,
     ):
-        super().__init__(hidden_dim, cell_size=cell_size, up_axis=up_axis, max_depth=max_depth, max_cells=max_cells)
+        super().__init__(hidden_dim, cell_size=cell_size, up_axis=up_axis, max_depth=max_depth, max_cells=max_cells,
+                         on_full=on_full, evict_fraction=evict_fraction)
         self.pixel_dim = int(pixel_dim)
         self.hidden_dim = int(hidden_dim)
         self.gru = nn.GRUCell(self.pixel_dim, self.hidden_dim)
@@ -82,8 +85,7 @@ class ImplicitPixelMemory(SpatialMemory):
             cells, inverse = pc.frame_cells(b)
             if cells.numel() == 0:
                 continue
-            rows = st.insert(cells)
-            st.counts.index_add_(0, rows, torch.ones_like(rows))
+            rows = st.observe(cells)  # V += 1, last_seen = this frame (evicting other cells if full)
             vb = inverse >= 0
             inv = inverse[vb]
             f = feats[b][:, vb].t().to(wdtype)  # (P, d1) features of the valid pixels
