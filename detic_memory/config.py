@@ -33,6 +33,7 @@ PERSIST_MODES = ("scene", "episode")
 OBJECT_EMBEDDINGS = ("scored", "final_box")
 WRITE_REGIONS = ("auto", "box")
 STORAGE_DTYPES = ("float32", "float16")
+ON_FULL_MODES = ("evict", "error")
 NOISE_KEYS = ("DEPTH_STD", "POSITION_STD", "HEADING_STD")
 
 
@@ -119,8 +120,14 @@ def _add_memory_keys(cfg):
     # Box-only detectors: a box pixel belongs to the object if its depth is within this many
     # metres of the object's median depth in the box.
     m.BOX_DEPTH_TOLERANCE = 0.5
-    # Hard limit on the number of ground-plane cells of one stream.
+    # Limit on the number of ground-plane cells of one stream.
     m.MAX_CELLS = 4_000_000
+    # A frame whose new cells would pass MAX_CELLS: "evict" first drops the cells seen least recently (never one the
+    # frame views; ties: the cell observed first goes first), in one batch of the write's shortfall plus
+    # EVICT_FRACTION x MAX_CELLS cells, then writes; "error" raises MemoryCapacityError, the memory unchanged. Either
+    # way a frame that alone views more than MAX_CELLS cells raises MemoryCapacityError.
+    m.ON_FULL = "evict"
+    m.EVICT_FRACTION = 0.1
     # Initialisation of W_m: "zeros" (the wrapped model starts as the base model) or "xavier".
     m.PROJ_INIT = "zeros"
     # Memory file of tools/precompute_memory.py (the training scenes' memory written by the base
@@ -265,6 +272,11 @@ def check_memory_config(cfg):
                 raise ValueError(f"MODEL.MEMORY.MAMBA.{key}={b[key]!r} must be an integer >= 1")
         if not 0 <= b.WRITE_SCORE <= 1:
             raise ValueError(f"MODEL.MEMORY.MAMBA.WRITE_SCORE={b.WRITE_SCORE!r} must be in [0, 1]")
+    if m.ON_FULL not in ON_FULL_MODES:
+        raise ValueError(f"MODEL.MEMORY.ON_FULL={m.ON_FULL!r}: expected one of {ON_FULL_MODES}")
+    if not (_number(m.EVICT_FRACTION) and 0 <= m.EVICT_FRACTION <= 1):
+        raise ValueError(f"MODEL.MEMORY.EVICT_FRACTION={m.EVICT_FRACTION!r} must be in [0, 1] (the fraction of "
+                         "MAX_CELLS an eviction frees beyond what the write needs)")
     if m.PROJ_INIT not in ("zeros", "xavier"):
         raise ValueError(f"MODEL.MEMORY.PROJ_INIT={m.PROJ_INIT!r}: expected 'zeros' or 'xavier'")
     if not (isinstance(m.WRITE_STRIDE, int) and m.WRITE_STRIDE >= 1):

@@ -30,7 +30,8 @@ def build_memory(
     """
     check_memory_config(cfg)
     m = cfg.MODEL.MEMORY
-    geometry = dict(cell_size=m.CELL_SIZE, up_axis=m.UP_AXIS, max_depth=m.MAX_DEPTH, max_cells=m.MAX_CELLS)
+    geometry = dict(cell_size=m.CELL_SIZE, up_axis=m.UP_AXIS, max_depth=m.MAX_DEPTH, max_cells=m.MAX_CELLS,
+                    on_full=m.ON_FULL, evict_fraction=m.EVICT_FRACTION)
     if m.FEATURE_DIM > 0:
         if feature_dim is not None and feature_dim != m.FEATURE_DIM:
             raise ValueError(

@@ -56,6 +56,7 @@ class DiagnosticEmbodiedDetector(EmbodiedDetector):
         return OccupancyGatedObjectMemory(
             occupancy, feature_dim=plain.feature_dim, cell_size=plain.cell_size, up_axis=plain.up_axis,
             score_thresh=plain.score_thresh, max_depth=plain.max_depth, max_cells=plain.max_cells,
+            on_full=plain.on_full, evict_fraction=plain.evict_fraction,
             depth_tolerance=plain.depth_tolerance, normalize_features=plain.normalize_features)
 
     # -------------------------------------------------------------------------------- the hooks
