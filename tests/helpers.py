@@ -1,5 +1,6 @@
 """Helpers that several test modules share: the repository's paths, the tiny training setup (options, datasets,
-config), a paper-format HDF5 episode written by hand, and loading a script of tools/ as a module.
+config), a small predictor's config, a paper-format HDF5 episode written by hand, and loading a script of tools/ as
+a module.
 
 Test modules import it as ``import helpers`` / ``from helpers import ...``: pytest puts tests/ (the folder of the
 rootdir's conftest.py) on ``sys.path``. Fixtures built from these helpers are in conftest.py.
@@ -48,6 +49,33 @@ def tiny_cfg(config_file, output_dir, *opts, load=None):
 
     return (load or load_config)(config_file, TINY + ["DATASETS.TRAIN", f"('{TINY_TRAIN}',)", "DATASETS.TEST",
                                             f"('{TINY_VAL}',)", "OUTPUT_DIR", str(output_dir)] + list(opts))
+
+
+def predictor_cfg(max_cells=4_000_000, on_full="evict"):
+    """An EmbodiedPredictor's config: a random-weight Faster R-CNN R18-FPN of 3 classes on small inputs (at most 48
+    pixels a side), on CPU, keeping every detection and writing it to an implicit object memory of ``max_cells``
+    cells (``MODEL.MEMORY.ON_FULL on_full``), read through a Xavier-initialised W_m."""
+    from detectron2 import model_zoo
+    from detectron2.config import get_cfg
+
+    from detic_memory import add_detic_memory_config
+
+    cfg = get_cfg()
+    add_detic_memory_config(cfg)
+    cfg.merge_from_file(model_zoo.get_config_file("COCO-Detection/faster_rcnn_R_50_FPN_1x.yaml"))
+    cfg.MODEL.DEVICE, cfg.MODEL.WEIGHTS = "cpu", ""
+    cfg.MODEL.RESNETS.DEPTH, cfg.MODEL.RESNETS.RES2_OUT_CHANNELS = 18, 64
+    cfg.MODEL.ROI_HEADS.NUM_CLASSES = 3
+    cfg.MODEL.ROI_HEADS.SCORE_THRESH_TEST = 0.0  # random weights: keep every detection, so memory is written
+    cfg.MODEL.RPN.POST_NMS_TOPK_TEST = 20
+    cfg.TEST.DETECTIONS_PER_IMAGE = 10
+    cfg.INPUT.MIN_SIZE_TEST, cfg.INPUT.MAX_SIZE_TEST = 32, 48
+    cfg.MODEL.MEMORY.ENABLED = True
+    cfg.MODEL.MEMORY.PROJ_INIT = "xavier"  # memory changes the features: the read path is exercised too
+    cfg.MODEL.MEMORY.SCORE_THRESH = 0.0
+    cfg.MODEL.MEMORY.MAX_CELLS = max_cells
+    cfg.MODEL.MEMORY.ON_FULL = on_full
+    return cfg
 
 
 def write_paper_hdf5_episode(path, F=3, H=48, W=64):

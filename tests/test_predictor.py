@@ -1,45 +1,30 @@
 """Property-based: EmbodiedPredictor (and through it the embodied model's forward) under hostile robot frames.
 
 Every call either returns finite detections or raises ValueError / KeyError / TypeError naming the input at
-fault; no stream's memory ever holds NaN or inf; a frame that would overflow MODEL.MEMORY.MAX_CELLS raises
-MemoryCapacityError and leaves that stream's memory exactly as it was.
+fault; no stream's memory ever holds NaN or inf; with MODEL.MEMORY.ON_FULL 'error', a frame that would overflow
+MODEL.MEMORY.MAX_CELLS raises MemoryCapacityError and leaves that stream's memory exactly as it was.
 """
 import math
 
 import numpy as np
 import pytest
 import torch
-from detectron2 import model_zoo
-from detectron2.config import get_cfg
 from hypothesis import HealthCheck, event, given, settings, strategies as st
 
-from detic_memory import EmbodiedPredictor, add_detic_memory_config
+from detic_memory import EmbodiedPredictor
 from detic_memory.memory import MemoryCapacityError
+from helpers import predictor_cfg
 
 INPUT_NAMES = ("rgb", "depth", "intrinsics", "pose", "image", "stream")
 SPECIAL_DEPTH = [0.0, -1.0, -1e9, float("nan"), float("inf"), float("-inf"), 1e30, 1e-30]
 _PREDICTOR = {}
 
 
-def predictor(max_cells=4_000_000):
-    if max_cells not in _PREDICTOR:
-        cfg = get_cfg()
-        add_detic_memory_config(cfg)
-        cfg.merge_from_file(model_zoo.get_config_file("COCO-Detection/faster_rcnn_R_50_FPN_1x.yaml"))
-        cfg.MODEL.DEVICE, cfg.MODEL.WEIGHTS = "cpu", ""
-        cfg.MODEL.RESNETS.DEPTH, cfg.MODEL.RESNETS.RES2_OUT_CHANNELS = 18, 64
-        cfg.MODEL.ROI_HEADS.NUM_CLASSES = 3
-        cfg.MODEL.ROI_HEADS.SCORE_THRESH_TEST = 0.0  # random weights: keep every detection, so memory is written
-        cfg.MODEL.RPN.POST_NMS_TOPK_TEST = 20
-        cfg.TEST.DETECTIONS_PER_IMAGE = 10
-        cfg.INPUT.MIN_SIZE_TEST, cfg.INPUT.MAX_SIZE_TEST = 32, 48
-        cfg.MODEL.MEMORY.ENABLED = True
-        cfg.MODEL.MEMORY.PROJ_INIT = "xavier"  # memory changes the features: the read path is exercised too
-        cfg.MODEL.MEMORY.SCORE_THRESH = 0.0
-        cfg.MODEL.MEMORY.MAX_CELLS = max_cells
+def predictor(max_cells=4_000_000, on_full="evict"):
+    if (max_cells, on_full) not in _PREDICTOR:
         torch.manual_seed(0)
-        _PREDICTOR[max_cells] = EmbodiedPredictor(cfg)
-    return _PREDICTOR[max_cells]
+        _PREDICTOR[max_cells, on_full] = EmbodiedPredictor(predictor_cfg(max_cells, on_full))
+    return _PREDICTOR[max_cells, on_full]
 
 
 def rotation(draw):
@@ -133,7 +118,7 @@ def test_hostile_frames_give_finite_detections_or_a_named_error(frame):
 
 
 def test_a_frame_past_max_cells_raises_and_leaves_the_memory_as_it_was():
-    p = predictor(max_cells=300)
+    p = predictor(max_cells=300, on_full="error")
     H, W = 48, 64
     K = np.array([[40.0, 0.0, (W - 1) / 2], [0.0, 40.0, (H - 1) / 2], [0.0, 0.0, 1.0]])
     level = np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 1.25], [0, 0, 0, 1.0]])  # looks along +x, z up
