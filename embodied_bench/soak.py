@@ -26,7 +26,14 @@ from detic_memory.engine import load_config
 from detic_memory.geometry import intrinsics_from_fov, pose_from_xyz_theta
 from detic_memory.paths import resolve_project_path
 
-__all__ = ["SOAK_CONFIG", "resident_bytes", "lap_frames", "run_soak"]
+__all__ = ["SOAK_CONFIG", "SOAK_DESCRIPTION", "resident_bytes", "lap_frames", "run_soak"]
+
+SOAK_DESCRIPTION = (
+    "A long run: one EmbodiedPredictor (the synthetic R18 detector at 160x120, random weights, every detection written "
+    "to the implicit object memory) over frames looping over one area, a lap of 200 frames on a 1.5 m circle, so "
+    "the map stops growing after the first lap (embodied_bench/soak.py). Goals: resident memory growth after the "
+    "warm-up (the first tenth) under 50 MB beyond the memory's own growth, per-frame time drift (last tenth over "
+    "first) under 10 %.")
 
 SOAK_CONFIG = "configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml"
 W, H = 160, 120

@@ -440,10 +440,14 @@ def main(argv=None):
     ap.add_argument("--soak-weights", default="", help="the soak detector's weights (default random)")
     args = ap.parse_args(argv)
     if args.soak:
-        from embodied_bench.soak import run_soak
+        from embodied_bench.soak import SOAK_DESCRIPTION, run_soak
 
-        figures = dict(run_soak(args.soak, period=args.soak_period, weights=args.soak_weights, device=args.device),
-                       commit=git_commit())
+        command = " ".join(["tools/benchmark_memory.py", "--soak", str(args.soak)]
+                           + (["--soak-period", str(args.soak_period)] if args.soak_period != 200 else [])
+                           + (["--json", args.json] if args.json else []))
+        figures = dict(experiment="soak", kind="soak", rows=[], command=command, commit=git_commit(),
+                       description=SOAK_DESCRIPTION,
+                       **run_soak(args.soak, period=args.soak_period, weights=args.soak_weights, device=args.device))
         print(json.dumps(figures))
         if args.json:
             write_json(args.json, figures)

@@ -410,6 +410,32 @@ def _benchmark_section(result: Dict) -> List[str]:
     return lines + [""]
 
 
+def _soak_section(result: Dict) -> List[str]:
+    """The ``kind: soak`` result of ``tools/benchmark_memory.py --soak N``: memory and time at the warm-up's end and at
+    the end of a long run."""
+    warm, end = result["after_warmup"], result["end"]
+
+    def mib(value):
+        return "–" if value is None else f"{value / 2 ** 20:.1f}"
+
+    lines = [f"- command: `python {result.get('command', 'tools/benchmark_memory.py --soak N')}`, commit "
+             f"`{result.get('commit', 'unknown')}`, wall time {result.get('seconds', 0):.0f} s; device "
+             f"{result.get('device')}, {result.get('threads')} threads, {result.get('image')} frames, "
+             f"{result['frames']} frames, a lap of {result.get('period')}", "",
+             "| after frame | resident (MiB) | memory state (MiB) | cells | feature rows |", "| --- | --- | --- | --- | --- |"]
+    frames = result["frames"]
+    for label, mark in ((f"{frames // 10} (warm-up)", warm), (f"{frames} (end)", end)):
+        lines.append(f"| {label} | {mib(mark['resident_bytes'])} | {mib(mark['memory_bytes'])} | {mark['cells']} | "
+                     f"{mark['feature_rows']} |")
+    lines.append("")
+    if "growth_beyond_memory_mb" in result:
+        lines.append(f"- resident growth after the warm-up: {result['resident_growth_mb']:.1f} MB, of which the memory "
+                     f"state's {result['memory_growth_mb']:.1f} MB; beyond it: {result['growth_beyond_memory_mb']:.1f} MB")
+    lines.append(f"- per-frame time, median of the first tenth {result['first_tenth_ms']:.1f} ms, of the last tenth "
+                 f"{result['last_tenth_ms']:.1f} ms: drift {result['time_drift_percent']:+.1f} %")
+    return lines + [""]
+
+
 def write_report(results_dir: str, output: str, figures: bool = True) -> str:
     """Write ``output`` (markdown) from every result in ``results_dir``; returns its text."""
     results = load_results(results_dir)
@@ -428,6 +454,9 @@ def write_report(results_dir: str, output: str, figures: bool = True) -> str:
             lines += [result["description"], ""]
         if result.get("kind") == "benchmark":
             lines += _benchmark_section(result)
+            continue
+        if result.get("kind") == "soak":
+            lines += _soak_section(result)
             continue
         if result.get("cache", name) != name:
             lines += [f"Its arms are the trainings of `{result['cache']}` (the same splits, base and fine-tunings, "
