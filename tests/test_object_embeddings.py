@@ -144,3 +144,25 @@ def test_object_embedding_value_is_checked():
     cfg.MODEL.MEMORY.OBJECT_EMBEDDING = "proposal"
     with pytest.raises(ValueError, match="OBJECT_EMBEDDING='proposal'"):
         build_model(cfg)
+
+
+def test_an_image_without_proposals_has_no_detection_to_match():
+    """A batch where one image has no proposal (so no detection) and the other has some: the empty image gives an
+    empty z_o, the other its scored one."""
+    from detic_memory.modeling.object_embeddings import _proposal_of_each_detection
+
+    model = zero_shot_faster_rcnn("scored")
+    heads = model.roi_heads
+    recorder = ScoredBoxFeatures(heads)
+    with torch.no_grad():
+        images = model.preprocess_image([frame(), frame(1)])
+        features = model.backbone.base(images.tensor)
+        proposals, _ = model.proposal_generator(images, features)
+        proposals[0] = proposals[0][:0]  # the first image: no proposal at all
+        instances, _ = heads(images, features, proposals)
+        record = recorder.take()
+        assert len(instances[0]) == 0 and len(instances[1]) > 0
+        rows = _proposal_of_each_detection(heads.box_predictor, record, instances)
+        z = compute_object_embeddings(heads, features, instances, record)
+    assert rows.shape == (len(instances[1]),) and bool((rows >= 0).all())
+    assert z[0].shape == (0, 512) and z[1].shape == (len(instances[1]), 512)

@@ -162,6 +162,9 @@ def _proposal_of_each_detection(box_predictor: nn.Module, record, instances: Lis
         else:
             same = (final[None] == clipped[:, inst.pred_classes.clamp(max=n_classes - 1)]).all(dim=2).t()
         found = same.any(dim=1)
+        if n_props == 0:  # an image without proposals has no detection to match (argmax over nothing is an error)
+            rows.append(torch.full_like(found, -1, dtype=torch.int64))
+            continue
         rows.append(torch.where(found, same.to(torch.uint8).argmax(dim=1) + offset, torch.full_like(found, -1,
                                                                                                dtype=torch.int64)))
         offset += n_props
