@@ -38,6 +38,8 @@ y axis of all frames has a component of at least 0.5 along one signed world axis
 accepted.
 
 Frames without a depth partner or without a pose are skipped and counted (``stream.skipped``); nothing is guessed.
+A frame whose message cannot be decoded raises :class:`~detic_memory.data.streams.BadFrame` when loaded
+(``unreadable_image`` / ``unreadable_depth``), for the run to skip or stop on.
 
 Ground truth, when the bag has it in the project's format (:func:`ground_truth_file`: ``annotations.json`` inside a
 bag folder, ``<name>.annotations.json`` beside a bag file; ``tools/make_synthetic.py --format rosbag`` writes one),
@@ -59,7 +61,7 @@ import numpy as np
 
 from ..geometry import parse_up_axis
 from .classes import PAPER_15_CLASSES
-from .streams import RecordedStream, StreamFrame
+from .streams import BadFrame, RecordedStream, StreamFrame
 from .tf_tree import TFError, TransformTree, frame_name, stamp_ns
 
 __all__ = ["BagError", "BagStream", "BAG_DEPTH_SCALE", "is_bag", "open_bag", "ground_truth_file", "image_header",
@@ -257,7 +259,17 @@ class BagStream(RecordedStream):
         depth_what = f"{self.source}: {self.topics['depth']} at {name}"
 
         def load():
-            return (decode_color(color_msg, compressed, color_what), decode_depth(depth_msg, scale, depth_what))
+            try:
+                color = decode_color(color_msg, compressed, color_what)
+            except Exception as e:  # a corrupt message: whatever the decoder raises
+                raise BadFrame("unreadable_image", str(e) if isinstance(e, BagError) else
+                               f"{color_what}: {type(e).__name__}: {e}") from e
+            try:
+                depth = decode_depth(depth_msg, scale, depth_what)
+            except Exception as e:
+                raise BadFrame("unreadable_depth", str(e) if isinstance(e, BagError) else
+                               f"{depth_what}: {type(e).__name__}: {e}") from e
+            return color, depth
 
         return load
 

@@ -15,7 +15,12 @@
   (:mod:`~detic_memory.data.rosbag`; the stream is a :class:`~detic_memory.data.rosbag.BagStream`).
 
 Each frame is a :class:`StreamFrame`: where it is in the stream, its camera, its ground truth, and :meth:`load`
-for its RGB (H x W x 3 uint8) and depth (H x W float32 metres).
+for its RGB (H x W x 3 uint8) and depth (H x W float32 metres). A frame that cannot be used raises
+:class:`BadFrame` from :func:`load_checked` (before anything reaches a model), its ``kind`` one of
+:data:`BAD_FRAME_KINDS`: an image or depth that cannot be read (``unreadable_image``, ``unreadable_depth``), a depth
+not of the image's size (``depth_size``), an image that is not H x W x 3 (``image_shape``), a pose that is not a
+finite rigid 4 x 4 camera-to-world (``bad_pose``), intrinsics that are not a finite 3 x 3 with positive focal lengths
+(``bad_intrinsics``).
 """
 import glob
 import os
@@ -27,11 +32,23 @@ import numpy as np
 from .classes import PAPER_15_CLASSES
 from .format import load_json, read_depth, read_rgb
 
-__all__ = ["StreamFrame", "RecordedStream", "open_stream", "read_intrinsics_file"]
+__all__ = ["StreamFrame", "RecordedStream", "open_stream", "read_intrinsics_file", "BadFrame", "BAD_FRAME_KINDS",
+           "pose_problem", "intrinsics_problem", "load_checked"]
 
 INTRINSICS_FILE = "intrinsics.txt"
 ANNOTATIONS_FILE = "annotations.json"
 TUM_DEPTH_SCALE = 5000.0  # a TUM-style folder's depth units per metre, unless given
+RIGID_TOLERANCE = 1e-3  # a pose's rotation: |R^T R - I| and |det R - 1| at most this; its last row 0 0 0 1 within it
+BAD_FRAME_KINDS = ("unreadable_image", "unreadable_depth", "depth_size", "image_shape", "bad_pose", "bad_intrinsics")
+
+
+class BadFrame(ValueError):
+    """A frame that cannot be used: ``kind`` (one of :data:`BAD_FRAME_KINDS`, or another reason a caller names) and
+    the message saying why."""
+
+    def __init__(self, kind: str, message: str):
+        super().__init__(message)
+        self.kind = kind
 
 
 @dataclass
@@ -70,6 +87,58 @@ class RecordedStream:
         return bool(self.frames) and all(f.gt_boxes is not None for f in self.frames)
 
 
+def pose_problem(pose) -> Optional[str]:
+    """Why ``pose`` is not a camera-to-world rigid transform (4 x 4, finite, rotation part orthonormal with
+    determinant +1 and last row 0 0 0 1, within :data:`RIGID_TOLERANCE`), or None when it is one."""
+    pose = np.asarray(pose, dtype=np.float64)
+    if pose.shape != (4, 4):
+        return f"the pose is not 4 x 4 (shape {pose.shape})"
+    if not np.isfinite(pose).all():
+        return "the pose has non-finite values"
+    if np.abs(pose[3] - [0.0, 0.0, 0.0, 1.0]).max() > RIGID_TOLERANCE:
+        return f"the pose's last row is {pose[3].tolist()}, not 0 0 0 1"
+    rotation = pose[:3, :3]
+    off = np.abs(rotation.T @ rotation - np.eye(3)).max()
+    if off > RIGID_TOLERANCE:
+        return f"the pose's rotation is not orthonormal (|R^T R - I| = {off:.3g})"
+    det = float(np.linalg.det(rotation))
+    if abs(det - 1.0) > RIGID_TOLERANCE:
+        return f"the pose's rotation has determinant {det:.3g}, not +1"
+    return None
+
+
+def intrinsics_problem(intrinsics) -> Optional[str]:
+    """Why ``intrinsics`` is not a usable camera matrix (3 x 3, finite, fx and fy > 0), or None."""
+    K = np.asarray(intrinsics, dtype=np.float64)
+    if K.shape != (3, 3):
+        return f"the intrinsics are not 3 x 3 (shape {K.shape})"
+    if not np.isfinite(K).all():
+        return "the intrinsics have non-finite values"
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        return f"the intrinsics' focal lengths are fx {K[0, 0]}, fy {K[1, 1]}: not positive"
+    return None
+
+
+def load_checked(frame: "StreamFrame") -> Tuple[np.ndarray, np.ndarray]:
+    """``frame.load()`` after its pose and intrinsics are checked, with its image and depth checked in turn: a
+    :class:`BadFrame` naming the frame and what is wrong (the first problem found) when it cannot be used."""
+    for kind, problem in (("bad_pose", pose_problem(frame.pose)),
+                          ("bad_intrinsics", intrinsics_problem(frame.intrinsics))):
+        if problem is not None:
+            raise BadFrame(kind, f"{frame.name}: {problem}")
+    try:
+        rgb, depth = frame.load()
+    except BadFrame as e:
+        raise BadFrame(e.kind, f"{frame.name}: {e}") from None
+    rgb, depth = np.asarray(rgb), np.asarray(depth)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise BadFrame("image_shape", f"{frame.name}: the image is {rgb.shape}, not H x W x 3")
+    if depth.shape != rgb.shape[:2]:
+        raise BadFrame("depth_size", f"{frame.name}: the depth is {depth.shape[::-1]} (W x H), the image "
+                                     f"{rgb.shape[1::-1]}")
+    return rgb, depth
+
+
 def read_intrinsics_file(path: str) -> List[float]:
     """``fx fy cx cy`` (pixels) from the first non-comment line of ``path``."""
     with open(path) as f:
@@ -103,7 +172,15 @@ def _category_names(json_file: str) -> List[str]:
 
 def _image_loader(rgb_path: str, depth_path: str, depth_scale: float):
     def load():
-        return read_rgb(rgb_path), read_depth(depth_path, depth_scale).astype(np.float32)
+        try:
+            rgb = read_rgb(rgb_path)
+        except Exception as e:  # a missing, truncated or corrupt file: whatever the decoder raises
+            raise BadFrame("unreadable_image", f"cannot read the image {rgb_path} ({type(e).__name__}: {e})") from e
+        try:
+            depth = read_depth(depth_path, depth_scale).astype(np.float32)
+        except Exception as e:
+            raise BadFrame("unreadable_depth", f"cannot read the depth {depth_path} ({type(e).__name__}: {e})") from e
+        return rgb, depth
 
     return load
 

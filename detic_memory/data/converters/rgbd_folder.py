@@ -55,14 +55,27 @@ def read_timestamp_list(folder: str, list_file: Optional[str], subdir: str) -> L
     return sorted(out)
 
 
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        return float("nan")
+
+
 def read_tum_poses(path: str) -> List[Tuple[float, np.ndarray, np.ndarray]]:
-    """(timestamp, position (3,), quaternion x, y, z, w (4,)) per line of a TUM trajectory file."""
+    """(timestamp, position (3,), quaternion x, y, z, w (4,)) per line of a TUM trajectory file. A value of the
+    pose that is not a number is read as NaN: that frame's pose is not finite, and a run skips it (the timestamp must
+    be a number)."""
     out = []
     for p in _lines(path):
         if len(p) < 8:
             raise ValueError(f"{path}: pose lines need 'timestamp tx ty tz qx qy qz qw', got {' '.join(p)!r}")
-        v = [float(x) for x in p[:8]]
-        out.append((v[0], np.array(v[1:4]), np.array(v[4:8])))
+        try:
+            t = float(p[0])
+        except ValueError:
+            raise ValueError(f"{path}: the timestamp {p[0]!r} is not a number (line {' '.join(p)!r})") from None
+        v = np.array([_number(x) for x in p[1:8]])
+        out.append((t, v[:3], v[3:]))
     return sorted(out, key=lambda r: r[0])
 
 
