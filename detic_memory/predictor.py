@@ -128,6 +128,38 @@ class EmbodiedPredictor(_VocabularyMixin):
             self.model.memory_store.decay(factor, loaded)
         return loaded
 
+    def _generators(self):
+        """The model's random generators by attribute path (the sensor noise's, MAMBA's banks'): later frames depend
+        on their states."""
+        found = {}
+        for name, module in self.model.named_modules():
+            for attr, value in vars(module).items():
+                if isinstance(value, torch.Generator):
+                    found[f"{name}.{attr}" if name else attr] = value
+        return found
+
+    @_serialised
+    def run_state(self) -> dict:
+        """What the next frames depend on beside the weights and the config: every stream's memory (with its
+        episode), the per-stream frame counters and the states of the model's random generators. Plain tensors,
+        numbers and strings (``torch.save`` it; ``torch.load(..., weights_only=True)`` reads it back);
+        :meth:`load_run_state` restores it, and the frames after give what they would have given."""
+        return {"memory": self.model.memory_store.state_dict(), "frame_index": dict(self._frame_index),
+                "generators": {name: g.get_state() for name, g in self._generators().items()}}
+
+    @_serialised
+    def load_run_state(self, data: dict, source: str = "run state") -> list:
+        """Restore :meth:`run_state` (as saved, no decay: the same run goes on); returns the memory's stream ids."""
+        generators = self._generators()
+        if set(data["generators"]) != set(generators):
+            raise ValueError(f"{source}: random generators {sorted(data['generators'])}, this model has "
+                             f"{sorted(generators)}: not the same model")
+        loaded = self.model.memory_store.load_state_dict(data["memory"], source=source, device=self.model.device)
+        for name, state in data["generators"].items():
+            generators[name].set_state(state)
+        self._frame_index = dict(data["frame_index"])
+        return loaded
+
     @_serialised
     @torch.no_grad()
     def __call__(self, rgb, depth, intrinsics, pose, stream_id="default", episode_id: Optional[int] = 0):
