@@ -22,14 +22,28 @@ or MCAP storage, a standalone .mcap), all read directly (see detic_memory/data/s
     python tools/run_stream.py --config-file ... --input recordings/robot_ros2/ --output output/stream/robot2 \
         --pose-topic /odom MODEL.WEIGHTS ...
 
+    # a run of days: a checkpoint every 500 frames (and on SIGINT / SIGTERM), gone on with after a crash or a kill
+    python tools/run_stream.py --config-file ... --input recordings/robot.bag --output output/stream/robot \
+        --autosave-every 500 --on-bad-frame skip MODEL.WEIGHTS ...
+    python tools/run_stream.py --resume output/stream/robot
+
 Writes detections.json (COCO results), detections_coco.json (a full COCO file: images, categories, annotations
 with scores and, for a model with masks, RLE segmentations), overlays/ (drawn by detectron2's Visualizer), run.mp4
 (run.gif without an MP4 encoder), memory_map.png, memory.pth, summary.json (with a bag, the frames it skipped:
 without a depth partner, without a pose) and, when the stream has ground truth, recall.json (the paper's
 object-recall task) and the run's AP50 (in summary.json). A config without memory runs the base detector on the
-same stream, for comparison.
+same stream, for comparison. run_args.json holds the run's arguments (and working folder), for --resume.
+
+A frame that cannot be used (an unreadable image or depth, a depth of another size, a pose that is not a finite rigid
+transform, intrinsics that are not finite, input the predictor refuses) is skipped with a warning and counted by kind
+in summary.json's "skipped" (--on-bad-frame skip), or ends the run (stop: outputs so far written, exit code 1).
+With --autosave-every N, checkpoint/ holds the last save (checkpoint.pth, and frames.jsonl: the frames' results so far);
+SIGINT / SIGTERM save and exit 128 + the signal's number; --resume OUT goes on after the last save, the video of the
+rest in run_resumed_at_<frames done>.mp4 (see detic_memory/engine/stream.py). A run stopped at a bad frame goes on
+from that frame, stopping there again unless it was repaired.
 """
 import argparse
+import contextlib
 import itertools
 import json
 import os
@@ -39,35 +53,56 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from detic_memory.data.streams import open_stream  # noqa: E402
+from detic_memory.data.streams import BadFrame, load_checked, open_stream  # noqa: E402
 from detic_memory.engine import load_config  # noqa: E402
-from detic_memory.engine.stream import run_stream  # noqa: E402
+from detic_memory.engine.stream import ON_BAD_FRAME, RunStopped, read_checkpoint, run_stream  # noqa: E402
+from detic_memory.io import atomic_write_json  # noqa: E402
 from detic_memory.config import memory_enabled  # noqa: E402
 from detic_memory.predictor import BasePredictor, EmbodiedPredictor  # noqa: E402
 from detic_memory.vocabulary import add_vocabulary_arguments, vocabulary_from_args, vocabulary_requested  # noqa: E402
 
 
 def read_frames(stream, max_frames: int = 0) -> dict:
-    """Read and decode the stream's frames (the first ``max_frames``, or all) as a run would, without a model: how
-    many, in how many seconds, and what a bag skipped."""
+    """Read, decode and check the stream's frames (the first ``max_frames``, or all) as a run would, without a model:
+    how many, in how many seconds, and what was skipped (by a bag, and the frames a run cannot use, by kind)."""
     start = time.perf_counter()
-    frames = 0
+    frames, bad = 0, {}
     for frame in itertools.islice(stream, max_frames or None):
-        frame.load()
+        try:
+            load_checked(frame)
+        except BadFrame as e:
+            bad[e.kind] = bad.get(e.kind, 0) + 1
+            print(f"[run_stream] WARNING: frame {frames + 1} ({e.kind}): {e}", file=sys.stderr)
         frames += 1
     seconds = time.perf_counter() - start
     out = {"source": stream.source, "kind": stream.kind, "frames": frames, "seconds": round(seconds, 3),
            "frames_per_second": round(frames / seconds, 1) if seconds > 0 else None}
-    if getattr(stream, "skipped", None) is not None:
-        out["skipped"] = stream.skipped
+    if getattr(stream, "skipped", None) is not None or bad:
+        out["skipped"] = dict(getattr(stream, "skipped", None) or {})
+        for kind, n in bad.items():
+            out["skipped"][kind] = out["skipped"].get(kind, 0) + n
     return out
 
 
+RUN_ARGS_FILE = "run_args.json"
+
+
+@contextlib.contextmanager
+def _working_directory(path: str):
+    here = os.getcwd()
+    os.chdir(path)
+    try:
+        yield
+    finally:
+        os.chdir(here)
+
+
 def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config-file", default="",
                    help="the detector's config (with memory: MODEL.META_ARCHITECTURE EmbodiedDetector)")
-    p.add_argument("--input", required=True,
+    p.add_argument("--input", default="",
                    help="TUM-style folder, annotations.json (or its folder), .h5 file(s), or a ROS bag (.bag file, "
                         "ROS 2 bag folder, .mcap or .db3 file)")
     p.add_argument("--output", default="", help="folder for the outputs")
@@ -122,10 +157,43 @@ def main(argv=None):
     p.add_argument("--read-only", action="store_true",
                    help="only read and decode the stream's frames (no model, no outputs) and print how fast: a check "
                         "of a recording before a run (--config-file, when given, gives MODEL.MEMORY.UP_AXIS)")
+    long_run = p.add_argument_group("long runs")
+    long_run.add_argument("--autosave-every", type=int, default=0, metavar="N",
+                          help="save a checkpoint every N frames (and on SIGINT / SIGTERM: save, write the outputs "
+                               "so far, exit non-zero), from which --resume goes on (0: none)")
+    long_run.add_argument("--resume", default="", metavar="OUT",
+                          help="go on with the run that writes OUT (killed, interrupted or stopped) from its last "
+                               f"checkpoint, with the arguments it was started with (OUT/{RUN_ARGS_FILE}); no other "
+                               "argument")
+    long_run.add_argument("--on-bad-frame", choices=ON_BAD_FRAME, default="skip",
+                          help="a frame that cannot be used (unreadable image or depth, depth of another size, a "
+                               "pose that is not finite and rigid, bad intrinsics): skip it (a warning; counted in "
+                               "summary.json's skipped) or stop (outputs so far written; exit code 1)")
     p.add_argument("opts", nargs=argparse.REMAINDER, help="config overrides: KEY VALUE ...")
     args = p.parse_args(argv)
+    if args.resume:
+        if len(argv) != (1 if argv[0].startswith("--resume=") else 2):
+            p.error("--resume OUT takes no other argument: the run goes on with the arguments it was started with")
+        out = os.path.abspath(args.resume)
+        saved = os.path.join(out, RUN_ARGS_FILE)
+        if not os.path.isfile(saved):
+            raise FileNotFoundError(f"--resume {args.resume}: no {saved} (the arguments of a run_stream run)")
+        with open(saved) as f:
+            run_args = json.load(f)
+        args = p.parse_args(run_args["argv"])
+        args.output = out  # where the run is now, should its folder have moved
+        with _working_directory(run_args["cwd"]):  # its relative paths are the start's
+            return _run(p, args, run_args["argv"], resuming=True)
+    return _run(p, args, argv, resuming=False)
+
+
+def _run(p, args, argv, resuming: bool) -> int:
+    if not args.input:
+        p.error("--input is needed")
     if not args.read_only and not (args.config_file and args.output):
         p.error("--config-file and --output are needed (or --read-only)")
+    if args.autosave_every < 0:
+        p.error(f"--autosave-every {args.autosave_every}: a number of frames (0: no checkpoints)")
     cfg = load_config(args.config_file, args.opts)
     if cfg.MODEL.WEIGHTS and "://" not in cfg.MODEL.WEIGHTS and not os.path.isfile(cfg.MODEL.WEIGHTS):
         raise FileNotFoundError(f"MODEL.WEIGHTS {cfg.MODEL.WEIGHTS}: no such file (train one, e.g. with `make demo`, "
@@ -146,6 +214,23 @@ def main(argv=None):
     if args.read_only:
         print(json.dumps(dict(read_frames(stream, args.max_frames), open_seconds=round(open_seconds, 3))))
         return 0
+    checkpoint = None
+    if resuming:
+        checkpoint = read_checkpoint(args.output)
+        summary_file = os.path.join(args.output, "summary.json")
+        if checkpoint is None and os.path.isfile(summary_file):
+            with open(summary_file) as f:
+                if "stopped" not in json.load(f):
+                    print(f"[run_stream] {args.output}: the run is finished (summary.json); nothing to resume")
+                    return 0
+        if checkpoint is None:
+            print(f"[run_stream] {args.output}: no checkpoint; the run starts again from the first frame")
+        else:
+            print(f"[run_stream] resuming {args.output} after frame {checkpoint['position']} of "
+                  f"{checkpoint['total']} ({checkpoint['path']})")
+    else:
+        os.makedirs(args.output, exist_ok=True)
+        atomic_write_json(os.path.join(args.output, RUN_ARGS_FILE), {"argv": list(argv), "cwd": os.getcwd()})
     # the vocabulary first: a missing CLIP weights file is reported before the model is built
     vocabulary = vocabulary_from_args(cfg, args) if vocabulary_requested(args) or args.vocabulary_embeddings else None
     if memory_enabled(cfg):
@@ -160,7 +245,7 @@ def main(argv=None):
         predictor.set_vocabulary(vocabulary)
         print(f"[run_stream] vocabulary of {len(vocabulary)} classes ({vocabulary.source}): "
               f"{', '.join(vocabulary.names[:10])}{' ...' if len(vocabulary) > 10 else ''}")
-    if args.memory:
+    if args.memory and checkpoint is None:  # a checkpoint holds the memory the run had (this one's, decayed, with it)
         if not os.path.isfile(args.memory):
             raise FileNotFoundError(f"--memory {args.memory}: no such file")
         loaded = predictor.load_memory(args.memory)
@@ -170,9 +255,16 @@ def main(argv=None):
             print(f"[run_stream] WARNING: this run reads and writes the memory of {sorted(used, key=str)}, and "
                   f"{args.memory} holds {loaded}: the loaded memory will not be used. Pass --stream-id with the "
                   "name the earlier visit saved", file=sys.stderr)
-    summary = run_stream(predictor, stream, args.output, stream_id=args.stream_id, video=not args.no_video,
-                         overlays=not args.no_overlays, max_frames=args.max_frames,
-                         recall_episode_length=args.recall_episode_length)
+    try:
+        summary = run_stream(predictor, stream, args.output, stream_id=args.stream_id, video=not args.no_video,
+                             overlays=not args.no_overlays, max_frames=args.max_frames,
+                             recall_episode_length=args.recall_episode_length, autosave_every=args.autosave_every,
+                             on_bad_frame=args.on_bad_frame, resume=checkpoint)
+    except RunStopped as e:
+        again = f"; go on with: tools/run_stream.py --resume {args.output}" if args.autosave_every else ""
+        print(f"[run_stream] {e}{again}", file=sys.stderr)
+        print(json.dumps(e.summary))
+        return e.exit_code
     if args.save_memory:
         os.makedirs(os.path.dirname(os.path.abspath(args.save_memory)), exist_ok=True)
         tmp = args.save_memory + ".tmp"

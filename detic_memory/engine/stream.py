@@ -19,10 +19,32 @@ Outputs under the output folder:
 - ``memory.pth``: the memory at the end (load it for the next visit);
 - ``recall.json``: the object-recall task (:mod:`~detic_memory.evaluation.object_recall`), when the stream has
   ground truth;
-- ``summary.json``: frames, seconds, frames per second, what was written, and for a stream that leaves frames out
-  (a ROS bag: frames without a depth partner or a pose) the counts it skipped (``skipped``).
+- ``summary.json``: frames run (``frames``) and read (``frames_read``: with the skipped ones), seconds, frames per
+  second, what was written, the frames skipped by reason (``skipped``: a bag's frames without a depth partner or a
+  pose, and the frames that could not be used, by :data:`~detic_memory.data.streams.BAD_FRAME_KINDS` kind or
+  ``invalid_frame``), and for a run that stopped before the end why (``stopped``) or for a resumed one where it
+  resumed (``resumed_at``);
+- ``run_args.json`` (``tools/run_stream.py``): the run's arguments and working folder, for ``--resume``;
+- ``checkpoint/`` while a run with autosaves is not finished: ``frames.jsonl``, one JSON line per frame run (its
+  detections, COCO image and annotations, and the detections and ground truth the scores at the end need), appended
+  as the run goes, and ``checkpoint.pth``, the last save: the memory of every stream with its episode, the
+  predictor's frame counters, the states of the model's random generators, the position in the stream, the counts
+  and seconds so far, the video files written, and the journal's length at the save. The journal is on disk before
+  the checkpoint naming its length replaces the last one (one atomic rename), so a crash at any point leaves the
+  last checkpoint whole; a resumed run cuts the journal to that length, rebuilds the results from it and goes on
+  with the next frame, and the memory and outputs it ends with are those of the run never interrupted (bit for bit,
+  on the same device and threads). The overlays written stay (those after the checkpoint are written again, the
+  same); the video of the frames after it is ``run_resumed_at_<frames done>.mp4`` (``.gif``), the parts listed in
+  ``summary.json`` (``video_parts``): a video cut by a kill may be unplayable (an MP4 is finished, a GIF written,
+  on close), one of a run stopped by SIGINT / SIGTERM or a bad frame is closed. The folder is removed when the run
+  finishes.
 """
+import json
 import os
+import shutil
+import signal
+import sys
+import threading
 import time
 from itertools import islice
 from typing import Dict, List, Optional
@@ -31,10 +53,10 @@ import numpy as np
 import torch
 
 from ..data.coco_results import CocoDetections
-from ..data.streams import RecordedStream
+from ..data.streams import BadFrame, RecordedStream, load_checked
 from ..evaluation.embodied_ap50 import evaluate_ap50
 from ..evaluation.object_recall import object_recall
-from ..io import atomic_write_json
+from ..io import atomic_write, atomic_write_json
 from ..modeling.object_embeddings import text_embeddings
 from ..predictor import EmbodiedPredictor
 from ..semantic_map import OBJECT_MEMORY_KINDS
@@ -42,9 +64,15 @@ from ..visualization import add_title, draw_instances, legend_image, memory_cell
 from ..vocabulary import Vocabulary, dataset_class_names
 from .maps import export_memory_map, has_semantic_map
 
-__all__ = ["run_stream", "VideoWriter"]
+__all__ = ["run_stream", "VideoWriter", "RunStopped", "read_checkpoint", "checkpoint_folder", "ON_BAD_FRAME"]
 
 PANEL_HEIGHT = 240
+CHECKPOINT_DIR = "checkpoint"
+CHECKPOINT_FILE = "checkpoint.pth"
+JOURNAL_FILE = "frames.jsonl"
+ON_BAD_FRAME = ("skip", "stop")
+_CHECKPOINT_FORMAT = "detic_memory.run_stream.checkpoint"
+_CHECKPOINT_VERSION = 1
 
 
 def _fit(picture: np.ndarray, height: int, width: Optional[int] = None) -> np.ndarray:
@@ -158,15 +186,124 @@ def _ap50(recall_frames, names) -> Optional[float]:
     return None if ap != ap else round(ap, 3)
 
 
+class RunStopped(RuntimeError):
+    """:func:`run_stream` stopped before the stream's end, with its outputs so far written (and, with autosaves, a
+    checkpoint to resume from): a bad frame with ``on_bad_frame="stop"`` (``exit_code`` 1), or SIGINT / SIGTERM
+    (``exit_code`` 128 + the signal's number). ``summary``: the run's summary (its ``stopped`` says why)."""
+
+    def __init__(self, message: str, exit_code: int, summary: Dict):
+        super().__init__(message)
+        self.exit_code, self.summary = exit_code, summary
+
+
+def checkpoint_folder(output: str) -> str:
+    """Where the run writing ``output`` keeps its checkpoint (``checkpoint.pth``) and journal (``frames.jsonl``)."""
+    return os.path.join(output, CHECKPOINT_DIR)
+
+
+def read_checkpoint(output: str) -> Optional[Dict]:
+    """The last checkpoint of the run writing ``output``, or None where there is none (the run finished, was not
+    asked to autosave, or stopped before its first save). Its ``path`` says where it was read from."""
+    path = os.path.join(checkpoint_folder(output), CHECKPOINT_FILE)
+    if not os.path.isfile(path):
+        return None
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # unpickling errors have many types
+        raise ValueError(f"{path}: cannot be read as a run_stream checkpoint ({e})") from e
+    if not isinstance(data, dict) or data.get("format") != _CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not a run_stream checkpoint (missing format '{_CHECKPOINT_FORMAT}')")
+    if data.get("version") != _CHECKPOINT_VERSION:
+        raise ValueError(f"{path}: checkpoint version {data.get('version')!r}, expected {_CHECKPOINT_VERSION}")
+    data["path"] = path
+    return data
+
+
+class _Journal:
+    """``checkpoint/frames.jsonl``: one JSON line per frame run, appended as the run goes (``n``: its position in the
+    stream; ``detections``: its COCO results; ``image`` and ``annotations``: its entries of the COCO file; ``truth``:
+    its detections and ground truth for the scores at the end, or null). A checkpoint records how many of its bytes
+    it covers: what lies beyond was written after the save, and a resumed run cuts it off and writes it again."""
+
+    def __init__(self, path: str, keep: Optional[int] = None):
+        self.path = path
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        if keep is None:
+            self._file = open(path, "wb")
+            return
+        size = os.path.getsize(path) if os.path.isfile(path) else -1
+        if size < keep:
+            raise ValueError(f"{path}: {max(size, 0)} bytes, but the checkpoint covers {keep}: not the journal of the "
+                             "checkpoint's run")
+        self._file = open(path, "r+b")
+        self._file.truncate(keep)
+        self._file.seek(keep)
+
+    @staticmethod
+    def read(path: str, nbytes: int) -> List[Dict]:
+        with open(path, "rb") as f:
+            data = f.read(nbytes)
+        if len(data) < nbytes:
+            raise ValueError(f"{path}: {len(data)} bytes, but the checkpoint covers {nbytes}")
+        return [json.loads(line) for line in data.splitlines() if line]
+
+    def add(self, record: Dict) -> None:
+        self._file.write(json.dumps(record).encode() + b"\n")
+
+    def sync(self) -> int:
+        """Everything added on disk; returns the journal's length in bytes."""
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        return self._file.tell()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def _truth_record(boxes, scores, classes, gt_boxes, gt_classes) -> Dict:
+    return {"boxes": boxes.tolist(), "scores": scores.tolist(), "classes": classes.tolist(),
+            "gt_boxes": np.asarray(gt_boxes, dtype=np.float64).reshape(-1, 4).tolist(),
+            "gt_classes": np.asarray(gt_classes, dtype=np.int64).reshape(-1).tolist()}
+
+
+def _truth_frame(record: Dict) -> Dict:
+    """A recall frame from its journal record (JSON floats read back exactly)."""
+    return {"boxes": np.array(record["boxes"], dtype=np.float64).reshape(-1, 4),
+            "scores": np.array(record["scores"], dtype=np.float64).reshape(-1),
+            "classes": np.array(record["classes"], dtype=np.int64).reshape(-1),
+            "gt_boxes": np.array(record["gt_boxes"], dtype=np.float64).reshape(-1, 4),
+            "gt_classes": np.array(record["gt_classes"], dtype=np.int64).reshape(-1)}
+
+
+def _frame_counter(predictor, stream_id) -> int:
+    """How many frames of ``stream_id`` went into the model (an EmbodiedPredictor counts them; 0 otherwise)."""
+    return getattr(predictor, "_frame_index", {}).get(stream_id, 0)
+
+
 def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
                video: bool = True, overlays: bool = True, max_frames: int = 0, recall_episode_length: int = 100,
-               progress: bool = True, say=print) -> Dict:
+               progress: bool = True, say=print, autosave_every: int = 0, on_bad_frame: str = "skip",
+               resume: Optional[Dict] = None) -> Dict:
     """Run ``predictor`` over ``stream`` (every frame, or the first ``max_frames``, in the order iterating it gives:
     a stream read lazily, such as a ROS bag's, is read once); write the outputs listed in the
     module's documentation under ``output``; return the summary. ``stream_id``: the memory every frame reads and
     writes (default: each frame's scene id); name the place, and load the memory of an earlier visit into the
     predictor under that id, to continue it. ``predictor``: an :class:`EmbodiedPredictor`, or a
-    :class:`~detic_memory.predictor.BasePredictor` (no memory: no memory map or file)."""
+    :class:`~detic_memory.predictor.BasePredictor` (no memory: no memory map or file).
+
+    ``on_bad_frame``: a frame that cannot be used (:func:`~detic_memory.data.streams.load_checked`'s kinds, or
+    ``invalid_frame``: the predictor refused its input) is ``"skip"``-ped (one warning line on stderr, counted by kind
+    in the summary's ``skipped``; nothing of it reaches the memory), or ``"stop"``-s the run: the outputs so far are
+    written and :class:`RunStopped` (exit code 1) names the frame.
+
+    ``autosave_every``: every that many frames of the stream (skipped ones too) a checkpoint is saved, and on SIGINT
+    or SIGTERM the run saves one after the frame in progress, writes its outputs so far and raises
+    :class:`RunStopped` (exit code 128 + the signal's; a second signal exits at once). ``resume``: a checkpoint
+    (:func:`read_checkpoint`) of this run, the predictor built as it was: the run goes on after its last frame."""
+    if on_bad_frame not in ON_BAD_FRAME:
+        raise ValueError(f"on_bad_frame={on_bad_frame!r}: expected one of {ON_BAD_FRAME}")
+    if autosave_every < 0:
+        raise ValueError(f"autosave_every={autosave_every}: expected 0 (no checkpoints) or a number of frames")
     has_memory = isinstance(predictor, EmbodiedPredictor)
     os.makedirs(output, exist_ok=True)
     if overlays:
@@ -175,73 +312,202 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
     total = min(len(stream), max_frames) if max_frames else len(stream)
     if not total:
         raise ValueError(f"{stream.source}: the stream has no frames")
-    writer = VideoWriter(os.path.join(output, "run")) if video else None
-    # boxes drawn: those the memory would write (tau_s), or the paper's 0.3 for a model without memory
-    min_score = float(predictor.cfg.MODEL.MEMORY.SCORE_THRESH) if has_memory else 0.3
+    folder = checkpoint_folder(output)
+    journal_path = os.path.join(folder, JOURNAL_FILE)
     results, recall_frames, seen_classes = [], [], set()
     coco = CocoDetections(names, description=f"detections of run_stream on {stream.source}")
+    bad: Dict[str, int] = {}
+    run = {"frames": 0, "seconds": 0.0, "detect_seconds": 0.0, "last_scene": None, "videos": []}
+    start = 0
+    if resume is not None:
+        where = resume.get("path", "the checkpoint")
+        if resume["source"] != stream.source or resume["frames_in_stream"] != len(stream) or resume["total"] != total:
+            raise ValueError(f"{where}: a run over {resume['total']} of the {resume['frames_in_stream']} frames of "
+                             f"{resume['source']}; this one is over {total} of the {len(stream)} of {stream.source}")
+        start = int(resume["position"])
+        run.update({key: resume[key] for key in run})
+        run["videos"] = list(run["videos"])
+        bad.update({k: int(v) for k, v in resume["skipped"].items()})
+        seen_classes.update(int(c) for c in resume["seen_classes"])
+        for record in _Journal.read(journal_path, int(resume["journal_bytes"])):
+            results += record["detections"]
+            coco.images.append(record["image"])
+            coco.annotations += record["annotations"]
+            if record["truth"] is not None:
+                recall_frames.append(_truth_frame(record["truth"]))
+        if has_memory:
+            predictor.load_run_state(resume["run_state"], source=where)
+    elif os.path.isdir(folder):
+        shutil.rmtree(folder)  # an earlier run's checkpoint, in this output folder: not this run's
+    checkpointing = autosave_every > 0
+    journal = _Journal(journal_path, int(resume["journal_bytes"]) if resume is not None else None) \
+        if checkpointing else None
+    stem = "run" if start == 0 else f"run_resumed_at_{start:06d}"
+    writer = VideoWriter(os.path.join(output, stem)) if video else None
+    # boxes drawn: those the memory would write (tau_s), or the paper's 0.3 for a model without memory
+    min_score = float(predictor.cfg.MODEL.MEMORY.SCORE_THRESH) if has_memory else 0.3
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=total, desc="run stream", unit="frame")
-    start = time.perf_counter()
-    detect_seconds = 0.0
-    count, last_scene = 0, None
-    for n, frame in enumerate(islice(stream, total)):
-        rgb, depth = frame.load()
-        count, last_scene = n + 1, frame.scene_id
-        sid = stream_id if stream_id is not None else frame.scene_id
-        t0 = time.perf_counter()
-        instances = predictor(rgb, depth, frame.intrinsics, frame.pose, stream_id=sid, episode_id=frame.episode_id)
-        detect_seconds += time.perf_counter() - t0
-        instances = instances.to("cpu")
-        boxes = instances.pred_boxes.tensor.numpy().astype(np.float64)
-        scores = instances.scores.numpy().astype(np.float64)
-        classes = instances.pred_classes.numpy().astype(np.int64)
-        xywh = np.concatenate([boxes[:, :2], boxes[:, 2:] - boxes[:, :2]], axis=1)
-        results += [{"image_id": n + 1, "file_name": frame.name, "category_id": int(c) + 1,
-                     "bbox": [round(float(v), 2) for v in b], "score": round(float(s), 5)}
-                    for b, c, s in zip(xywh, classes, scores)]
-        coco.add(n + 1, frame.name, rgb.shape[0], rgb.shape[1], instances)
-        if frame.gt_boxes is not None:
-            recall_frames.append({"boxes": boxes, "scores": scores, "classes": classes,
-                                  "gt_boxes": frame.gt_boxes, "gt_classes": frame.gt_classes})
-        if overlays or writer is not None:
-            picture = draw_instances(rgb, instances, names, min_score=min_score, title=f"{n + 1}/{total} {frame.name}")
-            if overlays:
-                from PIL import Image
+        bar = tqdm(total=total, initial=start, desc="run stream", unit="frame")
 
-                Image.fromarray(picture).save(os.path.join(output, "overlays", f"{n:06d}.jpg"), quality=90)
-            if writer is not None:
-                drawn = _memory_map(predictor, sid)
-                panel = _fit(picture, PANEL_HEIGHT)
-                if drawn is not None:
-                    cells, labels = drawn
-                    seen_classes.update(labels[labels >= 0].tolist())
-                    map_panel = _fit(semantic_map_image(cells, labels), PANEL_HEIGHT, PANEL_HEIGHT)
-                else:
-                    map_panel = np.zeros((PANEL_HEIGHT, PANEL_HEIGHT, 3), dtype=np.uint8)
-                writer.add(np.concatenate([panel, map_panel], axis=1))
+    def warn(message: str) -> None:
         if bar is not None:
-            bar.update(1)
-            bar.set_postfix(fps=f"{(n + 1) / max(time.perf_counter() - start, 1e-9):.2f}")
-    if bar is not None:
-        bar.close()
-    seconds = time.perf_counter() - start
-    summary = {"source": stream.source, "kind": stream.kind, "frames": count, "seconds": round(seconds, 3),
-               "frames_per_second": round(count / max(seconds, 1e-9), 3),
-               "detector_frames_per_second": round(count / max(detect_seconds, 1e-9), 3),
+            bar.write(message, file=sys.stderr)
+        else:
+            print(message, file=sys.stderr)
+
+    caught: List[int] = []
+    handlers = {}
+    if checkpointing and threading.current_thread() is threading.main_thread():
+        def on_signal(signum, _frame):
+            if caught:  # a second signal: out at once (the last checkpoint stands)
+                raise SystemExit(128 + signum)
+            caught.append(signum)
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            handlers[sig] = signal.signal(sig, on_signal)
+    started = time.perf_counter()
+
+    def save(position: int) -> None:
+        """The checkpoint after ``position`` frames: the journal on disk first, the checkpoint naming its length
+        last (one atomic rename), so that a crash at any point leaves the previous checkpoint whole."""
+        nbytes = journal.sync()
+        if has_memory:
+            predictor.save_memory(os.path.join(output, "memory.pth"))
+        videos = run["videos"] + ([os.path.basename(writer.path)] if writer is not None and writer.path else [])
+        data = {"format": _CHECKPOINT_FORMAT, "version": _CHECKPOINT_VERSION, "source": stream.source,
+                "frames_in_stream": len(stream), "total": total, "position": position, "frames": run["frames"],
+                "skipped": dict(bad), "seconds": run["seconds"] + time.perf_counter() - started,
+                "detect_seconds": run["detect_seconds"], "last_scene": run["last_scene"],
+                "seen_classes": sorted(seen_classes), "videos": videos, "journal_bytes": nbytes,
+                "run_state": predictor.run_state() if has_memory else None}
+        atomic_write(os.path.join(folder, CHECKPOINT_FILE), lambda f: torch.save(data, f))
+
+    try:
+        position, saved_at, stopped = start, start if resume is not None else None, None
+        for n, frame in enumerate(islice(stream, start, total), start):
+            sid = stream_id if stream_id is not None else frame.scene_id
+            problem, instances = None, None
+            try:
+                rgb, depth = load_checked(frame)
+            except BadFrame as e:
+                problem = (e.kind, str(e))
+            if problem is None:
+                counted = _frame_counter(predictor, sid)
+                t0 = time.perf_counter()
+                try:
+                    instances = predictor(rgb, depth, frame.intrinsics, frame.pose, stream_id=sid,
+                                          episode_id=frame.episode_id)
+                except ValueError as e:
+                    if _frame_counter(predictor, sid) != counted:
+                        raise  # raised inside the model (its memory possibly written): not a refused input
+                    problem = ("invalid_frame", f"{frame.name}: {e}")
+                run["detect_seconds"] += time.perf_counter() - t0
+            if problem is not None:
+                kind, message = problem
+                if on_bad_frame == "stop":
+                    stopped = (f"stopped at frame {n + 1} of {total}, {frame.name} ({kind}): {message}", 1)
+                    break
+                bad[kind] = bad.get(kind, 0) + 1
+                warn(f"[run_stream] WARNING: skipped frame {n + 1} of {total} ({kind}): {message}")
+            else:
+                instances = instances.to("cpu")
+                run["frames"] += 1
+                run["last_scene"] = frame.scene_id
+                boxes = instances.pred_boxes.tensor.numpy().astype(np.float64)
+                scores = instances.scores.numpy().astype(np.float64)
+                classes = instances.pred_classes.numpy().astype(np.int64)
+                xywh = np.concatenate([boxes[:, :2], boxes[:, 2:] - boxes[:, :2]], axis=1)
+                mine = [{"image_id": n + 1, "file_name": frame.name, "category_id": int(c) + 1,
+                         "bbox": [round(float(v), 2) for v in b], "score": round(float(s), 5)}
+                        for b, c, s in zip(xywh, classes, scores)]
+                results += mine
+                first = len(coco.annotations)
+                coco.add(n + 1, frame.name, rgb.shape[0], rgb.shape[1], instances)
+                truth = None
+                if frame.gt_boxes is not None:
+                    recall_frames.append({"boxes": boxes, "scores": scores, "classes": classes,
+                                          "gt_boxes": frame.gt_boxes, "gt_classes": frame.gt_classes})
+                    truth = _truth_record(boxes, scores, classes, frame.gt_boxes, frame.gt_classes)
+                if journal is not None:
+                    journal.add({"n": n, "detections": mine, "image": coco.images[-1],
+                                 "annotations": coco.annotations[first:], "truth": truth})
+                if overlays or writer is not None:
+                    picture = draw_instances(rgb, instances, names, min_score=min_score,
+                                             title=f"{n + 1}/{total} {frame.name}")
+                    if overlays:
+                        from PIL import Image
+
+                        Image.fromarray(picture).save(os.path.join(output, "overlays", f"{n:06d}.jpg"), quality=90)
+                    if writer is not None:
+                        drawn = _memory_map(predictor, sid)
+                        panel = _fit(picture, PANEL_HEIGHT)
+                        if drawn is not None:
+                            cells, labels = drawn
+                            seen_classes.update(labels[labels >= 0].tolist())
+                            map_panel = _fit(semantic_map_image(cells, labels), PANEL_HEIGHT, PANEL_HEIGHT)
+                        else:
+                            map_panel = np.zeros((PANEL_HEIGHT, PANEL_HEIGHT, 3), dtype=np.uint8)
+                        writer.add(np.concatenate([panel, map_panel], axis=1))
+            position = n + 1
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(fps=f"{(position - start) / max(time.perf_counter() - started, 1e-9):.2f}")
+            if caught:
+                stopped = (f"interrupted by {signal.Signals(caught[0]).name} after frame {position} of {total}",
+                           128 + caught[0])
+                break
+            if checkpointing and position % autosave_every == 0:
+                save(position)
+                saved_at = position
+        if bar is not None:
+            bar.close()
+        complete = stopped is None and position >= total
+        if checkpointing and not complete and saved_at != position:
+            save(position)
+        summary = _finish(predictor, stream, output, names, stream_id, run, time.perf_counter() - started,
+                          position, results, coco, recall_frames, bad, writer, overlays, recall_episode_length, start)
+        if stopped is not None:
+            summary["stopped"] = stopped[0]
+        atomic_write_json(os.path.join(output, "summary.json"), summary)
+        if journal is not None:
+            journal.close()
+        if complete and os.path.isdir(folder):
+            shutil.rmtree(folder)  # the outputs are whole: nothing to resume
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+    if stopped is not None:
+        saved = f"; a checkpoint after frame {position} is saved" if checkpointing else ""
+        raise RunStopped(stopped[0] + saved, stopped[1], summary)
+    return summary
+
+
+def _finish(predictor, stream, output, names, stream_id, run, seconds, position, results, coco, recall_frames, bad,
+            writer, overlays, recall_episode_length, start) -> Dict:
+    """Write the run's outputs (all but summary.json) and return its summary."""
+    has_memory = isinstance(predictor, EmbodiedPredictor)
+    count = run["frames"]
+    seconds = run["seconds"] + seconds
+    summary = {"source": stream.source, "kind": stream.kind, "frames": count, "frames_read": position,
+               "seconds": round(seconds, 3), "frames_per_second": round(count / max(seconds, 1e-9), 3),
+               "detector_frames_per_second": round(count / max(run["detect_seconds"], 1e-9), 3),
                "detections": len(results), "written": {}}
+    if start:
+        summary["resumed_at"] = start
     skipped = getattr(stream, "skipped", None)
-    if skipped is not None:
-        summary["skipped"] = {k: int(v) for k, v in skipped.items()}
+    if skipped is not None or bad:
+        summary["skipped"] = {k: int(v) for k, v in (skipped or {}).items()}
+        for kind, n in bad.items():
+            summary["skipped"][kind] = summary["skipped"].get(kind, 0) + n
     atomic_write_json(os.path.join(output, "detections.json"), results)
     summary["written"]["detections"] = "detections.json"
     coco.write(os.path.join(output, "detections_coco.json"))
     summary["written"]["detections_coco"] = "detections_coco.json"
-    last_sid = stream_id if stream_id is not None else last_scene
-    drawn = _memory_map(predictor, last_sid)
+    last_sid = stream_id if stream_id is not None else run["last_scene"]
+    drawn = _memory_map(predictor, last_sid) if last_sid is not None else None
     if drawn is not None:
         from PIL import Image
 
@@ -262,7 +528,12 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
     if overlays:
         summary["written"]["overlays"] = "overlays/"
     if writer is not None:
-        summary["written"]["video"] = os.path.basename(writer.close())
+        path = writer.close()
+        parts = list(dict.fromkeys(run["videos"] + ([os.path.basename(path)] if path is not None else [])))
+        if parts:
+            summary["written"]["video"] = parts[-1]
+        if len(parts) > 1:
+            summary["written"]["video_parts"] = parts
     vocabulary = getattr(predictor, "vocabulary", None)
     summary["vocabulary"] = vocabulary.describe() if vocabulary is not None else {"names": names, "source": "config"}
     # ground truth is in the stream's classes: scored when the run's vocabulary names all of them (by name; detections
@@ -283,5 +554,4 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
         summary["written"]["recall"] = "recall.json"
         summary["recall"] = {k: recall["overall"][k] for k in ("precision", "recall", "accuracy")}
         summary["ap50"] = _ap50(recall_frames, names)
-    atomic_write_json(os.path.join(output, "summary.json"), summary)
     return summary
