@@ -438,16 +438,23 @@ def main(argv=None):
                          "memory after the warm-up and at the end, the memory's own bytes, per-frame time drift")
     ap.add_argument("--soak-period", type=int, default=200, help="frames of one lap of the soak's loop")
     ap.add_argument("--soak-weights", default="", help="the soak detector's weights (default random)")
+    ap.add_argument("--soak-opts", nargs="*", default=[], metavar="KEY VALUE",
+                    help="config overrides of the soak's detector, e.g. MODEL.MEMORY.MAX_CELLS 4000 (a bounded map "
+                         "that evicts all along)")
     args = ap.parse_args(argv)
     if args.soak:
         from embodied_bench.soak import SOAK_DESCRIPTION, run_soak
 
         command = " ".join(["tools/benchmark_memory.py", "--soak", str(args.soak)]
                            + (["--soak-period", str(args.soak_period)] if args.soak_period != 200 else [])
+                           + (["--soak-opts", *args.soak_opts] if args.soak_opts else [])
                            + (["--json", args.json] if args.json else []))
-        figures = dict(experiment="soak", kind="soak", rows=[], command=command, commit=git_commit(),
-                       description=SOAK_DESCRIPTION,
-                       **run_soak(args.soak, period=args.soak_period, weights=args.soak_weights, device=args.device))
+        name = "soak_bounded" if args.soak_opts else "soak"
+        figures = dict(experiment=name, kind="soak", rows=[], command=command, commit=git_commit(),
+                       description=SOAK_DESCRIPTION + (f" Here with {' '.join(args.soak_opts)}." if args.soak_opts
+                                                        else ""),
+                       **run_soak(args.soak, period=args.soak_period, weights=args.soak_weights, device=args.device,
+                                  opts=args.soak_opts))
         print(json.dumps(figures))
         if args.json:
             write_json(args.json, figures)
