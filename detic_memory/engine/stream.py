@@ -39,7 +39,6 @@ Outputs under the output folder:
   on close), one of a run stopped by SIGINT / SIGTERM or a bad frame is closed. The folder is removed when the run
   finishes.
 """
-import json
 import os
 import shutil
 import signal
@@ -56,84 +55,20 @@ from ..data.coco_results import CocoDetections
 from ..data.streams import BadFrame, RecordedStream, load_checked
 from ..evaluation.embodied_ap50 import evaluate_ap50
 from ..evaluation.object_recall import object_recall
-from ..io import atomic_write, atomic_write_json
+from ..io import atomic_write_json
 from ..modeling.object_embeddings import text_embeddings
 from ..predictor import EmbodiedPredictor
 from ..semantic_map import OBJECT_MEMORY_KINDS
 from ..visualization import add_title, draw_instances, legend_image, memory_cell_classes, semantic_map_image
 from ..vocabulary import Vocabulary, dataset_class_names
 from .maps import export_memory_map, has_semantic_map
+from .run_checkpoint import (JOURNAL_FILE, RunJournal, RunStopped, checkpoint_folder, read_checkpoint, truth_frame,
+                             truth_record, write_checkpoint)
+from .video import PANEL_HEIGHT, VideoWriter, fit_picture
 
 __all__ = ["run_stream", "VideoWriter", "RunStopped", "read_checkpoint", "checkpoint_folder", "ON_BAD_FRAME"]
 
-PANEL_HEIGHT = 240
-CHECKPOINT_DIR = "checkpoint"
-CHECKPOINT_FILE = "checkpoint.pth"
-JOURNAL_FILE = "frames.jsonl"
 ON_BAD_FRAME = ("skip", "stop")
-_CHECKPOINT_FORMAT = "detic_memory.run_stream.checkpoint"
-_CHECKPOINT_VERSION = 1
-
-
-def _fit(picture: np.ndarray, height: int, width: Optional[int] = None) -> np.ndarray:
-    """``picture`` scaled to ``height`` rows, keeping its aspect (enlarged: nearest; shrunk: box filter, so text
-    stays legible), then padded (black) to ``width``."""
-    from PIL import Image
-
-    h, w = picture.shape[:2]
-    new_h, new_w = height, max(1, int(round(w * height / h)))
-    if width is not None and new_w > width:
-        new_h, new_w = max(1, int(round(h * width / w))), width
-    resample = Image.NEAREST if new_h >= h else Image.BOX
-    out = np.asarray(Image.fromarray(picture).resize((new_w, new_h), resample))
-    width = width or new_w
-    canvas = np.zeros((height, width, 3), dtype=np.uint8)
-    canvas[: out.shape[0], : out.shape[1]] = out
-    return canvas
-
-
-class VideoWriter:
-    """Frames (H x W x 3 uint8, all one size) to an MP4 (OpenCV's encoder) or, where none opens, an animated GIF."""
-
-    def __init__(self, stem: str, fps: float = 10.0):
-        self.stem, self.fps = stem, fps
-        self._mp4 = None
-        self._gif: List[np.ndarray] = []
-        self.path: Optional[str] = None
-
-    def add(self, frame: np.ndarray) -> None:
-        if self._mp4 is None and not self._gif and self.path is None:
-            self._open(frame.shape[1], frame.shape[0])
-        if self._mp4 is not None:
-            self._mp4.write(np.ascontiguousarray(frame[:, :, ::-1]))
-        else:
-            self._gif.append(frame)
-
-    def _open(self, width: int, height: int) -> None:
-        try:
-            import cv2
-
-            writer = cv2.VideoWriter(self.stem + ".mp4", cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (width, height))
-            if writer.isOpened():
-                self._mp4, self.path = writer, self.stem + ".mp4"
-                return
-            writer.release()
-        except ImportError:
-            pass
-        self.path = self.stem + ".gif"
-
-    def close(self) -> Optional[str]:
-        if self._mp4 is not None:
-            self._mp4.release()
-        elif self._gif:
-            from PIL import Image
-
-            frames = [Image.fromarray(f) for f in self._gif]
-            tmp = self.path + ".tmp"
-            frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:],
-                           duration=int(1000 / self.fps), loop=0)
-            os.replace(tmp, self.path)
-        return self.path
 
 
 def _memory_map(predictor, stream_id) -> Optional[tuple]:
@@ -184,95 +119,6 @@ def _ap50(recall_frames, names) -> Optional[float]:
                         "category_id": int(c)} for b, s, c in zip(r["boxes"], r["scores"], r["classes"])]
     ap = evaluate_ap50(images, detections, names, stages=())["AP50"]
     return None if ap != ap else round(ap, 3)
-
-
-class RunStopped(RuntimeError):
-    """:func:`run_stream` stopped before the stream's end, with its outputs so far written (and, with autosaves, a
-    checkpoint to resume from): a bad frame with ``on_bad_frame="stop"`` (``exit_code`` 1), or SIGINT / SIGTERM
-    (``exit_code`` 128 + the signal's number). ``summary``: the run's summary (its ``stopped`` says why)."""
-
-    def __init__(self, message: str, exit_code: int, summary: Dict):
-        super().__init__(message)
-        self.exit_code, self.summary = exit_code, summary
-
-
-def checkpoint_folder(output: str) -> str:
-    """Where the run writing ``output`` keeps its checkpoint (``checkpoint.pth``) and journal (``frames.jsonl``)."""
-    return os.path.join(output, CHECKPOINT_DIR)
-
-
-def read_checkpoint(output: str) -> Optional[Dict]:
-    """The last checkpoint of the run writing ``output``, or None where there is none (the run finished, was not
-    asked to autosave, or stopped before its first save). Its ``path`` says where it was read from."""
-    path = os.path.join(checkpoint_folder(output), CHECKPOINT_FILE)
-    if not os.path.isfile(path):
-        return None
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # unpickling errors have many types
-        raise ValueError(f"{path}: cannot be read as a run_stream checkpoint ({e})") from e
-    if not isinstance(data, dict) or data.get("format") != _CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not a run_stream checkpoint (missing format '{_CHECKPOINT_FORMAT}')")
-    if data.get("version") != _CHECKPOINT_VERSION:
-        raise ValueError(f"{path}: checkpoint version {data.get('version')!r}, expected {_CHECKPOINT_VERSION}")
-    data["path"] = path
-    return data
-
-
-class _Journal:
-    """``checkpoint/frames.jsonl``: one JSON line per frame run, appended as the run goes (``n``: its position in the
-    stream; ``detections``: its COCO results; ``image`` and ``annotations``: its entries of the COCO file; ``truth``:
-    its detections and ground truth for the scores at the end, or null). A checkpoint records how many of its bytes
-    it covers: what lies beyond was written after the save, and a resumed run cuts it off and writes it again."""
-
-    def __init__(self, path: str, keep: Optional[int] = None):
-        self.path = path
-        os.makedirs(os.path.dirname(path), exist_ok=True)
-        if keep is None:
-            self._file = open(path, "wb")
-            return
-        size = os.path.getsize(path) if os.path.isfile(path) else -1
-        if size < keep:
-            raise ValueError(f"{path}: {max(size, 0)} bytes, but the checkpoint covers {keep}: not the journal of the "
-                             "checkpoint's run")
-        self._file = open(path, "r+b")
-        self._file.truncate(keep)
-        self._file.seek(keep)
-
-    @staticmethod
-    def read(path: str, nbytes: int) -> List[Dict]:
-        with open(path, "rb") as f:
-            data = f.read(nbytes)
-        if len(data) < nbytes:
-            raise ValueError(f"{path}: {len(data)} bytes, but the checkpoint covers {nbytes}")
-        return [json.loads(line) for line in data.splitlines() if line]
-
-    def add(self, record: Dict) -> None:
-        self._file.write(json.dumps(record).encode() + b"\n")
-
-    def sync(self) -> int:
-        """Everything added on disk; returns the journal's length in bytes."""
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        return self._file.tell()
-
-    def close(self) -> None:
-        self._file.close()
-
-
-def _truth_record(boxes, scores, classes, gt_boxes, gt_classes) -> Dict:
-    return {"boxes": boxes.tolist(), "scores": scores.tolist(), "classes": classes.tolist(),
-            "gt_boxes": np.asarray(gt_boxes, dtype=np.float64).reshape(-1, 4).tolist(),
-            "gt_classes": np.asarray(gt_classes, dtype=np.int64).reshape(-1).tolist()}
-
-
-def _truth_frame(record: Dict) -> Dict:
-    """A recall frame from its journal record (JSON floats read back exactly)."""
-    return {"boxes": np.array(record["boxes"], dtype=np.float64).reshape(-1, 4),
-            "scores": np.array(record["scores"], dtype=np.float64).reshape(-1),
-            "classes": np.array(record["classes"], dtype=np.int64).reshape(-1),
-            "gt_boxes": np.array(record["gt_boxes"], dtype=np.float64).reshape(-1, 4),
-            "gt_classes": np.array(record["gt_classes"], dtype=np.int64).reshape(-1)}
 
 
 def _frame_counter(predictor, stream_id) -> int:
@@ -329,18 +175,18 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
         run["videos"] = list(run["videos"])
         bad.update({k: int(v) for k, v in resume["skipped"].items()})
         seen_classes.update(int(c) for c in resume["seen_classes"])
-        for record in _Journal.read(journal_path, int(resume["journal_bytes"])):
+        for record in RunJournal.read(journal_path, int(resume["journal_bytes"])):
             results += record["detections"]
             coco.images.append(record["image"])
             coco.annotations += record["annotations"]
             if record["truth"] is not None:
-                recall_frames.append(_truth_frame(record["truth"]))
+                recall_frames.append(truth_frame(record["truth"]))
         if has_memory:
             predictor.load_run_state(resume["run_state"], source=where)
     elif os.path.isdir(folder):
         shutil.rmtree(folder)  # an earlier run's checkpoint, in this output folder: not this run's
     checkpointing = autosave_every > 0
-    journal = _Journal(journal_path, int(resume["journal_bytes"]) if resume is not None else None) \
+    journal = RunJournal(journal_path, int(resume["journal_bytes"]) if resume is not None else None) \
         if checkpointing else None
     stem = "run" if start == 0 else f"run_resumed_at_{start:06d}"
     writer = VideoWriter(os.path.join(output, stem)) if video else None
@@ -377,13 +223,13 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
         if has_memory:
             predictor.save_memory(os.path.join(output, "memory.pth"))
         videos = run["videos"] + ([os.path.basename(writer.path)] if writer is not None and writer.path else [])
-        data = {"format": _CHECKPOINT_FORMAT, "version": _CHECKPOINT_VERSION, "source": stream.source,
+        data = {"source": stream.source,
                 "frames_in_stream": len(stream), "total": total, "position": position, "frames": run["frames"],
                 "skipped": dict(bad), "seconds": run["seconds"] + time.perf_counter() - started,
                 "detect_seconds": run["detect_seconds"], "last_scene": run["last_scene"],
                 "seen_classes": sorted(seen_classes), "videos": videos, "journal_bytes": nbytes,
                 "run_state": predictor.run_state() if has_memory else None}
-        atomic_write(os.path.join(folder, CHECKPOINT_FILE), lambda f: torch.save(data, f))
+        write_checkpoint(output, data)
 
     try:
         position, saved_at, stopped = start, start if resume is not None else None, None
@@ -430,7 +276,7 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
                 if frame.gt_boxes is not None:
                     recall_frames.append({"boxes": boxes, "scores": scores, "classes": classes,
                                           "gt_boxes": frame.gt_boxes, "gt_classes": frame.gt_classes})
-                    truth = _truth_record(boxes, scores, classes, frame.gt_boxes, frame.gt_classes)
+                    truth = truth_record(boxes, scores, classes, frame.gt_boxes, frame.gt_classes)
                 if journal is not None:
                     journal.add({"n": n, "detections": mine, "image": coco.images[-1],
                                  "annotations": coco.annotations[first:], "truth": truth})
@@ -443,11 +289,11 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
                         Image.fromarray(picture).save(os.path.join(output, "overlays", f"{n:06d}.jpg"), quality=90)
                     if writer is not None:
                         drawn = _memory_map(predictor, sid)
-                        panel = _fit(picture, PANEL_HEIGHT)
+                        panel = fit_picture(picture, PANEL_HEIGHT)
                         if drawn is not None:
                             cells, labels = drawn
                             seen_classes.update(labels[labels >= 0].tolist())
-                            map_panel = _fit(semantic_map_image(cells, labels), PANEL_HEIGHT, PANEL_HEIGHT)
+                            map_panel = fit_picture(semantic_map_image(cells, labels), PANEL_HEIGHT, PANEL_HEIGHT)
                         else:
                             map_panel = np.zeros((PANEL_HEIGHT, PANEL_HEIGHT, 3), dtype=np.uint8)
                         writer.add(np.concatenate([panel, map_panel], axis=1))
