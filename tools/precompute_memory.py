@@ -9,6 +9,12 @@ The config is the memory config you will train (its memory type, tau_s and cell 
 MODEL.WEIGHTS are the base detector's weights. The scenes of DATASETS.TRAIN (or --datasets) are walked in order,
 memory persisting over each scene's episodes, and every scene's final memory is saved to --output (default
 MODEL.MEMORY.PRECOMPUTED_PATH, else OUTPUT_DIR/precomputed_memory.pth), which training then reads.
+
+``--num-gpus N`` splits the scenes among N workers per machine (GPUs with NCCL when CUDA has N of them, CPU
+processes with gloo otherwise; ``--num-machines``, ``--machine-rank`` and ``--dist-url`` as in Detectron2): each
+walks its own whole scenes and writes a shard beside --output, and rank 0 merges the shards into --output, the same
+file one process writes. With several machines, --output must be in a folder that every machine sees. A failed
+worker fails the run (exit status 1, the worker's error on stderr) and leaves --output as it was.
 """
 import argparse
 import json
@@ -19,10 +25,30 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import detic_memory  # noqa: E402,F401  (first: makes the python-only detectron2 importable)
 from detectron2.checkpoint import DetectionCheckpointer  # noqa: E402
+from detectron2.utils import comm  # noqa: E402
 from detectron2.utils.logger import setup_logger  # noqa: E402
+from torch.multiprocessing.spawn import ProcessException  # noqa: E402
 
 from detic_memory.config import memory_enabled  # noqa: E402
-from detic_memory.engine import EmbodiedTrainer, load_config, precompute_memory  # noqa: E402
+from detic_memory.engine import EmbodiedTrainer, launch, load_config, precompute_memory  # noqa: E402
+from detic_memory.engine.precompute import shard_path  # noqa: E402
+
+
+def output_path(cfg, output=""):
+    """--output, else MODEL.MEMORY.PRECOMPUTED_PATH (the file training will read), else OUTPUT_DIR's default."""
+    return output or cfg.MODEL.MEMORY.PRECOMPUTED_PATH or os.path.join(cfg.OUTPUT_DIR, "precomputed_memory.pth")
+
+
+def worker(config_file, opts, output, datasets, progress):
+    """One worker's part (every worker runs it): build the model, load the base weights, walk its scenes."""
+    setup_logger(name="detic_memory", distributed_rank=comm.get_rank())
+    cfg = load_config(config_file, opts)
+    model = EmbodiedTrainer.build_model(cfg)
+    DetectionCheckpointer(model).load(cfg.MODEL.WEIGHTS)
+    stats = precompute_memory(cfg, model, datasets or list(cfg.DATASETS.TRAIN), output, progress=progress)
+    if comm.is_main_process():
+        print(json.dumps(stats), flush=True)
+    return stats
 
 
 def main(argv=None):
@@ -31,21 +57,34 @@ def main(argv=None):
     parser.add_argument("--output", default="", help="memory file to write")
     parser.add_argument("--datasets", nargs="+", default=None, help="datasets to walk (default DATASETS.TRAIN)")
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--num-gpus", type=int, default=1, help="workers per machine (GPUs, or CPU processes)")
+    parser.add_argument("--num-machines", type=int, default=1)
+    parser.add_argument("--machine-rank", type=int, default=0, help="this machine's rank in [0, --num-machines)")
+    parser.add_argument("--dist-url", default="auto",
+                        help="the workers' rendezvous (tcp://HOST:PORT or file://PATH); 'auto': a free local port")
     parser.add_argument("opts", nargs=argparse.REMAINDER, help="KEY VALUE config overrides")
     args = parser.parse_args(argv)
     setup_logger(name="detic_memory")
     cfg = load_config(args.config_file, args.opts)
-    # MODEL.MEMORY.PRECOMPUTED_PATH names the file training will read: the one written here.
-    output = args.output or cfg.MODEL.MEMORY.PRECOMPUTED_PATH or os.path.join(cfg.OUTPUT_DIR, "precomputed_memory.pth")
+    output = output_path(cfg, args.output)
     if not memory_enabled(cfg):
         parser.error(f"{args.config_file}: MODEL.MEMORY.ENABLED is False; use the memory config you will train")
     if not cfg.MODEL.WEIGHTS:
         parser.error("MODEL.WEIGHTS is empty: give the base detector's checkpoint")
-    model = EmbodiedTrainer.build_model(cfg)
-    DetectionCheckpointer(model).load(cfg.MODEL.WEIGHTS)
-    stats = precompute_memory(cfg, model, args.datasets or list(cfg.DATASETS.TRAIN), output,
-                              progress=not args.no_progress)
-    print(json.dumps(stats))
+    if args.num_gpus < 1 or args.num_machines < 1:
+        parser.error("--num-gpus and --num-machines must be at least 1")
+    world = args.num_gpus * args.num_machines
+    job = (args.config_file, list(args.opts), output, args.datasets, not args.no_progress)
+    try:
+        launch(worker, args.num_gpus, num_machines=args.num_machines, machine_rank=args.machine_rank,
+               dist_url=args.dist_url, args=job)
+    except ProcessException as e:
+        for rank in range(world):  # the shards the other workers wrote (those this machine sees)
+            if os.path.isfile(shard_path(output, rank, world)):
+                os.remove(shard_path(output, rank, world))
+        print(f"precompute_memory.py: worker {e.error_index} of {args.num_gpus} on this machine failed; {output} "
+              f"was not written (left as it was). The worker's error:\n{e}", file=sys.stderr)
+        return 1
     return 0
 
 

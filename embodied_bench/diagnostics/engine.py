@@ -24,7 +24,9 @@ def benchmark_test_mapper(cfg):
 
 def precompute_benchmark_memory(cfg, model, dataset_names, output_path, progress: bool = True):
     """:func:`detic_memory.engine.precompute_memory` with the research switches: the oracle's test data keeps its
-    annotations; ``PRECOMPUTED_EXCLUDE 'episode'`` records what each episode wrote."""
+    annotations; ``PRECOMPUTED_EXCLUDE 'episode'`` records what each episode wrote. In a distributed job it is split
+    among the workers as ``precompute_memory`` is: each worker's shard holds its streams' episode parts too, and the
+    merged file is the one a single process writes."""
     observer = EpisodePartsRecorder if cfg.MODEL.MEMORY.PRECOMPUTED_EXCLUDE == "episode" else None
     return precompute_memory(cfg, model, dataset_names, output_path, progress=progress,
                              mapper=benchmark_test_mapper(cfg), walk_observer=observer)
