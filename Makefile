@@ -1,5 +1,6 @@
 # Two commands for a new user: `make demo` and `make test`. Both install what is missing first.
-# `make test-fast` runs the tests without the end-to-end trainings (the tests marked slow).
+# `make test-fast` runs the tests without the end-to-end trainings (the tests marked slow). Without CUDA the tests
+# marked cuda are deselected (tests/conftest.py); `bash tools/check_device.sh` runs them on a machine with a GPU.
 VENV ?= .venv
 PY := $(VENV)/bin/python
 export VENV

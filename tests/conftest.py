@@ -2,8 +2,20 @@
 # (see detic_memory/compat.py); importing it here makes every test module safe.
 import detic_memory  # noqa: F401
 import pytest
+import torch
 
 import helpers
+
+
+def pytest_collection_modifyitems(config, items):
+    """Without CUDA, the tests marked ``cuda`` (CUDA against CPU, tests/test_cuda.py) are deselected, not skipped:
+    pytest's summary counts them as deselected. tools/check_device.sh runs them where CUDA is."""
+    if torch.cuda.is_available():
+        return
+    cuda = [item for item in items if item.get_closest_marker("cuda") is not None]
+    if cuda:
+        config.hook.pytest_deselected(items=cuda)
+        items[:] = [item for item in items if item.get_closest_marker("cuda") is None]
 
 
 @pytest.fixture(scope="session")
