@@ -188,3 +188,8 @@ def test_tool_with_two_workers_and_its_failure_message(tiny_datasets, weights, t
     assert "1 scenes cannot be shared by 2 workers" in failed.stderr
     assert not os.path.exists(tmp_path / "val.pth")
     assert not any(name.startswith("val.pth.shard") for name in os.listdir(tmp_path))
+
+    # several machines need a rendezvous they all reach
+    auto = subprocess.run(tool[:-2] + ["--num-machines", "2", "--output", str(tmp_path / "x.pth"), *opts], cwd=REPO,
+                          env=env, capture_output=True, text=True, timeout=600)
+    assert auto.returncode == 2 and "with several machines give a URL they all reach" in auto.stderr, auto.stderr

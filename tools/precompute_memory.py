@@ -41,7 +41,8 @@ def output_path(cfg, output=""):
 
 def worker(config_file, opts, output, datasets, progress):
     """One worker's part (every worker runs it): build the model, load the base weights, walk its scenes."""
-    setup_logger(name="detic_memory", distributed_rank=comm.get_rank())
+    if comm.get_world_size() > 1:  # a spawned worker (one process: main's logger is set up already)
+        setup_logger(name="detic_memory", distributed_rank=comm.get_rank())
     cfg = load_config(config_file, opts)
     model = EmbodiedTrainer.build_model(cfg)
     DetectionCheckpointer(model).load(cfg.MODEL.WEIGHTS)
@@ -73,6 +74,9 @@ def main(argv=None):
         parser.error("MODEL.WEIGHTS is empty: give the base detector's checkpoint")
     if args.num_gpus < 1 or args.num_machines < 1:
         parser.error("--num-gpus and --num-machines must be at least 1")
+    if args.num_machines > 1 and args.dist_url == "auto":
+        parser.error("--dist-url auto picks a port on this machine: with several machines give a URL they all reach "
+                     "(tcp://HOST:PORT)")
     world = args.num_gpus * args.num_machines
     job = (args.config_file, list(args.opts), output, args.datasets, not args.no_progress)
     try:
