@@ -38,7 +38,7 @@ NOISE_KEYS = ("DEPTH_STD", "POSITION_STD", "HEADING_STD")
 
 
 def _add_memory_keys(cfg):
-    """``MODEL.MEMORY.*``, ``SOLVER.MEMORY_LR_FACTOR`` and ``SOLVER.MEMORY_ONLY_ITERS``."""
+    """``MODEL.MEMORY.*``, ``SOLVER.MEMORY_LR_FACTOR``, ``SOLVER.MEMORY_ONLY_ITERS`` and ``TEST.AMP.*``."""
     cfg.MODEL.MEMORY = CN()
     m = cfg.MODEL.MEMORY
     # The shorthand of this project's tools and of detic_memory.build_model: True makes MODEL.META_ARCHITECTURE
@@ -151,6 +151,13 @@ def _add_memory_keys(cfg):
     if "OPTIMIZER" not in cfg.SOLVER:
         # "SGD" (the paper) or "ADAMW" (Detic's key; the CPU synthetic configs train from scratch with it).
         cfg.SOLVER.OPTIMIZER = "SGD"
+    if "AMP" not in cfg.TEST:
+        # Inference under autocast (EmbodiedPredictor's calls), as SOLVER.AMP.ENABLED is for training (Detectron2's
+        # AMPTrainer): the detector computes in DTYPE, "float16", "bfloat16" or "" (the device's autocast default:
+        # float16 on CUDA, bfloat16 on CPU); the memories read and write in float32 (detic_memory.modeling.precision).
+        cfg.TEST.AMP = CN()
+        cfg.TEST.AMP.ENABLED = False
+        cfg.TEST.AMP.DTYPE = ""
     return cfg
 
 

@@ -67,7 +67,8 @@ class MambaInstanceHooks:
                 self._raw, self._raw_counts = output.detach(), list(self._counts)
             memory = self._model[0].memory
             parts = output.split(self._counts)
-            return torch.cat([memory.enhance_instances(st, stage, x) for st, x in zip(context.states, parts)])
+            return torch.cat([memory.enhance_instances(st, stage, x).to(output.dtype)
+                              for st, x in zip(context.states, parts)])
 
         return hook
 

@@ -16,6 +16,9 @@ The geometry of the frame (depth, intrinsics, pose) and the memory states are gi
 through :meth:`MemoryBackbone.memory_context`; :class:`~detic_memory.modeling.EmbodiedDetector` does
 that. Without a context the backbone returns the base features unchanged.
 
+Under autocast the memory is read in full precision and ``W_m z_m`` cast to the dtype of the level it is added to
+(:mod:`~detic_memory.modeling.precision`).
+
 ``MemoryBackbone`` is registered in ``BACKBONE_REGISTRY`` so that the name is understood in configs: inside an
 embodied model ``MODEL.BACKBONE.NAME MemoryBackbone`` with ``MODEL.MEMORY.BASE_BACKBONE X`` is the same model as
 ``MODEL.BACKBONE.NAME X``; under any other meta-architecture building it from the registry is an error that says
@@ -35,6 +38,8 @@ from detectron2.config import configurable
 from detectron2.modeling import BACKBONE_REGISTRY, Backbone
 from detectron2.structures import Instances
 from torch import nn
+
+from .precision import full_precision
 
 __all__ = ["MemoryBackbone", "MemoryContext", "default_memory_levels", "resolve_memory_levels", "pad_depth"]
 
@@ -191,15 +196,17 @@ class MemoryBackbone(Backbone):
         depth = pad_depth(context.depth, grid_h, grid_w)
         # W_m z_m, W_m applied once per memory cell the frame sees (not per feature pixel)
         weight = self.memory_proj.weight.view(self.memory_proj.out_channels, self.memory_proj.in_channels)
-        maps = self.memory.read_projected(context.states, depth, context.intrinsics, context.pose,
-                                          [(grid_h // s, grid_w // s) for s in strides], weight)
+        with full_precision(depth.device):  # under autocast too: the states' dtype, float32 sums
+            maps = self.memory.read_projected(context.states, depth, context.intrinsics, context.pose,
+                                              [(grid_h // s, grid_w // s) for s in strides], weight)
         context.projected_memory = {f: m[..., :h, :w] for f, m, (h, w) in zip(self.in_features, maps, sizes)}
 
     def _enhance(self, name: str, z_p: torch.Tensor) -> torch.Tensor:
         context = self._context
         context.base_features[name] = z_p
         if self.attends:  # MAMBA: z_p + lambda attention(z_p, the level's bank), image by image
-            enhanced = torch.stack([self.memory.enhance_pixels(st, name, z_p[b]) for b, st in enumerate(context.states)])
+            enhanced = torch.stack([self.memory.enhance_pixels(st, name, z_p[b]).to(z_p.dtype)
+                                    for b, st in enumerate(context.states)])
             return enhanced if self.weight == 1 else torch.add(z_p, enhanced - z_p, alpha=self.weight)
         projected = context.projected_memory[name].to(dtype=z_p.dtype)
         if projected.shape[-2:] != z_p.shape[-2:]:  # a backbone that rounds its sizes differently

@@ -8,7 +8,8 @@
   training deferred to the next step (truncated back-propagation).
 - :class:`FeatureBankWriter` (MAMBA): pixels inside the boxes and the box-head features of the top proposals.
 
-A writer is a plain object (not a submodule): it holds no parameters, and is given the model on every call.
+A writer is a plain object (not a submodule): it holds no parameters, and is given the model on every call. Under
+autocast every write runs in full precision (:mod:`~detic_memory.modeling.precision`).
 """
 from typing import List, Optional
 
@@ -20,6 +21,7 @@ from ..geometry import subsample_pixels
 from ..memory import ObjectObservations
 from .mamba_hooks import MambaInstanceHooks
 from .memory_backbone import MemoryContext, pad_depth
+from .precision import full_precision
 
 __all__ = ["MemoryWriter", "ObjectMemoryWriter", "PixelMemoryWriter", "FeatureBankWriter", "build_memory_writer"]
 
@@ -91,7 +93,8 @@ class ObjectMemoryWriter(MemoryWriter):
                     pasted = paste_masks_in_image(masks[:, 0], Boxes(obs.boxes), depth.shape[-2:], threshold=0.5)
                 obs = ObjectObservations(obs.features, obs.scores, masks=pasted, boxes=obs.boxes)
             observations.append(obs)
-        memory.write(context.states, depth, intrinsics, context.pose, observations)
+        with full_precision(depth.device):
+            memory.write(context.states, depth, intrinsics, context.pose, observations)
 
 
 class PixelMemoryWriter(MemoryWriter):
@@ -115,7 +118,8 @@ class PixelMemoryWriter(MemoryWriter):
             model.memory_store.get(stream_id).detach_()
         pending, self._pending = self._pending, None
         if pending is not None:
-            model.memory.write(*pending)
+            with full_precision(model.device):
+                model.memory.write(*pending)
 
     def after_forward(self, model, context, batched_inputs, outputs) -> None:
         features = context.base_features[self.level]
@@ -128,7 +132,8 @@ class PixelMemoryWriter(MemoryWriter):
         if model.training:
             self._pending = (context.states, depth, context.intrinsics, context.pose, features.detach())
             return
-        model.memory.write(context.states, depth, context.intrinsics, context.pose, features)
+        with full_precision(depth.device):
+            model.memory.write(context.states, depth, context.intrinsics, context.pose, features)
 
 
 class FeatureBankWriter(MemoryWriter):
@@ -141,6 +146,10 @@ class FeatureBankWriter(MemoryWriter):
 
     @torch.no_grad()
     def after_forward(self, model, context, batched_inputs, outputs) -> None:
+        with full_precision(model.device):
+            self._write(model, context, batched_inputs)
+
+    def _write(self, model, context, batched_inputs) -> None:
         shapes = model.backbone.base.output_shape()
         for b, state in enumerate(context.states):
             if model.training:
