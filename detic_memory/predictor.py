@@ -7,8 +7,15 @@
     predictor.load_memory("kitchen.pth")
     predictor.set_vocabulary(["mug", "laptop"], clip_weights="ViT-B-32.pt")   # detect other classes from now on
 
-A predictor may be called from several threads (a ROS node's callbacks): its calls are serialised by a lock, one
-frame at a time through the model, and each stream's memory is what the same calls made one after another give.
+    outputs = predictor.batch([dict(rgb=rgb, depth=depth, intrinsics=K, pose=pose, stream_id=name)
+                               for name, (rgb, depth, K, pose) in cameras.items()])   # one forward pass
+
+A predictor may be called from several threads (a ROS node's callbacks): its calls (``batch`` included) are serialised
+by a lock, one call at a time through the model, and each stream's memory is what the same calls made one after
+another give.
+
+``TEST.AMP.ENABLED True`` runs the detector under ``torch.autocast`` (``TEST.AMP.DTYPE``; the memories read and write
+in float32, see :mod:`detic_memory.modeling.precision`); the returned detections are float32.
 
 Each call resizes the frame as ``cfg.INPUT`` says (depth with nearest-neighbour sampling, the
 intrinsics rescaled to match), reads and writes the stream's memory, and returns the detections in the
@@ -22,10 +29,12 @@ import numpy as np
 import torch
 from detectron2.checkpoint import DetectionCheckpointer
 from detectron2.data import transforms as T
+from detectron2.structures import Boxes, Instances
 
 from .config import memory_enabled
 from .data.transforms import transform_depth, transform_intrinsics
 from .modeling import build_model
+from .modeling.precision import autocast_dtype, inference_autocast
 from .vocabulary import DETIC_PROMPT, Vocabulary, encode_vocabulary, set_model_vocabulary, vocabulary_from_file
 
 __all__ = ["EmbodiedPredictor", "BasePredictor"]
@@ -98,6 +107,7 @@ class EmbodiedPredictor(_VocabularyMixin):
         self.input_format = cfg.INPUT.FORMAT
         if self.input_format not in ("RGB", "BGR"):
             raise ValueError(f"INPUT.FORMAT={self.input_format!r}: EmbodiedPredictor supports RGB or BGR")
+        self.autocast_dtype = autocast_dtype(self.cfg)  # TEST.AMP: None, or the dtype inference autocasts to
         self._frame_index = {}
         self._lock = threading.RLock()
 
@@ -144,6 +154,57 @@ class EmbodiedPredictor(_VocabularyMixin):
         Returns:
             ``Instances`` at the input resolution: pred_boxes, scores, pred_classes, pred_embeddings.
         """
+        inputs = self._model_input(rgb, depth, intrinsics, pose, stream_id, episode_id)
+        return self._run([inputs])[0]
+
+    @_serialised
+    @torch.no_grad()
+    def batch(self, frames) -> list:
+        """Detect objects in several frames (a fleet's streams, a robot's cameras) in one forward pass of the model.
+
+        ``frames``: a list of dicts, each with the arguments of a call by name: ``rgb``, ``depth``, ``intrinsics``,
+        ``pose``, and optionally ``stream_id`` (default ``"default"``) and ``episode_id`` (default 0). Returns one
+        ``Instances`` per frame, in order, as a call gives. Every frame is checked before any runs: a frame at fault
+        raises the call's error, prefixed with ``frames[i]``, and no memory changes.
+
+        Frames of different streams give what calls one frame at a time in the same order give: each stream's memory,
+        and on CPU the detections, bit for bit when the frames have one size (frames of different sizes are padded to
+        the largest, which changes the features near the smaller frames' bottom and right edges). Frames of one
+        stream in one batch are simultaneous views (a robot's cameras): all of them read the stream's memory as it was
+        before the batch, then they write it in list order. For strict frame order, give a stream's frames in
+        successive batches.
+        """
+        if isinstance(frames, dict):
+            raise TypeError("batch takes a list of frames (dicts); for one frame call the predictor")
+        inputs = []
+        for i, frame in enumerate(frames):
+            if not isinstance(frame, dict):
+                raise TypeError(f"frames[{i}] is a {type(frame).__name__}; each frame is a dict of a call's arguments")
+            unknown = sorted(set(frame) - set(self._FRAME_KEYS))
+            missing = [k for k in self._FRAME_KEYS[:4] if k not in frame]
+            if unknown or missing:
+                raise KeyError(f"frames[{i}]: " + (f"unknown keys {unknown} " if unknown else "")
+                               + (f"missing {missing} " if missing else "") + f"(a frame's keys: {self._FRAME_KEYS})")
+            try:
+                inputs.append(self._model_input(**frame, count=False))
+            except (ValueError, KeyError, TypeError) as e:
+                raise type(e)(f"frames[{i}]: {e}") from e
+        if not inputs:
+            return []
+        for item in inputs:  # the frames are all valid: number them per stream, in order
+            item["frame_index"] = self._next_frame_index(item["stream_id"])
+        return self._run(inputs)
+
+    _FRAME_KEYS = ("rgb", "depth", "intrinsics", "pose", "stream_id", "episode_id")
+
+    def _next_frame_index(self, stream_id) -> int:
+        index = self._frame_index.get(stream_id, 0)
+        self._frame_index[stream_id] = index + 1
+        return index
+
+    def _model_input(self, rgb, depth, intrinsics, pose, stream_id="default", episode_id: Optional[int] = 0,
+                     count: bool = True) -> dict:
+        """The model's input dict of one frame, checked (``count``: number the frame in its stream now)."""
         rgb = np.asarray(rgb)
         depth = np.asarray(depth, dtype=np.float32)
         if rgb.ndim != 3 or rgb.shape[2] != 3:
@@ -165,8 +226,6 @@ class EmbodiedPredictor(_VocabularyMixin):
         # the very functions the dataset mapper applies: deployment sees the depth and K that training saw
         depth_t = torch.from_numpy(transform_depth(depth, transform))
         intrinsics_t = torch.as_tensor(transform_intrinsics(intrinsics, transform), dtype=torch.float32)
-        frame_index = self._frame_index.get(stream_id, 0)
-        self._frame_index[stream_id] = frame_index + 1
         inputs = {
             "image": torch.as_tensor(image.astype("float32").transpose(2, 0, 1)),
             "height": height,
@@ -176,9 +235,32 @@ class EmbodiedPredictor(_VocabularyMixin):
             "pose": torch.as_tensor(np.asarray(pose, dtype=np.float32)),
             "stream_id": stream_id,
             "episode_id": episode_id,
-            "frame_index": frame_index,
         }
-        return self.model([inputs])[0]["instances"]
+        if count:
+            inputs["frame_index"] = self._next_frame_index(stream_id)
+        return inputs
+
+    def _run(self, inputs: list) -> list:
+        """The model on ``inputs`` (under ``TEST.AMP``'s autocast when it is on): one ``Instances`` per input, its
+        floating-point fields in float32."""
+        with inference_autocast(self.cfg.MODEL.DEVICE, self.autocast_dtype):
+            outputs = self.model(inputs)
+        instances = [out["instances"] for out in outputs]
+        if self.autocast_dtype is not None:
+            instances = [_in_float32(inst) for inst in instances]
+        return instances
+
+
+def _in_float32(instances: Instances) -> Instances:
+    """``instances`` with every floating-point field (and the boxes) in float32."""
+    out = Instances(instances.image_size)
+    for name, value in instances.get_fields().items():
+        if isinstance(value, Boxes):
+            value = Boxes(value.tensor.float())
+        elif torch.is_tensor(value) and value.is_floating_point():
+            value = value.float()
+        out.set(name, value)
+    return out
 
 
 class BasePredictor(_VocabularyMixin):
