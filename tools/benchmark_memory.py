@@ -4,6 +4,7 @@ against the same detector, same weights, through Detectron2's ``DefaultPredictor
 
     python tools/benchmark_memory.py [--frames 10] [--device cpu|cuda] [--quick]
     python tools/benchmark_memory.py --soak 10000 [--json docs/results/soak.json]   # a long run's memory and time
+    python tools/benchmark_memory.py --batch 4 [--frames 10]   # a batch of 4 streams against 4 single calls
 
 The detector is the paper's (``configs/Detic-C2_R50_FPN_MP3D15*.yaml``: CenterNet2 R50-FPN P3-P7, zero-shot cascade
 heads, d2 = 512) at 640x480, 30 detections a frame, all of them written (tau_s 0 here: a trained detector writes its
@@ -26,6 +27,10 @@ Sections (skip with --quick: only the first):
 3. the per-frame time at 200 m of path over that at 10 m, and the storage per 100 m^2 observed (fp32, fp16);
 4. one training step with memory (precomputed memory read, W_m trained) over one without, and the
    precomputation's throughput (frames/s of detection + write, nothing read).
+
+``--batch N`` instead times ``EmbodiedPredictor.batch`` of N frames (N streams, one frame each) against N single
+calls of the same frames on a second predictor with the same weights and memories (``--frames`` repeats after 2
+warm-up ones, the two arms' order alternating), and checks that both give the same detections.
 
 ``--json FILE`` also writes every figure to a file (``docs/results/cost.json``: the ``cost`` experiment, rendered in
 ``docs/results.md``). The last line is ``memory_overhead_ratio=<end-to-end time with memory / without, implicit
@@ -423,6 +428,49 @@ def training_step_ratio(device, repeats, gen):
     return results
 
 
+# ------------------------------------------------------------------------------------------------ batches
+def batch_comparison(n, repeats, device, warmup=2):
+    """Per-frame time of ``EmbodiedPredictor.batch`` over ``n`` streams (one frame each) against ``n`` single calls
+    of the same frames, on two predictors with the same weights whose streams start from the same 10 m memory."""
+    gen = torch.Generator().manual_seed(0)
+    K = intrinsics_from_fov(90.0, W, H)
+    Kn = K.numpy()
+    print(f"device={device} torch={torch.__version__} threads={torch.get_num_threads()} image={W}x{H} "
+          f"detections={DETECTIONS} batch={n} repeats={repeats}")
+    path = simulate_path(10.0, gen)
+    _, weights = base_weights(device, mask=False)
+    single, batched = (memory_predictor("implicit_object", device, weights) for _ in range(2))
+    snap = prefill(single.model.memory, path, K, gen, (10.0,), device, single.model.memory.out_dim)[10.0]
+    streams = [f"robot{i}" for i in range(n)]
+    for predictor in (single, batched):
+        for stream in streams:
+            predictor.memory_store.set(stream, snap.clone())
+    frames = make_frames((warmup + repeats) * n, path[-1], K, gen)
+    times = {"single": [], "batch": []}
+    same = True
+    for r in range(warmup + repeats):
+        group = [dict(rgb=rgb, depth=depth, intrinsics=Kn, pose=pose, stream_id=stream)
+                 for stream, (rgb, depth, pose) in zip(streams, frames[r * n:(r + 1) * n])]
+        arms = {"single": lambda: [single(**f) for f in group], "batch": lambda: batched.batch(group)}
+        outputs = {}
+        for name in (("single", "batch") if r % 2 == 0 else ("batch", "single")):
+            t, outputs[name] = timed_call(arms[name], device)
+            if r >= warmup:
+                times[name].append(t / n)
+        for a, b in zip(outputs["single"], outputs["batch"]):
+            same = same and all(torch.equal(getattr(a, f).tensor if f == "pred_boxes" else getattr(a, f),
+                                            getattr(b, f).tensor if f == "pred_boxes" else getattr(b, f))
+                                for f in ("pred_boxes", "scores", "pred_classes", "pred_embeddings"))
+    ratio = statistics.median([b / s for s, b in zip(times["single"], times["batch"])])
+    figures = {"batch": n, "repeats": repeats, "single_ms_per_frame": median_ms(times["single"]),
+               "batch_ms_per_frame": median_ms(times["batch"]), "batch_per_frame_ratio": ratio,
+               "identical_detections": bool(same)}
+    print(f"  {n} single calls: {figures['single_ms_per_frame']:.1f} ms a frame; one batch of {n}: "
+          f"{figures['batch_ms_per_frame']:.1f} ms a frame; ratio {ratio:.3f} (median of {repeats} repeats' ratios); "
+          f"detections identical: {same}")
+    return figures
+
+
 # ------------------------------------------------------------------------------------------------ main
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -438,7 +486,19 @@ def main(argv=None):
                          "memory after the warm-up and at the end, the memory's own bytes, per-frame time drift")
     ap.add_argument("--soak-period", type=int, default=200, help="frames of one lap of the soak's loop")
     ap.add_argument("--soak-weights", default="", help="the soak detector's weights (default random)")
+    ap.add_argument("--batch", type=int, default=0, metavar="N",
+                    help="instead: the per-frame time of EmbodiedPredictor.batch over N streams against N single calls")
     args = ap.parse_args(argv)
+    if args.batch:
+        figures = batch_comparison(args.batch, args.frames, torch.device(args.device))
+        if args.json:
+            write_json(args.json, dict(experiment=os.path.splitext(os.path.basename(args.json))[0], kind="benchmark",
+                                       command="tools/benchmark_memory.py " + " ".join(
+                                           argv if argv is not None else sys.argv[1:]),
+                                       commit=git_commit(), device=args.device, threads=torch.get_num_threads(),
+                                       image=[W, H], detections=DETECTIONS, **figures))
+        print(f"batch_per_frame_ratio={figures['batch_per_frame_ratio']:.4f}")
+        return 0
     if args.soak:
         from embodied_bench.soak import SOAK_DESCRIPTION, run_soak
 
