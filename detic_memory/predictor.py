@@ -167,11 +167,14 @@ class EmbodiedPredictor(_VocabularyMixin):
         ``Instances`` per frame, in order, as a call gives. Every frame is checked before any runs: a frame at fault
         raises the call's error, prefixed with ``frames[i]``, and no memory changes.
 
-        Frames of different streams give what calls one frame at a time in the same order give: each stream's memory,
-        and on CPU the detections, bit for bit when the frames have one size (frames of different sizes are padded to
-        the largest, which changes the features near the smaller frames' bottom and right edges). Frames of one
-        stream in one batch are simultaneous views (a robot's cameras): all of them read the stream's memory as it was
-        before the batch, then they write it in list order. For strict frame order, give a stream's frames in
+        Frames of different streams give what calls one frame at a time in the same order give, up to the rounding of
+        batched kernels: each frame writes its stream's memory exactly as its detections written alone would, and the
+        detections match single calls' to float32 rounding (on CPU oneDNN's convolutions, PyTorch's default, sum in an
+        order set by the batch size; with ``torch.backends.mkldnn.flags(enabled=False)`` a batch of frames of one
+        size is bit for bit the single calls, but for the last bit of a score). Frames of different sizes are padded
+        to the largest, which changes the features near the smaller frames' bottom and right edges. Frames of one
+        stream in one batch are simultaneous views (a robot's cameras): all of them read the stream's memory as it
+        was before the batch, then they write it in list order. For strict frame order, give a stream's frames in
         successive batches.
         """
         if isinstance(frames, dict):
