@@ -369,8 +369,8 @@ class GroundGrid:
         h, w = (H, W) if size is None else (int(size[0]), int(size[1]))
         frame = self._frame(depth, intrinsics, pose, max_depth)
         d = sample_depth_nearest(depth, (h, w)).to(frame.dtype)
-        rays = self._rays(frame, (H, W), (h, w))
-        return self._cell_coords(frame, d, self._ray_maps(rays, h, w, frame.dtype), rays, (w, h))
+        rays, ok = self._rays(frame, (H, W), (h, w))
+        return self._cell_coords(frame, d, self._ray_maps(rays, h, w, frame.dtype), rays, ok, (w, h))
 
     def feature_cell_coords(
         self,
@@ -390,17 +390,20 @@ class GroundGrid:
         sizes = tuple((int(h), int(w)) for h, w in sizes)
         level, u, v, source = _map_pixels((H, W), sizes, depth.device)
         d = depth.reshape(B, -1).index_select(1, source).to(frame.dtype)[:, None, :]  # sample_depth_nearest's pixels
-        # every map's rays at once (and the image's own, last, which bounds the window)
-        sx = torch.tensor([w / W for _, w in sizes] + [1.0], dtype=torch.float64, device=depth.device)
-        sy = torch.tensor([h / H for h, _ in sizes] + [1.0], dtype=torch.float64, device=depth.device)
-        K = rescale_intrinsics(frame.K.expand(len(sizes) + 1, *frame.K.shape), sx[:, None], sy[:, None])
-        rays = (frame.pose[:, :3, :3] @ torch.linalg.inv(K))[..., list(self.ground_axes), :] / self.cell_size
-        ray_maps = []
-        for k in range(2):  # as _ray_maps, pixel by pixel: (a u).to(dtype) + (b v + c).to(dtype), a, b, c of its map
-            a, b, c = (rays[:-1, :, k, i].t().index_select(1, level) for i in range(3))  # (B, P)
-            ray_maps.append(((b * v + c).to(frame.dtype) + (a * u).to(frame.dtype))[:, None, :])
+        # every map's rays at once (and the image's own, last, which bounds the window): rescale_intrinsics's
+        # (K + shift) * scale - shift, element by element, with its constants per map
+        shift, scale = _rescaling((H, W), sizes, depth.device)
+        K = ((frame.K + shift) * scale).sub_(shift)  # (maps + 1, B, 3, 3)
+        inverse, info = torch.linalg.inv_ex(K)  # no error check: that would read `info` on the host
+        rays = (frame.pose[:, :3, :3] @ inverse).index_select(-2, _ground_index(self.ground_axes, depth.device))
+        rays = rays / self.cell_size
+        # as _ray_maps, pixel by pixel: (a u).to(dtype) + (b v + c).to(dtype), a, b, c of its map; both axes at once
+        per_pixel = rays[:-1].permute(1, 2, 3, 0).index_select(3, level)  # (B, 2, 3, P)
+        ray_maps = ((per_pixel[:, :, 1] * v).add_(per_pixel[:, :, 2]).to(frame.dtype)
+                    + (per_pixel[:, :, 0] * u).to(frame.dtype))  # (B, 2, P)
         # the window: every map's pixel centres lie in the image's extent [-0.5, W - 0.5] x [-0.5, H - 0.5]
-        return self._cell_coords(frame, d, ray_maps, rays[-1], (W, H), first=-0.5)
+        return self._cell_coords(frame, d, ray_maps[:, :, None, :], rays[-1], (info == 0).all(dim=0), (W, H),
+                                 first=-0.5)
 
     # ---------------------------------------------------------------------------------------------- pieces
     def _frame(self, depth: Tensor, intrinsics: Tensor, pose: Tensor, max_depth: Optional[float]) -> "_Frame":
@@ -416,35 +419,35 @@ class GroundGrid:
         K = torch.where(frame_ok[:, None, None], K, eye[:3, :3])
         return _Frame(dtype, K, pose, limit, bounded, max_depth)
 
-    def _rays(self, frame: "_Frame", image_size, size) -> Tensor:
-        """(B, 2, 3): the ground-plane cell offsets per metre of depth of ``[u v 1]`` at a map of ``size``."""
+    def _rays(self, frame: "_Frame", image_size, size) -> Tuple[Tensor, Tensor]:
+        """(B, 2, 3): the ground-plane cell offsets per metre of depth of ``[u v 1]`` at a map of ``size``; and (B,)
+        bool, where the intrinsics are invertible."""
         K = scale_intrinsics(frame.K, image_size, size)
-        return (frame.pose[:, :3, :3] @ torch.linalg.inv(K))[:, list(self.ground_axes)] / self.cell_size
+        inverse, info = torch.linalg.inv_ex(K)  # no error check: that would read `info` on the host
+        rays = (frame.pose[:, :3, :3] @ inverse).index_select(1, _ground_index(self.ground_axes, K.device))
+        return rays / self.cell_size, info == 0
 
     @staticmethod
-    def _ray_maps(rays: Tensor, h: int, w: int, dtype) -> list:
-        """The two (B, h, w) ray components ``a u + b v + c``, each an outer sum of a row and a column term."""
-        u = torch.arange(w, device=rays.device, dtype=torch.float64)
-        v = torch.arange(h, device=rays.device, dtype=torch.float64)
-        out = []
-        for k in range(2):
-            col = (rays[:, k, 0, None] * u).to(dtype)  # (B,w)
-            row = (rays[:, k, 1, None] * v + rays[:, k, 2, None]).to(dtype)  # (B,h)
-            out.append(row[:, :, None] + col[:, None, :])
-        return out
+    def _ray_maps(rays: Tensor, h: int, w: int, dtype) -> Tensor:
+        """The two ray components ``a u + b v + c``, (B, 2, h, w), each an outer sum of a row and a column term."""
+        u, v = _pixel_ranges(h, w, rays.device)
+        col = (rays[:, :, 0, None] * u).to(dtype)  # (B, 2, w)
+        row = (rays[:, :, 1, None] * v).add_(rays[:, :, 2, None]).to(dtype)  # (B, 2, h)
+        return row[..., None] + col[..., None, :]
 
-    def _cell_coords(self, frame: "_Frame", d: Tensor, ray_maps, rays: Tensor, extent, first: float = 0.0):
-        """:class:`PixelCells` of depths ``d`` (B, h, w) along ``ray_maps`` (consumed: the coordinates are computed in
-        them). ``rays`` at pixels ``first .. extent - 1 - first`` bound the frame window."""
+    def _cell_coords(self, frame: "_Frame", d: Tensor, ray_maps: Tensor, rays: Tensor, ok: Tensor, extent,
+                     first: float = 0.0):
+        """:class:`PixelCells` of depths ``d`` (B, h, w) along ``ray_maps`` (B, 2, h, w; consumed: the coordinates
+        are computed in it). ``rays`` at pixels ``first .. extent - 1 - first`` bound the frame window; ``ok`` (B,):
+        the frames whose intrinsics are invertible (the others have no return)."""
         # 0 < d <= max_depth (or d < inf when unbounded): also rejects NaN and +-inf
         valid = (d > 0) & ((d <= frame.limit) if frame.bounded else (d < frame.limit))
+        valid &= ok[:, None, None]
         origin = frame.pose[:, list(self.ground_axes), 3] / self.cell_size  # (B,2) camera position in cells
-        coords = []
-        for k, ray in enumerate(ray_maps):
-            x = torch.addcmul(origin[:, k, None, None].to(frame.dtype), ray, d, out=ray)  # in place: no second buffer
-            x.floor_().clamp_(-MAX_CELL_COORD, MAX_CELL_COORD - 1)
-            coords.append(x)
-        return PixelCells(coords[0], coords[1], valid, rays, origin, frame.max_depth, d, self,
+        # in place: no second buffer
+        x = torch.addcmul(origin[:, :, None, None].to(frame.dtype), ray_maps, d[:, None], out=ray_maps)
+        x.floor_().clamp_(-MAX_CELL_COORD, MAX_CELL_COORD - 1)
+        return PixelCells(x[:, 0], x[:, 1], valid, rays, origin, frame.max_depth, d, self,
                           corners=(first, extent[0] - 1.0 - first, first, extent[1] - 1.0 - first))
 
     def seen_cells(
@@ -470,6 +473,32 @@ def _map_pixels(image_size: Tuple[int, int], sizes: Tuple[Tuple[int, int], ...],
         rows, cols = nearest_source_index(h, H, device), nearest_source_index(w, W, device)
         source.append((rows[:, None] * W + cols[None, :]).reshape(-1))
     return tuple(torch.cat(x) for x in (level, u, v, source))
+
+
+@functools.lru_cache(maxsize=32)
+def _rescaling(image_size: Tuple[int, int], sizes: Tuple[Tuple[int, int], ...], device) -> Tuple[Tensor, Tensor]:
+    """:func:`rescale_intrinsics`'s arithmetic as ``(K + shift) * scale - shift`` for the maps ``sizes`` of an
+    ``image_size`` image and the image itself (last): ``shift`` (3, 3) 0.5 at the principal point's entries, ``scale``
+    (maps + 1, 1, 3, 3) float64, ``sx`` on the first row, ``sy`` on the second's last two entries, else 1."""
+    H, W = image_size
+    shift = torch.zeros(3, 3, dtype=torch.float64)
+    shift[0, 2] = shift[1, 2] = 0.5
+    scale = torch.ones(len(sizes) + 1, 1, 3, 3, dtype=torch.float64)
+    for l, (h, w) in enumerate(sizes):
+        scale[l, 0, 0, :] = w / W
+        scale[l, 0, 1, 1:] = h / H
+    return shift.to(device), scale.to(device)
+
+
+@functools.lru_cache(maxsize=32)
+def _ground_index(axes: Tuple[int, int], device) -> Tensor:
+    return torch.tensor(axes, dtype=torch.int64).to(device)
+
+
+@functools.lru_cache(maxsize=32)
+def _pixel_ranges(h: int, w: int, device) -> Tuple[Tensor, Tensor]:
+    """Pixel columns (w,) and rows (h,) as float64."""
+    return (torch.arange(w, dtype=torch.float64).to(device), torch.arange(h, dtype=torch.float64).to(device))
 
 
 class _Frame(NamedTuple):
@@ -523,7 +552,10 @@ class PixelCells:
             else:
                 dmax = torch.where(self.valid, self._depth, torch.zeros_like(self._depth)).flatten(1).amax(1)
                 dmax = dmax.to(torch.float64).cpu()
-            rays, origin = self._rays.cpu(), self._origin.cpu()
+            # one device-to-host copy for the frame's rays and camera position
+            B = self._rays.shape[0]
+            host = torch.cat([self._rays.reshape(B, -1), self._origin.to(self._rays.dtype)], dim=1).cpu()
+            rays, origin = host[:, :6].reshape(B, 2, 3), host[:, 6:]
             u0, u1, v0, v1 = self._corners
             cu = torch.tensor([u0, u1, u0, u1], dtype=torch.float64)
             cv = torch.tensor([v0, v0, v1, v1], dtype=torch.float64)

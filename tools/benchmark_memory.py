@@ -42,6 +42,7 @@ import os
 import statistics
 import sys
 import time
+from collections import Counter
 
 import numpy as np
 import torch
@@ -193,30 +194,22 @@ def memory_predictor(memory_type, device, weights, mask=False, write_stride=None
     return predictor
 
 
-class StageTimer:
-    """Wall time of the memory's stages inside one predictor call: read, z_o embeddings, write."""
+class StageHooks:
+    """The memory's stages inside one predictor call -- read, z_o embeddings, write -- each run through
+    ``wrap(stage, fn)``: :class:`StageTimer` times them, ``--ops`` counts their ATen ops
+    (:class:`embodied_bench.op_counts.OpCounter`)."""
 
-    def __init__(self, predictor, device):
-        self.device = device
-        self.times = {"read": 0.0, "embeddings": 0.0, "write": 0.0}
+    STAGES = ("read", "embeddings", "write")
+
+    def __init__(self, predictor, wrap):
+        self._wrap = wrap
         memory = predictor.model.memory
         # the spatial memories' read (z_m and W_m z_m) and write; MAMBA's attention reads and bank writes
         for stage, names in (("read", ("read_projected", "enhance_pixels", "enhance_instances")),
                              ("write", ("write", "write_pixels", "write_instances"))):
             for method in names:
                 if hasattr(memory, method):
-                    setattr(memory, method, self._wrap(stage, getattr(memory, method)))
-
-    def _wrap(self, stage, fn):
-        def timed(*args, **kwargs):
-            sync(self.device)
-            t0 = time.perf_counter()
-            try:
-                return fn(*args, **kwargs)
-            finally:
-                sync(self.device)
-                self.times[stage] += time.perf_counter() - t0
-        return timed
+                    setattr(memory, method, wrap(stage, getattr(memory, method)))
 
     @contextlib.contextmanager
     def embeddings(self):
@@ -226,6 +219,26 @@ class StageTimer:
             yield
         finally:
             embodied_detector.compute_object_embeddings = original
+
+
+class StageTimer(StageHooks):
+    """Wall time of the memory's stages inside one predictor call: read, z_o embeddings, write."""
+
+    def __init__(self, predictor, device):
+        self.device = device
+        self.times = {stage: 0.0 for stage in self.STAGES}
+        super().__init__(predictor, self._timed)
+
+    def _timed(self, stage, fn):
+        def timed(*args, **kwargs):
+            sync(self.device)
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                sync(self.device)
+                self.times[stage] += time.perf_counter() - t0
+        return timed
 
     def take(self):
         out, self.times = self.times, {k: 0.0 for k in self.times}
@@ -423,6 +436,100 @@ def training_step_ratio(device, repeats, gen):
     return results
 
 
+# ------------------------------------------------------------------------------------------------ op counts
+OPS_CONFIG = "configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml"
+OPS_BASE_CONFIG = "configs/synthetic/Detic-C2_R18_Synthetic.yaml"
+OPS_DESCRIPTION = (
+    "What the memory dispatches per frame, counted on CPU with a TorchDispatchMode (embodied_bench/op_counts.py): "
+    "ATen ops of the memory's stages (read: z_m and W_m z_m; z_o; write) and of the base detector on the same frame, "
+    "kernel-launching (views and allocations apart) and sync-forcing on CUDA, by name. The synthetic R18 detector "
+    "(configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml, random weights, W_m zero) at 160x120, "
+    "every detection written (tau_s 0: 50 a frame); the box path and the mask path (MODEL.MASK_ON True).")
+
+
+def ops_config(config_file, mask, opts=()):
+    from detic_memory.engine import load_config
+    from detic_memory.paths import resolve_project_path
+
+    return load_config(resolve_project_path(config_file),
+                       ["MODEL.WEIGHTS", "", "MODEL.DEVICE", "cpu", "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0",
+                        "MODEL.MEMORY.SCORE_THRESH", "0.0", "MODEL.MASK_ON", str(bool(mask)), *opts])
+
+
+def count_ops(mask, frames=3, warmup=3, opts=()):
+    """Per-frame op counts (:func:`embodied_bench.op_counts.summarise`) of the memory's stages and of the base
+    detector on the same frames of the soak's lap (:func:`embodied_bench.soak.lap_frames`): the stream is written
+    along ``warmup`` frames first. Returns ``{"base": ..., "read": ..., "embeddings": ..., "write": ..., "rest": ...,
+    "memory": ...}``: ``rest`` is the memory model's call outside the three stages (the base model's own work, the
+    frame's checks, depth resizing and padding), ``memory`` the three stages together."""
+    from embodied_bench.op_counts import OpCounter, summarise
+    from embodied_bench.soak import lap_frames
+
+    torch.manual_seed(0)
+    base = DefaultPredictor(ops_config(OPS_BASE_CONFIG, mask, opts))
+    weights = {k: v.clone() for k, v in base.model.state_dict().items()}
+    predictor = EmbodiedPredictor(ops_config(OPS_CONFIG, mask, opts))
+    missing, unexpected = predictor.model.load_state_dict(weights, strict=False)
+    if unexpected or any(not k.startswith(("backbone.memory_proj.", "backbone.memory.")) for k in missing):
+        raise RuntimeError(f"weights do not map onto the memory model: missing {missing}, unexpected {unexpected}")
+    counter = OpCounter()
+    hooks = StageHooks(predictor, counter.wrap)
+    lap = lap_frames(200)
+    detections = []
+    for k in range(warmup + frames):
+        rgb, depth, K, pose = lap[k]
+        counting = k >= warmup
+        with counter if counting else contextlib.nullcontext():
+            with counter.stage("memory model"), hooks.embeddings():
+                out = predictor(rgb, depth, K, pose, stream_id="ops")
+            with counter.stage("base"):
+                base(np.ascontiguousarray(rgb[:, :, ::-1]))
+        if counting:
+            detections.append(len(out))
+    result = {stage: counter.summary(stage) for stage in ("base", "read", "embeddings", "write")}
+    result["rest"] = counter.summary("memory model")
+    memory_counts, memory_syncs = Counter(), Counter()
+    for stage in StageHooks.STAGES:
+        memory_counts.update(counter.counts[stage])
+        memory_syncs.update(counter.syncs[stage])
+    result["memory"] = summarise(memory_counts, memory_syncs)
+    for value in result.values():  # per frame
+        for key in ("ops", "kernels", "views", "allocations", "syncs", "host_ops"):
+            value[key] = round(value[key] / frames, 2)
+        for key in ("kernels_by_name", "syncs_by_name"):
+            value[key] = {name: round(n / frames, 2) for name, n in value[key].items()}
+    return {"path": "mask" if mask else "box", "frames": frames, "warmup_frames": warmup,
+            "detections": statistics.median(detections), **result}
+
+
+def print_ops(row):
+    print(f"  {row['path']} path ({row['detections']} detections a frame, {row['frames']} frames), per frame:")
+    print(f"    {'stage':12s} {'kernels':>8s} {'views':>6s} {'allocs':>6s} {'syncs':>6s}  sync-forcing ops")
+    for stage in ("read", "embeddings", "write", "memory", "rest", "base"):
+        r = row[stage]
+        names = ", ".join(f"{n} {c:g}" for n, c in r["syncs_by_name"].items())
+        print(f"    {stage:12s} {r['kernels']:8g} {r['views']:6g} {r['allocations']:6g} {r['syncs']:6g}  {names}")
+
+
+def run_ops(args, argv):
+    commit = git_commit()
+    rows = []
+    for mask in (False, True):
+        row = count_ops(mask, frames=args.ops_frames)
+        print_ops(row)
+        rows.append(row)
+    if args.json:
+        command = " ".join(["tools/benchmark_memory.py", "--ops"]
+                           + (["--ops-frames", str(args.ops_frames)] if args.ops_frames != 3 else [])
+                           + ["--json", args.json])
+        write_json(args.json, {"experiment": os.path.splitext(os.path.basename(args.json))[0], "kind": "ops",
+                               "description": OPS_DESCRIPTION, "command": command, "commit": commit,
+                               "config": OPS_CONFIG, "device": "cpu", "image": [160, 120], "rows": rows})
+        print(f"wrote {args.json}")
+    print(f"memory_kernels_per_frame={rows[0]['memory']['kernels']} memory_syncs_per_frame={rows[0]['memory']['syncs']}")
+    return 0
+
+
 # ------------------------------------------------------------------------------------------------ main
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -438,7 +545,13 @@ def main(argv=None):
                          "memory after the warm-up and at the end, the memory's own bytes, per-frame time drift")
     ap.add_argument("--soak-period", type=int, default=200, help="frames of one lap of the soak's loop")
     ap.add_argument("--soak-weights", default="", help="the soak detector's weights (default random)")
+    ap.add_argument("--ops", action="store_true",
+                    help="instead: count the ATen ops (kernel-launching, sync-forcing on CUDA) the memory's stages and "
+                         "the base detector dispatch per frame, box and mask paths (embodied_bench/op_counts.py)")
+    ap.add_argument("--ops-frames", type=int, default=3, help="frames counted by --ops (after 3 warm-up frames)")
     args = ap.parse_args(argv)
+    if args.ops:
+        return run_ops(args, argv)
     if args.soak:
         from embodied_bench.soak import SOAK_DESCRIPTION, run_soak
 

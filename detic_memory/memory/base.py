@@ -179,8 +179,7 @@ class SpatialMemory(nn.Module):
             dtype = torch.promote_types(weight.dtype, states[0].dtype if states else torch.float32)
             out = torch.empty(B, D, P, dtype=torch.promote_types(dtype, torch.float32), device=depth.device)
         parts = []
-        for b, st in enumerate(states):
-            table, column = self._frame_table(st, pc, b)  # (L + 1, out_dim) values, the last zero; (P,) rows
+        for b, (table, column) in enumerate(self._frame_tables(states, pc)):  # (L + 1, out_dim), (P,) per element
             dtype = torch.promote_types(weight.dtype, table.dtype)  # float16 storage computes in float32
             projected = weight.to(dtype) @ table.to(dtype).t()  # (D, L + 1)
             if track:
@@ -191,20 +190,41 @@ class SpatialMemory(nn.Module):
             out = torch.stack(parts, dim=0) if B > 1 else parts[0][None]
         return self._split(out, sizes, channels_last=False)
 
-    def _frame_table(self, st: MemoryState, pc: PixelCells, b: int) -> Tuple[Tensor, Tensor]:
-        """The values of the cells batch element ``b``'s pixels see, once per cell, and each pixel's row (P,) in
-        them: ``(L + 1, out_dim)``, the L cells holding a feature row, then a zero row for every other pixel (no
-        return, a cell never observed or never written: each memory reads zeros there)."""
-        fc = pc.frame_slots(b)
-        rows = st.lookup(fc.keys)
-        live = (rows >= 0) & (st.feature_index.index_select(0, rows.clamp(min=0)) >= 0)
-        live = live.nonzero().squeeze(1)
-        L = live.numel()
-        values = self._cell_values(st, rows.index_select(0, live))
-        table = torch.cat([values, values.new_zeros(1, values.shape[1])], dim=0)
-        lut = torch.full((fc.n_slots + 1,), L, dtype=torch.int64, device=fc.keys.device)
-        lut[fc.cell_slot.index_select(0, live)] = torch.arange(L, device=fc.keys.device)
-        return table, lut.index_select(0, fc.slot)
+    def _frame_tables(self, states: Sequence[MemoryState], pc: PixelCells) -> List[Tuple[Tensor, Tensor]]:
+        """For each batch element ``b``: the values of the cells its pixels see, once per cell, and each pixel's row
+        (P,) in them: ``(L + 1, out_dim)``, the L cells holding a feature row in key order, then a zero row for every
+        other pixel (no return, a cell never observed or never written: each memory reads zeros there).
+
+        The pixels' keys are sorted (a pixel without a return sorts last, past every key); the first pixel of each
+        cell holding a feature row takes the next rank (a cumulative sum), and the others of its cell share it. The
+        only host read of the read: the batch's L, at once, which size the tables (W_m is applied once per cell)."""
+        keys = pc.keys().flatten(1)  # (B, P)
+        valid = pc.valid.flatten(1)
+        none = torch.iinfo(torch.int64).max  # no cell key reaches it (keys < 2^62)
+        sorted_keys, order = torch.sort(torch.where(valid, keys, torch.full_like(keys, none)), dim=1)
+        first = torch.ones_like(valid)
+        first[:, 1:] = sorted_keys[:, 1:] != sorted_keys[:, :-1]
+        found, ranks, lives = [], [], []
+        for b, st in enumerate(states):
+            rows = st.lookup(sorted_keys[b])  # -1 for a pixel without a return or a cell never observed
+            live = (rows >= 0) & (st.feature_index.index_select(0, rows.clamp(min=0)) >= 0)
+            found.append(rows)
+            lives.append(live)
+            ranks.append(torch.cumsum(live & first[b], 0))
+        # the batch's L: one device-to-host copy (the tables' sizes)
+        counts = torch.stack([r[-1] for r in ranks]).tolist() if keys.shape[1] else [0] * len(states)
+        out = []
+        for b, st in enumerate(states):
+            L = int(counts[b])
+            rank = ranks[b] - 1  # each pixel's cell's rank among the live cells, where live
+            live = lives[b]
+            cell = torch.where(live & first[b], rank, torch.full_like(rank, L))  # a cell's first pixel, else L
+            cell_rows = found[b].new_zeros(L + 1).index_copy_(0, cell, found[b])[:L]  # entry L: a dump
+            values = self._cell_values(st, cell_rows)
+            table = torch.cat([values, values.new_zeros(1, values.shape[1])], dim=0)
+            column = torch.empty_like(rank).index_copy_(0, order[b], torch.where(live, rank, torch.full_like(rank, L)))
+            out.append((table, column))
+        return out
 
     @staticmethod
     def _split(out: Tensor, sizes: Sequence[Tuple[int, int]], channels_last: bool) -> List[Tensor]:
@@ -233,7 +253,7 @@ class SpatialMemory(nn.Module):
 
         ``self._cell_values(state, rows)`` gets the rows of the cells the frame sees that hold a feature row and
         returns their values; each such cell is valued once for all sizes, then spread
-        to its pixels (:meth:`_frame_table`). The returned maps are channels-last in memory (views of one ``(B, sum h w, C)``
+        to its pixels (:meth:`_frame_tables`). The returned maps are channels-last in memory (views of one ``(B, sum h w, C)``
         buffer: ``(B, h, w, C)`` storage viewed as ``(B, C, h, w)``, i.e. ``torch.channels_last``), which saves a
         transpose copy.
         """
@@ -245,8 +265,7 @@ class SpatialMemory(nn.Module):
         fill = self._values_fill_out
         out = torch.empty(B, P, self.out_dim, dtype=dtype, device=depth.device) if fill else None
         parts = []
-        for b, st in enumerate(states):
-            table, column = self._frame_table(st, pc, b)
+        for b, (table, column) in enumerate(self._frame_tables(states, pc)):
             if fill:
                 torch.index_select(table.to(dtype), 0, column, out=out[b])
             else:

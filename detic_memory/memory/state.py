@@ -170,8 +170,7 @@ class MemoryState:
         Returns (k,) int64 rows."""
         rows = self.lookup(keys)
         missing = rows < 0
-        new_keys = keys[missing]
-        k = int(new_keys.numel())
+        k = int(missing.sum())  # the one host read of a write: how many rows the cell table grows by
         if k == 0:
             return rows
         n = self.num_cells
@@ -193,26 +192,22 @@ class MemoryState:
             n = self.num_cells
         self._reserve_cells(n + k)
         dev = keys.device
-        new_rows = torch.arange(n, n + k, device=dev, dtype=torch.int64)  # new cells get rows in input order
+        # the new keys in input order, by index arithmetic: the j-th missing key goes to row n + j (the rows past
+        # num_cells hold V = 0, no feature row and last_seen 0 already: growth fills them so, eviction resets them)
+        position = torch.cumsum(missing, 0) - 1
+        rows = torch.where(missing, position + n, rows)
+        new_keys = keys.new_empty(k + 1).index_copy_(0, torch.where(missing, position, k), keys)[:k]  # k: a dump
         self.keys[n : n + k] = new_keys
-        self.counts[n : n + k] = 0
-        self.feature_index[n : n + k] = -1
-        self.last_seen[n : n + k] = 0
-        # merge the (sorted) new keys into the sorted table in O(n + k)
+        # merge the (sorted) new keys into the sorted table in O(n + k): a key's place is its rank among both
         sorted_new, order = torch.sort(new_keys)
         pos_new = torch.searchsorted(self.sorted_keys, sorted_new) + torch.arange(k, device=dev)
+        pos_old = torch.searchsorted(sorted_new, self.sorted_keys) + torch.arange(n, device=dev)
         merged_k = torch.empty(n + k, dtype=torch.int64, device=dev)
         merged_r = torch.empty(n + k, dtype=torch.int64, device=dev)
-        old_slot = torch.ones(n + k, dtype=torch.bool, device=dev)
-        old_slot[pos_new] = False
-        merged_k[old_slot] = self.sorted_keys
-        merged_r[old_slot] = self.sorted_rows
-        merged_k[pos_new] = sorted_new
-        merged_r[pos_new] = new_rows[order]
+        merged_k.index_copy_(0, pos_old, self.sorted_keys).index_copy_(0, pos_new, sorted_new)
+        merged_r.index_copy_(0, pos_old, self.sorted_rows).index_copy_(0, pos_new, order + n)
         self.sorted_keys, self.sorted_rows = merged_k, merged_r
         self.num_cells = n + k
-        rows = rows.clone()
-        rows[missing] = new_rows
         return rows
 
     def observe(self, keys: Tensor) -> Tensor:
@@ -279,19 +274,19 @@ class MemoryState:
         self.num_cells, self.num_feature_rows = n_keep, m_keep
         return new_row
 
-    def ensure_feature_rows(self, rows: Tensor) -> Tensor:
-        """Feature-table rows of cell ``rows`` (1-D, unique), allocating zero rows where missing."""
-        frows = self.feature_index[rows]
-        missing = frows < 0
-        k = int(missing.sum())
+    def ensure_feature_rows(self, rows: Tensor, missing: Optional[int] = None) -> Tensor:
+        """Feature-table rows of cell ``rows`` (1-D, unique), allocating zero rows where missing (in the order of
+        ``rows``). ``missing``: how many of the cells have none, when the caller knows it (else it is read from the
+        device: the feature table's buffers are sized on the host)."""
+        frows = self.feature_index.index_select(0, rows)
+        absent = frows < 0
+        k = int(absent.sum()) if missing is None else int(missing)
         if k == 0:
             return frows
         m = self.num_feature_rows
         self._reserve_features(m + k)
-        new = torch.arange(m, m + k, device=rows.device, dtype=torch.int64)
-        frows = frows.clone()
-        frows[missing] = new
-        self.feature_index[rows[missing]] = new
+        frows = torch.where(absent, torch.cumsum(absent, 0) - 1 + m, frows)
+        self.feature_index.index_copy_(0, rows, frows)  # the cells that had a row keep it
         self.num_feature_rows = m + k
         return frows
 
