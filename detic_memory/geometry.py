@@ -604,11 +604,23 @@ class PixelCells:
             offset = 0
         # pixels without a return (any value so far) -> slot `window`: (slot - offset - window) * valid + window
         slot.sub_(offset + window).mul_(valid).add_(window)
-        present = torch.bincount(slot, minlength=window + 1)[:window] > 0
-        ids = present.nonzero().squeeze(1)
+        present = counts_of(slot, window + 1)[:window] > 0
+        # the frame's cells in slot order: the number of cells read on the host (it sizes the cell tables), then
+        # each present slot's rank by a cumulative sum
+        rank = torch.cumsum(present, 0)
+        n_cells = int(rank[-1]) if window else 0
+        every = torch.arange(window, device=dev)
+        ids = every.new_empty(n_cells + 1).index_copy_(0, torch.where(present, rank - 1, n_cells), every)[:n_cells]
         i = torch.div(ids, span_j, rounding_mode="floor") + lo_i
         j = ids - (i - lo_i) * span_j + lo_j
         return FrameCells((i + KEY_OFFSET) * _KEY_SHIFT + (j + KEY_OFFSET), slot, ids, window)
+
+
+def counts_of(index: Tensor, size: int) -> Tensor:
+    """``torch.bincount(index, minlength=size)`` for ``index`` (1-D, int32 or int64) in ``[0, size)``, with the size
+    known on the host: int64 sums by ``index_add_`` (CUDA's bincount reads its input's extremes on the host)."""
+    ones = torch.ones((), dtype=torch.int64, device=index.device).expand(index.shape[0])
+    return torch.zeros(size, dtype=torch.int64, device=index.device).index_add_(0, index, ones)
 
 
 class FrameCells:

@@ -9,10 +9,18 @@ from torch import Tensor
 
 from .base import DEFAULT_EVICT_FRACTION, DEFAULT_MAX_CELLS, SpatialMemory
 from .box_write import box_cell_counts
-from .observations import ObjectObservations, object_pixel_weights, one_per_box
+from .observations import ObjectObservations, object_pixel_weights, one_per_box_mask
 from .state import MemoryState
 
 __all__ = ["ImplicitObjectMemory"]
+
+
+def _positions(mask: Tensor, count: int) -> Tensor:
+    """The indices of the ``count`` True entries of ``mask`` (1-D bool), in order, without a host read (``count`` is
+    known): each True entry's rank by a cumulative sum, scattered (the False entries into a dropped last slot)."""
+    rank = torch.cumsum(mask, 0) - 1
+    every = torch.arange(mask.shape[0], device=mask.device)
+    return every.new_empty(count + 1).index_copy_(0, torch.where(mask, rank, count), every)[:count]
 
 
 class ImplicitObjectMemory(SpatialMemory):
@@ -102,11 +110,12 @@ class ImplicitObjectMemory(SpatialMemory):
             return
         feats = obs.features.to(st.device)
         scores = obs.scores.to(st.device)
-        keep = ((scores > self.score_thresh) & torch.isfinite(scores) & torch.isfinite(feats).all(dim=1)).nonzero()
-        keep = one_per_box(obs, keep.squeeze(1))
-        n_keep = int(keep.numel())
+        kept = (scores > self.score_thresh) & torch.isfinite(scores) & torch.isfinite(feats).all(dim=1)
+        kept = one_per_box_mask(obs, kept)
+        n_keep = int(kept.sum())  # host read: the (objects, cells) tables are sized by it
         if n_keep == 0:
             return
+        keep = _positions(kept, n_keep)
         work = torch.float64 if st.dtype == torch.float64 else torch.float32
         feats = feats.index_select(0, keep).to(work)
         if self.normalize_features:
@@ -126,11 +135,14 @@ class ImplicitObjectMemory(SpatialMemory):
             counts.index_add_(1, frame.index().clamp(min=0), owned)  # sums of 0/1: exact, in any order
         counts = counts.to(st.device).t()  # (cells, objects)
         total = counts.sum(dim=1)
-        hit = (total > 0).nonzero().squeeze(1)
-        if hit.numel() == 0:
+        hit = total > 0
+        # host read: how many cells get an object feature, and how many of them need a new feature row
+        n_hit, n_new = torch.stack([hit.sum(), (hit & (st.feature_index.index_select(0, rows) < 0)).sum()]).tolist()
+        if n_hit == 0:
             return
+        hit = _positions(hit, n_hit)
         F = (counts.index_select(0, hit) @ feats) / total.index_select(0, hit)[:, None]  # per-cell pixel average
-        frows = st.ensure_feature_rows(rows.index_select(0, hit))
+        frows = st.ensure_feature_rows(rows.index_select(0, hit), missing=n_new)
         st.features.index_add_(0, frows, F.to(st.dtype))  # M += F (frows unique: deterministic)
         self._after_write(st, frows)
 

@@ -6,6 +6,7 @@ from typing import Optional, Sequence
 import torch
 from torch import Tensor, nn
 
+from ..geometry import counts_of
 from .base import DEFAULT_EVICT_FRACTION, DEFAULT_MAX_CELLS, SpatialMemory
 from .state import MemoryState
 
@@ -86,12 +87,13 @@ class ImplicitPixelMemory(SpatialMemory):
             if cells.numel() == 0:
                 continue
             rows = st.observe(cells)  # V += 1, last_seen = this frame (evicting other cells if full)
-            vb = inverse >= 0
-            inv = inverse[vb]
-            f = feats[b][:, vb].t().to(wdtype)  # (P, d1) features of the valid pixels
             n = cells.numel()
-            G = torch.zeros(n, self.pixel_dim, dtype=wdtype, device=f.device).index_add(0, inv, f)
-            G = G / torch.bincount(inv, minlength=n).to(wdtype)[:, None]  # per-frame per-cell average
+            # every pixel summed into its cell's row, the pixels without a return (or with non-finite features)
+            # into a dropped row n: each cell's sum adds its pixels in pixel order, as over the valid pixels alone
+            inv = torch.where(inverse >= 0, inverse, n)
+            f = feats[b].t().to(wdtype)  # (P, d1)
+            G = torch.zeros(n + 1, self.pixel_dim, dtype=wdtype, device=f.device).index_add_(0, inv, f)[:n]
+            G = G / counts_of(inv, n + 1)[:n].to(wdtype)[:, None]  # per-frame per-cell average
             frows = st.ensure_feature_rows(rows)
             h_old = st.features.index_select(0, frows).to(wdtype)
             h_new = self.gru(G, h_old)

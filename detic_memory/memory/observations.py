@@ -8,6 +8,7 @@ import torch
 from torch import Tensor
 
 __all__ = ["ObjectObservations", "object_pixel_mask", "object_pixel_weights", "object_pixels", "one_per_box",
+           "one_per_box_mask",
            "box_spans", "box_median_depths", "kth_smallest_per_group", "lower_median_per_group"]
 
 
@@ -86,6 +87,21 @@ def one_per_box(obs: ObjectObservations, keep: Tensor) -> Tensor:
     first = torch.ones_like(g, dtype=torch.bool)
     first[1:] = g[1:] != g[:-1]
     return torch.sort(keep[order[first]]).values
+
+
+def one_per_box_mask(obs: ObjectObservations, kept: Tensor) -> Tensor:
+    """:func:`one_per_box` as a mask: of the detections ``kept`` (N,) bool, those that stay, (N,) bool. Without a host
+    read: a detection goes when another kept one has the same box and a higher score (or the same score and a lower
+    index), a pairwise (N, N) comparison."""
+    n = kept.shape[0]
+    if obs.boxes is None or n < 2:
+        return kept
+    boxes = obs.boxes.to(kept.device)
+    scores = obs.scores.to(kept.device)
+    same = (boxes[:, None, :] == boxes[None, :, :]).all(dim=2) & kept[None, :]  # (i, j): j kept, the same box
+    index = torch.arange(n, device=kept.device)
+    better = (scores[None, :] > scores[:, None]) | ((scores[None, :] == scores[:, None]) & (index[None, :] < index[:, None]))
+    return kept & ~(same & better).any(dim=1)
 
 
 def box_spans(boxes: Tensor, H: int, W: int) -> Tuple[Tensor, Tensor]:
