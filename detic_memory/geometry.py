@@ -616,11 +616,13 @@ class PixelCells:
         return FrameCells((i + KEY_OFFSET) * _KEY_SHIFT + (j + KEY_OFFSET), slot, ids, window)
 
 
-def counts_of(index: Tensor, size: int) -> Tensor:
+def counts_of(index: Tensor, size: int, weights: Optional[Tensor] = None) -> Tensor:
     """``torch.bincount(index, minlength=size)`` for ``index`` (1-D, int32 or int64) in ``[0, size)``, with the size
-    known on the host: int64 sums by ``index_add_`` (CUDA's bincount reads its input's extremes on the host)."""
-    ones = torch.ones((), dtype=torch.int64, device=index.device).expand(index.shape[0])
-    return torch.zeros(size, dtype=torch.int64, device=index.device).index_add_(0, index, ones)
+    known on the host: int64 sums by ``index_add_`` (CUDA's bincount reads its input's extremes on the host). With
+    ``weights`` (bool or integer, like ``index``), their sums."""
+    if weights is None:
+        weights = torch.ones((), dtype=torch.int64, device=index.device).expand(index.shape[0])
+    return torch.zeros(size, dtype=torch.int64, device=index.device).index_add_(0, index, weights.to(torch.int64))
 
 
 class FrameCells:

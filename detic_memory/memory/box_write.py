@@ -33,6 +33,7 @@ from typing import Optional, Tuple, Union
 import torch
 from torch import Tensor
 
+from ..geometry import counts_of
 from .observations import _bin_holding, box_spans, kth_smallest_per_group
 
 __all__ = ["box_median_depths_on_grid", "band_limits", "box_cell_counts"]
@@ -77,7 +78,7 @@ def _depth_scale(d: Tensor, ok: Tensor, depth_range, bins: int) -> Tuple[Union[T
     if depth_range is not None:  # numbers: one scalar each for every pass
         lo, hi = float(depth_range[0]), float(depth_range[1])
         return lo, bins / (hi - lo if math.isfinite(hi - lo) and hi > lo else 1.0)
-    inf = torch.tensor(float("inf"), dtype=d.dtype, device=d.device)
+    inf = torch.full((), float("inf"), dtype=d.dtype, device=d.device)  # filled on the device: no copy
     lo, hi = torch.where(ok, d, inf).min(), torch.where(ok, d, -inf).max()
     lo = torch.where(torch.isfinite(lo), lo, torch.zeros_like(lo)).to(torch.float32)
     span = (hi - lo).to(torch.float32)
@@ -109,15 +110,16 @@ def _box_medians(d: Tensor, key: Tensor, grid: _BoxGrid, bins: int) -> Tuple[Ten
     member = grid.member
     K = member.shape[0]
     dev = d.device
-    per_rect = torch.bincount(key, minlength=grid.count * (bins + 1)).view(grid.count, bins + 1)
+    per_rect = counts_of(key, grid.count * (bins + 1)).view(grid.count, bins + 1)
     # integer counts: exact in float64 on any device (a float32 matmul may run in TF32 on CUDA)
     hist = (member.to(torch.float64) @ per_rect[:, :bins].to(torch.float64)).to(torch.int64)
     n = hist.sum(dim=1)
     rank = torch.div(n - 1, 2, rounding_mode="floor").clamp(min=0)
     med_bin, before = _bin_holding(hist, rank)
-    k_of, r_of = member.nonzero(as_tuple=True)
-    wanted = torch.zeros(grid.count * (bins + 1), dtype=torch.bool, device=dev)
-    wanted[r_of * (bins + 1) + med_bin.index_select(0, k_of)] = True
+    # the (rectangle, bin) pairs holding a median bin of a box over the rectangle: every (box, rectangle) pair adds
+    # its membership at (rectangle, the box's median bin)
+    pair = (torch.arange(grid.count, device=dev) * (bins + 1))[None, :] + med_bin[:, None]  # (K, rectangles)
+    wanted = counts_of(pair.view(-1), grid.count * (bins + 1), member.view(-1)) > 0
     pixels = wanted.index_select(0, key).nonzero().squeeze(1)
     pixel_key = key.index_select(0, pixels)
     rect = torch.div(pixel_key, bins + 1, rounding_mode="floor")
@@ -245,8 +247,10 @@ def box_cell_counts(boxes: Tensor, depth: Tensor, valid: Tensor, cell_index: Ten
     # object k's band is the floats [lo_k, hi_k]; the cuts lo_k and above_k (the float after hi_k) split the depths
     # into segments, and segment s is in band k when lo_k <= its values < above_k
     band_lo, band_hi = band_limits(med, depth_tolerance)
-    above = torch.nextafter(band_hi, torch.tensor(float("inf"), device=dev))
-    cuts = torch.unique(torch.cat([band_lo, above]))  # sorted
+    above = torch.nextafter(band_hi, torch.full_like(band_hi, float("inf")))
+    # sorted, repeats kept (no host read of how many differ): between two equal cuts lies an empty segment, which
+    # no pixel is placed in (a pixel's segment is the number of cuts at or below its depth) and which adds nothing
+    cuts = torch.sort(torch.cat([band_lo, above])).values
     n_seg = cuts.numel() + 1
     s = torch.arange(n_seg, device=dev)[None, :]
     in_band = ((s >= torch.searchsorted(cuts, band_lo, right=True)[:, None])
@@ -255,7 +259,7 @@ def box_cell_counts(boxes: Tensor, depth: Tensor, valid: Tensor, cell_index: Ten
     # without a cut is one segment, `below` (bin `bins`, no return, is past every cut); a bin with cuts spans the
     # segments from `below` to just above its last cut, and its pixels are placed one by one
     cut_bin = _bin_of(cuts, lo, scale, bins - 1).to(torch.int64)
-    per_bin = torch.bincount(cut_bin, minlength=bins + 1)
+    per_bin = counts_of(cut_bin, bins + 1)
     below = torch.cumsum(per_bin, 0) - per_bin
     # the (rectangle, segment) classes that may hold pixels: segment s's values lie in the bins from the bin of the
     # cut below it to that of the cut above it (bin 0 and bin `bins` at the ends); and which objects own each class
@@ -281,7 +285,7 @@ def box_cell_counts(boxes: Tensor, depth: Tensor, valid: Tensor, cell_index: Ten
     rect = torch.div(key.index_select(0, fix), bins + 1, rounding_mode="floor").to(torch.int64)
     keys.index_copy_(0, fix, class_key.index_select(0, rect * n_seg + segment).mul_(2))
     keys.bitwise_right_shift_(1).add_(cell_index.to(torch.int32))
-    per_signature = torch.bincount(keys, minlength=signatures.shape[0] * stride).view(-1, stride)
+    per_signature = counts_of(keys, signatures.shape[0] * stride).view(-1, stride)
     per_signature = per_signature[:, 1:n_cells + 1]
     counts = signatures.t().to(torch.float64) @ per_signature.to(torch.float64)  # integer sums: exact in float64
     return counts.to(dtype)

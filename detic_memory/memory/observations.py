@@ -7,6 +7,8 @@ from typing import Optional, Tuple
 import torch
 from torch import Tensor
 
+from ..geometry import counts_of
+
 __all__ = ["ObjectObservations", "object_pixel_mask", "object_pixel_weights", "object_pixels", "one_per_box",
            "one_per_box_mask",
            "box_spans", "box_median_depths", "kth_smallest_per_group", "lower_median_per_group"]
@@ -158,7 +160,7 @@ def object_pixel_weights(
     # 1 inside the box, returns or not: a pixel without a return has depth +inf below, so that the median skips it
     # (its candidates) and the depth band excludes it, with no (K, H * W) pass for the validity
     inside = (in_v[:, :, None] * in_u[:, None, :]).reshape(K, -1)  # (K, H * W)
-    inf = torch.tensor(float("inf"), dtype=torch.float32, device=dev)
+    inf = torch.full((), float("inf"), dtype=torch.float32, device=dev)
     d = torch.where(valid, depth.to(torch.float32), inf).reshape(-1)
     med = box_median_depths(d, inside, valid.reshape(-1))
     if dtype == torch.bool:
@@ -222,7 +224,7 @@ def box_median_depths(depth: Tensor, inside: Tensor, candidates: Optional[Tensor
     if P == 0 or K == 0:
         return torch.zeros(K, dtype=depth.dtype, device=dev)
     included = _held(inside).any(dim=0) if candidates is None else candidates
-    big = torch.tensor(float("inf"), dtype=depth.dtype, device=dev)
+    big = torch.full((), float("inf"), dtype=depth.dtype, device=dev)
     lo = torch.where(included, depth, big).min()
     hi = torch.where(included, depth, -big).max()
     span = hi - lo
@@ -248,7 +250,7 @@ def box_median_depths(depth: Tensor, inside: Tensor, candidates: Optional[Tensor
 def lower_median_per_group(values: Tensor, group: Tensor, n_groups: int, **kwargs) -> Tensor:
     """The lower median of each group's values (the ((n - 1) // 2)-th smallest of its n values), exactly; 0 for an
     empty group (:func:`kth_smallest_per_group`)."""
-    n = torch.bincount(group, minlength=n_groups)
+    n = counts_of(group, n_groups)
     return kth_smallest_per_group(values, group, n_groups, torch.div(n - 1, 2, rounding_mode="floor").clamp(min=0),
                                   **kwargs)
 
@@ -267,7 +269,7 @@ def kth_smallest_per_group(values: Tensor, group: Tensor, n_groups: int, rank: T
     equal takes that value. Repeated until at most ``exact_below`` values remain, which are then sorted.
     """
     dev = values.device
-    n = torch.bincount(group, minlength=n_groups)
+    n = counts_of(group, n_groups)
     rank = rank.to(torch.int64).clamp(min=0)
     out = torch.zeros(n_groups, dtype=values.dtype, device=dev)
     v, g = values, group
@@ -285,12 +287,12 @@ def kth_smallest_per_group(values: Tensor, group: Tensor, n_groups: int, rank: T
             return out
         span = (hi - lo)[g]  # > 0: flat groups are done
         b = ((v - lo[g]) / span * bins).floor().clamp(max=bins - 1).to(torch.int64)  # (v - lo) / span in [0, 1]
-        counts = torch.bincount(g * bins + b, minlength=n_groups * bins).view(n_groups, bins)
+        counts = counts_of(g * bins + b, n_groups * bins).view(n_groups, bins)
         target, before = _bin_holding(counts, rank)
         rank = rank - before
         sel = b == target[g]
         v, g = v[sel], g[sel]
-        n = torch.bincount(g, minlength=n_groups)
+        n = counts_of(g, n_groups)
     # sort what is left by (group, value): two stable sorts
     o1 = torch.sort(v, stable=True).indices
     o2 = torch.sort(g[o1], stable=True).indices
