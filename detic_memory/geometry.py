@@ -531,13 +531,12 @@ class PixelCells:
     def shape(self):
         return self.valid.shape
 
-    def keys(self) -> Tensor:
-        """(B, h, w) int64 cell keys, 0 where invalid."""
-        zero = torch.zeros((), dtype=self.ci.dtype, device=self.ci.device)
-        ci = torch.where(self.valid, self.ci, zero).to(torch.int64)
-        cj = torch.where(self.valid, self.cj, zero).to(torch.int64)
-        keys = (ci + KEY_OFFSET) * _KEY_SHIFT + (cj + KEY_OFFSET)
-        return torch.where(self.valid, keys, torch.zeros_like(keys))
+    def keys(self, missing: int = 0) -> Tensor:
+        """(B, h, w) int64 cell keys, ``missing`` where invalid (:func:`cell_keys`' integers, summed in another
+        order: the same). An invalid pixel's coordinates may be anything (NaN too): its key is replaced."""
+        keys = self.ci.to(torch.int64).mul_(_KEY_SHIFT).add_(self.cj.to(torch.int64)).add_(
+            KEY_OFFSET * _KEY_SHIFT + KEY_OFFSET)
+        return torch.where(self.valid, keys, missing)
 
     def _window_bounds(self) -> Tensor:
         """(B, 2, 2) int64 on CPU: inclusive [lo, hi] cell range per ground axis containing every valid pixel.
@@ -574,12 +573,13 @@ class PixelCells:
         fc = self.frame_slots(b)
         return fc.keys, fc.index()
 
-    def frame_slots(self, b: int) -> "FrameCells":
+    def frame_slots(self, b: int, also: Sequence[Tensor] = ()) -> "FrameCells":
         """Cells seen by batch element ``b`` as a :class:`FrameCells`: the sorted unique keys and every pixel's slot.
 
         Bins pixels into a dense window of cells bounded by the depth range (O(pixels), no sort): a pixel's slot is
         its cell's position in the window. Falls back to :func:`torch.unique` when that window would be huge
-        (unbounded depth); the slots are then the cells' indices."""
+        (unbounded depth); the slots are then the cells' indices. ``also``: device scalars (integers) read on the
+        host with the number of cells, in one copy; their values are the result's ``also``."""
         valid = self.valid[b].reshape(-1)
         dev = valid.device
         (lo_i, hi_i), (lo_j, hi_j) = self._window_bounds()[b].tolist()
@@ -590,7 +590,9 @@ class PixelCells:
             uniq, inv = torch.unique(keys[valid], sorted=True, return_inverse=True)
             slot = torch.full_like(keys, uniq.numel(), dtype=torch.int32)
             slot[valid] = inv.to(torch.int32)
-            return FrameCells(uniq, slot, torch.arange(uniq.numel(), device=dev))
+            out = FrameCells(uniq, slot, torch.arange(uniq.numel(), device=dev))
+            out.also = [int(x) for x in torch.stack(list(also)).tolist()] if also else []
+            return out
         ci, cj = self.ci[b].reshape(-1), self.cj[b].reshape(-1)
         # slot (i - lo_i) * span_j + (j - lo_j): the cell coordinates are integral floats, so the products and sums
         # are exact while they stay below 2^24 (float32); far from the world origin the offsets go first
@@ -607,13 +609,23 @@ class PixelCells:
         present = counts_of(slot, window + 1)[:window] > 0
         # the frame's cells in slot order: the number of cells read on the host (it sizes the cell tables), then
         # each present slot's rank by a cumulative sum
-        rank = torch.cumsum(present, 0)
-        n_cells = int(rank[-1]) if window else 0
-        every = torch.arange(window, device=dev)
-        ids = every.new_empty(n_cells + 1).index_copy_(0, torch.where(present, rank - 1, n_cells), every)[:n_cells]
+        counts = torch.stack([present.sum(), *also]).tolist()  # one copy: the cells and `also`
+        n_cells = int(counts[0])
+        ids = positions_of(present, n_cells)
         i = torch.div(ids, span_j, rounding_mode="floor") + lo_i
         j = ids - (i - lo_i) * span_j + lo_j
-        return FrameCells((i + KEY_OFFSET) * _KEY_SHIFT + (j + KEY_OFFSET), slot, ids, window)
+        out = FrameCells((i + KEY_OFFSET) * _KEY_SHIFT + (j + KEY_OFFSET), slot, ids, window)
+        out.also = [int(x) for x in counts[1:]]
+        return out
+
+
+def positions_of(mask: Tensor, count: int) -> Tensor:
+    """The indices of the ``count`` True entries of ``mask`` (1-D bool), in order: ``mask.nonzero()`` without a host
+    read (``count`` is known): each True entry's rank by a cumulative sum, scattered (the others into a dropped
+    last slot)."""
+    rank = torch.cumsum(mask, 0) - 1
+    every = torch.arange(mask.shape[0], device=mask.device)
+    return every.new_empty(count + 1).index_copy_(0, torch.where(mask, rank, count), every)[:count]
 
 
 def counts_of(index: Tensor, size: int, weights: Optional[Tensor] = None) -> Tensor:
@@ -637,6 +649,7 @@ class FrameCells:
 
     def __init__(self, keys: Tensor, slot: Tensor, cell_slot: Tensor, n_slots: Optional[int] = None):
         self.keys, self.slot, self.cell_slot = keys, slot, cell_slot
+        self.also: list = []  # the values of frame_slots' `also`
         self.n_slots = int(keys.numel()) if n_slots is None else int(n_slots)
 
     def index(self, missing: int = -1, dtype: torch.dtype = torch.int64) -> Tensor:

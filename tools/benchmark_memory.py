@@ -4,6 +4,7 @@ against the same detector, same weights, through Detectron2's ``DefaultPredictor
 
     python tools/benchmark_memory.py [--frames 10] [--device cpu|cuda] [--quick]
     python tools/benchmark_memory.py --soak 10000 [--json docs/results/soak.json]   # a long run's memory and time
+    python tools/benchmark_memory.py --ops [--json docs/results/ops.json]   # kernels and syncs a GPU would see
 
 The detector is the paper's (``configs/Detic-C2_R50_FPN_MP3D15*.yaml``: CenterNet2 R50-FPN P3-P7, zero-shot cascade
 heads, d2 = 512) at 640x480, 30 detections a frame, all of them written (tau_s 0 here: a trained detector writes its
@@ -26,6 +27,11 @@ Sections (skip with --quick: only the first):
 3. the per-frame time at 200 m of path over that at 10 m, and the storage per 100 m^2 observed (fp32, fp16);
 4. one training step with memory (precomputed memory read, W_m trained) over one without, and the
    precomputation's throughput (frames/s of detection + write, nothing read).
+
+``--ops`` instead counts, on CPU, the ATen ops that the memory's stages (read, z_o, write) and the base detector
+dispatch per frame (:mod:`embodied_bench.op_counts`): the kernel-launching ones and those that force a host-device
+synchronisation on CUDA, by name, for the box path and the mask path of the synthetic R18 detector at 160x120 with 50
+detections a frame, all written (``docs/results/ops.json``, rendered in ``docs/results.md``).
 
 ``--json FILE`` also writes every figure to a file (``docs/results/cost.json``: the ``cost`` experiment, rendered in
 ``docs/results.md``). The last line is ``memory_overhead_ratio=<end-to-end time with memory / without, implicit

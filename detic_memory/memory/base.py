@@ -198,10 +198,10 @@ class SpatialMemory(nn.Module):
         The pixels' keys are sorted (a pixel without a return sorts last, past every key); the first pixel of each
         cell holding a feature row takes the next rank (a cumulative sum), and the others of its cell share it. The
         only host read of the read: the batch's L, at once, which size the tables (W_m is applied once per cell)."""
-        keys = pc.keys().flatten(1)  # (B, P)
+        # the pixels without a return: a key past every cell's (keys < 2^62)
+        keys = pc.keys(missing=torch.iinfo(torch.int64).max).flatten(1)  # (B, P)
+        sorted_keys, order = torch.sort(keys, dim=1)
         valid = pc.valid.flatten(1)
-        none = torch.iinfo(torch.int64).max  # no cell key reaches it (keys < 2^62)
-        sorted_keys, order = torch.sort(torch.where(valid, keys, torch.full_like(keys, none)), dim=1)
         first = torch.ones_like(valid)
         first[:, 1:] = sorted_keys[:, 1:] != sorted_keys[:, :-1]
         found, ranks, lives = [], [], []

@@ -33,7 +33,7 @@ from typing import Optional, Tuple, Union
 import torch
 from torch import Tensor
 
-from ..geometry import counts_of
+from ..geometry import counts_of, positions_of
 from .observations import _bin_holding, box_spans, kth_smallest_per_group
 
 __all__ = ["box_median_depths_on_grid", "band_limits", "box_cell_counts"]
@@ -41,25 +41,25 @@ __all__ = ["box_median_depths_on_grid", "band_limits", "box_cell_counts"]
 _TABLE_LIMIT = 1 << 22  # most bins of a (rectangle x depth bin) or (signature x cell) table before writing densely
 
 
-def _segments(held: Tensor) -> Tuple[Tensor, Tensor]:
-    """Runs of consecutive positions that every row of ``held`` (K, L) holds alike: each position's run (L,) and
-    each run's first position (S,)."""
+def _changes(held: Tensor) -> Tensor:
+    """Where a run of consecutive positions that every row of ``held`` (K, L) holds alike starts, (L,) bool."""
     change = torch.ones(held.shape[1], dtype=torch.bool, device=held.device)
     if held.shape[1] > 1:
         change[1:] = (held[:, 1:] != held[:, :-1]).any(dim=0)
-    return torch.cumsum(change, 0) - 1, change.nonzero().squeeze(1)
+    return change
 
 
 class _BoxGrid:
     """The rectangles the boxes' intervals cut the image into: ``count`` of them, ``row`` (H,) and ``col`` (W,) each
     pixel row's and column's run (pixel (u, v) is in rectangle ``row[v] * cols + col[u]``), and ``member`` (K, count)
-    bool, which rectangles each box holds."""
+    bool, which rectangles each box holds. The numbers of runs (the tables' sizes) are read on the host in one copy."""
 
     def __init__(self, in_u: Tensor, in_v: Tensor):
-        self.col, col_first = _segments(in_u)
-        self.row, row_first = _segments(in_v)
-        self.cols = col_first.numel()
-        self.count = row_first.numel() * self.cols
+        change_u, change_v = _changes(in_u), _changes(in_v)
+        self.cols, rows = torch.stack([change_u.sum(), change_v.sum()]).tolist()
+        self.col, self.row = torch.cumsum(change_u, 0) - 1, torch.cumsum(change_v, 0) - 1
+        col_first, row_first = positions_of(change_u, self.cols), positions_of(change_v, rows)
+        self.count = rows * self.cols
         self.member = (in_v.index_select(1, row_first)[:, :, None]
                        & in_u.index_select(1, col_first)[:, None, :]).reshape(in_u.shape[0], -1)
 

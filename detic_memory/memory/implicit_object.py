@@ -7,6 +7,7 @@ from typing import List, Optional, Sequence
 import torch
 from torch import Tensor
 
+from ..geometry import positions_of
 from .base import DEFAULT_EVICT_FRACTION, DEFAULT_MAX_CELLS, SpatialMemory
 from .box_write import box_cell_counts
 from .observations import ObjectObservations, object_pixel_weights, one_per_box_mask
@@ -14,13 +15,6 @@ from .state import MemoryState
 
 __all__ = ["ImplicitObjectMemory"]
 
-
-def _positions(mask: Tensor, count: int) -> Tensor:
-    """The indices of the ``count`` True entries of ``mask`` (1-D bool), in order, without a host read (``count`` is
-    known): each True entry's rank by a cumulative sum, scattered (the False entries into a dropped last slot)."""
-    rank = torch.cumsum(mask, 0) - 1
-    every = torch.arange(mask.shape[0], device=mask.device)
-    return every.new_empty(count + 1).index_copy_(0, torch.where(mask, rank, count), every)[:count]
 
 
 class ImplicitObjectMemory(SpatialMemory):
@@ -100,22 +94,21 @@ class ImplicitObjectMemory(SpatialMemory):
             self._write_one(st, pc, b, depth[b], observations[b])
 
     def _write_one(self, st: MemoryState, pc, b: int, depth: Tensor, obs: ObjectObservations) -> None:
-        frame = pc.frame_slots(b)  # the sorted unique cells seen, and every pixel's slot
-        cells = frame.keys
-        if cells.numel() == 0:
-            return  # nothing seen: no view counted, nothing written
-        rows = st.observe(cells)  # V += 1 and last_seen = this frame for every seen cell (evicting others if full)
-
-        if len(obs) == 0:
-            return
         feats = obs.features.to(st.device)
         scores = obs.scores.to(st.device)
         kept = (scores > self.score_thresh) & torch.isfinite(scores) & torch.isfinite(feats).all(dim=1)
         kept = one_per_box_mask(obs, kept)
-        n_keep = int(kept.sum())  # host read: the (objects, cells) tables are sized by it
+        # the sorted unique cells seen and every pixel's slot; with them, on the host, how many detections are kept
+        # (the (objects, cells) tables are sized by it)
+        frame = pc.frame_slots(b, also=(kept.sum(),))
+        cells = frame.keys
+        if cells.numel() == 0:
+            return  # nothing seen: no view counted, nothing written
+        rows = st.observe(cells)  # V += 1 and last_seen = this frame for every seen cell (evicting others if full)
+        n_keep = frame.also[0]
         if n_keep == 0:
             return
-        keep = _positions(kept, n_keep)
+        keep = positions_of(kept, n_keep)
         work = torch.float64 if st.dtype == torch.float64 else torch.float32
         feats = feats.index_select(0, keep).to(work)
         if self.normalize_features:
@@ -140,7 +133,7 @@ class ImplicitObjectMemory(SpatialMemory):
         n_hit, n_new = torch.stack([hit.sum(), (hit & (st.feature_index.index_select(0, rows) < 0)).sum()]).tolist()
         if n_hit == 0:
             return
-        hit = _positions(hit, n_hit)
+        hit = positions_of(hit, n_hit)
         F = (counts.index_select(0, hit) @ feats) / total.index_select(0, hit)[:, None]  # per-cell pixel average
         frows = st.ensure_feature_rows(rows.index_select(0, hit), missing=n_new)
         st.features.index_add_(0, frows, F.to(st.dtype))  # M += F (frows unique: deterministic)
@@ -167,7 +160,7 @@ class ImplicitObjectMemory(SpatialMemory):
             out.copy_(st.features.index_select(0, fi.clamp(min=0)))
         v = st.counts[rc].clamp(min=1).to(out.dtype)
         has = self._readable(st, fi, fi >= 0, v)
-        scale = torch.where(has, 1.0 / v, torch.zeros_like(v))
+        scale = (1.0 / v).mul_(has)  # 1 / V (V >= 1), 0 where not readable
         return out.mul_(scale[:, None])
 
     def _readable(self, st: MemoryState, feature_rows: Tensor, has: Tensor, views: Tensor) -> Tensor:

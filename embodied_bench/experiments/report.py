@@ -436,6 +436,32 @@ def _soak_section(result: Dict) -> List[str]:
     return lines + [""]
 
 
+_OPS_STAGES = (("read", "read (z_m, W_m z_m)"), ("embeddings", "z_o"), ("write", "write"),
+               ("memory", "the memory's stages"), ("rest", "the rest of the memory model's call"),
+               ("base", "the base detector's call"))
+
+
+def _ops_section(result: Dict) -> List[str]:
+    """The ``kind: ops`` result of ``tools/benchmark_memory.py --ops``: per frame, the ATen ops of the memory's stages
+    and of the base detector, kernel-launching and sync-forcing on CUDA (embodied_bench/op_counts.py)."""
+    image = result.get("image", ["?", "?"])
+    lines = [f"- command: `python {result.get('command', 'tools/benchmark_memory.py --ops')}` "
+             f"(`{result.get('config', '')}`), commit `{result.get('commit', 'unknown')}`; counted on "
+             f"{result.get('device', 'cpu')}, {image[0]}x{image[1]} frames", ""]
+    for row in result["rows"]:
+        lines += [f"{row['path']} path, {row.get('detections')} detections a frame, per frame (mean of "
+                  f"{row['frames']} frames after {row.get('warmup_frames')} written):", "",
+                  "| stage | kernel-launching ops | views | allocations | sync-forcing ops | which |",
+                  "| --- | --- | --- | --- | --- | --- |"]
+        for key, label in _OPS_STAGES:
+            r = row[key]
+            which = ", ".join(f"`{name}` {n:g}" for name, n in r["syncs_by_name"].items()) or "–"
+            lines.append(f"| {label} | {r['kernels']:g} | {r['views']:g} | {r['allocations']:g} | {r['syncs']:g} | "
+                         f"{which} |")
+        lines.append("")
+    return lines
+
+
 def write_report(results_dir: str, output: str, figures: bool = True) -> str:
     """Write ``output`` (markdown) from every result in ``results_dir``; returns its text."""
     results = load_results(results_dir)
@@ -457,6 +483,9 @@ def write_report(results_dir: str, output: str, figures: bool = True) -> str:
             continue
         if result.get("kind") == "soak":
             lines += _soak_section(result)
+            continue
+        if result.get("kind") == "ops":
+            lines += _ops_section(result)
             continue
         if result.get("cache", name) != name:
             lines += [f"Its arms are the trainings of `{result['cache']}` (the same splits, base and fine-tunings, "

@@ -1,0 +1,109 @@
+"""The op counter (embodied_bench/op_counts.py) and the memory's op budget: what its write and read dispatch per frame,
+and the index arithmetic that replaced host reads, against the straightforward computations."""
+import torch
+
+from detic_memory.geometry import counts_of, positions_of
+from detic_memory.memory import ImplicitObjectMemory, ObjectObservations
+from detic_memory.memory.observations import one_per_box, one_per_box_mask
+from embodied_bench.op_counts import OpCounter
+from embodied_bench.soak import lap_frames
+from helpers import load_tool
+
+
+def test_counter_classifies_views_allocations_syncs_and_host_ops():
+    x = torch.randn(10)
+    with OpCounter() as c:
+        with c.stage("s"):
+            x.view(2, 5)  # a view
+            torch.empty(3, device=x.device)  # an allocation
+            m = x > 0  # a kernel
+            x[m]  # bool index: a sync
+            m.nonzero()
+            bool(m.any())  # _local_scalar_dense
+            torch.bincount(torch.arange(4, device=x.device))
+            torch.unique(x)
+            x.tolist()  # a device tensor read on the host
+            host = x.cpu()  # a copy to the host...
+            (host + 1).tolist()  # ...whose ops and reads are the host's
+            torch.tensor([1.0, 2.0]) * 2  # host data, host op
+            torch.tensor([1.0], device=x.device)  # host data copied to the device
+    s = c.summary("s")
+    assert s["views"] >= 1 and s["allocations"] == 1 and s["host_ops"] >= 2
+    assert s["syncs_by_name"] == {"index.Tensor": 1, "nonzero": 1, "_local_scalar_dense": 1, "bincount": 1,
+                                  "_unique2": 1, "copy device->host (.tolist())": 1, "copy device->host (.cpu())": 1,
+                                  "copy host->device (torch.tensor)": 1}
+    assert "add.Tensor" not in s["kernels_by_name"] and "view" not in s["kernels_by_name"]
+
+
+def test_index_arithmetic_equals_the_masked_computations():
+    g = torch.Generator().manual_seed(0)
+    for n in (0, 1, 7, 200):
+        mask = torch.rand(n, generator=g) < 0.4
+        assert torch.equal(positions_of(mask, int(mask.sum())), mask.nonzero().squeeze(1))
+        index = torch.randint(0, 30, (n,), generator=g, dtype=torch.int32)
+        assert torch.equal(counts_of(index, 31), torch.bincount(index, minlength=31))
+    for trial in range(20):  # repeated boxes, tied scores
+        n = 12
+        boxes = torch.randint(0, 4, (n, 1), generator=g).float().expand(n, 4) * torch.tensor([1.0, 1, 2, 2])
+        scores = torch.randint(0, 3, (n,), generator=g).float() / 2
+        obs = ObjectObservations(torch.randn(n, 4, generator=g), scores, boxes=boxes.contiguous())
+        kept = torch.rand(n, generator=g) < 0.7
+        reference = torch.zeros(n, dtype=torch.bool)
+        reference[one_per_box(obs, kept.nonzero().squeeze(1))] = True
+        assert torch.equal(one_per_box_mask(obs, kept), reference)
+
+
+def _frame_and_detections(k, n=50, masks=True):
+    rgb, depth, K, pose = lap_frames(20)[k]
+    H, W = depth.shape
+    g = torch.Generator().manual_seed(k)
+    x0 = torch.randint(0, W - 20, (n,), generator=g).float()
+    y0 = torch.randint(0, H - 20, (n,), generator=g).float()
+    boxes = torch.stack([x0, y0, x0 + torch.randint(5, 20, (n,), generator=g), y0 + torch.randint(5, 20, (n,),
+                                                                                                generator=g)], 1)
+    m = None
+    if masks:
+        u, v = torch.arange(W) + 0.5, torch.arange(H) + 0.5
+        m = ((u[None, None, :] >= boxes[:, 0, None, None]) & (u[None, None, :] <= boxes[:, 2, None, None])
+             & (v[None, :, None] >= boxes[:, 1, None, None]) & (v[None, :, None] <= boxes[:, 3, None, None]))
+    obs = ObjectObservations(torch.randn(n, 64, generator=g), torch.rand(n, generator=g), masks=m, boxes=boxes)
+    return (torch.from_numpy(depth)[None], torch.from_numpy(K).float()[None], torch.from_numpy(pose).float()[None],
+            obs)
+
+
+def _count_frame(masks):
+    memory = ImplicitObjectMemory(feature_dim=64, score_thresh=0.0)
+    state = memory.init_state()
+    for k in range(3):  # a memory already written
+        depth, K, pose, obs = _frame_and_detections(k, masks=masks)
+        memory.write([state], depth, K, pose, [obs])
+    depth, K, pose, obs = _frame_and_detections(3, masks=masks)
+    sizes = [(15, 20), (8, 10), (4, 5), (2, 3), (1, 2)]  # the P3-P7 maps of a 160x120 frame
+    weight = torch.randn(32, 64)
+    memory.read_projected([state], depth, K, pose, sizes, weight)  # the sizes' constants, made once
+    with OpCounter() as c:
+        with c.stage("read"):
+            memory.read_projected([state], depth, K, pose, sizes, weight)
+        with c.stage("write"):
+            memory.write([state], depth, K, pose, [obs])
+    return c.summary("read"), c.summary("write")
+
+
+def test_the_read_reads_the_host_once_and_the_mask_write_little():
+    read, write = _count_frame(masks=True)
+    # the read's one host read: how many cells hold a feature row (W_m is applied once per such cell)
+    assert read["syncs_by_name"] == {"copy device->host (.tolist())": 1}
+    # the write's: the window's geometry, the frame's cells, the new cells, the kept detections, the hit cells
+    assert write["syncs"] <= 5, write["syncs_by_name"]
+    _, box_write = _count_frame(masks=False)
+    # the box-only write's per-(object, cell) counting (box_write.py) still sizes its tables on the host
+    assert box_write["syncs"] <= 16, box_write["syncs_by_name"]
+
+
+def test_the_predictors_memory_stages_within_the_budget_on_the_mask_path():
+    # what tools/benchmark_memory.py --ops counts: the synthetic R18 detector at 160x120, 50 detections a frame
+    bench = load_tool("benchmark_memory")
+    row = bench.count_ops(mask=True, frames=1, warmup=2)
+    read, write = row["read"], row["write"]
+    assert read["kernels"] + write["kernels"] <= 250
+    assert read["syncs"] + write["syncs"] <= 8
