@@ -120,12 +120,19 @@ def _box_medians(d: Tensor, key: Tensor, grid: _BoxGrid, bins: int) -> Tuple[Ten
     # its membership at (rectangle, the box's median bin)
     pair = (torch.arange(grid.count, device=dev) * (bins + 1))[None, :] + med_bin[:, None]  # (K, rectangles)
     wanted = counts_of(pair.view(-1), grid.count * (bins + 1), member.view(-1)) > 0
-    pixels = wanted.index_select(0, key).nonzero().squeeze(1)
+    in_wanted = wanted.index_select(0, key)
+    # one host read: how many pixels lie in a wanted (rectangle, bin), and how many (box, pixel) pairs of a box's
+    # median bin they make (the boxes' counts in their median bins)
+    n_pixels, n_pairs = torch.stack([in_wanted.sum(), hist.gather(1, med_bin[:, None]).sum()]).tolist()
+    pixels = positions_of(in_wanted, n_pixels)
     pixel_key = key.index_select(0, pixels)
     rect = torch.div(pixel_key, bins + 1, rounding_mode="floor")
     held = member.index_select(1, rect) & ((pixel_key - rect * (bins + 1))[None, :] == med_bin[:, None])
-    k, j = held.nonzero(as_tuple=True)
-    med = kth_smallest_per_group(d.index_select(0, pixels.index_select(0, j)), k, K, (rank - before).to(torch.int64))
+    pair = positions_of(held.view(-1), n_pairs)  # row-major: by box, then pixel (as nonzero lists them)
+    k, j = torch.div(pair, max(n_pixels, 1), rounding_mode="floor"), torch.remainder(pair, max(n_pixels, 1))
+    # the pairs are few (one bin of `bins` per box): sorted at once, without the selection's rounds (each a host read)
+    med = kth_smallest_per_group(d.index_select(0, pixels.index_select(0, j)), k, K, (rank - before).to(torch.int64),
+                                 exact_below=1 << 16)
     return med, per_rect
 
 
@@ -255,19 +262,11 @@ def box_cell_counts(boxes: Tensor, depth: Tensor, valid: Tensor, cell_index: Ten
     s = torch.arange(n_seg, device=dev)[None, :]
     in_band = ((s >= torch.searchsorted(cuts, band_lo, right=True)[:, None])
                & (s < torch.searchsorted(cuts, above, right=True)[:, None]))  # (K, segments)
-    # a bin's values lie above the cuts in lower bins and below those in higher bins (binning is monotone): a bin
-    # without a cut is one segment, `below` (bin `bins`, no return, is past every cut); a bin with cuts spans the
-    # segments from `below` to just above its last cut, and its pixels are placed one by one
-    cut_bin = _bin_of(cuts, lo, scale, bins - 1).to(torch.int64)
-    per_bin = counts_of(cut_bin, bins + 1)
-    below = torch.cumsum(per_bin, 0) - per_bin
-    # the (rectangle, segment) classes that may hold pixels: segment s's values lie in the bins from the bin of the
-    # cut below it to that of the cut above it (bin 0 and bin `bins` at the ends); and which objects own each class
-    first = torch.cat([cut_bin.new_zeros(1), cut_bin])
-    last = torch.cat([cut_bin, cut_bin.new_full((1,), bins)])
-    cum = torch.cumsum(per_rect, dim=1)
-    held = cum.index_select(1, last) - torch.where(first > 0, cum.index_select(1, (first - 1).clamp(min=0)), 0)
-    present = (held.view(-1) > 0).nonzero().squeeze(1)
+    # each pixel's segment, the number of cuts at or below its depth (a pixel without a return: past every cut, in
+    # the last segment, which is in no band), and its class (rectangle, segment); the classes holding pixels
+    rect = torch.div(key, bins + 1, rounding_mode="floor").to(torch.int64)
+    pixel_class = rect.mul_(n_seg).add_(torch.searchsorted(cuts, torch.where(ok, d, float("inf")), right=True))
+    present = (counts_of(pixel_class, grid.count * n_seg) > 0).nonzero().squeeze(1)
     owners = grid.member.index_select(1, present // n_seg) & in_band.index_select(1, present % n_seg)  # (K, classes)
     signatures, class_signature = _unique_columns(owners)  # (S, K), (classes,)
     stride = n_cells + 2  # a signature's columns: cell + 1, so that cells -1 and n_cells (no return) are dropped
@@ -275,16 +274,7 @@ def box_cell_counts(boxes: Tensor, depth: Tensor, valid: Tensor, cell_index: Ten
         return None
     class_key = torch.zeros(grid.count * n_seg, dtype=torch.int32, device=dev)
     class_key.index_copy_(0, present, (class_signature * stride + 1).to(torch.int32))
-    # per (rectangle, bin): its segment's class key, doubled, + 1 where a cut shares the bin; one gather per pixel,
-    # then the pixels of shared bins take their own segment's (an exact search among the cuts)
-    shared = (per_bin > 0).to(torch.int32)
-    lut = torch.gather(class_key.view(grid.count, n_seg), 1, below[None, :].expand(grid.count, -1))
-    keys = lut.mul_(2).add_(shared[None, :]).view(-1).index_select(0, key)
-    fix = (keys & 1).nonzero().squeeze(1)
-    segment = torch.searchsorted(cuts, d.index_select(0, fix), right=True)
-    rect = torch.div(key.index_select(0, fix), bins + 1, rounding_mode="floor").to(torch.int64)
-    keys.index_copy_(0, fix, class_key.index_select(0, rect * n_seg + segment).mul_(2))
-    keys.bitwise_right_shift_(1).add_(cell_index.to(torch.int32))
+    keys = class_key.index_select(0, pixel_class).add_(cell_index.to(torch.int32))
     per_signature = counts_of(keys, signatures.shape[0] * stride).view(-1, stride)
     per_signature = per_signature[:, 1:n_cells + 1]
     counts = signatures.t().to(torch.float64) @ per_signature.to(torch.float64)  # integer sums: exact in float64
