@@ -33,6 +33,7 @@ from typing import Optional, Tuple, Union
 import torch
 from torch import Tensor
 
+from ..geometry import counts_of, positions_of
 from .observations import _bin_holding, box_spans, kth_smallest_per_group
 
 __all__ = ["box_median_depths_on_grid", "band_limits", "box_cell_counts"]
@@ -40,25 +41,25 @@ __all__ = ["box_median_depths_on_grid", "band_limits", "box_cell_counts"]
 _TABLE_LIMIT = 1 << 22  # most bins of a (rectangle x depth bin) or (signature x cell) table before writing densely
 
 
-def _segments(held: Tensor) -> Tuple[Tensor, Tensor]:
-    """Runs of consecutive positions that every row of ``held`` (K, L) holds alike: each position's run (L,) and
-    each run's first position (S,)."""
+def _changes(held: Tensor) -> Tensor:
+    """Where a run of consecutive positions that every row of ``held`` (K, L) holds alike starts, (L,) bool."""
     change = torch.ones(held.shape[1], dtype=torch.bool, device=held.device)
     if held.shape[1] > 1:
         change[1:] = (held[:, 1:] != held[:, :-1]).any(dim=0)
-    return torch.cumsum(change, 0) - 1, change.nonzero().squeeze(1)
+    return change
 
 
 class _BoxGrid:
     """The rectangles the boxes' intervals cut the image into: ``count`` of them, ``row`` (H,) and ``col`` (W,) each
     pixel row's and column's run (pixel (u, v) is in rectangle ``row[v] * cols + col[u]``), and ``member`` (K, count)
-    bool, which rectangles each box holds."""
+    bool, which rectangles each box holds. The numbers of runs (the tables' sizes) are read on the host in one copy."""
 
     def __init__(self, in_u: Tensor, in_v: Tensor):
-        self.col, col_first = _segments(in_u)
-        self.row, row_first = _segments(in_v)
-        self.cols = col_first.numel()
-        self.count = row_first.numel() * self.cols
+        change_u, change_v = _changes(in_u), _changes(in_v)
+        self.cols, rows = torch.stack([change_u.sum(), change_v.sum()]).tolist()
+        self.col, self.row = torch.cumsum(change_u, 0) - 1, torch.cumsum(change_v, 0) - 1
+        col_first, row_first = positions_of(change_u, self.cols), positions_of(change_v, rows)
+        self.count = rows * self.cols
         self.member = (in_v.index_select(1, row_first)[:, :, None]
                        & in_u.index_select(1, col_first)[:, None, :]).reshape(in_u.shape[0], -1)
 
@@ -77,7 +78,7 @@ def _depth_scale(d: Tensor, ok: Tensor, depth_range, bins: int) -> Tuple[Union[T
     if depth_range is not None:  # numbers: one scalar each for every pass
         lo, hi = float(depth_range[0]), float(depth_range[1])
         return lo, bins / (hi - lo if math.isfinite(hi - lo) and hi > lo else 1.0)
-    inf = torch.tensor(float("inf"), dtype=d.dtype, device=d.device)
+    inf = torch.full((), float("inf"), dtype=d.dtype, device=d.device)  # filled on the device: no copy
     lo, hi = torch.where(ok, d, inf).min(), torch.where(ok, d, -inf).max()
     lo = torch.where(torch.isfinite(lo), lo, torch.zeros_like(lo)).to(torch.float32)
     span = (hi - lo).to(torch.float32)
@@ -109,21 +110,29 @@ def _box_medians(d: Tensor, key: Tensor, grid: _BoxGrid, bins: int) -> Tuple[Ten
     member = grid.member
     K = member.shape[0]
     dev = d.device
-    per_rect = torch.bincount(key, minlength=grid.count * (bins + 1)).view(grid.count, bins + 1)
+    per_rect = counts_of(key, grid.count * (bins + 1)).view(grid.count, bins + 1)
     # integer counts: exact in float64 on any device (a float32 matmul may run in TF32 on CUDA)
     hist = (member.to(torch.float64) @ per_rect[:, :bins].to(torch.float64)).to(torch.int64)
     n = hist.sum(dim=1)
     rank = torch.div(n - 1, 2, rounding_mode="floor").clamp(min=0)
     med_bin, before = _bin_holding(hist, rank)
-    k_of, r_of = member.nonzero(as_tuple=True)
-    wanted = torch.zeros(grid.count * (bins + 1), dtype=torch.bool, device=dev)
-    wanted[r_of * (bins + 1) + med_bin.index_select(0, k_of)] = True
-    pixels = wanted.index_select(0, key).nonzero().squeeze(1)
+    # the (rectangle, bin) pairs holding a median bin of a box over the rectangle: every (box, rectangle) pair adds
+    # its membership at (rectangle, the box's median bin)
+    pair = (torch.arange(grid.count, device=dev) * (bins + 1))[None, :] + med_bin[:, None]  # (K, rectangles)
+    wanted = counts_of(pair.view(-1), grid.count * (bins + 1), member.view(-1)) > 0
+    in_wanted = wanted.index_select(0, key)
+    # one host read: how many pixels lie in a wanted (rectangle, bin), and how many (box, pixel) pairs of a box's
+    # median bin they make (the boxes' counts in their median bins)
+    n_pixels, n_pairs = torch.stack([in_wanted.sum(), hist.gather(1, med_bin[:, None]).sum()]).tolist()
+    pixels = positions_of(in_wanted, n_pixels)
     pixel_key = key.index_select(0, pixels)
     rect = torch.div(pixel_key, bins + 1, rounding_mode="floor")
     held = member.index_select(1, rect) & ((pixel_key - rect * (bins + 1))[None, :] == med_bin[:, None])
-    k, j = held.nonzero(as_tuple=True)
-    med = kth_smallest_per_group(d.index_select(0, pixels.index_select(0, j)), k, K, (rank - before).to(torch.int64))
+    pair = positions_of(held.view(-1), n_pairs)  # row-major: by box, then pixel (as nonzero lists them)
+    k, j = torch.div(pair, max(n_pixels, 1), rounding_mode="floor"), torch.remainder(pair, max(n_pixels, 1))
+    # the pairs are few (one bin of `bins` per box): sorted at once, without the selection's rounds (each a host read)
+    med = kth_smallest_per_group(d.index_select(0, pixels.index_select(0, j)), k, K, (rank - before).to(torch.int64),
+                                 exact_below=1 << 16)
     return med, per_rect
 
 
@@ -245,25 +254,19 @@ def box_cell_counts(boxes: Tensor, depth: Tensor, valid: Tensor, cell_index: Ten
     # object k's band is the floats [lo_k, hi_k]; the cuts lo_k and above_k (the float after hi_k) split the depths
     # into segments, and segment s is in band k when lo_k <= its values < above_k
     band_lo, band_hi = band_limits(med, depth_tolerance)
-    above = torch.nextafter(band_hi, torch.tensor(float("inf"), device=dev))
-    cuts = torch.unique(torch.cat([band_lo, above]))  # sorted
+    above = torch.nextafter(band_hi, torch.full_like(band_hi, float("inf")))
+    # sorted, repeats kept (no host read of how many differ): between two equal cuts lies an empty segment, which
+    # no pixel is placed in (a pixel's segment is the number of cuts at or below its depth) and which adds nothing
+    cuts = torch.sort(torch.cat([band_lo, above])).values
     n_seg = cuts.numel() + 1
     s = torch.arange(n_seg, device=dev)[None, :]
     in_band = ((s >= torch.searchsorted(cuts, band_lo, right=True)[:, None])
                & (s < torch.searchsorted(cuts, above, right=True)[:, None]))  # (K, segments)
-    # a bin's values lie above the cuts in lower bins and below those in higher bins (binning is monotone): a bin
-    # without a cut is one segment, `below` (bin `bins`, no return, is past every cut); a bin with cuts spans the
-    # segments from `below` to just above its last cut, and its pixels are placed one by one
-    cut_bin = _bin_of(cuts, lo, scale, bins - 1).to(torch.int64)
-    per_bin = torch.bincount(cut_bin, minlength=bins + 1)
-    below = torch.cumsum(per_bin, 0) - per_bin
-    # the (rectangle, segment) classes that may hold pixels: segment s's values lie in the bins from the bin of the
-    # cut below it to that of the cut above it (bin 0 and bin `bins` at the ends); and which objects own each class
-    first = torch.cat([cut_bin.new_zeros(1), cut_bin])
-    last = torch.cat([cut_bin, cut_bin.new_full((1,), bins)])
-    cum = torch.cumsum(per_rect, dim=1)
-    held = cum.index_select(1, last) - torch.where(first > 0, cum.index_select(1, (first - 1).clamp(min=0)), 0)
-    present = (held.view(-1) > 0).nonzero().squeeze(1)
+    # each pixel's segment, the number of cuts at or below its depth (a pixel without a return: past every cut, in
+    # the last segment, which is in no band), and its class (rectangle, segment); the classes holding pixels
+    rect = torch.div(key, bins + 1, rounding_mode="floor").to(torch.int64)
+    pixel_class = rect.mul_(n_seg).add_(torch.searchsorted(cuts, torch.where(ok, d, float("inf")), right=True))
+    present = (counts_of(pixel_class, grid.count * n_seg) > 0).nonzero().squeeze(1)
     owners = grid.member.index_select(1, present // n_seg) & in_band.index_select(1, present % n_seg)  # (K, classes)
     signatures, class_signature = _unique_columns(owners)  # (S, K), (classes,)
     stride = n_cells + 2  # a signature's columns: cell + 1, so that cells -1 and n_cells (no return) are dropped
@@ -271,17 +274,8 @@ def box_cell_counts(boxes: Tensor, depth: Tensor, valid: Tensor, cell_index: Ten
         return None
     class_key = torch.zeros(grid.count * n_seg, dtype=torch.int32, device=dev)
     class_key.index_copy_(0, present, (class_signature * stride + 1).to(torch.int32))
-    # per (rectangle, bin): its segment's class key, doubled, + 1 where a cut shares the bin; one gather per pixel,
-    # then the pixels of shared bins take their own segment's (an exact search among the cuts)
-    shared = (per_bin > 0).to(torch.int32)
-    lut = torch.gather(class_key.view(grid.count, n_seg), 1, below[None, :].expand(grid.count, -1))
-    keys = lut.mul_(2).add_(shared[None, :]).view(-1).index_select(0, key)
-    fix = (keys & 1).nonzero().squeeze(1)
-    segment = torch.searchsorted(cuts, d.index_select(0, fix), right=True)
-    rect = torch.div(key.index_select(0, fix), bins + 1, rounding_mode="floor").to(torch.int64)
-    keys.index_copy_(0, fix, class_key.index_select(0, rect * n_seg + segment).mul_(2))
-    keys.bitwise_right_shift_(1).add_(cell_index.to(torch.int32))
-    per_signature = torch.bincount(keys, minlength=signatures.shape[0] * stride).view(-1, stride)
+    keys = class_key.index_select(0, pixel_class).add_(cell_index.to(torch.int32))
+    per_signature = counts_of(keys, signatures.shape[0] * stride).view(-1, stride)
     per_signature = per_signature[:, 1:n_cells + 1]
     counts = signatures.t().to(torch.float64) @ per_signature.to(torch.float64)  # integer sums: exact in float64
     return counts.to(dtype)

@@ -7,12 +7,14 @@ from typing import List, Optional, Sequence
 import torch
 from torch import Tensor
 
+from ..geometry import positions_of
 from .base import DEFAULT_EVICT_FRACTION, DEFAULT_MAX_CELLS, SpatialMemory
 from .box_write import box_cell_counts
-from .observations import ObjectObservations, object_pixel_weights, one_per_box
+from .observations import ObjectObservations, object_pixel_weights, one_per_box_mask
 from .state import MemoryState
 
 __all__ = ["ImplicitObjectMemory"]
+
 
 
 class ImplicitObjectMemory(SpatialMemory):
@@ -92,21 +94,21 @@ class ImplicitObjectMemory(SpatialMemory):
             self._write_one(st, pc, b, depth[b], observations[b])
 
     def _write_one(self, st: MemoryState, pc, b: int, depth: Tensor, obs: ObjectObservations) -> None:
-        frame = pc.frame_slots(b)  # the sorted unique cells seen, and every pixel's slot
+        feats = obs.features.to(st.device)
+        scores = obs.scores.to(st.device)
+        kept = (scores > self.score_thresh) & torch.isfinite(scores) & torch.isfinite(feats).all(dim=1)
+        kept = one_per_box_mask(obs, kept)
+        # the sorted unique cells seen and every pixel's slot; with them, on the host, how many detections are kept
+        # (the (objects, cells) tables are sized by it)
+        frame = pc.frame_slots(b, also=(kept.sum(),))
         cells = frame.keys
         if cells.numel() == 0:
             return  # nothing seen: no view counted, nothing written
         rows = st.observe(cells)  # V += 1 and last_seen = this frame for every seen cell (evicting others if full)
-
-        if len(obs) == 0:
-            return
-        feats = obs.features.to(st.device)
-        scores = obs.scores.to(st.device)
-        keep = ((scores > self.score_thresh) & torch.isfinite(scores) & torch.isfinite(feats).all(dim=1)).nonzero()
-        keep = one_per_box(obs, keep.squeeze(1))
-        n_keep = int(keep.numel())
+        n_keep = frame.also[0]
         if n_keep == 0:
             return
+        keep = positions_of(kept, n_keep)
         work = torch.float64 if st.dtype == torch.float64 else torch.float32
         feats = feats.index_select(0, keep).to(work)
         if self.normalize_features:
@@ -126,11 +128,14 @@ class ImplicitObjectMemory(SpatialMemory):
             counts.index_add_(1, frame.index().clamp(min=0), owned)  # sums of 0/1: exact, in any order
         counts = counts.to(st.device).t()  # (cells, objects)
         total = counts.sum(dim=1)
-        hit = (total > 0).nonzero().squeeze(1)
-        if hit.numel() == 0:
+        hit = total > 0
+        # host read: how many cells get an object feature, and how many of them need a new feature row
+        n_hit, n_new = torch.stack([hit.sum(), (hit & (st.feature_index.index_select(0, rows) < 0)).sum()]).tolist()
+        if n_hit == 0:
             return
+        hit = positions_of(hit, n_hit)
         F = (counts.index_select(0, hit) @ feats) / total.index_select(0, hit)[:, None]  # per-cell pixel average
-        frows = st.ensure_feature_rows(rows.index_select(0, hit))
+        frows = st.ensure_feature_rows(rows.index_select(0, hit), missing=n_new)
         st.features.index_add_(0, frows, F.to(st.dtype))  # M += F (frows unique: deterministic)
         self._after_write(st, frows)
 
@@ -155,7 +160,7 @@ class ImplicitObjectMemory(SpatialMemory):
             out.copy_(st.features.index_select(0, fi.clamp(min=0)))
         v = st.counts[rc].clamp(min=1).to(out.dtype)
         has = self._readable(st, fi, fi >= 0, v)
-        scale = torch.where(has, 1.0 / v, torch.zeros_like(v))
+        scale = (1.0 / v).mul_(has)  # 1 / V (V >= 1), 0 where not readable
         return out.mul_(scale[:, None])
 
     def _readable(self, st: MemoryState, feature_rows: Tensor, has: Tensor, views: Tensor) -> Tensor:
