@@ -14,6 +14,7 @@ from detectron2.structures import Boxes, Instances
 from detic_memory import build_model as build_plugin_model
 from detic_memory.data import build_dataset_mapper, register_embodied_dataset
 from detic_memory.geometry import pose_from_xyz_theta
+from detic_memory.modeling.object_embeddings import last_box_stage
 from embodied_bench.diagnostics import benchmark_test_mapper
 from embodied_bench.diagnostics import build_benchmark_model as build_model
 from embodied_bench.synthetic.generate import generate_split
@@ -255,3 +256,72 @@ def test_with_every_switch_off_it_is_the_plugins_model():
         assert set(got) == set(want)
         assert all(torch.equal(got[k], want[k]) if torch.is_tensor(want[k]) else got[k] == want[k] for k in want)
         assert plugin.memory_store.get("room").num_feature_rows > 0
+
+
+def box_feature_cfg(written, embedding="final_box"):
+    cfg = class_embedding_cfg()
+    cfg.MODEL.MEMORY.WRITTEN_FEATURE = written
+    cfg.MODEL.MEMORY.OBJECT_EMBEDDING = embedding
+    return cfg
+
+
+@pytest.mark.parametrize("written", ["box_feature", "box_feature_and_embedding"])
+def test_a_detection_is_written_as_its_box_feature(written):
+    torch.manual_seed(0)
+    model = build_model(box_feature_cfg(written)).eval()
+    heads = model.roi_heads
+    box_head, box_predictor = last_box_stage(heads)
+    width = box_head.output_shape.channels  # the box head's width (a fully connected head)
+    embedding_dim = box_predictor.embedding_dim
+    assert model.memory.feature_dim == width + (embedding_dim if written == "box_feature_and_embedding" else 0)
+    item = wall_frame(with_truth=False)
+    with torch.no_grad():
+        det = model([item])[0]["instances"]
+        # by hand: the final box pooled from the base's features (the memory is empty before the frame) through
+        # the last stage's box head, then projected into the text space by its box predictor
+        features = model.backbone.base(model.preprocess_image([item]).tensor)
+        pooled = heads.box_pooler([features[f] for f in heads.box_in_features], [det.pred_boxes])
+        x = torch.flatten(box_head(pooled), 1)[0]
+        z = box_predictor.embed(x[None])[0]
+    assert len(det) == 1
+    torch.testing.assert_close(det.pred_box_features[0], x, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(det.pred_embeddings[0], z, rtol=1e-4, atol=1e-5)  # z_o is still W x
+    expected = x if written == "box_feature" else torch.cat([F.normalize(x, dim=0), F.normalize(z, dim=0)])
+    z_m = read_back(model, item)
+    written_cells = (z_m.abs().sum(0) > 0).all(0)
+    assert written_cells.any()
+    column = int(torch.nonzero(written_cells)[0])
+    torch.testing.assert_close(z_m[:, 48, column], expected, rtol=1e-4, atol=1e-5)
+
+
+def test_the_scored_box_feature_is_what_z_o_was_projected_from():
+    torch.manual_seed(0)
+    model = build_model(box_feature_cfg("box_feature", embedding="scored")).eval()
+    with torch.no_grad():
+        det = model([wall_frame(with_truth=False)])[0]["instances"]
+        z = last_box_stage(model.roi_heads)[1].embed(det.pred_box_features)
+    assert len(det) == 1 and det.pred_box_features.shape[1] == model.memory.feature_dim
+    assert torch.equal(z, det.pred_embeddings)  # the same rows through the same projection
+
+
+def test_the_plugin_records_no_box_features_unless_asked():
+    torch.manual_seed(0)
+    model = build_model(class_embedding_cfg()).eval()
+    with torch.no_grad():
+        det = model([wall_frame(with_truth=False)])[0]["instances"]
+    assert not det.has("pred_box_features")
+
+
+def test_box_feature_writes_refuse_what_they_cannot_do():
+    cfg = box_feature_cfg("box_feature")
+    cfg.MODEL.MEMORY.ORACLE_WRITE = "text_embedding"
+    with pytest.raises(ValueError, match="WRITTEN_FEATURE='box_feature' writes the detections' box features"):
+        build_model(cfg)
+    cfg = box_feature_cfg("box_feature_and_embedding")
+    cfg.MODEL.MEMORY.FEATURE_DIM = 512
+    with pytest.raises(ValueError, match="set MODEL.MEMORY.FEATURE_DIM to 0, not 512"):
+        build_model(cfg)
+    cfg = box_feature_cfg("box_feature")
+    cfg.MODEL.MEMORY.TYPE = "explicit_object"
+    with pytest.raises(ValueError, match="not\\s+MODEL.MEMORY.TYPE='explicit_object'"):
+        build_model(cfg)

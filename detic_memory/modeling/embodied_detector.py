@@ -132,6 +132,8 @@ class EmbodiedDetector:
     """
 
     memory_store_class = MemoryStore
+    # True: each detection also carries ``pred_box_features``, the box feature x its z_o is projected from
+    record_box_features = False
     _wraps: Optional[type] = None  # the base meta-architecture of a class made by embodied_class
 
     def __new__(cls, *args, **kwargs):
@@ -257,8 +259,14 @@ class EmbodiedDetector:
             return None
         instances = output[0]
         scored = self._scored_box_features.take() if self._scored_box_features is not None else None
-        for inst, z in zip(instances, compute_object_embeddings(roi_heads, context.features, instances, scored)):
-            inst.pred_embeddings = z
+        if self.record_box_features:
+            z, x = compute_object_embeddings(roi_heads, context.features, instances, scored, with_box_features=True)
+            for inst, x_i in zip(instances, x):
+                inst.pred_box_features = x_i
+        else:
+            z = compute_object_embeddings(roi_heads, context.features, instances, scored)
+        for inst, z_i in zip(instances, z):
+            inst.pred_embeddings = z_i
         # what the memory writes, at the input resolution: the base model's postprocessing scales and clips its
         # output boxes in place (detector_postprocess), which would otherwise move these to the output resolution
         context.detections = [_with_own_boxes(inst) for inst in instances]

@@ -31,8 +31,8 @@ import torch.nn.functional as F
 from detectron2.structures import Boxes, Instances
 from torch import nn
 
-__all__ = ["last_box_stage", "object_embedding_dim", "text_embeddings", "compute_object_embeddings",
-           "ScoredBoxFeatures"]
+__all__ = ["last_box_stage", "object_embedding_dim", "box_feature_dim", "text_embeddings",
+           "compute_object_embeddings", "ScoredBoxFeatures"]
 
 
 def _is_res5_heads(roi_heads: nn.Module) -> bool:
@@ -80,6 +80,16 @@ def object_embedding_dim(roi_heads: nn.Module) -> int:
     return int(shape.channels * (shape.height or 1) * (shape.width or 1))
 
 
+def box_feature_dim(roi_heads: nn.Module) -> int:
+    """The size of the box feature x that z_o is projected from (the last box predictor's input, flattened): the
+    box head's output width; for a box predictor without a text space, ``object_embedding_dim`` itself."""
+    box_head, box_predictor = last_box_stage(roi_heads)
+    if box_head is None:
+        return int(box_predictor.cls_score.in_features)
+    shape = box_head.output_shape
+    return int(shape.channels * (shape.height or 1) * (shape.width or 1))
+
+
 def text_embeddings(roi_heads: nn.Module) -> Optional[torch.Tensor]:
     """The last stage's L2-normalised class text embeddings z_l (C x D), or None for a classifier without them."""
     _, box_predictor = last_box_stage(roi_heads)
@@ -103,15 +113,13 @@ def _embed(box_predictor: nn.Module, x: torch.Tensor) -> torch.Tensor:
     return x
 
 
-def _pool_and_embed(roi_heads: nn.Module, features: Dict[str, torch.Tensor], boxes: List[Boxes]) -> torch.Tensor:
-    """z_o of ``boxes`` pooled again through the last stage's box head."""
-    box_head, box_predictor = last_box_stage(roi_heads)
+def _pool(roi_heads: nn.Module, features: Dict[str, torch.Tensor], boxes: List[Boxes]) -> torch.Tensor:
+    """The box features x of ``boxes`` pooled again through the last stage's box head (its box predictor's input)."""
+    box_head, _ = last_box_stage(roi_heads)
     if box_head is None:  # Res5ROIHeads: as its forward computes the box predictor's input
         box_features = roi_heads._shared_roi_transform([features[f] for f in roi_heads.in_features], boxes)
-        box_features = box_features.mean(dim=[2, 3])
-    else:
-        box_features = box_head(roi_heads.box_pooler([features[f] for f in roi_heads.box_in_features], boxes))
-    return _embed(box_predictor, box_features)
+        return box_features.mean(dim=[2, 3])
+    return box_head(roi_heads.box_pooler([features[f] for f in roi_heads.box_in_features], boxes))
 
 
 class ScoredBoxFeatures:
@@ -172,22 +180,32 @@ def _proposal_of_each_detection(box_predictor: nn.Module, record, instances: Lis
 
 
 def compute_object_embeddings(roi_heads: nn.Module, features: Dict[str, torch.Tensor], instances: List,
-                              scored=None) -> List[torch.Tensor]:
+                              scored=None, with_box_features: bool = False):
     """One (N_i, d2) tensor per image for the ``pred_boxes`` of ``instances``.
 
     ``scored``: a :meth:`ScoredBoxFeatures.take` record of the pass that produced ``instances``: z_o are then the
     scored features of their proposals (detections without a proposal are pooled again); ``None``: every box is
-    pooled again."""
+    pooled again. ``with_box_features``: return ``(z_o, x)``, with x the box features z_o are projected from, one
+    (N_i, :func:`box_feature_dim`) tensor per image (flattened)."""
     _, box_predictor = last_box_stage(roi_heads)
     counts = [len(inst) for inst in instances]
     rows = _proposal_of_each_detection(box_predictor, scored, instances) if scored is not None else None
     if rows is None:
-        z = _pool_and_embed(roi_heads, features, [inst.pred_boxes for inst in instances])
-        return list(z.split(counts, dim=0))
-    found = rows >= 0
-    z = _embed(box_predictor, scored[1].index_select(0, rows.clamp(min=0)))
-    if not bool(found.all()):
-        missing = [inst[~m] for inst, m in zip(instances, found.split(counts))]
-        z = z.clone()
-        z[~found] = _pool_and_embed(roi_heads, features, [inst.pred_boxes for inst in missing]).to(z.dtype)
-    return list(z.split(counts, dim=0))
+        x = _pool(roi_heads, features, [inst.pred_boxes for inst in instances])
+        z = _embed(box_predictor, x)
+    else:
+        found = rows >= 0
+        x = scored[1].index_select(0, rows.clamp(min=0))
+        z = _embed(box_predictor, x)
+        if not bool(found.all()):
+            missing = [inst[~m] for inst, m in zip(instances, found.split(counts))]
+            pooled = _pool(roi_heads, features, [inst.pred_boxes for inst in missing])
+            z = z.clone()
+            z[~found] = _embed(box_predictor, pooled).to(z.dtype)
+            if with_box_features:
+                x = x.clone()
+                x[~found] = pooled.to(x.dtype)
+    z = list(z.split(counts, dim=0))
+    if not with_box_features:
+        return z
+    return z, list(torch.flatten(x, start_dim=1).split(counts, dim=0))

@@ -14,7 +14,10 @@ own ``EmbodiedDetector`` does not know them.
                                      "true_positive_text_embedding" (the frame's own detections that overlap an object
                                      of their class by IoU >= 0.5, with their class's text embedding)
 ``MODEL.MEMORY.WRITTEN_FEATURE``     what the implicit object memory writes for a detection: "object_embedding" (its
-                                     z_o, Eq. 4) or "class_embedding" (the text embedding z_l of its predicted class)
+                                     z_o, Eq. 4), "class_embedding" (the text embedding z_l of its predicted class),
+                                     "box_feature" (the last box stage's feature x that z_o = W x is projected from,
+                                     the box head's width; L2-normalised with NORMALIZE_OBJECT_FEATURES) or
+                                     "box_feature_and_embedding" (x and z_o, each L2-normalised, side by side)
 ``MODEL.MEMORY.WRITE_IN_TRAINING``   in training, also write each batch's detections (an extra no-grad inference
                                      pass) instead of reading only the precomputed memory
 ``MODEL.MEMORY.PRECOMPUTED_EXCLUDE`` "episode": each training frame reads its scene's precomputed memory without what
@@ -25,10 +28,12 @@ own ``EmbodiedDetector`` does not know them.
 from detic_memory.config import MAMBA_TYPES
 from detic_memory.engine import load_config as load_plugin_config
 
-__all__ = ["add_benchmark_config", "check_benchmark_config", "load_config", "ORACLE_WRITES", "WRITTEN_FEATURES"]
+__all__ = ["add_benchmark_config", "check_benchmark_config", "load_config", "ORACLE_WRITES", "WRITTEN_FEATURES",
+           "BOX_FEATURE_WRITES"]
 
 ORACLE_WRITES = ("", "model_embedding", "text_embedding", "matched_text_embedding", "true_positive_text_embedding")
-WRITTEN_FEATURES = ("object_embedding", "class_embedding")
+WRITTEN_FEATURES = ("object_embedding", "class_embedding", "box_feature", "box_feature_and_embedding")
+BOX_FEATURE_WRITES = ("box_feature", "box_feature_and_embedding")
 
 
 def add_benchmark_config(cfg):
@@ -78,6 +83,12 @@ def check_benchmark_config(cfg):
         raise ValueError(f"MODEL.MEMORY.WRITTEN_FEATURE={written!r} contradicts MODEL.MEMORY.ORACLE_WRITE="
                          "'model_embedding' (which writes z_o); use ORACLE_WRITE 'text_embedding' for ground-truth "
                          "boxes with their class embeddings")
+    if written in BOX_FEATURE_WRITES and m.ORACLE_WRITE:
+        raise ValueError(f"MODEL.MEMORY.WRITTEN_FEATURE={written!r} writes the detections' box features; "
+                         f"MODEL.MEMORY.ORACLE_WRITE={m.ORACLE_WRITE!r} writes ground truth: use one or the other")
+    if written in BOX_FEATURE_WRITES and m.FEATURE_DIM:
+        raise ValueError(f"MODEL.MEMORY.WRITTEN_FEATURE={written!r} sizes the memory from the box head; set "
+                         f"MODEL.MEMORY.FEATURE_DIM to 0, not {m.FEATURE_DIM}")
     exclude = m.PRECOMPUTED_EXCLUDE
     if exclude not in ("", "episode"):
         raise ValueError(f"MODEL.MEMORY.PRECOMPUTED_EXCLUDE={exclude!r}: expected '' or 'episode'")

@@ -4,14 +4,15 @@ default it is the plugin's model, output for output and write for write."""
 from typing import List
 
 import torch
+import torch.nn.functional as F
 from detectron2.modeling import META_ARCH_REGISTRY
 from detectron2.structures import BitMasks, Instances, PolygonMasks, pairwise_iou
 
 from detic_memory.modeling import EmbodiedDetector, build_memory, compute_object_embeddings
 from detic_memory.modeling.embodied_detector import describe_input
-from detic_memory.modeling.object_embeddings import text_embeddings
+from detic_memory.modeling.object_embeddings import box_feature_dim, text_embeddings
 
-from .config import check_benchmark_config
+from .config import BOX_FEATURE_WRITES, check_benchmark_config
 from .memory import EpisodePartsStore, OccupancyGatedObjectMemory
 
 __all__ = ["DiagnosticEmbodiedDetector"]
@@ -27,7 +28,8 @@ def _with_fields(inst: Instances, **fields) -> Instances:
 
 @META_ARCH_REGISTRY.register()
 class DiagnosticEmbodiedDetector(EmbodiedDetector):
-    """``EmbodiedDetector`` with ``MODEL.MEMORY.ORACLE_WRITE``, ``WRITTEN_FEATURE``, ``WRITE_IN_TRAINING``,
+    """``EmbodiedDetector`` with ``MODEL.MEMORY.ORACLE_WRITE``, ``WRITTEN_FEATURE`` (its box-feature writes take the
+    box features the plugin records with ``record_box_features``), ``WRITE_IN_TRAINING``,
     ``PRECOMPUTED_EXCLUDE`` and ``MIN_OCCUPANCY`` (:func:`~embodied_bench.diagnostics.add_benchmark_config`)."""
 
     memory_store_class = EpisodePartsStore
@@ -38,6 +40,7 @@ class DiagnosticEmbodiedDetector(EmbodiedDetector):
         m = cfg.MODEL.MEMORY
         self.memory_oracle = str(m.ORACLE_WRITE)
         self.memory_written_feature = str(m.WRITTEN_FEATURE)
+        self.record_box_features = self.memory_written_feature in BOX_FEATURE_WRITES
         self.memory_write_in_training = bool(m.WRITE_IN_TRAINING)
         self.memory_precomputed_exclude = str(m.PRECOMPUTED_EXCLUDE)
         classes = text_embeddings(self.roi_heads)
@@ -49,6 +52,10 @@ class DiagnosticEmbodiedDetector(EmbodiedDetector):
                              "embeddings (a zero-shot head)")
 
     def build_spatial_memory(self, cfg, **kwargs):
+        written = cfg.MODEL.MEMORY.WRITTEN_FEATURE
+        if written in BOX_FEATURE_WRITES:  # the memory holds x (and z_o beside it): d2 from the box head
+            kwargs["feature_dim"] = box_feature_dim(self.roi_heads) + (
+                kwargs["feature_dim"] if written == "box_feature_and_embedding" else 0)
         occupancy = float(cfg.MODEL.MEMORY.MIN_OCCUPANCY)
         if occupancy == 0:
             return super().build_spatial_memory(cfg, **kwargs)
@@ -79,6 +86,12 @@ class DiagnosticEmbodiedDetector(EmbodiedDetector):
         if self.memory_written_feature == "class_embedding":
             classes = text_embeddings(self.roi_heads)
             detections = [_with_fields(d, pred_embeddings=classes[d.pred_classes]) for d in detections]
+        elif self.memory_written_feature == "box_feature":
+            detections = [_with_fields(d, pred_embeddings=d.pred_box_features) for d in detections]
+        elif self.memory_written_feature == "box_feature_and_embedding":
+            detections = [_with_fields(d, pred_embeddings=torch.cat(
+                [F.normalize(d.pred_box_features, dim=1), F.normalize(d.pred_embeddings, dim=1)], dim=1))
+                for d in detections]
         return detections, outputs
 
     def forward(self, batched_inputs):
