@@ -621,11 +621,11 @@ class PixelCells:
 
 def positions_of(mask: Tensor, count: int) -> Tensor:
     """The indices of the ``count`` True entries of ``mask`` (1-D bool), in order: ``mask.nonzero()`` without a host
-    read (``count`` is known): each True entry's rank by a cumulative sum, scattered (the others into a dropped
-    last slot)."""
-    rank = torch.cumsum(mask, 0) - 1
+    read (``count`` is known): each True entry's rank + 1 by a cumulative sum, each False entry 0, scattered (slot 0,
+    the False entries' dump, dropped)."""
+    slot = torch.cumsum(mask, 0).mul_(mask)
     every = torch.arange(mask.shape[0], device=mask.device)
-    return every.new_empty(count + 1).index_copy_(0, torch.where(mask, rank, count), every)[:count]
+    return every.new_empty(count + 1).index_copy_(0, slot, every)[1:]
 
 
 def counts_of(index: Tensor, size: int, weights: Optional[Tensor] = None) -> Tensor:

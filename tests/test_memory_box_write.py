@@ -13,7 +13,9 @@ import torch
 
 from detic_memory.geometry import pose_from_xyz_theta, valid_depth_mask
 from detic_memory.memory import ImplicitObjectMemory, ObjectObservations, box_write
-from detic_memory.memory.box_write import band_limits, box_cell_counts, box_median_depths_on_grid
+from detic_memory.memory.box_write import (
+    band_limits, box_cell_counts, box_cell_counts_dense, box_median_depths_on_grid,
+)
 from detic_memory.memory.observations import (
     box_median_depths, box_spans, kth_smallest_per_group, lower_median_per_group, object_pixel_weights, object_pixels,
 )
@@ -168,7 +170,9 @@ def write_by_definition(mem, depth, K, pose, feats, scores, boxes):
     return state
 
 
-def test_box_write_equals_the_write_of_the_definition_on_random_frames():
+@pytest.mark.parametrize("algorithm", ["grid", "dense"])
+def test_box_write_equals_the_write_of_the_definition_on_random_frames(algorithm, monkeypatch):
+    monkeypatch.setattr(box_write, "ALGORITHM", algorithm)
     gen = torch.Generator().manual_seed(0)
     H, W = 48, 64
     K = torch.tensor([[[40.0, 0.0, 31.5], [0.0, 40.0, 23.5], [0.0, 0.0, 1.0]]])
@@ -227,6 +231,7 @@ def test_counts_by_hand():
                          [0.0, 0.0]])
     got = box_cell_counts(boxes, depth, valid, cell_index, 2, 0.5)
     assert torch.equal(got, want)
+    assert torch.equal(box_cell_counts_dense(boxes, depth, valid, cell_index, 2, 0.5), want)
     assert torch.equal(box_median_depths_on_grid(torch.where(valid, depth, torch.tensor(float("inf"))).reshape(-1),
                                                  valid.reshape(-1), *box_spans(boxes, 2, 4)),
                        torch.tensor([1.1, 1.2, 3.0, 0.0]))
@@ -262,6 +267,8 @@ def test_counts_equal_the_dense_definition_on_random_frames(seed):
             assert torch.equal(got, want), (tolerance, depth_range)
         got = box_cell_counts(boxes, depth, valid, slot_index, n_cells, tolerance, bins=64)
         assert torch.equal(got, want), tolerance
+        for index in (cell_index, slot_index):
+            assert torch.equal(box_cell_counts_dense(boxes, depth, valid, index, n_cells, tolerance), want)
     d = torch.where(valid, depth, torch.tensor(float("inf"))).reshape(-1)
     med = box_median_depths_on_grid(d, valid.reshape(-1), *box_spans(boxes, H, W))
     assert torch.equal(med, sorted_lower_medians(boxes, depth, valid))
@@ -281,8 +288,9 @@ def test_depths_on_the_band_edges_are_counted_as_the_dense_test_counts_them():
     cell_index = torch.arange(80) % 11
     boxes = torch.tensor([[0.0, 0.0, 20.0, 4.0], [0.0, 0.0, 12.0, 4.0], [2.0, 0.0, 20.0, 1.0]])
     for tolerance in (0.3, 0.29999998, 0.5):
-        got = box_cell_counts(boxes, depth, valid, cell_index, 11, tolerance)
-        assert torch.equal(got, dense_counts(boxes, depth, valid, cell_index, 11, tolerance))
+        want = dense_counts(boxes, depth, valid, cell_index, 11, tolerance)
+        assert torch.equal(box_cell_counts(boxes, depth, valid, cell_index, 11, tolerance), want)
+        assert torch.equal(box_cell_counts_dense(boxes, depth, valid, cell_index, 11, tolerance), want)
 
 
 def test_band_limits_are_the_float_tests_edges():
@@ -303,6 +311,8 @@ def test_no_depth_anywhere_and_no_boxes():
     boxes = torch.tensor([[0.0, 0.0, 8.0, 6.0]])
     assert torch.equal(box_cell_counts(boxes, depth, valid, cells, 3, 0.5), torch.zeros(1, 3))
     assert box_cell_counts(torch.zeros(0, 4), depth + 1, valid | True, cells.clamp(min=0), 3, 0.5).shape == (0, 3)
+    assert torch.equal(box_cell_counts_dense(boxes, depth, valid, cells, 3, 0.5), torch.zeros(1, 3))
+    assert box_cell_counts_dense(torch.zeros(0, 4), depth + 1, valid | True, cells.clamp(min=0), 3, 0.5).shape == (0, 3)
 
 
 def test_too_many_rectangles_leave_the_counts_to_the_dense_write(monkeypatch):
@@ -336,5 +346,37 @@ def test_a_band_reaching_zero_depth():
     cell_index = torch.where(valid.reshape(-1), torch.arange(120) % 7, torch.tensor(-1))
     boxes = torch.tensor([[0.0, 0.0, 12.0, 10.0], [0.0, 0.0, 6.0, 3.0]])
     for tolerance in (0.3, 0.29999998, 0.30000001):
-        got = box_cell_counts(boxes, depth, valid, cell_index, 7, tolerance)
-        assert torch.equal(got, dense_counts(boxes, depth, valid, cell_index, 7, tolerance))
+        want = dense_counts(boxes, depth, valid, cell_index, 7, tolerance)
+        assert torch.equal(box_cell_counts(boxes, depth, valid, cell_index, 7, tolerance), want)
+        assert torch.equal(box_cell_counts_dense(boxes, depth, valid, cell_index, 7, tolerance), want)
+
+
+def test_dense_counts_by_hand_at_every_row_length():
+    # one row of n pixels, depths n, n - 1, ..., 1 (each pixel its own cell); the lower median of 1..n is
+    # (n + 1) // 2, and tolerance 0 keeps that pixel alone: the median's rank is right for odd and even n, and for
+    # rows longer and shorter than half the image (the padding's two regimes)
+    W = 9
+    for n in range(0, W + 1):
+        depth = torch.zeros(1, W)
+        depth[0, :n] = torch.arange(n, 0, -1, dtype=torch.float32)
+        valid = depth > 0
+        boxes = torch.tensor([[0.0, 0.0, float(W), 1.0]])
+        got = box_cell_counts_dense(boxes, depth, valid, torch.arange(W), W, 0.0)
+        want = torch.zeros(1, W)
+        if n:
+            want[0, n - (n + 1) // 2] = 1.0  # the pixel holding depth (n + 1) // 2
+        assert torch.equal(got, want), n
+        # an infinite tolerance: every pixel of the box with a return, none without
+        got = box_cell_counts_dense(boxes, depth, valid, torch.arange(W), W, float("inf"))
+        assert torch.equal(got, valid.to(torch.float32)), n
+
+
+def test_the_algorithm_follows_the_device(monkeypatch):
+    assert box_write.algorithm("cpu") == "grid"
+    assert box_write.algorithm(torch.device("cuda", 0)) == "dense"
+    assert box_write.algorithm("meta") == "dense"
+    monkeypatch.setattr(box_write, "ALGORITHM", "dense")
+    assert box_write.algorithm("cpu") == "dense"
+    monkeypatch.setattr(box_write, "ALGORITHM", "fastest")
+    with pytest.raises(ValueError, match="fastest"):
+        box_write.algorithm("cpu")

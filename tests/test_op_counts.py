@@ -4,6 +4,7 @@ import torch
 
 from detic_memory.geometry import counts_of, positions_of
 from detic_memory.memory import ImplicitObjectMemory, ObjectObservations
+from detic_memory.memory import box_write as box_write_module
 from detic_memory.memory.observations import one_per_box, one_per_box_mask
 from embodied_bench.op_counts import OpCounter
 from embodied_bench.soak import lap_frames
@@ -96,8 +97,16 @@ def test_the_read_reads_the_host_once_and_the_mask_write_little():
     # the write's: the window's geometry, the frame's cells, the new cells, the kept detections, the hit cells
     assert write["syncs"] <= 5, write["syncs_by_name"]
     _, box_write = _count_frame(masks=False)
-    # the box-only write's per-(object, cell) counting (box_write.py) still sizes its tables on the host
+    # the box-only write's per-(object, cell) counting on CPU (box_write.py's grid) sizes its tables on the host
     assert box_write["syncs"] <= 16, box_write["syncs_by_name"]
+
+
+def test_the_box_write_on_cuda_reads_the_host_as_the_mask_write_does(monkeypatch):
+    # the dense counting the box write runs on CUDA (box_write.algorithm) reads nothing from the host
+    monkeypatch.setattr(box_write_module, "ALGORITHM", "dense")
+    _, box_write = _count_frame(masks=False)
+    _, mask_write = _count_frame(masks=True)
+    assert box_write["syncs_by_name"] == mask_write["syncs_by_name"], (box_write, mask_write)
 
 
 def test_the_predictors_memory_stages_within_the_budget_on_the_mask_path():
@@ -107,3 +116,13 @@ def test_the_predictors_memory_stages_within_the_budget_on_the_mask_path():
     read, write = row["read"], row["write"]
     assert read["kernels"] + write["kernels"] <= 250
     assert read["syncs"] + write["syncs"] <= 8
+
+
+def test_the_predictors_memory_stages_within_the_budget_on_the_box_path_as_cuda_runs_it():
+    # the box write as CUDA runs it (box_write "dense", counted on CPU): the bound of 250 kernels and 8 syncs
+    bench = load_tool("benchmark_memory")
+    row = bench.count_ops(mask=False, frames=1, warmup=2, box_write="dense")
+    read, write = row["read"], row["write"]
+    assert row["detections"] >= 40
+    assert read["kernels"] + write["kernels"] <= 250, (read["kernels_by_name"], write["kernels_by_name"])
+    assert read["syncs"] + write["syncs"] <= 8, (read["syncs_by_name"], write["syncs_by_name"])

@@ -510,12 +510,15 @@ def ops_config(config_file, mask, opts=()):
                         "MODEL.MEMORY.SCORE_THRESH", "0.0", "MODEL.MASK_ON", str(bool(mask)), *opts])
 
 
-def count_ops(mask, frames=3, warmup=3, opts=()):
+def count_ops(mask, frames=3, warmup=3, opts=(), box_write="dense"):
     """Per-frame op counts (:func:`embodied_bench.op_counts.summarise`) of the memory's stages and of the base
     detector on the same frames of the soak's lap (:func:`embodied_bench.soak.lap_frames`): the stream is written
-    along ``warmup`` frames first. Returns ``{"base": ..., "read": ..., "embeddings": ..., "write": ..., "rest": ...,
+    along ``warmup`` frames first. ``box_write``: the box write's algorithm while counting
+    (:data:`detic_memory.memory.box_write.ALGORITHM`), by default the one CUDA runs ("dense"; "auto" on CPU runs
+    the grid). Returns ``{"base": ..., "read": ..., "embeddings": ..., "write": ..., "rest": ...,
     "memory": ...}``: ``rest`` is the memory model's call outside the three stages (the base model's own work, the
     frame's checks, depth resizing and padding), ``memory`` the three stages together."""
+    from detic_memory.memory import box_write as box_write_module
     from embodied_bench.op_counts import OpCounter, summarise
     from embodied_bench.soak import lap_frames
 
@@ -530,16 +533,20 @@ def count_ops(mask, frames=3, warmup=3, opts=()):
     hooks = StageHooks(predictor, counter.wrap)
     lap = lap_frames(200)
     detections = []
-    for k in range(warmup + frames):
-        rgb, depth, K, pose = lap[k]
-        counting = k >= warmup
-        with counter if counting else contextlib.nullcontext():
-            with counter.stage("memory model"), hooks.embeddings():
-                out = predictor(rgb, depth, K, pose, stream_id="ops")
-            with counter.stage("base"):
-                base(np.ascontiguousarray(rgb[:, :, ::-1]))
-        if counting:
-            detections.append(len(out))
+    chosen, box_write_module.ALGORITHM = box_write_module.ALGORITHM, box_write
+    try:
+        for k in range(warmup + frames):
+            rgb, depth, K, pose = lap[k]
+            counting = k >= warmup
+            with counter if counting else contextlib.nullcontext():
+                with counter.stage("memory model"), hooks.embeddings():
+                    out = predictor(rgb, depth, K, pose, stream_id="ops")
+                with counter.stage("base"):
+                    base(np.ascontiguousarray(rgb[:, :, ::-1]))
+            if counting:
+                detections.append(len(out))
+    finally:
+        box_write_module.ALGORITHM = chosen
     result = {stage: counter.summary(stage) for stage in ("base", "read", "embeddings", "write")}
     result["rest"] = counter.summary("memory model")
     memory_counts, memory_syncs = Counter(), Counter()
@@ -552,12 +559,19 @@ def count_ops(mask, frames=3, warmup=3, opts=()):
             value[key] = round(value[key] / frames, 2)
         for key in ("kernels_by_name", "syncs_by_name"):
             value[key] = {name: round(n / frames, 2) for name, n in value[key].items()}
-    return {"path": "mask" if mask else "box", "frames": frames, "warmup_frames": warmup,
+    return {"path": "mask" if mask else "box", "box_write": box_write, "frames": frames, "warmup_frames": warmup,
             "detections": statistics.median(detections), **result}
 
 
+def _path_label(row):
+    if row["path"] != "box":
+        return f"{row['path']} path"
+    where = {"dense": "what CUDA runs", "grid": "what CPU runs"}.get(row.get("box_write"), "")
+    return f"box path, box write {row.get('box_write')!r}" + (f" ({where})" if where else "")
+
+
 def print_ops(row):
-    print(f"  {row['path']} path ({row['detections']} detections a frame, {row['frames']} frames), per frame:")
+    print(f"  {_path_label(row)} ({row['detections']} detections a frame, {row['frames']} frames), per frame:")
     print(f"    {'stage':12s} {'kernels':>8s} {'views':>6s} {'allocs':>6s} {'syncs':>6s}  sync-forcing ops")
     for stage in ("read", "embeddings", "write", "memory", "rest", "base"):
         r = row[stage]
@@ -568,8 +582,9 @@ def print_ops(row):
 def run_ops(args, argv):
     commit = git_commit()
     rows = []
-    for mask in (False, True):
-        row = count_ops(mask, frames=args.ops_frames)
+    # the box path with each box write (box_write.algorithm: "dense" on CUDA, "grid" on CPU), then the mask path
+    for mask, algorithm in ((False, "dense"), (False, "grid"), (True, "dense")):
+        row = count_ops(mask, frames=args.ops_frames, box_write=algorithm)
         print_ops(row)
         rows.append(row)
     if args.json:

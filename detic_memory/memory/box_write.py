@@ -24,6 +24,12 @@ limit. With ``depth_range`` (the memory's ``(0, max_depth)``) the depths are bin
 Every count is an integer sum (the matmuls in float64, exact on any device): the result equals the dense
 computation's exactly. When the grid or the signature table would be too large for this to pay (many distinct boxes),
 :func:`box_cell_counts` returns ``None`` and the caller writes densely.
+
+That algorithm saves flops but sizes five tables on the host and launches about 260 kernels. On a GPU, where the
+kernels and the host's waits are what cost, :func:`box_cell_counts_dense` computes the same counts with a fixed number
+of kernels (about 25) and no host read: one (K x H * W) pass, each box's median by one ``kthvalue`` of its row.
+:data:`ALGORITHM` chooses between them (:func:`algorithm`): ``"auto"``, the grid on CPU and the dense pass on any
+other device; ``"grid"``; ``"dense"``. Both are exact: they give equal counts.
 """
 from __future__ import annotations
 
@@ -36,7 +42,13 @@ from torch import Tensor
 from ..geometry import counts_of, positions_of
 from .observations import _bin_holding, box_spans, kth_smallest_per_group
 
-__all__ = ["box_median_depths_on_grid", "band_limits", "box_cell_counts"]
+__all__ = ["ALGORITHM", "algorithm", "box_median_depths_on_grid", "band_limits", "box_cell_counts",
+           "box_cell_counts_dense"]
+
+#: the box write's algorithm (:func:`algorithm`): "auto" (the grid on CPU, the dense pass elsewhere), "grid"
+#: (:func:`box_cell_counts`) or "dense" (:func:`box_cell_counts_dense`); the counts are equal either way
+ALGORITHM = "auto"
+ALGORITHMS = ("auto", "grid", "dense")
 
 _TABLE_LIMIT = 1 << 22  # most bins of a (rectangle x depth bin) or (signature x cell) table before writing densely
 
@@ -279,3 +291,48 @@ def box_cell_counts(boxes: Tensor, depth: Tensor, valid: Tensor, cell_index: Ten
     per_signature = per_signature[:, 1:n_cells + 1]
     counts = signatures.t().to(torch.float64) @ per_signature.to(torch.float64)  # integer sums: exact in float64
     return counts.to(dtype)
+
+
+def algorithm(device) -> str:
+    """The algorithm the box write runs on ``device``: :data:`ALGORITHM`, ``"auto"`` resolved to ``"grid"`` on CPU
+    (fewer flops, where flops are what costs) and ``"dense"`` on any other device (a fixed number of kernels and no
+    host read, where kernel launches and host-device syncs are what costs)."""
+    if ALGORITHM not in ALGORITHMS:
+        raise ValueError(f"box_write.ALGORITHM must be one of {ALGORITHMS}, got {ALGORITHM!r}")
+    if ALGORITHM != "auto":
+        return ALGORITHM
+    return "grid" if torch.device(device).type == "cpu" else "dense"
+
+
+def box_cell_counts_dense(boxes: Tensor, depth: Tensor, valid: Tensor, cell_index: Tensor, n_cells: int,
+                          depth_tolerance: float, dtype: torch.dtype = torch.float32) -> Tensor:
+    """:func:`box_cell_counts` (the same arguments; no ``depth_range``, and never ``None``) by one pass over (K, H * W):
+    a fixed number of kernels, no host read.
+
+    Each box's row holds the depths of its pixels with a return and +inf elsewhere. Its lower median, the r-th
+    smallest (r = (n - 1) // 2 of its n depths), is the C-th smallest (C = (H W - 1) // 2, the same for every row)
+    of the row followed by C - r entries -inf and +inf after them: one ``kthvalue`` for all boxes, the exact value (a
+    box without depth gets -inf there, and its row owns nothing). A pixel is the object's where
+    ``|d - median| <= tolerance`` in float32 (the dense write's test; +inf rows fail it), and the 0 / 1 results are
+    summed per cell by one ``index_add_`` (integer sums, exact in any order)."""
+    H, W = depth.shape
+    dev = depth.device
+    K, P = int(boxes.shape[0]), H * W
+    if K == 0 or P == 0 or depth_tolerance < 0:
+        return torch.zeros(K, n_cells, dtype=dtype, device=dev)
+    in_u, in_v = box_spans(boxes.to(dev), H, W)
+    member = (in_v[:, :, None] & in_u[:, None, :]).logical_and_(valid[None]).view(K, P)  # inside, with a return
+    inf = torch.full((), float("inf"), dtype=torch.float32, device=dev)
+    rows = torch.where(member, depth.reshape(-1).to(torch.float32)[None, :], inf)  # (K, P)
+    C = (P - 1) // 2
+    # C - r = (2 C + 2 - n) // 2 entries -inf (C + 1 for a box without depth: the pad is C + 2 wide), the rest +inf:
+    # (C - r - j - 1 / 2) * -inf at pad entry j (never 0: the halves keep the sign)
+    low = torch.rsub(member.sum(dim=1), 2 * C + 2).bitwise_right_shift_(1)
+    pad_at = torch.arange(0.5, C + 2, dtype=torch.float64 if P >= 1 << 22 else torch.float32, device=dev)
+    pad = (low[:, None] - pad_at).mul_(-math.inf)
+    med = torch.kthvalue(torch.cat([rows, pad.to(torch.float32)], dim=1), C + 1, dim=1).values
+    owned = (rows - med[:, None]).abs_().le_(depth_tolerance)  # 1 / 0, float32
+    if not math.isfinite(depth_tolerance):
+        owned.mul_(member)  # |inf - median| <= inf: only the box's pixels with a return
+    counts = torch.zeros(K, n_cells + 1, dtype=dtype, device=dev)
+    return counts.index_add_(1, cell_index.clamp(min=0), owned.to(dtype))[:, :n_cells]

@@ -9,7 +9,8 @@ from torch import Tensor
 
 from ..geometry import positions_of
 from .base import DEFAULT_EVICT_FRACTION, DEFAULT_MAX_CELLS, SpatialMemory
-from .box_write import box_cell_counts
+from . import box_write
+from .box_write import box_cell_counts, box_cell_counts_dense
 from .observations import ObjectObservations, object_pixel_weights, one_per_box_mask
 from .state import MemoryState
 
@@ -33,8 +34,10 @@ class ImplicitObjectMemory(SpatialMemory):
     4. ``V += 1`` for every cell hit by at least one valid-depth pixel of the frame, objects or not (and their
        ``last_seen`` set to the frame: :meth:`MemoryState.observe`).
 
-    Writes use the full depth-image resolution. Box-only detections are counted per (object, cell) without an
-    (objects x pixels) pass (:func:`detic_memory.memory.box_write.box_cell_counts`; the same counts exactly).
+    Writes use the full depth-image resolution. Box-only detections are counted per (object, cell) on CPU without an
+    (objects x pixels) pass (:func:`detic_memory.memory.box_write.box_cell_counts`), elsewhere by one such pass with a
+    fixed number of kernels and no host read (:func:`~detic_memory.memory.box_write.box_cell_counts_dense`); the
+    same counts exactly either way (``box_write.ALGORITHM`` chooses).
 
     **Read** (Eq. 8-9), for each requested feature-map size ``(h, w)``: depth is sampled at the feature pixels
     (nearest image pixel to the feature pixel centre, :func:`detic_memory.geometry.sample_depth_nearest`), the
@@ -96,7 +99,9 @@ class ImplicitObjectMemory(SpatialMemory):
     def _write_one(self, st: MemoryState, pc, b: int, depth: Tensor, obs: ObjectObservations) -> None:
         feats = obs.features.to(st.device)
         scores = obs.scores.to(st.device)
-        kept = (scores > self.score_thresh) & torch.isfinite(scores) & torch.isfinite(feats).all(dim=1)
+        # finite scores and features: x - x is 0 exactly for a finite x, NaN for an infinite or NaN one
+        finite = (feats - feats).add_((scores - scores)[:, None]).eq_(0).all(dim=1)
+        kept = (scores > self.score_thresh) & finite
         kept = one_per_box_mask(obs, kept)
         # the sorted unique cells seen and every pixel's slot; with them, on the host, how many detections are kept
         # (the (objects, cells) tables are sized by it)
@@ -119,8 +124,12 @@ class ImplicitObjectMemory(SpatialMemory):
             bounded = self.max_depth is not None and math.isfinite(self.max_depth)
             # each pixel's cell, int32, cells.numel() without a return (a compact table for the per-cell counting)
             index = frame.index(missing=cells.numel(), dtype=torch.int32)
-            counts = box_cell_counts(boxes, depth, pc.valid[b], index, cells.numel(), self.depth_tolerance, work,
-                                     depth_range=(0.0, self.max_depth) if bounded else None)
+            if box_write.algorithm(depth.device) == "dense":  # a fixed number of kernels, no host read
+                counts = box_cell_counts_dense(boxes, depth, pc.valid[b], index, cells.numel(), self.depth_tolerance,
+                                               work)
+            else:
+                counts = box_cell_counts(boxes, depth, pc.valid[b], index, cells.numel(), self.depth_tolerance, work,
+                                         depth_range=(0.0, self.max_depth) if bounded else None)
         if counts is None:  # masks (or too many distinct boxes): dense over (objects, pixels)
             owned = object_pixel_weights(obs, keep, depth, pc.valid[b], self.depth_tolerance, work)
             # a pixel without a return (index -1) is owned by none and adds 0 to cell 0
@@ -130,7 +139,8 @@ class ImplicitObjectMemory(SpatialMemory):
         total = counts.sum(dim=1)
         hit = total > 0
         # host read: how many cells get an object feature, and how many of them need a new feature row
-        n_hit, n_new = torch.stack([hit.sum(), (hit & (st.feature_index.index_select(0, rows) < 0)).sum()]).tolist()
+        new = st.feature_index.index_select(0, rows).lt(0).logical_and_(hit)
+        n_hit, n_new = torch.stack([hit, new]).sum(dim=1).tolist()
         if n_hit == 0:
             return
         hit = positions_of(hit, n_hit)

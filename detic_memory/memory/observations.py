@@ -101,17 +101,18 @@ def one_per_box_mask(obs: ObjectObservations, kept: Tensor) -> Tensor:
     boxes = obs.boxes.to(kept.device)
     scores = obs.scores.to(kept.device)
     same = (boxes[:, None, :] == boxes[None, :, :]).all(dim=2) & kept[None, :]  # (i, j): j kept, the same box
-    index = torch.arange(n, device=kept.device)
-    better = (scores[None, :] > scores[:, None]) | ((scores[None, :] == scores[:, None]) & (index[None, :] < index[:, None]))
-    return kept & ~(same & better).any(dim=1)
+    # j is better than i: a higher score, or the same score and j < i (the strict lower triangle)
+    earlier = torch.ones(n, n, dtype=torch.bool, device=kept.device).tril_(-1)
+    better = torch.where(earlier, scores[None, :] >= scores[:, None], scores[None, :] > scores[:, None])
+    return kept > (same & better).any(dim=1)  # kept and not beaten (bools: a > b is a and not b)
 
 
 def box_spans(boxes: Tensor, H: int, W: int) -> Tuple[Tensor, Tensor]:
     """Which columns (K, W) and rows (K, H) each box holds, bool: pixel (u, v) is inside when ``x0 <= u + 0.5 <= x1``
     and ``y0 <= v + 0.5 <= y1`` (Detectron2's continuous box coordinates, float32)."""
     boxes = boxes.to(torch.float32)
-    uc = torch.arange(W, device=boxes.device, dtype=torch.float32) + 0.5  # pixel centres
-    vc = torch.arange(H, device=boxes.device, dtype=torch.float32) + 0.5
+    uc = torch.arange(0.5, W, device=boxes.device, dtype=torch.float32)  # pixel centres u + 0.5 (exact)
+    vc = torch.arange(0.5, H, device=boxes.device, dtype=torch.float32)
     in_u = (uc[None, :] >= boxes[:, 0:1]) & (uc[None, :] <= boxes[:, 2:3])
     in_v = (vc[None, :] >= boxes[:, 1:2]) & (vc[None, :] <= boxes[:, 3:4])
     return in_u, in_v

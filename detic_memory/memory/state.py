@@ -194,9 +194,9 @@ class MemoryState:
         dev = keys.device
         # the new keys in input order, by index arithmetic: the j-th missing key goes to row n + j (the rows past
         # num_cells hold V = 0, no feature row and last_seen 0 already: growth fills them so, eviction resets them)
-        position = torch.cumsum(missing, 0) - 1
-        rows = torch.where(missing, position + n, rows)
-        new_keys = keys.new_empty(k + 1).index_copy_(0, torch.where(missing, position, k), keys)[:k]  # k: a dump
+        slot = torch.cumsum(missing, 0).mul_(missing)  # j + 1 for the j-th missing key, 0 for the others
+        rows = torch.where(missing, slot + (n - 1), rows)
+        new_keys = keys.new_empty(k + 1).index_copy_(0, slot, keys)[1:]  # slot 0: the others' dump
         self.keys[n : n + k] = new_keys
         # merge the (sorted) new keys into the sorted table in O(n + k): a key's place is its rank among both
         sorted_new, order = torch.sort(new_keys)
@@ -285,7 +285,7 @@ class MemoryState:
             return frows
         m = self.num_feature_rows
         self._reserve_features(m + k)
-        frows = torch.where(absent, torch.cumsum(absent, 0) - 1 + m, frows)
+        frows = torch.where(absent, torch.cumsum(absent, 0).add_(m - 1), frows)
         self.feature_index.index_copy_(0, rows, frows)  # the cells that had a row keep it
         self.num_feature_rows = m + k
         return frows

@@ -449,7 +449,11 @@ def _ops_section(result: Dict) -> List[str]:
              f"(`{result.get('config', '')}`), commit `{result.get('commit', 'unknown')}`; counted on "
              f"{result.get('device', 'cpu')}, {image[0]}x{image[1]} frames", ""]
     for row in result["rows"]:
-        lines += [f"{row['path']} path, {row.get('detections')} detections a frame, per frame (mean of "
+        path = f"{row['path']} path"
+        if row["path"] == "box" and row.get("box_write"):
+            where = {"dense": ", what CUDA runs", "grid": ", what CPU runs"}.get(row["box_write"], "")
+            path += f" (box write `{row['box_write']}`{where})"
+        lines += [f"{path}, {row.get('detections')} detections a frame, per frame (mean of "
                   f"{row['frames']} frames after {row.get('warmup_frames')} written):", "",
                   "| stage | kernel-launching ops | views | allocations | sync-forcing ops | which |",
                   "| --- | --- | --- | --- | --- | --- |"]
