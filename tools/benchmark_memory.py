@@ -36,7 +36,8 @@ warm-up ones, the two arms' order alternating), and checks that both give the sa
 ``--ops`` instead counts, on CPU, the ATen ops that the memory's stages (read, z_o, write) and the base detector
 dispatch per frame (:mod:`embodied_bench.op_counts`): the kernel-launching ones and those that force a host-device
 synchronisation on CUDA, by name, for the box path and the mask path of the synthetic R18 detector at 160x120 with 50
-detections a frame, all written (``docs/results/ops.json``, rendered in ``docs/results.md``).
+detections a frame, all written, the box path with each of the box write's algorithms (``dense``, what CUDA runs;
+``grid``, what CPU runs) (``docs/results/ops.json``, rendered in ``docs/results.md``).
 
 ``--json FILE`` also writes every figure to a file (``docs/results/cost.json``: the ``cost`` experiment, rendered in
 ``docs/results.md``). The last line is ``memory_overhead_ratio=<end-to-end time with memory / without, implicit
@@ -498,7 +499,8 @@ OPS_DESCRIPTION = (
     "ATen ops of the memory's stages (read: z_m and W_m z_m; z_o; write) and of the base detector on the same frame, "
     "kernel-launching (views and allocations apart) and sync-forcing on CUDA, by name. The synthetic R18 detector "
     "(configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml, random weights, W_m zero) at 160x120, "
-    "every detection written (tau_s 0: 50 a frame); the box path and the mask path (MODEL.MASK_ON True).")
+    "every detection written (tau_s 0: 50 a frame); the box path with each box write (detic_memory/memory/box_write.py: "
+    "'dense', what CUDA runs, and 'grid', what CPU runs; the same memory) and the mask path (MODEL.MASK_ON True).")
 
 
 def ops_config(config_file, mask, opts=()):
