@@ -179,6 +179,10 @@ def _proposal_of_each_detection(box_predictor: nn.Module, record, instances: Lis
     return torch.cat(rows) if rows else None
 
 
+def _image_features(features: Dict[str, torch.Tensor], i: int, n_images: int) -> Dict[str, torch.Tensor]:
+    return features if n_images == 1 else {name: f[i:i + 1] for name, f in features.items()}
+
+
 def compute_object_embeddings(roi_heads: nn.Module, features: Dict[str, torch.Tensor], instances: List,
                               scored=None, with_box_features: bool = False):
     """One (N_i, d2) tensor per image for the ``pred_boxes`` of ``instances``.
@@ -186,26 +190,34 @@ def compute_object_embeddings(roi_heads: nn.Module, features: Dict[str, torch.Te
     ``scored``: a :meth:`ScoredBoxFeatures.take` record of the pass that produced ``instances``: z_o are then the
     scored features of their proposals (detections without a proposal are pooled again); ``None``: every box is
     pooled again. ``with_box_features``: return ``(z_o, x)``, with x the box features z_o are projected from, one
-    (N_i, :func:`box_feature_dim`) tensor per image (flattened)."""
+    (N_i, :func:`box_feature_dim`) tensor per image (flattened).
+
+    Each image's detections are pooled and projected on their own: a CPU matrix product with several threads (MKL)
+    may sum a row in another order for another number of rows, and an image of a batch must get the z_o it gets
+    alone (``EmbodiedPredictor.batch``)."""
     _, box_predictor = last_box_stage(roi_heads)
     counts = [len(inst) for inst in instances]
+    n_images = len(instances)
     rows = _proposal_of_each_detection(box_predictor, scored, instances) if scored is not None else None
     if rows is None:
-        x = _pool(roi_heads, features, [inst.pred_boxes for inst in instances])
-        z = _embed(box_predictor, x)
+        xs = [_pool(roi_heads, _image_features(features, i, n_images), [inst.pred_boxes])
+              for i, inst in enumerate(instances)]
+        zs = [_embed(box_predictor, x) for x in xs]
     else:
         found = rows >= 0
-        x = scored[1].index_select(0, rows.clamp(min=0))
-        z = _embed(box_predictor, x)
-        if not bool(found.all()):
-            missing = [inst[~m] for inst, m in zip(instances, found.split(counts))]
-            pooled = _pool(roi_heads, features, [inst.pred_boxes for inst in missing])
-            z = z.clone()
-            z[~found] = _embed(box_predictor, pooled).to(z.dtype)
-            if with_box_features:
-                x = x.clone()
-                x[~found] = pooled.to(x.dtype)
-    z = list(z.split(counts, dim=0))
+        every_found = bool(found.all())  # the one host read: whether any detection must be pooled again
+        xs = list(scored[1].index_select(0, rows.clamp(min=0)).split(counts, dim=0))
+        zs = [_embed(box_predictor, x) for x in xs]
+        if not every_found:
+            for i, (inst, f) in enumerate(zip(instances, found.split(counts))):
+                if bool(f.all()):
+                    continue
+                pooled = _pool(roi_heads, _image_features(features, i, n_images), [inst[~f].pred_boxes])
+                zs[i] = zs[i].clone()
+                zs[i][~f] = _embed(box_predictor, pooled).to(zs[i].dtype)
+                if with_box_features:
+                    xs[i] = xs[i].clone()
+                    xs[i][~f] = pooled.to(xs[i].dtype)
     if not with_box_features:
-        return z
-    return z, list(torch.flatten(x, start_dim=1).split(counts, dim=0))
+        return zs
+    return zs, [torch.flatten(x, start_dim=1) for x in xs]
