@@ -121,13 +121,13 @@ class ImplicitObjectMemory(SpatialMemory):
         counts = None  # pixels per (object, cell)
         if obs.masks is None:  # box-only detections: no (objects x pixels) pass (box_write.py), the same counts
             boxes = obs.boxes.to(device=depth.device, dtype=torch.float32).index_select(0, keep.to(depth.device))
-            bounded = self.max_depth is not None and math.isfinite(self.max_depth)
             # each pixel's cell, int32, cells.numel() without a return (a compact table for the per-cell counting)
             index = frame.index(missing=cells.numel(), dtype=torch.int32)
             if box_write.algorithm(depth.device) == "dense":  # a fixed number of kernels, no host read
                 counts = box_cell_counts_dense(boxes, depth, pc.valid[b], index, cells.numel(), self.depth_tolerance,
                                                work)
             else:
+                bounded = self.max_depth is not None and math.isfinite(self.max_depth)
                 counts = box_cell_counts(boxes, depth, pc.valid[b], index, cells.numel(), self.depth_tolerance, work,
                                          depth_range=(0.0, self.max_depth) if bounded else None)
         if counts is None:  # masks (or too many distinct boxes): dense over (objects, pixels)

@@ -74,18 +74,16 @@ def object_embedding_dim(roi_heads: nn.Module) -> int:
     detic = _detic_classifier(box_predictor)
     if detic is not None:
         return int(detic.linear.out_features)
-    if box_head is None:  # Res5ROIHeads: res5's output channels, the box predictor's input
-        return int(box_predictor.cls_score.in_features)
-    shape = box_head.output_shape
-    return int(shape.channels * (shape.height or 1) * (shape.width or 1))
+    return box_feature_dim(roi_heads)  # no text space: z_o is the box feature itself
 
 
 def box_feature_dim(roi_heads: nn.Module) -> int:
     """The size of the box feature x that z_o is projected from (the last box predictor's input, flattened): the
-    box head's output width; for a box predictor without a text space, ``object_embedding_dim`` itself."""
-    box_head, box_predictor = last_box_stage(roi_heads)
-    if box_head is None:
-        return int(box_predictor.cls_score.in_features)
+    box head's output width, or for ``Res5ROIHeads`` res5's output channels; for a box predictor without a text
+    space, ``object_embedding_dim`` itself."""
+    box_head, _ = last_box_stage(roi_heads)
+    if box_head is None:  # Res5ROIHeads: res5's output channels, averaged over space
+        return int(roi_heads.res5[-1].out_channels)
     shape = box_head.output_shape
     return int(shape.channels * (shape.height or 1) * (shape.width or 1))
 
