@@ -1,4 +1,5 @@
 """The experiment harness: experiment files, the cached runner end to end on a tiny experiment, and the report."""
+import glob
 import hashlib
 import json
 import os
@@ -147,10 +148,33 @@ def test_tiny_experiment_end_to_end_and_cached(tmp_path):
         evaluations=[{"splits": ["test"]}]), "long.yaml"))
     long_runner = ExperimentRunner(longer, **kwargs)
     assert [long_runner.finetune_config(arm, 0).SOLVER.MAX_ITER for arm in longer.arms] == [1, 7]
+    # every stage records the commit of the code that made it, and each row the commits of the stages it used
+    for row in results["rows"]:
+        commits = row["stage_commits"]
+        assert commits["base"] == results["commit"] and commits["finetune"] == [results["commit"]] * 2
+        assert commits["evaluation"] == [results["commit"]] * 2
+        assert commits["memory"] == (results["commit"] if row["model"] == "implicit_object" else None)
     # a second run reuses every stage and gives the same numbers
     again = ExperimentRunner(spec, **kwargs)
     rerun = again.run()
     assert again.ran == [] and rerun["rows"] == results["rows"]
+    # the commit is not part of a stage's key: stages made at another commit are reused, and the rows name it
+    out = os.path.join(str(tmp_path / "out"), "tiny")
+    memory_stamp = glob.glob(os.path.join(out, "memories", "*", "stamp.json"))
+    assert len(memory_stamp) == 1
+    for stamp_path in (os.path.join(out, "base", "stamp.json"), memory_stamp[0],
+                       os.path.join(out, "implicit_object", "seed1", "stamp.json")):
+        record = json.load(open(stamp_path))
+        assert record["commit"] == results["commit"]
+        json.dump(dict(record, commit="0ld"), open(stamp_path, "w"))
+    older = ExperimentRunner(spec, **kwargs)
+    older_results = older.run()
+    assert older.ran == []
+    assert [r["ap50"] for r in older_results["rows"]] == [r["ap50"] for r in results["rows"]]
+    control_row, memory_row = older_results["rows"][0], older_results["rows"][1]
+    assert control_row["stage_commits"] == dict(results["rows"][0]["stage_commits"], base="0ld")
+    assert memory_row["stage_commits"]["memory"] == "0ld"
+    assert memory_row["stage_commits"]["finetune"] == [results["commit"], "0ld"]
 
     # a stage trained before the project gained a config key (absent from its saved config.yaml; today at its
     # default) is still the same training; a value that differs, or a config.yaml that another run began since,
@@ -411,6 +435,10 @@ def test_report_tables_and_figures_from_hand_made_results(tmp_path):
             "control_1000 |  |") in lines
     assert "| control_1000 | 21.00 [20.00–22.00] | – |  |  |" in lines
     assert "commit `abc123`" in text
+    # rows that do not say which commits made their stages are flagged, each model once
+    assert ("**Stages made at another commit than `abc123`** (cached stages reused; their numbers are what that code "
+            "gave): control: `unknown`; implicit_object: `unknown`; control_1000: `unknown`; implicit_object_1000: "
+            "`unknown`; control (synonyms): `unknown`; implicit_object (synonyms): `unknown`.") in lines
     # the headroom table: percent, median [min-max] over the three seeds
     assert ("| control | test | scene | 50.00 [40.00–60.00] | 10.00 [10.00–10.00] | 25.00 [20.00–30.00] | 15.00 [10.00–20.00] |"
             in lines)
@@ -430,6 +458,23 @@ def test_report_tables_and_figures_from_hand_made_results(tmp_path):
     for kind in ("ap50", "stages"):
         image = Image.open(folder / f"hand_{kind}.png")
         assert image.size[0] > 100 and f"](results/hand_{kind}.png)" in text
+
+
+def test_report_names_the_rows_whose_stages_another_commit_made(tmp_path):
+    same = {"base": "abc123", "memory": None, "finetune": ["abc123"] * 2, "evaluation": ["abc123"] * 2}
+    rows = [{"model": "control", "split": "test", "protocol": "scene", "ap50": [1.0, 2.0], "per_stage": {},
+             "stage_commits": same},
+            {"model": "implicit_object", "split": "test", "protocol": "scene", "ap50": [3.0, 4.0], "per_stage": {},
+             "stage_commits": dict(same, memory="abc123")}]
+    text = write_report(str(results_file(tmp_path, rows)), str(tmp_path / "results.md"), figures=False)
+    assert ("Every row's stages (base, memory, fine-tunings, evaluations) were made at commit `abc123`."
+            in text.splitlines())
+    rows[1]["stage_commits"] = dict(same, memory="0ld", finetune=["abc123", "e4dc57b"])
+    rows.append(dict(rows[1], split="ood"))  # the same model on another split: named once
+    text = write_report(str(results_file(tmp_path, rows)), str(tmp_path / "results.md"), figures=False)
+    assert ("**Stages made at another commit than `abc123`** (cached stages reused; their numbers are what that code "
+            "gave): implicit_object: `0ld`, `e4dc57b`.") in text.splitlines()
+    assert "Every row's stages" not in text
 
 
 def test_noise_factor_and_the_noise_figure(tmp_path):

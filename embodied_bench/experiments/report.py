@@ -466,6 +466,36 @@ def _ops_section(result: Dict) -> List[str]:
     return lines
 
 
+def _row_commits(row: Dict) -> List[str]:
+    """Every commit of the stages ``row`` used (``unknown`` where a stage did not record it, or the row predates
+    stage commits)."""
+    stages = row.get("stage_commits")
+    if not stages:
+        return ["unknown"]
+    found = []
+    for value in stages.values():
+        found += value if isinstance(value, list) else ([] if value is None else [value])
+    return sorted(set(found))
+
+
+def _provenance_lines(result: Dict) -> List[str]:
+    """A line naming the rows whose stages were made at another commit than the result's (cached stages reused
+    from older code), or saying that every stage was made at the result's commit."""
+    commit = result.get("commit", "unknown")
+    older = {}
+    for row in result.get("rows", []):
+        others = [c for c in _row_commits(row) if c != commit]
+        if others:
+            label = row["model"] + (f" ({row['variant']})" if row.get("variant") else "")
+            older.setdefault(label, set()).update(others)
+    if not older:
+        return [f"Every row's stages (base, memory, fine-tunings, evaluations) were made at commit `{commit}`.", ""]
+    listed = "; ".join(f"{label}: {', '.join(f'`{c}`' for c in sorted(commits))}"
+                       for label, commits in older.items())
+    return [f"**Stages made at another commit than `{commit}`** (cached stages reused; their numbers are what that "
+            f"code gave): {listed}.", ""]
+
+
 def write_report(results_dir: str, output: str, figures: bool = True) -> str:
     """Write ``output`` (markdown) from every result in ``results_dir``; returns its text."""
     results = load_results(results_dir)
@@ -508,6 +538,7 @@ def write_report(results_dir: str, output: str, figures: bool = True) -> str:
                          ", ".join(f"{ap:.2f} at {it}" for it, ap in curve))
         lines.append("")
         lines += _tables(result)
+        lines += _provenance_lines(result)
         lines += _headroom_section(os.path.join(results_dir, "headroom", f"{name}.json"))
         lines += _visits_section(os.path.join(results_dir, "visits", f"{name}.json"))
         if figures:

@@ -14,8 +14,14 @@ runs it again):
 5. per evaluation: AP50 (overall and per stage) of each arm and seed on each split under the protocol, cached in
    ``<arm>/seed<s>/evaluations.json``.
 
+Each stage records the commit of the code that made it (its stamp's ``commit``, an evaluation's entry's ``commit``;
+``unknown`` for a stage cached before stages recorded it). The commit is not part of a stage's key: a stage made at
+another commit with the same config is reused, and each row lists the commits of the stages it used
+(``stage_commits``), so that a row whose stages predate its JSON's commit says so.
+
 :func:`run_experiment` returns the experiment's results: ``{"experiment", "commit", "description", "rows": [{"model",
-"split", "protocol", "seeds", "ap50": [one per seed], "per_stage": {stage: [one per seed]}, "num_images"}], ...}``.
+"split", "protocol", "seeds", "ap50": [one per seed], "per_stage": {stage: [one per seed]}, "num_images",
+"stage_commits": {"base", "memory", "finetune": [one per seed], "evaluation": [one per seed]}}], ...}``.
 """
 import hashlib
 import json
@@ -195,6 +201,7 @@ class ExperimentRunner:
         self._memory: Dict[str, str] = {}
         self._finetuned: Dict = {}
         self.ran: List[str] = []  # the stages that ran (not reused), for the log and the tests
+        self.commit = git_commit()  # the code this runner runs: recorded by every stage it makes
 
     # ------------------------------------------------------------------------------------------------ stages
     def datasets(self) -> Dict[str, str]:
@@ -235,7 +242,7 @@ class ExperimentRunner:
         model, seconds = train_in_process(cfg, f"  {label}" if self.progress else label, BenchmarkTrainer)
         del model
         _write_json(stamp, {"config_sha1": _digest(cfg.dump()), "seconds": round(seconds, 1),
-                            "weights_mtime": start_mtime})
+                            "weights_mtime": start_mtime, "commit": self.commit})
         self.ran.append(f"train:{label}")
         return final
 
@@ -271,7 +278,8 @@ class ExperimentRunner:
         key = {"write_config_sha1": _digest(memory_write_config(cfg)), "weights_mtime": os.path.getmtime(weights)}
         folder = os.path.join(self.output, "memories", key["write_config_sha1"][:12])
         path, stamp = os.path.join(folder, "memory.pth"), os.path.join(folder, "stamp.json")
-        if _read_json(stamp) == key and os.path.isfile(path):
+        recorded = {k: v for k, v in (_read_json(stamp) or {}).items() if k != "commit"}
+        if recorded == key and os.path.isfile(path):
             self._memory[arm.model] = path
             return path
         self.say(f"[{self.spec.name}] pre-computing the {self.spec.finetune.split} split's memory for {arm.model}")
@@ -283,7 +291,7 @@ class ExperimentRunner:
         precompute_benchmark_memory(cfg, model, [self.datasets()[self.spec.finetune.split]], path,
                                     progress=self.progress)
         del model
-        _write_json(stamp, key)
+        _write_json(stamp, dict(key, commit=self.commit))
         self.ran.append(f"precompute:{arm.model}")
         self._memory[arm.model] = path
         return path
@@ -347,15 +355,34 @@ class ExperimentRunner:
         if result is None:
             raise RuntimeError(f"the evaluation of {arm.model} seed {seed} on {dataset} wrote no results.json entry "
                                f"in {eval_cfg.OUTPUT_DIR}")
-        entry = {"ap50": result["AP50"], "per_stage": result["per_stage"], "num_images": result["num_images"]}
+        entry = {"ap50": result["AP50"], "per_stage": result["per_stage"], "num_images": result["num_images"],
+                 "commit": self.commit}
         cache[key] = entry
         _write_json(cache_path, cache)
         self.ran.append(f"eval:{arm.model}:{seed}:{split}:{protocol}")
         return entry
 
+    @staticmethod
+    def _stamped_commit(stamp: str) -> str:
+        return (_read_json(stamp) or {}).get("commit", "unknown")
+
+    def stage_commits(self, arm: ArmSpec, evaluations: Sequence[Dict]) -> Dict:
+        """The commits of the stages one row used: its base, its precomputed memory (None without one), and per
+        seed its fine-tuning and its evaluation (``evaluations``: the entries :meth:`evaluate` returned)."""
+        base = self.base(arm.base)
+        memory = self.precomputed_memory(arm) if arm.precompute else None
+        return {
+            "base": self._stamped_commit(os.path.join(os.path.dirname(base), "stamp.json")),
+            "memory": None if memory is None else self._stamped_commit(os.path.join(os.path.dirname(memory),
+                                                                                    "stamp.json")),
+            "finetune": [self._stamped_commit(os.path.join(self.finetune(arm, seed)[0].OUTPUT_DIR, "stamp.json"))
+                         for seed in self.spec.seeds],
+            "evaluation": [e.get("commit", "unknown") for e in evaluations],
+        }
+
     # ------------------------------------------------------------------------------------------------ all
     def run(self) -> Dict:
-        start, commit = time.time(), git_commit()  # the code this run starts with
+        start, commit = time.time(), self.commit
         self.datasets()
         self.base()
         rows = []
@@ -375,6 +402,7 @@ class ExperimentRunner:
                         "num_images": per_seed[0]["num_images"],
                         "finetune_iterations": arm.iterations or self.spec.finetune.iterations,
                         "config": arm.config, "opts": list(arm.opts),  # what the arm trained and ran with
+                        "stage_commits": self.stage_commits(arm, per_seed),
                     })
                     if arm.base:
                         rows[-1]["base"] = arm.base
