@@ -541,3 +541,31 @@ def test_the_commit_stamp_ignores_the_results_the_harness_writes(tmp_path):
     assert git_commit(str(tmp_path)) == sha
     (tmp_path / "code.py").write_text("x = 2\n")  # the code differs from the commit
     assert git_commit(str(tmp_path)) == sha + "-dirty"
+
+
+@pytest.mark.slow
+def test_an_interrupted_stage_resumes_to_the_weights_of_one_never_stopped(tmp_path, monkeypatch):
+    from embodied_bench.diagnostics import BenchmarkTrainer
+
+    spec = load_experiment(write_yaml(tmp_path, tiny_experiment(base={
+        "config": BASE, "split": "train", "iterations": 5, "seed": 0, "opts": ["DATALOADER.FRAMES_PER_EPISODE", "2"]})))
+    said = []
+    kwargs = dict(datasets_root=str(tmp_path / "datasets"), progress=False, say=said.append, resume_every=2)
+    straight = ExperimentRunner(spec, output_root=str(tmp_path / "straight"), **kwargs).base()
+    run_step = BenchmarkTrainer.run_step
+
+    def stop_at_4(trainer):
+        if trainer.iter == 4:
+            raise KeyboardInterrupt("killed")
+        run_step(trainer)
+
+    monkeypatch.setattr(BenchmarkTrainer, "run_step", stop_at_4)
+    with pytest.raises(KeyboardInterrupt):
+        ExperimentRunner(spec, output_root=str(tmp_path / "resumed"), **kwargs).base()
+    monkeypatch.setattr(BenchmarkTrainer, "run_step", run_step)
+    runner = ExperimentRunner(spec, output_root=str(tmp_path / "resumed"), **kwargs)
+    resumed = runner.base()
+    assert "[tiny] training base (5 iterations, resumed after iteration 3)" in said
+    assert runner.ran == ["train:base"]
+    a, b = torch.load(straight, weights_only=False)["model"], torch.load(resumed, weights_only=False)["model"]
+    assert list(a) == list(b) and all(torch.equal(a[k], b[k]) for k in a)

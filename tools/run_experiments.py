@@ -6,7 +6,8 @@
 
 Every stage (splits, the base detector, precomputed memories, each arm's fine-tuning per seed, each evaluation) is
 cached under ``output/experiments/<name>/`` and reused while its config is the same, so an interrupted run goes on
-where it stopped. Logs: ``output/experiments/<name>/log.txt``.
+where it stopped; a training interrupted mid-way goes on from its last saved state (every ``--resume-every``
+iterations) and ends with the weights an uninterrupted one ends with. Logs: ``output/experiments/<name>/log.txt``.
 """
 import argparse
 import os
@@ -33,6 +34,9 @@ def main(argv=None):
     parser.add_argument("--report", default=os.path.join(REPO, "docs", "results.md"))
     parser.add_argument("--output-root", default=os.path.join(REPO, "output", "experiments"))
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--resume-every", type=int, default=250, metavar="N",
+                        help="save each training's whole state every N iterations, to go on from it exactly when "
+                             "interrupted (0: off)")
     args = parser.parse_args(argv)
     if not args.names and not args.report_only:
         parser.error("name an experiment (e.g. main), or --report-only")
@@ -41,7 +45,7 @@ def main(argv=None):
         log_to_file(os.path.join(args.output_root, spec.name, "log.txt"))
         start = time.time()
         results = run_experiment(spec, results_dir=args.results_dir, output_root=args.output_root,
-                                 progress=not args.no_progress)
+                                 progress=not args.no_progress, resume_every=args.resume_every)
         print(f"[{spec.name}] wrote {os.path.relpath(os.path.join(args.results_dir, spec.name + '.json'), REPO)} "
               f"in {time.time() - start:.0f} s")
     text = write_report(args.results_dir, args.report)

@@ -129,10 +129,18 @@ class EpisodeBatchSampler(Sampler):
     def batch_size(self) -> int:
         return self.episodes_per_batch * self.frames_per_episode
 
+    def skip_batches(self, count: int) -> None:
+        """The next iteration over this sampler starts at its batch ``count`` (0-based): the batches before it are
+        drawn and dropped, so the stream goes on exactly where a run that took them left it."""
+        if count < 0:
+            raise ValueError(f"skip_batches: count must be >= 0, got {count}")
+        self._skip = int(count)
+
     def __iter__(self) -> Iterator[List[int]]:
         rng = np.random.default_rng([self.seed, self.rank])
         F = self.frames_per_episode
         order: List[int] = []
+        skip, self._skip = getattr(self, "_skip", 0), 0
         while True:
             batch = []
             for _ in range(self.episodes_per_batch):
@@ -141,6 +149,9 @@ class EpisodeBatchSampler(Sampler):
                 ep = self.episodes[order.pop(0)]
                 start = int(rng.integers(0, len(ep) - F + 1)) if self.clip == "random" else 0
                 batch.extend(ep[start:start + F])
+            if skip:
+                skip -= 1
+                continue
             yield batch
 
 

@@ -156,6 +156,18 @@ class EmbodiedTrainer(DefaultTrainer):
         self.cfg = cfg
         self.register_hooks(self.build_hooks())
 
+    def state_dict(self):
+        """The trainer's state for checkpoints: the iteration and the hooks' states (Detectron2's), and the inner
+        trainer's optimizer (and AMP's grad scaler), without which a resumed run would restart Adam's moments."""
+        state = super().state_dict()
+        state["_trainer"] = self._trainer.state_dict()
+        return state
+
+    def load_state_dict(self, state_dict):
+        super().load_state_dict(state_dict)
+        if "_trainer" in state_dict:  # checkpoints saved without it resume the weights and the schedule alone
+            self._trainer.load_state_dict(state_dict["_trainer"])
+
     #: the embodied class its models are built as (:func:`detic_memory.build_model`'s ``embodied``): None, the one
     #: the config names; a trainer subclass may name a registered subclass of EmbodiedDetector
     embodied_class = None
@@ -217,21 +229,44 @@ class EmbodiedTrainer(DefaultTrainer):
             return super().test(cfg, model, evaluators)
 
 
-def train_in_process(cfg, description: str = "train", trainer_class=None):
+def train_in_process(cfg, description: str = "train", trainer_class=None, resume_every: int = 0):
     """Train ``cfg`` here, as ``tools/train_net.py`` does on one process, with a progress bar: ``config.yaml``
     written (atomically) to ``OUTPUT_DIR``, the RNGs seeded with ``cfg.SEED`` (the same episodes in the same order
-    every run). ``trainer_class``: :class:`EmbodiedTrainer` or a subclass of it. Returns (the trained model,
-    seconds)."""
+    every run). ``trainer_class``: :class:`EmbodiedTrainer` or a subclass of it.
+
+    ``resume_every`` > 0 saves the training's whole state every that many iterations
+    (:class:`~detic_memory.engine.resume.ExactResumeHook`) and, when ``OUTPUT_DIR`` holds such a state of this very
+    config from the same starting weights, goes on from it: the final weights are those of an uninterrupted run, bit
+    for bit. A config that cannot be resumed exactly (:func:`~detic_memory.engine.resume.resumable`) trains from the
+    start, saving no state. Returns (the trained model, seconds of training, those before a resumption included)."""
     from detectron2.utils.env import seed_all_rng
 
     from ..io import atomic_write
     from .hooks import ProgressBarHook
+    from .resume import ExactResumeHook, resumable, resume_point, resume_training
 
+    point, before = None, 0.0
+    if resume_every > 0:
+        why_not = resumable(cfg)
+        if why_not:
+            logger.info("%s: not resumable (%s); trains from the start without resume states", description, why_not)
+            resume_every = 0
+        else:
+            weights = cfg.MODEL.WEIGHTS
+            weights_mtime = os.path.getmtime(weights) if weights and os.path.isfile(weights) else None
+            point = resume_point(cfg.OUTPUT_DIR, cfg.dump(), weights_mtime)
+            before = float(point["seconds"]) if point else 0.0
     atomic_write(os.path.join(cfg.OUTPUT_DIR, "config.yaml"), lambda f: f.write(cfg.dump().encode()))
     seed_all_rng(cfg.SEED)
     trainer = (trainer_class or EmbodiedTrainer)(cfg)
     trainer.register_hooks([ProgressBarHook(description)])
+    if resume_every > 0:  # last: it saves what follows the iteration's evaluation and metrics
+        trainer.register_hooks([ExactResumeHook(resume_every, cfg.dump(), weights_mtime, before)])
     trainer.resume_or_load(resume=False)
+    if point is not None:
+        logger.info("%s: resuming after iteration %d from %s", description, point["iteration"],
+                    os.path.join(cfg.OUTPUT_DIR, point["checkpoint"]))
+        resume_training(trainer, point)
     start = time.perf_counter()
     trainer.train()
-    return trainer.model, time.perf_counter() - start
+    return trainer.model, before + time.perf_counter() - start

@@ -40,6 +40,7 @@ from detic_memory.data import register_all_embodied_synthetic
 from ..synthetic.generate import generate_split_cached
 from detic_memory.config import MAMBA_TYPES, NOISE_KEYS, is_embodied_meta_architecture
 from detic_memory.engine import read_eval_records, train_in_process
+from detic_memory.engine.resume import resume_point
 from detic_memory.io import atomic_write_json
 from detic_memory.paths import PROJECT_ROOT
 from ..diagnostics import BenchmarkTrainer, load_config, precompute_benchmark_memory
@@ -187,7 +188,7 @@ def _digest(text: str) -> str:
 
 class ExperimentRunner:
     def __init__(self, spec: ExperimentSpec, output_root: Optional[str] = None, datasets_root: Optional[str] = None,
-                 progress: bool = True, say=print):
+                 progress: bool = True, say=print, resume_every: int = 0):
         self.spec = spec
         self.output = os.path.join(output_root or os.path.join(PROJECT_ROOT, "output", "experiments"),
                                    spec.cache_name)
@@ -202,6 +203,9 @@ class ExperimentRunner:
         self._finetuned: Dict = {}
         self.ran: List[str] = []  # the stages that ran (not reused), for the log and the tests
         self.commit = git_commit()  # the code this runner runs: recorded by every stage it makes
+        # > 0: each training saves its whole state that often and an interrupted one goes on from it, exactly
+        # (detic_memory.engine.resume)
+        self.resume_every = int(resume_every)
 
     # ------------------------------------------------------------------------------------------------ stages
     def datasets(self) -> Dict[str, str]:
@@ -238,8 +242,11 @@ class ExperimentRunner:
         start_mtime = _weights_mtime(cfg)  # before training: the stamp records what it started from
         if os.path.isfile(final) and trained_with(cfg, os.path.join(cfg.OUTPUT_DIR, "config.yaml"), stamp):
             return final
-        self.say(f"[{self.spec.name}] training {label} ({cfg.SOLVER.MAX_ITER} iterations)")
-        model, seconds = train_in_process(cfg, f"  {label}" if self.progress else label, BenchmarkTrainer)
+        point = resume_point(cfg.OUTPUT_DIR, cfg.dump(), start_mtime) if self.resume_every > 0 else None
+        self.say(f"[{self.spec.name}] training {label} ({cfg.SOLVER.MAX_ITER} iterations"
+                 + (f", resumed after iteration {point['iteration']})" if point else ")"))
+        model, seconds = train_in_process(cfg, f"  {label}" if self.progress else label, BenchmarkTrainer,
+                                          resume_every=self.resume_every)
         del model
         _write_json(stamp, {"config_sha1": _digest(cfg.dump()), "seconds": round(seconds, 1),
                             "weights_mtime": start_mtime, "commit": self.commit})
