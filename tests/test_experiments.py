@@ -16,6 +16,10 @@ from embodied_bench.experiments.report import noise_factor
 from embodied_bench.experiments.runner import ExperimentRunner
 from embodied_bench.experiments.spec import BenchmarkSpec
 
+# An untrained detector's scores are low: keep every detection, so that memory gets written.
+KEEP_ALL = ["MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0", "MODEL.CENTERNET.INFERENCE_TH", "0.0",
+            "MODEL.MEMORY.SCORE_THRESH", "0.0"]
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BASE = "configs/synthetic/Detic-C2_R18_Synthetic.yaml"
 MEMORY = "configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml"
@@ -61,6 +65,17 @@ def write_yaml(tmp_path, data, name="tiny.yaml"):
      r"splits.train.style: expected one of"),
     ({"colour": "blue"}, r"\(top level\): unknown keys \['colour'\]"),
     ({"arms": [{"model": "control", "config": BASE, "iterations": 0}]}, r"arms\[0\].iterations: expected an integer"),
+    ({"bases": {"fold0": {"hold_out": [2, 2]}}}, r"bases.fold0.hold_out: expected \[k, n\] with n >= 2"),
+    ({"bases": {"fold0": {"hold_out": [0, 2], "start": "base"}}}, r"bases.fold0.hold_out: a base that holds a fold"),
+    ({"bases": {"fold0": {"hold_out": [0, 2]}},
+      "arms": [{"model": "x", "config": MEMORY, "precompute": True, "cross_fit": ["fold0"]}]},
+     r"arms\[0\].cross_fit: the bases must hold out each fold of one n once, got \[\(0, 2\)\]"),
+    ({"bases": {"fold0": {"hold_out": [0, 2]}, "fold1": {"hold_out": [1, 2]}},
+      "arms": [{"model": "x", "config": MEMORY, "cross_fit": ["fold0", "fold1"]}]},
+     r"arms\[0\].cross_fit: a cross-fitted memory is a precomputed one"),
+    ({"bases": {"fold0": {"hold_out": [0, 2]}, "other": {}},
+      "arms": [{"model": "x", "config": MEMORY, "precompute": True, "cross_fit": ["fold0", "other"]}]},
+     r"arms\[0\].cross_fit: every base of a cross-fitted memory holds a fold out"),
 ])
 def test_experiment_file_errors_name_the_file_and_key(tmp_path, change, message):
     path = write_yaml(tmp_path, tiny_experiment(**change))
@@ -569,3 +584,65 @@ def test_an_interrupted_stage_resumes_to_the_weights_of_one_never_stopped(tmp_pa
     assert runner.ran == ["train:base"]
     a, b = torch.load(straight, weights_only=False)["model"], torch.load(resumed, weights_only=False)["model"]
     assert list(a) == list(b) and all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.slow
+def test_a_cross_fitted_memory_writes_each_fold_with_the_base_that_never_saw_it(tmp_path):
+    from detectron2.data import DatasetCatalog
+
+    from embodied_bench.experiments.folds import fold_dataset, fold_scene_ids
+
+    two_scenes = {"train": {"style": "train", "scenes": 2, "episodes": 2, "frames": 2, "seed": 1},
+                  "test": {"style": "test", "scenes": 1, "episodes": 2, "frames": 2, "seed": 2}}
+    arm = {"model": "implicit_object_cross_fitted", "config": MEMORY, "precompute": True,
+           "opts": ["DATALOADER.FRAMES_PER_EPISODE", "2"] + KEEP_ALL, "cross_fit": ["fold0", "fold1"]}
+    spec = load_experiment(write_yaml(tmp_path, tiny_experiment(
+        splits=two_scenes, bases={"fold0": {"hold_out": [0, 2]}, "fold1": {"hold_out": [1, 2]}},
+        arms=tiny_experiment()["arms"] + [arm],
+        evaluations=[{"splits": ["test"], "models": ["implicit_object_cross_fitted"]}])))
+    assert spec.bases["fold1"].hold_out == (1, 2) and spec.arm("implicit_object_cross_fitted").cross_fit == (
+        "fold0", "fold1")
+    runner = ExperimentRunner(spec, output_root=str(tmp_path / "out"), datasets_root=str(tmp_path / "datasets"),
+                              progress=False, say=lambda *a: None)
+    results = runner.run()
+    train = runner.datasets()["train"]
+    scenes = list(dict.fromkeys(str(d["scene_id"]) for d in DatasetCatalog.get(train)))
+    assert len(scenes) == 2 and fold_scene_ids(DatasetCatalog.get(train), 1, 2) == [scenes[1]]
+    # each fold base trained on the other fold's scene alone
+    for name, kept in (("fold0", scenes[1]), ("fold1", scenes[0])):
+        trained = json.load(open(os.path.join(str(tmp_path / "out"), "tiny", f"base_{name}", "stamp.json")))
+        assert trained["commit"] == results["commit"]
+        config = yaml.safe_load(open(os.path.join(str(tmp_path / "out"), "tiny", f"base_{name}", "config.yaml")))
+        [dataset] = config["DATASETS"]["TRAIN"]
+        assert {str(d["scene_id"]) for d in DatasetCatalog.get(dataset)} == {kept}
+    [row] = results["rows"]
+    assert row["stage_commits"]["memory_bases"] == [results["commit"]] * 2
+    assert "precompute:implicit_object_cross_fitted" in results["stages_run"]
+    # the merged file: both scenes, in the split's order; each scene's memory is what the base that held its fold
+    # out writes walking that scene alone, and not what the base (trained on it) writes
+    merged = torch.load(runner.precomputed_memory(spec.arm("implicit_object_cross_fitted")), weights_only=False)
+    assert list(merged["streams"]) == scenes
+    from embodied_bench.diagnostics import BenchmarkTrainer, load_config, precompute_benchmark_memory
+    from detectron2.checkpoint import DetectionCheckpointer
+
+    def walk(weights, fold, path):
+        cfg = load_config(MEMORY, ["DATALOADER.FRAMES_PER_EPISODE", "2", "INPUT.MIN_SIZE_TEST", "48",
+                                   "INPUT.MAX_SIZE_TEST", "64", "MODEL.WEIGHTS", weights,
+                                   "MODEL.MEMORY.PRECOMPUTED_PATH", "", "MODEL.DEVICE", "cpu"] + KEEP_ALL)
+        model = BenchmarkTrainer.build_model(cfg)
+        DetectionCheckpointer(model).load(weights)
+        precompute_benchmark_memory(cfg, model, [fold_dataset(train, fold, 2)], path, progress=False)
+        [(sid, stream)] = torch.load(path, weights_only=False)["streams"].items()
+        assert sid == scenes[fold]
+        return stream["state"]
+
+    for fold, name in ((0, "fold0"), (1, "fold1")):
+        alone = walk(runner.base(name), fold, str(tmp_path / f"alone{fold}.pth"))
+        by_base = walk(runner.base(), fold, str(tmp_path / f"base{fold}.pth"))
+        mine = merged["streams"][scenes[fold]]["state"]
+        assert set(mine) == set(alone)
+        for key, value in alone.items():
+            assert torch.equal(mine[key], value) if isinstance(value, torch.Tensor) else mine[key] == value, key
+        assert mine["features"].numel() > 0
+        assert mine["features"].shape != by_base["features"].shape or not torch.equal(mine["features"],
+                                                                                       by_base["features"])

@@ -8,7 +8,9 @@ runs it again):
 2. the base detector, trained once (``base/``);
 3. per arm that reads a precomputed memory: the fine-tuning split's memory, written by the base
    (``memories/<key>/memory.pth``), shared by the arms whose configs write the same memory (a sweep of lambda, of
-   W_m's learning rate or of the fine-tuning reuses one file; another tau_s or oracle writes another);
+   W_m's learning rate or of the fine-tuning reuses one file; another tau_s or oracle writes another); for a
+   cross-fitted arm (``cross_fit``), each fold of the split written by the base that was trained without it
+   (``base_<name>/``, ``hold_out``);
 4. per arm and seed: the base fine-tuned for ``finetune.iterations`` at ``finetune.base_lr`` (``<arm>/seed<s>/``), the
    same for every arm: the control is the base fine-tuned as long without memory;
 5. per evaluation: AP50 (overall and per stage) of each arm and seed on each split under the protocol, cached in
@@ -21,7 +23,8 @@ another commit with the same config is reused, and each row lists the commits of
 
 :func:`run_experiment` returns the experiment's results: ``{"experiment", "commit", "description", "rows": [{"model",
 "split", "protocol", "seeds", "ap50": [one per seed], "per_stage": {stage: [one per seed]}, "num_images",
-"stage_commits": {"base", "memory", "finetune": [one per seed], "evaluation": [one per seed]}}], ...}``.
+"stage_commits": {"base", "memory", "memory_bases" (a cross-fitted memory's), "finetune": [one per seed],
+"evaluation": [one per seed]}}], ...}``.
 """
 import hashlib
 import json
@@ -35,16 +38,20 @@ from typing import Dict, List, Optional, Sequence
 import torch
 import yaml
 from detectron2.checkpoint import DetectionCheckpointer
+from detectron2.data import DatasetCatalog
 
 from detic_memory.data import register_all_embodied_synthetic
 from ..synthetic.generate import generate_split_cached
 from detic_memory.config import MAMBA_TYPES, NOISE_KEYS, is_embodied_meta_architecture
 from detic_memory.engine import read_eval_records, train_in_process
+from detic_memory.engine.precompute import merge_memory_shards
 from detic_memory.engine.resume import resume_point
+from detic_memory.engine.trainer import unwrap_model
 from detic_memory.io import atomic_write_json
 from detic_memory.paths import PROJECT_ROOT
 from ..diagnostics import BenchmarkTrainer, load_config, precompute_benchmark_memory
 from ..provenance import git_commit
+from .folds import fold_dataset
 from .spec import ArmSpec, BenchmarkSpec, ExperimentSpec
 
 __all__ = ["ExperimentRunner", "run_experiment", "KEYS_ADDED_LATER"]
@@ -263,6 +270,8 @@ class ExperimentRunner:
         opts = list(b.opts) + self._opts(b.split, os.path.join(self.output, folder), b.iterations, b.steps, b.seed)
         if b.start == "base":  # trained on from the base's final weights (retrained when the base is)
             opts += ["MODEL.WEIGHTS", self.base("")]
+        if b.hold_out:  # the split without the scenes of one fold
+            opts += ["DATASETS.TRAIN", f"('{fold_dataset(self.datasets()[b.split], *b.hold_out, without=True)}',)"]
         if b.eval_split:  # the learning curve: AP50 on eval_split every eval_period iterations
             opts += ["DATASETS.TEST", f"('{self.datasets()[b.eval_split]}',)", "TEST.EVAL_PERIOD", str(b.eval_period)]
         self._bases[name] = self._train_cached(load_config(b.config, opts), folder.replace("_", " "))
@@ -278,6 +287,9 @@ class ExperimentRunner:
     def precomputed_memory(self, arm: ArmSpec) -> str:
         """The fine-tuning split's memory written by the base detector, for ``arm``'s memory type."""
         if arm.model in self._memory:
+            return self._memory[arm.model]
+        if arm.cross_fit:
+            self._memory[arm.model] = self._cross_fitted_memory(arm)
             return self._memory[arm.model]
         weights = self.base(arm.base)
         cfg = load_config(arm.config, list(arm.opts) + self._opts(self.spec.finetune.split, self.output, 1) +
@@ -301,6 +313,47 @@ class ExperimentRunner:
         _write_json(stamp, dict(key, commit=self.commit))
         self.ran.append(f"precompute:{arm.model}")
         self._memory[arm.model] = path
+        return path
+
+    def _cross_fitted_memory(self, arm: ArmSpec) -> str:
+        """The fine-tuning split's memory with each fold written by the base of ``arm.cross_fit`` that held it out
+        (so that every training scene's memory comes from a detector that never trained on it, as a test scene's
+        does), the folds' streams merged into one file in the split's scene order."""
+        split = self.datasets()[self.spec.finetune.split]
+        parts = []
+        for name in arm.cross_fit:
+            fold, folds = self.spec.bases[name].hold_out
+            weights = self.base(name)
+            cfg = load_config(arm.config, list(arm.opts) + self._opts(self.spec.finetune.split, self.output, 1) +
+                              ["MODEL.WEIGHTS", weights, "MODEL.MEMORY.PRECOMPUTED_PATH", ""])
+            parts.append((fold, folds, weights, cfg))
+        text = "".join(memory_write_config(cfg) for *_, cfg in parts) + repr([(k, n) for k, n, *_ in parts])
+        key = {"write_config_sha1": _digest(text), "weights_mtime": [os.path.getmtime(w) for _, _, w, _ in parts]}
+        folder = os.path.join(self.output, "memories", key["write_config_sha1"][:12])
+        path, stamp = os.path.join(folder, "memory.pth"), os.path.join(folder, "stamp.json")
+        recorded = {k: v for k, v in (_read_json(stamp) or {}).items() if k != "commit"}
+        if recorded == key and os.path.isfile(path):
+            return path
+        self.say(f"[{self.spec.name}] pre-computing the {self.spec.finetune.split} split's cross-fitted memory for "
+                 f"{arm.model} ({', '.join(arm.cross_fit)})")
+        fold_paths, model = [], None
+        for fold, folds, weights, cfg in parts:
+            cfg.defrost()
+            cfg.OUTPUT_DIR = folder
+            cfg.freeze()
+            model = BenchmarkTrainer.build_model(cfg)
+            DetectionCheckpointer(model).load(weights)
+            fold_paths.append(os.path.join(folder, f"fold{fold}of{folds}.pth"))
+            precompute_benchmark_memory(cfg, model, [fold_dataset(split, fold, folds)], fold_paths[-1],
+                                        progress=self.progress)
+        order = list(dict.fromkeys(str(d["scene_id"]) for d in DatasetCatalog.get(split)))
+        with unwrap_model(model).isolated_memory() as store:  # an empty store of the walk's class
+            merge_memory_shards(store, fold_paths, path, order)
+        del model
+        for fold_path in fold_paths:
+            os.remove(fold_path)
+        _write_json(stamp, dict(key, commit=self.commit))
+        self.ran.append(f"precompute:{arm.model}")
         return path
 
     def finetune_config(self, arm: ArmSpec, seed: int):
@@ -382,6 +435,8 @@ class ExperimentRunner:
             "base": self._stamped_commit(os.path.join(os.path.dirname(base), "stamp.json")),
             "memory": None if memory is None else self._stamped_commit(os.path.join(os.path.dirname(memory),
                                                                                     "stamp.json")),
+            "memory_bases": [self._stamped_commit(os.path.join(os.path.dirname(self.base(name)), "stamp.json"))
+                             for name in arm.cross_fit],
             "finetune": [self._stamped_commit(os.path.join(self.finetune(arm, seed)[0].OUTPUT_DIR, "stamp.json"))
                          for seed in self.spec.seeds],
             "evaluation": [e.get("commit", "unknown") for e in evaluations],

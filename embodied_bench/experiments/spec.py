@@ -24,6 +24,10 @@
       linear: {opts: [MODEL.ROI_HEADS.NAME, CustomCascadeROIHeads]}
       # optional: trained on from the base's final weights (start: base), for other iterations and steps
       mask: {opts: [MODEL.MASK_ON, true], start: base, iterations: 1000, steps: [800]}
+      # optional: trained as the base on its split without the scenes of fold k of n (hold_out: [k, n]; scene i of
+      # the split, in scene order, is in fold i mod n), for cross-fitted memories (an arm's cross_fit)
+      fold0: {hold_out: [0, 2]}
+      fold1: {hold_out: [1, 2]}
     seeds: [0, 1, 2]                  # one fine-tuning of each arm per seed
     arms:
       - model: control                # the base fine-tuned without memory
@@ -34,6 +38,11 @@
         opts: []
         iterations: 1000              # optional: this arm fine-tunes this long (default: finetune.iterations)
         base: linear                  # optional: it starts from that base (default: base)
+      - model: implicit_object_cross_fitted
+        config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
+        precompute: true
+        cross_fit: [fold0, fold1]     # optional: each fold of the fine-tuning split's memory is written by the
+                                      # base that held that fold out (the folds of one n, each once)
     evaluations:
       - {splits: [val, test, ood], protocol: scene}
       - {splits: [test], protocol: episode, models: [implicit_object]}
@@ -87,6 +96,7 @@ class BaseSpec:
     eval_split: Optional[str] = None
     eval_period: int = 0
     start: str = ""  # "": from the config's MODEL.WEIGHTS (from scratch); "base": from the experiment's base
+    hold_out: Optional[Sequence[int]] = None  # (k, n): trained without the scenes of fold k of n of its split
 
 
 @dataclass(frozen=True)
@@ -104,6 +114,7 @@ class ArmSpec:
     opts: Sequence[str] = ()
     iterations: Optional[int] = None  # fine-tuning iterations of this arm; None: finetune.iterations
     base: str = ""  # the base it starts from: "" = the experiment's base, else a name of ``bases``
+    cross_fit: Sequence[str] = ()  # bases (with hold_out) that write the precomputed memory, each its held-out fold
 
 
 @dataclass(frozen=True)
@@ -292,14 +303,22 @@ def load_experiment(path_or_name: str):
         key = f"bases.{name}"
         if not isinstance(name, str) or not name.isidentifier():
             r.fail(key, "a base's name must be a plain word (it names its folder)")
-        r.mapping(other, key, [], ["config", "opts", "start", "iterations", "steps"])
+        r.mapping(other, key, [], ["config", "opts", "start", "iterations", "steps", "hold_out"])
         if other.get("start", "") not in ("", "base"):
             r.fail(key + ".start", f"expected 'base' (train on from the base's final weights), got {other['start']!r}")
+        hold_out = other.get("hold_out")
+        if hold_out is not None:
+            if (not isinstance(hold_out, list) or len(hold_out) != 2 or not all(isinstance(v, int) for v in hold_out)
+                    or not 0 <= hold_out[0] < hold_out[1] or hold_out[1] < 2):
+                r.fail(key + ".hold_out", f"expected [k, n] with n >= 2 and 0 <= k < n, got {hold_out!r}")
+            hold_out = tuple(hold_out)
+            if other.get("start", "") == "base":
+                r.fail(key + ".hold_out", "a base that holds a fold out cannot start from the base (which saw it)")
         bases[name] = BaseSpec(r.config(other["config"], key + ".config") if "config" in other else base.config,
                                base.split, r.integer(other.get("iterations", base.iterations), key + ".iterations", 1),
                                tuple(r.integer(s, key + ".steps", 1) for s in other.get("steps", base.steps)),
                                base.seed, tuple(r.opts(other.get("opts", []), key + ".opts")),
-                               start=other.get("start", ""))
+                               start=other.get("start", ""), hold_out=hold_out)
 
     ft = r.mapping(data["finetune"], "finetune", ["split", "iterations", "base_lr"])
     if ft["split"] not in splits:
@@ -317,15 +336,29 @@ def load_experiment(path_or_name: str):
         r.fail("arms", "expected a non-empty list")
     for i, a in enumerate(data["arms"]):
         key = f"arms[{i}]"
-        r.mapping(a, key, ["model", "config"], ["precompute", "opts", "iterations", "base"])
+        r.mapping(a, key, ["model", "config"], ["precompute", "opts", "iterations", "base", "cross_fit"])
         if not isinstance(a["model"], str) or a["model"] in [x.model for x in arms]:
             r.fail(key + ".model", f"expected a new model name, got {a['model']!r}")
         if a.get("base", "") and a["base"] not in bases:
             r.fail(key + ".base", f"not one of the bases {list(bases)}, got {a['base']!r}")
+        cross_fit = tuple(r.names(a["cross_fit"], key + ".cross_fit", list(bases))) if "cross_fit" in a else ()
+        if cross_fit:
+            folds = [bases[b].hold_out for b in cross_fit]
+            if not a.get("precompute", False):
+                r.fail(key + ".cross_fit", "a cross-fitted memory is a precomputed one: set precompute: true")
+            if any(f is None for f in folds):
+                r.fail(key + ".cross_fit", f"every base of a cross-fitted memory holds a fold out (hold_out), "
+                                           f"got {dict(zip(cross_fit, folds))}")
+            n = folds[0][1]
+            if sorted(folds) != [(k, n) for k in range(n)]:
+                r.fail(key + ".cross_fit", f"the bases must hold out each fold of one n once, got {folds}")
+            if finetune.split != base.split:
+                r.fail(key + ".cross_fit", f"the folds are of the base's split ({base.split!r}): the fine-tuning "
+                                           f"split must be it, got {finetune.split!r}")
         arms.append(ArmSpec(a["model"], r.config(a["config"], key + ".config"), bool(a.get("precompute", False)),
                             tuple(r.opts(a.get("opts", []), key + ".opts")),
                             r.integer(a["iterations"], key + ".iterations", 1) if "iterations" in a else None,
-                            a.get("base", "")))
+                            a.get("base", ""), cross_fit))
     models = [a.model for a in arms]
 
     evaluations = []
