@@ -451,9 +451,8 @@ def test_report_tables_and_figures_from_hand_made_results(tmp_path):
     assert "| control_1000 | 21.00 [20.00–22.00] | – |  |  |" in lines
     assert "commit `abc123`" in text
     # rows that do not say which commits made their stages are flagged, each model once
-    assert ("**Stages made at another commit than `abc123`** (cached stages reused; their numbers are what that code "
-            "gave): control: `unknown`; implicit_object: `unknown`; control_1000: `unknown`; implicit_object_1000: "
-            "`unknown`; control (synonyms): `unknown`; implicit_object (synonyms): `unknown`.") in lines
+    assert ("**Stage commits not recorded** (every row): these stages were cached before stages recorded the commit "
+            "that made them; each may come from an earlier commit than `abc123`.") in lines
     # the headroom table: percent, median [min-max] over the three seeds
     assert ("| control | test | scene | 50.00 [40.00–60.00] | 10.00 [10.00–10.00] | 25.00 [20.00–30.00] | 15.00 [10.00–20.00] |"
             in lines)
@@ -489,7 +488,12 @@ def test_report_names_the_rows_whose_stages_another_commit_made(tmp_path):
     text = write_report(str(results_file(tmp_path, rows)), str(tmp_path / "results.md"), figures=False)
     assert ("**Stages made at another commit than `abc123`** (cached stages reused; their numbers are what that code "
             "gave): implicit_object: `0ld`, `e4dc57b`.") in text.splitlines()
-    assert "Every row's stages" not in text
+    assert "Every row's stages" not in text and "not recorded" not in text
+    rows.append({"model": "explicit_object", "split": "test", "protocol": "scene", "ap50": [5.0, 6.0],
+                 "per_stage": {}})  # a row from before stage commits were recorded
+    text = write_report(str(results_file(tmp_path, rows)), str(tmp_path / "results.md"), figures=False)
+    assert ("**Stage commits not recorded** (explicit_object): these stages were cached before stages recorded the "
+            "commit that made them; each may come from an earlier commit than `abc123`.") in text.splitlines()
 
 
 def test_noise_factor_and_the_noise_figure(tmp_path):

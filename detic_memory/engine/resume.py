@@ -16,8 +16,8 @@ Files in ``OUTPUT_DIR``: ``resume_<iteration>.pth`` (written atomically; the pre
 is in place) and ``resume.json`` (which file, its iteration, the digest of the config the run started with, the
 seconds trained so far). Both are removed when the training finishes.
 
-A training is resumable (:func:`resumable`) when nothing outside these states changes between steps: the data loaded
-in the main process (``DATALOADER.NUM_WORKERS`` 0, whose worker seeds would differ) by the episode sampler, and no
+A training is resumable (:func:`resumable`) when nothing outside these states changes between steps: one process,
+the data loaded in it (``DATALOADER.NUM_WORKERS`` 0: workers' seeds would differ) by the episode sampler, and no
 memory written in training (``MODEL.MEMORY.WRITE_IN_TRAINING``, MAMBA's banks), whose contents no checkpoint holds.
 """
 import hashlib
@@ -72,6 +72,10 @@ def resumable(cfg) -> Optional[str]:
     """None when ``cfg``'s training can be resumed exactly, else why not (for the log)."""
     from ..config import MAMBA_TYPES, memory_enabled
 
+    from detectron2.utils import comm
+
+    if comm.get_world_size() > 1:
+        return f"a distributed run of {comm.get_world_size()} workers (each worker's generators are not saved)"
     if int(cfg.DATALOADER.NUM_WORKERS) != 0:
         return f"DATALOADER.NUM_WORKERS is {cfg.DATALOADER.NUM_WORKERS} (the workers' seeds are not restored)"
     memory = cfg.MODEL.get("MEMORY")

@@ -479,21 +479,35 @@ def _row_commits(row: Dict) -> List[str]:
 
 
 def _provenance_lines(result: Dict) -> List[str]:
-    """A line naming the rows whose stages were made at another commit than the result's (cached stages reused
-    from older code), or saying that every stage was made at the result's commit."""
+    """Lines naming the rows whose stages were made at another commit than the result's (cached stages reused from
+    older code) and the rows whose stages did not record their commit, or saying that every stage was made at the
+    result's commit."""
     commit = result.get("commit", "unknown")
-    older = {}
+    older, unrecorded = {}, []
     for row in result.get("rows", []):
-        others = [c for c in _row_commits(row) if c != commit]
+        label = row["model"] + (f" ({row['variant']})" if row.get("variant") else "")
+        commits = _row_commits(row)
+        if "unknown" in commits and label not in unrecorded:
+            unrecorded.append(label)
+        others = [c for c in commits if c not in (commit, "unknown")]
         if others:
-            label = row["model"] + (f" ({row['variant']})" if row.get("variant") else "")
             older.setdefault(label, set()).update(others)
-    if not older:
+    if not older and not unrecorded:
         return [f"Every row's stages (base, memory, fine-tunings, evaluations) were made at commit `{commit}`.", ""]
-    listed = "; ".join(f"{label}: {', '.join(f'`{c}`' for c in sorted(commits))}"
-                       for label, commits in older.items())
-    return [f"**Stages made at another commit than `{commit}`** (cached stages reused; their numbers are what that "
-            f"code gave): {listed}.", ""]
+    lines = []
+    if older:
+        listed = "; ".join(f"{label}: {', '.join(f'`{c}`' for c in sorted(commits))}"
+                           for label, commits in older.items())
+        lines += [f"**Stages made at another commit than `{commit}`** (cached stages reused; their numbers are what "
+                  f"that code gave): {listed}.", ""]
+    if unrecorded:
+        rows = result.get("rows", [])
+        which = "every row" if len(unrecorded) == len({r["model"] + (f" ({r['variant']})" if r.get("variant")
+                                                                      else "") for r in rows}) \
+            else ", ".join(unrecorded)
+        lines += [f"**Stage commits not recorded** ({which}): these stages were cached before stages recorded the "
+                  f"commit that made them; each may come from an earlier commit than `{commit}`.", ""]
+    return lines
 
 
 def write_report(results_dir: str, output: str, figures: bool = True) -> str:
