@@ -579,13 +579,20 @@ def test_an_interrupted_stage_resumes_to_the_weights_of_one_never_stopped(tmp_pa
         run_step(trainer)
 
     monkeypatch.setattr(BenchmarkTrainer, "run_step", stop_at_4)
+    first = ExperimentRunner(spec, output_root=str(tmp_path / "resumed"), **kwargs)
+    first.commit = "1st"  # the code the interrupted run ran at
     with pytest.raises(KeyboardInterrupt):
-        ExperimentRunner(spec, output_root=str(tmp_path / "resumed"), **kwargs).base()
+        first.base()
     monkeypatch.setattr(BenchmarkTrainer, "run_step", run_step)
     runner = ExperimentRunner(spec, output_root=str(tmp_path / "resumed"), **kwargs)
+    runner.commit = "2nd"
     resumed = runner.base()
     assert "[tiny] training base (5 iterations, resumed after iteration 3)" in said
     assert runner.ran == ["train:base"]
+    # the stamp names both commits the training ran at, and rows name them
+    stamp = json.load(open(os.path.join(os.path.dirname(resumed), "stamp.json")))
+    assert (stamp["commit"], stamp["commits"]) == ("2nd", ["1st", "2nd"])
+    assert runner._stamped_commit(os.path.join(os.path.dirname(resumed), "stamp.json")) == "1st+2nd"
     a, b = torch.load(straight, weights_only=False)["model"], torch.load(resumed, weights_only=False)["model"]
     assert list(a) == list(b) and all(torch.equal(a[k], b[k]) for k in a)
 

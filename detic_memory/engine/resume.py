@@ -104,13 +104,14 @@ class ExactResumeHook(HookBase):
     of the iteration are written before the state that follows them is saved."""
 
     def __init__(self, period: int, config_text: str, start_weights_mtime: Optional[float] = None,
-                 seconds_before: float = 0.0):
+                 seconds_before: float = 0.0, note: Optional[Dict] = None):
         if period < 1:
             raise ValueError(f"ExactResumeHook: period must be >= 1, got {period}")
         self.period = int(period)
         self.digest = config_digest(config_text)
         self.start_weights_mtime = start_weights_mtime
         self.seconds_before = float(seconds_before)
+        self.note = dict(note or {})  # kept in resume.json as the caller gave it (e.g. the code's commits)
         self._started = None
 
     def before_train(self):
@@ -139,7 +140,7 @@ class ExactResumeHook(HookBase):
         atomic_write_json(os.path.join(folder, RESUME_FILE), {
             "checkpoint": name, "iteration": self.trainer.iter, "config_sha1": self.digest,
             "weights_mtime": self.start_weights_mtime,
-            "seconds": round(self.seconds_before + time.perf_counter() - self._started, 1)})
+            "seconds": round(self.seconds_before + time.perf_counter() - self._started, 1), "note": self.note})
         if previous and previous.get("checkpoint") != name:
             _remove(os.path.join(folder, previous["checkpoint"]))
 

@@ -252,11 +252,21 @@ class ExperimentRunner:
         point = resume_point(cfg.OUTPUT_DIR, cfg.dump(), start_mtime) if self.resume_every > 0 else None
         self.say(f"[{self.spec.name}] training {label} ({cfg.SOLVER.MAX_ITER} iterations"
                  + (f", resumed after iteration {point['iteration']})" if point else ")"))
+        record = {}
+
+        def note(point):  # each segment's commit, kept with the saved state; the stamp gets them all
+            earlier = ((point or {}).get("note") or {}).get("commits", [])
+            record["commits"] = list(dict.fromkeys(list(earlier) + [self.commit]))
+            return dict(record)
+
         model, seconds = train_in_process(cfg, f"  {label}" if self.progress else label, BenchmarkTrainer,
-                                          resume_every=self.resume_every)
+                                          resume_every=self.resume_every, resume_note=note)
         del model
-        _write_json(stamp, {"config_sha1": _digest(cfg.dump()), "seconds": round(seconds, 1),
-                            "weights_mtime": start_mtime, "commit": self.commit})
+        done = {"config_sha1": _digest(cfg.dump()), "seconds": round(seconds, 1), "weights_mtime": start_mtime,
+                "commit": self.commit}
+        if len(record.get("commits", [self.commit])) > 1:  # resumed at other code: every commit it ran at
+            done["commits"] = record["commits"]
+        _write_json(stamp, done)
         self.ran.append(f"train:{label}")
         return final
 
@@ -424,7 +434,10 @@ class ExperimentRunner:
 
     @staticmethod
     def _stamped_commit(stamp: str) -> str:
-        return (_read_json(stamp) or {}).get("commit", "unknown")
+        record = _read_json(stamp) or {}
+        if record.get("commits"):  # a training resumed at other code: "first+second"
+            return "+".join(record["commits"])
+        return record.get("commit", "unknown")
 
     def stage_commits(self, arm: ArmSpec, evaluations: Sequence[Dict]) -> Dict:
         """The commits of the stages one row used: its base, its precomputed memory (None without one), and per
