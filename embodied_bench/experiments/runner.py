@@ -255,7 +255,7 @@ class ExperimentRunner:
         record = {}
 
         def note(point):  # each segment's commit, kept with the saved state; the stamp gets them all
-            earlier = ((point or {}).get("note") or {}).get("commits", [])
+            earlier = [] if point is None else ((point.get("note") or {}).get("commits") or ["unknown"])
             record["commits"] = list(dict.fromkeys(list(earlier) + [self.commit]))
             return dict(record)
 
