@@ -19,11 +19,12 @@ def fold_scene_ids(dataset_dicts, fold: int, folds: int) -> List[str]:
 
 
 def fold_dataset(name: str, fold: int, folds: int, without: bool = False) -> str:
-    """Register (once) and return the name of the dataset of fold ``fold`` of ``folds`` of the registered dataset
+    """Register and return the name of the dataset of fold ``fold`` of ``folds`` of the registered dataset
     ``name`` (``without``: every scene but that fold's)."""
     derived = f"{name}__{'without_' if without else ''}fold{fold}of{folds}"
-    if derived in DatasetCatalog.list():
-        return derived
+    if derived in DatasetCatalog.list():  # registered again: ``name`` may name other data since
+        DatasetCatalog.remove(derived)
+        MetadataCatalog.remove(derived)
     source = DatasetCatalog.get(name)  # loads it: its metadata gets what the loader sets
     chosen = set(fold_scene_ids(source, fold, folds))
 

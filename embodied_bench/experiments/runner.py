@@ -38,7 +38,7 @@ from typing import Dict, List, Optional, Sequence
 import torch
 import yaml
 from detectron2.checkpoint import DetectionCheckpointer
-from detectron2.data import DatasetCatalog
+from detectron2.data import DatasetCatalog, MetadataCatalog
 
 from detic_memory.data import register_all_embodied_synthetic
 from ..synthetic.generate import generate_split_cached
@@ -229,6 +229,12 @@ class ExperimentRunner:
                          f"x {s.frames} frames, style {s.style})")
                 self.ran.append(f"split:{name}")
             self._datasets[name] = f"embodied_synthetic_{folder_name}"
+            registered = self._datasets[name]
+            if registered in DatasetCatalog.list() and os.path.abspath(
+                    MetadataCatalog.get(registered).get("json_file", "")) != os.path.abspath(
+                    os.path.join(folder, "annotations.json")):  # the name of another root's split: this one's now
+                DatasetCatalog.remove(registered)
+                MetadataCatalog.remove(registered)
         register_all_embodied_synthetic(self.datasets_root)
         return self._datasets
 
