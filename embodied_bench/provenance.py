@@ -1,9 +1,11 @@
-"""Where a result comes from: the commit of the code that produced it."""
+"""Where a result comes from: the commit of the code that produced it, and the machine it ran on (the same code
+trains to other weights on another CPU or thread count: BLAS kernels sum in another order)."""
+import platform
 import subprocess
 
 from detic_memory.paths import PROJECT_ROOT
 
-__all__ = ["git_commit"]
+__all__ = ["git_commit", "machine"]
 
 
 def git_commit(root: str = PROJECT_ROOT) -> str:
@@ -18,3 +20,21 @@ def git_commit(root: str = PROJECT_ROOT) -> str:
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return sha + ("-dirty" if dirty else "")
+
+
+def machine() -> dict:
+    """The CPU (its model name), the number of torch's threads, torch's version and the CUDA device if one is used."""
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
+        if names:
+            cpu = names[0]
+    except OSError:
+        pass
+    info = {"cpu": cpu, "threads": torch.get_num_threads(), "torch": torch.__version__}
+    if torch.cuda.is_available():
+        info["cuda_device"] = torch.cuda.get_device_name(0)
+    return info

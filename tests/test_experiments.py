@@ -169,6 +169,11 @@ def test_tiny_experiment_end_to_end_and_cached(tmp_path):
         assert commits["base"] == results["commit"] and commits["finetune"] == [results["commit"]] * 2
         assert commits["evaluation"] == [results["commit"]] * 2
         assert commits["memory"] == (results["commit"] if row["model"] == "implicit_object" else None)
+    # and the machine: torch's threads and version, the CPU's model name
+    assert (results["machine"]["threads"], results["machine"]["torch"]) == (torch.get_num_threads(), torch.__version__)
+    assert isinstance(results["machine"]["cpu"], str) and results["machine"]["cpu"]
+    base_stamp = json.load(open(os.path.join(str(tmp_path / "out"), "tiny", "base", "stamp.json")))
+    assert base_stamp["machine"] == results["machine"]
     # a second run reuses every stage and gives the same numbers
     again = ExperimentRunner(spec, **kwargs)
     rerun = again.run()
@@ -483,6 +488,11 @@ def test_report_names_the_rows_whose_stages_another_commit_made(tmp_path):
     text = write_report(str(results_file(tmp_path, rows)), str(tmp_path / "results.md"), figures=False)
     assert ("Every row's stages (base, memory, fine-tunings, evaluations) were made at commit `abc123`."
             in text.splitlines())
+    data = json.load(open(tmp_path / "results" / "hand.json"))
+    data["machine"] = {"cpu": "AMD EPYC", "threads": 2, "torch": "2.14.1"}
+    (tmp_path / "results" / "hand.json").write_text(json.dumps(data))
+    text = write_report(str(tmp_path / "results"), str(tmp_path / "results.md"), figures=False)
+    assert "for the stages that were not reused; machine: cpu AMD EPYC, threads 2, torch 2.14.1" in text
     rows[1]["stage_commits"] = dict(same, memory="0ld", finetune=["abc123", "e4dc57b"])
     rows.append(dict(rows[1], split="ood"))  # the same model on another split: named once
     text = write_report(str(results_file(tmp_path, rows)), str(tmp_path / "results.md"), figures=False)

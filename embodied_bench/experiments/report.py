@@ -466,6 +466,10 @@ def _ops_section(result: Dict) -> List[str]:
     return lines
 
 
+def _machine_text(info: Dict) -> str:
+    return ", ".join(f"{key} {info[key]}" for key in ("cpu", "threads", "torch", "cuda_device") if key in info)
+
+
 def _row_commits(row: Dict) -> List[str]:
     """Every commit of the stages ``row`` used (``unknown`` where a stage did not record it, or the row predates
     stage commits)."""
@@ -540,7 +544,8 @@ def write_report(results_dir: str, output: str, figures: bool = True) -> str:
                       "reused), evaluated here.", ""]
         lines += [f"- command: `python tools/run_experiments.py {name}` (`{result.get('config', '')}`), "
                   f"commit `{result.get('commit', 'unknown')}`, wall time {result.get('wall_time_s', 0):.0f} s "
-                  "for the stages that were not reused",
+                  "for the stages that were not reused"
+                  + (f"; machine: {_machine_text(result['machine'])}" if result.get("machine") else ""),
                   f"- seeds: {result.get('seeds')}; base {result.get('base_iterations')} iterations, each arm "
                   f"fine-tuned {result.get('finetune_iterations')} more"]
         for split, s in (result.get("splits") or {}).items():

@@ -50,7 +50,7 @@ from detic_memory.engine.trainer import unwrap_model
 from detic_memory.io import atomic_write_json
 from detic_memory.paths import PROJECT_ROOT
 from ..diagnostics import BenchmarkTrainer, load_config, precompute_benchmark_memory
-from ..provenance import git_commit
+from ..provenance import git_commit, machine
 from .folds import fold_dataset
 from .spec import ArmSpec, BenchmarkSpec, ExperimentSpec
 
@@ -210,6 +210,7 @@ class ExperimentRunner:
         self._finetuned: Dict = {}
         self.ran: List[str] = []  # the stages that ran (not reused), for the log and the tests
         self.commit = git_commit()  # the code this runner runs: recorded by every stage it makes
+        self.machine = machine()  # and where: recorded by each training (another CPU trains to other weights)
         # > 0: each training saves its whole state that often and an interrupted one goes on from it, exactly
         # (detic_memory.engine.resume)
         self.resume_every = int(resume_every)
@@ -269,7 +270,7 @@ class ExperimentRunner:
                                           resume_every=self.resume_every, resume_note=note)
         del model
         done = {"config_sha1": _digest(cfg.dump()), "seconds": round(seconds, 1), "weights_mtime": start_mtime,
-                "commit": self.commit}
+                "commit": self.commit, "machine": self.machine}
         if len(record.get("commits", [self.commit])) > 1:  # resumed at other code: every commit it ran at
             done["commits"] = record["commits"]
         _write_json(stamp, done)
@@ -493,6 +494,7 @@ class ExperimentRunner:
             "experiment": self.spec.name,
             "description": self.spec.description,
             "commit": commit,
+            "machine": self.machine,
             "config": os.path.relpath(self.spec.path, PROJECT_ROOT),
             "cache": self.spec.cache_name,  # whose trainings (output/experiments/<cache>/) the rows come from
             "seeds": self.spec.seeds,
