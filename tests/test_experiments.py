@@ -602,7 +602,7 @@ def test_an_interrupted_stage_resumes_to_the_weights_of_one_never_stopped(tmp_pa
     # the stamp names both commits the training ran at, and rows name them
     stamp = json.load(open(os.path.join(os.path.dirname(resumed), "stamp.json")))
     assert (stamp["commit"], stamp["commits"]) == ("2nd", ["1st", "2nd"])
-    assert runner._stamped_commit(os.path.join(os.path.dirname(resumed), "stamp.json")) == "1st+2nd"
+    assert runner._stamped_commit(resumed) == "1st+2nd"
     a, b = torch.load(straight, weights_only=False)["model"], torch.load(resumed, weights_only=False)["model"]
     assert list(a) == list(b) and all(torch.equal(a[k], b[k]) for k in a)
 

@@ -24,6 +24,7 @@ import hashlib
 import json
 import os
 import random
+import time
 from typing import Dict, Optional
 
 import numpy as np
@@ -115,15 +116,11 @@ class ExactResumeHook(HookBase):
         self._started = None
 
     def before_train(self):
-        import time
-
         if _episode_sampler(self.trainer) is None:
             raise ValueError("ExactResumeHook needs the episode loader (EpisodeBatchSampler) to fast-forward it")
         self._started = time.perf_counter()
 
     def after_step(self):
-        import time
-
         done = self.trainer.iter + 1
         if done % self.period or done >= self.trainer.max_iter:
             return

@@ -20,7 +20,7 @@ import logging
 import os
 import time
 import weakref
-from typing import Dict, List
+from typing import Dict, List, Optional
 
 import torch
 from detectron2.checkpoint import DetectionCheckpointer
@@ -230,7 +230,7 @@ class EmbodiedTrainer(DefaultTrainer):
 
 
 def train_in_process(cfg, description: str = "train", trainer_class=None, resume_every: int = 0,
-                     resume_note=None):
+                     resume_note: Optional[Dict] = None):
     """Train ``cfg`` here, as ``tools/train_net.py`` does on one process, with a progress bar: ``config.yaml``
     written (atomically) to ``OUTPUT_DIR``, the RNGs seeded with ``cfg.SEED`` (the same episodes in the same order
     every run). ``trainer_class``: :class:`EmbodiedTrainer` or a subclass of it.
@@ -239,8 +239,8 @@ def train_in_process(cfg, description: str = "train", trainer_class=None, resume
     (:class:`~detic_memory.engine.resume.ExactResumeHook`) and, when ``OUTPUT_DIR`` holds such a state of this very
     config from the same starting weights, goes on from it: the final weights are those of an uninterrupted run, bit
     for bit. A config that cannot be resumed exactly (:func:`~detic_memory.engine.resume.resumable`) trains from the
-    start, saving no state. ``resume_note(point)`` (optional) gives the dict the saved states carry (``note`` of
-    resume.json), from the resume point gone on from (None when starting). Returns (the trained model, seconds of
+    start, saving no state. ``resume_note`` (optional): a dict the saved states carry (``note`` of resume.json).
+    Returns (the trained model, seconds of
     training, those before a resumption included)."""
     from detectron2.utils.env import seed_all_rng
 
@@ -264,8 +264,7 @@ def train_in_process(cfg, description: str = "train", trainer_class=None, resume
     trainer = (trainer_class or EmbodiedTrainer)(cfg)
     trainer.register_hooks([ProgressBarHook(description)])
     if resume_every > 0:  # last: it saves what follows the iteration's evaluation and metrics
-        note = resume_note(point) if resume_note is not None else None
-        trainer.register_hooks([ExactResumeHook(resume_every, cfg.dump(), weights_mtime, before, note)])
+        trainer.register_hooks([ExactResumeHook(resume_every, cfg.dump(), weights_mtime, before, resume_note)])
     trainer.resume_or_load(resume=False)
     if point is not None:
         logger.info("%s: resuming after iteration %d from %s", description, point["iteration"],

@@ -5,14 +5,19 @@ from typing import List
 
 from detectron2.data import DatasetCatalog, MetadataCatalog
 
-__all__ = ["fold_dataset", "fold_scene_ids"]
+__all__ = ["fold_dataset", "fold_scene_ids", "scene_order"]
+
+
+def scene_order(dataset_dicts) -> List[str]:
+    """The scene ids of ``dataset_dicts``, in the order of their first frames."""
+    return list(dict.fromkeys(str(d["scene_id"]) for d in dataset_dicts))
 
 
 def fold_scene_ids(dataset_dicts, fold: int, folds: int) -> List[str]:
     """The scene ids of fold ``fold`` of ``folds`` of ``dataset_dicts`` (in scene order)."""
     if not 0 <= fold < folds or folds < 2:
         raise ValueError(f"fold {fold} of {folds}: expected folds >= 2 and 0 <= fold < folds")
-    order = list(dict.fromkeys(str(d["scene_id"]) for d in dataset_dicts))
+    order = scene_order(dataset_dicts)
     if len(order) < folds:
         raise ValueError(f"{len(order)} scenes cannot make {folds} folds with a scene each")
     return order[fold::folds]

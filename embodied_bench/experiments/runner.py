@@ -51,7 +51,7 @@ from detic_memory.io import atomic_write_json
 from detic_memory.paths import PROJECT_ROOT
 from ..diagnostics import BenchmarkTrainer, load_config, precompute_benchmark_memory
 from ..provenance import git_commit, machine
-from .folds import fold_dataset
+from .folds import fold_dataset, scene_order
 from .spec import ArmSpec, BenchmarkSpec, ExperimentSpec
 
 __all__ = ["ExperimentRunner", "run_experiment", "KEYS_ADDED_LATER"]
@@ -259,20 +259,16 @@ class ExperimentRunner:
         point = resume_point(cfg.OUTPUT_DIR, cfg.dump(), start_mtime) if self.resume_every > 0 else None
         self.say(f"[{self.spec.name}] training {label} ({cfg.SOLVER.MAX_ITER} iterations"
                  + (f", resumed after iteration {point['iteration']})" if point else ")"))
-        record = {}
-
-        def note(point):  # each segment's commit, kept with the saved state; the stamp gets them all
-            earlier = [] if point is None else ((point.get("note") or {}).get("commits") or ["unknown"])
-            record["commits"] = list(dict.fromkeys(list(earlier) + [self.commit]))
-            return dict(record)
-
+        # each segment's commit, kept with the saved states; a state that names none ran at code unknown
+        earlier = [] if point is None else ((point.get("note") or {}).get("commits") or ["unknown"])
+        commits = list(dict.fromkeys(list(earlier) + [self.commit]))
         model, seconds = train_in_process(cfg, f"  {label}" if self.progress else label, BenchmarkTrainer,
-                                          resume_every=self.resume_every, resume_note=note)
+                                          resume_every=self.resume_every, resume_note={"commits": commits})
         del model
         done = {"config_sha1": _digest(cfg.dump()), "seconds": round(seconds, 1), "weights_mtime": start_mtime,
                 "commit": self.commit, "machine": self.machine}
-        if len(record.get("commits", [self.commit])) > 1:  # resumed at other code: every commit it ran at
-            done["commits"] = record["commits"]
+        if len(commits) > 1:  # resumed at other code: every commit it ran at
+            done["commits"] = commits
         _write_json(stamp, done)
         self.ran.append(f"train:{label}")
         return final
@@ -363,7 +359,7 @@ class ExperimentRunner:
             fold_paths.append(os.path.join(folder, f"fold{fold}of{folds}.pth"))
             precompute_benchmark_memory(cfg, model, [fold_dataset(split, fold, folds)], fold_paths[-1],
                                         progress=self.progress)
-        order = list(dict.fromkeys(str(d["scene_id"]) for d in DatasetCatalog.get(split)))
+        order = scene_order(DatasetCatalog.get(split))
         with unwrap_model(model).isolated_memory() as store:  # an empty store of the walk's class
             merge_memory_shards(store, fold_paths, path, order)
         del model
@@ -440,8 +436,9 @@ class ExperimentRunner:
         return entry
 
     @staticmethod
-    def _stamped_commit(stamp: str) -> str:
-        record = _read_json(stamp) or {}
+    def _stamped_commit(output: str) -> str:
+        """The commit in the stamp beside ``output`` (a stage's checkpoint or memory file)."""
+        record = _read_json(os.path.join(os.path.dirname(output), "stamp.json")) or {}
         if record.get("commits"):  # a training resumed at other code: "first+second"
             return "+".join(record["commits"])
         return record.get("commit", "unknown")
@@ -449,16 +446,11 @@ class ExperimentRunner:
     def stage_commits(self, arm: ArmSpec, evaluations: Sequence[Dict]) -> Dict:
         """The commits of the stages one row used: its base, its precomputed memory (None without one), and per
         seed its fine-tuning and its evaluation (``evaluations``: the entries :meth:`evaluate` returned)."""
-        base = self.base(arm.base)
-        memory = self.precomputed_memory(arm) if arm.precompute else None
         return {
-            "base": self._stamped_commit(os.path.join(os.path.dirname(base), "stamp.json")),
-            "memory": None if memory is None else self._stamped_commit(os.path.join(os.path.dirname(memory),
-                                                                                    "stamp.json")),
-            "memory_bases": [self._stamped_commit(os.path.join(os.path.dirname(self.base(name)), "stamp.json"))
-                             for name in arm.cross_fit],
-            "finetune": [self._stamped_commit(os.path.join(self.finetune(arm, seed)[0].OUTPUT_DIR, "stamp.json"))
-                         for seed in self.spec.seeds],
+            "base": self._stamped_commit(self.base(arm.base)),
+            "memory": self._stamped_commit(self.precomputed_memory(arm)) if arm.precompute else None,
+            "memory_bases": [self._stamped_commit(self.base(name)) for name in arm.cross_fit],
+            "finetune": [self._stamped_commit(self.finetune(arm, seed)[1]) for seed in self.spec.seeds],
             "evaluation": [e.get("commit", "unknown") for e in evaluations],
         }
 
