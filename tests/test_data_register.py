@@ -1,5 +1,4 @@
 """Dataset registration and the episode loaders on a tiny generated split."""
-import itertools
 import os
 
 import pytest

@@ -16,7 +16,6 @@ from detectron2.modeling import build_backbone
 from detectron2.modeling import build_model as detectron2_build_model
 
 from detic_memory import EmbodiedDetector, MemoryBackbone, add_detic_memory_config, build_model
-from detic_memory.geometry import pose_from_xyz_theta
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 H, W = 96, 128

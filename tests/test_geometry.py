@@ -1,7 +1,6 @@
 """Geometry against hand-computed cases (detic_memory.geometry)."""
 import math
 
-import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings, strategies as st

@@ -1,5 +1,4 @@
 """Property-based: whatever the depth, pose, features and scores, no NaN/inf ever enters the memories."""
-import math
 
 import torch
 from hypothesis import given, settings, strategies as st

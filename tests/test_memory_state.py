@@ -29,7 +29,8 @@ def test_grid_grows_without_changing_earlier_cells():
     # grow far past the initial capacity, with keys interleaving the old ones in sort order
     i = torch.arange(-40, 40)
     many = cell_keys(torch.stack(torch.meshgrid(i, i, indexing="ij"), -1).reshape(-1, 2))  # 6400 cells, includes old
-    rows = s.insert(many[torch.randperm(many.numel(), generator=torch.Generator().manual_seed(0))])
+    perm = torch.randperm(many.numel(), generator=torch.Generator().manual_seed(0))
+    rows = s.insert(many[perm])
     assert s.num_cells == 6400 and s.keys.shape[0] >= 6400
     assert s.lookup(first).tolist() == [0, 1, 2]  # same rows
     assert torch.equal(s.cells()[:3], torch.tensor([[5, -3], [0, 0], [-7, 2]]))
@@ -39,6 +40,7 @@ def test_grid_grows_without_changing_earlier_cells():
     got = s.lookup(many)
     assert (got >= 0).all() and got.unique().numel() == 6400
     assert torch.equal(s.keys[got], many)
+    assert torch.equal(rows, got[perm])  # insert returned each key's row, in the order the keys came
     assert s.lookup(keys_of([[100, 100]])).tolist() == [-1]
 
 

@@ -44,8 +44,8 @@ def main(argv=None):
         spec = load_experiment(name)
         log_to_file(os.path.join(args.output_root, spec.name, "log.txt"))
         start = time.time()
-        results = run_experiment(spec, results_dir=args.results_dir, output_root=args.output_root,
-                                 progress=not args.no_progress, resume_every=args.resume_every)
+        run_experiment(spec, results_dir=args.results_dir, output_root=args.output_root,
+                       progress=not args.no_progress, resume_every=args.resume_every)
         print(f"[{spec.name}] wrote {os.path.relpath(os.path.join(args.results_dir, spec.name + '.json'), REPO)} "
               f"in {time.time() - start:.0f} s")
     text = write_report(args.results_dir, args.report)

@@ -15,7 +15,6 @@ Paths are relative to the dataset's image root (by default the folder holding th
 ``datasets/README.md`` for the full description.  Everything here is NumPy/PIL only (no Detectron2).
 """
 import json
-import os
 from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np

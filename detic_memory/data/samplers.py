@@ -13,7 +13,6 @@ and whether memory starts afresh there.
 
 Distributed: every worker (rank) gets whole scenes, never part of one (:func:`shard_scenes`).
 """
-import itertools
 import logging
 from collections import OrderedDict
 from dataclasses import dataclass

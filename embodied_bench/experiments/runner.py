@@ -26,7 +26,6 @@ another commit with the same config is reused, and each row lists the commits of
 "stage_commits": {"base", "memory", "memory_bases" (a cross-fitted memory's), "finetune": [one per seed],
 "evaluation": [one per seed]}}], ...}``.
 """
-import hashlib
 import json
 import os
 import subprocess
@@ -45,7 +44,7 @@ from ..synthetic.generate import generate_split_cached
 from detic_memory.config import MAMBA_TYPES, NOISE_KEYS, is_embodied_meta_architecture
 from detic_memory.engine import read_eval_records, train_in_process
 from detic_memory.engine.precompute import merge_memory_shards
-from detic_memory.engine.resume import resume_point
+from detic_memory.engine.resume import config_digest, resume_point
 from detic_memory.engine.trainer import unwrap_model
 from detic_memory.io import atomic_write_json
 from detic_memory.paths import PROJECT_ROOT
@@ -131,7 +130,7 @@ def trained_with(cfg, config_yaml: str, stamp: str) -> bool:
         return False
     with open(config_yaml) as f:
         text = f.read()
-    if _digest(text) != recorded:
+    if config_digest(text) != recorded:
         return False  # another config started there since that training finished
     written = yaml.safe_load(text) or {}
     removed = False
@@ -187,10 +186,6 @@ def memory_write_config(cfg) -> str:
     for path, neutral in KEYS_REMOVED.items():  # keyed as the memories cached while these keys existed
         inputs[path[len("INPUT."):]] = neutral
     return model.dump() + inputs.dump() + repr(tuple(cfg.DATASETS.TRAIN))
-
-
-def _digest(text: str) -> str:
-    return hashlib.sha1(text.encode()).hexdigest()
 
 
 class ExperimentRunner:
@@ -265,7 +260,7 @@ class ExperimentRunner:
         model, seconds = train_in_process(cfg, f"  {label}" if self.progress else label, BenchmarkTrainer,
                                           resume_every=self.resume_every, resume_note={"commits": commits})
         del model
-        done = {"config_sha1": _digest(cfg.dump()), "seconds": round(seconds, 1), "weights_mtime": start_mtime,
+        done = {"config_sha1": config_digest(cfg.dump()), "seconds": round(seconds, 1), "weights_mtime": start_mtime,
                 "commit": self.commit, "machine": self.machine}
         if len(commits) > 1:  # resumed at other code: every commit it ran at
             done["commits"] = commits
@@ -307,7 +302,8 @@ class ExperimentRunner:
         weights = self.base(arm.base)
         cfg = load_config(arm.config, list(arm.opts) + self._opts(self.spec.finetune.split, self.output, 1) +
                           ["MODEL.WEIGHTS", weights, "MODEL.MEMORY.PRECOMPUTED_PATH", ""])
-        key = {"write_config_sha1": _digest(memory_write_config(cfg)), "weights_mtime": os.path.getmtime(weights)}
+        key = {"write_config_sha1": config_digest(memory_write_config(cfg)),
+               "weights_mtime": os.path.getmtime(weights)}
         folder = os.path.join(self.output, "memories", key["write_config_sha1"][:12])
         path, stamp = os.path.join(folder, "memory.pth"), os.path.join(folder, "stamp.json")
         recorded = {k: v for k, v in (_read_json(stamp) or {}).items() if k != "commit"}
@@ -341,7 +337,7 @@ class ExperimentRunner:
                               ["MODEL.WEIGHTS", weights, "MODEL.MEMORY.PRECOMPUTED_PATH", ""])
             parts.append((fold, folds, weights, cfg))
         text = "".join(memory_write_config(cfg) for *_, cfg in parts) + repr([(k, n) for k, n, *_ in parts])
-        key = {"write_config_sha1": _digest(text), "weights_mtime": [os.path.getmtime(w) for _, _, w, _ in parts]}
+        key = {"write_config_sha1": config_digest(text), "weights_mtime": [os.path.getmtime(w) for _, _, w, _ in parts]}
         folder = os.path.join(self.output, "memories", key["write_config_sha1"][:12])
         path, stamp = os.path.join(folder, "memory.pth"), os.path.join(folder, "stamp.json")
         recorded = {k: v for k, v in (_read_json(stamp) or {}).items() if k != "commit"}
@@ -415,7 +411,7 @@ class ExperimentRunner:
         cache = _read_json(cache_path) or {}
         key = f"{split}|{protocol}|{os.path.getmtime(weights)}"
         if opts:  # the overrides are part of the key (an evaluation without any keeps the key it always had)
-            key += f"|{variant}|{_digest(repr(tuple(opts)))}"
+            key += f"|{variant}|{config_digest(repr(tuple(opts)))}"
         if key in cache:
             return cache[key]
         dataset = self.datasets()[split]

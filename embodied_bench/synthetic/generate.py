@@ -12,7 +12,7 @@ on (S, x, s, e); generating more scenes or episodes keeps the earlier ones ident
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, Tuple
 
 import numpy as np
 from PIL import Image

@@ -171,7 +171,6 @@ class Renderer:
         with np.errstate(divide="ignore"):
             inv = (1.0 / D).astype(np.float32)
         a2 = D[..., 0] * D[..., 0] + D[..., 1] * D[..., 1]
-        H, W = self.height, self.width
         dz = D[..., 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             t_floor = np.where(dz < 0, -o[2] * inv[..., 2], np.inf)
@@ -276,7 +275,6 @@ class Renderer:
         front = (nl[:, 0] > 0.5) & ~stuff
         mix = np.zeros(N, dtype=np.float32)
         shade = np.ones(N, dtype=np.float32)
-        out = None
         sc = np.maximum(scale, 1e-3)
 
         def sel(p):

@@ -14,7 +14,6 @@ times (two clockwise, one anti-clockwise) with some objects moved (Section VI).
 A pose is dropped from every visit when the camera stands within the robot's radius of any object's footprint in
 any of the arrangements (a moved object may stand where the first arrangement's path went).
 """
-import math
 import os
 from typing import Dict, List
 

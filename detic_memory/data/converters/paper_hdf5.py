@@ -16,7 +16,7 @@ camera-to-world convention with a z-up world.  Detection strings are parsed by w
 """
 import ast
 import os
-from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
+from typing import Any, Dict, Iterable, List, Sequence, Tuple
 
 import numpy as np
 import torch
