@@ -568,8 +568,10 @@ def count_ops(mask, frames=3, warmup=3, opts=(), box_write="dense"):
 def _path_label(row):
     if row["path"] != "box":
         return f"{row['path']} path"
-    where = {"dense": "what CUDA runs", "grid": "what CPU runs"}.get(row.get("box_write"), "")
-    return f"box path, box write {row.get('box_write')!r}" + (f" ({where})" if where else "")
+    from detic_memory.memory.box_write import AUTO_CHOICE_ON
+
+    on = AUTO_CHOICE_ON.get(row.get("box_write"))
+    return f"box path, box write {row.get('box_write')!r}" + (f" (what {on} runs)" if on else "")
 
 
 def print_ops(row):

@@ -42,13 +42,15 @@ from torch import Tensor
 from ..geometry import counts_of, positions_of
 from .observations import _bin_holding, box_spans, kth_smallest_per_group
 
-__all__ = ["ALGORITHM", "algorithm", "box_median_depths_on_grid", "band_limits", "box_cell_counts",
+__all__ = ["ALGORITHM", "AUTO_CHOICE_ON", "algorithm", "box_median_depths_on_grid", "band_limits", "box_cell_counts",
            "box_cell_counts_dense"]
 
 #: the box write's algorithm (:func:`algorithm`): "auto" (the grid on CPU, the dense pass elsewhere), "grid"
 #: (:func:`box_cell_counts`) or "dense" (:func:`box_cell_counts_dense`); the counts are equal either way
 ALGORITHM = "auto"
 ALGORITHMS = ("auto", "grid", "dense")
+#: where "auto" chooses each algorithm (:func:`algorithm`), as benchmarks and reports name it
+AUTO_CHOICE_ON = {"grid": "CPU", "dense": "CUDA"}
 
 _TABLE_LIMIT = 1 << 22  # most bins of a (rectangle x depth bin) or (signature x cell) table before writing densely
 

@@ -17,6 +17,7 @@ import statistics
 from typing import Dict, List, Optional, Sequence
 
 from detic_memory.io import atomic_write
+from detic_memory.memory.box_write import AUTO_CHOICE_ON
 
 __all__ = ["load_results", "summarize", "write_report"]
 
@@ -451,8 +452,8 @@ def _ops_section(result: Dict) -> List[str]:
     for row in result["rows"]:
         path = f"{row['path']} path"
         if row["path"] == "box" and row.get("box_write"):
-            where = {"dense": ", what CUDA runs", "grid": ", what CPU runs"}.get(row["box_write"], "")
-            path += f" (box write `{row['box_write']}`{where})"
+            on = AUTO_CHOICE_ON.get(row["box_write"])
+            path += f" (box write `{row['box_write']}`" + (f", what {on} runs)" if on else ")")
         lines += [f"{path}, {row.get('detections')} detections a frame, per frame (mean of "
                   f"{row['frames']} frames after {row.get('warmup_frames')} written):", "",
                   "| stage | kernel-launching ops | views | allocations | sync-forcing ops | which |",
