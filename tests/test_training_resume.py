@@ -2,6 +2,9 @@
 with the weights of a run never stopped, bit for bit, and its evaluations are those of the run never stopped."""
 import json
 import os
+import subprocess
+import sys
+import time
 
 import pytest
 import torch
@@ -10,7 +13,7 @@ from detic_memory.data.samplers import EpisodeBatchSampler
 from detic_memory.engine import EmbodiedTrainer, read_eval_records
 from detic_memory.engine.resume import RESUME_FILE, resumable, resume_point
 from detic_memory.engine.trainer import train_in_process
-from helpers import SYNTHETIC_BASE as BASE, SYNTHETIC_IMPLICIT_OBJECT as IMPLICIT, tiny_cfg
+from helpers import REPO, SYNTHETIC_BASE as BASE, SYNTHETIC_IMPLICIT_OBJECT as IMPLICIT, TINY, tiny_cfg
 
 # 6 iterations, evaluated every 2 (after iterations 1, 3, 5), no periodic checkpoint of Detectron2's own
 SIX = ["SOLVER.MAX_ITER", "6", "SOLVER.CHECKPOINT_PERIOD", "1000", "TEST.EVAL_PERIOD", "2"]
@@ -91,3 +94,56 @@ def test_the_episode_sampler_skips_to_a_batch():
     assert next(iter(sampler)) == first[0]
     with pytest.raises(ValueError, match="count must be >= 0"):
         sampler.skip_batches(-1)
+
+
+@pytest.mark.slow
+def test_train_net_resume_every_goes_on_after_a_kill(tiny_datasets, tmp_path):
+    """tools/train_net.py --resume-every: a run killed (SIGKILL) after its first saved state, started again with the
+    same command, goes on from that state and ends with the weights of the same command never stopped."""
+    env = dict(os.environ, DETIC_MEMORY_DATASETS=str(tiny_datasets), OMP_NUM_THREADS="1")
+
+    def command(out, *flags):
+        return [sys.executable, os.path.join(REPO, "tools", "train_net.py"), *flags, "--config-file", BASE, *TINY,
+                "SOLVER.MAX_ITER", "40", "SOLVER.CHECKPOINT_PERIOD", "1000", "TEST.EVAL_PERIOD", "0",
+                "OUTPUT_DIR", str(out)]
+
+    def run(cmd):
+        proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+
+    straight = tmp_path / "straight"
+    run(command(straight, "--resume-every", "2"))
+    expected = torch.load(straight / "model_final.pth", map_location="cpu", weights_only=False)["model"]
+
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(command(killed, "--resume-every", "2"), cwd=REPO, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 300
+        while not (killed / RESUME_FILE).exists() and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.01)
+    finally:
+        proc.kill()
+        proc.wait()
+    record = json.load(open(killed / RESUME_FILE))  # killed after iteration 1's state, long before iteration 39
+    assert not (killed / "model_final.pth").exists()
+
+    run(command(killed, "--resume-every", "2"))
+    log = open(killed / "log.txt").read()
+    assert f"resuming after iteration {record['iteration']} " in log
+    got = torch.load(killed / "model_final.pth", map_location="cpu", weights_only=False)["model"]
+    assert list(got) == list(expected)
+    assert all(torch.equal(got[k], expected[k]) for k in expected)
+    assert not (killed / RESUME_FILE).exists()
+
+
+def test_train_net_resume_every_refuses_what_it_cannot_resume(tiny_datasets, tmp_path):
+    env = dict(os.environ, DETIC_MEMORY_DATASETS=str(tiny_datasets))
+    base = [sys.executable, os.path.join(REPO, "tools", "train_net.py"), "--resume-every", "2", "--config-file", BASE,
+            *TINY, "OUTPUT_DIR", str(tmp_path)]
+    for extra, message in ((["DATALOADER.NUM_WORKERS", "2"], "cannot be resumed exactly: DATALOADER.NUM_WORKERS is 2"),
+                           (["--resume"], "leave out --resume")):
+        cmd = base[:2] + extra + base[2:] if extra[0].startswith("--") else base + extra
+        proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+        assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-3000:]
+        assert not (tmp_path / "model_final.pth").exists()
