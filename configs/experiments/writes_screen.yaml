@@ -1,11 +1,10 @@
 description: >
   A screen of what the text-embedding detector's implicit object memory writes, at a size one session of 2 CPU cores
-  finishes (about 1.5 hours from nothing cached here; `writes` is the same question at main's size): z_o (the paper's
+  finishes (about 1.2 hours from nothing cached here; `writes` is the same question at main's size): z_o (the paper's
   method, the projection of the last box stage's feature into the text space) against the box feature x itself (the
-  projection's input, raw or L2-normalised) and both side by side; and the paper's write with its training memory
-  cross-fitted (each half of the training scenes written by a base trained on the other half). Its own base (main's config, 1600 iterations on
-  48 training scenes instead of 4000 on 128) and its own control, every arm fine-tuned 200 iterations from that base,
-  compared on val (main's val scenes).
+  projection's input, raw or L2-normalised) and both side by side (writes_screen_cross_fit adds the cross-fitted
+  training memory). Its own base (main's config, 1600 iterations on 48 training scenes instead of 4000 on 128) and
+  its own control, every arm fine-tuned 200 iterations from that base, compared on val (main's val scenes).
 input_size: [160, 120]
 splits:
   train: {style: train, scenes: 48, episodes: 5, frames: 10, seed: 100}
@@ -24,10 +23,6 @@ finetune:
   split: train
   iterations: 200
   base_lr: 0.0001
-# the cross-fitting's bases: this base (its config, iterations, steps and seed) trained on half the training scenes
-bases:
-  fold0: {hold_out: [0, 2]}
-  fold1: {hold_out: [1, 2]}
 seeds: [0, 1, 2]
 arms:
   - model: control
@@ -51,11 +46,5 @@ arms:
     config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
     precompute: true
     opts: [MODEL.MEMORY.WRITTEN_FEATURE, box_feature_and_embedding]
-  # the paper's write (z_o), its training memory cross-fitted: the fine-tuning starts from this base as every arm
-  # does, and reads, for each training scene, the memory of the fold base that never trained on that scene
-  - model: implicit_object_cross_fitted
-    config: configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml
-    precompute: true
-    cross_fit: [fold0, fold1]
 evaluations:
   - {splits: [val], protocol: scene}
