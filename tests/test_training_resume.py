@@ -139,11 +139,14 @@ def test_train_net_resume_every_goes_on_after_a_kill(tiny_datasets, tmp_path):
 
 def test_train_net_resume_every_refuses_what_it_cannot_resume(tiny_datasets, tmp_path):
     env = dict(os.environ, DETIC_MEMORY_DATASETS=str(tiny_datasets))
-    base = [sys.executable, os.path.join(REPO, "tools", "train_net.py"), "--resume-every", "2", "--config-file", BASE,
-            *TINY, "OUTPUT_DIR", str(tmp_path)]
-    for extra, message in ((["DATALOADER.NUM_WORKERS", "2"], "cannot be resumed exactly: DATALOADER.NUM_WORKERS is 2"),
-                           (["--resume"], "leave out --resume")):
-        cmd = base[:2] + extra + base[2:] if extra[0].startswith("--") else base + extra
+
+    def command(*flags, opts=()):
+        return [sys.executable, os.path.join(REPO, "tools", "train_net.py"), "--resume-every", "2", *flags,
+                "--config-file", BASE, *TINY, "OUTPUT_DIR", str(tmp_path), *opts]
+
+    for cmd, message in ((command(opts=["DATALOADER.NUM_WORKERS", "2"]),
+                          "cannot be resumed exactly: DATALOADER.NUM_WORKERS is 2"),
+                         (command("--resume"), "leave out --resume")):
         proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
         assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-3000:]
         assert not (tmp_path / "model_final.pth").exists()

@@ -1,6 +1,6 @@
 description: >
   A screen of what the text-embedding detector's implicit object memory writes, at a size one session of 2 CPU cores
-  finishes (about 1.2 hours from nothing cached here; `writes` is the same question at main's size): z_o (the paper's
+  finishes (about 1.5 hours from nothing cached here; `writes` is the same question at main's size): z_o (the paper's
   method, the projection of the last box stage's feature into the text space) against the box feature x itself (the
   projection's input, raw or L2-normalised) and both side by side (writes_screen_cross_fit adds the cross-fitted
   training memory). Its own base (main's config, 1600 iterations on 48 training scenes instead of 4000 on 128) and

@@ -2,8 +2,8 @@ description: >
   writes_screen's lever 3: the paper's write (z_o) with its training memory cross-fitted. Each half of the training
   scenes is written by a base trained on the other half only (writes_screen's base config, iterations, steps and
   seed), so that training reads a memory as wrong as a new scene's; the fine-tuning starts from writes_screen's base
-  as every arm does. Compared on val with writes_screen's control and implicit object memory (about 65 minutes here
-  beyond writes_screen's cache, 20 of them its base when nothing is cached).
+  as every arm does. Compared on val with writes_screen's control and implicit object memory (about an hour here
+  beyond writes_screen's cache).
 extends: writes_screen
 bases:
   fold0: {hold_out: [0, 2]}
