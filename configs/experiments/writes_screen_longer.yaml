@@ -14,4 +14,6 @@ arms:
     opts: [MODEL.MEMORY.WRITTEN_FEATURE, box_feature_and_embedding]
     iterations: 600
 evaluations:
-  - {splits: [val], protocol: scene, models: [control_600, implicit_object_box_feature_and_embedding_600]}
+  # and at 200 iterations on the same machine, as writes_screen_table2 trains them
+  - {splits: [val], protocol: scene, models: [control, implicit_object_box_feature_and_embedding, control_600,
+                                              implicit_object_box_feature_and_embedding_600]}
