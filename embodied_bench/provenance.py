@@ -9,14 +9,14 @@ __all__ = ["git_commit", "machine"]
 
 
 def git_commit(root: str = PROJECT_ROOT) -> str:
-    """The commit the code runs at (``-dirty`` when tracked files differ from it, other than the results the
-    harness itself writes, ``docs/results*``), or ``unknown``."""
+    """The commit the code runs at (``-dirty`` when tracked files differ from it, other than the files the
+    harness itself writes: ``docs/results*`` and the README, whose results tables it regenerates), or ``unknown``."""
     try:
         sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
                              check=True).stdout.strip()
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
-                                ":(exclude)docs/results", ":(exclude)docs/results.md"], cwd=root,
-                               capture_output=True, text=True, check=True).stdout.strip()
+                                ":(exclude)docs/results", ":(exclude)docs/results.md", ":(exclude)README.md"],
+                               cwd=root, capture_output=True, text=True, check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return sha + ("-dirty" if dirty else "")

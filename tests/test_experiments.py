@@ -3,6 +3,7 @@ import glob
 import hashlib
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -542,11 +543,15 @@ def test_report_rejects_a_file_that_is_not_a_result(tmp_path):
 def test_run_experiments_tool_report_only(tmp_path):
     folder = results_file(tmp_path, [{"model": "control", "split": "test", "protocol": "scene", "ap50": [1.0, 2.0, 3.0],
                                       "per_stage": {}}])
+    readme = tmp_path / "README.md"
+    readme.write_text("<!-- results table: hand, protocol scene, splits test -->\n<!-- end of results table -->\n")
     result = subprocess.run([sys.executable, os.path.join(REPO, "tools", "run_experiments.py"), "--report-only",
-                             "--results-dir", str(folder), "--report", str(tmp_path / "out.md")],
+                             "--results-dir", str(folder), "--report", str(tmp_path / "out.md"),
+                             "--readme", str(readme)],
                             capture_output=True, text=True, cwd=REPO)
     assert result.returncode == 0, result.stderr
     assert "| control | 2.00 [1.00–3.00] |" in (tmp_path / "out.md").read_text()
+    assert "| control | 2.00 |  |" in readme.read_text().splitlines()
 
 
 def test_the_commit_stamp_ignores_the_results_the_harness_writes(tmp_path):
@@ -560,6 +565,7 @@ def test_the_commit_stamp_ignores_the_results_the_harness_writes(tmp_path):
     (tmp_path / "code.py").write_text("x = 1\n")
     (tmp_path / "docs" / "results" / "main.json").write_text("{}")
     (tmp_path / "docs" / "results.md").write_text("# Results\n")
+    (tmp_path / "README.md").write_text("# Title\n")
     git("init", "-q")
     git("add", "-A")
     git("commit", "-qm", "one")
@@ -567,6 +573,7 @@ def test_the_commit_stamp_ignores_the_results_the_harness_writes(tmp_path):
     assert git_commit(str(tmp_path)) == sha
     (tmp_path / "docs" / "results" / "main.json").write_text('{"rows": []}')  # a run's own output
     (tmp_path / "docs" / "results.md").write_text("# Results\nmore\n")
+    (tmp_path / "README.md").write_text("# Title\na regenerated table\n")
     assert git_commit(str(tmp_path)) == sha
     (tmp_path / "code.py").write_text("x = 2\n")  # the code differs from the commit
     assert git_commit(str(tmp_path)) == sha + "-dirty"
@@ -667,3 +674,46 @@ def test_a_cross_fitted_memory_writes_each_fold_with_the_base_that_never_saw_it(
         assert mine["features"].numel() > 0
         assert mine["features"].shape != by_base["features"].shape or not torch.equal(mine["features"],
                                                                                        by_base["features"])
+
+
+def test_readme_tables_are_regenerated_between_their_markers(tmp_path):
+    from embodied_bench.experiments import update_readme_tables
+
+    rows = [
+        {"model": "control", "split": "test", "protocol": "scene", "ap50": [10.0, 12.0, 11.0], "per_stage": {}},
+        {"model": "control", "split": "ood", "protocol": "scene", "ap50": [5.0, 9.0, 7.0], "per_stage": {}},
+        {"model": "implicit_object", "split": "test", "protocol": "scene", "ap50": [14.0, 13.0, 15.0],
+         "per_stage": {}},
+        {"model": "implicit_object", "split": "ood", "protocol": "scene", "ap50": [8.0, 6.0, 10.0], "per_stage": {}},
+        # another protocol and a test-time variant stay out of a table of protocol scene
+        {"model": "implicit_object", "split": "test", "protocol": "episode", "ap50": [1.0, 1.0, 1.0],
+         "per_stage": {}},
+        {"model": "implicit_object", "split": "test", "protocol": "scene", "ap50": [2.0, 2.0, 2.0], "per_stage": {},
+         "variant": "synonyms"},
+    ]
+    folder = results_file(tmp_path, rows)
+    readme = tmp_path / "README.md"
+    start = "<!-- results table: hand, protocol scene, splits test ood -->"
+    end = "<!-- end of results table -->"
+    readme.write_text(f"# Title\n\nProse before.\n\n{start}\n| stale | table |\n{end}\n\nProse after.\n")
+    assert update_readme_tables(str(readme), str(folder)) == 1
+    # medians: control 11 and 7; implicit 14 (+3, 13 > 12: apart) and 8 (+1, [6, 10] meets [5, 9])
+    assert readme.read_text() == (
+        f"# Title\n\nProse before.\n\n{start}\n"
+        "| model | test | ood | test gain | ood gain |\n| --- | --- | --- | --- | --- |\n"
+        "| control | 11.00 | 7.00 |  |  |\n"
+        "| implicit_object | 14.00 | 8.00 | +3.00 (apart) | +1.00 |\n"
+        f"{end}\n\nProse after.\n")
+    again = readme.read_text()
+    assert update_readme_tables(str(readme), str(folder)) == 1 and readme.read_text() == again
+    # a marker naming what is not there fails, naming the README's line and what is missing; the file is kept
+    for marker, message in [("<!-- results table: gone, protocol scene, splits test -->", "gone.json"),
+                            ("<!-- results table: hand, protocol scene_x2, splits test -->", "'scene_x2'"),
+                            ("<!-- results table: hand, protocol scene, splits test val -->", "['val']")]:
+        readme.write_text(f"x\n{marker}\n{end}\n")
+        with pytest.raises(ValueError, match=re.escape(f"README.md:2: ") + ".*" + re.escape(message)):
+            update_readme_tables(str(readme), str(folder))
+        assert readme.read_text() == f"x\n{marker}\n{end}\n"
+    readme.write_text(f"x\n{start}\n| no end |\n")
+    with pytest.raises(ValueError, match="README.md:2: no '<!-- end of results table -->' after the marker"):
+        update_readme_tables(str(readme), str(folder))

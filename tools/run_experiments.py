@@ -1,8 +1,8 @@
 #!/usr/bin/env python
-"""Run an experiment of ``configs/experiments/`` and regenerate ``docs/results.md``.
+"""Run an experiment of ``configs/experiments/`` and regenerate ``docs/results.md`` and the README's tables.
 
     python tools/run_experiments.py main            # configs/experiments/main.yaml -> docs/results/main.json
-    python tools/run_experiments.py --report-only   # docs/results.md from the JSON files as they are
+    python tools/run_experiments.py --report-only   # docs/results.md and README.md from the JSON files as they are
 
 Every stage (splits, the base detector, precomputed memories, each arm's fine-tuning per seed, each evaluation) is
 cached under ``output/experiments/<name>/`` and reused while its config is the same, so an interrupted run goes on
@@ -23,15 +23,19 @@ sys.path.insert(0, REPO)
 
 import detic_memory  # noqa: E402,F401  (registers the plugin)
 from detic_memory.engine.logs import log_to_file  # noqa: E402
-from embodied_bench.experiments import load_experiment, run_experiment, write_report  # noqa: E402
+from embodied_bench.experiments import (load_experiment, run_experiment, update_readme_tables,  # noqa: E402
+                                        write_report)
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("names", nargs="*", help="experiments (configs/experiments/<name>.yaml, or YAML paths)")
-    parser.add_argument("--report-only", action="store_true", help="only regenerate docs/results.md")
+    parser.add_argument("--report-only", action="store_true",
+                        help="only regenerate docs/results.md and the README's results tables")
     parser.add_argument("--results-dir", default=os.path.join(REPO, "docs", "results"))
     parser.add_argument("--report", default=os.path.join(REPO, "docs", "results.md"))
+    parser.add_argument("--readme", default=os.path.join(REPO, "README.md"),
+                        help="the file whose marked results tables are regenerated ('' for none)")
     parser.add_argument("--output-root", default=os.path.join(REPO, "output", "experiments"))
     parser.add_argument("--no-progress", action="store_true")
     parser.add_argument("--resume-every", type=int, default=250, metavar="N",
@@ -50,6 +54,9 @@ def main(argv=None):
               f"in {time.time() - start:.0f} s")
     text = write_report(args.results_dir, args.report)
     print(f"wrote {os.path.relpath(args.report, REPO)}")
+    if args.readme:
+        count = update_readme_tables(args.readme, args.results_dir)
+        print(f"regenerated {count} results table(s) of {os.path.relpath(args.readme, REPO)}")
     for name in args.names:
         section = text.split(f"## {load_experiment(name).name}\n", 1)[-1].split("\n## ", 1)[0]
         print(section)
