@@ -96,13 +96,21 @@ def test_memory_reads_and_writes_run_without_autocast():
         assert autocast_enabled("cpu")
 
 
-def training_batch(stream, k):
-    f = frame(stream, k)
-    inst = Instances((48, 64))
-    inst.gt_boxes = Boxes(torch.tensor([[8.0, 6.0, 40.0, 30.0]]))
+def training_batch(stream, k, scale=3):
+    """Frame k of the stream at ``scale`` times the predictor tests' 64 x 48 (intrinsics and box scaled with it), so
+    that every FPN level, P7 (stride 128) included, is at least 2 x 2: on CPUs with AVX512-BF16, oneDNN's bfloat16
+    weight gradient of a 3 x 3, stride-2 convolution over a 1 x 1 map (P7 of a 64 x 48 image) holds garbage, often
+    non-finite (measured with torch 2.14.1; a 1 x 2 map and larger ones are right)."""
+    f = frame(stream, k, size=(48 * scale, 64 * scale))
+    h, w = f["depth"].shape
+    intrinsics = np.array(f["intrinsics"], dtype=np.float64)
+    intrinsics[:2, :2] *= scale
+    intrinsics[:2, 2] = (intrinsics[:2, 2] + 0.5) * scale - 0.5  # the same rays through the pixels' centres
+    inst = Instances((h, w))
+    inst.gt_boxes = Boxes(torch.tensor([[8.0, 6.0, 40.0, 30.0]]) * scale)
     inst.gt_classes = torch.tensor([1])
-    return {"image": torch.as_tensor(f["rgb"].transpose(2, 0, 1).astype(np.float32)), "height": 48, "width": 64,
-            "depth": torch.as_tensor(f["depth"]), "intrinsics": torch.as_tensor(f["intrinsics"], dtype=torch.float32),
+    return {"image": torch.as_tensor(f["rgb"].transpose(2, 0, 1).astype(np.float32)), "height": h, "width": w,
+            "depth": torch.as_tensor(f["depth"]), "intrinsics": torch.as_tensor(intrinsics, dtype=torch.float32),
             "pose": torch.as_tensor(f["pose"], dtype=torch.float32), "stream_id": f["stream_id"], "episode_id": 0,
             "frame_index": k, "instances": inst}
 
