@@ -16,7 +16,7 @@ from typing import Dict, List
 
 from detic_memory.io import atomic_write
 
-from .report import _controls, summarize
+from .report import _controls, ranges_apart, summarize
 
 __all__ = ["update_readme_tables"]
 
@@ -47,8 +47,8 @@ def _table(result: Dict, protocol: str, splits: List[str], where: str) -> List[s
             if mine is None or control is None:
                 cells.append("")
                 continue
-            apart = mine["min"] > control["max"] or mine["max"] < control["min"]
-            cells.append(f"{mine['median'] - control['median']:+.2f}" + (" (apart)" if apart else ""))
+            apart = " (apart)" if ranges_apart(mine, control) else ""
+            cells.append(f"{mine['median'] - control['median']:+.2f}{apart}")
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 

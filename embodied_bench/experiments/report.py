@@ -114,6 +114,11 @@ def _controls(result: Dict, rows: List[Dict]) -> Dict[str, Optional[str]]:
             for m, it in setting.items()}
 
 
+def ranges_apart(mine: Dict, control: Dict) -> bool:
+    """Whether two summaries' seed ranges do not overlap."""
+    return mine["min"] > control["max"] or mine["max"] < control["min"]
+
+
 def _paired_gains(mine: Dict, control: Dict) -> str:
     """The gain at each seed both arms share (a fine-tuning seed fixes the data order and W_m's start for both),
     e.g. ``+0.89 +1.62 +2.80``; empty unless every seed of ``mine`` has a finite value in both."""
@@ -147,7 +152,7 @@ def _table(result: Dict, protocol: str, variant: str = "") -> List[str]:
                 if mine is None or control is None:
                     cells.append("")
                     continue
-                separate = mine["min"] > control["max"] or mine["max"] < control["min"]
+                separate = ranges_apart(mine, control)
                 paired = _paired_gains(per_seed[model, s], per_seed.get((control_of[model], s), {}))
                 cells.append(f"{mine['median'] - control['median']:+.2f} "
                              f"({'ranges apart' if separate else 'ranges overlap'}"
