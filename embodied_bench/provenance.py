@@ -23,7 +23,9 @@ def git_commit(root: str = PROJECT_ROOT) -> str:
 
 
 def machine() -> dict:
-    """The CPU (its model name), the number of torch's threads, torch's version and the CUDA device if one is used."""
+    """The CPU (its model name, and the vector instruction set torch's CPU kernels dispatch to: ``AVX512``,
+    ``AVX2``, ...; two CPUs of one model name may differ in it, and it decides the kernels' summation order), the
+    number of torch's threads, torch's version and the CUDA device if one is used."""
     import torch
 
     cpu = platform.processor() or platform.machine()
@@ -34,7 +36,8 @@ def machine() -> dict:
             cpu = names[0]
     except OSError:
         pass
-    info = {"cpu": cpu, "threads": torch.get_num_threads(), "torch": torch.__version__}
+    info = {"cpu": cpu, "cpu_capability": torch.backends.cpu.get_cpu_capability(), "threads": torch.get_num_threads(),
+            "torch": torch.__version__}
     if torch.cuda.is_available():
         info["cuda_device"] = torch.cuda.get_device_name(0)
     return info

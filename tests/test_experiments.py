@@ -170,9 +170,10 @@ def test_tiny_experiment_end_to_end_and_cached(tmp_path):
         assert commits["base"] == results["commit"] and commits["finetune"] == [results["commit"]] * 2
         assert commits["evaluation"] == [results["commit"]] * 2
         assert commits["memory"] == (results["commit"] if row["model"] == "implicit_object" else None)
-    # and the machine: torch's threads and version, the CPU's model name
+    # and the machine: torch's threads and version, the CPU's model name and the instruction set its kernels use
     assert (results["machine"]["threads"], results["machine"]["torch"]) == (torch.get_num_threads(), torch.__version__)
     assert isinstance(results["machine"]["cpu"], str) and results["machine"]["cpu"]
+    assert results["machine"]["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     base_stamp = json.load(open(os.path.join(str(tmp_path / "out"), "tiny", "base", "stamp.json")))
     assert base_stamp["machine"] == results["machine"]
     # a second run reuses every stage and gives the same numbers
