@@ -9,14 +9,13 @@ and the end marker. Everything between them is replaced: a row per model of that
 its median AP50 per split and its gain over its control (the control fine-tuned as long from the same base), marked
 *apart* where the two arms' seed ranges do not overlap. The prose around the markers is the README's own.
 """
-import json
 import os
 import re
 from typing import Dict, List
 
 from detic_memory.io import atomic_write
 
-from .report import _controls, ranges_apart, summarize
+from .report import _controls, load_result, ranges_apart, summarize
 
 __all__ = ["update_readme_tables"]
 
@@ -29,8 +28,6 @@ def _table(result: Dict, protocol: str, splits: List[str], where: str) -> List[s
     rows = [r for r in result["rows"] if r["protocol"] == protocol and not r.get("variant")]
     by_key = {(r["model"], r["split"]): summarize(r["ap50"]) for r in rows}
     models = list(dict.fromkeys(r["model"] for r in rows if r["split"] in splits))
-    if not models:
-        raise ValueError(f"{where}: {result['experiment']} has no rows of protocol {protocol!r} on {splits}")
     missing = [s for s in splits if not any(r["split"] == s for r in rows)]
     if missing:
         raise ValueError(f"{where}: {result['experiment']} has no rows of protocol {protocol!r} on {missing}")
@@ -59,7 +56,7 @@ def update_readme_tables(readme: str, results_dir: str) -> int:
     end marker, raises ValueError naming the file, its line and what is missing, and the file is left as it was."""
     with open(readme) as f:
         lines = f.read().split("\n")
-    out, count, i = [], 0, 0
+    out, count, i, results = [], 0, 0, {}  # results: each JSON read once, however many tables name it
     while i < len(lines):
         line = lines[i]
         out.append(line)
@@ -74,9 +71,9 @@ def update_readme_tables(readme: str, results_dir: str) -> int:
         path = os.path.join(results_dir, match["name"] + ".json")
         if not os.path.isfile(path):
             raise ValueError(f"{where}: the marker names {path}, which does not exist")
-        with open(path) as f:
-            result = json.load(f)
-        out += _table(result, match["protocol"], match["splits"].split(), where)
+        if path not in results:
+            results[path] = load_result(path)
+        out += _table(results[path], match["protocol"], match["splits"].split(), where)
         out.append(lines[end])
         count += 1
         i = end + 1

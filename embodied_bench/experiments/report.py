@@ -19,23 +19,25 @@ from typing import Dict, List, Optional, Sequence
 from detic_memory.io import atomic_write
 from detic_memory.memory.box_write import AUTO_CHOICE_ON
 
-__all__ = ["load_results", "summarize", "write_report"]
+__all__ = ["load_result", "load_results", "summarize", "write_report"]
 
 CONTROL = "control"
 
 
+def load_result(path: str) -> Dict:
+    """One ``docs/results/<name>.json``; ValueError naming the file when it is not valid JSON or not a result."""
+    with open(path) as f:
+        try:
+            data = json.load(f)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: not valid JSON ({e})") from e
+    if not isinstance(data, dict) or "rows" not in data or "experiment" not in data:
+        raise ValueError(f"{path}: not an experiment result (needs 'experiment' and 'rows')")
+    return data
+
+
 def load_results(results_dir: str) -> List[Dict]:
-    results = []
-    for path in sorted(glob.glob(os.path.join(results_dir, "*.json"))):
-        with open(path) as f:
-            try:
-                data = json.load(f)
-            except json.JSONDecodeError as e:
-                raise ValueError(f"{path}: not valid JSON ({e})") from e
-        if not isinstance(data, dict) or "rows" not in data or "experiment" not in data:
-            raise ValueError(f"{path}: not an experiment result (needs 'experiment' and 'rows')")
-        results.append(data)
-    return results
+    return [load_result(path) for path in sorted(glob.glob(os.path.join(results_dir, "*.json")))]
 
 
 def _finite(values: Sequence) -> List[float]:
