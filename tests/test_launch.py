@@ -3,6 +3,7 @@
 Spawned workers unpickle ``main_func`` by reference, so the worker functions are module-level here and the
 child processes import this module (pytest's rootdir setup puts tests/ on the sys.path they inherit).
 """
+import atexit
 import json
 import os
 
@@ -24,11 +25,22 @@ def rendezvous(tmp_path):
     return (tmp_path / "rendezvous").as_uri()
 
 
+def _report_teardown(path):
+    """At the worker's exit: are the process groups gone (none is left for the interpreter's finalisation)?"""
+    with open(path, "w") as f:
+        json.dump({"initialized": torch.distributed.is_initialized(),
+                   "local_group": comm._LOCAL_PROCESS_GROUP is not None,
+                   "cached_groups": comm._get_global_gloo_group.cache_info().currsize}, f)
+
+
 def _two_process_job(out_dir):
-    """Runs in every worker: report ranks, an all_reduce and DDP gradients to ``out_dir/rank<r>.json``."""
+    """Runs in every worker: report ranks, an all_reduce and DDP gradients to ``out_dir/rank<r>.json``, and at the
+    worker's exit the process groups' state to ``out_dir/exit<r>.json``."""
     rank = comm.get_rank()
+    atexit.register(_report_teardown, os.path.join(out_dir, f"exit{rank}.json"))
     total = torch.tensor([float(rank + 1)])
     torch.distributed.all_reduce(total)
+    gathered = comm.all_gather(rank)  # an object collective: detectron2 caches the group it runs on
 
     torch.manual_seed(0)  # same initial weights everywhere (DDP also broadcasts rank 0's)
     linear = torch.nn.Linear(2, 1)
@@ -42,6 +54,7 @@ def _two_process_job(out_dir):
         "local_rank": comm.get_local_rank(),
         "local_size": comm.get_local_size(),
         "all_reduce": total.item(),
+        "all_gather": gathered,
         "is_ddp": isinstance(model, torch.nn.parallel.DistributedDataParallel),
         "weight_grad": linear.weight.grad.tolist(),
         "bias_grad": linear.bias.grad.tolist(),
@@ -68,12 +81,17 @@ def test_two_cpu_processes_ranks_all_reduce_and_ddp_gradients(tmp_path, monkeypa
         assert res["local_rank"] == r  # one machine: local rank == global rank
         assert res["local_size"] == n
         assert res["all_reduce"] == n * (n + 1) / 2  # sum of rank + 1
+        assert res["all_gather"] == list(range(n))
         assert res["is_ddp"]
         assert res["threads"] == cpu_threads_per_process(n)
         # loss = w.x + b on x_r = (r+1, 2(r+1)): d/dw = x_r, d/db = 1; DDP averages them over ranks.
         mean = (n + 1) / 2  # mean of r + 1 over r = 0..n-1
         assert res["weight_grad"][0] == pytest.approx([mean, 2 * mean])
         assert res["bias_grad"] == pytest.approx([1.0])
+        # every group destroyed and detectron2's references to them dropped before the exit: no gloo object is
+        # left for the interpreter's finalisation (where it can abort a worker that finished its work)
+        assert json.loads((tmp_path / f"exit{r}.json").read_text()) == {"initialized": False, "local_group": False,
+                                                                         "cached_groups": 0}
 
 
 def test_worker_error_propagates_with_its_message(tmp_path):

@@ -22,7 +22,7 @@ from detectron2.utils import comm
 from detic_memory.engine import EmbodiedTrainer, launch, precompute_memory
 from detic_memory.engine.precompute import merge_memory_shards, shard_path
 from detic_memory.modeling import MemoryStore
-from helpers import REPO, SYNTHETIC_IMPLICIT_OBJECT as IMPLICIT, TINY, TINY_TRAIN, tiny_cfg
+from helpers import REPO, SYNTHETIC_IMPLICIT_OBJECT as IMPLICIT, TINY, TINY_TRAIN, load_tool, tiny_cfg
 
 # An untrained detector's scores are low: keep every detection, so that memory gets written.
 KEEP_ALL = ["MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0", "MODEL.CENTERNET.INFERENCE_TH", "0.0",
@@ -193,3 +193,36 @@ def test_tool_with_two_workers_and_its_failure_message(tiny_datasets, weights, t
     auto = subprocess.run(tool[:-2] + ["--num-machines", "2", "--output", str(tmp_path / "x.pth"), *opts], cwd=REPO,
                           env=env, capture_output=True, text=True, timeout=600)
     assert auto.returncode == 2 and "with several machines give a URL they all reach" in auto.stderr, auto.stderr
+
+
+@pytest.mark.parametrize("written", [True, False])
+def test_tool_says_whether_the_file_was_written_when_a_worker_fails(tmp_path, monkeypatch, capsys, written):
+    """A worker that dies after rank 0 merged the shards (e.g. in its exit) fails the run, and the message says the
+    file was written; one that dies before leaves the earlier file as it was, and the message says so."""
+    tool = load_tool("precompute_memory")
+    output = tmp_path / "memory.pth"
+    output.write_bytes(b"the earlier memory")
+    os.utime(output, ns=(10**18, 10**18))  # an old file: its rewrite changes the modification time
+    shard = shard_path(str(output), 1, 2)
+
+    def fake_launch(main_func, num_gpus, **kwargs):
+        with open(shard, "wb") as f:  # a worker's shard, left behind
+            f.write(b"shard")
+        if written:
+            output.write_bytes(b"the merged memory")
+        raise mp.ProcessExitedException("process 1 terminated with signal SIGABRT", error_index=1, error_pid=4321,
+                                        exit_code=-6, signal_name="SIGABRT")
+
+    monkeypatch.setattr(tool, "launch", fake_launch)
+    status = tool.main(["--config-file", IMPLICIT, "--output", str(output), "--num-gpus", "2",
+                        "MODEL.WEIGHTS", str(tmp_path / "base.pth")])
+    err = capsys.readouterr().err
+    assert status == 1
+    assert "worker 1 of 2 on this machine failed" in err and "terminated with signal SIGABRT" in err
+    assert not os.path.exists(shard)
+    if written:
+        assert f"{output} was written, every worker's scenes merged, before the worker failed" in err
+        assert output.read_bytes() == b"the merged memory"
+    else:
+        assert f"{output} was not written (left as it was)" in err
+        assert output.read_bytes() == b"the earlier memory"

@@ -39,6 +39,15 @@ def output_path(cfg, output=""):
     return output or cfg.MODEL.MEMORY.PRECOMPUTED_PATH or os.path.join(cfg.OUTPUT_DIR, "precomputed_memory.pth")
 
 
+def file_state(path):
+    """(modification time in ns, size) of the file at ``path``, None if there is none: what tells a written file."""
+    try:
+        stat = os.stat(path)
+    except FileNotFoundError:
+        return None
+    return stat.st_mtime_ns, stat.st_size
+
+
 def worker(config_file, opts, output, datasets, progress):
     """One worker's part (every worker runs it): build the model, load the base weights, walk its scenes."""
     if comm.get_world_size() > 1:  # a spawned worker (one process: main's logger is set up already)
@@ -79,6 +88,7 @@ def main(argv=None):
                      "(tcp://HOST:PORT)")
     world = args.num_gpus * args.num_machines
     job = (args.config_file, list(args.opts), output, args.datasets, not args.no_progress)
+    before = file_state(output)
     try:
         launch(worker, args.num_gpus, num_machines=args.num_machines, machine_rank=args.machine_rank,
                dist_url=args.dist_url, args=job)
@@ -86,8 +96,12 @@ def main(argv=None):
         for rank in range(world):  # the shards the other workers wrote (those this machine sees)
             if os.path.isfile(shard_path(output, rank, world)):
                 os.remove(shard_path(output, rank, world))
-        print(f"precompute_memory.py: worker {e.error_index} of {args.num_gpus} on this machine failed; {output} "
-              f"was not written (left as it was). The worker's error:\n{e}", file=sys.stderr)
+        if file_state(output) != before:  # rank 0 merges only once every shard is written: the file is whole
+            outcome = f"{output} was written, every worker's scenes merged, before the worker failed"
+        else:
+            outcome = f"{output} was not written (left as it was)"
+        print(f"precompute_memory.py: worker {e.error_index} of {args.num_gpus} on this machine failed; {outcome}. "
+              f"The worker's error:\n{e}", file=sys.stderr)
         return 1
     return 0
 

@@ -9,6 +9,7 @@ against :mod:`detectron2.utils.comm` runs unchanged.
 :func:`create_ddp_model` replaces :func:`detectron2.engine.create_ddp_model`, which always passes
 ``device_ids=[local_rank]`` and so cannot wrap a CPU module.
 """
+import gc
 import logging
 import os
 import socket
@@ -173,18 +174,37 @@ def _cpu_worker(
     except Exception:
         logger.error("Could not join the gloo process group at %s (rank %d of %d).", dist_url, global_rank, world_size)
         raise
-    try:
-        # One group per machine, created by every process in the same order (new_group is collective),
-        # exactly as detectron2's launcher does; comm.get_local_rank()/get_local_size() read it.
-        if comm._LOCAL_PROCESS_GROUP is not None:
-            raise RuntimeError("detectron2.utils.comm._LOCAL_PROCESS_GROUP is already set in a fresh worker")
-        for i in range(world_size // num_processes):
-            group = dist.new_group(list(range(i * num_processes, (i + 1) * num_processes)))
-            if i == machine_rank:
-                comm._LOCAL_PROCESS_GROUP = group
-        # A barrier right after init avoids a possible timeout of the first collective in main_func.
-        comm.synchronize()
-        main_func(*args)
-    finally:
-        if dist.is_initialized():  # main_func may have destroyed it already
-            dist.destroy_process_group()
+    _set_up_local_group(world_size, num_processes, machine_rank)
+    # A barrier right after init avoids a possible timeout of the first collective in main_func.
+    comm.synchronize()
+    main_func(*args)
+    # Only after a success: a failing worker keeps its groups, and so its connections, until it exits, so that its
+    # error, not a peer's lost connection, is the first one the launcher sees.
+    _destroy_process_groups()
+
+
+def _set_up_local_group(world_size: int, num_processes: int, machine_rank: int) -> None:
+    """One group per machine, created by every process in the same order (``new_group`` is collective), exactly
+    as detectron2's launcher does; ``comm.get_local_rank()`` and ``get_local_size()`` read it."""
+    if comm._LOCAL_PROCESS_GROUP is not None:
+        raise RuntimeError("detectron2.utils.comm._LOCAL_PROCESS_GROUP is already set in a fresh worker")
+    for i in range(world_size // num_processes):
+        group = dist.new_group(list(range(i * num_processes, (i + 1) * num_processes)))
+        if i == machine_rank:
+            comm._LOCAL_PROCESS_GROUP = group
+
+
+def _destroy_process_groups() -> None:
+    """Destroy every process group and drop detectron2's references to them while the interpreter is fully alive.
+
+    ``destroy_process_group`` only drops torch's own references. detectron2's ``comm`` keeps two more: the
+    local group (``comm._LOCAL_PROCESS_GROUP``) and the group its object collectives use (the cache of
+    ``comm._get_global_gloo_group``, the default group itself under gloo). Left there, the groups' gloo
+    objects are destroyed only in the interpreter's finalisation, if at all, where a worker that finished its
+    work can die of ``terminate called without an active exception`` (SIGABRT) and fail the job.
+    """
+    if dist.is_initialized():  # main_func may have destroyed it already
+        dist.destroy_process_group()
+    comm._LOCAL_PROCESS_GROUP = None
+    comm._get_global_gloo_group.cache_clear()
+    gc.collect()
