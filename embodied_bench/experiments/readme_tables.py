@@ -15,7 +15,7 @@ from typing import Dict, List
 
 from detic_memory.io import atomic_write
 
-from .report import _controls, load_result, ranges_apart, summarize
+from .report import controls_of, load_result, ranges_apart, summarize
 
 __all__ = ["update_readme_tables"]
 
@@ -31,7 +31,7 @@ def _table(result: Dict, protocol: str, splits: List[str], where: str) -> List[s
     missing = [s for s in splits if not any(r["split"] == s for r in rows)]
     if missing:
         raise ValueError(f"{where}: {result['experiment']} has no rows of protocol {protocol!r} on {missing}")
-    control_of = _controls(result, rows)
+    control_of = controls_of(result, rows)
     lines = ["| model | " + " | ".join(splits) + " | " + " | ".join(f"{s} gain" for s in splits) + " |",
              "|" + " --- |" * (1 + 2 * len(splits))]
     for model in models:

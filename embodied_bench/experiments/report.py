@@ -19,7 +19,7 @@ from typing import Dict, List, Optional, Sequence
 from detic_memory.io import atomic_write
 from detic_memory.memory.box_write import AUTO_CHOICE_ON
 
-__all__ = ["load_result", "load_results", "summarize", "write_report"]
+__all__ = ["controls_of", "load_result", "load_results", "ranges_apart", "summarize", "write_report"]
 
 CONTROL = "control"
 
@@ -85,7 +85,7 @@ def _stage_table(result: Dict) -> List[str]:
     stages = []
     for r in rows:
         stages += [s for s, v in r["per_stage"].items() if _finite(v) and s not in stages]
-    control_of = _controls(result, rows)
+    control_of = controls_of(result, rows)
     by_key = {(r["model"], r["split"], r["protocol"], r.get("variant", "")): r for r in rows}
     head = ["model", "split (protocol)"] + [f"episodes {s}" for s in stages] + [f"{s}: gain" for s in stages]
     lines = ["AP50 by stage of the memory's life (the episodes of each scene's walk, in order):", "",
@@ -106,7 +106,7 @@ def _is_control(model: str) -> bool:
     return model == CONTROL or model.startswith(CONTROL + "_")
 
 
-def _controls(result: Dict, rows: List[Dict]) -> Dict[str, Optional[str]]:
+def controls_of(result: Dict, rows: List[Dict]) -> Dict[str, Optional[str]]:
     """Model -> its control: a control model (``control``, ``control_<...>``) fine-tuned as many iterations from
     the same base."""
     default = result.get("finetune_iterations")
@@ -140,7 +140,7 @@ def _table(result: Dict, protocol: str, variant: str = "") -> List[str]:
     by_key = {(r["model"], r["split"]): summarize(r["ap50"]) for r in rows}
     per_seed = {(r["model"], r["split"]): dict(zip(r.get("seeds") or result.get("seeds") or [], r["ap50"]))
                 for r in rows}
-    control_of = _controls(result, rows)
+    control_of = controls_of(result, rows)
     has_control = any(c is not None for c in control_of.values())
     head = ["model"] + [f"{s}" for s in splits]
     if has_control:
