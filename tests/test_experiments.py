@@ -491,10 +491,11 @@ def test_report_names_the_rows_whose_stages_another_commit_made(tmp_path):
     assert ("Every row's stages (base, memory, fine-tunings, evaluations) were made at commit `abc123`."
             in text.splitlines())
     data = json.load(open(tmp_path / "results" / "hand.json"))
-    data["machine"] = {"cpu": "AMD EPYC", "threads": 2, "torch": "2.14.1"}
+    data["machine"] = {"cpu": "AMD EPYC", "cpu_capability": "AVX512", "threads": 2, "torch": "2.14.1"}
     (tmp_path / "results" / "hand.json").write_text(json.dumps(data))
     text = write_report(str(tmp_path / "results"), str(tmp_path / "results.md"), figures=False)
-    assert "for the stages that were not reused; machine: cpu AMD EPYC, threads 2, torch 2.14.1" in text
+    assert ("for the stages that were not reused; machine: cpu AMD EPYC, cpu_capability AVX512, threads 2, "
+            "torch 2.14.1") in text
     rows[1]["stage_commits"] = dict(same, memory="0ld", finetune=["abc123", "e4dc57b"])
     rows.append(dict(rows[1], split="ood"))  # the same model on another split: named once
     text = write_report(str(results_file(tmp_path, rows)), str(tmp_path / "results.md"), figures=False)

@@ -475,7 +475,8 @@ def _ops_section(result: Dict) -> List[str]:
 
 
 def _machine_text(info: Dict) -> str:
-    return ", ".join(f"{key} {info[key]}" for key in ("cpu", "threads", "torch", "cuda_device") if key in info)
+    return ", ".join(f"{key} {info[key]}" for key in ("cpu", "cpu_capability", "threads", "torch", "cuda_device")
+                     if key in info)
 
 
 def _row_commits(row: Dict) -> List[str]:
