@@ -200,8 +200,8 @@ evaluations:
   - {splits: [test, ood, train_probe], protocol: scene, models: [control, implicit_object]}
   # the lever chosen on val (lambda 1: the best val median of the memories the detector writes), touched once
   - {splits: [test, ood], protocol: scene, models: [implicit_object_lambda1]}
-  # the best val median of the detection-written memories fine-tuned 300 iterations (z_o normalised, tau_s 0.5: 60.38;
-  # tau_s 0.2: 60.36, 0.3: 59.92; control 59.29), touched once
+  # z_o normalised, tau_s 0.5, touched once: chosen on an earlier machine's val (tau_s 0.5: 60.38, 0.2: 60.36,
+  # 0.3: 59.92; control 59.29); on the machine of docs/results.md's run 0.2 is the best of the three (61.41)
   - {splits: [test, ood], protocol: scene, models: [implicit_object_normalized_tau05]}
   - {splits: [test, ood], protocol: episode, models: [implicit_object]}
   - {splits: [test], protocol: scene_x2, models: [control, implicit_object]}
