@@ -68,6 +68,14 @@ def test_a_cached_stage_retrains_to_the_same_weights_and_a_changed_one_does_not(
     out = capsys.readouterr().out
     assert f"differs: {name}" in out and "bit for bit: NO (1 of" in out and "largest difference 0.25" in out
 
+    # a config.yaml that is not the one the stamp finished with (a later training started in the folder)
+    config = (stage / "config.yaml").read_text()
+    assert "\nSEED: 0\n" in config
+    (stage / "config.yaml").write_text(config.replace("SEED: 0", "SEED: 1"))
+    assert tool.main([str(stage), "--datasets", datasets, "--output", str(tmp_path / "other")]) == 2
+    assert f"{stage / 'config.yaml'}: not the config" in capsys.readouterr().err
+    (stage / "config.yaml").write_text(config)
+
     # the starting weights modified since the stage trained from them: it cannot be retrained as it was
     base = tmp_path / "out" / "one" / "base" / "model_final.pth"
     os.utime(base, (1.0e9, 1.0e9))

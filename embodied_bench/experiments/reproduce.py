@@ -58,9 +58,11 @@ def reproduce_stage(stage_dir: str, output_dir: str, datasets_root: str = "datas
 
     from detic_memory.data import register_all_embodied_synthetic
     from detic_memory.engine import train_in_process
+    from detic_memory.engine.resume import config_digest
 
     from ..diagnostics import BenchmarkTrainer, load_config
     from ..provenance import git_commit, machine
+    from .runner import _weights_mtime
 
     paths = {name: os.path.join(stage_dir, name) for name in ("config.yaml", "stamp.json", "model_final.pth")}
     for path in paths.values():
@@ -70,14 +72,19 @@ def reproduce_stage(stage_dir: str, output_dir: str, datasets_root: str = "datas
         stamp = json.load(f)
     if os.path.abspath(output_dir) == os.path.abspath(stage_dir):
         raise ValueError(f"{output_dir}: the retraining must not write into the stage it compares with")
+    with open(paths["config.yaml"]) as f:
+        if config_digest(f.read()) != stamp.get("config_sha1"):  # a later training started there and stopped
+            raise ValueError(f"{paths['config.yaml']}: not the config {paths['stamp.json']} says its "
+                             f"model_final.pth finished with (config_sha1 {stamp.get('config_sha1')!r})")
     cfg = load_config(paths["config.yaml"], ["OUTPUT_DIR", output_dir])
     weights = cfg.MODEL.WEIGHTS
     if weights:
         if not os.path.isfile(weights):
             raise FileNotFoundError(f"{paths['config.yaml']}: MODEL.WEIGHTS {weights!r} does not exist")
-        if stamp.get("weights_mtime") is not None and os.path.getmtime(weights) != stamp["weights_mtime"]:
+        now = _weights_mtime(cfg)
+        if stamp.get("weights_mtime") is not None and now != stamp["weights_mtime"]:
             raise ValueError(f"{weights}: modified since {stage_dir} trained from it (stamp.json's weights_mtime "
-                             f"{stamp['weights_mtime']}, now {os.path.getmtime(weights)}): the stage's start is gone")
+                             f"{stamp['weights_mtime']}, now {now}): the stage's start is gone")
     precomputed = cfg.MODEL.MEMORY.PRECOMPUTED_PATH
     if precomputed and not os.path.isfile(precomputed):
         raise FileNotFoundError(f"{paths['config.yaml']}: MODEL.MEMORY.PRECOMPUTED_PATH {precomputed!r} "
