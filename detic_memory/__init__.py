@@ -17,7 +17,7 @@ compat.install_memory_flag_warning()
 from . import data  # noqa: E402  (registers the mapper and the builtin synthetic splits)
 from .config import add_detic_memory_config  # noqa: E402
 from .modeling import EmbodiedDetector, MemoryBackbone, MemoryStore, build_model  # noqa: E402
-from .predictor import EmbodiedPredictor  # noqa: E402
+from .runtime.predictor import EmbodiedPredictor  # noqa: E402
 
 __version__ = "0.1.0"
 

@@ -218,8 +218,8 @@ def _warn_when_memory_is_ignored(from_config):
 
     @functools.wraps(from_config)
     def wrapped(cls, cfg, *args, **kwargs):
-        from .config import EMBODIED_META_ARCHITECTURE
-        from .modeling.embodied_detector import EmbodiedDetector  # here: that module imports detectron2.modeling
+        # here: that module imports detectron2.modeling, which must come after the stand-in is installed
+        from .modeling.embodied_detector import EMBODIED_META_ARCHITECTURE, EmbodiedDetector
 
         memory = cfg.MODEL.get("MEMORY")
         if memory is not None and memory.ENABLED and not issubclass(cls, EmbodiedDetector):

@@ -15,7 +15,13 @@ in ``MODEL.MEMORY.BASE_META_ARCHITECTURE``: Detectron2's own ``build_model`` (so
 ``train_net.py``) builds it. ``MODEL.MEMORY.ENABLED True`` is a shorthand of this project's tools and of
 :func:`detic_memory.build_model`: it makes ``MODEL.META_ARCHITECTURE`` itself embodied (:func:`memory_enabled`).
 """
-from detectron2.config import CfgNode as CN
+import logging
+from typing import Callable, Sequence
+
+import torch
+from detectron2.config import CfgNode, get_cfg
+
+CN = CfgNode
 
 # The paper's lambda (Eq. 8) per memory type (Section V.A).
 PAPER_MEMORY_WEIGHTS = {
@@ -35,6 +41,9 @@ WRITE_REGIONS = ("auto", "box")
 STORAGE_DTYPES = ("float32", "float16")
 ON_FULL_MODES = ("evict", "error")
 NOISE_KEYS = ("DEPTH_STD", "POSITION_STD", "HEADING_STD")
+MEMORY_PROTOCOLS = ("scene", "episode", "scene_x2")
+# The episode ranges (first, last; 1-based, inclusive) of the long-term stage breakdown (TEST.AP50_STAGES).
+DEFAULT_STAGES = ((1, 10), (11, 25), (26, 50), (51, 100))
 
 
 def _add_memory_keys(cfg):
@@ -182,11 +191,37 @@ def _add_zero_shot_keys(cfg):
     return cfg
 
 
+def _add_data_keys(cfg):
+    """The embodied data pipeline's and evaluation's keys (keys that exist are kept):
+
+    ``INPUT.DATASET_MAPPER_NAME``  mapper from ``detic_memory.data.mapper.MAPPER_REGISTRY``
+                                   ("EmbodiedDatasetMapper", or Detectron2's "DatasetMapper")
+    ``DATALOADER.EPISODES_PER_BATCH``  whole episodes per training iteration, all workers together (paper: 2)
+    ``DATALOADER.FRAMES_PER_EPISODE``  frames of each episode in a batch, in order (paper: 20)
+    ``DATALOADER.EPISODE_CLIP``    "random" or "start": which window of a longer episode a batch takes
+    ``TEST.MEMORY_PROTOCOL``       one of :data:`MEMORY_PROTOCOLS`: "scene" (memory persists over a scene's episodes,
+                                   the paper's default), "episode" (reset every episode), "scene_x2" (two passes)
+    ``TEST.AP50_STAGES``           episode ranges [first, last] (1-based, inclusive) of the per-stage AP50 of
+                                   long-term runs (default :data:`DEFAULT_STAGES`)
+    """
+    i, d, t = cfg.INPUT, cfg.DATALOADER, cfg.TEST
+    defaults = [
+        (i, "DATASET_MAPPER_NAME", "EmbodiedDatasetMapper"),
+        (d, "EPISODES_PER_BATCH", 2),
+        (d, "FRAMES_PER_EPISODE", 20),
+        (d, "EPISODE_CLIP", "random"),
+        (t, "MEMORY_PROTOCOL", "scene"),
+        (t, "AP50_STAGES", [list(stage) for stage in DEFAULT_STAGES]),
+    ]
+    for node, key, value in defaults:
+        if key not in node:
+            setattr(node, key, value)
+    return cfg
+
+
 def add_detic_memory_config(cfg):
     """Add every key the plugin uses (memory, zero-shot head, embodied data and evaluation), and CenterNet2's keys
     when ``centernet2`` is installed. Calling it again leaves the config as it is."""
-    from .data.config import add_data_keys
-
     try:
         from centernet.config import add_centernet_config
     except ImportError:  # CenterNet2 is optional
@@ -196,49 +231,8 @@ def add_detic_memory_config(cfg):
     _add_zero_shot_keys(cfg)
     if "MEMORY" not in cfg.MODEL:
         _add_memory_keys(cfg)
-    add_data_keys(cfg)
+    _add_data_keys(cfg)
     return cfg
-
-
-EMBODIED_META_ARCHITECTURE = "EmbodiedDetector"
-
-
-def is_embodied_meta_architecture(name: str) -> bool:
-    """Whether ``name`` is ``EmbodiedDetector`` or another registered subclass of it (e.g. a benchmark's)."""
-    if name == EMBODIED_META_ARCHITECTURE:
-        return True
-    from detectron2.modeling import META_ARCH_REGISTRY
-
-    from .modeling.embodied_detector import EmbodiedDetector
-
-    registered = META_ARCH_REGISTRY.get(name) if name in META_ARCH_REGISTRY else None
-    return isinstance(registered, type) and issubclass(registered, EmbodiedDetector)
-
-
-def memory_enabled(cfg) -> bool:
-    """True when ``cfg`` builds a model with memory: ``MODEL.META_ARCHITECTURE EmbodiedDetector`` (or a registered
-    subclass of it), or the tools' shorthand ``MODEL.MEMORY.ENABLED True``."""
-    if is_embodied_meta_architecture(cfg.MODEL.META_ARCHITECTURE):
-        return True
-    return "MEMORY" in cfg.MODEL and bool(cfg.MODEL.MEMORY.ENABLED)
-
-
-def base_meta_architecture(cfg) -> str:
-    """The name of the meta-architecture an embodied model of ``cfg`` wraps."""
-    if not is_embodied_meta_architecture(cfg.MODEL.META_ARCHITECTURE):
-        return cfg.MODEL.META_ARCHITECTURE
-    if "MEMORY" not in cfg.MODEL:
-        raise KeyError(
-            f"MODEL.META_ARCHITECTURE={cfg.MODEL.META_ARCHITECTURE!r} needs detic_memory's config keys: call "
-            "detic_memory.add_detic_memory_config(cfg) before merging the config file"
-        )
-    name = cfg.MODEL.MEMORY.BASE_META_ARCHITECTURE
-    if not name or is_embodied_meta_architecture(name):
-        raise ValueError(
-            f"MODEL.MEMORY.BASE_META_ARCHITECTURE={name!r}: name the meta-architecture that EmbodiedDetector makes "
-            "embodied, e.g. 'GeneralizedRCNN' or Detic's 'CustomRCNN'"
-        )
-    return name
 
 
 def memory_weight(cfg):
@@ -312,3 +306,72 @@ def check_memory_config(cfg):
             "memory holds whole scenes, and 'episode' would discard it at every new episode. Use PERSIST 'scene' to "
             "train on it (evaluate with memory reset every episode with TEST.MEMORY_PROTOCOL 'episode')"
         )
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The config of a run: Detectron2's defaults, the plugin's keys, a config file and KEY VALUE overrides
+
+def _add_detic_keys(cfg):
+    """Detic's (and CenterNet2's) config keys, when Detic is installed; False otherwise."""
+    try:
+        from centernet.config import add_centernet_config
+        from detic.config import add_detic_config
+    except ImportError:
+        return False
+    if "CENTERNET" not in cfg.MODEL:
+        add_centernet_config(cfg)
+    add_detic_config(cfg)
+    return True
+
+
+def _unknown_keys(cfg, data: dict, prefix: str = ""):
+    """Dotted keys of the YAML mapping ``data`` that ``cfg`` does not have."""
+    unknown = []
+    for key, value in data.items():
+        if key == "_BASE_":
+            continue
+        if key not in cfg:
+            unknown.append(prefix + key)
+        elif isinstance(value, dict) and isinstance(cfg[key], CfgNode):
+            unknown += _unknown_keys(cfg[key], value, prefix + key + ".")
+    return unknown
+
+
+def new_config(config_file: str = "", add_keys: Sequence[Callable] = ()):
+    """Detectron2's defaults and the plugin's keys (:func:`add_detic_memory_config`), then each ``add_keys``
+    function's (another package's ``add_*_config``), for ``config_file``.
+
+    A Detic config (one that uses keys Detic adds, e.g. ``MODEL.TIMM`` or ``WITH_IMAGE_LABELS``) gets Detic's keys and
+    defaults first, as Detic's own ``train_net.py`` gives them, when Detic is installed; other configs keep the
+    plugin's defaults whether Detic is installed or not."""
+    cfg = get_cfg()
+    if config_file:
+        probe = get_cfg()
+        add_detic_memory_config(probe)
+        for add in add_keys:
+            add(probe)
+        if _unknown_keys(probe, CfgNode.load_yaml_with_base(config_file, allow_unsafe=True)):
+            _add_detic_keys(cfg)  # without Detic the merge below names the unknown key
+    add_detic_memory_config(cfg)
+    for add in add_keys:
+        add(cfg)
+    return cfg
+
+
+def load_config(config_file: str = "", opts: Sequence[str] = (), freeze: bool = True,
+                add_keys: Sequence[Callable] = ()):
+    """:func:`new_config` (with ``add_keys``) + ``config_file`` + ``opts`` (a flat KEY VALUE list).
+
+    A CUDA device on a machine without CUDA falls back to the CPU (with a warning), so every config runs
+    anywhere."""
+    cfg = new_config(config_file, add_keys)
+    if config_file:
+        cfg.merge_from_file(config_file)
+    cfg.merge_from_list(list(opts))
+    if str(cfg.MODEL.DEVICE).startswith("cuda") and not torch.cuda.is_available():
+        logging.getLogger(__name__).warning("MODEL.DEVICE=%s but CUDA is not available: running on cpu",
+                                            cfg.MODEL.DEVICE)
+        cfg.MODEL.DEVICE = "cpu"
+    if freeze:
+        cfg.freeze()
+    return cfg

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 __all__ = ["PALETTE", "add_title", "class_color", "draw_boxes", "draw_instances", "legend", "legend_image",
-           "memory_cell_classes", "semantic_map_image"]
+           "cell_classes", "semantic_map_image"]
 
 PALETTE = np.array(
     [[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180], [70, 240, 240],
@@ -108,7 +108,7 @@ def add_title(picture: np.ndarray, title: str) -> np.ndarray:
     return np.asarray(out)
 
 
-def memory_cell_classes(state, class_embeddings: torch.Tensor, cell_labels: Optional[torch.Tensor] = None):
+def cell_classes(state, class_embeddings: torch.Tensor, cell_labels: Optional[torch.Tensor] = None):
     """(cells (N x 2), class per cell (N,), -1 where no object) of a memory state.
 
     ``cell_labels``: labels the memory computed itself (the explicit memory's Eq. 11-12); otherwise the class

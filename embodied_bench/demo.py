@@ -42,16 +42,16 @@ from tqdm import tqdm  # noqa: E402
 from detic_memory.data import build_embodied_test_loader, register_all_embodied_synthetic  # noqa: E402
 from detic_memory.data.format import decode_segmentation, read_depth, read_rgb  # noqa: E402
 from .synthetic.generate import generate_split_cached  # noqa: E402
-from detic_memory.engine import (EmbodiedTrainer, evaluation_memory, load_config, precompute_memory,  # noqa: E402
-                                 train_in_process)
+from detic_memory.engine import EmbodiedTrainer, evaluation_memory, precompute_memory, train_in_process
+from detic_memory.config import load_config
 from detic_memory.engine.logs import log_to_file  # noqa: E402
 from detic_memory.paths import PROJECT_ROOT as REPO  # noqa: E402
 from detic_memory.evaluation import EmbodiedAP50Evaluator  # noqa: E402
 from detic_memory.io import atomic_write  # noqa: E402
 from detic_memory.memory import ImplicitObjectMemory, ObjectObservations  # noqa: E402
 from detic_memory.modeling.object_embeddings import last_box_stage  # noqa: E402
-from detic_memory.visualization import (add_title, draw_boxes, draw_instances, legend, legend_image,  # noqa: E402
-                                        memory_cell_classes, semantic_map_image)
+from detic_memory.visualization import add_title, draw_boxes, draw_instances, legend, legend_image, semantic_map_image
+from detic_memory.maps.semantic_map import cell_classes
 
 BASE_CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic.yaml")
 MEMORY_CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
@@ -230,9 +230,9 @@ def main(argv=None):
         Image.fromarray(overlay_rows(dataset, keep, names, base_kept, mem_kept, 0.3)).save(path)
         written.append(path)
         scene_id, state = state
-        cells, labels = memory_cell_classes(state.to("cpu"), text)
+        cells, labels = cell_classes(state.to("cpu"), text)
         truth = ground_truth_map(dataset, scene_id, memory_model.memory, text)
-        gt_cells, gt_labels = memory_cell_classes(truth, text)
+        gt_cells, gt_labels = cell_classes(truth, text)
         detector_map, truth_map = semantic_map_image(cells, labels), semantic_map_image(gt_cells, gt_labels)
         height = max(detector_map.shape[0], truth_map.shape[0])
         pad = [np.pad(m, ((0, height - m.shape[0]), (0, 8), (0, 0)), constant_values=255)

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from detic_memory import EmbodiedPredictor
-from detic_memory.engine import load_config
+from detic_memory.config import load_config
 from detic_memory.geometry import intrinsics_from_fov, pose_from_xyz_theta
 from detic_memory.paths import resolve_project_path
 

@@ -45,7 +45,7 @@ def generate_tiny_datasets(root):
 def tiny_cfg(config_file, output_dir, *opts, load=None):
     """``config_file`` with TINY, trained on TINY_TRAIN and tested on TINY_VAL, writing to ``output_dir``; ``load``:
     the load_config to use (default the plugin's)."""
-    from detic_memory.engine import load_config
+    from detic_memory.config import load_config
 
     return (load or load_config)(config_file, TINY + ["DATASETS.TRAIN", f"('{TINY_TRAIN}',)", "DATASETS.TEST",
                                             f"('{TINY_VAL}',)", "OUTPUT_DIR", str(output_dir)] + list(opts))

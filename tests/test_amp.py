@@ -22,7 +22,7 @@ from detectron2.structures import Boxes, Instances, pairwise_iou
 from detectron2.utils.events import EventStorage
 
 from detic_memory import build_model
-from detic_memory.engine import load_config
+from detic_memory.config import load_config
 from detic_memory.modeling.precision import autocast_enabled, full_precision
 from test_predictor_batch import CONFIGS, frame, predictor
 

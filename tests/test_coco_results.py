@@ -15,7 +15,7 @@ from pycocotools.cocoeval import COCOeval
 from detic_memory.data.coco_results import CocoDetections
 from detic_memory.data.format import load_json
 from detic_memory.data.streams import RecordedStream, StreamFrame
-from detic_memory.engine.stream import run_stream
+from detic_memory.runtime.stream_runner import run_stream
 
 CLASSES = ["chair", "table", "plant"]
 

@@ -5,8 +5,8 @@ import os
 import pytest
 from detectron2.modeling import build_model as detectron2_build_model
 
-from detic_memory.config import memory_enabled
-from detic_memory.engine import load_config
+from detic_memory.modeling import memory_enabled
+from detic_memory.config import load_config
 from detic_memory.modeling import MemoryBackbone, build_model
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

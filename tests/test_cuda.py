@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 import torch
 
-from detic_memory.geometry import GroundGrid, backproject_depth, cell_keys, pose_from_xyz_theta
+from detic_memory.memory.grid import GroundGrid, cell_keys
+from detic_memory.geometry import backproject_depth, pose_from_xyz_theta
 from detic_memory.memory import ExplicitObjectMemory, ImplicitObjectMemory, ImplicitPixelMemory, ObjectObservations
 from helpers import SYNTHETIC_IMPLICIT_OBJECT
 
@@ -208,7 +209,7 @@ def assert_same_views(cpu, other, tol):
 
 def predictor(device):
     from detic_memory import EmbodiedPredictor
-    from detic_memory.engine import load_config
+    from detic_memory.config import load_config
 
     opts = ["MODEL.DEVICE", device, "MODEL.WEIGHTS", "", "MODEL.MEMORY.PRECOMPUTED_PATH", "",
             "INPUT.MIN_SIZE_TEST", "48", "INPUT.MAX_SIZE_TEST", "64",  # the frames' own size: no resize

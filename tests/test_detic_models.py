@@ -17,7 +17,7 @@ from detectron2.structures import Boxes, Instances
 import detic
 from detic.config import add_detic_config
 from detic_memory import EmbodiedDetector, EmbodiedPredictor, add_detic_memory_config, build_model
-from detic_memory.engine import load_config
+from detic_memory.config import load_config
 from detic_memory.geometry import pose_from_xyz_theta
 from detic_memory.modeling import MemoryContext
 

@@ -22,9 +22,9 @@ from detectron2.structures import Boxes, BoxMode, Instances
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
-from detic_memory.data.register import EVALUATOR_TYPE
 from detic_memory.evaluation import (
     DEFAULT_STAGES,
+    EVALUATOR_TYPE,
     EmbodiedAP50Evaluator,
     build_embodied_evaluator,
     evaluate_ap50,

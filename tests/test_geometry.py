@@ -6,6 +6,7 @@ import torch
 from hypothesis import given, settings, strategies as st
 
 from detic_memory import geometry as G
+from detic_memory.memory import grid as cells_index
 
 
 def strip_K():
@@ -29,10 +30,10 @@ def test_fronto_parallel_plane_lands_in_known_cells():
     # u = 0..3 -> y = 0.315, 0.105, -0.105, -0.315 -> j = 1, 0, -1, -2
     pose = G.pose_from_xyz_theta(0.0, 0.0, 1.0, 0.0)
     depth = torch.full((1, 2, 4), 2.1)
-    grid = G.GroundGrid(0.2, "z")
+    grid = cells_index.GroundGrid(0.2, "z")
     keys, valid = grid.pixel_cells(depth, strip_K()[None], pose[None])
     assert valid.all()
-    cells = G.decode_cell_keys(keys[0])
+    cells = cells_index.decode_cell_keys(keys[0])
     expected_row = torch.tensor([[10, 1], [10, 0], [10, -1], [10, -2]])
     assert torch.equal(cells[0], expected_row) and torch.equal(cells[1], expected_row)
     seen = grid.seen_cells(depth, strip_K()[None], pose[None])[0]
@@ -50,12 +51,12 @@ def test_frame_slots_by_hand_near_and_far_from_the_world_origin():
     K = torch.tensor([[2.0, 0.0, 1.5], [0.0, 2.0, 0.5], [0.0, 0.0, 1.0]])
     depth = torch.full((1, 2, 4), 2.1)
     depth[0, 1, 3] = 0.0
-    grid = G.GroundGrid(0.2, "z")
+    grid = cells_index.GroundGrid(0.2, "z")
     for x, di in ((0.0, 0), (200000.0, 1000000)):
         pose = G.pose_from_xyz_theta(x, 0.0, 1.0, 0.0)
         pc = grid.pixel_cell_coords(depth, K[None], pose[None], max_depth=10.0)
         fc = pc.frame_slots(0)
-        assert torch.equal(G.decode_cell_keys(fc.keys), torch.tensor([[10 + di, j] for j in (-8, -3, 2, 7)]))
+        assert torch.equal(cells_index.decode_cell_keys(fc.keys), torch.tensor([[10 + di, j] for j in (-8, -3, 2, 7)]))
         index = fc.index()
         assert index.tolist() == [3, 2, 1, 0, 3, 2, 1, -1]  # row-major pixels; the last has no return
         assert fc.slot.dtype == torch.int32 and int(fc.slot[7]) == fc.n_slots  # no return: slot n_slots
@@ -76,7 +77,7 @@ def test_feature_cell_coords_are_each_maps_pixel_cell_coords(max_depth):
     K = torch.tensor([[25.0, 0.3, 14.5], [0.0, 24.0, 11.5], [0.0, 0.0, 1.0]]).expand(B, 3, 3).clone()
     pose = torch.stack([G.pose_from_xyz_theta(float(i), 2.0 - i, 1.0, 0.7 * i) for i in range(B)])
     pose[2, 1, 1] = float("nan")
-    grid = G.GroundGrid(0.2, "z")
+    grid = cells_index.GroundGrid(0.2, "z")
     sizes = [(8, 10), (3, 5), (5, 7), (1, 1)]
     pc = grid.feature_cell_coords(depth, K, pose, sizes, max_depth=max_depth)
     parts = [grid.pixel_cell_coords(depth, K, pose, size=s, max_depth=max_depth) for s in sizes]
@@ -99,8 +100,8 @@ def test_known_rotation_and_translation_move_cells():
     # world x = 1 + X_cam = 0.685, 0.895, 1.105, 1.315 -> i = 3, 4, 5, 6; world y = 2 + 2.1 = 4.1 -> j = 20
     pose = G.pose_from_xyz_theta(1.0, 2.0, 1.0, math.pi / 2)
     depth = torch.full((1, 2, 4), 2.1)
-    keys, valid = G.GroundGrid(0.2, "z").pixel_cells(depth, strip_K()[None], pose[None])
-    cells = G.decode_cell_keys(keys[0, 0])
+    keys, valid = cells_index.GroundGrid(0.2, "z").pixel_cells(depth, strip_K()[None], pose[None])
+    cells = cells_index.decode_cell_keys(keys[0, 0])
     assert torch.equal(cells, torch.tensor([[3, 20], [4, 20], [5, 20], [6, 20]]))
     pts = G.backproject_depth(depth[0], strip_K(), pose)
     assert torch.allclose(pts[0, :, 0], torch.tensor([0.685, 0.895, 1.105, 1.315]), atol=1e-6)
@@ -111,12 +112,12 @@ def test_cell_size_and_up_axis():
     # same camera, cell 0.5 m: x = 2.1 -> i = 4; y = 0.315, 0.105, -0.105, -0.315 -> j = 0, 0, -1, -1
     pose = G.pose_from_xyz_theta(0.0, 0.0, 1.0, 0.0)
     depth = torch.full((1, 2, 4), 2.1)
-    keys, _ = G.GroundGrid(0.5, "z").pixel_cells(depth, strip_K()[None], pose[None])
-    assert torch.equal(G.decode_cell_keys(keys[0, 0]), torch.tensor([[4, 0], [4, 0], [4, -1], [4, -1]]))
+    keys, _ = cells_index.GroundGrid(0.5, "z").pixel_cells(depth, strip_K()[None], pose[None])
+    assert torch.equal(cells_index.decode_cell_keys(keys[0, 0]), torch.tensor([[4, 0], [4, 0], [4, -1], [4, -1]]))
     # y-up world: ground plane (x, z). Identity pose (OpenCV camera = world): x = X_cam, z = 2.1 -> i, j = floor(x/.2), 10
     eye = torch.eye(4)[None]
-    keys, _ = G.GroundGrid(0.2, "-y").pixel_cells(depth, strip_K()[None], eye)
-    assert torch.equal(G.decode_cell_keys(keys[0, 0]), torch.tensor([[-2, 10], [-1, 10], [0, 10], [1, 10]]))
+    keys, _ = cells_index.GroundGrid(0.2, "-y").pixel_cells(depth, strip_K()[None], eye)
+    assert torch.equal(cells_index.decode_cell_keys(keys[0, 0]), torch.tensor([[-2, 10], [-1, 10], [0, 10], [1, 10]]))
     assert G.parse_up_axis("-y") == (1, -1, (0, 2))
     with pytest.raises(ValueError):
         G.parse_up_axis("w")
@@ -128,12 +129,12 @@ def test_invalid_depth_is_no_return():
     assert G.valid_depth_mask(d, None).tolist() == [False, False, False, False, False, True, True, True]
     depth = torch.tensor([[[2.1, 0.0, float("nan"), 20.0], [2.1, -3.0, float("inf"), 2.1]]])
     pose = G.pose_from_xyz_theta(0.0, 0.0, 1.0, 0.0)
-    keys, valid = G.GroundGrid().pixel_cells(depth, strip_K()[None], pose[None], max_depth=10.0)
+    keys, valid = cells_index.GroundGrid().pixel_cells(depth, strip_K()[None], pose[None], max_depth=10.0)
     assert valid[0].tolist() == [[True, False, False, False], [True, False, False, True]]
     # a non-finite pose makes every pixel invalid
     bad = pose.clone()
     bad[0, 3] = float("nan")
-    _, valid = G.GroundGrid().pixel_cells(depth, strip_K()[None], bad[None], max_depth=10.0)
+    _, valid = cells_index.GroundGrid().pixel_cells(depth, strip_K()[None], bad[None], max_depth=10.0)
     assert not valid.any()
 
 
@@ -173,9 +174,9 @@ def test_sample_depth_nearest():
 # ---------------------------------------------------------------------------------------------- keys
 def test_cell_keys_roundtrip_and_order():
     cells = torch.tensor([[-5, 7], [-5, -7], [0, 0], [3, -1], [3, 2], [-(2**29), 2**29]])
-    keys = G.cell_keys(cells)
+    keys = cells_index.cell_keys(cells)
     assert (keys >= 0).all()
-    assert torch.equal(G.decode_cell_keys(keys), cells)
+    assert torch.equal(cells_index.decode_cell_keys(keys), cells)
     order = torch.argsort(keys)
     lex = sorted(range(len(cells)), key=lambda k: tuple(cells[k].tolist()))
     assert order.tolist() == lex
@@ -258,10 +259,10 @@ def test_backproject_then_project_returns_pixel(sample):
     assert torch.allclose(uv[..., 0], u, atol=1e-6) and torch.allclose(uv[..., 1], v, atol=1e-6)
     assert torch.allclose(z, d, rtol=1e-9, atol=1e-9)
     # the ground-plane cells from pixel_cells agree with flooring the back-projected points
-    keys, valid = G.GroundGrid(0.2, "z").pixel_cells(d[None], K[None], T[None])
+    keys, valid = cells_index.GroundGrid(0.2, "z").pixel_cells(d[None], K[None], T[None])
     assert valid.all()
     floor_cells = torch.floor(pts[..., :2] / 0.2).to(torch.int64)
-    mismatch = (G.decode_cell_keys(keys[0]) != floor_cells).any(dim=-1)
+    mismatch = (cells_index.decode_cell_keys(keys[0]) != floor_cells).any(dim=-1)
     # exact except for points within rounding distance of a cell boundary
     near = ((pts[..., :2] / 0.2) - torch.round(pts[..., :2] / 0.2)).abs().min(dim=-1).values < 1e-9
     assert not (mismatch & ~near).any()
@@ -284,7 +285,7 @@ def test_scaled_intrinsics_roundtrip(h, w, sh, sw):
 
 
 def test_cells_of_points_and_cell_centres():
-    grid = G.GroundGrid(0.2, "z")
+    grid = cells_index.GroundGrid(0.2, "z")
     cells, ok = grid.cells_of(torch.tensor([[0.31, -0.05, 7.0], [-0.2, 0.39, 0.0], [float("nan"), 0.0, 0.0]]))
     assert cells[:2].tolist() == [[1, -1], [-1, 1]] and ok.tolist() == [True, True, False]
     assert torch.allclose(grid.cell_centers(torch.tensor([[1, -1]])), torch.tensor([[0.3, -0.1]]))

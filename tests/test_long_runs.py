@@ -21,12 +21,12 @@ import torch
 from PIL import Image
 
 from detic_memory.data.format import load_json
-from detic_memory.data.streams import (BadFrame, RecordedStream, StreamFrame, intrinsics_problem, load_checked,
-                                      open_stream, pose_problem)
-from detic_memory.engine import load_config
-from detic_memory.engine.stream import RunStopped, read_checkpoint, run_stream as run_stream_api
+from detic_memory.data.streams import BadFrame, RecordedStream, StreamFrame, load_checked, open_stream
+from detic_memory.geometry import intrinsics_problem, pose_problem
+from detic_memory.config import load_config
+from detic_memory.runtime.stream_runner import RunStopped, read_checkpoint, run_stream as run_stream_api
 from detic_memory.modeling import build_model
-from detic_memory.predictor import EmbodiedPredictor
+from detic_memory.runtime.predictor import EmbodiedPredictor
 from helpers import REPO, load_tool
 
 make_synthetic = load_tool("make_synthetic")
@@ -270,6 +270,6 @@ def test_poses_and_intrinsics_a_frame_cannot_have():
     with pytest.raises(BadFrame, match=r"f: the image is \(4, 4\), not H x W x 3") as bad:
         load_checked(frame)
     assert bad.value.kind == "image_shape"
-    with pytest.raises(BadFrame, match="f: the intrinsics' focal lengths") as bad:
+    with pytest.raises(BadFrame, match="f: the intrinsics have focal lengths") as bad:
         load_checked(dataclasses.replace(frame, intrinsics=np.zeros((3, 3))))
     assert bad.value.kind == "bad_intrinsics"

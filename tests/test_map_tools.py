@@ -1,4 +1,4 @@
-"""The model-side glue of semantic maps (detic_memory/engine/maps.py) and tools/export_map.py, tools/query_memory.py
+"""The model-side glue of semantic maps (detic_memory/maps/memory_maps.py) and tools/export_map.py, tools/query_memory.py
 end to end on a memory file written by hand.
 
 The synthetic implicit-object config's model (built on CPU, no weights: only its memory module and its classifier's
@@ -15,10 +15,10 @@ import torch
 
 import helpers
 from detic_memory.data.classes import PAPER_15_CLASSES
-from detic_memory.engine import load_config
-from detic_memory.engine.maps import (export_memory_map, has_semantic_map, memory_semantic_map, model_vocabulary,
+from detic_memory.config import load_config
+from detic_memory.maps.memory_maps import (export_memory_map, has_semantic_map, memory_semantic_map, model_vocabulary,
                                       query_memory)
-from detic_memory.geometry import cell_keys
+from detic_memory.memory.grid import cell_keys
 from detic_memory.memory import ExplicitObjectMemory, ImplicitPixelMemory
 from detic_memory.modeling import MemoryStore, build_model
 from detic_memory.modeling.object_embeddings import text_embeddings

@@ -16,7 +16,8 @@ from detectron2.config import get_cfg
 
 from detic_memory import EmbodiedPredictor, add_detic_memory_config
 from detic_memory.config import check_memory_config
-from detic_memory.geometry import cell_keys, pose_from_xyz_theta
+from detic_memory.memory.grid import cell_keys
+from detic_memory.geometry import pose_from_xyz_theta
 from detic_memory.memory import (
     ExplicitObjectMemory, ImplicitObjectMemory, ImplicitPixelMemory, MemoryCapacityError, MemoryState,
     ObjectObservations,

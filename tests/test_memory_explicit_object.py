@@ -7,7 +7,8 @@ import math
 
 import torch
 
-from detic_memory.geometry import cell_keys, pose_from_xyz_theta
+from detic_memory.memory.grid import cell_keys
+from detic_memory.geometry import pose_from_xyz_theta
 from detic_memory.memory import ExplicitObjectMemory, ObjectObservations
 
 K1 = torch.tensor([[[10.0, 0.0, 1.5], [0.0, 10.0, 0.5], [0.0, 0.0, 1.0]]])

@@ -9,7 +9,8 @@ import math
 import pytest
 import torch
 
-from detic_memory.geometry import cell_keys, pose_from_xyz_theta
+from detic_memory.memory.grid import cell_keys
+from detic_memory.geometry import pose_from_xyz_theta
 from detic_memory.memory import ImplicitObjectMemory, MemoryState, ObjectObservations
 
 COL_CELL = {0: (10, 1), 1: (10, 0), 2: (10, -1), 3: (10, -2)}
@@ -107,7 +108,7 @@ def test_normalized_features_weigh_each_object_pixel_the_same():
     expected = (a / math.sqrt(6.0) + b / math.sqrt(29.0)) / 2
     torch.testing.assert_close(cell_value(mem, s, (10, 1))[1], expected)
     # the config key builds it
-    from detic_memory.engine import load_config
+    from detic_memory.config import load_config
     from detic_memory.modeling.memory_factory import build_memory
 
     cfg = load_config("configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml",

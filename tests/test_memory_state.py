@@ -4,7 +4,8 @@ import io
 import pytest
 import torch
 
-from detic_memory.geometry import cell_keys, pose_from_xyz_theta
+from detic_memory.memory.grid import cell_keys
+from detic_memory.geometry import pose_from_xyz_theta
 from detic_memory.memory import (
     ExplicitObjectMemory, ImplicitObjectMemory, ImplicitPixelMemory, MemoryCapacityError, MemoryState,
     ObjectObservations,

@@ -2,7 +2,7 @@
 and the index arithmetic that replaced host reads, against the straightforward computations."""
 import torch
 
-from detic_memory.geometry import counts_of, positions_of
+from detic_memory.memory.grid import counts_of, positions_of
 from detic_memory.memory import ImplicitObjectMemory, ObjectObservations
 from detic_memory.memory import box_write as box_write_module
 from detic_memory.memory.observations import one_per_box, one_per_box_mask

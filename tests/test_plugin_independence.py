@@ -45,7 +45,7 @@ for info in pkgutil.walk_packages(detic_memory.__path__, "detic_memory.", onerro
         failed[info.name] = repr(e)
 
 from detic_memory import build_model
-from detic_memory.engine import load_config
+from detic_memory.config import load_config
 from detic_memory.geometry import intrinsics_from_fov, pose_from_xyz_theta
 
 config_file, opts = sys.argv[1], sys.argv[2:]
@@ -80,7 +80,8 @@ def test_the_plugin_imports_and_detects_with_memory_without_the_benchmark():
     assert os.path.samefile(result["plugin"], os.path.join(REPO, "detic_memory", "__init__.py"))  # this checkout's
     # the walk found the plugin's packages and modules (a sample of each), and every one of them imported
     for name in ("detic_memory.memory.box_write", "detic_memory.modeling.memory_backbone", "detic_memory.engine.launch",
-                 "detic_memory.data.converters.paper_hdf5", "detic_memory.predictor", "detic_memory.visualization"):
+                 "detic_memory.runtime.stream_runner", "detic_memory.maps.files", "detic_memory.data.streams.rosbag",
+                 "detic_memory.data.converters.paper_hdf5", "detic_memory.runtime.predictor", "detic_memory.visualization"):
         assert name in result["submodules"], name
     assert result["failed"] == {}
     assert result["attempts"] == []  # no module tried to import the benchmark, not even inside a try

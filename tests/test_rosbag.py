@@ -1,4 +1,4 @@
-"""ROS bags as streams (detic_memory.data.rosbag through open_stream): bags written here with rosbags' own writers
+"""ROS bags as streams (detic_memory.data.streams.rosbag through open_stream): bags written here with rosbags' own writers
 (ROS 1, ROS 2 sqlite3, ROS 2 MCAP, a standalone .mcap) from a few hand-made frames: a wall at a known depth seen by
 a camera on a known path, the truth computed by hand."""
 import os
@@ -10,7 +10,7 @@ import pytest
 
 from detic_memory.data.converters.conventions import matrix_to_quat_xyzw
 from detic_memory.data.format import load_json
-from detic_memory.data.rosbag import BagError, BagStream, image_header
+from detic_memory.data.streams.rosbag import BagError, BagStream, image_header
 from detic_memory.data.streams import open_stream
 from helpers import REPO, load_tool
 

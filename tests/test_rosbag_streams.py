@@ -1,6 +1,6 @@
 """Robot recordings read as streams: the synthetic walk exported as a ROS 1 bag, a ROS 2 bag (sqlite3), an MCAP bag
 folder and a standalone MCAP file (embodied_bench/synthetic/export_rosbag.py), opened by open_stream (the ROS bag
-reader, detic_memory/data/rosbag.py) and run end to end by tools/run_stream.py.
+reader, detic_memory/data/streams/rosbag.py) and run end to end by tools/run_stream.py.
 
 What these tests take of the reader: ``open_stream(path, pose_topic=..., world_frame=...)`` opens a ``.bag`` file, a
 ROS 2 bag folder or a ``.mcap`` file; the stream has ``len()`` and iterates frames with ``.intrinsics`` (3 x 3),
@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import torch
 
-import detic_memory.data.rosbag  # noqa: F401  (the reader: these tests fail here, loudly, without it)
+import detic_memory.data.streams.rosbag  # noqa: F401  (the reader: these tests fail here, loudly, without it)
 from detic_memory.data.format import load_json, read_depth, read_rgb
 from detic_memory.data.streams import open_stream
 from embodied_bench.synthetic.export_rosbag import MAP_TO_ODOM, export_rosbag
@@ -94,7 +94,7 @@ def test_open_stream_reads_a_bag_as_the_walk_it_was(split, tmp_path, case):
 
 
 def test_ground_truth_without_stamps_is_refused_by_name(split, tmp_path):
-    from detic_memory.data.rosbag import BagError, ground_truth_file
+    from detic_memory.data.streams.rosbag import BagError, ground_truth_file
 
     bag = str(tmp_path / "walk.bag")
     export_rosbag(split[0], bag, "rosbag")

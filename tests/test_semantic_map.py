@@ -1,4 +1,4 @@
-"""Semantic maps of hand-written memories (detic_memory/semantic_map.py) and their files (map_export.py).
+"""Semantic maps of hand-written memories (detic_memory/maps/semantic_map.py) and their files (map_export.py).
 
 The memory (cell size 0.25 m, up axis z, D = 4; classes "chair" ~ e0, "mug" ~ e1, "plant" ~ e2):
 
@@ -23,10 +23,10 @@ import torch
 from PIL import Image
 from plyfile import PlyData
 
-from detic_memory.geometry import cell_keys
-from detic_memory.map_export import export_semantic_map, load_cells, map_yaml, occupancy_image, scale_bar_length
+from detic_memory.memory.grid import cell_keys
+from detic_memory.maps.files import export_semantic_map, load_cells, map_yaml, occupancy_image, scale_bar_length
 from detic_memory.memory import ExplicitObjectMemory, ImplicitObjectMemory, ImplicitPixelMemory
-from detic_memory.semantic_map import SemanticMap, build_semantic_map, check_memory_kind
+from detic_memory.maps.semantic_map import SemanticMap, build_semantic_map, cell_classes, check_memory_kind
 from detic_memory.visualization import PALETTE
 
 e = torch.eye(4)
@@ -269,7 +269,7 @@ def test_the_map_modules_import_no_detectron2():
 
     allowed = {"geometry", "io", "semantic_map", "visualization"}  # plugin modules free of Detectron2
     folder = os.path.dirname(detic_memory.__file__)
-    for module in ("semantic_map.py", "map_export.py"):
+    for module in ("maps/semantic_map.py", "maps/files.py"):
         tree = ast.parse(open(os.path.join(folder, module)).read())
         for node in ast.walk(tree):
             if isinstance(node, ast.Import):
@@ -278,3 +278,19 @@ def test_the_map_modules_import_no_detectron2():
                 assert (node.module or "").split(".")[0] != "detectron2", module
                 if node.level:
                     assert node.module in allowed, (module, node.module)
+
+
+def test_the_cells_drawn_while_a_stream_runs_take_the_maps_labels():
+    """One labelling: cell_classes (the video's panel, on the state's device) gives every cell of the state, in row
+    order, the label the semantic map gives it: by hand, (2, 3) and (3, 3) hold features nearest chair, (-1, -2)
+    one nearest mug; (1, 1) holds a zero feature and (0, 0), (3, 2) none: -1."""
+    _, st = implicit_state()
+    cells, labels = cell_classes(st, CLASSES)
+    drawn = dict(zip(map(tuple, cells.tolist()), labels.tolist()))
+    assert drawn == {(2, 3): 0, (3, 3): 0, (-1, -2): 1, (0, 0): -1, (1, 1): -1, (3, 2): -1}
+    assert drawn == by_cell(implicit_map(), implicit_map().labels)
+    mem, st = explicit_state()
+    own = mem.cell_labels(st)
+    cells, labels = cell_classes(st, CLASSES, cell_labels=own)
+    assert labels.tolist() == own.tolist()  # the explicit memory's own labels, as they are
+    assert dict(zip(map(tuple, cells.tolist()), labels.tolist())) == by_cell(explicit_map(), explicit_map().labels)

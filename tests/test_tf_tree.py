@@ -1,8 +1,8 @@
-"""The TF buffer (detic_memory.data.tf_tree): chains through the tree, interpolation, time limits, missing links."""
+"""The TF buffer (detic_memory.data.streams.tf_tree): chains through the tree, interpolation, time limits, missing links."""
 import numpy as np
 import pytest
 
-from detic_memory.data.tf_tree import TFError, TransformTree
+from detic_memory.data.streams.tf_tree import TFError, TransformTree
 
 S = 1_000_000_000  # ns per second
 T0 = 1_700_000_000 * S

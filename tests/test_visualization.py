@@ -2,28 +2,7 @@
 import numpy as np
 import torch
 
-from detic_memory.visualization import (FREE, PALETTE, UNSEEN, add_title, draw_boxes, draw_instances, legend,
-                                        memory_cell_classes, semantic_map_image)
-
-
-class FakeState:
-    """Three observed cells; the first holds a feature near class 2's text embedding, the second near class 0's,
-    the third was seen but holds no object."""
-
-    def cells(self):
-        return torch.tensor([[0, 0], [2, 1], [1, 0]])
-
-    def cell_values(self, normalise=True):
-        return torch.tensor([[0.1, 0.2, 3.0], [5.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
-
-
-def test_cells_take_the_class_of_the_nearest_text_embedding():
-    text = torch.eye(3) * 7.0  # not normalised: cosine similarity must not depend on the norms
-    cells, labels = memory_cell_classes(FakeState(), text)
-    assert cells.tolist() == [[0, 0], [2, 1], [1, 0]]
-    assert labels.tolist() == [2, 0, -1]
-    _, given = memory_cell_classes(FakeState(), text, cell_labels=torch.tensor([4, -1, 1]))
-    assert given.tolist() == [4, -1, 1]  # the explicit memory's own labels are used as they are
+from detic_memory.visualization import (FREE, PALETTE, UNSEEN, add_title, draw_boxes, draw_instances, legend, semantic_map_image)
 
 
 def test_semantic_map_is_top_down_with_x_right_and_y_up():

@@ -11,10 +11,11 @@ import torch.nn.functional as F
 import detic_memory.vocabulary as vocab
 from detic_memory import EmbodiedPredictor
 from detic_memory.data.format import load_json
-from detic_memory.engine import load_config
-from detic_memory.geometry import decode_cell_keys, pose_from_xyz_theta
+from detic_memory.config import load_config
+from detic_memory.memory.grid import decode_cell_keys
+from detic_memory.geometry import pose_from_xyz_theta
 from detic_memory.modeling.object_embeddings import text_embeddings
-from detic_memory.visualization import memory_cell_classes
+from detic_memory.maps.semantic_map import cell_classes
 from helpers import REPO, load_tool, write_tiny_clip
 
 SYNTHETIC = os.path.join(REPO, "configs", "synthetic")
@@ -172,7 +173,7 @@ def test_the_predictor_detects_the_new_vocabulary_and_its_memory_reads_over_it(t
     for key, value in written.items():
         assert torch.equal(state.state_dict()[key], value), key
     # ... it is read over the new words: each object cell's class is the nearest (cosine) of the three
-    cells, labels = memory_cell_classes(state, text_embeddings(p.model.roi_heads))
+    cells, labels = cell_classes(state, text_embeddings(p.model.roi_heads))
     n = state.num_cells
     rows = state.feature_index[:n].numpy()
     mean = np.zeros((n, 512))
@@ -281,7 +282,7 @@ def test_models_a_vocabulary_cannot_change_say_why():
 
 
 def test_a_vocabulary_that_names_every_class_of_the_ground_truth_is_scored_on_it(walk, tmp_path):
-    from detic_memory.engine.stream import _in_truth_classes
+    from detic_memory.runtime.stream_runner import _in_truth_classes
 
     # by hand: run classes [sofa, lamp, bed] onto ground-truth classes [bed, sofa]: lamp's detection is dropped
     frame = {"boxes": np.arange(12.0).reshape(3, 4), "scores": np.array([0.9, 0.8, 0.7]),

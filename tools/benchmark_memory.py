@@ -74,7 +74,7 @@ from detic_memory.modeling import embodied_detector  # noqa: E402
 from embodied_bench.provenance import git_commit  # noqa: E402
 from detic_memory.io import atomic_write_json as write_json  # noqa: E402
 from detic_memory.paths import PROJECT_ROOT  # noqa: E402
-from detic_memory.predictor import EmbodiedPredictor  # noqa: E402
+from detic_memory.runtime.predictor import EmbodiedPredictor  # noqa: E402
 
 H, W = 480, 640
 CAMERA_HEIGHT = 1.0
@@ -504,7 +504,7 @@ OPS_DESCRIPTION = (
 
 
 def ops_config(config_file, mask, opts=()):
-    from detic_memory.engine import load_config
+    from detic_memory.config import load_config
     from detic_memory.paths import resolve_project_path
 
     return load_config(resolve_project_path(config_file),

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Export a saved memory as maps for navigation and spatial queries: a ROS map_server occupancy grid (map.pgm +
 map.yaml), a picture (semantic_map.png), the cells with their class scores (cells.npz), the objects (objects.json)
-and a point cloud of the object cells (objects.ply). See detic_memory/map_export.py.
+and a point cloud of the object cells (objects.ply). See detic_memory/maps/files.py.
 
     python tools/export_map.py --config-file configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml \
         --memory output/stream/kitchen.pth --output output/maps/kitchen
@@ -29,7 +29,7 @@ def folder_name(stream_id) -> str:
 
 
 def main(argv=None):
-    from detic_memory.engine.maps import export_memory_map, load_memory_model, resolve_stream_id
+    from detic_memory.maps.memory_maps import export_memory_map, load_memory_model, resolve_stream_id
     from detic_memory.vocabulary import add_vocabulary_arguments, vocabulary_from_args
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

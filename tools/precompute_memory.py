@@ -29,8 +29,9 @@ from detectron2.utils import comm  # noqa: E402
 from detectron2.utils.logger import setup_logger  # noqa: E402
 from torch.multiprocessing.spawn import ProcessException  # noqa: E402
 
-from detic_memory.config import memory_enabled  # noqa: E402
-from detic_memory.engine import EmbodiedTrainer, launch, load_config, precompute_memory  # noqa: E402
+from detic_memory.modeling import memory_enabled  # noqa: E402
+from detic_memory.engine import EmbodiedTrainer, launch, precompute_memory  # noqa: E402
+from detic_memory.config import load_config  # noqa: E402
 from detic_memory.engine.precompute import shard_path  # noqa: E402
 
 

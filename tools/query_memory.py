@@ -54,7 +54,7 @@ def report(stream_id, query: str, result) -> str:
 
 
 def main(argv=None):
-    from detic_memory.engine.maps import load_memory_model, memory_semantic_map, resolve_stream_id
+    from detic_memory.maps.memory_maps import load_memory_model, memory_semantic_map, resolve_stream_id
     from detic_memory.vocabulary import add_vocabulary_arguments, vocabulary_from_args
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -39,7 +39,7 @@ transform, intrinsics that are not finite, input the predictor refuses) is skipp
 in summary.json's "skipped" (--on-bad-frame skip), or ends the run (stop: outputs so far written, exit code 1).
 With --autosave-every N, checkpoint/ holds the last save (checkpoint.pth, and frames.jsonl: the frames' results so far);
 SIGINT / SIGTERM save and exit 128 + the signal's number; --resume OUT goes on after the last save, the video of the
-rest in run_resumed_at_<frames done>.mp4 (see detic_memory/engine/stream.py). A run stopped at a bad frame goes on
+rest in run_resumed_at_<frames done>.mp4 (see detic_memory/runtime/stream_runner.py). A run stopped at a bad frame goes on
 from that frame, stopping there again unless it was repaired.
 """
 import argparse
@@ -54,11 +54,11 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from detic_memory.data.streams import BadFrame, load_checked, open_stream  # noqa: E402
-from detic_memory.engine import load_config  # noqa: E402
-from detic_memory.engine.stream import ON_BAD_FRAME, RunStopped, read_checkpoint, run_stream  # noqa: E402
+from detic_memory.config import load_config  # noqa: E402
+from detic_memory.runtime.stream_runner import ON_BAD_FRAME, RunStopped, read_checkpoint, run_stream  # noqa: E402
 from detic_memory.io import atomic_write_json  # noqa: E402
-from detic_memory.config import memory_enabled  # noqa: E402
-from detic_memory.predictor import BasePredictor, EmbodiedPredictor  # noqa: E402
+from detic_memory.modeling import memory_enabled  # noqa: E402
+from detic_memory.runtime.predictor import BasePredictor, EmbodiedPredictor  # noqa: E402
 from detic_memory.vocabulary import add_vocabulary_arguments, vocabulary_from_args, vocabulary_requested  # noqa: E402
 
 

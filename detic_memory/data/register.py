@@ -13,15 +13,15 @@ from typing import Any, Dict, List, Optional
 from detectron2.data import DatasetCatalog, MetadataCatalog
 from detectron2.structures import BoxMode
 
+from ..evaluation.embodied_ap50 import EVALUATOR_TYPE
 from .classes import PAPER_15_CLASSES, embedding_metadata
 from .format import IMAGE_EXTRA_KEYS, load_json
 
 __all__ = ["load_embodied_json", "register_embodied_dataset", "register_all_embodied_synthetic",
            "register_all_embodied_mp3d",
-           "EVALUATOR_TYPE", "SYNTHETIC_SPLITS", "episode_sort_key"]
+           "SYNTHETIC_SPLITS", "episode_sort_key"]
 
 logger = logging.getLogger(__name__)
-EVALUATOR_TYPE = "embodied_ap50"
 SYNTHETIC_SPLITS = ("train", "val", "test", "ood")
 
 

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch.utils.data import Sampler
 
-from .config import MEMORY_PROTOCOLS
+from ..config import MEMORY_PROTOCOLS
 from .register import episode_sort_key
 
 __all__ = [

@@ -18,22 +18,27 @@ seconds trained so far). Both are removed when the training finishes.
 
 A training is resumable (:func:`resumable`) when nothing outside these states changes between steps: one process,
 the data loaded in it (``DATALOADER.NUM_WORKERS`` 0: workers' seeds would differ) by the episode sampler, and no
-memory written in training (``MODEL.MEMORY.WRITE_IN_TRAINING``, MAMBA's banks), whose contents no checkpoint holds.
+memory written in training (MAMBA's banks, or another package's keys: :func:`register_resume_check`), whose contents
+no checkpoint holds.
 """
 import hashlib
 import json
 import os
 import random
 import time
-from typing import Dict, Optional
+from typing import Callable, Dict, List, Optional
 
 import numpy as np
 import torch
 from detectron2.engine import HookBase
+from detectron2.utils import comm
 
+from ..config import MAMBA_TYPES
+from ..data.samplers import EpisodeBatchSampler
 from ..io import atomic_write, atomic_write_json
+from ..modeling import memory_enabled
 
-__all__ = ["ExactResumeHook", "resumable", "resume_point", "resume_training", "rng_states", "set_rng_states",
+__all__ = ["ExactResumeHook", "register_resume_check", "resumable", "resume_point", "resume_training", "rng_states", "set_rng_states",
            "RESUME_FILE"]
 
 RESUME_FILE = "resume.json"
@@ -69,29 +74,37 @@ def set_rng_states(states: Dict) -> None:
         torch.cuda.set_rng_state_all(states["cuda"])
 
 
+_RESUME_CHECKS: List[Callable] = []
+
+
+def register_resume_check(check: Callable) -> Callable:
+    """Add ``check`` (``cfg -> None``, or why the training of ``cfg`` cannot be resumed exactly) to those
+    :func:`resumable` asks: a package whose config keys make a training keep state that no checkpoint holds (e.g. a
+    memory written in training) registers one. Returns ``check``; registering it again changes nothing."""
+    if check not in _RESUME_CHECKS:
+        _RESUME_CHECKS.append(check)
+    return check
+
+
 def resumable(cfg) -> Optional[str]:
-    """None when ``cfg``'s training can be resumed exactly, else why not (for the log)."""
-    from ..config import MAMBA_TYPES, memory_enabled
-
-    from detectron2.utils import comm
-
+    """None when ``cfg``'s training can be resumed exactly, else why not (for the log): one process without
+    data-loading workers, no MAMBA banks, and every check of :func:`register_resume_check` passing."""
     if comm.get_world_size() > 1:
         return f"a distributed run of {comm.get_world_size()} workers (each worker's generators are not saved)"
     if int(cfg.DATALOADER.NUM_WORKERS) != 0:
         return f"DATALOADER.NUM_WORKERS is {cfg.DATALOADER.NUM_WORKERS} (the workers' seeds are not restored)"
     memory = cfg.MODEL.get("MEMORY")
-    if memory is not None and memory_enabled(cfg):
-        if memory.get("WRITE_IN_TRAINING", False):
-            return "MODEL.MEMORY.WRITE_IN_TRAINING writes a memory that no checkpoint holds"
-        if memory.get("TYPE") in MAMBA_TYPES:
-            return "MAMBA's banks are filled in training and no checkpoint holds them"
+    if memory is not None and memory_enabled(cfg) and memory.get("TYPE") in MAMBA_TYPES:
+        return "MAMBA's banks are filled in training and no checkpoint holds them"
+    for check in _RESUME_CHECKS:
+        why_not = check(cfg)
+        if why_not:
+            return why_not
     return None
 
 
 def _episode_sampler(trainer):
     """The trainer's episode sampler, or None (another loader)."""
-    from ..data.samplers import EpisodeBatchSampler
-
     inner = getattr(trainer, "_trainer", trainer)
     loader = getattr(inner, "data_loader", None)
     sampler = getattr(loader, "batch_sampler", None)

@@ -16,9 +16,9 @@ has no AP50, and episodes after the last stage count only towards the overall AP
 """
 from detectron2.data import MetadataCatalog
 
-from ..data.register import EVALUATOR_TYPE
 from .embodied_ap50 import (
     DEFAULT_STAGES,
+    EVALUATOR_TYPE,
     EmbodiedAP50Evaluator,
     evaluate_ap50,
     format_ap50_table,
@@ -28,6 +28,7 @@ from .embodied_ap50 import (
 
 __all__ = [
     "DEFAULT_STAGES",
+    "EVALUATOR_TYPE",
     "EmbodiedAP50Evaluator",
     "build_embodied_evaluator",
     "evaluate_ap50",

@@ -28,15 +28,16 @@ from detectron2.evaluation import DatasetEvaluator
 from detectron2.structures import BoxMode
 from detectron2.utils import comm
 
+from ..config import DEFAULT_STAGES
 from ..io import atomic_write, file_lock
 
-__all__ = ["DEFAULT_STAGES", "normalize_stages", "evaluate_ap50", "format_ap50_table", "write_results_json",
+__all__ = ["DEFAULT_STAGES", "EVALUATOR_TYPE", "normalize_stages", "evaluate_ap50", "format_ap50_table", "write_results_json",
            "EmbodiedAP50Evaluator"]
 
 logger = logging.getLogger(__name__)
 
-# Stages of the memory's life, as inclusive ranges of 1-based episode numbers.
-DEFAULT_STAGES = ((1, 10), (11, 25), (26, 50), (51, 100))
+# The datasets' metadata ``evaluator_type`` that this evaluator scores (detic_memory.data.register sets it).
+EVALUATOR_TYPE = "embodied_ap50"
 
 Stage = Tuple[int, int]
 
@@ -218,7 +219,7 @@ class EmbodiedAP50Evaluator(DatasetEvaluator):
         dataset_name: a dataset registered in ``DatasetCatalog`` (ground truth) and ``MetadataCatalog``
             (``thing_classes``).
         output_dir: if set, the result is merged into ``<output_dir>/results.json`` (:func:`write_results_json`).
-        stages: inclusive ranges of episode numbers (:data:`DEFAULT_STAGES`).
+        stages: inclusive ranges of episode numbers (:data:`~detic_memory.config.DEFAULT_STAGES`).
         protocol: the memory protocol of the walk, recorded in results.json.
         distributed: gather predictions from all workers; the main process evaluates, the others return ``{}``.
     """

@@ -6,7 +6,7 @@ from typing import List, Optional, Sequence, Tuple
 import torch
 from torch import Tensor, nn
 
-from ..geometry import GroundGrid, PixelCells
+from .grid import GroundGrid, PixelCells
 from .state import ON_FULL_MODES, MemoryState
 
 __all__ = ["SpatialMemory", "DEFAULT_MAX_CELLS", "DEFAULT_EVICT_FRACTION"]

@@ -39,7 +39,7 @@ from typing import Optional, Tuple, Union
 import torch
 from torch import Tensor
 
-from ..geometry import counts_of, positions_of
+from .grid import counts_of, positions_of
 from .observations import _bin_holding, box_spans, kth_smallest_per_group
 
 __all__ = ["ALGORITHM", "AUTO_CHOICE_ON", "algorithm", "box_median_depths_on_grid", "band_limits", "box_cell_counts",

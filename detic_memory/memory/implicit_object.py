@@ -7,7 +7,7 @@ from typing import List, Optional, Sequence
 import torch
 from torch import Tensor
 
-from ..geometry import positions_of
+from .grid import positions_of
 from .base import DEFAULT_EVICT_FRACTION, DEFAULT_MAX_CELLS, SpatialMemory
 from . import box_write
 from .box_write import box_cell_counts, box_cell_counts_dense

@@ -6,7 +6,7 @@ from typing import Optional, Sequence
 import torch
 from torch import Tensor, nn
 
-from ..geometry import counts_of
+from .grid import counts_of
 from .base import DEFAULT_EVICT_FRACTION, DEFAULT_MAX_CELLS, SpatialMemory
 from .state import MemoryState
 

@@ -7,7 +7,7 @@ from typing import Optional, Tuple
 import torch
 from torch import Tensor
 
-from ..geometry import counts_of
+from .grid import counts_of
 
 __all__ = ["ObjectObservations", "object_pixel_mask", "object_pixel_weights", "object_pixels", "one_per_box",
            "one_per_box_mask",

@@ -3,7 +3,7 @@
 Storage is proportional to the observed area, not to a bounding square of the path:
 
 * a **cell table** with one row per observed cell: ``keys`` (int64 cell key, see
-  :func:`detic_memory.geometry.cell_keys`), ``counts`` (the view count V, int64), ``feature_index`` (row in the
+  :func:`detic_memory.memory.grid.cell_keys`), ``counts`` (the view count V, int64), ``feature_index`` (row in the
   feature table, or -1 when nothing was ever written to the cell) and ``last_seen`` (int64, the value of the state's
   frame counter ``frame`` at the last frame that viewed the cell; 0 for a cell no frame has viewed);
 * a **feature table** ``features`` (rows x feature_dim) holding M (object memories: only for cells where an
@@ -508,7 +508,7 @@ class MemoryState:
     # ------------------------------------------------------------------------------------------------ views
     def cells(self) -> Tensor:
         """(num_cells, 2) int64 cell coordinates, in row order."""
-        from ..geometry import decode_cell_keys
+        from .grid import decode_cell_keys
 
         return decode_cell_keys(self.keys[: self.num_cells])
 

@@ -7,8 +7,8 @@ from typing import Optional
 from detectron2.modeling import META_ARCH_REGISTRY
 from detectron2.modeling import build_model as build_base_model
 
-from ..config import is_embodied_meta_architecture, memory_enabled, memory_weight
-from .embodied_detector import EmbodiedDetector
+from ..config import memory_weight
+from .embodied_detector import EmbodiedDetector, is_embodied_meta_architecture, memory_enabled
 
 __all__ = ["build_model"]
 
@@ -18,7 +18,7 @@ logger = logging.getLogger(__name__)
 def build_model(cfg, embodied: Optional[type] = None):
     """Build the model of ``cfg``.
 
-    Memory off (:func:`~detic_memory.config.memory_enabled`): exactly Detectron2's ``build_model(cfg)``.
+    Memory off (:func:`~detic_memory.modeling.embodied_detector.memory_enabled`): exactly Detectron2's ``build_model(cfg)``.
     Memory on (``MODEL.META_ARCHITECTURE EmbodiedDetector``, or the tools' shorthand ``MODEL.MEMORY.ENABLED True``):
     the config's base meta-architecture made embodied
     (:class:`~detic_memory.modeling.embodied_detector.EmbodiedDetector`): its backbone is wrapped by a

@@ -45,7 +45,7 @@ from detectron2.modeling import META_ARCH_REGISTRY
 from detectron2.modeling.meta_arch import GeneralizedRCNN
 from detectron2.structures import Instances
 
-from ..config import MAMBA_TYPES, NOISE_KEYS, base_meta_architecture, check_memory_config, memory_weight
+from ..config import MAMBA_TYPES, NOISE_KEYS, check_memory_config, memory_weight
 from ..geometry import perturb_depth_and_pose
 from .mamba_hooks import box_head_output
 from .memory_backbone import MemoryBackbone, MemoryContext, resolve_memory_levels
@@ -54,7 +54,8 @@ from .memory_store import MemoryStore
 from .memory_writers import build_memory_writer
 from .object_embeddings import ScoredBoxFeatures, compute_object_embeddings, object_embedding_dim, text_embeddings
 
-__all__ = ["EmbodiedDetector", "embodied_class", "GEOMETRY_KEYS", "check_geometry", "describe_input"]
+__all__ = ["EmbodiedDetector", "embodied_class", "GEOMETRY_KEYS", "check_geometry", "describe_input",
+           "EMBODIED_META_ARCHITECTURE", "is_embodied_meta_architecture", "memory_enabled", "base_meta_architecture"]
 
 logger = logging.getLogger(__name__)
 
@@ -314,3 +315,42 @@ def embodied_class(meta_arch: type, embodied: type = None) -> type:
         )
     return _CLASSES[key]
 
+
+# ----------------------------------------------------------------------------------------------------------------
+# Which configs build an embodied model
+
+EMBODIED_META_ARCHITECTURE = "EmbodiedDetector"
+
+
+def is_embodied_meta_architecture(name: str) -> bool:
+    """Whether ``name`` is ``EmbodiedDetector`` or another registered subclass of it (e.g. a benchmark's)."""
+    if name == EMBODIED_META_ARCHITECTURE:
+        return True
+    registered = META_ARCH_REGISTRY.get(name) if name in META_ARCH_REGISTRY else None
+    return isinstance(registered, type) and issubclass(registered, EmbodiedDetector)
+
+
+def memory_enabled(cfg) -> bool:
+    """True when ``cfg`` builds a model with memory: ``MODEL.META_ARCHITECTURE EmbodiedDetector`` (or a registered
+    subclass of it), or the tools' shorthand ``MODEL.MEMORY.ENABLED True``."""
+    if is_embodied_meta_architecture(cfg.MODEL.META_ARCHITECTURE):
+        return True
+    return "MEMORY" in cfg.MODEL and bool(cfg.MODEL.MEMORY.ENABLED)
+
+
+def base_meta_architecture(cfg) -> str:
+    """The name of the meta-architecture an embodied model of ``cfg`` wraps."""
+    if not is_embodied_meta_architecture(cfg.MODEL.META_ARCHITECTURE):
+        return cfg.MODEL.META_ARCHITECTURE
+    if "MEMORY" not in cfg.MODEL:
+        raise KeyError(
+            f"MODEL.META_ARCHITECTURE={cfg.MODEL.META_ARCHITECTURE!r} needs detic_memory's config keys: call "
+            "detic_memory.add_detic_memory_config(cfg) before merging the config file"
+        )
+    name = cfg.MODEL.MEMORY.BASE_META_ARCHITECTURE
+    if not name or is_embodied_meta_architecture(name):
+        raise ValueError(
+            f"MODEL.MEMORY.BASE_META_ARCHITECTURE={name!r}: name the meta-architecture that EmbodiedDetector makes "
+            "embodied, e.g. 'GeneralizedRCNN' or Detic's 'CustomRCNN'"
+        )
+    return name

@@ -26,7 +26,8 @@ own ``EmbodiedDetector`` does not know them.
                                      an object was written there in at least this fraction of its views (0: off)
 """
 from detic_memory.config import MAMBA_TYPES
-from detic_memory.engine import load_config as load_plugin_config
+from detic_memory.config import load_config as load_plugin_config
+from detic_memory.engine.resume import register_resume_check
 
 __all__ = ["add_benchmark_config", "check_benchmark_config", "load_config", "ORACLE_WRITES", "WRITTEN_FEATURES",
            "BOX_FEATURE_WRITES"]
@@ -51,8 +52,17 @@ def add_benchmark_config(cfg):
     return cfg
 
 
+@register_resume_check
+def _written_in_training(cfg):
+    """Why a training with ``WRITE_IN_TRAINING`` cannot be resumed exactly (for the plugin's ``resumable``)."""
+    memory = cfg.MODEL.get("MEMORY")
+    if memory is not None and memory.get("WRITE_IN_TRAINING", False):
+        return "MODEL.MEMORY.WRITE_IN_TRAINING writes a memory that no checkpoint holds"
+    return None
+
+
 def load_config(config_file: str = "", opts=(), freeze: bool = True):
-    """The plugin's :func:`detic_memory.engine.load_config` with the research switches added."""
+    """The plugin's :func:`detic_memory.config.load_config` with the research switches added."""
     return load_plugin_config(config_file, opts, freeze=freeze, add_keys=(add_benchmark_config,))
 
 

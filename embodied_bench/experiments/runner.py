@@ -41,7 +41,8 @@ from detectron2.data import DatasetCatalog, MetadataCatalog
 
 from detic_memory.data import register_all_embodied_synthetic
 from ..synthetic.generate import generate_split_cached
-from detic_memory.config import MAMBA_TYPES, NOISE_KEYS, is_embodied_meta_architecture
+from detic_memory.config import MAMBA_TYPES, NOISE_KEYS
+from detic_memory.modeling import is_embodied_meta_architecture
 from detic_memory.engine import read_eval_records, train_in_process
 from detic_memory.engine.precompute import merge_memory_shards
 from detic_memory.engine.resume import config_digest, resume_point

@@ -16,9 +16,9 @@ import time
 from typing import Dict, List, Optional
 
 from detic_memory.data.streams import open_stream
-from detic_memory.engine.stream import run_stream
+from detic_memory.runtime.stream_runner import run_stream
 from detic_memory.io import atomic_write_json
-from detic_memory.predictor import BasePredictor, EmbodiedPredictor
+from detic_memory.runtime.predictor import BasePredictor, EmbodiedPredictor
 from ..synthetic.visits import render_visits
 from .report import summarize
 from ..provenance import git_commit

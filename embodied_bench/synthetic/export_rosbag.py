@@ -49,7 +49,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from detic_memory.data.converters.conventions import matrix_to_quat_xyzw
 from detic_memory.data.format import EmbodiedCocoWriter, load_json, read_depth, read_rgb
-from detic_memory.data.rosbag import ground_truth_file
+from detic_memory.data.streams.rosbag import ground_truth_file
 
 from .export_tum import scene_frames
 
@@ -96,7 +96,7 @@ DEFAULT_START = 1_700_000_000.0  # seconds; ROS time 0 means "latest" to a TF lo
 
 def ground_truth_path(output: str) -> str:
     """Where :func:`export_rosbag` writes the ground truth of the bag ``output``: where the plugin's reader looks for
-    it (:func:`detic_memory.data.rosbag.ground_truth_file`)."""
+    it (:func:`detic_memory.data.streams.rosbag.ground_truth_file`)."""
     return ground_truth_file(output)
 
 

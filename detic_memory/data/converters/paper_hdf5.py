@@ -80,7 +80,9 @@ def read_episode_file(path: str) -> Dict[str, np.ndarray]:
     return data
 
 
-def _scene_and_episode(path: str, scene_from: str):
+def scene_and_episode(path: str, scene_from: str):
+    """(scene id, episode id) of the episode file ``path``: its folder and stem (``parent``), or ``<scene>_<episode>``
+    of its stem (``stem``)."""
     stem = os.path.splitext(os.path.basename(path))[0]
     if scene_from == "parent":
         return os.path.basename(os.path.dirname(os.path.abspath(path))), stem
@@ -153,7 +155,7 @@ def convert_paper_hdf5(files: Iterable[str], output_dir: str, classes: Sequence[
         it = tqdm(files, desc="episodes")
     skipped = 0
     for path in it:
-        scene_id, episode_id = _scene_and_episode(path, scene_from)
+        scene_id, episode_id = scene_and_episode(path, scene_from)
         ep = read_episode_file(path)
         rgb, depth = ep["rgb"], ep["depth"]
         F, H, W = rgb.shape[:3]

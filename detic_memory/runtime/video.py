@@ -1,5 +1,5 @@
 """The video of a stream run (``run.mp4``, or ``run.gif`` where no MP4 encoder works): each frame's overlay beside
-the memory map as it grows (:func:`~detic_memory.engine.stream.run_stream`)."""
+the memory map as it grows (:func:`~detic_memory.runtime.stream_runner.run_stream`)."""
 import os
 from typing import List, Optional
 

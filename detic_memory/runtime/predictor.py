@@ -31,11 +31,10 @@ from detectron2.checkpoint import DetectionCheckpointer
 from detectron2.data import transforms as T
 from detectron2.structures import Boxes, Instances
 
-from .config import memory_enabled
-from .data.transforms import transform_depth, transform_intrinsics
-from .modeling import build_model
-from .modeling.precision import autocast_dtype, inference_autocast
-from .vocabulary import DETIC_PROMPT, Vocabulary, encode_vocabulary, set_model_vocabulary, vocabulary_from_file
+from ..data.transforms import transform_depth, transform_intrinsics
+from ..modeling import build_model, memory_enabled
+from ..modeling.precision import autocast_dtype, inference_autocast
+from ..vocabulary import DETIC_PROMPT, Vocabulary, encode_vocabulary, set_model_vocabulary, vocabulary_from_file
 
 __all__ = ["EmbodiedPredictor", "BasePredictor"]
 

@@ -1,277 +1,40 @@
-"""Projective geometry between RGB-D frames and a ground-plane grid (paper Eq. 5), in plain PyTorch.
+"""The memory's index of the ground-plane grid, in plain PyTorch (no Detectron2 import): the cells' int64 keys, the
+grid (:class:`GroundGrid`), the cells of every pixel of a batch of maps (:class:`PixelCells`) and of one frame
+(:class:`FrameCells`), and counters that know their sizes on the host.
 
-Conventions (fixed for the whole project):
-
-* **Camera frame**: OpenCV -- x right, y down, z forward (along the optical axis).
-* **Pose**: a 4x4 *camera-to-world* matrix ``T``: ``X_world = R @ X_cam + t``.  (The paper's Eq. 5 writes
-  ``R^-1`` because there ``R`` is the world-to-camera extrinsic rotation; ours is its inverse.)
-* **World frame**: gravity aligned.  The ground plane is the plane normal to the *up axis* (default ``"z"``:
-  world z up, ground plane = (x, y)).  Supported up axes: ``"x"``, ``"y"``, ``"z"``, optionally signed
-  (``"-y"``, ``"+z"``).  The ground-plane coordinates of a point are its two non-up coordinates in
-  increasing axis order (up z -> (x, y), up y -> (x, z), up x -> (y, z)); the sign of the up axis only
-  changes the sign of :func:`height`, never which cell a point falls in.
-* **Pixels**: ``u`` = column, ``v`` = row, pixel *centres* at integer coordinates.  Pixel ``(u, v)`` is
-  back-projected along ``K^-1 [u, v, 1]^T``; image pixel ``u`` covers ``[u - 0.5, u + 0.5]``, so a W-pixel
-  image spans ``[-0.5, W - 0.5]``.
-* **Depth**: metres, z-depth along the optical axis (not ray length).  *Invalid* depth -- 0, negative, NaN,
-  +-inf, or greater than ``max_depth`` -- is "no return": such pixels write nothing, read nothing and count no
-  view.  Frames with a non-finite pose or intrinsics, and pixels whose ground position is not finite or out of
-  the key range, are treated the same way.
 * **Grid**: square cells of side ``cell_size`` metres; a ground-plane point ``(a, b)`` lies in cell
   ``(floor(a / cell_size), floor(b / cell_size))``.  Each cell has a stable int64 *key*
-  (see :func:`cell_keys`); keys sort lexicographically by cell coordinates.
-
-Nothing in this module imports Detectron2.
+  (see :func:`cell_keys`); keys sort lexicographically by cell coordinates.  Frames with a non-finite pose or
+  intrinsics, and pixels whose ground position is not finite or out of the key range, have no return.
 """
 from __future__ import annotations
 
 import functools
 import math
 from dataclasses import dataclass
-from typing import NamedTuple, Optional, Sequence, Tuple, Union
+from typing import NamedTuple, Optional, Sequence, Tuple
 
 import torch
 from torch import Tensor
+
+from ..geometry import nearest_source_index, parse_up_axis, sample_depth_nearest, scale_intrinsics
 
 __all__ = [
     "GroundGrid",
     "PixelCells",
     "FrameCells",
-    "parse_up_axis",
-    "valid_depth_mask",
-    "scale_intrinsics",
-    "nearest_source_index",
-    "intrinsics_from_fov",
-    "rescale_intrinsics",
-    "pixel_grid",
-    "backproject_depth",
-    "project_points",
-    "transform_points",
-    "sample_depth_nearest",
-    "height",
     "cell_keys",
     "decode_cell_keys",
+    "positions_of",
+    "counts_of",
     "KEY_OFFSET",
     "MAX_CELL_COORD",
-    "pose_from_xyz_theta",
-    "quaternion_xyzw_to_matrix",
-    "habitat_to_opencv_pose",
-    "rotation_about_axis",
-    "perturb_depth_and_pose",
-    "HABITAT_WORLD_TO_Z_UP",
-    "OPENGL_TO_OPENCV_CAMERA",
 ]
 
 # Cell coordinates must satisfy |i|, |j| < MAX_CELL_COORD (2^30 cells = 214,748 km at 0.2 m).
 KEY_OFFSET = 1 << 30
 MAX_CELL_COORD = 1 << 30
 _KEY_SHIFT = 1 << 31
-
-
-def parse_up_axis(up_axis: str) -> Tuple[int, int, Tuple[int, int]]:
-    """Parse ``"z"``, ``"-y"``, ``"+x"``... into ``(up_index, sign, (ground_axis_0, ground_axis_1))``."""
-    s = str(up_axis).strip().lower()
-    sign = 1
-    if s[:1] in "+-" and len(s) == 2:
-        sign = -1 if s[0] == "-" else 1
-        s = s[1:]
-    if s not in ("x", "y", "z"):
-        raise ValueError(f"up_axis must be one of 'x', 'y', 'z' (optionally signed, e.g. '-y'); got {up_axis!r}")
-    up = "xyz".index(s)
-    ground = tuple(a for a in range(3) if a != up)
-    return up, sign, ground  # type: ignore[return-value]
-
-
-def valid_depth_mask(depth: Tensor, max_depth: Optional[float] = None) -> Tensor:
-    """True where depth is a return: finite, > 0 and (if ``max_depth`` is given) <= ``max_depth``."""
-    valid = torch.isfinite(depth) & (depth > 0)
-    if max_depth is not None and math.isfinite(max_depth):
-        valid &= depth <= max_depth
-    return valid
-
-
-def rescale_intrinsics(intrinsics: Tensor, sx: float, sy: float) -> Tensor:
-    """Intrinsics of an image resampled by factors ``(sx, sy)`` over the same field of view.
-
-    With pixel centres at integer coordinates, pixel centre ``u`` lies at ``u + 0.5`` from the image's corner;
-    resampling scales that distance, ``u' + 0.5 = sx (u + 0.5)``.  Hence::
-
-        fx' = sx fx,   cx' = sx (cx + 0.5) - 0.5
-        fy' = sy fy,   cy' = sy (cy + 0.5) - 0.5     (skew scaled by sx)
-
-    The one rule for every resize: the mappers' (:func:`detic_memory.data.transforms.resize_intrinsics`) and the
-    reads' (:func:`scale_intrinsics`).  Works on (3, 3) or (..., 3, 3) tensors; returns a new tensor.
-    """
-    K = intrinsics.clone()
-    K[..., 0, 0] = intrinsics[..., 0, 0] * sx
-    K[..., 0, 1] = intrinsics[..., 0, 1] * sx
-    K[..., 0, 2] = (intrinsics[..., 0, 2] + 0.5) * sx - 0.5
-    K[..., 1, 1] = intrinsics[..., 1, 1] * sy
-    K[..., 1, 2] = (intrinsics[..., 1, 2] + 0.5) * sy - 0.5
-    return K
-
-
-def scale_intrinsics(intrinsics: Tensor, image_size: Sequence[int], size: Sequence[int]) -> Tensor:
-    """Intrinsics of an image of size ``image_size = (H, W)`` resampled to a map of size ``size = (h, w)``.
-
-    The resampled map covers the same field of view (image extent ``[-0.5, W - 0.5]`` maps onto
-    ``[-0.5, w - 0.5]``), so feature pixel ``u'`` is centred at image coordinate ``u = (u' + 0.5) * W / w - 0.5``:
-    :func:`rescale_intrinsics` with ``sx = w / W`` and ``sy = h / H``.  Works on (3, 3) or (..., 3, 3) tensors.
-    """
-    H, W = int(image_size[0]), int(image_size[1])
-    h, w = int(size[0]), int(size[1])
-    if (h, w) == (H, W):
-        return intrinsics
-    return rescale_intrinsics(intrinsics, w / W, h / H)
-
-
-def subsample_pixels(depth: Tensor, intrinsics: Tensor, stride: int) -> Tuple[Tensor, Tensor]:
-    """Every ``stride``-th pixel of a depth image, as an image of its own, and its intrinsics.
-
-    Pixel ``(u', v')`` of the result is pixel ``(s u' + o, s v' + o)`` of ``depth`` (``o = s // 2``: the middle
-    pixel of each s x s block), so ``u' = (u - o) / s``::
-
-        K' = [[1/s, 0, -o/s], [0, 1/s, -o/s], [0, 0, 1]] @ K
-
-    ``depth`` (..., H, W) gives (..., ceil((H - o) / s), ceil((W - o) / s)); ``intrinsics`` (..., 3, 3). Each kept
-    pixel back-projects exactly where it did in the full image. ``stride`` 1 returns the inputs."""
-    stride = int(stride)
-    if stride < 1:
-        raise ValueError(f"stride must be >= 1, got {stride}")
-    if stride == 1:
-        return depth, intrinsics
-    o = stride // 2
-    S = torch.tensor([[1.0 / stride, 0.0, -o / stride], [0.0, 1.0 / stride, -o / stride], [0.0, 0.0, 1.0]],
-                     dtype=torch.float64, device=intrinsics.device)
-    K = (S @ intrinsics.to(torch.float64)).to(intrinsics.dtype)
-    return depth[..., o::stride, o::stride], K
-
-
-def intrinsics_from_fov(hfov_deg: float, width: int, height: int, dtype=torch.float32, device=None) -> Tensor:
-    """Square-pixel pinhole intrinsics from a horizontal field of view (Habitat's sensor model).
-
-    ``fx = fy = (W / 2) / tan(hfov / 2)``, principal point at the image centre ``((W - 1) / 2, (H - 1) / 2)``
-    under the integer-pixel-centre convention.
-    """
-    f = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
-    return torch.tensor(
-        [[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]], dtype=dtype, device=device
-    )
-
-
-def pixel_grid(h: int, w: int, device=None, dtype=torch.float32) -> Tuple[Tensor, Tensor]:
-    """Pixel-centre coordinates ``(u, v)`` of an ``h x w`` map, each of shape (h, w): u = column, v = row."""
-    v, u = torch.meshgrid(
-        torch.arange(h, device=device, dtype=dtype), torch.arange(w, device=device, dtype=dtype), indexing="ij"
-    )
-    return u, v
-
-
-def _as_batch(t: Tensor, ndim: int) -> Tuple[Tensor, bool]:
-    if t.dim() == ndim:
-        return t.unsqueeze(0), True
-    return t, False
-
-
-def backproject_depth(depth: Tensor, intrinsics: Tensor, pose: Optional[Tensor] = None) -> Tensor:
-    """Eq. 5: 3-D points of every pixel, ``X = R (d K^-1 [u v 1]^T) + t``.
-
-    Args:
-        depth: (H, W) or (B, H, W) z-depth in metres.
-        intrinsics: (3, 3) or (B, 3, 3) for this (H, W) map.
-        pose: (4, 4) or (B, 4, 4) camera-to-world; ``None`` returns camera-frame points.
-
-    Returns (H, W, 3) or (B, H, W, 3) points (world frame if ``pose`` is given).  Invalid depths give
-    meaningless points; mask them with :func:`valid_depth_mask`.
-    """
-    depth_b, squeeze = _as_batch(depth, 2)
-    B, H, W = depth_b.shape
-    dtype = depth_b.dtype if depth_b.is_floating_point() else torch.float32
-    K = intrinsics.to(dtype).expand(B, 3, 3) if intrinsics.dim() == 2 else intrinsics.to(dtype)
-    A = torch.linalg.inv(K)  # (B,3,3)
-    t = None
-    if pose is not None:
-        T = pose.to(dtype).expand(B, 4, 4) if pose.dim() == 2 else pose.to(dtype)
-        A = T[:, :3, :3] @ A
-        t = T[:, :3, 3]
-    u, v = pixel_grid(H, W, device=depth_b.device, dtype=dtype)
-    rays = (
-        A[:, None, None, :, 0] * u[None, :, :, None]
-        + A[:, None, None, :, 1] * v[None, :, :, None]
-        + A[:, None, None, :, 2]
-    )  # (B,H,W,3)
-    pts = rays * depth_b.to(dtype)[..., None]
-    if t is not None:
-        pts = pts + t[:, None, None, :]
-    return pts[0] if squeeze else pts
-
-
-def transform_points(points: Tensor, transform: Tensor) -> Tensor:
-    """Apply a 4x4 transform (or a batch (B,4,4) to points (B, ..., 3)) to points (..., 3)."""
-    R = transform[..., :3, :3]
-    t = transform[..., :3, 3]
-    if transform.dim() == 2:
-        return points @ R.transpose(0, 1) + t
-    B = transform.shape[0]
-    flat = points.reshape(B, -1, 3)
-    out = flat @ R.transpose(1, 2) + t[:, None, :]
-    return out.reshape(points.shape)
-
-
-def project_points(points: Tensor, intrinsics: Tensor, pose: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
-    """Inverse of :func:`backproject_depth`: world points (..., 3) -> pixel coords (..., 2) as (u, v) and z-depth.
-
-    With batched ``intrinsics``/``pose`` (B,3,3)/(B,4,4), ``points`` must be (B, ..., 3).  Points behind the
-    camera get a negative depth (and meaningless pixel coordinates).
-    """
-    dtype = points.dtype
-    if pose is not None:
-        pose = pose.to(dtype)
-        world_to_cam = torch.linalg.inv(pose)
-        points = transform_points(points, world_to_cam)
-    K = intrinsics.to(dtype)
-    if K.dim() == 2:
-        pix = points @ K.transpose(0, 1)
-    else:
-        B = K.shape[0]
-        pix = (points.reshape(B, -1, 3) @ K.transpose(1, 2)).reshape(points.shape)
-    z = pix[..., 2]
-    uv = pix[..., :2] / z[..., None]
-    return uv, points[..., 2]
-
-
-def sample_depth_nearest(depth: Tensor, size: Sequence[int]) -> Tensor:
-    """Depth at feature resolution ``size = (h, w)``: the image pixel nearest to each feature pixel's centre.
-
-    Feature pixel ``(u', v')`` has its centre at image coordinates ``u = (u' + 0.5) W / w - 0.5`` (same for v);
-    the sampled image pixel is ``clamp(floor(u + 0.5), 0, W - 1)`` (ties round up).  For stride 8 that is image
-    pixel ``8 u' + 4``.  Invalid samples stay invalid (the rule does not search for a valid neighbour).
-    Works on (H, W) or (B, H, W).
-    """
-    H, W = depth.shape[-2:]
-    h, w = int(size[0]), int(size[1])
-    if (h, w) == (H, W):
-        return depth
-    rows = nearest_source_index(h, H, depth.device)
-    cols = nearest_source_index(w, W, depth.device)
-    return depth.index_select(-2, rows).index_select(-1, cols)
-
-
-def nearest_source_index(n_out: int, n_in: int, device=None) -> Tensor:
-    """(n_out,) int64: for each pixel of a row (or column) of ``n_out`` resampled pixels spanning the same extent as
-    ``n_in`` source pixels, the source pixel holding its centre (integer-centre convention; ties round up). The one
-    nearest-neighbour rule of the project: depth sampled at feature pixels and depth resized by the data mappers
-    and the predictor (:func:`detic_memory.data.transforms.resize_depth_nearest`)."""
-    # floor((i + 0.5) * n_in / n_out - 0.5 + 0.5) = floor((i + 0.5) * n_in / n_out), computed exactly in ints:
-    i = torch.arange(n_out, device=device, dtype=torch.int64)
-    idx = torch.div((2 * i + 1) * n_in, 2 * n_out, rounding_mode="floor")
-    return idx.clamp_(0, n_in - 1)
-
-
-def height(points: Tensor, up_axis: str = "z") -> Tensor:
-    """Signed height of points along the (possibly signed) up axis."""
-    up, sign, _ = parse_up_axis(up_axis)
-    return points[..., up] * sign
 
 
 def cell_keys(cells: Tensor) -> Tensor:
@@ -657,151 +420,3 @@ class FrameCells:
         lut = torch.full((self.n_slots + 1,), missing, dtype=dtype, device=self.keys.device)
         lut[self.cell_slot] = torch.arange(self.keys.numel(), dtype=dtype, device=self.keys.device)
         return lut.index_select(0, self.slot)  # index_select: several times faster on CPU than lut[slot]
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# Pose conventions
-# ----------------------------------------------------------------------------------------------------------------
-
-Number = Union[float, Tensor]
-
-
-def pose_from_xyz_theta(x: Number, y: Number, z: Number, theta: Number, dtype=torch.float32, device=None) -> Tensor:
-    """The paper's robot pose ``Q = {x, y, z, theta}`` -> 4x4 camera-to-world (z-up world, OpenCV camera).
-
-    The camera sits at ``(x, y, z)`` and looks horizontally along heading ``theta`` (radians, counter-clockwise
-    from world +x about world +z): optical axis ``(cos t, sin t, 0)``, image down = world ``-z``, image right =
-    ``(sin t, -cos t, 0)``.  Scalars give (4, 4); tensors of shape (B,) give (B, 4, 4).
-    """
-    vals = [torch.as_tensor(a, dtype=dtype, device=device) for a in (x, y, z, theta)]
-    x, y, z, theta = torch.broadcast_tensors(*vals)
-    c, s = torch.cos(theta), torch.sin(theta)
-    zero, one = torch.zeros_like(c), torch.ones_like(c)
-    # columns: camera x (right), camera y (down), camera z (forward), expressed in the world frame
-    R = torch.stack(
-        [
-            torch.stack([s, zero, c], dim=-1),
-            torch.stack([-c, zero, s], dim=-1),
-            torch.stack([zero, -one, zero], dim=-1),
-        ],
-        dim=-2,
-    )
-    T = torch.zeros(c.shape + (4, 4), dtype=dtype, device=device)
-    T[..., :3, :3] = R
-    T[..., 0, 3] = x
-    T[..., 1, 3] = y
-    T[..., 2, 3] = z
-    T[..., 3, 3] = 1.0
-    return T
-
-
-def rotation_about_axis(axis: int, angle: Tensor) -> Tensor:
-    """(..., 3, 3) rotations by ``angle`` (radians, counter-clockwise looking down the axis) about world axis
-    ``axis`` (0, 1, 2 = x, y, z)."""
-    c, s = torch.cos(angle), torch.sin(angle)
-    R = torch.zeros(angle.shape + (3, 3), dtype=angle.dtype, device=angle.device)
-    i, j = [a for a in range(3) if a != axis]
-    if axis == 1:  # right-handed order of the other two axes: (z, x) about y
-        i, j = j, i
-    R[..., axis, axis] = 1.0
-    R[..., i, i] = c
-    R[..., i, j] = -s
-    R[..., j, i] = s
-    R[..., j, j] = c
-    return R
-
-
-def perturb_depth_and_pose(
-    depth: Tensor,
-    pose: Tensor,
-    depth_std: float = 0.0,
-    position_std: float = 0.0,
-    heading_std: float = 0.0,
-    up_axis: str = "z",
-    generator: Optional[torch.Generator] = None,
-) -> Tuple[Tensor, Tensor]:
-    """The sensor noise of the paper's robustness experiment (Section V, Fig. "noise"): Gaussian noise on the depth
-    and on the position and heading used for the geometric projection.
-
-    * depth (B, H, W): ``depth_std`` m of independent noise per pixel with a return (depth > 0, finite); a pixel
-      without a return keeps none, and one the noise makes <= 0 loses its return (0);
-    * pose (B, 4, 4), camera-to-world: per frame, ``position_std`` m of noise on each of the two ground-plane axes
-      of the camera position (the robot's position; its height is the mounting's), and the camera turned by
-      ``heading_std`` rad of noise about the world up axis through its own centre (the robot's heading).
-
-    The paper's sigma: 0.1 m, 0.1 m, 0.01 rad. Noise is drawn on the CPU from ``generator`` (reproducible under its
-    seed) and moved to the inputs' device. Returns new tensors; the inputs are not changed.
-    """
-    if depth.dim() != 3 or pose.dim() != 3 or pose.shape[-2:] != (4, 4) or pose.shape[0] != depth.shape[0]:
-        raise ValueError(f"expected depth (B, H, W) and pose (B, 4, 4), got {tuple(depth.shape)} and "
-                         f"{tuple(pose.shape)}")
-    for name, value in (("depth_std", depth_std), ("position_std", position_std), ("heading_std", heading_std)):
-        if not (math.isfinite(value) and value >= 0):
-            raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-    B = depth.shape[0]
-    if depth_std > 0:
-        noise = torch.randn(depth.shape, generator=generator, dtype=torch.float32).to(depth)
-        has_return = torch.isfinite(depth) & (depth > 0)
-        noisy = depth + depth_std * noise
-        depth = torch.where(has_return, noisy.clamp(min=0.0), depth)
-    if position_std > 0 or heading_std > 0:
-        up, _, ground = parse_up_axis(up_axis)
-        shift = torch.randn(B, 2, generator=generator, dtype=torch.float64) * position_std
-        turn = torch.randn(B, generator=generator, dtype=torch.float64) * heading_std
-        pose = pose.clone()
-        R = rotation_about_axis(up, turn).to(pose)
-        pose[:, :3, :3] = R @ pose[:, :3, :3]
-        pose[:, ground[0], 3] += shift[:, 0].to(pose)
-        pose[:, ground[1], 3] += shift[:, 1].to(pose)
-    return depth, pose
-
-
-def quaternion_xyzw_to_matrix(q: Tensor) -> Tensor:
-    """Unit quaternion(s) (..., 4) in (x, y, z, w) order -> rotation matrices (..., 3, 3) (normalised first)."""
-    q = torch.as_tensor(q)
-    if not q.is_floating_point():
-        q = q.to(torch.float32)
-    q = q / q.norm(dim=-1, keepdim=True)
-    x, y, z, w = q.unbind(-1)
-    return torch.stack(
-        [
-            torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], dim=-1),
-            torch.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], dim=-1),
-            torch.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], dim=-1),
-        ],
-        dim=-2,
-    )
-
-
-# Habitat world (y up) -> our world (z up): (x, y, z)_hab -> (x, -z, y).  A proper rotation (det = +1).
-HABITAT_WORLD_TO_Z_UP = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
-# OpenCV camera axes -> OpenGL / Habitat camera axes (x right, y up, looks along -z): flip y and z (its own inverse).
-OPENGL_TO_OPENCV_CAMERA = torch.diag(torch.tensor([1.0, -1.0, -1.0]))
-
-
-def habitat_to_opencv_pose(position: Tensor, rotation_xyzw: Tensor, z_up: bool = True) -> Tensor:
-    """Habitat sensor state -> our 4x4 camera-to-world pose.
-
-    Habitat: the camera looks along its -z axis with +y up and +x right; the world is y-up; ``position`` (..., 3)
-    and ``rotation_xyzw`` (..., 4) give the camera-to-world transform of that camera.  We return
-    ``C @ T_habitat @ diag(1, -1, -1, 1)``: the right factor turns our OpenCV camera axes into Habitat's, and
-    ``C`` (:data:`HABITAT_WORLD_TO_Z_UP`, applied when ``z_up``) maps the y-up world to a z-up world
-    ``(x, y, z) -> (x, -z, y)``.  With ``z_up=False`` the Habitat (y-up) world is kept; use ``up_axis="y"`` then.
-    """
-    position = torch.as_tensor(position)
-    if not position.is_floating_point():
-        position = position.to(torch.float32)
-    dtype = position.dtype
-    R = quaternion_xyzw_to_matrix(torch.as_tensor(rotation_xyzw, dtype=dtype, device=position.device))
-    flip = OPENGL_TO_OPENCV_CAMERA.to(dtype=dtype, device=position.device)
-    R = R @ flip
-    p = position
-    if z_up:
-        C = HABITAT_WORLD_TO_Z_UP.to(dtype=dtype, device=position.device)
-        R = C @ R
-        p = p @ C.transpose(0, 1)
-    T = torch.zeros(R.shape[:-2] + (4, 4), dtype=dtype, device=position.device)
-    T[..., :3, :3] = R
-    T[..., :3, 3] = p
-    T[..., 3, 3] = 1.0
-    return T

@@ -1,5 +1,5 @@
 """A TF buffer as ROS keeps one: the static and the time-stamped transforms of a recording, looked up along the
-tree at any time (``tf2``'s ``lookupTransform``), for :mod:`detic_memory.data.rosbag`.
+tree at any time (``tf2``'s ``lookupTransform``), for :mod:`detic_memory.data.streams.rosbag`.
 
 Each transform is an edge ``parent -> child`` giving ``T_parent_child`` (4 x 4: a point in the child frame mapped to
 the parent frame), so every frame has at most one parent and the frames form trees. :meth:`TransformTree.lookup`

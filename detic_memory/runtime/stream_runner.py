@@ -14,7 +14,7 @@ Outputs under the output folder:
 - ``memory_map.png``: the memory drawn as a semantic map (the paper's Fig. 5: each cell the class whose text
   embedding is nearest its mean feature) with a legend;
 - ``map/``: for an object memory, the map at the end in files a robot uses
-  (:func:`~detic_memory.engine.maps.export_memory_map`): ``map.pgm`` + ``map.yaml`` (ROS ``map_server``),
+  (:func:`~detic_memory.maps.memory_maps.export_memory_map`): ``map.pgm`` + ``map.yaml`` (ROS ``map_server``),
   ``semantic_map.png``, ``cells.npz``, ``objects.json``, ``objects.ply``;
 - ``memory.pth``: the memory at the end (load it for the next visit);
 - ``recall.json``: the object-recall task (:mod:`~detic_memory.evaluation.object_recall`), when the stream has
@@ -56,12 +56,11 @@ from ..data.streams import BadFrame, RecordedStream, load_checked
 from ..evaluation.embodied_ap50 import evaluate_ap50
 from ..evaluation.object_recall import object_recall
 from ..io import atomic_write_json
+from ..maps.memory_maps import export_memory_map, has_semantic_map, stream_cell_classes
 from ..modeling.object_embeddings import text_embeddings
-from ..predictor import EmbodiedPredictor
-from ..semantic_map import OBJECT_MEMORY_KINDS
-from ..visualization import add_title, draw_instances, legend_image, memory_cell_classes, semantic_map_image
+from ..visualization import add_title, draw_instances, legend_image, semantic_map_image
 from ..vocabulary import Vocabulary, dataset_class_names
-from .maps import export_memory_map, has_semantic_map
+from .predictor import EmbodiedPredictor
 from .run_checkpoint import (JOURNAL_FILE, RunJournal, RunStopped, checkpoint_folder, read_checkpoint, truth_frame,
                              truth_record, write_checkpoint)
 from .video import PANEL_HEIGHT, VideoWriter, fit_picture
@@ -69,25 +68,6 @@ from .video import PANEL_HEIGHT, VideoWriter, fit_picture
 __all__ = ["run_stream", "VideoWriter", "RunStopped", "read_checkpoint", "checkpoint_folder", "ON_BAD_FRAME"]
 
 ON_BAD_FRAME = ("skip", "stop")
-
-
-def _memory_map(predictor, stream_id) -> Optional[tuple]:
-    """(cells, labels) on the CPU of the stream's memory drawn as classes (the explicit memory's own labels, Eq. 11-12;
-    an implicit object memory's cells the class nearest their mean feature), or None when it has none (yet, or at
-    all). The state is read where it lives, not moved."""
-    store = getattr(predictor, "memory_store", None)
-    if store is None or stream_id not in store:
-        return None
-    state = store.get(stream_id)
-    memory = predictor.model.memory
-    text = text_embeddings(predictor.model.roi_heads)
-    if memory.kind not in OBJECT_MEMORY_KINDS or text is None:  # no object features: the seen cells only
-        cells = state.cells().cpu()
-        return cells, torch.full((len(cells),), -1, dtype=torch.long)
-    if memory.kind == "explicit_object":
-        return state.cells().cpu(), memory.cell_labels(state).cpu()
-    cells, labels = memory_cell_classes(state, text.detach())
-    return cells.cpu(), labels.cpu()
 
 
 def _class_names(predictor, stream: RecordedStream) -> List[str]:
@@ -135,7 +115,7 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
     module's documentation under ``output``; return the summary. ``stream_id``: the memory every frame reads and
     writes (default: each frame's scene id); name the place, and load the memory of an earlier visit into the
     predictor under that id, to continue it. ``predictor``: an :class:`EmbodiedPredictor`, or a
-    :class:`~detic_memory.predictor.BasePredictor` (no memory: no memory map or file).
+    :class:`~detic_memory.runtime.predictor.BasePredictor` (no memory: no memory map or file).
 
     ``on_bad_frame``: a frame that cannot be used (:func:`~detic_memory.data.streams.load_checked`'s kinds, or
     ``invalid_frame``: the predictor refused its input) is ``"skip"``-ped (one warning line on stderr, counted by kind
@@ -288,7 +268,7 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
 
                         Image.fromarray(picture).save(os.path.join(output, "overlays", f"{n:06d}.jpg"), quality=90)
                     if writer is not None:
-                        drawn = _memory_map(predictor, sid)
+                        drawn = stream_cell_classes(predictor, sid)
                         panel = fit_picture(picture, PANEL_HEIGHT)
                         if drawn is not None:
                             cells, labels = drawn
@@ -353,7 +333,7 @@ def _finish(predictor, stream, output, names, stream_id, run, seconds, position,
     coco.write(os.path.join(output, "detections_coco.json"))
     summary["written"]["detections_coco"] = "detections_coco.json"
     last_sid = stream_id if stream_id is not None else run["last_scene"]
-    drawn = _memory_map(predictor, last_sid) if last_sid is not None else None
+    drawn = stream_cell_classes(predictor, last_sid) if last_sid is not None else None
     if drawn is not None:
         from PIL import Image
 

@@ -23,7 +23,7 @@ stamps:
 - from TF (default): ``/tf`` and ``/tf_static`` composed from ``world_frame`` (default ``map`` when the tree has it,
   else ``odom``, else the root of the optical frame's tree) to the optical frame, each time-stamped link interpolated
   between its two transforms nearest the stamp and held at most ``max_time_diff`` seconds beyond its first or last
-  transform (:mod:`~detic_memory.data.tf_tree`);
+  transform (:mod:`~detic_memory.data.streams.tf_tree`);
 - from ``pose_topic``: ``geometry_msgs/PoseStamped``, ``geometry_msgs/PoseWithCovarianceStamped`` or
   ``nav_msgs/Odometry``, the pose of a body frame (Odometry's ``child_frame_id``; ``pose_frame`` for the others) in
   its ``header.frame_id``. It replaces the body frame's link in the TF tree, so it is composed with the static
@@ -38,7 +38,7 @@ y axis of all frames has a component of at least 0.5 along one signed world axis
 accepted.
 
 Frames without a depth partner or without a pose are skipped and counted (``stream.skipped``); nothing is guessed.
-A frame whose message cannot be decoded raises :class:`~detic_memory.data.streams.BadFrame` when loaded
+A frame whose message cannot be decoded raises :class:`~detic_memory.data.streams.frames.BadFrame` when loaded
 (``unreadable_image`` / ``unreadable_depth``), for the run to skip or stop on.
 
 Ground truth, when the bag has it in the project's format (:func:`ground_truth_file`: ``annotations.json`` inside a
@@ -59,9 +59,11 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from ..geometry import parse_up_axis
-from .classes import PAPER_15_CLASSES
-from .streams import BadFrame, RecordedStream, StreamFrame
+from ...geometry import parse_up_axis
+from ..classes import PAPER_15_CLASSES
+from ..format import load_json
+from ..register import load_embodied_json
+from .frames import BadFrame, RecordedStream, StreamFrame, category_names, records_ground_truth
 from .tf_tree import TFError, TransformTree, frame_name, stamp_ns
 
 __all__ = ["BagError", "BagStream", "BAG_DEPTH_SCALE", "is_bag", "open_bag", "ground_truth_file", "image_header",
@@ -107,10 +109,6 @@ def ground_truth_file(path: str) -> str:
 def _ground_truth_by_stamp(json_file: str):
     """(class names, {stamp_ns: (boxes M x 4 XYXY, classes M)}) of a ground-truth file in the project's format whose
     images carry ``stamp_ns``."""
-    from .format import load_json
-    from .register import load_embodied_json
-    from .streams import _category_names, _records_ground_truth
-
     stamps = {}
     for im in load_json(json_file).get("images", []):
         if not isinstance(im.get("stamp_ns"), int):
@@ -118,8 +116,8 @@ def _ground_truth_by_stamp(json_file: str):
                            "header stamp in nanoseconds), which matches the ground truth to the bag's frames")
         stamps[im["id"]] = im["stamp_ns"]
     records = load_embodied_json(json_file)
-    truth = _records_ground_truth(records)
-    return _category_names(json_file), {stamps[r["image_id"]]: truth[os.path.normpath(r["file_name"])]
+    truth = records_ground_truth(records)
+    return category_names(json_file), {stamps[r["image_id"]]: truth[os.path.normpath(r["file_name"])]
                                         for r in records}
 
 

@@ -29,9 +29,9 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 import torch
 
-from .geometry import parse_up_axis
+from ..geometry import parse_up_axis
 
-__all__ = ["OBJECT_MEMORY_KINDS", "SemanticMap", "MapObject", "build_semantic_map", "check_memory_kind",
+__all__ = ["OBJECT_MEMORY_KINDS", "SemanticMap", "MapObject", "build_semantic_map", "cell_classes", "check_memory_kind",
            "ground_axis_names"]
 
 OBJECT_MEMORY_KINDS = ("implicit_object", "explicit_object")
@@ -95,7 +95,7 @@ class SemanticMap:
         scores: (N, C) float32 cosine similarity of M / V with each class embedding.
         labels: (N,) int64 class of a cell holding an object, -1 elsewhere.
         names: the C class names.
-        cell_size, up_axis: the grid (:class:`detic_memory.geometry.GroundGrid`).
+        cell_size, up_axis: the grid (:class:`detic_memory.memory.grid.GroundGrid`).
         kind: the memory type.
         features: (F, D) float32 the M of the cells holding a feature (F <= N: storage proportional to the
             object cells, as the memory's), for queries; None for a map read back from ``cells.npz``.
@@ -334,9 +334,8 @@ def build_semantic_map(state, kind: str, names: Sequence[str], class_embeddings,
     rows = torch.full((len(fi),), -1, dtype=torch.int64)
     rows[has] = torch.arange(int(has.sum()))
     holds = torch.zeros(len(fi), dtype=torch.bool)
-    holds[has] = (table != 0).any(dim=1)
     scores = torch.zeros(len(fi), emb.shape[0], dtype=torch.float32)
-    scores[has] = torch.nn.functional.normalize(table, dim=1) @ emb.t()  # cosine of M / V: M's direction
+    holds[has], scores[has] = _object_scores(table, emb)
     if cell_labels is not None:
         labels = torch.as_tensor(cell_labels).detach().to("cpu", torch.int64).reshape(-1)
         if labels.numel() != n:
@@ -345,8 +344,38 @@ def build_semantic_map(state, kind: str, names: Sequence[str], class_embeddings,
         if bool((labels >= len(names)).any()):
             raise ValueError(f"cell_labels name classes beyond the {len(names)} of the vocabulary")
     else:
-        best = scores.argmax(dim=1)
-        labels = torch.where(holds, best, torch.full_like(best, -1))
+        labels = _labels(holds, scores)
     return SemanticMap(cells=cells.numpy(), views=views.numpy(), scores=scores.numpy(), labels=labels.numpy(),
                        names=names, cell_size=state.cell_size, up_axis=state.up_axis, kind=kind, features=table,
                        feature_rows=rows.numpy())
+
+
+def _object_scores(table: torch.Tensor, emb: torch.Tensor):
+    """(holds (F,), scores (F, C)) of the stored features ``table`` (F, D) float32 against the normalised class
+    embeddings ``emb`` (C, D): whether a row holds an object (a nonzero feature), and its cosine with each class
+    (the direction of M, that of M / V)."""
+    return (table != 0).any(dim=1), torch.nn.functional.normalize(table, dim=1) @ emb.t()
+
+
+def _labels(holds: torch.Tensor, scores: torch.Tensor) -> torch.Tensor:
+    """The class of highest score of each cell holding an object, -1 elsewhere: the labelling of every map."""
+    best = scores.argmax(dim=1)
+    return torch.where(holds, best, torch.full_like(best, -1))
+
+
+def cell_classes(state, class_embeddings, cell_labels: Optional[torch.Tensor] = None):
+    """(cells (N, 2), labels (N,)) of every cell of an object memory's ``state``, in its row order, on the state's
+    device (nothing of the state is copied): the labels of :func:`build_semantic_map` (``cell_labels``, the explicit
+    memory's own, when given; else the class of highest cosine for a cell holding an object feature, -1 for the
+    others), for drawing a memory as it is written."""
+    cells = state.cells()
+    if cell_labels is not None:
+        return cells, torch.as_tensor(cell_labels).to(torch.long)
+    n = state.num_cells
+    fi = state.feature_index[:n]
+    has = fi >= 0
+    emb = torch.nn.functional.normalize(torch.as_tensor(class_embeddings).detach().to(fi.device, torch.float32), dim=1)
+    holds, scores = _object_scores(state.features.index_select(0, fi[has]).to(torch.float32), emb)
+    labels = torch.full((n,), -1, dtype=torch.long, device=fi.device)
+    labels[has] = _labels(holds, scores)
+    return cells, labels

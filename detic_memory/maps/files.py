@@ -1,4 +1,4 @@
-"""Files of a :class:`~detic_memory.semantic_map.SemanticMap` for navigation stacks and viewers.
+"""Files of a :class:`~detic_memory.maps.semantic_map.SemanticMap` for navigation stacks and viewers.
 
 :func:`export_semantic_map` writes into one folder, each file atomically (a temporary file, then a rename):
 
@@ -27,9 +27,9 @@ from typing import Dict
 import numpy as np
 import torch
 
-from .io import atomic_write, atomic_write_json
+from ..io import atomic_write, atomic_write_json
+from ..visualization import PALETTE, add_title, legend_image, semantic_map_image
 from .semantic_map import SemanticMap
-from .visualization import PALETTE, add_title, legend_image, semantic_map_image
 
 __all__ = ["MAP_FILES", "OCCUPIED", "FREE_PIXEL", "UNKNOWN", "occupancy_image", "map_yaml", "write_pgm",
            "semantic_map_picture", "scale_bar_length", "write_cells", "load_cells", "write_objects_ply",

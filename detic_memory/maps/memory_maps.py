@@ -1,5 +1,5 @@
-"""Semantic maps and spatial queries of an embodied model's memory (:mod:`detic_memory.semantic_map`,
-:mod:`detic_memory.map_export`), from a model or a predictor.
+"""Semantic maps and spatial queries of an embodied model's memory (:mod:`detic_memory.maps.semantic_map`,
+:mod:`detic_memory.maps.files`), from a model or a predictor.
 
     model = build_model(cfg); model.load_memory("kitchen.pth")        # or predictor = EmbodiedPredictor(cfg)
     export_memory_map(model, "kitchen", "output/maps/kitchen", vocabulary)
@@ -10,15 +10,19 @@ or None for the model's own classifier (its class text embeddings; names from th
 dataset when it has as many, else ``"class k"``).
 """
 import os
-from typing import Dict, Hashable, List, Sequence, Tuple
+from typing import Dict, Hashable, List, Optional, Sequence, Tuple
 
 import torch
 
-from ..map_export import export_semantic_map
-from ..semantic_map import OBJECT_MEMORY_KINDS, SemanticMap, build_semantic_map, check_memory_kind
+from ..config import load_config
+from ..modeling import build_model, memory_enabled
+from ..modeling.object_embeddings import text_embeddings
+from ..vocabulary import dataset_class_names
+from .files import export_semantic_map
+from .semantic_map import OBJECT_MEMORY_KINDS, SemanticMap, build_semantic_map, cell_classes, check_memory_kind
 
-__all__ = ["load_memory_model", "has_semantic_map", "model_vocabulary", "resolve_stream_id", "memory_semantic_map",
-           "export_memory_map", "query_memory"]
+__all__ = ["load_memory_model", "has_semantic_map", "model_vocabulary", "resolve_stream_id", "memory_cell_labels",
+           "memory_semantic_map", "stream_cell_classes", "export_memory_map", "query_memory"]
 
 
 def _model_and_cfg(model_or_predictor):
@@ -35,10 +39,6 @@ def load_memory_model(config_file: str, memory_path: str, opts: Sequence[str] = 
     """(cfg, model): the model of ``config_file`` (built for its memory module and classifier: no weights are
     loaded) with the memory file ``memory_path`` loaded. Errors name the file at fault: a missing memory file, a
     config without memory or with a memory type that stores no object embeddings, a file of another memory type."""
-    from ..config import memory_enabled
-    from ..modeling import build_model
-    from .setup import load_config
-
     if not os.path.isfile(memory_path):
         raise FileNotFoundError(f"memory file {memory_path}: no such file (save one with tools/run_stream.py "
                                 "--save-memory)")
@@ -71,9 +71,6 @@ def model_vocabulary(model_or_predictor, vocabulary=None) -> Tuple[List[str], to
         names = [str(n) for n in vocabulary.names]
         emb = torch.as_tensor(vocabulary.embeddings).detach().to("cpu", torch.float32)
         return names, emb
-    from ..modeling.object_embeddings import text_embeddings
-    from ..vocabulary import dataset_class_names
-
     model, cfg = _model_and_cfg(model_or_predictor)
     emb = text_embeddings(model.roi_heads)
     if emb is None:
@@ -95,8 +92,42 @@ def resolve_stream_id(store, stream_id, source: str = "the memory") -> Hashable:
     raise KeyError(f"{source} has no stream {stream_id!r}; its streams: {[str(s) for s in store.stream_ids]}")
 
 
+def memory_cell_labels(memory, state, class_embeddings: torch.Tensor) -> Optional[torch.Tensor]:
+    """The labels an object memory gives its cells itself, under ``class_embeddings``: the explicit memory's
+    (Eq. 11-12; the embeddings are set on the memory module for the read and its own put back afterwards), None for
+    the implicit memory, whose cells take the class of highest cosine (:func:`~.semantic_map.build_semantic_map`).
+    The one place where the two object memories' maps part."""
+    if memory.kind != "explicit_object":
+        return None
+    kept = memory.class_embeddings.clone()
+    try:
+        memory.set_class_embeddings(class_embeddings.to(kept.device))
+        return memory.cell_labels(state)
+    finally:
+        memory.set_class_embeddings(kept)
+
+
+def stream_cell_classes(model_or_predictor, stream_id) -> Optional[Tuple[torch.Tensor, torch.Tensor]]:
+    """(cells, labels) on the CPU of the memory of ``stream_id`` drawn as classes of the model's own classifier
+    (:func:`~.semantic_map.cell_classes`; -1 for every cell of a memory without object features or a classifier
+    without text embeddings), or None when the model has no memory of the stream (yet). The state is read where it
+    lives, not moved."""
+    model, _ = _model_and_cfg(model_or_predictor)
+    store = model.memory_store
+    if stream_id not in store:
+        return None
+    state = store.get(stream_id)
+    text = text_embeddings(model.roi_heads)
+    if not has_semantic_map(model) or text is None:  # no object features: the seen cells only
+        cells = state.cells().cpu()
+        return cells, torch.full((len(cells),), -1, dtype=torch.long)
+    text = text.detach()
+    cells, labels = cell_classes(state, text, memory_cell_labels(model.memory, state, text))
+    return cells.cpu(), labels.cpu()
+
+
 def memory_semantic_map(model_or_predictor, stream_id, vocabulary=None) -> SemanticMap:
-    """The :class:`~detic_memory.semantic_map.SemanticMap` of the memory of ``stream_id`` read with ``vocabulary``.
+    """The :class:`~detic_memory.maps.semantic_map.SemanticMap` of the memory of ``stream_id`` read with ``vocabulary``.
 
     The explicit memory's labels are its own (Eq. 11-12) under ``vocabulary``: it is set on the memory module
     (``set_class_embeddings``) for the read and the memory's vocabulary put back afterwards. The model's states
@@ -107,19 +138,11 @@ def memory_semantic_map(model_or_predictor, stream_id, vocabulary=None) -> Seman
     sid = resolve_stream_id(model.memory_store, stream_id)
     state = model.memory_store.get(sid).clone().to("cpu")
     names, emb = model_vocabulary(model_or_predictor, vocabulary)
-    labels = None
-    if memory.kind == "explicit_object":
-        kept = memory.class_embeddings.clone()
-        try:
-            memory.set_class_embeddings(emb.to(kept.device))
-            labels = memory.cell_labels(state)
-        finally:
-            memory.set_class_embeddings(kept)
-    return build_semantic_map(state, memory.kind, names, emb, cell_labels=labels)
+    return build_semantic_map(state, memory.kind, names, emb, cell_labels=memory_cell_labels(memory, state, emb))
 
 
 def export_memory_map(model_or_predictor, stream_id, output_dir: str, vocabulary=None) -> Dict[str, str]:
-    """Write the map files of the memory of ``stream_id`` (:func:`detic_memory.map_export.export_semantic_map`:
+    """Write the map files of the memory of ``stream_id`` (:func:`detic_memory.maps.files.export_semantic_map`:
     ``map.pgm``, ``map.yaml``, ``semantic_map.png``, ``cells.npz``, ``objects.json``, ``objects.ply``) into
     ``output_dir``; returns their paths by key.
 
@@ -131,6 +154,6 @@ def export_memory_map(model_or_predictor, stream_id, output_dir: str, vocabulary
 
 def query_memory(model_or_predictor, stream_id, embedding, top: int = 5, vocabulary=None) -> Dict[str, List[Dict]]:
     """The ``top`` objects and cells of the memory of ``stream_id`` most cosine-similar to ``embedding`` (D,)
-    (:meth:`detic_memory.semantic_map.SemanticMap.query`): world positions (metres) and similarities. The objects
+    (:meth:`detic_memory.maps.semantic_map.SemanticMap.query`): world positions (metres) and similarities. The objects
     are those of the map under ``vocabulary`` (default the model's classifier)."""
     return memory_semantic_map(model_or_predictor, stream_id, vocabulary).query(embedding, top=top)
