@@ -7,7 +7,7 @@ export VENV
 STAMP := $(VENV)/.detic_memory_setup
 PYTEST_ARGS ?=
 
-.PHONY: install test test-fast demo clean
+.PHONY: install test test-fast lint demo clean
 
 install: $(STAMP)
 
@@ -20,6 +20,10 @@ test: install
 
 test-fast: install
 	$(PY) -m pytest -q tests -m "not slow" $(PYTEST_ARGS)
+
+# ruff (pyflakes and import order, ruff.toml) over the packages, tools and tests.
+lint: install
+	$(VENV)/bin/ruff check detic_memory embodied_bench tools tests
 
 demo: install
 	$(PY) tools/demo.py

@@ -21,6 +21,8 @@ from typing import Callable, Sequence
 import torch
 from detectron2.config import CfgNode, get_cfg
 
+from .memory import defaults as memory_defaults
+
 CN = CfgNode
 
 # The paper's lambda (Eq. 8) per memory type (Section V.A).
@@ -39,7 +41,8 @@ PERSIST_MODES = ("scene", "episode")
 OBJECT_EMBEDDINGS = ("scored", "final_box")
 WRITE_REGIONS = ("auto", "box")
 STORAGE_DTYPES = ("float32", "float16")
-ON_FULL_MODES = ("evict", "error")
+ON_FULL_MODES = memory_defaults.ON_FULL_MODES
+BOX_WRITES = memory_defaults.BOX_WRITES
 NOISE_KEYS = ("DEPTH_STD", "POSITION_STD", "HEADING_STD")
 MEMORY_PROTOCOLS = ("scene", "episode", "scene_x2")
 # The episode ranges (first, last; 1-based, inclusive) of the long-term stage breakdown (TEST.AP50_STAGES).
@@ -64,13 +67,13 @@ def _add_memory_keys(cfg):
     # wraps MODEL.BACKBONE.NAME itself.
     m.BASE_BACKBONE = ""
     # Ground-plane cell size in metres (the paper: 0.2 m).
-    m.CELL_SIZE = 0.2
+    m.CELL_SIZE = memory_defaults.CELL_SIZE
     # Up axis of the world frame: "z" (default), "y" or "x", optionally signed ("-y").
-    m.UP_AXIS = "z"
+    m.UP_AXIS = memory_defaults.UP_AXIS
     # Depth beyond this range (metres) is no return, like 0, negative, NaN and inf.
-    m.MAX_DEPTH = 10.0
+    m.MAX_DEPTH = memory_defaults.MAX_DEPTH
     # tau_s: only detections with score > SCORE_THRESH are written (Eq. 4).
-    m.SCORE_THRESH = 0.3
+    m.SCORE_THRESH = memory_defaults.SCORE_THRESH
     # tau_o: occupancy threshold of the explicit object memory (Eq. 11).
     m.OCCUPANCY_THRESH = 0.4
     # lambda of Eq. 8; a negative value means the paper's value for TYPE (5 / 100 / 20).
@@ -128,15 +131,18 @@ def _add_memory_keys(cfg):
     m.NOISE.SEED = 0
     # Box-only detectors: a box pixel belongs to the object if its depth is within this many
     # metres of the object's median depth in the box.
-    m.BOX_DEPTH_TOLERANCE = 0.5
+    m.BOX_DEPTH_TOLERANCE = memory_defaults.DEPTH_TOLERANCE
     # Limit on the number of ground-plane cells of one stream.
-    m.MAX_CELLS = 4_000_000
+    m.MAX_CELLS = memory_defaults.MAX_CELLS
     # A frame whose new cells would pass MAX_CELLS: "evict" first drops the cells seen least recently (never one the
     # frame views; ties: the cell observed first goes first), in one batch of the write's shortfall plus
     # EVICT_FRACTION x MAX_CELLS cells, then writes; "error" raises MemoryCapacityError, the memory unchanged. Either
     # way a frame that alone views more than MAX_CELLS cells raises MemoryCapacityError.
-    m.ON_FULL = "evict"
-    m.EVICT_FRACTION = 0.1
+    m.ON_FULL = memory_defaults.ON_FULL
+    m.EVICT_FRACTION = memory_defaults.EVICT_FRACTION
+    # The box write's algorithm (box-only detections of the object memories): "auto" (the grid on CPU, fewer flops;
+    # the dense pass elsewhere, a fixed number of kernels and no host read), "grid" or "dense". The counts are equal.
+    m.BOX_WRITE = memory_defaults.BOX_WRITE
     # Initialisation of W_m: "zeros" (the wrapped model starts as the base model) or "xavier".
     m.PROJ_INIT = "zeros"
     # Memory file of tools/precompute_memory.py (the training scenes' memory written by the base
@@ -273,6 +279,8 @@ def check_memory_config(cfg):
                 raise ValueError(f"MODEL.MEMORY.MAMBA.{key}={b[key]!r} must be an integer >= 1")
         if not 0 <= b.WRITE_SCORE <= 1:
             raise ValueError(f"MODEL.MEMORY.MAMBA.WRITE_SCORE={b.WRITE_SCORE!r} must be in [0, 1]")
+    if m.BOX_WRITE not in BOX_WRITES:
+        raise ValueError(f"MODEL.MEMORY.BOX_WRITE={m.BOX_WRITE!r}: expected one of {BOX_WRITES}")
     if m.ON_FULL not in ON_FULL_MODES:
         raise ValueError(f"MODEL.MEMORY.ON_FULL={m.ON_FULL!r}: expected one of {ON_FULL_MODES}")
     if not (_number(m.EVICT_FRACTION) and 0 <= m.EVICT_FRACTION <= 1):

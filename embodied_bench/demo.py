@@ -32,26 +32,26 @@ import warnings
 warnings.filterwarnings("ignore", message=r".*torch\.jit\.script.* is deprecated")
 warnings.filterwarnings("ignore", message=r".*torch\.meshgrid: in an upcoming release")
 
-import detic_memory  # noqa: E402  (first: makes the python-only detectron2 importable)
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from detectron2.checkpoint import DetectionCheckpointer  # noqa: E402
 from detectron2.data import DatasetCatalog, MetadataCatalog  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
+from detic_memory.config import load_config
 from detic_memory.data import build_embodied_test_loader, register_all_embodied_synthetic  # noqa: E402
 from detic_memory.data.format import decode_segmentation, read_depth, read_rgb  # noqa: E402
-from .synthetic.generate import generate_split_cached  # noqa: E402
 from detic_memory.engine import EmbodiedTrainer, evaluation_memory, precompute_memory, train_in_process
-from detic_memory.config import load_config
 from detic_memory.engine.logs import log_to_file  # noqa: E402
-from detic_memory.paths import PROJECT_ROOT as REPO  # noqa: E402
 from detic_memory.evaluation import EmbodiedAP50Evaluator  # noqa: E402
 from detic_memory.io import atomic_write  # noqa: E402
+from detic_memory.maps.semantic_map import cell_classes
 from detic_memory.memory import ImplicitObjectMemory, ObjectObservations  # noqa: E402
 from detic_memory.modeling.object_embeddings import last_box_stage  # noqa: E402
+from detic_memory.paths import PROJECT_ROOT as REPO  # noqa: E402
 from detic_memory.visualization import add_title, draw_boxes, draw_instances, legend, legend_image, semantic_map_image
-from detic_memory.maps.semantic_map import cell_classes
+
+from .synthetic.generate import generate_split_cached  # noqa: E402
 
 BASE_CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic.yaml")
 MEMORY_CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")

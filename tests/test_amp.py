@@ -20,11 +20,11 @@ import pytest
 import torch
 from detectron2.structures import Boxes, Instances, pairwise_iou
 from detectron2.utils.events import EventStorage
+from test_predictor_batch import CONFIGS, frame, predictor
 
 from detic_memory import build_model
 from detic_memory.config import load_config
 from detic_memory.modeling.precision import autocast_enabled, full_precision
-from test_predictor_batch import CONFIGS, frame, predictor
 
 TYPES = list(CONFIGS)
 BF16 = ("TEST.AMP.ENABLED", "True", "TEST.AMP.DTYPE", "bfloat16")
@@ -159,6 +159,7 @@ def test_embodied_trainer_takes_detectron2s_amp_trainer(tiny_datasets, tmp_path)
     from detectron2.engine import AMPTrainer
 
     from detic_memory.engine import EmbodiedTrainer
+
     from helpers import SYNTHETIC_IMPLICIT_OBJECT, tiny_cfg
 
     cfg = tiny_cfg(SYNTHETIC_IMPLICIT_OBJECT, tmp_path, "MODEL.WEIGHTS", "", "MODEL.MEMORY.PRECOMPUTED_PATH", "",

@@ -18,7 +18,9 @@ from detic_memory.modeling.object_embeddings import last_box_stage
 from embodied_bench.diagnostics import benchmark_test_mapper
 from embodied_bench.diagnostics import build_benchmark_model as build_model
 from embodied_bench.synthetic.generate import generate_split
+
 from helpers import REPO, H, K, W, cfg_with_oracle, read_back, wall_frame
+
 
 def test_ground_truth_boxes_with_the_models_own_embeddings():
     torch.manual_seed(0)

@@ -5,9 +5,8 @@ import os
 import pytest
 from detectron2.modeling import build_model as detectron2_build_model
 
-from detic_memory.modeling import memory_enabled
 from detic_memory.config import load_config
-from detic_memory.modeling import MemoryBackbone, build_model
+from detic_memory.modeling import MemoryBackbone, build_model, memory_enabled
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # Detectron2 configs; configs/experiments/ holds experiment files (tests/test_experiments.py loads them)

@@ -17,9 +17,10 @@ import numpy as np
 import pytest
 import torch
 
-from detic_memory.memory.grid import GroundGrid, cell_keys
 from detic_memory.geometry import backproject_depth, pose_from_xyz_theta
 from detic_memory.memory import ExplicitObjectMemory, ImplicitObjectMemory, ImplicitPixelMemory, ObjectObservations
+from detic_memory.memory.grid import GroundGrid, cell_keys
+
 from helpers import SYNTHETIC_IMPLICIT_OBJECT
 
 pytestmark = pytest.mark.cuda

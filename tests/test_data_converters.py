@@ -11,6 +11,7 @@ from detic_memory.data.converters.paper_hdf5 import convert_paper_hdf5, parse_de
 from detic_memory.data.converters.rgbd_folder import convert_rgbd_folder
 from detic_memory.data.format import decode_segmentation, load_json, read_depth
 from detic_memory.data.validate import validate_dataset
+
 from helpers import write_paper_hdf5_episode
 
 

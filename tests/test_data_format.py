@@ -8,8 +8,15 @@ import pytest
 from PIL import Image
 
 import detic_memory.data.format as fmt
-from detic_memory.data.format import (EmbodiedCocoWriter, decode_segmentation, encode_mask, mask_to_xywh, read_depth,
-                                      write_depth, write_depth_png)
+from detic_memory.data.format import (
+    EmbodiedCocoWriter,
+    decode_segmentation,
+    encode_mask,
+    mask_to_xywh,
+    read_depth,
+    write_depth,
+    write_depth_png,
+)
 from detic_memory.data.validate import validate_dataset, validate_dict
 
 

@@ -12,8 +12,8 @@ from detic_memory import add_detic_memory_config
 from detic_memory.data.format import EmbodiedCocoWriter, encode_mask, write_depth_png
 from detic_memory.data.mapper import MAPPER_REGISTRY, EmbodiedDatasetMapper, build_dataset_mapper
 from detic_memory.data.register import load_embodied_json
-from embodied_bench.synthetic.generate import generate_split
 from detic_memory.data.transforms import GeometryTransformError
+from embodied_bench.synthetic.generate import generate_split
 
 W, H = 96, 72
 F = W / 2  # 90 degree HFOV

@@ -6,8 +6,12 @@ from detectron2.config import get_cfg
 from detectron2.data import DatasetCatalog, MetadataCatalog
 
 from detic_memory import add_detic_memory_config
-from detic_memory.data import (build_embodied_test_loader, build_embodied_train_loader,
-                               register_all_embodied_synthetic, register_embodied_dataset)
+from detic_memory.data import (
+    build_embodied_test_loader,
+    build_embodied_train_loader,
+    register_all_embodied_synthetic,
+    register_embodied_dataset,
+)
 from detic_memory.data.classes import PAPER_15_CLASSES
 from embodied_bench.synthetic.generate import generate_split
 

@@ -5,8 +5,13 @@ import numpy as np
 import pytest
 from detectron2.data import build_detection_train_loader
 
-from detic_memory.data.samplers import (EpisodeBatchSampler, EpisodeTrainingSampler, SceneStreamSampler,
-                                        group_episodes, stream_plan)
+from detic_memory.data.samplers import (
+    EpisodeBatchSampler,
+    EpisodeTrainingSampler,
+    SceneStreamSampler,
+    group_episodes,
+    stream_plan,
+)
 
 
 def fake_dataset(scenes=3, episodes=3, frames=20, seed=0):

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from detic_memory.data.format import decode_segmentation, load_json, read_depth
+from detic_memory.data.validate import validate_dataset
 from embodied_bench.synthetic.generate import SPLITS, generate_split
 from embodied_bench.synthetic.paths import camera_pose, largest_component
 from embodied_bench.synthetic.scene import build_scene
 from embodied_bench.synthetic.styles import style_for_split
-from detic_memory.data.validate import validate_dataset
 
 W, H = 96, 72
 EPISODES, FRAMES = 2, 4

@@ -4,6 +4,7 @@ small input, CPU. For every memory type: built by stock build_model and by the f
 written, z_o the 512-d embedding Detic's classifier scores, save -> load exact; masks used by the write."""
 import os
 
+import detic
 import numpy as np
 import pytest
 import torch
@@ -13,9 +14,8 @@ from detectron2.checkpoint import DetectionCheckpointer
 from detectron2.config import get_cfg
 from detectron2.modeling import build_model as detectron2_build_model
 from detectron2.structures import Boxes, Instances
-
-import detic
 from detic.config import add_detic_config
+
 from detic_memory import EmbodiedDetector, EmbodiedPredictor, add_detic_memory_config, build_model
 from detic_memory.config import load_config
 from detic_memory.geometry import pose_from_xyz_theta

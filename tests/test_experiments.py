@@ -652,8 +652,9 @@ def test_a_cross_fitted_memory_writes_each_fold_with_the_base_that_never_saw_it(
     # out writes walking that scene alone, and not what the base (trained on it) writes
     merged = torch.load(runner.precomputed_memory(spec.arm("implicit_object_cross_fitted")), weights_only=False)
     assert list(merged["streams"]) == scenes
-    from embodied_bench.diagnostics import BenchmarkTrainer, load_config, precompute_benchmark_memory
     from detectron2.checkpoint import DetectionCheckpointer
+
+    from embodied_bench.diagnostics import BenchmarkTrainer, load_config, precompute_benchmark_memory
 
     def walk(weights, fold, path):
         cfg = load_config(MEMORY, ["DATALOADER.FRAMES_PER_EPISODE", "2", "INPUT.MIN_SIZE_TEST", "48",
@@ -713,7 +714,7 @@ def test_readme_tables_are_regenerated_between_their_markers(tmp_path):
                             ("<!-- results table: hand, protocol scene_x2, splits test -->", "'scene_x2'"),
                             ("<!-- results table: hand, protocol scene, splits test val -->", "['val']")]:
         readme.write_text(f"x\n{marker}\n{end}\n")
-        with pytest.raises(ValueError, match=re.escape(f"README.md:2: ") + ".*" + re.escape(message)):
+        with pytest.raises(ValueError, match=re.escape("README.md:2: ") + ".*" + re.escape(message)):
             update_readme_tables(str(readme), str(folder))
         assert readme.read_text() == f"x\n{marker}\n{end}\n"
     readme.write_text(f"x\n{start}\n| no end |\n")

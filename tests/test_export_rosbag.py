@@ -13,6 +13,7 @@ from rosbags.highlevel import AnyReader
 from detic_memory.data.format import load_json, read_depth, read_rgb
 from embodied_bench.synthetic.export_rosbag import export_rosbag, ground_truth_path
 from embodied_bench.synthetic.generate import generate_split
+
 from helpers import load_tool
 
 make_synthetic = load_tool("make_synthetic")

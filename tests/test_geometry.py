@@ -1,9 +1,11 @@
 """Geometry against hand-computed cases (detic_memory.geometry)."""
 import math
 
+import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from detic_memory import geometry as G
 from detic_memory.memory import grid as cells_index
@@ -289,3 +291,31 @@ def test_cells_of_points_and_cell_centres():
     cells, ok = grid.cells_of(torch.tensor([[0.31, -0.05, 7.0], [-0.2, 0.39, 0.0], [float("nan"), 0.0, 0.0]]))
     assert cells[:2].tolist() == [[1, -1], [-1, 1]] and ok.tolist() == [True, True, False]
     assert torch.allclose(grid.cell_centers(torch.tensor([[1, -1]])), torch.tensor([[0.3, -0.1]]))
+
+
+def test_one_camera_check_with_one_tolerance():
+    """camera_problem: the pinhole K (finite, fx fy > 0, last row 0 0 1), the rigid pose (finite, last row 0 0 0 1,
+    orthonormal, det +1) and the sizes, each within RIGID_TOLERANCE = 1e-3, whatever holds them."""
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    pose = np.eye(4)
+    assert G.camera_problem(K, pose, (480, 640), (480, 640)) is None
+    assert G.camera_problem(torch.tensor(K), torch.tensor(pose)) is None  # tensors as well
+    inside, outside = K.copy(), K.copy()
+    inside[2, 0], outside[2, 0] = 0.9e-3, 1.1e-3
+    assert G.camera_problem(inside) is None
+    assert G.camera_problem(outside)[0] == "intrinsics" and "last row" in G.camera_problem(outside)[1]
+    for rotation_error, expected in ((0.9e-3, None), (1.1e-3, "not orthonormal")):
+        scaled = pose.copy()
+        scaled[0, 0] = np.sqrt(1 + rotation_error)  # |R^T R - I| = rotation_error
+        problem = G.camera_problem(pose=scaled)
+        assert (problem is None) if expected is None else (problem[0] == "pose" and expected in problem[1])
+    for row_error, fails in ((0.9e-3, False), (1.1e-3, True)):
+        bottom = pose.copy()
+        bottom[3, 2] = row_error
+        assert (G.camera_problem(pose=bottom) is not None) == fails
+    mirrored = pose.copy()
+    mirrored[1, 1] = -1
+    assert "determinant -1" in G.camera_problem(pose=mirrored)[1]
+    assert G.camera_problem(K, pose, (240, 640), (480, 640)) == (
+        "depth", "is 640 x 240 (W x H), the image 640 x 480: depth must be aligned with the image")
+    assert G.camera_problem(K, mirrored, (240, 640), (480, 640))[0] == "pose"  # the first problem found

@@ -10,10 +10,10 @@ import os
 import pytest
 import torch
 import torch.multiprocessing as mp
-
-import detic_memory  # noqa: F401  (before detectron2.engine; the workers import this module on their own)
 from detectron2.utils import comm
-from detic_memory.engine.launch import _resolve_dist_url, create_ddp_model, cpu_threads_per_process, launch
+
+import detic_memory  # noqa: F401  (registers the plugin; the workers import this module on their own)
+from detic_memory.engine.launch import _resolve_dist_url, cpu_threads_per_process, create_ddp_model, launch
 
 # Two processes on CPU, even where GPUs are visible: more processes than GPUs takes the gloo path
 # (and without CUDA it always does).

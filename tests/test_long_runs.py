@@ -20,13 +20,15 @@ import pytest
 import torch
 from PIL import Image
 
+from detic_memory.config import load_config
 from detic_memory.data.format import load_json
 from detic_memory.data.streams import BadFrame, RecordedStream, StreamFrame, load_checked, open_stream
 from detic_memory.geometry import intrinsics_problem, pose_problem
-from detic_memory.config import load_config
-from detic_memory.runtime.stream_runner import RunStopped, read_checkpoint, run_stream as run_stream_api
 from detic_memory.modeling import build_model
 from detic_memory.runtime.predictor import EmbodiedPredictor
+from detic_memory.runtime.stream_runner import RunStopped, read_checkpoint
+from detic_memory.runtime.stream_runner import run_stream as run_stream_api
+
 from helpers import REPO, load_tool
 
 make_synthetic = load_tool("make_synthetic")

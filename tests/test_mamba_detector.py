@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from detic_memory.engine import EmbodiedTrainer, memory_parameter_names
+
 from helpers import REPO, SYNTHETIC_BASE, tiny_cfg
 
 MAMBA = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_Mamba.yaml")

@@ -13,16 +13,22 @@ import types
 import pytest
 import torch
 
-import helpers
-from detic_memory.data.classes import PAPER_15_CLASSES
 from detic_memory.config import load_config
-from detic_memory.maps.memory_maps import (export_memory_map, has_semantic_map, memory_semantic_map, model_vocabulary,
-                                      query_memory)
-from detic_memory.memory.grid import cell_keys
+from detic_memory.data.classes import PAPER_15_CLASSES
+from detic_memory.maps.memory_maps import (
+    export_memory_map,
+    has_semantic_map,
+    memory_semantic_map,
+    model_vocabulary,
+    query_memory,
+)
 from detic_memory.memory import ExplicitObjectMemory, ImplicitPixelMemory
+from detic_memory.memory.grid import cell_keys
 from detic_memory.modeling import MemoryStore, build_model
 from detic_memory.modeling.object_embeddings import text_embeddings
 from detic_memory.vocabulary import Vocabulary, clip_text_embeddings
+
+import helpers
 
 CONFIG = helpers.SYNTHETIC_IMPLICIT_OBJECT
 PIXEL_CONFIG = os.path.join(helpers.REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitPixelMemory.yaml")

@@ -14,12 +14,19 @@ import torch
 from detic_memory.geometry import pose_from_xyz_theta, valid_depth_mask
 from detic_memory.memory import ImplicitObjectMemory, ObjectObservations, box_write
 from detic_memory.memory.box_write import (
-    band_limits, box_cell_counts, box_cell_counts_dense, box_median_depths_on_grid,
+    band_limits,
+    box_cell_counts,
+    box_cell_counts_dense,
+    box_median_depths_on_grid,
 )
 from detic_memory.memory.observations import (
-    box_median_depths, box_spans, kth_smallest_per_group, lower_median_per_group, object_pixel_weights, object_pixels,
+    box_median_depths,
+    box_spans,
+    kth_smallest_per_group,
+    lower_median_per_group,
+    object_pixel_weights,
+    object_pixels,
 )
-
 
 # --- the pixels and depths of the box-only write (memory/observations.py) ---------------------------------------
 
@@ -171,12 +178,12 @@ def write_by_definition(mem, depth, K, pose, feats, scores, boxes):
 
 
 @pytest.mark.parametrize("algorithm", ["grid", "dense"])
-def test_box_write_equals_the_write_of_the_definition_on_random_frames(algorithm, monkeypatch):
-    monkeypatch.setattr(box_write, "ALGORITHM", algorithm)
+def test_box_write_equals_the_write_of_the_definition_on_random_frames(algorithm):
     gen = torch.Generator().manual_seed(0)
     H, W = 48, 64
     K = torch.tensor([[[40.0, 0.0, 31.5], [0.0, 40.0, 23.5], [0.0, 0.0, 1.0]]])
-    mem = ImplicitObjectMemory(feature_dim=8, depth_tolerance=0.5)
+    mem = ImplicitObjectMemory(feature_dim=8, depth_tolerance=0.5, box_write=algorithm)
+    assert box_write.algorithm("cpu", mem.box_write) == algorithm
     for frame in range(4):
         depth = (1.0 + 6.0 * torch.rand(1, H, W, generator=gen)).round(decimals=1)  # many equal depths
         depth[0, :5] = 0.0  # no return
@@ -371,12 +378,21 @@ def test_dense_counts_by_hand_at_every_row_length():
         assert torch.equal(got, valid.to(torch.float32)), n
 
 
-def test_the_algorithm_follows_the_device(monkeypatch):
+def test_the_algorithm_follows_the_device_and_the_config_key():
     assert box_write.algorithm("cpu") == "grid"
     assert box_write.algorithm(torch.device("cuda", 0)) == "dense"
     assert box_write.algorithm("meta") == "dense"
-    monkeypatch.setattr(box_write, "ALGORITHM", "dense")
-    assert box_write.algorithm("cpu") == "dense"
-    monkeypatch.setattr(box_write, "ALGORITHM", "fastest")
+    assert box_write.algorithm("cpu", "dense") == "dense" and box_write.algorithm("cuda", "grid") == "grid"
     with pytest.raises(ValueError, match="fastest"):
-        box_write.algorithm("cpu")
+        box_write.algorithm("cpu", "fastest")
+    with pytest.raises(ValueError, match="MODEL.MEMORY.BOX_WRITE"):
+        ImplicitObjectMemory(feature_dim=4, box_write="fastest")
+    from detic_memory.config import check_memory_config, new_config
+    from detic_memory.modeling import build_memory
+
+    cfg = new_config()
+    cfg.MODEL.MEMORY.BOX_WRITE = "dense"
+    assert build_memory(cfg, pixel_dim=8, feature_dim=4).box_write == "dense"
+    cfg.MODEL.MEMORY.BOX_WRITE = "fastest"
+    with pytest.raises(ValueError, match="MODEL.MEMORY.BOX_WRITE='fastest'"):
+        check_memory_config(cfg)

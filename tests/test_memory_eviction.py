@@ -16,13 +16,18 @@ from detectron2.config import get_cfg
 
 from detic_memory import EmbodiedPredictor, add_detic_memory_config
 from detic_memory.config import check_memory_config
-from detic_memory.memory.grid import cell_keys
 from detic_memory.geometry import pose_from_xyz_theta
 from detic_memory.memory import (
-    ExplicitObjectMemory, ImplicitObjectMemory, ImplicitPixelMemory, MemoryCapacityError, MemoryState,
+    ExplicitObjectMemory,
+    ImplicitObjectMemory,
+    ImplicitPixelMemory,
+    MemoryCapacityError,
+    MemoryState,
     ObjectObservations,
 )
+from detic_memory.memory.grid import cell_keys
 from detic_memory.modeling import build_memory
+
 from helpers import predictor_cfg
 
 K1 = torch.tensor([[[10.0, 0.0, 1.5], [0.0, 10.0, 0.5], [0.0, 0.0, 1.0]]])

@@ -9,9 +9,9 @@ import math
 import pytest
 import torch
 
-from detic_memory.memory.grid import cell_keys
 from detic_memory.geometry import pose_from_xyz_theta
 from detic_memory.memory import ImplicitObjectMemory, MemoryState, ObjectObservations
+from detic_memory.memory.grid import cell_keys
 
 COL_CELL = {0: (10, 1), 1: (10, 0), 2: (10, -1), 3: (10, -2)}
 K1 = torch.tensor([[[10.0, 0.0, 1.5], [0.0, 10.0, 0.5], [0.0, 0.0, 1.0]]])

@@ -5,9 +5,9 @@ Strip camera (see test_memory_implicit_object.py): columns 0..3 of the 4 x 2 ima
 """
 import torch
 
-from detic_memory.memory.grid import cell_keys
 from detic_memory.geometry import pose_from_xyz_theta
 from detic_memory.memory import ImplicitPixelMemory
+from detic_memory.memory.grid import cell_keys
 
 K1 = torch.tensor([[[10.0, 0.0, 1.5], [0.0, 10.0, 0.5], [0.0, 0.0, 1.0]]])
 POSE1 = pose_from_xyz_theta(0.0, 0.0, 1.0, 0.0)[None]

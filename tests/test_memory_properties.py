@@ -1,7 +1,8 @@
 """Property-based: whatever the depth, pose, features and scores, no NaN/inf ever enters the memories."""
 
 import torch
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from detic_memory.geometry import quaternion_xyzw_to_matrix, valid_depth_mask
 from detic_memory.memory import ExplicitObjectMemory, ImplicitObjectMemory, ImplicitPixelMemory, ObjectObservations

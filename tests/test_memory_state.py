@@ -4,12 +4,16 @@ import io
 import pytest
 import torch
 
-from detic_memory.memory.grid import cell_keys
 from detic_memory.geometry import pose_from_xyz_theta
 from detic_memory.memory import (
-    ExplicitObjectMemory, ImplicitObjectMemory, ImplicitPixelMemory, MemoryCapacityError, MemoryState,
+    ExplicitObjectMemory,
+    ImplicitObjectMemory,
+    ImplicitPixelMemory,
+    MemoryCapacityError,
+    MemoryState,
     ObjectObservations,
 )
+from detic_memory.memory.grid import cell_keys
 
 K1 = torch.tensor([[[10.0, 0.0, 1.5], [0.0, 10.0, 0.5], [0.0, 0.0, 1.0]]])
 POSE1 = pose_from_xyz_theta(0.0, 0.0, 1.0, 0.0)[None]

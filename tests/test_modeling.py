@@ -7,12 +7,12 @@ import sys
 import numpy as np
 import pytest
 import torch
-import detic_memory  # noqa: F401  (first: makes the python-only detectron2 importable)
 from detectron2 import model_zoo
 from detectron2.checkpoint import DetectionCheckpointer
 from detectron2.config import get_cfg
 from detectron2.modeling import build_model as detectron2_build_model
 
+import detic_memory  # noqa: F401  (registers the plugin)
 from detic_memory import EmbodiedPredictor, MemoryBackbone, add_detic_memory_config, build_model
 from detic_memory.geometry import pose_from_xyz_theta
 from detic_memory.memory import ObjectObservations
@@ -255,10 +255,12 @@ def test_training_batch_reads_each_streams_state():
     "key,value,message",
     [
         ("depth", None, "has no 'depth'"),
-        ("depth", torch.ones(H // 2, W), "'depth' has shape"),
-        ("intrinsics", torch.eye(4), "'intrinsics' must be a finite 3x3"),
-        ("pose", torch.diag(torch.tensor([2.0, 1.0, 1.0, 1.0])), "'pose' is not rigid"),
-        ("pose", torch.full((4, 4), float("nan")), "'pose' must be a finite 4x4"),
+        ("depth", torch.ones(H // 2, W), f"'depth' is {W} x {H // 2} .W x H., the image {W} x {H}"),
+        ("intrinsics", torch.eye(4), "'intrinsics' are not 3 x 3"),
+        ("intrinsics", torch.tensor([[50.0, 0, 32], [0, 50, 24], [0.1, 0, 1]]), "'intrinsics' have the last row"),
+        ("pose", torch.diag(torch.tensor([2.0, 1.0, 1.0, 1.0])), "'pose' is not rigid: its rotation is not orthonormal"),
+        ("pose", torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0])), "'pose' is not rigid: .* determinant -1"),
+        ("pose", torch.full((4, 4), float("nan")), "'pose' has non-finite values"),
         ("stream_id", None, "has no 'stream_id'"),
     ],
 )

@@ -5,12 +5,11 @@ import os
 import pytest
 import torch
 import torch.nn.functional as F
-
-import detic_memory  # noqa: F401  (first: makes the python-only detectron2 importable)
 from detectron2 import model_zoo
 from detectron2.config import get_cfg
 from detectron2.structures import Boxes, Instances
 
+import detic_memory  # noqa: F401  (registers the plugin)
 from detic_memory import add_detic_memory_config, build_model
 from detic_memory.geometry import pose_from_xyz_theta
 from detic_memory.modeling.object_embeddings import ScoredBoxFeatures, compute_object_embeddings

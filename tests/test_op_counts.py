@@ -2,12 +2,12 @@
 and the index arithmetic that replaced host reads, against the straightforward computations."""
 import torch
 
-from detic_memory.memory.grid import counts_of, positions_of
 from detic_memory.memory import ImplicitObjectMemory, ObjectObservations
-from detic_memory.memory import box_write as box_write_module
+from detic_memory.memory.grid import counts_of, positions_of
 from detic_memory.memory.observations import one_per_box, one_per_box_mask
 from embodied_bench.op_counts import OpCounter
 from embodied_bench.soak import lap_frames
+
 from helpers import load_tool
 
 
@@ -72,8 +72,8 @@ def _frame_and_detections(k, n=50, masks=True):
             obs)
 
 
-def _count_frame(masks):
-    memory = ImplicitObjectMemory(feature_dim=64, score_thresh=0.0)
+def _count_frame(masks, box_write="auto"):
+    memory = ImplicitObjectMemory(feature_dim=64, score_thresh=0.0, box_write=box_write)
     state = memory.init_state()
     for k in range(3):  # a memory already written
         depth, K, pose, obs = _frame_and_detections(k, masks=masks)
@@ -101,10 +101,9 @@ def test_the_read_reads_the_host_once_and_the_mask_write_little():
     assert box_write["syncs"] <= 16, box_write["syncs_by_name"]
 
 
-def test_the_box_write_on_cuda_reads_the_host_as_the_mask_write_does(monkeypatch):
+def test_the_box_write_on_cuda_reads_the_host_as_the_mask_write_does():
     # the dense counting the box write runs on CUDA (box_write.algorithm) reads nothing from the host
-    monkeypatch.setattr(box_write_module, "ALGORITHM", "dense")
-    _, box_write = _count_frame(masks=False)
+    _, box_write = _count_frame(masks=False, box_write="dense")
     _, mask_write = _count_frame(masks=True)
     assert box_write["syncs_by_name"] == mask_write["syncs_by_name"], (box_write, mask_write)
 

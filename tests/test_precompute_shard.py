@@ -13,16 +13,17 @@ import sys
 import pytest
 import torch
 import torch.multiprocessing as mp
-
-import detic_memory  # noqa: F401  (before detectron2.engine; the workers import this module on their own)
 from detectron2.checkpoint import DetectionCheckpointer
 from detectron2.data import DatasetCatalog
 from detectron2.utils import comm
 
+import detic_memory  # noqa: F401  (registers the plugin; the workers import this module on their own)
 from detic_memory.engine import EmbodiedTrainer, launch, precompute_memory
 from detic_memory.engine.precompute import merge_memory_shards, shard_path
 from detic_memory.modeling import MemoryStore
-from helpers import REPO, SYNTHETIC_IMPLICIT_OBJECT as IMPLICIT, TINY, TINY_TRAIN, load_tool, tiny_cfg
+
+from helpers import REPO, TINY, TINY_TRAIN, load_tool, tiny_cfg
+from helpers import SYNTHETIC_IMPLICIT_OBJECT as IMPLICIT
 
 # An untrained detector's scores are low: keep every detection, so that memory gets written.
 KEEP_ALL = ["MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0", "MODEL.CENTERNET.INFERENCE_TH", "0.0",

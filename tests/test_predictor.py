@@ -9,10 +9,12 @@ import math
 import numpy as np
 import pytest
 import torch
-from hypothesis import HealthCheck, event, given, settings, strategies as st
+from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
 
 from detic_memory import EmbodiedPredictor
 from detic_memory.memory import MemoryCapacityError
+
 from helpers import predictor_cfg
 
 INPUT_NAMES = ("rgb", "depth", "intrinsics", "pose", "image", "stream")

@@ -9,6 +9,7 @@ import torch
 from detic_memory import EmbodiedPredictor
 from detic_memory.config import load_config
 from detic_memory.geometry import pose_from_xyz_theta
+
 from helpers import REPO
 
 CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")

@@ -10,8 +10,9 @@ import pytest
 
 from detic_memory.data.converters.conventions import matrix_to_quat_xyzw
 from detic_memory.data.format import load_json
-from detic_memory.data.streams.rosbag import BagError, BagStream, image_header
 from detic_memory.data.streams import open_stream
+from detic_memory.data.streams.rosbag import BagError, BagStream, image_header
+
 from helpers import REPO, load_tool
 
 S = 1_000_000_000  # ns per second

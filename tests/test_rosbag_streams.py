@@ -24,6 +24,7 @@ from detic_memory.data.format import load_json, read_depth, read_rgb
 from detic_memory.data.streams import open_stream
 from embodied_bench.synthetic.export_rosbag import MAP_TO_ODOM, export_rosbag
 from embodied_bench.synthetic.generate import generate_split
+
 from helpers import REPO
 
 W, H = 64, 48

@@ -13,6 +13,7 @@ from detic_memory.engine.checkpoint_selection import (
     read_eval_records,
     select_checkpoint,
 )
+
 from helpers import REPO, load_tool
 
 TOOL = os.path.join(REPO, "tools", "select_checkpoint.py")

@@ -23,10 +23,10 @@ import torch
 from PIL import Image
 from plyfile import PlyData
 
-from detic_memory.memory.grid import cell_keys
 from detic_memory.maps.files import export_semantic_map, load_cells, map_yaml, occupancy_image, scale_bar_length
-from detic_memory.memory import ExplicitObjectMemory, ImplicitObjectMemory, ImplicitPixelMemory
 from detic_memory.maps.semantic_map import SemanticMap, build_semantic_map, cell_classes, check_memory_kind
+from detic_memory.memory import ExplicitObjectMemory, ImplicitObjectMemory, ImplicitPixelMemory
+from detic_memory.memory.grid import cell_keys
 from detic_memory.visualization import PALETTE
 
 e = torch.eye(4)

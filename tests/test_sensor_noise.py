@@ -5,9 +5,9 @@ import math
 import pytest
 import torch
 
+from detic_memory.geometry import backproject_depth, perturb_depth_and_pose, pose_from_xyz_theta, rotation_about_axis
 from embodied_bench.diagnostics import build_benchmark_model as build_model  # the oracle writes the wall
-from detic_memory.geometry import (backproject_depth, perturb_depth_and_pose, pose_from_xyz_theta,
-                                   rotation_about_axis)
+
 from helpers import cfg_with_oracle, wall_frame
 
 

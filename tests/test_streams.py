@@ -9,6 +9,7 @@ from pycocotools.coco import COCO
 from detic_memory.data.converters.conventions import matrix_to_quat_xyzw, quat_xyzw_to_matrix
 from detic_memory.data.format import load_json
 from detic_memory.data.streams import open_stream, read_intrinsics_file
+
 from helpers import REPO, load_tool, write_paper_hdf5_episode
 
 make_synthetic = load_tool("make_synthetic")

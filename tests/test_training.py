@@ -11,10 +11,19 @@ from detectron2.checkpoint import DetectionCheckpointer
 
 from detic_memory.data import build_embodied_test_loader
 from detic_memory.data.classes import PAPER_15_CLASSES
-from detic_memory.engine import (EmbodiedTrainer, memory_parameter_names, memory_reading_disabled, precompute_memory,
-                                 read_eval_records, select_checkpoint)
+from detic_memory.engine import (
+    EmbodiedTrainer,
+    memory_parameter_names,
+    memory_reading_disabled,
+    precompute_memory,
+    read_eval_records,
+    select_checkpoint,
+)
 from detic_memory.modeling import MemoryStore
-from helpers import REPO, SYNTHETIC_BASE as BASE, SYNTHETIC_IMPLICIT_OBJECT as IMPLICIT, TINY, tiny_cfg
+
+from helpers import REPO, TINY, tiny_cfg
+from helpers import SYNTHETIC_BASE as BASE
+from helpers import SYNTHETIC_IMPLICIT_OBJECT as IMPLICIT
 
 # An untrained detector's scores are low: keep every detection, so that memory gets written.
 KEEP_ALL = ["MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0", "MODEL.CENTERNET.INFERENCE_TH", "0.0",

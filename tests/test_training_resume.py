@@ -13,7 +13,10 @@ from detic_memory.data.samplers import EpisodeBatchSampler
 from detic_memory.engine import EmbodiedTrainer, read_eval_records
 from detic_memory.engine.resume import RESUME_FILE, resumable, resume_point
 from detic_memory.engine.trainer import train_in_process
-from helpers import REPO, SYNTHETIC_BASE as BASE, SYNTHETIC_IMPLICIT_OBJECT as IMPLICIT, TINY, tiny_cfg
+
+from helpers import REPO, TINY, tiny_cfg
+from helpers import SYNTHETIC_BASE as BASE
+from helpers import SYNTHETIC_IMPLICIT_OBJECT as IMPLICIT
 
 # 6 iterations, evaluated every 2 (after iterations 1, 3, 5), no periodic checkpoint of Detectron2's own
 SIX = ["SOLVER.MAX_ITER", "6", "SOLVER.CHECKPOINT_PERIOD", "1000", "TEST.EVAL_PERIOD", "2"]

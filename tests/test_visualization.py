@@ -2,7 +2,16 @@
 import numpy as np
 import torch
 
-from detic_memory.visualization import (FREE, PALETTE, UNSEEN, add_title, draw_boxes, draw_instances, legend, semantic_map_image)
+from detic_memory.visualization import (
+    FREE,
+    PALETTE,
+    UNSEEN,
+    add_title,
+    draw_boxes,
+    draw_instances,
+    legend,
+    semantic_map_image,
+)
 
 
 def test_semantic_map_is_top_down_with_x_right_and_y_up():

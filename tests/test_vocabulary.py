@@ -10,12 +10,13 @@ import torch.nn.functional as F
 
 import detic_memory.vocabulary as vocab
 from detic_memory import EmbodiedPredictor
-from detic_memory.data.format import load_json
 from detic_memory.config import load_config
-from detic_memory.memory.grid import decode_cell_keys
+from detic_memory.data.format import load_json
 from detic_memory.geometry import pose_from_xyz_theta
-from detic_memory.modeling.object_embeddings import text_embeddings
 from detic_memory.maps.semantic_map import cell_classes
+from detic_memory.memory.grid import decode_cell_keys
+from detic_memory.modeling.object_embeddings import text_embeddings
+
 from helpers import REPO, load_tool, write_tiny_clip
 
 SYNTHETIC = os.path.join(REPO, "configs", "synthetic")

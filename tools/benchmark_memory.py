@@ -61,20 +61,23 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import detic_memory  # noqa: E402,F401  (first: makes the python-only detectron2 importable)
 from detectron2.config import get_cfg  # noqa: E402
 from detectron2.engine import DefaultPredictor  # noqa: E402
 
+import detic_memory  # noqa: E402,F401  (registers the plugin)
 from detic_memory import add_detic_memory_config  # noqa: E402
 from detic_memory.geometry import (  # noqa: E402
-    intrinsics_from_fov, pose_from_xyz_theta, scale_intrinsics, subsample_pixels,
+    intrinsics_from_fov,
+    pose_from_xyz_theta,
+    scale_intrinsics,
+    subsample_pixels,
 )
+from detic_memory.io import atomic_write_json as write_json  # noqa: E402
 from detic_memory.memory import ObjectObservations  # noqa: E402
 from detic_memory.modeling import embodied_detector  # noqa: E402
-from embodied_bench.provenance import git_commit  # noqa: E402
-from detic_memory.io import atomic_write_json as write_json  # noqa: E402
 from detic_memory.paths import PROJECT_ROOT  # noqa: E402
 from detic_memory.runtime.predictor import EmbodiedPredictor  # noqa: E402
+from embodied_bench.provenance import git_commit  # noqa: E402
 
 H, W = 480, 640
 CAMERA_HEIGHT = 1.0
@@ -397,6 +400,7 @@ def training_step_ratio(device, repeats, gen):
     same step without memory."""
     from detectron2.structures import Boxes, Instances
     from detectron2.utils.events import EventStorage
+
     from detic_memory.modeling import build_model
 
     def batch(with_geometry):
@@ -516,18 +520,17 @@ def count_ops(mask, frames=3, warmup=3, opts=(), box_write="dense"):
     """Per-frame op counts (:func:`embodied_bench.op_counts.summarise`) of the memory's stages and of the base
     detector on the same frames of the soak's lap (:func:`embodied_bench.soak.lap_frames`): the stream is written
     along ``warmup`` frames first. ``box_write``: the box write's algorithm while counting
-    (:data:`detic_memory.memory.box_write.ALGORITHM`), by default the one CUDA runs ("dense"; "auto" on CPU runs
+    (``MODEL.MEMORY.BOX_WRITE``), by default the one CUDA runs ("dense"; "auto" on CPU runs
     the grid). Returns ``{"base": ..., "read": ..., "embeddings": ..., "write": ..., "rest": ...,
     "memory": ...}``: ``rest`` is the memory model's call outside the three stages (the base model's own work, the
     frame's checks, depth resizing and padding), ``memory`` the three stages together."""
-    from detic_memory.memory import box_write as box_write_module
     from embodied_bench.op_counts import OpCounter, summarise
     from embodied_bench.soak import lap_frames
 
     torch.manual_seed(0)
     base = DefaultPredictor(ops_config(OPS_BASE_CONFIG, mask, opts))
     weights = {k: v.clone() for k, v in base.model.state_dict().items()}
-    predictor = EmbodiedPredictor(ops_config(OPS_CONFIG, mask, opts))
+    predictor = EmbodiedPredictor(ops_config(OPS_CONFIG, mask, (*opts, "MODEL.MEMORY.BOX_WRITE", box_write)))
     missing, unexpected = predictor.model.load_state_dict(weights, strict=False)
     if unexpected or any(not k.startswith(("backbone.memory_proj.", "backbone.memory.")) for k in missing):
         raise RuntimeError(f"weights do not map onto the memory model: missing {missing}, unexpected {unexpected}")
@@ -535,20 +538,16 @@ def count_ops(mask, frames=3, warmup=3, opts=(), box_write="dense"):
     hooks = StageHooks(predictor, counter.wrap)
     lap = lap_frames(200)
     detections = []
-    chosen, box_write_module.ALGORITHM = box_write_module.ALGORITHM, box_write
-    try:
-        for k in range(warmup + frames):
-            rgb, depth, K, pose = lap[k]
-            counting = k >= warmup
-            with counter if counting else contextlib.nullcontext():
-                with counter.stage("memory model"), hooks.embeddings():
-                    out = predictor(rgb, depth, K, pose, stream_id="ops")
-                with counter.stage("base"):
-                    base(np.ascontiguousarray(rgb[:, :, ::-1]))
-            if counting:
-                detections.append(len(out))
-    finally:
-        box_write_module.ALGORITHM = chosen
+    for k in range(warmup + frames):
+        rgb, depth, K, pose = lap[k]
+        counting = k >= warmup
+        with counter if counting else contextlib.nullcontext():
+            with counter.stage("memory model"), hooks.embeddings():
+                out = predictor(rgb, depth, K, pose, stream_id="ops")
+            with counter.stage("base"):
+                base(np.ascontiguousarray(rgb[:, :, ::-1]))
+        if counting:
+            detections.append(len(out))
     result = {stage: counter.summary(stage) for stage in ("base", "read", "embeddings", "write")}
     result["rest"] = counter.summary("memory model")
     memory_counts, memory_syncs = Counter(), Counter()

@@ -22,13 +22,13 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
 import detic_memory  # noqa: E402,F401  (registers the plugin)
+from detic_memory.io import atomic_write  # noqa: E402
 from embodied_bench.diagnostics import BenchmarkTrainer  # noqa: E402
-from embodied_bench.headroom import HEADROOM_KEYS, HeadroomEvaluator  # noqa: E402
 from embodied_bench.experiments import load_experiment  # noqa: E402
 from embodied_bench.experiments.report import summarize  # noqa: E402
 from embodied_bench.experiments.runner import ExperimentRunner  # noqa: E402
+from embodied_bench.headroom import HEADROOM_KEYS, HeadroomEvaluator  # noqa: E402
 from embodied_bench.provenance import git_commit  # noqa: E402
-from detic_memory.io import atomic_write  # noqa: E402
 
 
 def _cell(values):

@@ -26,9 +26,9 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import detic_memory  # noqa: E402,F401
 from detic_memory.config import load_config  # noqa: E402
+from detic_memory.memory.state import MemoryState  # noqa: E402
 from detic_memory.paths import resolve_project_path  # noqa: E402
 from detic_memory.runtime.predictor import EmbodiedPredictor  # noqa: E402
-from detic_memory.memory.state import MemoryState  # noqa: E402
 from embodied_bench.soak import lap_frames  # noqa: E402
 
 ARMS = {

@@ -23,16 +23,16 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import detic_memory  # noqa: E402,F401  (first: makes the python-only detectron2 importable)
 from detectron2.checkpoint import DetectionCheckpointer  # noqa: E402
 from detectron2.utils import comm  # noqa: E402
 from detectron2.utils.logger import setup_logger  # noqa: E402
 from torch.multiprocessing.spawn import ProcessException  # noqa: E402
 
-from detic_memory.modeling import memory_enabled  # noqa: E402
-from detic_memory.engine import EmbodiedTrainer, launch, precompute_memory  # noqa: E402
+import detic_memory  # noqa: E402,F401  (registers the plugin)
 from detic_memory.config import load_config  # noqa: E402
+from detic_memory.engine import EmbodiedTrainer, launch, precompute_memory  # noqa: E402
 from detic_memory.engine.precompute import shard_path  # noqa: E402
+from detic_memory.modeling import memory_enabled  # noqa: E402
 
 
 def output_path(cfg, output=""):

@@ -19,7 +19,7 @@ import tempfile
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import detic_memory  # noqa: E402,F401  (first: makes the python-only detectron2 importable)
+import detic_memory  # noqa: E402,F401  (registers the plugin)
 from embodied_bench.experiments.reproduce import reproduce_stage  # noqa: E402
 
 

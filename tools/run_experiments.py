@@ -23,8 +23,7 @@ sys.path.insert(0, REPO)
 
 import detic_memory  # noqa: E402,F401  (registers the plugin)
 from detic_memory.engine.logs import log_to_file  # noqa: E402
-from embodied_bench.experiments import (load_experiment, run_experiment, update_readme_tables,  # noqa: E402
-                                        write_report)
+from embodied_bench.experiments import load_experiment, run_experiment, update_readme_tables, write_report  # noqa: E402
 
 
 def main(argv=None):

@@ -53,12 +53,12 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from detic_memory.data.streams import BadFrame, load_checked, open_stream  # noqa: E402
 from detic_memory.config import load_config  # noqa: E402
-from detic_memory.runtime.stream_runner import ON_BAD_FRAME, RunStopped, read_checkpoint, run_stream  # noqa: E402
+from detic_memory.data.streams import BadFrame, load_checked, open_stream  # noqa: E402
 from detic_memory.io import atomic_write_json  # noqa: E402
 from detic_memory.modeling import memory_enabled  # noqa: E402
 from detic_memory.runtime.predictor import BasePredictor, EmbodiedPredictor  # noqa: E402
+from detic_memory.runtime.stream_runner import ON_BAD_FRAME, RunStopped, read_checkpoint, run_stream  # noqa: E402
 from detic_memory.vocabulary import add_vocabulary_arguments, vocabulary_from_args, vocabulary_requested  # noqa: E402
 
 

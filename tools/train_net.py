@@ -26,11 +26,11 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import detic_memory  # noqa: E402,F401  (first: makes the python-only detectron2 importable)
 from detectron2.checkpoint import DetectionCheckpointer  # noqa: E402
 from detectron2.engine import default_argument_parser  # noqa: E402
 from detectron2.utils import comm  # noqa: E402
 
+import detic_memory  # noqa: E402,F401  (registers the plugin)
 from detic_memory.engine import EmbodiedTrainer, launch, setup  # noqa: E402
 from detic_memory.engine.resume import resumable  # noqa: E402
 from detic_memory.engine.trainer import train_in_process  # noqa: E402

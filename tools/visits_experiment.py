@@ -19,9 +19,9 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
 import detic_memory  # noqa: E402,F401  (registers the plugin)
+from detic_memory.io import atomic_write_json  # noqa: E402
 from embodied_bench.experiments import load_experiment, write_report  # noqa: E402
 from embodied_bench.experiments.visits import run_visits  # noqa: E402
-from detic_memory.io import atomic_write_json  # noqa: E402
 
 
 def main(argv=None):

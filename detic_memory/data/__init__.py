@@ -18,11 +18,20 @@ except ImportError:  # pragma: no cover - the geometry-free parts work without D
 else:
     from .build import build_embodied_test_loader, build_embodied_train_loader, stream_dataset
     from .mapper import MAPPER_REGISTRY, EmbodiedDatasetMapper, build_dataset_mapper
-    from .register import (load_embodied_json, register_all_embodied_mp3d,
-                           register_all_embodied_synthetic,
-                           register_embodied_dataset)
-    from .samplers import (EpisodeBatchSampler, EpisodeTrainingSampler, SceneStreamSampler, group_episodes,
-                           shard_scenes, stream_plan)
+    from .register import (
+        load_embodied_json,
+        register_all_embodied_mp3d,
+        register_all_embodied_synthetic,
+        register_embodied_dataset,
+    )
+    from .samplers import (
+        EpisodeBatchSampler,
+        EpisodeTrainingSampler,
+        SceneStreamSampler,
+        group_episodes,
+        shard_scenes,
+        stream_plan,
+    )
 
     register_all_embodied_synthetic()
     register_all_embodied_mp3d()

@@ -6,7 +6,7 @@ from detectron2.data import DatasetCatalog, get_detection_dataset_dicts
 from detectron2.data.build import trivial_batch_collator, worker_init_reset_seed
 
 from .mapper import build_dataset_mapper
-from .samplers import EpisodeBatchSampler, dist_info, stream_plan, shard_scenes
+from .samplers import EpisodeBatchSampler, dist_info, shard_scenes, stream_plan
 
 __all__ = ["MappedList", "build_embodied_train_loader", "build_embodied_test_loader", "stream_dataset"]
 

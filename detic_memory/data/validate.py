@@ -12,6 +12,7 @@ from typing import Any, Dict, List, Optional
 import numpy as np
 from PIL import Image
 
+from ..geometry import camera_problem, intrinsics_problem
 from .format import load_json, read_depth
 
 __all__ = ["Problem", "ValidationReport", "validate_dataset", "validate_dict"]
@@ -64,6 +65,19 @@ class ValidationReport:
 
 def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _camera_problem(key: str, value) -> Optional[str]:
+    """What is wrong with an image's ``intrinsics`` or ``pose`` (the one camera check,
+    :func:`~detic_memory.geometry.camera_problem`), or None."""
+    if value is None:
+        return "missing"
+    try:
+        matrix = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        return f"not a matrix of numbers: {value!r}"
+    problem = camera_problem(**{key: matrix})
+    return None if problem is None else f"the {key} {problem[1]}"
 
 
 def _matrix(value, n) -> Optional[np.ndarray]:
@@ -185,32 +199,18 @@ def validate_dict(data: Dict[str, Any], image_root: Optional[str], json_file: st
             if not _is_number(scale) or scale <= 0:
                 add(where, "depth_scale", f"must be a positive number for image depth files, got {scale!r}")
 
+        for key in ("intrinsics", "pose"):
+            problem = _camera_problem(key, im.get(key))
+            if problem is not None:
+                add(where, key, problem)
         K = _matrix(im.get("intrinsics"), 3)
-        if K is None:
-            add(where, "intrinsics", "missing or not a finite 3x3 matrix")
-        else:
-            if not np.allclose(K[2], [0, 0, 1], atol=1e-9):
-                add(where, "intrinsics", f"last row must be [0, 0, 1], got {K[2].tolist()}")
-            if abs(K[0, 0]) < 1e-9 or abs(K[1, 1]) < 1e-9:
-                add(where, "intrinsics", "focal lengths must be non-zero")
+        if K is not None and intrinsics_problem(K) is None:
             if abs(K[0, 1]) > 1e-6 or abs(K[1, 0]) > 1e-6:
                 add(where, "intrinsics", "has skew / off-diagonal terms; expected a pinhole K", "warning")
             if h is not None and not (-0.5 <= K[0, 2] <= w - 0.5 and -0.5 <= K[1, 2] <= h - 0.5):
                 add(where, "intrinsics", f"principal point ({K[0, 2]:.1f}, {K[1, 2]:.1f}) outside the image",
                     "warning")
 
-        T = _matrix(im.get("pose"), 4)
-        if T is None:
-            add(where, "pose", "missing or not a finite 4x4 matrix")
-        else:
-            R = T[:3, :3]
-            if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-6):
-                add(where, "pose", f"last row must be [0, 0, 0, 1], got {T[3].tolist()}")
-            err = np.abs(R.T @ R - np.eye(3)).max()
-            if err > 1e-3:
-                add(where, "pose", f"not rigid: rotation part is not orthonormal (max |R^T R - I| = {err:.3g})")
-            elif np.linalg.det(R) < 0:
-                add(where, "pose", "not rigid: rotation part is a reflection (det < 0)")
 
         sid, eid, fi = im.get("scene_id"), im.get("episode_id"), im.get("frame_index")
         if not isinstance(sid, str) or not sid:

@@ -4,10 +4,16 @@ robot is :mod:`detic_memory.runtime`; the config of a run, :func:`detic_memory.c
 from .checkpoint_selection import read_eval_records, select_checkpoint
 from .hooks import ProgressBarHook
 from .launch import create_ddp_model, launch
-from .setup import setup
 from .precompute import memory_reading_disabled, precompute_memory
-from .trainer import (EmbodiedTrainer, build_embodied_optimizer, evaluation_memory, memory_parameter_names,
-                      train_in_process, unwrap_model)
+from .setup import setup
+from .trainer import (
+                      EmbodiedTrainer,
+                      build_embodied_optimizer,
+                      evaluation_memory,
+                      memory_parameter_names,
+                      train_in_process,
+                      unwrap_model,
+)
 
 __all__ = [
     "EmbodiedTrainer",

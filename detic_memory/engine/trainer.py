@@ -32,8 +32,7 @@ from detectron2.utils.logger import setup_logger
 
 from ..data import EmbodiedDatasetMapper, build_dataset_mapper, build_embodied_test_loader, build_embodied_train_loader
 from ..evaluation import build_embodied_evaluator
-from ..modeling import memory_enabled
-from ..modeling import build_model
+from ..modeling import build_model, memory_enabled
 from .launch import create_ddp_model
 
 __all__ = ["EmbodiedTrainer", "build_embodied_optimizer", "evaluation_memory", "memory_parameter_names",

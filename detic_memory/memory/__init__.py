@@ -10,18 +10,17 @@
 
 Geometry conventions are in :mod:`detic_memory.geometry`.
 """
-from .base import DEFAULT_EVICT_FRACTION, DEFAULT_MAX_CELLS, SpatialMemory
+from . import defaults
+from .base import SpatialMemory
 from .explicit_object import ExplicitObjectMemory
 from .implicit_object import ImplicitObjectMemory
 from .implicit_pixel import ImplicitPixelMemory
 from .mamba import MambaMemory, MambaState
 from .observations import ObjectObservations, object_pixels
-from .state import ON_FULL_MODES, MemoryCapacityError, MemoryState
+from .state import MemoryCapacityError, MemoryState
 
 __all__ = [
-    "DEFAULT_MAX_CELLS",
-    "DEFAULT_EVICT_FRACTION",
-    "ON_FULL_MODES",
+    "defaults",
     "SpatialMemory",
     "ImplicitObjectMemory",
     "ExplicitObjectMemory",

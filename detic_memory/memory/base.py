@@ -6,13 +6,13 @@ from typing import List, Optional, Sequence, Tuple
 import torch
 from torch import Tensor, nn
 
+from . import defaults
+from .defaults import ON_FULL_MODES
 from .grid import GroundGrid, PixelCells
-from .state import ON_FULL_MODES, MemoryState
+from .state import MemoryState
 
-__all__ = ["SpatialMemory", "DEFAULT_MAX_CELLS", "DEFAULT_EVICT_FRACTION"]
+__all__ = ["SpatialMemory"]
 
-DEFAULT_MAX_CELLS = 10_000_000  # 400,000 m^2 at 0.2 m cells
-DEFAULT_EVICT_FRACTION = 0.1
 
 
 class SpatialMemory(nn.Module):
@@ -45,12 +45,12 @@ class SpatialMemory(nn.Module):
     def __init__(
         self,
         feature_dim: int,
-        cell_size: float = 0.2,
-        up_axis: str = "z",
-        max_depth: Optional[float] = 10.0,
-        max_cells: int = DEFAULT_MAX_CELLS,
-        on_full: str = "evict",
-        evict_fraction: float = DEFAULT_EVICT_FRACTION,
+        cell_size: float = defaults.CELL_SIZE,
+        up_axis: str = defaults.UP_AXIS,
+        max_depth: Optional[float] = defaults.MAX_DEPTH,
+        max_cells: int = defaults.MAX_CELLS,
+        on_full: str = defaults.ON_FULL,
+        evict_fraction: float = defaults.EVICT_FRACTION,
     ):
         super().__init__()
         self.feature_dim = int(feature_dim)

@@ -28,8 +28,8 @@ computation's exactly. When the grid or the signature table would be too large f
 That algorithm saves flops but sizes five tables on the host and launches about 260 kernels. On a GPU, where the
 kernels and the host's waits are what cost, :func:`box_cell_counts_dense` computes the same counts with a fixed number
 of kernels (about 25) and no host read: one (K x H * W) pass, each box's median by one ``kthvalue`` of its row.
-:data:`ALGORITHM` chooses between them (:func:`algorithm`): ``"auto"``, the grid on CPU and the dense pass on any
-other device; ``"grid"``; ``"dense"``. Both are exact: they give equal counts.
+A memory's ``box_write`` (``MODEL.MEMORY.BOX_WRITE``) chooses between them (:func:`algorithm`): ``"auto"``, the grid
+on CPU and the dense pass on any other device; ``"grid"``; ``"dense"``. Both are exact: they give equal counts.
 """
 from __future__ import annotations
 
@@ -39,16 +39,13 @@ from typing import Optional, Tuple, Union
 import torch
 from torch import Tensor
 
+from . import defaults
 from .grid import counts_of, positions_of
 from .observations import _bin_holding, box_spans, kth_smallest_per_group
 
-__all__ = ["ALGORITHM", "AUTO_CHOICE_ON", "algorithm", "box_median_depths_on_grid", "band_limits", "box_cell_counts",
+__all__ = ["AUTO_CHOICE_ON", "algorithm", "box_median_depths_on_grid", "band_limits", "box_cell_counts",
            "box_cell_counts_dense"]
 
-#: the box write's algorithm (:func:`algorithm`): "auto" (the grid on CPU, the dense pass elsewhere), "grid"
-#: (:func:`box_cell_counts`) or "dense" (:func:`box_cell_counts_dense`); the counts are equal either way
-ALGORITHM = "auto"
-ALGORITHMS = ("auto", "grid", "dense")
 #: where "auto" chooses each algorithm (:func:`algorithm`), as benchmarks and reports name it
 AUTO_CHOICE_ON = {"grid": "CPU", "dense": "CUDA"}
 
@@ -295,14 +292,15 @@ def box_cell_counts(boxes: Tensor, depth: Tensor, valid: Tensor, cell_index: Ten
     return counts.to(dtype)
 
 
-def algorithm(device) -> str:
-    """The algorithm the box write runs on ``device``: :data:`ALGORITHM`, ``"auto"`` resolved to ``"grid"`` on CPU
-    (fewer flops, where flops are what costs) and ``"dense"`` on any other device (a fixed number of kernels and no
-    host read, where kernel launches and host-device syncs are what costs)."""
-    if ALGORITHM not in ALGORITHMS:
-        raise ValueError(f"box_write.ALGORITHM must be one of {ALGORITHMS}, got {ALGORITHM!r}")
-    if ALGORITHM != "auto":
-        return ALGORITHM
+def algorithm(device, choice: str = defaults.BOX_WRITE) -> str:
+    """The algorithm the box write runs on ``device`` for ``choice`` (one of :data:`~.defaults.BOX_WRITES`):
+    ``"grid"`` (:func:`box_cell_counts`) or ``"dense"`` (:func:`box_cell_counts_dense`) as named, ``"auto"`` resolved
+    to ``"grid"`` on CPU (fewer flops, where flops are what costs) and ``"dense"`` on any other device (a fixed number
+    of kernels and no host read, where kernel launches and host-device syncs are what costs)."""
+    if choice not in defaults.BOX_WRITES:
+        raise ValueError(f"box_write must be one of {defaults.BOX_WRITES} (MODEL.MEMORY.BOX_WRITE), got {choice!r}")
+    if choice != "auto":
+        return choice
     return "grid" if torch.device(device).type == "cpu" else "dense"
 
 

@@ -7,7 +7,7 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-from .base import DEFAULT_EVICT_FRACTION, DEFAULT_MAX_CELLS
+from . import defaults
 from .implicit_object import ImplicitObjectMemory
 from .state import MemoryState
 
@@ -50,14 +50,15 @@ class ExplicitObjectMemory(ImplicitObjectMemory):
         class_embeddings: Tensor,
         occupancy_thresh: float = 0.4,
         feature_dim: Optional[int] = None,
-        cell_size: float = 0.2,
-        up_axis: str = "z",
-        score_thresh: float = 0.3,
-        max_depth: Optional[float] = 10.0,
-        max_cells: int = DEFAULT_MAX_CELLS,
-        depth_tolerance: float = 0.5,
-        on_full: str = "evict",
-        evict_fraction: float = DEFAULT_EVICT_FRACTION,
+        cell_size: float = defaults.CELL_SIZE,
+        up_axis: str = defaults.UP_AXIS,
+        score_thresh: float = defaults.SCORE_THRESH,
+        max_depth: Optional[float] = defaults.MAX_DEPTH,
+        max_cells: int = defaults.MAX_CELLS,
+        depth_tolerance: float = defaults.DEPTH_TOLERANCE,
+        on_full: str = defaults.ON_FULL,
+        evict_fraction: float = defaults.EVICT_FRACTION,
+        box_write: str = defaults.BOX_WRITE,
     ):
         class_embeddings = torch.as_tensor(class_embeddings)
         if class_embeddings.dim() != 2:
@@ -76,6 +77,7 @@ class ExplicitObjectMemory(ImplicitObjectMemory):
             normalize_features=True,
             on_full=on_full,
             evict_fraction=evict_fraction,
+            box_write=box_write,
         )
         self.occupancy_thresh = float(occupancy_thresh)
         self.register_buffer("class_embeddings", torch.zeros(0, d2), persistent=False)

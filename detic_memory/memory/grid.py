@@ -18,6 +18,7 @@ import torch
 from torch import Tensor
 
 from ..geometry import nearest_source_index, parse_up_axis, sample_depth_nearest, scale_intrinsics
+from . import defaults
 
 __all__ = [
     "GroundGrid",
@@ -57,8 +58,8 @@ def decode_cell_keys(keys: Tensor) -> Tensor:
 class GroundGrid:
     """The ground-plane grid: ``cell_size`` metres per cell, ground plane normal to ``up_axis``."""
 
-    cell_size: float = 0.2
-    up_axis: str = "z"
+    cell_size: float = defaults.CELL_SIZE
+    up_axis: str = defaults.UP_AXIS
 
     def __post_init__(self):
         if not (self.cell_size > 0 and math.isfinite(self.cell_size)):

@@ -7,10 +7,11 @@ from typing import List, Optional, Sequence
 import torch
 from torch import Tensor
 
-from .grid import positions_of
-from .base import DEFAULT_EVICT_FRACTION, DEFAULT_MAX_CELLS, SpatialMemory
-from . import box_write
+from . import box_write as box_write_module
+from . import defaults
+from .base import SpatialMemory
 from .box_write import box_cell_counts, box_cell_counts_dense
+from .grid import positions_of
 from .observations import ObjectObservations, object_pixel_weights, one_per_box_mask
 from .state import MemoryState
 
@@ -37,7 +38,7 @@ class ImplicitObjectMemory(SpatialMemory):
     Writes use the full depth-image resolution. Box-only detections are counted per (object, cell) on CPU without an
     (objects x pixels) pass (:func:`detic_memory.memory.box_write.box_cell_counts`), elsewhere by one such pass with a
     fixed number of kernels and no host read (:func:`~detic_memory.memory.box_write.box_cell_counts_dense`); the
-    same counts exactly either way (``box_write.ALGORITHM`` chooses).
+    same counts exactly either way (``box_write`` chooses: :func:`~detic_memory.memory.box_write.algorithm`).
 
     **Read** (Eq. 8-9), for each requested feature-map size ``(h, w)``: depth is sampled at the feature pixels
     (nearest image pixel to the feature pixel centre, :func:`detic_memory.geometry.sample_depth_nearest`), the
@@ -50,6 +51,8 @@ class ImplicitObjectMemory(SpatialMemory):
         score_thresh: tau_s (0.3).
         depth_tolerance: metres, for box-only detections.
         normalize_features: L2-normalise object features before writing (off: the paper writes z_o as is).
+        box_write: the box write's algorithm, ``"auto"``, ``"grid"`` or ``"dense"``
+            (:func:`~detic_memory.memory.box_write.algorithm`).
         cell_size, up_axis, max_depth, max_cells, on_full, evict_fraction: see :class:`SpatialMemory`.
     """
 
@@ -58,21 +61,24 @@ class ImplicitObjectMemory(SpatialMemory):
     def __init__(
         self,
         feature_dim: int = 512,
-        cell_size: float = 0.2,
-        up_axis: str = "z",
-        score_thresh: float = 0.3,
-        max_depth: Optional[float] = 10.0,
-        max_cells: int = DEFAULT_MAX_CELLS,
-        depth_tolerance: float = 0.5,
+        cell_size: float = defaults.CELL_SIZE,
+        up_axis: str = defaults.UP_AXIS,
+        score_thresh: float = defaults.SCORE_THRESH,
+        max_depth: Optional[float] = defaults.MAX_DEPTH,
+        max_cells: int = defaults.MAX_CELLS,
+        depth_tolerance: float = defaults.DEPTH_TOLERANCE,
         normalize_features: bool = False,
-        on_full: str = "evict",
-        evict_fraction: float = DEFAULT_EVICT_FRACTION,
+        on_full: str = defaults.ON_FULL,
+        evict_fraction: float = defaults.EVICT_FRACTION,
+        box_write: str = defaults.BOX_WRITE,
     ):
+        box_write_module.algorithm("cpu", box_write)  # a clear error for an unknown choice, now
         super().__init__(feature_dim, cell_size=cell_size, up_axis=up_axis, max_depth=max_depth, max_cells=max_cells,
                          on_full=on_full, evict_fraction=evict_fraction)
         self.score_thresh = float(score_thresh)
         self.depth_tolerance = float(depth_tolerance)
         self.normalize_features = bool(normalize_features)
+        self.box_write = str(box_write)
 
     def extra_repr(self) -> str:
         return super().extra_repr() + f", score_thresh={self.score_thresh}, depth_tolerance={self.depth_tolerance}"
@@ -123,7 +129,7 @@ class ImplicitObjectMemory(SpatialMemory):
             boxes = obs.boxes.to(device=depth.device, dtype=torch.float32).index_select(0, keep.to(depth.device))
             # each pixel's cell, int32, cells.numel() without a return (a compact table for the per-cell counting)
             index = frame.index(missing=cells.numel(), dtype=torch.int32)
-            if box_write.algorithm(depth.device) == "dense":  # a fixed number of kernels, no host read
+            if box_write_module.algorithm(depth.device, self.box_write) == "dense":  # a fixed number of kernels, no host read
                 counts = box_cell_counts_dense(boxes, depth, pc.valid[b], index, cells.numel(), self.depth_tolerance,
                                                work)
             else:

@@ -6,8 +6,9 @@ from typing import Optional, Sequence
 import torch
 from torch import Tensor, nn
 
+from . import defaults
+from .base import SpatialMemory
 from .grid import counts_of
-from .base import DEFAULT_EVICT_FRACTION, DEFAULT_MAX_CELLS, SpatialMemory
 from .state import MemoryState
 
 __all__ = ["ImplicitPixelMemory"]
@@ -43,12 +44,12 @@ class ImplicitPixelMemory(SpatialMemory):
         self,
         pixel_dim: int = 256,
         hidden_dim: int = 256,
-        cell_size: float = 0.2,
-        up_axis: str = "z",
-        max_depth: Optional[float] = 10.0,
-        max_cells: int = DEFAULT_MAX_CELLS,
-        on_full: str = "evict",
-        evict_fraction: float = DEFAULT_EVICT_FRACTION,
+        cell_size: float = defaults.CELL_SIZE,
+        up_axis: str = defaults.UP_AXIS,
+        max_depth: Optional[float] = defaults.MAX_DEPTH,
+        max_cells: int = defaults.MAX_CELLS,
+        on_full: str = defaults.ON_FULL,
+        evict_fraction: float = defaults.EVICT_FRACTION,
     ):
         super().__init__(hidden_dim, cell_size=cell_size, up_axis=up_axis, max_depth=max_depth, max_cells=max_cells,
                          on_full=on_full, evict_fraction=evict_fraction)

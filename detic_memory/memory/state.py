@@ -38,11 +38,12 @@ from typing import Dict, Optional, Sequence
 import torch
 from torch import Tensor
 
-__all__ = ["MemoryState", "MemoryCapacityError", "ON_FULL_MODES"]
+from . import defaults
+
+__all__ = ["MemoryState", "MemoryCapacityError"]
 
 _STATE_VERSION = 1
 _MIN_CAPACITY = 256
-ON_FULL_MODES = ("evict", "error")
 
 
 def _resolve_device(device) -> torch.device:
@@ -80,20 +81,20 @@ class MemoryState:
     def __init__(
         self,
         feature_dim: int,
-        cell_size: float = 0.2,
-        up_axis: str = "z",
-        max_cells: int = 10_000_000,
+        cell_size: float = defaults.CELL_SIZE,
+        up_axis: str = defaults.UP_AXIS,
+        max_cells: int = defaults.MAX_CELLS,
         device=None,
         dtype: torch.dtype = torch.float32,
         aux_fields: Optional[Dict[str, torch.dtype]] = None,
         kind: str = "",
-        on_full: str = "evict",
-        evict_fraction: float = 0.1,
+        on_full: str = defaults.ON_FULL,
+        evict_fraction: float = defaults.EVICT_FRACTION,
     ):
         if max_cells < 1:
             raise ValueError(f"max_cells must be >= 1, got {max_cells}")
-        if on_full not in ON_FULL_MODES:
-            raise ValueError(f"on_full={on_full!r}: expected one of {ON_FULL_MODES}")
+        if on_full not in defaults.ON_FULL_MODES:
+            raise ValueError(f"on_full={on_full!r}: expected one of {defaults.ON_FULL_MODES}")
         if not 0 <= evict_fraction <= 1:
             raise ValueError(f"evict_fraction must be in [0, 1], got {evict_fraction}")
         self.on_full = str(on_full)

@@ -1,9 +1,8 @@
 """``build_model(cfg)``: the config's own model, made embodied when memory is on."""
 import logging
-
-import torch
 from typing import Optional
 
+import torch
 from detectron2.modeling import META_ARCH_REGISTRY
 from detectron2.modeling import build_model as build_base_model
 

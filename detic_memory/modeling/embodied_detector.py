@@ -46,7 +46,7 @@ from detectron2.modeling.meta_arch import GeneralizedRCNN
 from detectron2.structures import Instances
 
 from ..config import MAMBA_TYPES, NOISE_KEYS, check_memory_config, memory_weight
-from ..geometry import perturb_depth_and_pose
+from ..geometry import camera_problem, perturb_depth_and_pose
 from .mamba_hooks import box_head_output
 from .memory_backbone import MemoryBackbone, MemoryContext, resolve_memory_levels
 from .memory_factory import build_memory
@@ -88,25 +88,14 @@ def check_geometry(index: int, item: dict, persist: str = "scene"):
     depth = torch.as_tensor(item["depth"], dtype=torch.float32)
     if depth.dim() == 3 and depth.shape[0] == 1:
         depth = depth[0]
-    if tuple(depth.shape) != (height, width):
-        raise ValueError(
-            f"{where}: 'depth' has shape {tuple(depth.shape)} but 'image' is {height}x{width}; "
-            "depth must be aligned with the (resized) image"
-        )
     intrinsics = torch.as_tensor(item["intrinsics"], dtype=torch.float32)
-    if intrinsics.shape != (3, 3) or not torch.isfinite(intrinsics).all():
-        raise ValueError(f"{where}: 'intrinsics' must be a finite 3x3 matrix, got {tuple(intrinsics.shape)}")
-    if not (intrinsics[0, 0] > 0 and intrinsics[1, 1] > 0) or not torch.allclose(
-        intrinsics[2], torch.tensor([0.0, 0.0, 1.0])
-    ):
-        raise ValueError(f"{where}: 'intrinsics' is not a pinhole matrix (fx, fy > 0, last row 0 0 1): {intrinsics.tolist()}")
     pose = torch.as_tensor(item["pose"], dtype=torch.float32)
-    if pose.shape != (4, 4) or not torch.isfinite(pose).all():
-        raise ValueError(f"{where}: 'pose' must be a finite 4x4 camera-to-world matrix, got {tuple(pose.shape)}")
-    rotation = pose[:3, :3].double()
-    rigid = torch.allclose(rotation @ rotation.T, torch.eye(3, dtype=torch.float64), atol=1e-3)
-    if not rigid or torch.det(rotation) <= 0 or not torch.allclose(pose[3], torch.tensor([0.0, 0.0, 0.0, 1.0])):
-        raise ValueError(f"{where}: 'pose' is not rigid (rotation orthonormal, det +1, last row 0 0 0 1): {pose.tolist()}")
+    problem = camera_problem(intrinsics, pose, tuple(depth.shape), (height, width))
+    if problem is not None:
+        key, reason = problem
+        value = item[key] if key != "depth" else None
+        shown = "" if value is None or getattr(value, "ndim", 2) > 2 else f": {torch.as_tensor(value).tolist()}"
+        raise ValueError(f"{where}: '{key}' {reason}{shown}")
     return depth, intrinsics, pose
 
 

@@ -49,7 +49,6 @@ from itertools import islice
 from typing import Dict, List, Optional
 
 import numpy as np
-import torch
 
 from ..data.coco_results import CocoDetections
 from ..data.streams import BadFrame, RecordedStream, load_checked
@@ -61,8 +60,16 @@ from ..modeling.object_embeddings import text_embeddings
 from ..visualization import add_title, draw_instances, legend_image, semantic_map_image
 from ..vocabulary import Vocabulary, dataset_class_names
 from .predictor import EmbodiedPredictor
-from .run_checkpoint import (JOURNAL_FILE, RunJournal, RunStopped, checkpoint_folder, read_checkpoint, truth_frame,
-                             truth_record, write_checkpoint)
+from .run_checkpoint import (
+    JOURNAL_FILE,
+    RunJournal,
+    RunStopped,
+    checkpoint_folder,
+    read_checkpoint,
+    truth_frame,
+    truth_record,
+    write_checkpoint,
+)
 from .video import PANEL_HEIGHT, VideoWriter, fit_picture
 
 __all__ = ["run_stream", "VideoWriter", "RunStopped", "read_checkpoint", "checkpoint_folder", "ON_BAD_FRAME"]

@@ -1,8 +1,7 @@
 """The benchmark's model, trainer and memory precomputation: the plugin's, with the research switches honoured."""
-from detic_memory.modeling import memory_enabled
 from detic_memory.data import EmbodiedDatasetMapper, build_embodied_test_loader
 from detic_memory.engine import EmbodiedTrainer, precompute_memory
-from detic_memory.modeling import build_model
+from detic_memory.modeling import build_model, memory_enabled
 
 from .detector import DiagnosticEmbodiedDetector
 from .memory import EpisodePartsRecorder

@@ -39,18 +39,19 @@ import yaml
 from detectron2.checkpoint import DetectionCheckpointer
 from detectron2.data import DatasetCatalog, MetadataCatalog
 
-from detic_memory.data import register_all_embodied_synthetic
-from ..synthetic.generate import generate_split_cached
 from detic_memory.config import MAMBA_TYPES, NOISE_KEYS
-from detic_memory.modeling import is_embodied_meta_architecture
+from detic_memory.data import register_all_embodied_synthetic
 from detic_memory.engine import read_eval_records, train_in_process
 from detic_memory.engine.precompute import merge_memory_shards
 from detic_memory.engine.resume import config_digest, resume_point
 from detic_memory.engine.trainer import unwrap_model
 from detic_memory.io import atomic_write_json
+from detic_memory.modeling import is_embodied_meta_architecture
 from detic_memory.paths import PROJECT_ROOT
+
 from ..diagnostics import BenchmarkTrainer, load_config, precompute_benchmark_memory
 from ..provenance import git_commit, machine
+from ..synthetic.generate import generate_split_cached
 from .folds import fold_dataset, scene_order
 from .spec import ArmSpec, BenchmarkSpec, ExperimentSpec
 

@@ -16,12 +16,13 @@ import time
 from typing import Dict, List, Optional
 
 from detic_memory.data.streams import open_stream
-from detic_memory.runtime.stream_runner import run_stream
 from detic_memory.io import atomic_write_json
 from detic_memory.runtime.predictor import BasePredictor, EmbodiedPredictor
+from detic_memory.runtime.stream_runner import run_stream
+
+from ..provenance import git_commit
 from ..synthetic.visits import render_visits
 from .report import summarize
-from ..provenance import git_commit
 from .runner import ExperimentRunner
 from .spec import ExperimentSpec
 

@@ -19,6 +19,7 @@ from PIL import Image
 
 from detic_memory.data.classes import PAPER_15_CLASSES
 from detic_memory.data.format import EmbodiedCocoWriter, encode_mask, mask_to_xywh, write_depth_png
+
 from .paths import largest_component, sample_episode
 from .render import Renderer
 from .scene import build_scene

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from detic_memory.geometry import intrinsics_from_fov
+
 from .objects import BOX, CYLINDER, ELLIPSOID
 from .scene import WALL_MATERIAL, Scene
 from .styles import Pattern

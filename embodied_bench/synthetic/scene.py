@@ -12,6 +12,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from detic_memory.data.classes import PAPER_15_CLASSES
+
 from .objects import BOX, CYLINDER, ObjectSpec, build_object
 from .styles import MaterialBank, Pattern, Style
 

@@ -22,6 +22,7 @@ from PIL import Image
 
 from detic_memory.data.classes import PAPER_15_CLASSES
 from detic_memory.data.format import EmbodiedCocoWriter, write_depth_png
+
 from .generate import DEPTH_SCALE, SPLITS, frame_annotations, min_instance_area
 from .paths import interpolate_poses, largest_component, sample_episode
 from .rearrange import _instance_boxes, swap_objects

@@ -20,8 +20,13 @@ from PIL import Image
 
 from ..classes import PAPER_15_CLASSES
 from ..format import EmbodiedCocoWriter
-from .conventions import (HABITAT_WORLD_TO_ZUP, OPENGL_TO_OPENCV_CAMERA, YDOWN_WORLD_TO_ZUP, convert_pose,
-                          quat_xyzw_to_matrix)
+from .conventions import (
+    HABITAT_WORLD_TO_ZUP,
+    OPENGL_TO_OPENCV_CAMERA,
+    YDOWN_WORLD_TO_ZUP,
+    convert_pose,
+    quat_xyzw_to_matrix,
+)
 
 __all__ = ["read_timestamp_list", "read_tum_poses", "associate", "read_rgbd_folder", "convert_rgbd_folder"]
 
