@@ -72,3 +72,36 @@ def test_the_write_region_refuses_what_the_memory_cannot_do(memory_type, value, 
                                memory_type, "MODEL.MEMORY.WRITE_REGION", value])
     with pytest.raises(ValueError, match=message):
         build_model(cfg)
+
+
+def _documented_memory_keys():
+    """{key: default as written} of docs/config.md's MODEL.MEMORY table (rows naming one key)."""
+    rows = {}
+    for line in open(os.path.join(REPO, "docs", "config.md")):
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) >= 3 and cells[0].startswith("`") and cells[0].endswith("`") and cells[0].count("`") == 2:
+            rows[cells[0].strip("`")] = cells[1]
+    return rows
+
+
+def _same_default(written: str, value) -> bool:
+    text = written.strip("`").replace("\u2212", "-").replace(" ", "")
+    if isinstance(value, bool):
+        return text == str(value)
+    if isinstance(value, (int, float)):
+        return float(text) == float(value)
+    if isinstance(value, str):
+        return text == (value or '""')
+    return text == str(value).replace(" ", "")
+
+
+def test_docs_config_table_names_every_memory_key_with_its_default():
+    from detic_memory.config import new_config
+
+    memory = new_config().MODEL.MEMORY
+    documented = _documented_memory_keys()
+    leaves = [k for k, v in memory.items() if not isinstance(v, type(memory))]  # MAMBA.*, NOISE.*: rows of their own
+    assert [k for k in leaves if k not in documented] == []
+    wrong = {k: (documented[k], memory[k]) for k in leaves if not _same_default(documented[k], memory[k])}
+    assert wrong == {}
+    assert not _same_default("0.3", 0.2) and not _same_default("`scene`", "episode")  # the comparison can fail

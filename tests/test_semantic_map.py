@@ -1,4 +1,4 @@
-"""Semantic maps of hand-written memories (detic_memory/maps/semantic_map.py) and their files (map_export.py).
+"""Semantic maps of hand-written memories (detic_memory/maps/semantic_map.py) and their files (maps/files.py).
 
 The memory (cell size 0.25 m, up axis z, D = 4; classes "chair" ~ e0, "mug" ~ e1, "plant" ~ e2):
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Run the embodied detector over a recorded RGB-D stream: a TUM-style RGB-D folder, a dataset in the project's
 format, the paper's HDF5 episodes, or a ROS bag as a robot records it (a ROS 1 .bag, a ROS 2 bag folder with sqlite3
-or MCAP storage, a standalone .mcap), all read directly (see detic_memory/data/streams.py and rosbag.py).
+or MCAP storage, a standalone .mcap), all read directly (see detic_memory/data/streams/, one module a reader).
 
     python tools/run_stream.py --config-file configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml \
         --input recordings/walk --output output/stream/walk --save-memory output/stream/walk.pth \

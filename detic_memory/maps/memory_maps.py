@@ -112,10 +112,10 @@ def stream_cell_classes(model_or_predictor, stream_id) -> Optional[Tuple[torch.T
     (:func:`~.semantic_map.cell_classes`; -1 for every cell of a memory without object features or a classifier
     without text embeddings), or None when the model has no memory of the stream (yet). The state is read where it
     lives, not moved."""
-    model, _ = _model_and_cfg(model_or_predictor)
-    store = model.memory_store
-    if stream_id not in store:
+    store = getattr(model_or_predictor, "memory_store", None)
+    if store is None or stream_id not in store:  # a model without memory, or none of this stream yet
         return None
+    model = getattr(model_or_predictor, "model", model_or_predictor)
     state = store.get(stream_id)
     text = text_embeddings(model.roi_heads)
     if not has_semantic_map(model) or text is None:  # no object features: the seen cells only
