@@ -5,10 +5,9 @@ import torch
 from detic_memory.memory import ImplicitObjectMemory, ObjectObservations
 from detic_memory.memory.grid import counts_of, positions_of
 from detic_memory.memory.observations import one_per_box, one_per_box_mask
+from embodied_bench.cost.ops import count_ops
 from embodied_bench.op_counts import OpCounter
 from embodied_bench.soak import lap_frames
-
-from helpers import load_tool
 
 
 def test_counter_classifies_views_allocations_syncs_and_host_ops():
@@ -110,8 +109,7 @@ def test_the_box_write_on_cuda_reads_the_host_as_the_mask_write_does():
 
 def test_the_predictors_memory_stages_within_the_budget_on_the_mask_path():
     # what tools/benchmark_memory.py --ops counts: the synthetic R18 detector at 160x120, 50 detections a frame
-    bench = load_tool("benchmark_memory")
-    row = bench.count_ops(mask=True, frames=1, warmup=2)
+    row = count_ops(mask=True, frames=1, warmup=2)
     read, write = row["read"], row["write"]
     assert read["kernels"] + write["kernels"] <= 250
     assert read["syncs"] + write["syncs"] <= 8
@@ -119,8 +117,7 @@ def test_the_predictors_memory_stages_within_the_budget_on_the_mask_path():
 
 def test_the_predictors_memory_stages_within_the_budget_on_the_box_path_as_cuda_runs_it():
     # the box write as CUDA runs it (box_write "dense", counted on CPU): the bound of 250 kernels and 8 syncs
-    bench = load_tool("benchmark_memory")
-    row = bench.count_ops(mask=False, frames=1, warmup=2, box_write="dense")
+    row = count_ops(mask=False, frames=1, warmup=2, box_write="dense")
     read, write = row["read"], row["write"]
     assert row["detections"] >= 40
     assert read["kernels"] + write["kernels"] <= 250, (read["kernels_by_name"], write["kernels_by_name"])

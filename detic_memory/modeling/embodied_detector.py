@@ -243,6 +243,12 @@ class EmbodiedDetector:
         the write does."""
         return context.detections, outputs if isinstance(self, GeneralizedRCNN) else None
 
+    def object_embeddings(self, roi_heads, features, instances, scored, with_box_features: bool = False):
+        """The object embeddings z_o of a batch's final detections
+        (:func:`~detic_memory.modeling.object_embeddings.compute_object_embeddings`): a hook, e.g. for a benchmark
+        that times or counts this stage on its own."""
+        return compute_object_embeddings(roi_heads, features, instances, scored, with_box_features=with_box_features)
+
     def _attach_object_embeddings(self, roi_heads, inputs, output):
         context = self.frame_context
         if context is None or roi_heads.training:
@@ -250,11 +256,11 @@ class EmbodiedDetector:
         instances = output[0]
         scored = self._scored_box_features.take() if self._scored_box_features is not None else None
         if self.record_box_features:
-            z, x = compute_object_embeddings(roi_heads, context.features, instances, scored, with_box_features=True)
+            z, x = self.object_embeddings(roi_heads, context.features, instances, scored, with_box_features=True)
             for inst, x_i in zip(instances, x):
                 inst.pred_box_features = x_i
         else:
-            z = compute_object_embeddings(roi_heads, context.features, instances, scored)
+            z = self.object_embeddings(roi_heads, context.features, instances, scored)
         for inst, z_i in zip(instances, z):
             inst.pred_embeddings = z_i
         # what the memory writes, at the input resolution: the base model's postprocessing scales and clips its

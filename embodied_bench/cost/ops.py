@@ -1,0 +1,123 @@
+"""``--ops``: the ATen ops the memory's stages and the base detector dispatch per frame, counted on CPU
+(:mod:`embodied_bench.op_counts`; :mod:`embodied_bench.cost`)."""
+from __future__ import annotations
+
+import contextlib
+import os
+import statistics
+from collections import Counter
+
+import numpy as np
+import torch
+from detectron2.engine import DefaultPredictor
+
+from detic_memory.config import load_config
+from detic_memory.io import atomic_write_json as write_json
+from detic_memory.paths import resolve_project_path
+from detic_memory.runtime.predictor import EmbodiedPredictor
+
+from ..provenance import git_commit
+from .timing import StageHooks
+
+OPS_CONFIG = "configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml"
+OPS_BASE_CONFIG = "configs/synthetic/Detic-C2_R18_Synthetic.yaml"
+OPS_DESCRIPTION = (
+    "What the memory dispatches per frame, counted on CPU with a TorchDispatchMode (embodied_bench/op_counts.py): "
+    "ATen ops of the memory's stages (read: z_m and W_m z_m; z_o; write) and of the base detector on the same frame, "
+    "kernel-launching (views and allocations apart) and sync-forcing on CUDA, by name. The synthetic R18 detector "
+    "(configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml, random weights, W_m zero) at 160x120, "
+    "every detection written (tau_s 0: 50 a frame); the box path with each box write (detic_memory/memory/box_write.py: "
+    "'dense', what CUDA runs, and 'grid', what CPU runs; the same memory) and the mask path (MODEL.MASK_ON True).")
+
+
+def ops_config(config_file, mask, opts=()):
+
+    return load_config(resolve_project_path(config_file),
+                       ["MODEL.WEIGHTS", "", "MODEL.DEVICE", "cpu", "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0",
+                        "MODEL.MEMORY.SCORE_THRESH", "0.0", "MODEL.MASK_ON", str(bool(mask)), *opts])
+
+
+def count_ops(mask, frames=3, warmup=3, opts=(), box_write="dense"):
+    """Per-frame op counts (:func:`embodied_bench.op_counts.summarise`) of the memory's stages and of the base
+    detector on the same frames of the soak's lap (:func:`embodied_bench.soak.lap_frames`): the stream is written
+    along ``warmup`` frames first. ``box_write``: the box write's algorithm while counting
+    (``MODEL.MEMORY.BOX_WRITE``), by default the one CUDA runs ("dense"; "auto" on CPU runs
+    the grid). Returns ``{"base": ..., "read": ..., "embeddings": ..., "write": ..., "rest": ...,
+    "memory": ...}``: ``rest`` is the memory model's call outside the three stages (the base model's own work, the
+    frame's checks, depth resizing and padding), ``memory`` the three stages together."""
+    from embodied_bench.op_counts import OpCounter, summarise
+    from embodied_bench.soak import lap_frames
+
+    torch.manual_seed(0)
+    base = DefaultPredictor(ops_config(OPS_BASE_CONFIG, mask, opts))
+    weights = {k: v.clone() for k, v in base.model.state_dict().items()}
+    predictor = EmbodiedPredictor(ops_config(OPS_CONFIG, mask, (*opts, "MODEL.MEMORY.BOX_WRITE", box_write)))
+    missing, unexpected = predictor.model.load_state_dict(weights, strict=False)
+    if unexpected or any(not k.startswith(("backbone.memory_proj.", "backbone.memory.")) for k in missing):
+        raise RuntimeError(f"weights do not map onto the memory model: missing {missing}, unexpected {unexpected}")
+    counter = OpCounter()
+    StageHooks(predictor, counter.wrap)
+    lap = lap_frames(200)
+    detections = []
+    for k in range(warmup + frames):
+        rgb, depth, K, pose = lap[k]
+        counting = k >= warmup
+        with counter if counting else contextlib.nullcontext():
+            with counter.stage("memory model"):
+                out = predictor(rgb, depth, K, pose, stream_id="ops")
+            with counter.stage("base"):
+                base(np.ascontiguousarray(rgb[:, :, ::-1]))
+        if counting:
+            detections.append(len(out))
+    result = {stage: counter.summary(stage) for stage in ("base", "read", "embeddings", "write")}
+    result["rest"] = counter.summary("memory model")
+    memory_counts, memory_syncs = Counter(), Counter()
+    for stage in StageHooks.STAGES:
+        memory_counts.update(counter.counts[stage])
+        memory_syncs.update(counter.syncs[stage])
+    result["memory"] = summarise(memory_counts, memory_syncs)
+    for value in result.values():  # per frame
+        for key in ("ops", "kernels", "views", "allocations", "syncs", "host_ops"):
+            value[key] = round(value[key] / frames, 2)
+        for key in ("kernels_by_name", "syncs_by_name"):
+            value[key] = {name: round(n / frames, 2) for name, n in value[key].items()}
+    return {"path": "mask" if mask else "box", "box_write": box_write, "frames": frames, "warmup_frames": warmup,
+            "detections": statistics.median(detections), **result}
+
+
+def _path_label(row):
+    if row["path"] != "box":
+        return f"{row['path']} path"
+    from detic_memory.memory.box_write import AUTO_CHOICE_ON
+
+    on = AUTO_CHOICE_ON.get(row.get("box_write"))
+    return f"box path, box write {row.get('box_write')!r}" + (f" (what {on} runs)" if on else "")
+
+
+def print_ops(row):
+    print(f"  {_path_label(row)} ({row['detections']} detections a frame, {row['frames']} frames), per frame:")
+    print(f"    {'stage':12s} {'kernels':>8s} {'views':>6s} {'allocs':>6s} {'syncs':>6s}  sync-forcing ops")
+    for stage in ("read", "embeddings", "write", "memory", "rest", "base"):
+        r = row[stage]
+        names = ", ".join(f"{n} {c:g}" for n, c in r["syncs_by_name"].items())
+        print(f"    {stage:12s} {r['kernels']:8g} {r['views']:6g} {r['allocations']:6g} {r['syncs']:6g}  {names}")
+
+
+def run_ops(args, argv):
+    commit = git_commit()
+    rows = []
+    # the box path with each box write (box_write.algorithm: "dense" on CUDA, "grid" on CPU), then the mask path
+    for mask, algorithm in ((False, "dense"), (False, "grid"), (True, "dense")):
+        row = count_ops(mask, frames=args.ops_frames, box_write=algorithm)
+        print_ops(row)
+        rows.append(row)
+    if args.json:
+        command = " ".join(["tools/benchmark_memory.py", "--ops"]
+                           + (["--ops-frames", str(args.ops_frames)] if args.ops_frames != 3 else [])
+                           + ["--json", args.json])
+        write_json(args.json, {"experiment": os.path.splitext(os.path.basename(args.json))[0], "kind": "ops",
+                               "description": OPS_DESCRIPTION, "command": command, "commit": commit,
+                               "config": OPS_CONFIG, "device": "cpu", "image": [160, 120], "rows": rows})
+        print(f"wrote {args.json}")
+    print(f"memory_kernels_per_frame={rows[0]['memory']['kernels']} memory_syncs_per_frame={rows[0]['memory']['syncs']}")
+    return 0
