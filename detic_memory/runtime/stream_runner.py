@@ -72,7 +72,7 @@ from .run_checkpoint import (
 )
 from .video import PANEL_HEIGHT, VideoWriter, fit_picture
 
-__all__ = ["run_stream", "VideoWriter", "RunStopped", "read_checkpoint", "checkpoint_folder", "ON_BAD_FRAME"]
+__all__ = ["run_stream", "StreamRun", "VideoWriter", "RunStopped", "read_checkpoint", "checkpoint_folder", "ON_BAD_FRAME"]
 
 ON_BAD_FRAME = ("skip", "stop")
 
@@ -133,189 +133,249 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
     or SIGTERM the run saves one after the frame in progress, writes its outputs so far and raises
     :class:`RunStopped` (exit code 128 + the signal's; a second signal exits at once). ``resume``: a checkpoint
     (:func:`read_checkpoint`) of this run, the predictor built as it was: the run goes on after its last frame."""
-    if on_bad_frame not in ON_BAD_FRAME:
-        raise ValueError(f"on_bad_frame={on_bad_frame!r}: expected one of {ON_BAD_FRAME}")
-    if autosave_every < 0:
-        raise ValueError(f"autosave_every={autosave_every}: expected 0 (no checkpoints) or a number of frames")
-    has_memory = isinstance(predictor, EmbodiedPredictor)
-    os.makedirs(output, exist_ok=True)
-    if overlays:
-        os.makedirs(os.path.join(output, "overlays"), exist_ok=True)
-    names = _class_names(predictor, stream)
-    total = min(len(stream), max_frames) if max_frames else len(stream)
-    if not total:
-        raise ValueError(f"{stream.source}: the stream has no frames")
-    folder = checkpoint_folder(output)
-    journal_path = os.path.join(folder, JOURNAL_FILE)
-    results, recall_frames, seen_classes = [], [], set()
-    coco = CocoDetections(names, description=f"detections of run_stream on {stream.source}")
-    bad: Dict[str, int] = {}
-    run = {"frames": 0, "seconds": 0.0, "detect_seconds": 0.0, "last_scene": None, "videos": []}
-    start = 0
-    if resume is not None:
+    return StreamRun(predictor, stream, output, stream_id=stream_id, video=video, overlays=overlays,
+                     max_frames=max_frames, recall_episode_length=recall_episode_length, progress=progress,
+                     autosave_every=autosave_every, on_bad_frame=on_bad_frame, resume=resume).run()
+
+
+class StreamRun:
+    """One run of :func:`run_stream`, step by step: :meth:`restore` (a resumed run's results and predictor state),
+    :meth:`run` (each frame through :meth:`step`: :meth:`detect`, then :meth:`record` and :meth:`draw`, or a
+    skipped frame counted; :meth:`save` every ``autosave_every`` frames), and the outputs at the end
+    (:func:`_finish`)."""
+
+    def __init__(self, predictor, stream: RecordedStream, output: str, stream_id=None, video: bool = True,
+                 overlays: bool = True, max_frames: int = 0, recall_episode_length: int = 100, progress: bool = True,
+                 autosave_every: int = 0, on_bad_frame: str = "skip", resume: Optional[Dict] = None):
+        if on_bad_frame not in ON_BAD_FRAME:
+            raise ValueError(f"on_bad_frame={on_bad_frame!r}: expected one of {ON_BAD_FRAME}")
+        if autosave_every < 0:
+            raise ValueError(f"autosave_every={autosave_every}: expected 0 (no checkpoints) or a number of frames")
+        self.predictor, self.stream, self.output, self.stream_id = predictor, stream, output, stream_id
+        self.overlays, self.recall_episode_length, self.progress = overlays, recall_episode_length, progress
+        self.autosave_every, self.on_bad_frame = autosave_every, on_bad_frame
+        self.has_memory = isinstance(predictor, EmbodiedPredictor)
+        os.makedirs(output, exist_ok=True)
+        if overlays:
+            os.makedirs(os.path.join(output, "overlays"), exist_ok=True)
+        self.names = _class_names(predictor, stream)
+        self.total = min(len(stream), max_frames) if max_frames else len(stream)
+        if not self.total:
+            raise ValueError(f"{stream.source}: the stream has no frames")
+        self.folder = checkpoint_folder(output)
+        self.results, self.recall_frames, self.seen_classes = [], [], set()
+        self.coco = CocoDetections(self.names, description=f"detections of run_stream on {stream.source}")
+        self.bad: Dict[str, int] = {}
+        self.run_so_far = {"frames": 0, "seconds": 0.0, "detect_seconds": 0.0, "last_scene": None, "videos": []}
+        self.start = 0
+        self.resumed = resume is not None
+        journal_path = os.path.join(self.folder, JOURNAL_FILE)
+        if resume is not None:
+            self.restore(resume, journal_path)
+        elif os.path.isdir(self.folder):
+            shutil.rmtree(self.folder)  # an earlier run's checkpoint, in this output folder: not this run's
+        self.checkpointing = autosave_every > 0
+        self.journal = RunJournal(journal_path, int(resume["journal_bytes"]) if resume is not None else None) \
+            if self.checkpointing else None
+        stem = "run" if self.start == 0 else f"run_resumed_at_{self.start:06d}"
+        self.writer = VideoWriter(os.path.join(output, stem)) if video else None
+        # boxes drawn: those the memory would write (tau_s), or the paper's 0.3 for a model without memory
+        self.min_score = float(predictor.cfg.MODEL.MEMORY.SCORE_THRESH) if self.has_memory else 0.3
+        self.bar = None
+        self.caught: List[int] = []
+        self.started = None  # when run() starts its loop
+
+    def restore(self, resume: Dict, journal_path: str) -> None:
+        """A resumed run's counts, results (from the journal, cut to the checkpoint's length) and predictor state."""
         where = resume.get("path", "the checkpoint")
+        stream, total = self.stream, self.total
         if resume["source"] != stream.source or resume["frames_in_stream"] != len(stream) or resume["total"] != total:
             raise ValueError(f"{where}: a run over {resume['total']} of the {resume['frames_in_stream']} frames of "
                              f"{resume['source']}; this one is over {total} of the {len(stream)} of {stream.source}")
-        start = int(resume["position"])
+        self.start = int(resume["position"])
+        run = self.run_so_far
         run.update({key: resume[key] for key in run})
         run["videos"] = list(run["videos"])
-        bad.update({k: int(v) for k, v in resume["skipped"].items()})
-        seen_classes.update(int(c) for c in resume["seen_classes"])
+        self.bad.update({k: int(v) for k, v in resume["skipped"].items()})
+        self.seen_classes.update(int(c) for c in resume["seen_classes"])
         for record in RunJournal.read(journal_path, int(resume["journal_bytes"])):
-            results += record["detections"]
-            coco.images.append(record["image"])
-            coco.annotations += record["annotations"]
+            self.results += record["detections"]
+            self.coco.images.append(record["image"])
+            self.coco.annotations += record["annotations"]
             if record["truth"] is not None:
-                recall_frames.append(truth_frame(record["truth"]))
-        if has_memory:
-            predictor.load_run_state(resume["run_state"], source=where)
-    elif os.path.isdir(folder):
-        shutil.rmtree(folder)  # an earlier run's checkpoint, in this output folder: not this run's
-    checkpointing = autosave_every > 0
-    journal = RunJournal(journal_path, int(resume["journal_bytes"]) if resume is not None else None) \
-        if checkpointing else None
-    stem = "run" if start == 0 else f"run_resumed_at_{start:06d}"
-    writer = VideoWriter(os.path.join(output, stem)) if video else None
-    # boxes drawn: those the memory would write (tau_s), or the paper's 0.3 for a model without memory
-    min_score = float(predictor.cfg.MODEL.MEMORY.SCORE_THRESH) if has_memory else 0.3
-    bar = None
-    if progress:
-        from tqdm import tqdm
+                self.recall_frames.append(truth_frame(record["truth"]))
+        if self.has_memory:
+            self.predictor.load_run_state(resume["run_state"], source=where)
 
-        bar = tqdm(total=total, initial=start, desc="run stream", unit="frame")
-
-    def warn(message: str) -> None:
-        if bar is not None:
-            bar.write(message, file=sys.stderr)
+    def warn(self, message: str) -> None:
+        if self.bar is not None:
+            self.bar.write(message, file=sys.stderr)
         else:
             print(message, file=sys.stderr)
 
-    caught: List[int] = []
-    handlers = {}
-    if checkpointing and threading.current_thread() is threading.main_thread():
-        def on_signal(signum, _frame):
-            if caught:  # a second signal: out at once (the last checkpoint stands)
-                raise SystemExit(128 + signum)
-            caught.append(signum)
+    def _catch_signals(self) -> Dict:
+        """With checkpoints, in the main thread: SIGINT and SIGTERM noted (the run saves after the frame in progress
+        and stops), a second one exits at once; returns the handlers replaced."""
+        handlers = {}
+        if self.checkpointing and threading.current_thread() is threading.main_thread():
+            def on_signal(signum, _frame):
+                if self.caught:  # a second signal: out at once (the last checkpoint stands)
+                    raise SystemExit(128 + signum)
+                self.caught.append(signum)
 
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            handlers[sig] = signal.signal(sig, on_signal)
-    started = time.perf_counter()
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                handlers[sig] = signal.signal(sig, on_signal)
+        return handlers
 
-    def save(position: int) -> None:
+    def save(self, position: int) -> None:
         """The checkpoint after ``position`` frames: the journal on disk first, the checkpoint naming its length
         last (one atomic rename), so that a crash at any point leaves the previous checkpoint whole."""
-        nbytes = journal.sync()
-        if has_memory:
-            predictor.save_memory(os.path.join(output, "memory.pth"))
+        nbytes = self.journal.sync()
+        predictor, run, writer = self.predictor, self.run_so_far, self.writer
+        if self.has_memory:
+            predictor.save_memory(os.path.join(self.output, "memory.pth"))
         videos = run["videos"] + ([os.path.basename(writer.path)] if writer is not None and writer.path else [])
-        data = {"source": stream.source,
-                "frames_in_stream": len(stream), "total": total, "position": position, "frames": run["frames"],
-                "skipped": dict(bad), "seconds": run["seconds"] + time.perf_counter() - started,
+        data = {"source": self.stream.source,
+                "frames_in_stream": len(self.stream), "total": self.total, "position": position,
+                "frames": run["frames"], "skipped": dict(self.bad),
+                "seconds": run["seconds"] + time.perf_counter() - self.started,
                 "detect_seconds": run["detect_seconds"], "last_scene": run["last_scene"],
-                "seen_classes": sorted(seen_classes), "videos": videos, "journal_bytes": nbytes,
-                "run_state": predictor.run_state() if has_memory else None}
-        write_checkpoint(output, data)
+                "seen_classes": sorted(self.seen_classes), "videos": videos, "journal_bytes": nbytes,
+                "run_state": predictor.run_state() if self.has_memory else None}
+        write_checkpoint(self.output, data)
 
-    try:
-        position, saved_at, stopped = start, start if resume is not None else None, None
-        for n, frame in enumerate(islice(stream, start, total), start):
-            sid = stream_id if stream_id is not None else frame.scene_id
-            problem, instances = None, None
-            try:
-                rgb, depth = load_checked(frame)
-            except BadFrame as e:
-                problem = (e.kind, str(e))
-            if problem is None:
-                counted = _frame_counter(predictor, sid)
-                t0 = time.perf_counter()
-                try:
-                    instances = predictor(rgb, depth, frame.intrinsics, frame.pose, stream_id=sid,
-                                          episode_id=frame.episode_id)
-                except ValueError as e:
-                    if _frame_counter(predictor, sid) != counted:
-                        raise  # raised inside the model (its memory possibly written): not a refused input
-                    problem = ("invalid_frame", f"{frame.name}: {e}")
-                run["detect_seconds"] += time.perf_counter() - t0
-            if problem is not None:
-                kind, message = problem
-                if on_bad_frame == "stop":
-                    stopped = (f"stopped at frame {n + 1} of {total}, {frame.name} ({kind}): {message}", 1)
-                    break
-                bad[kind] = bad.get(kind, 0) + 1
-                warn(f"[run_stream] WARNING: skipped frame {n + 1} of {total} ({kind}): {message}")
+    def detect(self, frame, sid):
+        """(rgb, instances, None) of a usable frame, or (None, None, (kind, message)) of one that cannot be used:
+        a frame that does not load (:func:`load_checked`) or that the predictor refuses (``invalid_frame``)."""
+        try:
+            rgb, depth = load_checked(frame)
+        except BadFrame as e:
+            return None, None, (e.kind, str(e))
+        predictor = self.predictor
+        counted = _frame_counter(predictor, sid)
+        t0 = time.perf_counter()
+        try:
+            instances = predictor(rgb, depth, frame.intrinsics, frame.pose, stream_id=sid,
+                                  episode_id=frame.episode_id)
+        except ValueError as e:
+            if _frame_counter(predictor, sid) != counted:
+                raise  # raised inside the model (its memory possibly written): not a refused input
+            return None, None, ("invalid_frame", f"{frame.name}: {e}")
+        finally:
+            self.run_so_far["detect_seconds"] += time.perf_counter() - t0
+        return rgb, instances, None
+
+    def record(self, n: int, frame, rgb, instances) -> None:
+        """Frame ``n``'s detections in the results, the COCO file, the scores' inputs and the journal."""
+        run = self.run_so_far
+        run["frames"] += 1
+        run["last_scene"] = frame.scene_id
+        boxes = instances.pred_boxes.tensor.numpy().astype(np.float64)
+        scores = instances.scores.numpy().astype(np.float64)
+        classes = instances.pred_classes.numpy().astype(np.int64)
+        xywh = np.concatenate([boxes[:, :2], boxes[:, 2:] - boxes[:, :2]], axis=1)
+        mine = [{"image_id": n + 1, "file_name": frame.name, "category_id": int(c) + 1,
+                 "bbox": [round(float(v), 2) for v in b], "score": round(float(s), 5)}
+                for b, c, s in zip(xywh, classes, scores)]
+        self.results += mine
+        first = len(self.coco.annotations)
+        self.coco.add(n + 1, frame.name, rgb.shape[0], rgb.shape[1], instances)
+        truth = None
+        if frame.gt_boxes is not None:
+            self.recall_frames.append({"boxes": boxes, "scores": scores, "classes": classes,
+                                       "gt_boxes": frame.gt_boxes, "gt_classes": frame.gt_classes})
+            truth = truth_record(boxes, scores, classes, frame.gt_boxes, frame.gt_classes)
+        if self.journal is not None:
+            self.journal.add({"n": n, "detections": mine, "image": self.coco.images[-1],
+                              "annotations": self.coco.annotations[first:], "truth": truth})
+
+    def draw(self, n: int, frame, rgb, instances, sid) -> None:
+        """Frame ``n``'s overlay and its video frame: the overlay beside the memory as it is now."""
+        if not (self.overlays or self.writer is not None):
+            return
+        picture = draw_instances(rgb, instances, self.names, min_score=self.min_score,
+                                 title=f"{n + 1}/{self.total} {frame.name}")
+        if self.overlays:
+            from PIL import Image
+
+            Image.fromarray(picture).save(os.path.join(self.output, "overlays", f"{n:06d}.jpg"), quality=90)
+        if self.writer is not None:
+            drawn = stream_cell_classes(self.predictor, sid)
+            panel = fit_picture(picture, PANEL_HEIGHT)
+            if drawn is not None:
+                cells, labels = drawn
+                self.seen_classes.update(labels[labels >= 0].tolist())
+                map_panel = fit_picture(semantic_map_image(cells, labels), PANEL_HEIGHT, PANEL_HEIGHT)
             else:
-                instances = instances.to("cpu")
-                run["frames"] += 1
-                run["last_scene"] = frame.scene_id
-                boxes = instances.pred_boxes.tensor.numpy().astype(np.float64)
-                scores = instances.scores.numpy().astype(np.float64)
-                classes = instances.pred_classes.numpy().astype(np.int64)
-                xywh = np.concatenate([boxes[:, :2], boxes[:, 2:] - boxes[:, :2]], axis=1)
-                mine = [{"image_id": n + 1, "file_name": frame.name, "category_id": int(c) + 1,
-                         "bbox": [round(float(v), 2) for v in b], "score": round(float(s), 5)}
-                        for b, c, s in zip(xywh, classes, scores)]
-                results += mine
-                first = len(coco.annotations)
-                coco.add(n + 1, frame.name, rgb.shape[0], rgb.shape[1], instances)
-                truth = None
-                if frame.gt_boxes is not None:
-                    recall_frames.append({"boxes": boxes, "scores": scores, "classes": classes,
-                                          "gt_boxes": frame.gt_boxes, "gt_classes": frame.gt_classes})
-                    truth = truth_record(boxes, scores, classes, frame.gt_boxes, frame.gt_classes)
-                if journal is not None:
-                    journal.add({"n": n, "detections": mine, "image": coco.images[-1],
-                                 "annotations": coco.annotations[first:], "truth": truth})
-                if overlays or writer is not None:
-                    picture = draw_instances(rgb, instances, names, min_score=min_score,
-                                             title=f"{n + 1}/{total} {frame.name}")
-                    if overlays:
-                        from PIL import Image
+                map_panel = np.zeros((PANEL_HEIGHT, PANEL_HEIGHT, 3), dtype=np.uint8)
+            self.writer.add(np.concatenate([panel, map_panel], axis=1))
 
-                        Image.fromarray(picture).save(os.path.join(output, "overlays", f"{n:06d}.jpg"), quality=90)
-                    if writer is not None:
-                        drawn = stream_cell_classes(predictor, sid)
-                        panel = fit_picture(picture, PANEL_HEIGHT)
-                        if drawn is not None:
-                            cells, labels = drawn
-                            seen_classes.update(labels[labels >= 0].tolist())
-                            map_panel = fit_picture(semantic_map_image(cells, labels), PANEL_HEIGHT, PANEL_HEIGHT)
-                        else:
-                            map_panel = np.zeros((PANEL_HEIGHT, PANEL_HEIGHT, 3), dtype=np.uint8)
-                        writer.add(np.concatenate([panel, map_panel], axis=1))
-            position = n + 1
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(fps=f"{(position - start) / max(time.perf_counter() - started, 1e-9):.2f}")
-            if caught:
-                stopped = (f"interrupted by {signal.Signals(caught[0]).name} after frame {position} of {total}",
-                           128 + caught[0])
-                break
-            if checkpointing and position % autosave_every == 0:
-                save(position)
-                saved_at = position
-        if bar is not None:
-            bar.close()
-        complete = stopped is None and position >= total
-        if checkpointing and not complete and saved_at != position:
-            save(position)
-        summary = _finish(predictor, stream, output, names, stream_id, run, time.perf_counter() - started,
-                          position, results, coco, recall_frames, bad, writer, overlays, recall_episode_length, start)
+    def step(self, n: int, frame) -> Optional[tuple]:
+        """Frame ``n`` through the predictor, recorded and drawn; (message, exit code) when the run must stop."""
+        sid = self.stream_id if self.stream_id is not None else frame.scene_id
+        rgb, instances, problem = self.detect(frame, sid)
+        if problem is not None:
+            kind, message = problem
+            if self.on_bad_frame == "stop":
+                return f"stopped at frame {n + 1} of {self.total}, {frame.name} ({kind}): {message}", 1
+            self.bad[kind] = self.bad.get(kind, 0) + 1
+            self.warn(f"[run_stream] WARNING: skipped frame {n + 1} of {self.total} ({kind}): {message}")
+            return None
+        instances = instances.to("cpu")
+        self.record(n, frame, rgb, instances)
+        self.draw(n, frame, rgb, instances, sid)
+        return None
+
+    def run(self) -> Dict:
+        """Every frame from the start (or the checkpoint) to the end; the outputs; the summary, or
+        :class:`RunStopped` for a run that stopped."""
+        start, total = self.start, self.total
+        if self.progress:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=start, desc="run stream", unit="frame")
+        handlers = self._catch_signals()
+        self.started = time.perf_counter()
+        try:
+            position, saved_at, stopped = start, start if self.resumed else None, None
+            for n, frame in enumerate(islice(self.stream, start, total), start):
+                stopped = self.step(n, frame)
+                if stopped is not None:
+                    break
+                position = n + 1
+                if self.bar is not None:
+                    self.bar.update(1)
+                    self.bar.set_postfix(fps=f"{(position - start) / max(time.perf_counter() - self.started, 1e-9):.2f}")
+                if self.caught:
+                    stopped = (f"interrupted by {signal.Signals(self.caught[0]).name} after frame {position} of "
+                               f"{total}", 128 + self.caught[0])
+                    break
+                if self.checkpointing and position % self.autosave_every == 0:
+                    self.save(position)
+                    saved_at = position
+            if self.bar is not None:
+                self.bar.close()
+            complete = stopped is None and position >= total
+            if self.checkpointing and not complete and saved_at != position:
+                self.save(position)
+            summary = _finish(self.predictor, self.stream, self.output, self.names, self.stream_id, self.run_so_far,
+                              time.perf_counter() - self.started, position, self.results, self.coco,
+                              self.recall_frames, self.bad, self.writer, self.overlays, self.recall_episode_length,
+                              start)
+            if stopped is not None:
+                summary["stopped"] = stopped[0]
+            atomic_write_json(os.path.join(self.output, "summary.json"), summary)
+            if self.journal is not None:
+                self.journal.close()
+            if complete and os.path.isdir(self.folder):
+                shutil.rmtree(self.folder)  # the outputs are whole: nothing to resume
+        finally:
+            for sig, handler in handlers.items():
+                signal.signal(sig, handler)
         if stopped is not None:
-            summary["stopped"] = stopped[0]
-        atomic_write_json(os.path.join(output, "summary.json"), summary)
-        if journal is not None:
-            journal.close()
-        if complete and os.path.isdir(folder):
-            shutil.rmtree(folder)  # the outputs are whole: nothing to resume
-    finally:
-        for sig, handler in handlers.items():
-            signal.signal(sig, handler)
-    if stopped is not None:
-        saved = f"; a checkpoint after frame {position} is saved" if checkpointing else ""
-        raise RunStopped(stopped[0] + saved, stopped[1], summary)
-    return summary
+            saved = f"; a checkpoint after frame {position} is saved" if self.checkpointing else ""
+            raise RunStopped(stopped[0] + saved, stopped[1], summary)
+        return summary
 
 
 def _finish(predictor, stream, output, names, stream_id, run, seconds, position, results, coco, recall_frames, bad,
