@@ -54,7 +54,7 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from detic_memory.config import load_config  # noqa: E402
-from detic_memory.data.streams import BadFrame, load_checked, open_stream  # noqa: E402
+from detic_memory.data.streams import BadFrame, BagOptions, load_checked, open_stream  # noqa: E402
 from detic_memory.io import atomic_write_json  # noqa: E402
 from detic_memory.modeling import memory_enabled  # noqa: E402
 from detic_memory.runtime.predictor import BasePredictor, EmbodiedPredictor  # noqa: E402
@@ -124,31 +124,7 @@ def main(argv=None):
                    help="a TUM-style folder's episode length (memory resets per episode only with "
                         "MODEL.MEMORY.PERSIST episode)")
     bag = p.add_argument_group("ROS bags")
-    bag.add_argument("--color-topic", default=None,
-                     help="colour topic: sensor_msgs/Image (rgb8, bgr8, rgba8, bgra8, mono8) or CompressedImage "
-                          "(JPEG / PNG) (default: the bag's only one)")
-    bag.add_argument("--depth-topic", default=None,
-                     help="depth topic: sensor_msgs/Image 16UC1 or 32FC1, registered to the colour image (default: the "
-                          "bag's only one; RealSense's aligned_depth_to_color preferred)")
-    bag.add_argument("--info-topic", default=None,
-                     help="sensor_msgs/CameraInfo of the colour camera (default: the bag's only one, or the one in the "
-                          "colour topic's namespace)")
-    bag.add_argument("--pose-topic", default=None,
-                     help="poses from this geometry_msgs/PoseStamped, PoseWithCovarianceStamped or nav_msgs/Odometry "
-                          "topic (composed with /tf_static down to the camera) instead of TF")
-    bag.add_argument("--pose-frame", default=None,
-                     help="the body frame a PoseStamped / PoseWithCovarianceStamped topic gives the pose of (default "
-                          "base_link; an Odometry's is its child_frame_id)")
-    bag.add_argument("--world-frame", default=None,
-                     help="the fixed frame of the poses (default: map if the TF tree has it, else odom, else its root; "
-                          "with --pose-topic: the pose topic's header frame). Its up axis must be MODEL.MEMORY.UP_AXIS")
-    bag.add_argument("--max-time-diff", type=float, default=None,
-                     help="seconds a transform may be held beyond its first or last one at an image's stamp (no "
-                          "extrapolation beyond; default 0.1): frames outside are skipped (no pose)")
-    bag.add_argument("--pair-tolerance", type=float, default=None,
-                     help="seconds between the colour and depth stamps of a pair (default half the frame period)")
-    bag.add_argument("--start", type=float, default=None, help="seconds from the bag's start to begin at (default 0)")
-    bag.add_argument("--duration", type=float, default=None, help="seconds to read from --start (default: to the end)")
+    BagOptions.add_arguments(bag)
     add_vocabulary_arguments(p)
     p.add_argument("--recall-episode-length", type=int, default=100, help="the object-recall task's episodes")
     p.add_argument("--max-frames", type=int, default=0, help="only the first N frames (0: all)")
@@ -201,10 +177,7 @@ def _run(p, args, argv, resuming: bool) -> int:
     opened = time.perf_counter()
     stream = open_stream(args.input, intrinsics=args.intrinsics, depth_scale=args.depth_scale,
                          frames_per_episode=args.frames_per_episode, poses_file=args.poses, world_up=args.world_up,
-                         camera=args.camera, up_axis=cfg.MODEL.MEMORY.UP_AXIS, color_topic=args.color_topic,
-                         depth_topic=args.depth_topic, info_topic=args.info_topic, pose_topic=args.pose_topic,
-                         pose_frame=args.pose_frame, world_frame=args.world_frame, max_time_diff=args.max_time_diff,
-                         pair_tolerance=args.pair_tolerance, start=args.start, duration=args.duration)
+                         camera=args.camera, up_axis=cfg.MODEL.MEMORY.UP_AXIS, bag=BagOptions.from_args(args))
     open_seconds = time.perf_counter() - opened  # a bag's index pass
     print(f"[run_stream] {args.input}: {len(stream)} frames ({stream.kind}"
           f"{', with ground truth' if stream.has_ground_truth else ''})")

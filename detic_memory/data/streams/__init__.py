@@ -22,6 +22,7 @@ not of the image's size (``depth_size``), an image that is not H x W x 3 (``imag
 finite rigid 4 x 4 camera-to-world (``bad_pose``), intrinsics that are not a finite 3 x 3 with positive focal lengths
 (``bad_intrinsics``).
 """
+import dataclasses
 import glob
 import os
 from typing import Optional, Sequence
@@ -29,21 +30,17 @@ from typing import Optional, Sequence
 from .dataset import ANNOTATIONS_FILE, open_dataset
 from .frames import BAD_FRAME_KINDS, BadFrame, RecordedStream, StreamFrame, load_checked
 from .paper_hdf5 import open_paper_hdf5
-from .rosbag import is_bag, open_bag
+from .rosbag import BagOptions, is_bag, open_bag
 from .tum_folder import TUM_DEPTH_SCALE, open_tum_folder, read_intrinsics_file
 
-__all__ = ["StreamFrame", "RecordedStream", "open_stream", "read_intrinsics_file", "BadFrame", "BAD_FRAME_KINDS",
+__all__ = ["StreamFrame", "RecordedStream", "BagOptions", "open_stream", "read_intrinsics_file", "BadFrame", "BAD_FRAME_KINDS",
            "load_checked"]
 
 
 def open_stream(path: str, intrinsics: Optional[Sequence[float]] = None, depth_scale: Optional[float] = None,
                 frames_per_episode: int = 100, hfov_deg: float = 90.0, depth_multiplier: float = 10.0,
                 box_format: str = "xyxy", class_offset: int = 0, scene_from: str = "parent",
-                up_axis: Optional[str] = None, color_topic: Optional[str] = None, depth_topic: Optional[str] = None,
-                info_topic: Optional[str] = None, pose_topic: Optional[str] = None, pose_frame: Optional[str] = None,
-                world_frame: Optional[str] = None, max_time_diff: Optional[float] = None,
-                pair_tolerance: Optional[float] = None, start: Optional[float] = None,
-                duration: Optional[float] = None, **folder_options) -> RecordedStream:
+                up_axis: Optional[str] = None, bag: Optional[BagOptions] = None, **options) -> RecordedStream:
     """The recorded stream at ``path`` (what it is, from what it holds; see the module's documentation).
 
     Args:
@@ -54,21 +51,22 @@ def open_stream(path: str, intrinsics: Optional[Sequence[float]] = None, depth_s
         hfov_deg, depth_multiplier, box_format, class_offset, scene_from: the HDF5 episodes' conventions
             (see :func:`~detic_memory.data.converters.paper_hdf5.convert_paper_hdf5`).
         up_axis: the model's MODEL.MEMORY.UP_AXIS; a bag's world is checked against it (default ``z``).
-        color_topic, depth_topic, info_topic, pose_topic, pose_frame, world_frame, max_time_diff, pair_tolerance,
-            start, duration: a bag's (see :func:`~detic_memory.data.streams.rosbag.open_bag`); an error for other streams.
-        folder_options: passed to :func:`~detic_memory.data.converters.rgbd_folder.read_rgbd_folder` (poses_file,
-            stride, max_dt, world_up, camera).
+        bag: a bag's options (:class:`~detic_memory.data.streams.rosbag.BagOptions`), or given one by one as keywords
+            (``pose_topic="/odom"``); an error for other streams.
+        options: a bag's, one by one, and the rest passed to
+            :func:`~detic_memory.data.converters.rgbd_folder.read_rgbd_folder` (poses_file, stride, max_dt, world_up,
+            camera).
     """
-    bag_options = dict(color_topic=color_topic, depth_topic=depth_topic, info_topic=info_topic,
-                       pose_topic=pose_topic, pose_frame=pose_frame, world_frame=world_frame,
-                       max_time_diff=max_time_diff, pair_tolerance=pair_tolerance, start=start, duration=duration)
-    if is_bag(path):
-        return open_bag(path, depth_scale=depth_scale, up_axis=up_axis, frames_per_episode=frames_per_episode,
-                        **bag_options)
-    given = [k for k, v in bag_options.items() if v is not None]
+    given = {k: options.pop(k) for k in BagOptions.names() if k in options}
     if given:
-        raise ValueError(f"{path}: {given} are options of a ROS bag (a .bag, .mcap or .db3 file, or a folder with a "
-                         "metadata.yaml); this is not one")
+        bag = dataclasses.replace(bag or BagOptions(), **given)
+    folder_options = options
+    if is_bag(path):
+        return open_bag(path, bag or BagOptions(), depth_scale=depth_scale, up_axis=up_axis,
+                        frames_per_episode=frames_per_episode)
+    if bag is not None and bag.given():
+        raise ValueError(f"{path}: {bag.given()} are options of a ROS bag (a .bag, .mcap or .db3 file, or a folder "
+                         "with a metadata.yaml); this is not one")
     depth_scale = TUM_DEPTH_SCALE if depth_scale is None else depth_scale
     if not os.path.exists(path):
         raise FileNotFoundError(f"{path}: no such file or folder (a TUM-style RGB-D folder, a dataset's "

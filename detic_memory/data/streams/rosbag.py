@@ -51,6 +51,7 @@ the message's bytes, not decoded), to build the frame index; iterating the strea
 holding only the messages of frames not yet yielded, and each frame decodes its pixels when loaded. ``stream.frames[k].load()``
 also works outside an iteration (a seek through the bag's index: for a few frames).
 """
+import dataclasses
 import os
 from dataclasses import dataclass, field, replace
 from io import BytesIO
@@ -66,7 +67,7 @@ from ..register import load_embodied_json
 from .frames import BadFrame, RecordedStream, StreamFrame, category_names, records_ground_truth
 from .tf_tree import TFError, TransformTree, frame_name, stamp_ns
 
-__all__ = ["BagError", "BagStream", "BAG_DEPTH_SCALE", "is_bag", "open_bag", "ground_truth_file", "image_header",
+__all__ = ["BagError", "BagOptions", "BagStream", "BAG_DEPTH_SCALE", "is_bag", "open_bag", "ground_truth_file", "image_header",
            "decode_color", "decode_depth", "check_world_up", "pair_by_stamp"]
 
 BAG_DEPTH_SCALE = 1000.0  # 16UC1 depth: millimetres (REP 118)
@@ -486,27 +487,76 @@ def _choose_topics(reader, path: str, color_topic, depth_topic, info_topic, pose
     return topics, firsts, (color_topic, depth_topic, info_topic)
 
 
-def open_bag(path: str, color_topic: Optional[str] = None, depth_topic: Optional[str] = None,
-             info_topic: Optional[str] = None, pose_topic: Optional[str] = None, pose_frame: Optional[str] = None,
-             world_frame: Optional[str] = None, max_time_diff: Optional[float] = None,
-             pair_tolerance: Optional[float] = None, start: Optional[float] = None, duration: Optional[float] = None,
-             depth_scale: Optional[float] = None, up_axis: Optional[str] = None,
-             frames_per_episode: int = 100) -> BagStream:
-    """The bag at ``path`` as a :class:`BagStream` (see the module's documentation). Every error names the file
-    and the topic, frame or link at fault, before any image is decoded.
+def _option(help: str, kind=str):
+    return field(default=None, metadata={"help": help, "type": kind})
+
+
+@dataclass(frozen=True)
+class BagOptions:
+    """How a ROS bag is read, each option None for the default (see the module's documentation): the one place the
+    options are spelled; ``tools/run_stream.py``'s flags (:meth:`add_arguments`) and ``open_stream``'s keywords are
+    their fields."""
+
+    color_topic: Optional[str] = _option("colour topic: sensor_msgs/Image (rgb8, bgr8, rgba8, bgra8, mono8) or "
+                                         "CompressedImage (JPEG / PNG) (default: the bag's only one)")
+    depth_topic: Optional[str] = _option("depth topic: sensor_msgs/Image 16UC1 or 32FC1, registered to the colour "
+                                         "image (default: the bag's only one; RealSense's aligned_depth_to_color "
+                                         "preferred)")
+    info_topic: Optional[str] = _option("sensor_msgs/CameraInfo of the colour camera (default: the bag's only one, "
+                                        "or the one in the colour topic's namespace)")
+    pose_topic: Optional[str] = _option("poses from this geometry_msgs/PoseStamped, PoseWithCovarianceStamped or "
+                                        "nav_msgs/Odometry topic (composed with /tf_static down to the camera) "
+                                        "instead of TF")
+    pose_frame: Optional[str] = _option("the body frame a PoseStamped / PoseWithCovarianceStamped topic gives the "
+                                        "pose of (default base_link; an Odometry's is its child_frame_id)")
+    world_frame: Optional[str] = _option("the fixed frame of the poses (default: map if the TF tree has it, else "
+                                         "odom, else its root; with a pose topic: its header frame). Its up axis "
+                                         "must be MODEL.MEMORY.UP_AXIS")
+    max_time_diff: Optional[float] = _option("seconds a transform may be held beyond its first or last one at an "
+                                             "image's stamp (no extrapolation beyond; default 0.1): frames outside "
+                                             "are skipped (no pose)", float)
+    pair_tolerance: Optional[float] = _option("seconds between the colour and depth stamps of a pair (default half "
+                                              "the frame period)", float)
+    start: Optional[float] = _option("seconds from the bag's start to begin at (default 0)", float)
+    duration: Optional[float] = _option("seconds to read from the start (default: to the end)", float)
+
+    @classmethod
+    def names(cls) -> List[str]:
+        return [f.name for f in dataclasses.fields(cls)]
+
+    def given(self) -> List[str]:
+        """The options set (not None)."""
+        return [name for name in self.names() if getattr(self, name) is not None]
+
+    @classmethod
+    def add_arguments(cls, parser) -> None:
+        """One ``--color-topic``-style flag per option, on ``parser`` (an argparse parser or group)."""
+        for f in dataclasses.fields(cls):
+            parser.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=f.metadata["type"], default=None,
+                                help=f.metadata["help"])
+
+    @classmethod
+    def from_args(cls, args) -> "BagOptions":
+        """The options of parsed flags (:meth:`add_arguments`)."""
+        return cls(**{name: getattr(args, name) for name in cls.names()})
+
+
+def open_bag(path: str, options: BagOptions = BagOptions(), depth_scale: Optional[float] = None,
+             up_axis: Optional[str] = None, frames_per_episode: int = 100) -> BagStream:
+    """The bag at ``path`` as a :class:`BagStream` (see the module's documentation), read as ``options`` say
+    (:class:`BagOptions`). Every error names the file and the topic, frame or link at fault, before any image is
+    decoded.
 
     Args:
-        color_topic, depth_topic, info_topic: the topics (default: chosen from what the bag has).
-        pose_topic: poses from this topic instead of TF; ``pose_frame`` is the body frame of a PoseStamped /
-            PoseWithCovarianceStamped topic (default ``base_link``).
-        world_frame: the fixed frame (default: see the module's documentation).
-        max_time_diff: seconds a time-stamped transform holds beyond its first or last one (default 0.1).
-        pair_tolerance: seconds between a colour and a depth stamp that pair (default half the frame period).
-        start, duration: seconds from the bag's start, and length (default: all of it), of the part read.
+        options: the topics, the pose source and frames, the time limits and the part of the bag read.
         depth_scale: 16UC1 depth units per metre (default 1000: millimetres).
         up_axis: the model's MODEL.MEMORY.UP_AXIS, checked against the world (default ``z``).
         frames_per_episode: the stream is cut into episodes of this many frames.
     """
+    color_topic, depth_topic, info_topic = options.color_topic, options.depth_topic, options.info_topic
+    pose_topic, pose_frame, world_frame = options.pose_topic, options.pose_frame, options.world_frame
+    max_time_diff, pair_tolerance = options.max_time_diff, options.pair_tolerance
+    start, duration = options.start, options.duration
     path = os.fspath(path)
     if not is_bag(path):
         raise BagError(f"{path}: not a ROS bag (a .bag, .mcap or .db3 file, or a folder with a metadata.yaml)")
