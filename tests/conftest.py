@@ -9,7 +9,7 @@ import helpers
 
 
 def pytest_collection_modifyitems(config, items):
-    """Without CUDA, the tests marked ``cuda`` (CUDA against CPU, tests/test_cuda.py) are deselected, not skipped:
+    """Without CUDA, the tests marked ``cuda`` (CUDA against CPU, tests/bench/test_cuda.py) are deselected, not skipped:
     pytest's summary counts them as deselected. tools/check_device.sh runs them where CUDA is."""
     if torch.cuda.is_available():
         return

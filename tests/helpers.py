@@ -114,7 +114,7 @@ def load_tool(name):
     return module
 
 
-# A wall frame for small random-weight models (tests/test_bench_diagnostics.py, tests/test_sensor_noise.py).
+# A wall frame for small random-weight models (tests/bench/test_bench_diagnostics.py, tests/geometry/test_sensor_noise.py).
 H, W = 96, 128
 K = torch.tensor([[64.0, 0.0, 63.5], [0.0, 64.0, 47.5], [0.0, 0.0, 1.0]])
 
@@ -183,3 +183,40 @@ def write_tiny_clip(path, jit=False, seed=0):
     else:
         torch.save(model.state_dict(), path)
     return path
+
+
+# The synthetic configs of each memory type (configs/synthetic/).
+SYNTHETIC_CONFIGS = {
+    "implicit_object": "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml",
+    "explicit_object": "Detic-C2_R18_Synthetic_ExplicitObjectMemory.yaml",
+    "implicit_pixel": "Detic-C2_R18_Synthetic_ImplicitPixelMemory.yaml",
+    "mamba": "Detic-C2_R18_Synthetic_Mamba.yaml",
+    "mamba_pixel": "Detic-C2_R18_Synthetic_MambaPixel.yaml",
+}
+SYNTHETIC_K = np.array([[40.0, 0.0, 31.5], [0.0, 40.0, 23.5], [0.0, 0.0, 1.0]])
+
+
+def synthetic_predictor(memory_type="implicit_object", *opts):
+    """The synthetic config of ``memory_type`` with random weights (seed 0), every detection kept and written, W_m
+    Xavier-initialised (the read changes the features), on 48 x 64 frames."""
+    from detic_memory import EmbodiedPredictor
+    from detic_memory.config import load_config
+
+    cfg = load_config(os.path.join(REPO, "configs", "synthetic", SYNTHETIC_CONFIGS[memory_type]),
+                      ["MODEL.WEIGHTS", "", "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0", "MODEL.CENTERNET.INFERENCE_TH",
+                       "0.0", "MODEL.MEMORY.SCORE_THRESH", "0.0", "MODEL.MEMORY.MAMBA.WRITE_SCORE", "0.0",
+                       "INPUT.MIN_SIZE_TEST", "48", "INPUT.MAX_SIZE_TEST", "64", "TEST.DETECTIONS_PER_IMAGE", "10",
+                       "MODEL.MEMORY.PROJ_INIT", "xavier", *opts])
+    torch.manual_seed(0)
+    return EmbodiedPredictor(cfg)
+
+
+def random_frame(stream, index, size=(48, 64)):
+    """Frame ``index`` of robot ``stream``: random colours and depth (1-3 m), a pose turning 0.4 rad a frame."""
+    rng = np.random.default_rng(100 * stream + index)
+    depth = rng.uniform(1.0, 3.0, size).astype(np.float32)
+    from detic_memory.geometry import pose_from_xyz_theta
+
+    pose = pose_from_xyz_theta(0.3 * stream, 0.0, 1.25, 0.4 * index).numpy()
+    return dict(rgb=rng.integers(0, 256, size + (3,), dtype=np.uint8), depth=depth, intrinsics=SYNTHETIC_K, pose=pose,
+                stream_id=f"robot{stream}")

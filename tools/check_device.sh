@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The device check, on a machine with CUDA: the tests marked cuda (tests/test_cuda.py: the memories, the geometry and
+# The device check, on a machine with CUDA: the tests marked cuda (tests/bench/test_cuda.py: the memories, the geometry and
 # an EmbodiedPredictor's frames on CUDA against CPU) and the cost benchmark's headline comparison on CUDA, written to
 # docs/results/cost_cuda.json. Exits non-zero, saying why, where torch sees no CUDA device.
 #   bash tools/check_device.sh [extra pytest arguments]

@@ -13,7 +13,8 @@ from detic_memory.data import build_embodied_test_loader, build_embodied_train_l
 from detic_memory.evaluation import build_embodied_evaluator
 from embodied_bench.synthetic.generate import generate_split
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from helpers import REPO
+
 IMPLICIT = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
 
 

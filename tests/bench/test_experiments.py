@@ -21,7 +21,8 @@ from embodied_bench.experiments.spec import BenchmarkSpec
 KEEP_ALL = ["MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0", "MODEL.CENTERNET.INFERENCE_TH", "0.0",
             "MODEL.MEMORY.SCORE_THRESH", "0.0"]
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from helpers import REPO
+
 BASE = "configs/synthetic/Detic-C2_R18_Synthetic.yaml"
 MEMORY = "configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml"
 

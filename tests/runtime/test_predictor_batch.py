@@ -1,48 +1,16 @@
 """EmbodiedPredictor.batch: several streams' frames in one forward pass give, bit for bit on CPU, the detections and
 memories of the same frames called one at a time; frames of one stream in a batch read the memory as it was before
 the batch and write it in list order; a frame at fault is named and changes nothing; the lock covers batches."""
-import os
 import threading
 
 import numpy as np
 import pytest
 import torch
 
-from detic_memory import EmbodiedPredictor
-from detic_memory.config import load_config
-from detic_memory.geometry import pose_from_xyz_theta
+from helpers import random_frame as frame
+from helpers import synthetic_predictor as predictor
 
-from helpers import REPO
-
-CONFIGS = {
-    "implicit_object": "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml",
-    "explicit_object": "Detic-C2_R18_Synthetic_ExplicitObjectMemory.yaml",
-    "implicit_pixel": "Detic-C2_R18_Synthetic_ImplicitPixelMemory.yaml",
-    "mamba": "Detic-C2_R18_Synthetic_Mamba.yaml",
-    "mamba_pixel": "Detic-C2_R18_Synthetic_MambaPixel.yaml",
-}
-K = np.array([[40.0, 0.0, 31.5], [0.0, 40.0, 23.5], [0.0, 0.0, 1.0]])
 FIELDS = ("pred_boxes", "scores", "pred_classes", "pred_embeddings")
-
-
-def predictor(memory_type="implicit_object", *opts):
-    """The synthetic config of ``memory_type`` with random weights (seed 0), every detection kept and written, W_m
-    Xavier-initialised (the read changes the features), on 48 x 64 frames."""
-    cfg = load_config(os.path.join(REPO, "configs", "synthetic", CONFIGS[memory_type]),
-                      ["MODEL.WEIGHTS", "", "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0", "MODEL.CENTERNET.INFERENCE_TH",
-                       "0.0", "MODEL.MEMORY.SCORE_THRESH", "0.0", "MODEL.MEMORY.MAMBA.WRITE_SCORE", "0.0",
-                       "INPUT.MIN_SIZE_TEST", "48", "INPUT.MAX_SIZE_TEST", "64", "TEST.DETECTIONS_PER_IMAGE", "10",
-                       "MODEL.MEMORY.PROJ_INIT", "xavier", *opts])
-    torch.manual_seed(0)
-    return EmbodiedPredictor(cfg)
-
-
-def frame(stream, index, size=(48, 64)):
-    rng = np.random.default_rng(100 * stream + index)
-    depth = rng.uniform(1.0, 3.0, size).astype(np.float32)
-    pose = pose_from_xyz_theta(0.3 * stream, 0.0, 1.25, 0.4 * index).numpy()
-    return dict(rgb=rng.integers(0, 256, size + (3,), dtype=np.uint8), depth=depth, intrinsics=K, pose=pose,
-                stream_id=f"robot{stream}")
 
 
 def outputs(instances):

@@ -8,8 +8,9 @@ from detectron2.modeling import build_model as detectron2_build_model
 from detic_memory.config import load_config
 from detic_memory.modeling import MemoryBackbone, build_model, memory_enabled
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-# Detectron2 configs; configs/experiments/ holds experiment files (tests/test_experiments.py loads them)
+from helpers import REPO
+
+# Detectron2 configs; configs/experiments/ holds experiment files (tests/bench/test_experiments.py loads them)
 CONFIGS = sorted(p for p in glob.glob(os.path.join(REPO, "configs", "**", "*.yaml"), recursive=True)
                  if os.sep + "experiments" + os.sep not in p)
 # The paper's settings (Section V.A) per memory type: (lambda, tau_s).

@@ -17,7 +17,8 @@ from detic_memory import EmbodiedPredictor, MemoryBackbone, add_detic_memory_con
 from detic_memory.geometry import pose_from_xyz_theta
 from detic_memory.memory import ObjectObservations
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from helpers import REPO
+
 METADATA = os.path.join(REPO, "datasets", "metadata")  # the CLIP text embeddings the project ships
 H, W = 96, 128
 K = torch.tensor([[64.0, 0.0, 63.5], [0.0, 64.0, 47.5], [0.0, 0.0, 1.0]])

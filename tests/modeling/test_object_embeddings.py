@@ -14,7 +14,8 @@ from detic_memory import add_detic_memory_config, build_model
 from detic_memory.geometry import pose_from_xyz_theta
 from detic_memory.modeling.object_embeddings import ScoredBoxFeatures, compute_object_embeddings
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from helpers import REPO
+
 H, W = 96, 128
 K = torch.tensor([[64.0, 0.0, 63.5], [0.0, 64.0, 47.5], [0.0, 0.0, 1.0]])
 

@@ -15,7 +15,7 @@ from detic_memory.data import (
 from detic_memory.data.classes import PAPER_15_CLASSES
 from embodied_bench.synthetic.generate import generate_split
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from helpers import REPO
 
 
 @pytest.fixture(scope="module")

@@ -20,11 +20,15 @@ import pytest
 import torch
 from detectron2.structures import Boxes, Instances, pairwise_iou
 from detectron2.utils.events import EventStorage
-from test_predictor_batch import CONFIGS, frame, predictor
 
 from detic_memory import build_model
 from detic_memory.config import load_config
 from detic_memory.modeling.precision import autocast_enabled, full_precision
+
+from helpers import REPO
+from helpers import SYNTHETIC_CONFIGS as CONFIGS
+from helpers import random_frame as frame
+from helpers import synthetic_predictor as predictor
 
 TYPES = list(CONFIGS)
 BF16 = ("TEST.AMP.ENABLED", "True", "TEST.AMP.DTYPE", "bfloat16")
@@ -120,7 +124,7 @@ def test_a_training_step_under_bfloat16_autocast(memory_type):
     """Two steps of two frames (streams robot0 and robot1): losses under autocast, backward and SGD outside it, as
     AMPTrainer does. The object memories read a memory written at inference first (training does not write them);
     the pixel memory and MAMBA write in training and read it at the second step."""
-    cfg = load_config(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs",
+    cfg = load_config(os.path.join(REPO, "configs",
                                    "synthetic", CONFIGS[memory_type]),
                       ["MODEL.WEIGHTS", "", "MODEL.MEMORY.PROJ_INIT", "xavier", "MODEL.MEMORY.SCORE_THRESH", "0.0",
                        "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0", "MODEL.CENTERNET.INFERENCE_TH", "0.0"])

@@ -11,7 +11,8 @@ from detic_memory.data.classes import PAPER_15_CLASSES, load_class_info
 from detic_memory.modeling import load_text_embeddings
 from detic_memory.paths import metadata_dir, metadata_file, resolve_project_path
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from helpers import REPO
+
 METADATA = os.path.join(REPO, "datasets", "metadata")
 
 

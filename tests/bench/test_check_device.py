@@ -18,7 +18,7 @@ def test_check_device_without_cuda_exits_non_zero_and_says_why():
 
 
 def test_cuda_tests_are_deselected_without_cuda():
-    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/test_cuda.py"],
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/bench/test_cuda.py"],
                           cwd=REPO, env=NO_CUDA, capture_output=True, text=True, timeout=300)
     summary = proc.stdout.strip().splitlines()[-1]
     assert proc.returncode == 5, proc.stdout[-3000:] + proc.stderr[-3000:]  # 5: no test ran

@@ -17,7 +17,8 @@ from detectron2.modeling import build_model as detectron2_build_model
 
 from detic_memory import EmbodiedDetector, MemoryBackbone, add_detic_memory_config, build_model
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from helpers import REPO
+
 H, W = 96, 128
 K = torch.tensor([[64.0, 0.0, 63.5], [0.0, 64.0, 47.5], [0.0, 0.0, 1.0]])
 

@@ -1,5 +1,5 @@
 """tools/dump_text_embeddings.py with the offline MiniLM encoder, and loading its file into a zero-shot head (the CLIP
-path: tests/test_vocabulary.py)."""
+path: tests/runtime/test_vocabulary.py)."""
 import os
 import subprocess
 import sys
@@ -11,7 +11,8 @@ import torch
 import detic_memory  # noqa: F401
 from detic_memory import add_detic_memory_config, build_model
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from helpers import REPO
+
 TOOL = os.path.join(REPO, "tools", "dump_text_embeddings.py")
 
 
