@@ -11,6 +11,7 @@ from detic_memory import compat
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+@pytest.mark.slow
 def test_import_in_fresh_interpreter_then_detectron2_modeling():
     # detectron2.modeling imports detectron2.layers, which imports detectron2._C at import time.
     code = "import detic_memory, detectron2.modeling, detectron2.layers; print('imported')"
@@ -23,6 +24,7 @@ def run_python(code, cwd=REPO):
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=cwd)
 
 
+@pytest.mark.slow
 def test_detectron2_modeling_imported_before_detic_memory():
     # another project's train_net.py imports detectron2 (and CenterNet2) first: the python-only install's
     # detectron2/_C.py (tools/install_detectron2.py) stands in for the compiled ops before detic_memory is imported
@@ -39,6 +41,7 @@ def test_detectron2_modeling_imported_before_detic_memory():
     assert result.stdout.split() == ["True", "box_iou_rotated"]
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(compat.compiled_detectron2_available(), reason="compiled detectron2 present")
 def test_stand_in_finder_serves_a_python_only_detectron2_installed_elsewhere(tmp_path):
     # a python-only detectron2 without detic_memory's _C.py (copied by hand): the finder registered by
@@ -63,6 +66,7 @@ def test_stand_in_finder_serves_a_python_only_detectron2_installed_elsewhere(tmp
     assert result.stdout.split() == ["True", "True"]
 
 
+@pytest.mark.slow
 def test_centernet_imported_before_detic_memory_is_fixed_in_place():
     # CenterNet2 loaded unfixed (before detic_memory): its inference still works once detic_memory is imported
     code = (

@@ -50,6 +50,7 @@ atomic_write({path!r}, slow)
 """
 
 
+@pytest.mark.slow
 def test_a_process_killed_mid_write_leaves_the_previous_file(tmp_path):
     import subprocess
     import sys
@@ -82,6 +83,7 @@ def _write_entries(args):
         write_results_json(path, f"dataset_{worker}_{i}", {"AP50": float(i)}, protocol="scene")
 
 
+@pytest.mark.slow
 def test_processes_writing_results_json_at_once_lose_no_entry(tmp_path):
     import json
     import multiprocessing
@@ -122,6 +124,7 @@ store.save({path!r})
 """
 
 
+@pytest.mark.slow
 def test_a_process_killed_mid_save_memory_leaves_the_previous_memory_file(tmp_path):
     import subprocess
     import sys

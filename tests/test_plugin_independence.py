@@ -5,6 +5,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from helpers import REPO, SYNTHETIC_IMPLICIT_OBJECT
 
 # Runs in a fresh interpreter. The finder goes first on sys.meta_path, before anything is imported: every import of
@@ -72,6 +74,7 @@ OPTS = ["MODEL.WEIGHTS", "", "MODEL.MEMORY.PRECOMPUTED_PATH", "", "MODEL.DEVICE"
         "MODEL.CENTERNET.INFERENCE_TH", "0.0", "MODEL.MEMORY.SCORE_THRESH", "0.0"]
 
 
+@pytest.mark.slow
 def test_the_plugin_imports_and_detects_with_memory_without_the_benchmark():
     proc = subprocess.run([sys.executable, "-c", WITHOUT_THE_BENCHMARK, SYNTHETIC_IMPLICIT_OBJECT, *OPTS], cwd=REPO,
                           env=dict(os.environ), capture_output=True, text=True, timeout=600)

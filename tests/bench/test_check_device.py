@@ -4,11 +4,14 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from helpers import REPO
 
 NO_CUDA = dict(os.environ, CUDA_VISIBLE_DEVICES="", OMP_NUM_THREADS="1")
 
 
+@pytest.mark.slow
 def test_check_device_without_cuda_exits_non_zero_and_says_why():
     proc = subprocess.run(["bash", os.path.join(REPO, "tools", "check_device.sh")], cwd=REPO,
                           env=dict(NO_CUDA, PY=sys.executable), capture_output=True, text=True, timeout=300)
@@ -17,6 +20,7 @@ def test_check_device_without_cuda_exits_non_zero_and_says_why():
     assert "passed" not in proc.stdout  # no test ran
 
 
+@pytest.mark.slow
 def test_cuda_tests_are_deselected_without_cuda():
     proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/bench/test_cuda.py"],
                           cwd=REPO, env=NO_CUDA, capture_output=True, text=True, timeout=300)

@@ -543,6 +543,7 @@ def test_report_rejects_a_file_that_is_not_a_result(tmp_path):
         write_report(str(folder), str(tmp_path / "results.md"))
 
 
+@pytest.mark.slow
 def test_run_experiments_tool_report_only(tmp_path):
     folder = results_file(tmp_path, [{"model": "control", "split": "test", "protocol": "scene", "ap50": [1.0, 2.0, 3.0],
                                       "per_stage": {}}])

@@ -484,6 +484,7 @@ def test_a_world_whose_up_is_not_the_models_is_an_error_naming_the_key(tmp_path)
 # through tools/run_stream.py: the skipped counts in summary.json, and a second visit from the first's memory
 
 
+@pytest.mark.slow
 def test_run_stream_on_a_bag_writes_the_skipped_counts(tmp_path):
     import torch
 

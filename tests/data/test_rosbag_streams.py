@@ -180,6 +180,7 @@ def test_run_stream_on_a_bag_end_to_end_and_the_next_visit(split, tmp_path):
     assert len(state3["keys"]) > 0
 
 
+@pytest.mark.slow
 def test_run_stream_read_only_reads_every_frame_of_a_bag_without_a_model(split, tmp_path):
     bag = str(tmp_path / "walk.bag")
     export_rosbag(split[0], bag, "rosbag", color="png")

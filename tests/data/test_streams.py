@@ -124,6 +124,7 @@ def _memory(path):
     return data, state
 
 
+@pytest.mark.slow
 def test_run_stream_end_to_end_and_the_next_visit(walk, tmp_path, capsys):
     # untrained weights: W_m starts at zero, so memory changes no detection, and the second visit of the same walk
     # detects and writes exactly what the first did

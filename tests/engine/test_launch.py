@@ -69,6 +69,7 @@ def _failing_job():
         raise RuntimeError("worker one fails on purpose")
 
 
+@pytest.mark.slow
 def test_two_cpu_processes_ranks_all_reduce_and_ddp_gradients(tmp_path, monkeypatch):
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)  # let the launcher pick the thread count
     launch(_two_process_job, NUM_PROCESSES, dist_url=rendezvous(tmp_path), args=(str(tmp_path),))
@@ -94,6 +95,7 @@ def test_two_cpu_processes_ranks_all_reduce_and_ddp_gradients(tmp_path, monkeypa
                                                                          "cached_groups": 0}
 
 
+@pytest.mark.slow
 def test_worker_error_propagates_with_its_message(tmp_path):
     with pytest.raises(mp.ProcessRaisedException, match="worker one fails on purpose"):
         launch(_failing_job, NUM_PROCESSES, dist_url=rendezvous(tmp_path))

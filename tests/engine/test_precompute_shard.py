@@ -107,6 +107,7 @@ def load(path):
     return torch.load(path, map_location="cpu", weights_only=True)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("benchmark", [False, True], ids=["plugin", "benchmark_episode_parts"])
 def test_two_workers_write_the_single_process_file(tiny_datasets, weights, tmp_path, benchmark):
     single = str(tmp_path / "single" / "memory.pth")
@@ -133,6 +134,7 @@ def test_two_workers_write_the_single_process_file(tiny_datasets, weights, tmp_p
     assert one["workers"] == 1 and one["frames"] == 12
 
 
+@pytest.mark.slow
 def test_a_failed_worker_fails_the_run_and_writes_no_file(tiny_datasets, weights, tmp_path):
     merged = str(tmp_path / "memory.pth")
     with pytest.raises(mp.ProcessRaisedException, match="worker one fails on purpose"):

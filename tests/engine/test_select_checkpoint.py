@@ -170,6 +170,7 @@ def _training_dir(tmp_path, max_iter=3000):
     return out
 
 
+@pytest.mark.slow
 def test_cli_end_to_end(tmp_path):
     out = _training_dir(tmp_path)
     proc = _run_tool("--output-dir", str(out))
@@ -195,6 +196,7 @@ def test_cli_end_to_end(tmp_path):
     assert (result["iteration"], result["path"]) == (3000, str(out / "model_final.pth"))
 
 
+@pytest.mark.slow
 def test_cli_without_eval_records_exits_2(tmp_path):
     out = tmp_path / "run"
     out.mkdir()

@@ -227,6 +227,7 @@ def test_precompute_episode_parts_then_train_without_the_frames_own_episode(tiny
     ("episode", [True, False, False, True, False, False]),
     ("scene_x2", [True] + [False] * 11),  # the second pass reads what the first one wrote
 ])
+@pytest.mark.slow
 def test_test_protocols_reset_memory_where_the_walk_says(tiny_datasets, tmp_path, protocol, empty_reads):
     cfg = tiny_cfg(IMPLICIT, tmp_path, "MODEL.WEIGHTS", "", "MODEL.MEMORY.PRECOMPUTED_PATH", "",
                    "TEST.MEMORY_PROTOCOL", protocol)

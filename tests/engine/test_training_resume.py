@@ -140,6 +140,7 @@ def test_train_net_resume_every_goes_on_after_a_kill(tiny_datasets, tmp_path):
     assert not (killed / RESUME_FILE).exists()
 
 
+@pytest.mark.slow
 def test_train_net_resume_every_refuses_what_it_cannot_resume(tiny_datasets, tmp_path):
     env = dict(os.environ, DETIC_MEMORY_DATASETS=str(tiny_datasets))
 

@@ -433,6 +433,7 @@ def walk_frames(n, H=48, W=64):
         yield rgb, depth, K, pose
 
 
+@pytest.mark.slow
 def test_a_predictor_with_a_small_memory_keeps_detecting_in_a_long_walk():
     torch.manual_seed(0)
     p = EmbodiedPredictor(predictor_cfg(max_cells=40))

@@ -1,5 +1,6 @@
 """Property-based: whatever the depth, pose, features and scores, no NaN/inf ever enters the memories."""
 
+import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -36,6 +37,7 @@ def frame(draw):
     return depth, K, T, o, pix
 
 
+@pytest.mark.slow
 @settings(max_examples=80, deadline=None)
 @given(st.lists(frame(), min_size=1, max_size=3))
 def test_no_nan_enters_memory(frames):

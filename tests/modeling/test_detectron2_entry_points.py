@@ -64,6 +64,7 @@ def seeded(build, cfg):
     return build(cfg)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("make_cfg", [small_faster_rcnn_cfg, centernet2_cfg], ids=["faster_rcnn", "centernet2"])
 def test_stock_build_model_and_the_flag_build_the_same_model(make_cfg):
     by_name = seeded(detectron2_build_model, embodied_by_name(make_cfg()))
@@ -149,6 +150,7 @@ def test_the_warning_is_one_wrapper_however_often_it_is_installed(caplog):
     assert len([r for r in caplog.records if "MODEL.MEMORY.ENABLED is True" in r.getMessage()]) == 1
 
 
+@pytest.mark.slow
 def test_fresh_interpreter_detectron2_first_builds_and_writes_memory(tmp_path):
     # another project's script: detectron2 imported first, a config file naming EmbodiedDetector, stock build_model
     config = tmp_path / "embodied.yaml"

@@ -95,6 +95,7 @@ def test_detic_model_by_stock_build_model_and_by_the_flag_is_the_same():
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("memory_type", MEMORY_TYPES)
 def test_detic_model_two_frames_write_memory_and_save_load_is_exact(memory_type, tmp_path):
     model = build(detic_cfg(memory_type))
@@ -255,6 +256,7 @@ def test_embodied_predictor_runs_a_detic_model_on_a_robot_frame():
     assert predictor.memory_store.get("lab").num_cells > 0
 
 
+@pytest.mark.slow
 def test_a_detic_checkpoint_loads_into_the_embodied_model_with_another_vocabulary(tmp_path):
     plain_cfg = detic_cfg()
     plain_cfg.MODEL.META_ARCHITECTURE = plain_cfg.MODEL.MEMORY.BASE_META_ARCHITECTURE

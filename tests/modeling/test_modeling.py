@@ -102,6 +102,7 @@ def test_configs_build_with_and_without_memory(make_cfg):
     assert model.backbone.in_features == levels[: len(levels) - reference.backbone.top_block.num_levels]
 
 
+@pytest.mark.slow
 def test_two_frames_change_only_their_stream():
     cfg = faster_rcnn_cfg()
     cfg.MODEL.MEMORY.ENABLED = True
@@ -201,6 +202,7 @@ def test_empty_memory_gives_the_base_output_and_base_checkpoint_loads(tmp_path):
     assert torch.equal(a.scores, b.scores)
 
 
+@pytest.mark.slow
 def test_persist_modes():
     cfg = faster_rcnn_cfg()
     cfg.MODEL.MEMORY.ENABLED = True
@@ -371,6 +373,7 @@ def test_mask_writes_take_the_outputs_masks_only_where_they_are_what_the_write_p
     assert got.cell_values(normalise=False).abs().sum() > 0
 
 
+@pytest.mark.slow
 def test_embodied_predictor_save_load_predict_is_identical(tmp_path):
     cfg = faster_rcnn_cfg()
     cfg.MODEL.MEMORY.ENABLED = True
@@ -419,6 +422,7 @@ def test_memory_file_errors(tmp_path):
         model.load_memory(str(bad))
 
 
+@pytest.mark.slow
 def test_registry_import_from_another_project():
     code = (
         "import detic_memory\n"
@@ -636,6 +640,7 @@ def walk_up_to_the_wall(model, stream_id, level):
     return instances, captured[level], base, expected_z_m
 
 
+@pytest.mark.slow
 def test_a_dc5_model_reads_memory_at_stride_centres_on_a_641x479_frame():
     """The same rule through the full model: Detectron2's Faster R-CNN R50-DC5 (res5 dilated, stride 16, no size
     divisibility) on a 479 x 641 frame; the enhanced res5 is the base's plus lambda W_m z_m, z_m by the hand rule."""
@@ -649,6 +654,7 @@ def test_a_dc5_model_reads_memory_at_stride_centres_on_a_641x479_frame():
     torch.testing.assert_close(enhanced[..., 40], base[..., 40])  # the last column reads no memory
 
 
+@pytest.mark.slow
 def test_a_c4_model_is_embodied_reads_at_stride_centres_and_embeds_with_res5():
     """Detectron2's Faster R-CNN R50-C4 (Res5ROIHeads: pool + res5 shared, no box head; res4 at stride 16, no size
     divisibility) on a 479 x 641 frame: memory enhances res4 by the stride rule, and z_o of each final box is res5's

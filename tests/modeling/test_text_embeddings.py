@@ -20,6 +20,7 @@ def run_tool(*args):
     return subprocess.run([sys.executable, TOOL, *args], capture_output=True, text=True, cwd=REPO)
 
 
+@pytest.mark.slow
 def test_dump_embeddings_and_use_them_as_a_vocabulary(tmp_path):
     out = str(tmp_path / "vocab.npy")
     result = run_tool("--encoder", "minilm", "--names", "sofa,couch,bathtub", "--output", out)
@@ -55,6 +56,7 @@ def test_dump_embeddings_and_use_them_as_a_vocabulary(tmp_path):
         build_model(cfg)
 
 
+@pytest.mark.slow
 def test_dump_tool_rejects_bad_input(tmp_path):
     result = run_tool("--names-file", str(tmp_path / "nope.txt"), "--output", str(tmp_path / "x.npy"))
     assert result.returncode != 0 and "nope.txt" in result.stderr

@@ -122,6 +122,7 @@ def _wait_for_checkpoint(process, out, timeout=180.0):
         time.sleep(0.01)
 
 
+@pytest.mark.slow
 def test_a_killed_run_goes_on_from_its_last_checkpoint_to_the_uninterrupted_run(walk, opts, uninterrupted, tmp_path):
     out = str(tmp_path / "killed")
     process, log = _start(walk, out, opts, "--autosave-every", "2", "--no-video")
@@ -143,6 +144,7 @@ def test_a_killed_run_goes_on_from_its_last_checkpoint_to_the_uninterrupted_run(
         run_stream.main(["--resume", out, "--max-frames", "3"])
 
 
+@pytest.mark.slow
 def test_a_run_stopped_by_sigterm_saves_and_exits_non_zero_then_goes_on(walk, opts, uninterrupted, tmp_path):
     out = str(tmp_path / "terminated")
     process, log = _start(walk, out, opts, "--autosave-every", "3")  # with the video
@@ -203,6 +205,7 @@ def broken_walk(tmp_path_factory):
     return folder, good, [frames[n].name for n in sorted(BROKEN)]
 
 
+@pytest.mark.slow
 def test_bad_frames_are_skipped_counted_and_kept_out_of_the_memory(broken_walk, opts, tmp_path, capsys):
     folder, good, names = broken_walk
     assert len(open_stream(folder)) == 40 and len(open_stream(good)) == 36  # the bad pose is read, not refused

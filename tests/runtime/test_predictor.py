@@ -100,10 +100,7 @@ def assert_memories_finite(p):
         assert bool((state.counts[: state.num_cells] >= 0).all()), sid
 
 
-@settings(max_examples=2000, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
-          derandomize=True)
-@given(hostile_frame())
-def test_hostile_frames_give_finite_detections_or_a_named_error(frame):
+def hostile_frame_gives_finite_detections_or_a_named_error(frame):
     rgb, depth, K, pose, stream = frame
     p = predictor()
     try:
@@ -117,6 +114,22 @@ def test_hostile_frames_give_finite_detections_or_a_named_error(frame):
         assert torch.isfinite(out.pred_boxes.tensor).all() and torch.isfinite(out.scores).all()
         assert torch.isfinite(out.pred_embeddings).all()
     assert_memories_finite(p)
+
+
+HOSTILE = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large], derandomize=True)
+
+
+@settings(max_examples=100, **HOSTILE)
+@given(hostile_frame())
+def test_hostile_frames_give_finite_detections_or_a_named_error(frame):
+    hostile_frame_gives_finite_detections_or_a_named_error(frame)
+
+
+@pytest.mark.slow  # with the 100 above, 2000 hostile frames in make test
+@settings(max_examples=1900, **HOSTILE)
+@given(hostile_frame())
+def test_many_hostile_frames_give_finite_detections_or_a_named_error(frame):
+    hostile_frame_gives_finite_detections_or_a_named_error(frame)
 
 
 def test_a_frame_past_max_cells_raises_and_leaves_the_memory_as_it_was():

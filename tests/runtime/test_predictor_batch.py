@@ -57,6 +57,7 @@ def assert_same(got, want):
             assert torch.equal(got[key][name], want[key][name]), (key, name)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("memory_type", ["implicit_object", "explicit_object", "implicit_pixel"])
 def test_a_batch_of_streams_is_bit_for_bit_the_single_calls(memory_type):
     """4 streams, 3 rounds: one batch a round against the same frames called one by one in the same order."""
@@ -76,6 +77,7 @@ def test_a_batch_of_streams_is_bit_for_bit_the_single_calls(memory_type):
     assert batched._frame_index == single._frame_index == {f"robot{s}": 3 for s in range(4)}
 
 
+@pytest.mark.slow
 def test_with_onednn_convolutions_a_batch_is_close_and_sees_the_same_cells():
     """oneDNN's convolutions (PyTorch's default on CPU) block their float32 sums by batch size, so the features differ
     from a single frame's in the last bits (about 1e-7 relative a layer, some 30 layers; measured here: boxes 0.01
@@ -126,6 +128,7 @@ def test_the_memory_a_batch_writes_is_the_single_frame_writes_of_its_detections(
     assert_same(memories(batched), memories(replay))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("memory_type", ["mamba", "mamba_pixel"])
 def test_mamba_batches_equal_the_single_calls_when_no_draw_is_random(memory_type):
     """MAMBA draws its reads' and writes' random samples from one generator for all streams, in the order the model
@@ -203,6 +206,7 @@ def test_frames_of_different_sizes_run_in_one_batch_at_their_own_resolution():
     assert sorted(p.memory_store.stream_ids) == ["robot0", "robot1"]
 
 
+@pytest.mark.slow
 def test_batches_and_calls_from_several_threads_are_serialised():
     threaded, errors, results = predictor(), [], {}
     start = threading.Barrier(3)

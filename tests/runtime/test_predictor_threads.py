@@ -4,6 +4,7 @@ import os
 import threading
 
 import numpy as np
+import pytest
 import torch
 
 from detic_memory import EmbodiedPredictor
@@ -48,6 +49,7 @@ def memories(p):
             for sid in p.memory_store.stream_ids}
 
 
+@pytest.mark.slow
 def test_four_threads_two_streams_each_equal_the_same_calls_one_after_another():
     threaded, results, errors = predictor(), {}, []
     start = threading.Barrier(THREADS)

@@ -223,6 +223,7 @@ def walk(tmp_path_factory):
 OPTS = ["MODEL.WEIGHTS", "", "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0", "MODEL.MEMORY.SCORE_THRESH", "0.0"]
 
 
+@pytest.mark.slow
 def test_run_stream_with_a_vocabulary(walk, tiny_clip, tmp_path, monkeypatch, capsys):
     cache, out = str(tmp_path / "cache"), str(tmp_path / "run")
     monkeypatch.delenv(vocab.CLIP_WEIGHTS_ENV, raising=False)
