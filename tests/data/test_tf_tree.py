@@ -95,3 +95,24 @@ def test_missing_frames_and_links_are_named():
     tree.add("/base_link", "/camera_link", 0, (0, 0, 0), quat_z(0.0), static=True)
     assert tree.lookup("map", "camera_color_optical_frame", T0).shape == (4, 4)
     assert "camera_link" in tree and tree.parent("/camera_link") == "base_link"
+
+
+def test_a_lookup_depends_on_the_two_transforms_around_it_only():
+    """Between a transform at 0 s (identity, at the origin) and one at 10 s (turned 90 degrees about z, 2 m along x),
+    the lookup at 2.5 s is turned 22.5 degrees and 0.5 m along: by hand. It is the same bit for bit with earlier
+    transforms in the tree or forgotten (forget_before, a live buffer's bound)."""
+    s = 1_000_000_000
+    quarter = (0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4))
+    tree = TransformTree()
+    for stamp, t, q in ((-20 * s, (5.0, 5.0, 5.0), (0.0, 0.0, 1.0, 0.0)), (-10 * s, (1.0, 0.0, 0.0), quarter),
+                        (0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)), (10 * s, (2.0, 0.0, 0.0), quarter)):
+        tree.add("map", "base_link", stamp, t, q)
+    T = tree.lookup("map", "base_link", int(2.5 * s))
+    angle = np.pi / 8
+    expected = np.array([[np.cos(angle), -np.sin(angle), 0.0], [np.sin(angle), np.cos(angle), 0.0], [0, 0, 1]])
+    np.testing.assert_allclose(T[:3, :3], expected, atol=1e-12)
+    np.testing.assert_allclose(T[:3, 3], [0.5, 0.0, 0.0], atol=1e-12)
+    tree.forget_before(int(2 * s))  # keeps the transform at 0 s (the newest before) and the one at 10 s
+    assert np.array_equal(tree.lookup("map", "base_link", int(2.5 * s)), T)
+    with pytest.raises(TFError, match="no extrapolation"):
+        tree.lookup("map", "base_link", -15 * s)  # forgotten

@@ -5,7 +5,8 @@ Each transform is an edge ``parent -> child`` giving ``T_parent_child`` (4 x 4: 
 the parent frame), so every frame has at most one parent and the frames form trees. :meth:`TransformTree.lookup`
 ``(target, source, time)`` composes ``T_target_source`` through the two frames' nearest common ancestor. A
 time-stamped edge is interpolated between its two transforms nearest the time (translation linearly, rotation by
-spherical linear interpolation, scipy's ``Slerp``); before its first or after its last transform it holds that
+spherical linear interpolation: the rotation between the two turned by the time's fraction of their
+interval); before its first or after its last transform it holds that
 transform for at most ``max_time_diff`` seconds, and beyond that the edge has no value (no extrapolation). Static
 edges hold at every time.
 
@@ -15,7 +16,7 @@ Times are integer nanoseconds.
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 __all__ = ["TFError", "TransformTree", "frame_name", "stamp_ns"]
 
@@ -76,12 +77,31 @@ class _Edge:
         if len(stamps) == 1:
             return (np.broadcast_to(rotations[0].as_matrix(), (n, 3, 3)),
                     np.broadcast_to(translations[0], (n, 3)), valid)
-        # seconds from the first stamp: float64 keeps nanoseconds over days
-        key_s = (stamps - stamps[0]).astype(np.float64) * 1e-9
-        query_s = (clipped - stamps[0]).astype(np.float64) * 1e-9
-        t = np.stack([np.interp(query_s, key_s, translations[:, k]) for k in range(3)], axis=1)
-        R = Slerp(key_s, rotations)(query_s).as_matrix()
+        # each time between the two transforms around it, by its fraction of their interval (integer nanoseconds,
+        # so the value depends on those two transforms only, not on what else the edge holds)
+        i = np.clip(np.searchsorted(stamps, clipped, side="right") - 1, 0, len(stamps) - 2)
+        fraction = (clipped - stamps[i]).astype(np.float64) / (stamps[i + 1] - stamps[i]).astype(np.float64)
+        t = translations[i] + fraction[:, None] * (translations[i + 1] - translations[i])
+        before = rotations[i]
+        turn = (before.inv() * rotations[i + 1]).as_rotvec()
+        R = (before * Rotation.from_rotvec(fraction[:, None] * turn)).as_matrix()
         return R, t, valid
+
+    def forget_before(self, stamp: int) -> None:
+        """Drop the transforms older than ``stamp`` (ns) but the newest of them, which a lookup at ``stamp`` or
+        later still interpolates from (a live buffer's bound)."""
+        if self.static or not self.stamps:
+            return
+        stamps = np.asarray(self.stamps, dtype=np.int64)
+        older = np.flatnonzero(stamps < stamp)
+        if len(older) <= 1:
+            return
+        keep = np.ones(len(stamps), dtype=bool)
+        keep[older[stamps[older] < stamps[older].max()]] = False
+        self.stamps = [s for s, k in zip(self.stamps, keep) if k]
+        self.translations = [t for t, k in zip(self.translations, keep) if k]
+        self.quaternions = [q for q, k in zip(self.quaternions, keep) if k]
+        self._arrays = None
 
     def time_range(self) -> Optional[Tuple[int, int]]:
         if self.static:
@@ -133,6 +153,11 @@ class TransformTree:
         self._edges.pop(child, None)
         for stamp, t, q in zip(stamps, translations, quaternions):
             self.add(parent, child, stamp, t, q, source=source)
+
+    def forget_before(self, stamp: int) -> None:
+        """Every time-stamped link without its transforms older than ``stamp`` (ns), but the newest of them."""
+        for edge in self._edges.values():
+            edge.forget_before(stamp)
 
     # reading
     @property
