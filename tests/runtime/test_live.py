@@ -1,0 +1,112 @@
+"""Live frames (detic_memory.runtime.live.FrameAssembler) against hand-made message sequences: colour and depth paired
+by stamp, the pose interpolated at the colour stamp, waits and drops by reason in message time, the drop policies."""
+import numpy as np
+import pytest
+
+from detic_memory.runtime.live import DROP_REASONS, FrameAssembler, mount_transform
+
+S = 1_000_000_000
+MS = 1_000_000
+K = np.array([[40.0, 0.0, 31.5], [0.0, 40.0, 23.5], [0.0, 0.0, 1.0]])
+IDENTITY = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+
+
+def rgb(value=0):
+    return np.full((48, 64, 3), value, dtype=np.uint8)
+
+
+def depth(value=2.0):
+    return np.full((48, 64), value, dtype=np.float32)
+
+
+def assembler(**kw):
+    a = FrameAssembler(**kw)
+    a.set_camera_info(K, 64, 48)
+    return a
+
+
+def accounted(a):
+    return a.taken + sum(a.dropped[r] for r in DROP_REASONS if r != "bad_message") + a.pending
+
+
+def test_a_colour_takes_the_nearest_depth_and_the_pose_between_its_two_neighbours():
+    a = assembler(pair_tolerance=0.02, max_pose_age=0.1)
+    a.add_pose(0, (0.0, 0.0, 0.0), (0, 0, 0, 1))
+    a.add_color(100 * MS, "cam", rgb(1))
+    a.add_depth(95 * MS, depth(1.0))
+    a.add_depth(108 * MS, depth(3.0))  # 8 ms away: farther than the 5 ms one
+    assert a.take() == []  # no pose after the stamp yet, and message time (108 ms) is within max_pose_age
+    a.add_pose(200 * MS, (2.0, 0.0, 0.0), (0, 0, 0, 1))
+    [frame] = a.take()
+    assert frame.stamp == 100 * MS and frame.frame_id == "cam" and frame.index == 0
+    assert float(frame.depth[0, 0]) == 1.0  # the depth at 95 ms
+    np.testing.assert_allclose(frame.pose[:3, 3], [1.0, 0.0, 0.0], atol=1e-12)  # halfway between 0 and 200 ms
+    np.testing.assert_array_equal(frame.intrinsics, K)
+    assert a.pending == 0 and accounted(a) == a.received["color"] == 1
+
+
+def test_the_camera_mount_is_the_optical_frame_in_the_body_frame():
+    # the body at x = 1 facing +x; the camera 0.5 m above it, its optical axes REP 103's: z forward = body x
+    optical = (-0.5, 0.5, -0.5, 0.5)  # x y z w: body <- optical, optical z along body x, optical y along -body z
+    a = assembler(camera_mount=(0.0, 0.0, 0.5) + optical)
+    a.add_pose(0, (1.0, 0.0, 0.0), (0, 0, 0, 1))
+    a.add_pose(S, (1.0, 0.0, 0.0), (0, 0, 0, 1))
+    a.add_color(S // 2, "cam", rgb())
+    a.add_depth(S // 2, depth())
+    [frame] = a.take()
+    np.testing.assert_allclose(frame.pose[:3, 3], [1.0, 0.0, 0.5], atol=1e-12)
+    np.testing.assert_allclose(frame.pose[:3, 2], [1.0, 0.0, 0.0], atol=1e-12)  # looks along world x
+    np.testing.assert_allclose(frame.pose[:3, 1], [0.0, 0.0, -1.0], atol=1e-12)  # image down is world down
+    with pytest.raises(ValueError, match="7 finite numbers"):
+        mount_transform([0, 0, 0, 1])
+
+
+def test_waits_and_drops_by_reason_in_message_time():
+    a = assembler(pair_tolerance=0.01, max_pose_age=0.05)
+    a.add_color(0, "cam", rgb())  # no depth ever
+    a.add_pose(0, (0, 0, 0), (0, 0, 0, 1))
+    assert a.take() == [] and a.pending == 1
+    a.add_depth(60 * MS, depth())  # far from the colour: message time 60 ms > the 50 ms it may wait
+    assert a.take() == [] and a.dropped["no_depth_partner"] == 1
+    a.add_color(60 * MS, "cam", rgb())  # its depth is there; the last pose is 60 ms old, beyond max_pose_age
+    a.add_pose(1, (0, 0, 0), (0, 0, 0, 1))
+    assert a.take() == []  # waiting for a pose after the stamp
+    assert a.take(quiet_s=0.2) == [] and a.dropped["no_pose"] == 1  # the inputs are quiet: decided, no pose
+    b = FrameAssembler()  # no CameraInfo
+    b.add_pose(0, (0, 0, 0), (0, 0, 0, 1))
+    b.add_pose(S, (0, 0, 0), (0, 0, 0, 1))
+    b.add_color(10 * MS, "cam", rgb())
+    b.add_depth(10 * MS, depth())
+    assert b.take() == [] and b.take(quiet_s=1.0) == [] and b.dropped["no_camera_info"] == 1
+    c = assembler()
+    c.add_pose(0, (0, 0, 0), (0, 0, 0, 1))
+    c.add_pose(S, (0, 0, 0), (0, 0, 0, 1))
+    c.add_color(10 * MS, "cam", rgb())
+    c.add_depth(10 * MS, np.zeros((24, 32), np.float32))  # not the colour's size
+    assert c.take() == [] and c.dropped["bad_message"] == 1
+    with pytest.raises(ValueError, match="not finite"):
+        c.add_pose(2 * S, (np.nan, 0, 0), (0, 0, 0, 1))
+    assert c.dropped["bad_message"] == 2
+
+
+def test_latest_takes_the_newest_complete_frame_and_never_takes_them_all_in_order():
+    for policy, expected in (("latest", [4]), ("never", [0, 1, 2, 3, 4])):
+        a = assembler(drop_policy=policy, queue_size=10)
+        a.add_pose(0, (0, 0, 0), (0, 0, 0, 1))
+        for k in range(5):
+            a.add_color(k * 33 * MS, "cam", rgb(k))
+            a.add_depth(k * 33 * MS, depth())
+        a.add_pose(S, (0, 0, 0), (0, 0, 0, 1))
+        frames = a.take()
+        assert [int(f.rgb[0, 0, 0]) for f in frames] == expected
+        assert a.dropped["queue"] == 5 - len(expected)
+        assert accounted(a) == a.received["color"] == 5
+
+
+def test_at_most_queue_size_colour_images_wait():
+    a = assembler(drop_policy="never", queue_size=3)
+    for k in range(5):
+        a.add_color(k * MS, "cam", rgb(k))  # no depth: all wait
+    assert a.pending == 3 and a.dropped["queue"] == 2 and accounted(a) == 5
+    with pytest.raises(ValueError, match="drop_policy"):
+        FrameAssembler(drop_policy="sometimes")
