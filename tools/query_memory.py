@@ -23,22 +23,6 @@ def _position(values) -> str:
     return "(" + ", ".join(f"{v:.3f}" for v in values) + ")"
 
 
-def query_embedding(args, vocabulary):
-    """The (D,) embedding of ``--text`` or ``--class``."""
-    if args.text is not None:
-        from detic_memory.vocabulary import clip_text_embeddings
-
-        return clip_text_embeddings([args.text], clip_weights=args.clip_weights,
-                                    cache_dir=getattr(args, "embedding_cache", None))[0]
-    names = list(vocabulary.names)
-    if args.class_name in names:
-        return vocabulary.embeddings[names.index(args.class_name)]
-    folded = [n.lower() for n in names]
-    if args.class_name.lower() in folded:
-        return vocabulary.embeddings[folded.index(args.class_name.lower())]
-    raise ValueError(f"--class {args.class_name!r} is not in the vocabulary {names}")
-
-
 def report(stream_id, query: str, result) -> str:
     lines = [f"[query_memory] stream {stream_id!s}: {query}"]
     lines.append(f"  objects ({len(result['objects'])}):")
@@ -54,7 +38,7 @@ def report(stream_id, query: str, result) -> str:
 
 
 def main(argv=None):
-    from detic_memory.maps.memory_maps import load_memory_model, memory_semantic_map, resolve_stream_id
+    from detic_memory.maps.memory_maps import answer_query, load_memory_model, resolve_stream_id
     from detic_memory.vocabulary import add_vocabulary_arguments, vocabulary_from_args
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -80,15 +64,13 @@ def main(argv=None):
         if not streams:
             raise ValueError(f"--memory {args.memory} holds no stream")
     vocabulary = vocabulary_from_args(cfg, args)
-    embedding = query_embedding(args, vocabulary)
-    query = f"text {args.text!r}" if args.text is not None else f"class {args.class_name!r}"
-    results = {}
-    for sid in streams:
-        results[str(sid)] = memory_semantic_map(model, sid, vocabulary).query(embedding, top=args.top)
-        if not args.json:
-            print(report(sid, query, results[str(sid)]))
+    answer = answer_query(model, streams, vocabulary, text=args.text, class_name=args.class_name, top=args.top,
+                          clip_weights=args.clip_weights, cache_dir=getattr(args, "embedding_cache", None))
     if args.json:
-        print(json.dumps({"query": query, "streams": results}))
+        print(json.dumps(answer))
+    else:
+        for sid in streams:
+            print(report(sid, answer["query"], answer["streams"][str(sid)]))
     return 0
 
 

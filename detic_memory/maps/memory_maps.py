@@ -22,7 +22,8 @@ from .files import export_semantic_map
 from .semantic_map import OBJECT_MEMORY_KINDS, SemanticMap, build_semantic_map, cell_classes, check_memory_kind
 
 __all__ = ["load_memory_model", "has_semantic_map", "model_vocabulary", "resolve_stream_id", "memory_cell_labels",
-           "memory_semantic_map", "stream_cell_classes", "export_memory_map", "query_memory"]
+           "memory_semantic_map", "stream_cell_classes", "export_memory_map", "query_memory", "query_embedding",
+           "answer_query"]
 
 
 def _model_and_cfg(model_or_predictor):
@@ -157,3 +158,34 @@ def query_memory(model_or_predictor, stream_id, embedding, top: int = 5, vocabul
     (:meth:`detic_memory.maps.semantic_map.SemanticMap.query`): world positions (metres) and similarities. The objects
     are those of the map under ``vocabulary`` (default the model's classifier)."""
     return memory_semantic_map(model_or_predictor, stream_id, vocabulary).query(embedding, top=top)
+
+
+def query_embedding(vocabulary, text: Optional[str] = None, class_name: Optional[str] = None,
+                    clip_weights: Optional[str] = None, cache_dir: Optional[str] = None) -> torch.Tensor:
+    """The (D,) embedding a query asks for: ``text`` encoded by CLIP as given (``clip_weights``; no prompt), or the
+    embedding of the vocabulary's class ``class_name`` (its case ignored when it names one class only that way)."""
+    if (text is None) == (class_name is None):
+        raise ValueError("a query is a text or a class name, one of them")
+    if text is not None:
+        from ..vocabulary import clip_text_embeddings
+
+        return clip_text_embeddings([text], clip_weights=clip_weights, cache_dir=cache_dir)[0]
+    names = list(vocabulary.names)
+    if class_name in names:
+        return vocabulary.embeddings[names.index(class_name)]
+    folded = [n.lower() for n in names]
+    if class_name.lower() in folded:
+        return vocabulary.embeddings[folded.index(class_name.lower())]
+    raise ValueError(f"class {class_name!r} is not in the vocabulary {names}")
+
+
+def answer_query(model_or_predictor, stream_ids, vocabulary, text: Optional[str] = None,
+                 class_name: Optional[str] = None, top: int = 5, clip_weights: Optional[str] = None,
+                 cache_dir: Optional[str] = None) -> Dict:
+    """``{"query": ..., "streams": {stream: {"objects": [...], "cells": [...]}}}``: the ``top`` objects and cells of
+    each stream's memory most similar to the query (:func:`query_embedding`; ``tools/query_memory.py --json`` prints
+    it, the ROS 2 node's ``~/query_result`` publishes it)."""
+    embedding = query_embedding(vocabulary, text, class_name, clip_weights, cache_dir)
+    query = f"text {text!r}" if text is not None else f"class {class_name!r}"
+    return {"query": query, "streams": {str(sid): memory_semantic_map(model_or_predictor, sid, vocabulary).query(
+        embedding, top=top) for sid in stream_ids}}

@@ -72,18 +72,31 @@ from .run_checkpoint import (
 )
 from .video import PANEL_HEIGHT, VideoWriter, fit_picture
 
-__all__ = ["run_stream", "StreamRun", "VideoWriter", "RunStopped", "read_checkpoint", "checkpoint_folder", "ON_BAD_FRAME"]
+__all__ = ["run_stream", "StreamRun", "detection_records", "class_names", "VideoWriter", "RunStopped", "read_checkpoint", "checkpoint_folder", "ON_BAD_FRAME"]
 
 ON_BAD_FRAME = ("skip", "stop")
 
 
-def _class_names(predictor, stream: RecordedStream) -> List[str]:
+def detection_records(instances, image: Dict) -> tuple:
+    """(boxes N x 4 XYXY, scores N, classes N as NumPy; the COCO result records of ``detections.json``) of one frame's
+    detections on the CPU: each record ``image``'s keys, then ``category_id`` (class index + 1), ``bbox`` (XYWH,
+    pixels, 2 decimals) and ``score`` (5 decimals)."""
+    boxes = instances.pred_boxes.tensor.numpy().astype(np.float64)
+    scores = instances.scores.numpy().astype(np.float64)
+    classes = instances.pred_classes.numpy().astype(np.int64)
+    xywh = np.concatenate([boxes[:, :2], boxes[:, 2:] - boxes[:, :2]], axis=1)
+    records = [{**image, "category_id": int(c) + 1, "bbox": [round(float(v), 2) for v in b],
+                "score": round(float(s), 5)} for b, c, s in zip(xywh, classes, scores)]
+    return boxes, scores, classes, records
+
+
+def class_names(predictor, stream_classes=()) -> List[str]:
     """The run's class names: the predictor's run-time vocabulary, else the stream's classes when there are as many
     as the model's, else the config's test dataset's (``class k`` when unnamed)."""
     if getattr(predictor, "class_names", None):
         return list(predictor.class_names)
     n = int(predictor.cfg.MODEL.ROI_HEADS.NUM_CLASSES)
-    return list(stream.classes) if len(stream.classes) == n else dataset_class_names(predictor.cfg, n)
+    return list(stream_classes) if len(stream_classes) == n else dataset_class_names(predictor.cfg, n)
 
 
 def _in_truth_classes(frame: dict, to_truth: np.ndarray) -> dict:
@@ -158,7 +171,7 @@ class StreamRun:
         os.makedirs(output, exist_ok=True)
         if overlays:
             os.makedirs(os.path.join(output, "overlays"), exist_ok=True)
-        self.names = _class_names(predictor, stream)
+        self.names = class_names(predictor, stream.classes)
         self.total = min(len(stream), max_frames) if max_frames else len(stream)
         if not self.total:
             raise ValueError(f"{stream.source}: the stream has no frames")
@@ -270,13 +283,7 @@ class StreamRun:
         run = self.run_so_far
         run["frames"] += 1
         run["last_scene"] = frame.scene_id
-        boxes = instances.pred_boxes.tensor.numpy().astype(np.float64)
-        scores = instances.scores.numpy().astype(np.float64)
-        classes = instances.pred_classes.numpy().astype(np.int64)
-        xywh = np.concatenate([boxes[:, :2], boxes[:, 2:] - boxes[:, :2]], axis=1)
-        mine = [{"image_id": n + 1, "file_name": frame.name, "category_id": int(c) + 1,
-                 "bbox": [round(float(v), 2) for v in b], "score": round(float(s), 5)}
-                for b, c, s in zip(xywh, classes, scores)]
+        boxes, scores, classes, mine = detection_records(instances, {"image_id": n + 1, "file_name": frame.name})
         self.results += mine
         first = len(self.coco.annotations)
         self.coco.add(n + 1, frame.name, rgb.shape[0], rgb.shape[1], instances)
