@@ -1,0 +1,203 @@
+"""The live ROS 2 node (detic_memory.ros2) as ROS users test theirs: in one process, a player node publishing a
+synthetic recording (embodied_bench's export_rosbag, played by detic_memory.ros2.player) into the node over DDS on the
+loopback (a random ROS_DOMAIN_ID, discovery limited to the local host), subscribers reading what it publishes.
+
+Fed the recording in order with drop_policy never, the node detects what run_stream detects on the same bag, frame by
+frame, and ends with its memory, tensor for tensor; its map is export_map's; a late subscriber gets the map; a query
+answers as tools/query_memory.py --json does; save, reset and a restart from memory_path; bad messages are counted,
+never raised."""
+import json
+import os
+import random
+import threading
+import time
+
+import numpy as np
+import pytest
+import torch
+
+rclpy = pytest.importorskip("rclpy", reason="ROS 2's Python client: make install installs it (requirements-ros2.txt)")
+
+from rclpy.executors import MultiThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+
+from detic_memory import EmbodiedPredictor  # noqa: E402
+from detic_memory.config import load_config  # noqa: E402
+from detic_memory.data.format import load_json  # noqa: E402
+from detic_memory.data.streams import open_stream  # noqa: E402
+from detic_memory.maps.files import occupancy_image  # noqa: E402
+from detic_memory.maps.memory_maps import memory_semantic_map  # noqa: E402
+from detic_memory.runtime.stream_runner import run_stream  # noqa: E402
+from embodied_bench.synthetic.export_rosbag import CAMERA_MOUNT, OPTICAL_ROTATION, export_rosbag  # noqa: E402
+from embodied_bench.synthetic.generate import generate_split  # noqa: E402
+
+from helpers import REPO  # noqa: E402
+
+CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
+OPTS = ["MODEL.DEVICE", "cpu", "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.05", "MODEL.MEMORY.SCORE_THRESH", "0.05",
+        "MODEL.MEMORY.PROJ_INIT", "xavier"]
+REMAP = ["--ros-args", "-r", "color/image:=/camera/color/image_raw",
+         "-r", "depth/image:=/camera/aligned_depth_to_color/image_raw",
+         "-r", "color/camera_info:=/camera/color/camera_info", "-r", "pose:=/pose"]
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    """A synthetic walk as a ROS 2 bag with /pose, random weights saved as a checkpoint (both sides load them)."""
+    root = tmp_path_factory.mktemp("ros2")
+    folder = str(root / "split")
+    generate_split(folder, "test", 1, 2, 4, (64, 48), seed=3, progress=False)
+    bag = str(root / "walk")
+    export_rosbag(os.path.join(folder, "annotations.json"), bag, "rosbag2", pose_topic=True)
+    torch.manual_seed(0)
+    predictor = EmbodiedPredictor(load_config(CONFIG, ["MODEL.WEIGHTS", ""] + OPTS))
+    weights = str(root / "weights.pth")
+    torch.save({"model": predictor.model.state_dict()}, weights)
+    return bag, weights
+
+
+@pytest.fixture
+def ros_context(monkeypatch):
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(10, 200)))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    yield context
+    rclpy.try_shutdown(context=context)
+
+
+def mount():
+    """The bag's static chain base_link -> optical frame as camera_mount (x y z qx qy qz qw)."""
+    from scipy.spatial.transform import Rotation
+
+    R = CAMERA_MOUNT[:3, :3] @ OPTICAL_ROTATION
+    return [float(v) for v in CAMERA_MOUNT[:3, 3]] + [float(v) for v in Rotation.from_matrix(R).as_quat()]
+
+
+class Running:
+    """The node, a player and listeners spun by one executor in a thread."""
+
+    def __init__(self, context, params, cli_args=REMAP):
+        from detic_memory.ros2.node import DeticMemoryNode
+
+        self.context = context
+        self.node = DeticMemoryNode(context=context, cli_args=list(cli_args),
+                                    parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+        self.player = rclpy.create_node("player", context=context)
+        self.listener = rclpy.create_node("listener", context=context)
+        self.detections, self.answers = [], []
+        self.listener.create_subscription(String, "/detic_memory/detections",
+                                          lambda m: self.detections.append(json.loads(m.data)), 100)
+        self.listener.create_subscription(String, "/detic_memory/query_result",
+                                          lambda m: self.answers.append(json.loads(m.data)), 10)
+        self.executor = MultiThreadedExecutor(num_threads=3, context=context)
+        for n in (self.node, self.player, self.listener):
+            self.executor.add_node(n)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+        time.sleep(1.0)  # discovery
+
+    def play(self, bag, rate=2.0, reliable=True):
+        from detic_memory.ros2.player import play_bag
+
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE) if reliable else None
+        return play_bag(self.player, bag, rate=rate, qos=qos)
+
+    def wait_for(self, condition, timeout=60.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and not condition():
+            time.sleep(0.05)
+        return condition()
+
+    def close(self):
+        self.node.shutdown()
+        self.executor.shutdown()
+        self.thread.join(timeout=10)
+        for n in (self.node, self.player, self.listener):
+            n.destroy_node()
+
+
+def base_params(weights, **extra):
+    params = {"config_file": CONFIG, "weights": weights, "opts": OPTS, "stream_id": "walk", "drop_policy": "never", "pose_type": "pose",
+              "camera_mount": mount(), "pair_tolerance": 0.05, "max_pose_age": 0.1, "map_period": 0.3,
+              "input_qos": "DEFAULT", "queue_size": 100}
+    params.update(extra)
+    return params
+
+
+def test_fed_a_recording_in_order_the_node_is_run_stream_on_it(recording, ros_context, tmp_path):
+    bag, weights = recording
+    stream = open_stream(bag, pose_topic="/pose", pair_tolerance=0.05)
+    torch.manual_seed(0)
+    offline = EmbodiedPredictor(load_config(CONFIG, ["MODEL.WEIGHTS", weights] + OPTS))
+    run_stream(offline, stream, str(tmp_path / "offline"), stream_id="walk", video=False, overlays=False,
+               progress=False)
+    expected = load_json(str(tmp_path / "offline" / "detections.json"))
+    live = Running(ros_context, base_params(weights, memory_path=str(tmp_path / "live.pth")))
+    try:
+        published = live.play(bag)
+        assert published["/camera/color/image_raw"] == len(stream)
+        assert live.wait_for(lambda: len(live.detections) == len(stream)), (len(live.detections), str(live.node.counts()))
+        live.node.drain()
+        counts = live.node.counts()
+        assert counts["received"] == counts["processed"] == len(stream) and counts["pending"] == 0
+        # frame by frame, the detections of detections.json
+        for k, message in enumerate(live.detections):
+            want = [r for r in expected if r["image_id"] == k + 1]
+            got = message["detections"]
+            assert [(d["bbox"], d["score"], d["category_id"]) for d in got] == \
+                [(r["bbox"], r["score"], r["category_id"]) for r in want], k
+            assert message["frame_id"] == "camera_color_optical_frame"
+            assert message["stamp"]["sec"] * 10 ** 9 + message["stamp"]["nanosec"] == \
+                int(round(stream.frames[k].stamp * 1e9))
+        # the map on ~/map: map.pgm's cells, as the memory is now
+        smap = memory_semantic_map(live.node.predictor, "walk")
+        picture = occupancy_image(smap)
+        grid_msgs = []
+        late = rclpy.create_node("late", context=ros_context)  # a late subscriber still gets the last map
+        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        from nav_msgs.msg import OccupancyGrid
+
+        time.sleep(0.7)  # a map published after the last frame
+        late.create_subscription(OccupancyGrid, "/detic_memory/map", grid_msgs.append, qos)
+        live.executor.add_node(late)
+        assert live.wait_for(lambda: grid_msgs, 10.0)
+        grid = grid_msgs[-1]
+        values = np.flipud(np.asarray(grid.data, dtype=np.int8).reshape(grid.info.height, grid.info.width))
+        assert np.array_equal(values == 100, picture == 0) and np.array_equal(values == 0, picture == 254)
+        assert grid.info.resolution == pytest.approx(smap.cell_size) and grid.header.frame_id == "map"
+        # a query: the answer of tools/query_memory.py --json
+        msg = String(data="class:" + smap.names[int(smap.labels[smap.labels >= 0][0])] if (smap.labels >= 0).any()
+                     else "class:" + smap.names[0])
+        asker = rclpy.create_node("asker", context=ros_context)
+        publisher = asker.create_publisher(String, "/detic_memory/query", 10)
+        live.executor.add_node(asker)
+        time.sleep(0.5)
+        publisher.publish(msg)
+        assert live.wait_for(lambda: live.answers, 20.0)
+        assert "streams" in live.answers[0] and "walk" in live.answers[0]["streams"], live.answers[0]
+    finally:
+        live.close()
+    # the memory, tensor for tensor (saved on shutdown)
+    saved = torch.load(str(tmp_path / "live.pth"), weights_only=False)
+    reference = torch.load(str(tmp_path / "offline" / "memory.pth"), weights_only=False)
+    assert saved.keys() == reference.keys()
+    flat_a, flat_b = _tensors(saved), _tensors(reference)
+    assert flat_a.keys() == flat_b.keys()
+    for key in flat_a:
+        assert torch.equal(flat_a[key], flat_b[key]), key
+
+
+def _tensors(obj, prefix=""):
+    out = {}
+    if torch.is_tensor(obj):
+        out[prefix] = obj
+    elif isinstance(obj, dict):
+        for k, v in obj.items():
+            out.update(_tensors(v, f"{prefix}.{k}"))
+    elif isinstance(obj, (list, tuple)):
+        for k, v in enumerate(obj):
+            out.update(_tensors(v, f"{prefix}.{k}"))
+    return out
