@@ -1,5 +1,6 @@
 # Two commands for a new user: `make demo` and `make test`. Both install what is missing first.
-# `make test-fast` runs the tests without the end-to-end trainings (the tests marked slow). Without CUDA the tests
+# `make test-fast` runs the tests not marked slow (trainings, end-to-end tool runs, fresh processes, whole R50 and
+# Detic models). Without CUDA the tests
 # marked cuda are deselected (tests/conftest.py); `bash tools/check_device.sh` runs them on a machine with a GPU.
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -11,7 +12,8 @@ PYTEST_ARGS ?=
 
 install: $(STAMP)
 
-$(STAMP): tools/setup_env.sh tools/install_detectron2.py setup.py requirements.txt requirements-test.txt requirements-detic.txt
+$(STAMP): tools/setup_env.sh tools/install_detectron2.py setup.py requirements.txt requirements-test.txt requirements-detic.txt \
+		requirements-ros2.txt
 	bash tools/setup_env.sh
 	@touch $@
 

@@ -20,6 +20,7 @@ ROOMS = [
     ("detic_memory.vocabulary", "detic_memory.visualization"),
     ("detic_memory.maps",),
     ("detic_memory.runtime",),
+    ("detic_memory.ros2",),
     ("detic_memory.engine",),
     ("detic_memory", "detic_memory.compat"),
 ]
@@ -146,3 +147,15 @@ def test_memory_and_geometry_import_no_detectron2():
                 names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
                     [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else []
                 assert not any(n.split(".")[0] == "detectron2" for n in names), name
+
+
+def test_only_the_ros2_package_imports_rclpy():
+    """``import detic_memory`` and every module but detic_memory.ros2's work without ROS 2."""
+    for name, path in modules().items():
+        tree = ast.parse(open(path).read())
+        names = [a.name for node in ast.walk(tree) if isinstance(node, ast.Import) for a in node.names]
+        names += [node.module or "" for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and not node.level]
+        ros = [n for n in names if n.split(".")[0] in ("rclpy", "sensor_msgs", "nav_msgs", "std_msgs", "std_srvs",
+                                                       "visualization_msgs", "geometry_msgs", "diagnostic_msgs")]
+        if not name.startswith("detic_memory.ros2"):
+            assert ros == [], name

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Create (or update) the project's virtual environment with everything detic_memory needs.
 # Idempotent: a second run only checks what is there. Used by `make test` and `make demo`.
-# Also installs, for the tests only, Detic's code without its dependencies (requirements-detic.txt).
+# Also installs, for the tests only, Detic's code without its dependencies (requirements-detic.txt), and ROS 2's
+# Python client for the live node (requirements-ros2.txt; ROS2=0 skips it, a sourced ROS 2 install is kept).
 #
 #   VENV       where the environment lives            (default: .venv)
 #   PYTHON     the interpreter that creates it        (default: python3)
@@ -49,6 +50,15 @@ if "$PY" -c "import importlib.util, sys; sys.exit(importlib.util.find_spec('deti
 else
   step "installing Detic's code for the tests without its dependencies (requirements-detic.txt)"
   "$PY" -m pip install $PIP_FLAGS --no-deps -r requirements-detic.txt
+fi
+
+if [ "${ROS2:-1}" = "0" ]; then
+  step "ROS2=0: the live ROS 2 node's packages are not installed"
+elif "$PY" -c "import rclpy, sensor_msgs.msg, nav_msgs.msg, visualization_msgs.msg, std_srvs.srv, diagnostic_msgs.msg" 2>/dev/null; then
+  step "ROS 2's Python client already importable"
+else
+  step "installing ROS 2's Python client and messages for the live node (requirements-ros2.txt)"
+  "$PY" -m pip install $PIP_FLAGS -r requirements-ros2.txt
 fi
 
 step "installing detic_memory itself (editable)"

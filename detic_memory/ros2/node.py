@@ -139,7 +139,6 @@ class DeticMemoryNode(Node):
         self.cameras = list(p["cameras"]) or [""]
         self._lock = threading.Lock()  # the assemblers, between the callbacks and the worker
         self._wake = threading.Event()
-        self._last_message = time.monotonic()
         self.assemblers: Dict[str, FrameAssembler] = {}
         qos = INPUT_QOS[p["input_qos"]]
         for camera in self.cameras:
@@ -239,7 +238,6 @@ class DeticMemoryNode(Node):
         """Run ``store`` (decode and keep a message) under the lock; a message that cannot be used is counted and
         warned about (throttled), never raised into the executor."""
         with self._lock:
-            self._last_message = time.monotonic()
             try:
                 store(self.assemblers[camera])
             except Exception as error:  # a bad message: an unknown encoding, a wrong size, a non-finite pose
@@ -295,8 +293,7 @@ class DeticMemoryNode(Node):
             try:
                 self._serve_requests()
                 with self._lock:
-                    quiet = time.monotonic() - self._last_message
-                    frames = [f for a in self.assemblers.values() for f in a.take(quiet_s=quiet)]
+                    frames = [f for a in self.assemblers.values() for f in a.take()]
                 if frames:
                     self._process(frames)
                 now = time.monotonic()
@@ -443,12 +440,14 @@ class DeticMemoryNode(Node):
         return path
 
     def drain(self, timeout: float = 30.0) -> None:
-        """Wait until no frame is waiting and the worker is idle (tests and players: the last frames decided)."""
+        """Wait until no frame waits and every frame taken is processed (tests and players: the last frames
+        decided)."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             with self._lock:
+                taken = sum(a.taken for a in self.assemblers.values())
                 waiting = sum(a.pending for a in self.assemblers.values()) or self._requests
-            if not waiting:
+            if not waiting and self.processed == taken:
                 return
             self._wake.set()
             time.sleep(0.05)

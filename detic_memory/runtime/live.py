@@ -10,11 +10,13 @@ pose's body frame and the camera's mounting as a static link below it, held at m
 the last pose (never extrapolated). A live recording's frames are therefore the frames, poses and depths its bag
 gives.
 
-Time is message time: "now" is the newest stamp received on any input, plus the seconds since the last message
-arrived when the caller says how long the inputs have been quiet (so that the last frames of a stream that stops are
-decided too). A colour image waits at most ``max(pair_tolerance, max_pose_age)`` seconds of message time for its
-depth partner, its pose and the camera's intrinsics; then it is dropped and counted by reason
-(:data:`DROP_REASONS`). Every colour image received is taken once or dropped once.
+Waiting is by input, so that messages of several topics arriving out of order decide nothing early: a colour image
+is paired once a depth image stamped at or after it has arrived (or the depth input has been quiet for
+``max(pair_tolerance, max_pose_age)`` seconds), and posed once a pose stamped at or after it has arrived (interpolated)
+or the pose input has been quiet for ``max_pose_age`` seconds (the last pose held, if within ``max_pose_age`` of the
+stamp); a colour image without intrinsics waits as long. Then it is dropped and counted by reason
+(:data:`DROP_REASONS`). Every colour image received is taken once or dropped once. Quiet means by ``clock`` (seconds,
+default ``time.monotonic``).
 
 ``drop_policy``: ``"latest"`` takes only the newest complete frame when several are ready (the model is slower than
 the camera: the older ones are dropped as ``queue``), so the lag stays bounded; ``"never"`` takes every complete frame
@@ -23,8 +25,9 @@ in stamp order. Either way at most ``queue_size`` colour images wait; beyond, th
 from __future__ import annotations
 
 import collections
+import time
 from dataclasses import dataclass, field
-from typing import Deque, Dict, List, Optional, Tuple
+from typing import Callable, Deque, Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -70,6 +73,7 @@ class _Color:
     stamp: int
     frame_id: str
     rgb: np.ndarray
+    arrived: float  # clock() when it came
 
 
 @dataclass
@@ -88,6 +92,7 @@ class FrameAssembler:
     received: Dict[str, int] = field(default_factory=lambda: {"color": 0, "depth": 0, "camera_info": 0, "pose": 0})
     dropped: Dict[str, int] = field(default_factory=lambda: {reason: 0 for reason in DROP_REASONS})
     taken: int = 0
+    clock: Callable[[], float] = time.monotonic
 
     def __post_init__(self):
         if self.drop_policy not in DROP_POLICIES:
@@ -103,29 +108,30 @@ class FrameAssembler:
         self._pose_stamps: List[int] = []
         self._intrinsics: Optional[np.ndarray] = None
         self._info_size: Optional[Tuple[int, int]] = None
-        self.now = None  # the newest stamp received (ns)
+        self._arrived = {"color": None, "depth": None, "pose": None}  # clock() at each input's last message
 
     # ------------------------------------------------------------------------------------------------ inputs
-    def _tick(self, stamp: int) -> None:
-        self.now = stamp if self.now is None else max(self.now, stamp)
+    def _quiet(self, what: str, color: "_Color") -> float:
+        """Seconds the input ``what`` has been quiet for ``color``: since its last message, or since the colour image
+        came when that was later."""
+        arrived = self._arrived[what]
+        return self.clock() - (color.arrived if arrived is None else max(arrived, color.arrived))
 
     def add_color(self, stamp: int, frame_id: str, rgb: np.ndarray) -> None:
         self.received["color"] += 1
-        self._tick(stamp)
-        self._colors.append(_Color(int(stamp), frame_id, rgb))
+        self._arrived["color"] = self.clock()
+        self._colors.append(_Color(int(stamp), frame_id, rgb, self._arrived["color"]))
         while len(self._colors) > int(self.queue_size):
             self._colors.popleft()
             self.dropped["queue"] += 1
 
     def add_depth(self, stamp: int, depth: np.ndarray) -> None:
         self.received["depth"] += 1
-        self._tick(stamp)
+        self._arrived["depth"] = self.clock()
         self._depths.append((int(stamp), depth))
 
-    def set_camera_info(self, intrinsics, width: int, height: int, stamp: Optional[int] = None) -> None:
+    def set_camera_info(self, intrinsics, width: int, height: int) -> None:
         self.received["camera_info"] += 1
-        if stamp is not None:
-            self._tick(stamp)
         self._intrinsics = np.asarray(intrinsics, dtype=np.float64).reshape(3, 3)
         self._info_size = (int(height), int(width))
 
@@ -138,7 +144,7 @@ class FrameAssembler:
             self.dropped["bad_message"] += 1
             raise ValueError(f"a pose at {stamp / NS:.9f} s is not finite or its quaternion has zero length: "
                              f"{position.tolist()} {quaternion.tolist()}")
-        self._tick(stamp)
+        self._arrived["pose"] = self.clock()
         self._tree.add(WORLD, BODY, int(stamp), tuple(position), tuple(quaternion))
         self._pose_stamps.append(int(stamp))
 
@@ -152,23 +158,16 @@ class FrameAssembler:
         return len(self._colors)
 
     # ------------------------------------------------------------------------------------------------ frames
-    def take(self, quiet_s: float = 0.0) -> List[LiveFrame]:
-        """The frames complete now, by the drop policy (see the module's documentation); ``quiet_s``: seconds since
-        the last message arrived, added to message time."""
-        if self.now is None:
-            return []
-        now = self.now + int(round(max(quiet_s, 0.0) * NS))
-        wait = int(round(max(self.pair_tolerance, self.max_pose_age) * NS))
+    def take(self) -> List[LiveFrame]:
+        """The frames complete now, by the drop policy (see the module's documentation)."""
         ready: List[LiveFrame] = []
         kept: Deque[_Color] = collections.deque()
         while self._colors:
             color = self._colors.popleft()
-            frame, reason = self._complete(color, now)
+            frame, reason, final = self._complete(color)
             if frame is not None:
                 ready.append(frame)
-            elif reason is not None and now >= color.stamp + wait:
-                self.dropped[reason] += 1
-            elif reason == "bad_message":
+            elif final:
                 self.dropped[reason] += 1
             else:
                 kept.append(color)
@@ -179,46 +178,52 @@ class FrameAssembler:
         for frame in ready:
             frame.index = self.taken
             self.taken += 1
-        self._forget(now - 2 * wait - NS)
+        self._forget()
         return ready
 
-    def _complete(self, color: _Color, now: int):
-        """(the frame, None) when ``color`` is complete, else (None, what it waits for or why it cannot be)."""
+    def _complete(self, color: _Color):
+        """(the frame, None, True) when ``color`` is complete; else (None, what it lacks, whether that is final)."""
+        wait = max(self.pair_tolerance, self.max_pose_age)
+        if self._intrinsics is None:
+            return None, "no_camera_info", self.clock() - color.arrived >= wait
         if not self._depths:
-            return None, "no_depth_partner"
+            return None, "no_depth_partner", self._quiet("depth", color) >= wait
         stamps = np.fromiter((s for s, _ in self._depths), dtype=np.int64, count=len(self._depths))
         order = np.argsort(stamps, kind="stable")
         nearest, within = pair_by_stamp([color.stamp], stamps[order], self.pair_tolerance)
-        tolerance = int(round(self.pair_tolerance * NS))
-        # a depth stamped later than the partner's may still arrive until one at or after the colour's stamp has, or
-        # message time is past the tolerance
-        settled = stamps.max() >= color.stamp or now > color.stamp + tolerance
-        if not within[0] or not settled:
-            return None, "no_depth_partner"
+        # a depth stamped nearer may still come until one stamped at or after the colour has, or the input is quiet
+        settled = stamps.max() >= color.stamp or self._quiet("depth", color) >= wait
+        if not within[0]:
+            passed = stamps.max() > color.stamp + int(round(self.pair_tolerance * NS))
+            return None, "no_depth_partner", passed or self._quiet("depth", color) >= wait
+        if not settled:
+            return None, "no_depth_partner", False
         depth = self._depths[int(order[nearest[0]])][1]
-        if self._intrinsics is None:
-            return None, "no_camera_info"
+        # the pose after the stamp may still come (interpolate rather than hold) until the pose input is quiet
+        later = bool(self._pose_stamps) and max(self._pose_stamps) >= color.stamp
+        if not later and self._quiet("pose", color) < self.max_pose_age:
+            return None, "no_pose", False
         if not self._pose_stamps:
-            return None, "no_pose"
-        has_later_pose = max(self._pose_stamps) >= color.stamp
-        if not has_later_pose and now < color.stamp + int(round(self.max_pose_age * NS)):
-            return None, "no_pose"  # the pose after the stamp may still come: interpolate rather than hold
+            return None, "no_pose", True
         try:
             pose = self._tree.lookup(WORLD, CAMERA, color.stamp, max_time_diff=self.max_pose_age)
         except TFError:
-            return None, "no_pose"
+            return None, "no_pose", True
         if depth.shape != color.rgb.shape[:2] or self._info_size != color.rgb.shape[:2]:
-            return None, "bad_message"
+            return None, "bad_message", True
         return LiveFrame(color.stamp, color.frame_id, color.rgb, depth, self._intrinsics.copy(), pose,
-                         camera=self.camera), None
+                         camera=self.camera), None, True
 
-    def _forget(self, before: int) -> None:
-        """Depths and poses no colour image still waiting can use."""
-        oldest = min((c.stamp for c in self._colors), default=self.now)
-        limit = min(before, oldest - int(round(self.pair_tolerance * NS)) - 1)
+    def _forget(self) -> None:
+        """Depths and poses no colour image still waiting can use (the buffers' bound)."""
+        if not self._colors and not self._depths:
+            return
+        oldest = min((c.stamp for c in self._colors), default=None)
+        if oldest is None:  # nothing waits: keep the newest depth and what a lookup at its stamp needs
+            oldest = self._depths[-1][0] if self._depths else 0
+        limit = oldest - int(round(self.pair_tolerance * NS)) - 1
         while len(self._depths) > 1 and self._depths[0][0] < limit:
             self._depths.popleft()
-        self._tree.forget_before(limit - int(round(self.max_pose_age * NS)))
-        self._pose_stamps = [s for s in self._pose_stamps if s >= limit - int(round(self.max_pose_age * NS))] or \
-            self._pose_stamps[-1:]
-
+        keep_from = limit - int(round(self.max_pose_age * NS))
+        self._tree.forget_before(keep_from)
+        self._pose_stamps = [s for s in self._pose_stamps if s >= keep_from] or self._pose_stamps[-1:]

@@ -35,6 +35,8 @@ from embodied_bench.synthetic.generate import generate_split  # noqa: E402
 
 from helpers import REPO  # noqa: E402
 
+pytestmark = pytest.mark.slow  # DDS discovery and a detector per test
+
 CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
 OPTS = ["MODEL.DEVICE", "cpu", "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.05", "MODEL.MEMORY.SCORE_THRESH", "0.05",
         "MODEL.MEMORY.PROJ_INIT", "xavier"]
@@ -201,3 +203,64 @@ def _tensors(obj, prefix=""):
         for k, v in enumerate(obj):
             out.update(_tensors(v, f"{prefix}.{k}"))
     return out
+
+
+def test_save_reset_restart_and_bad_messages(recording, ros_context, tmp_path):
+    from sensor_msgs.msg import Image
+    from std_srvs.srv import Trigger
+
+    bag, weights = recording
+    path = str(tmp_path / "home.pth")
+    live = Running(ros_context, base_params(weights, memory_path=path))
+    try:
+        live.play(bag)
+        assert live.wait_for(lambda: live.node.counts()["processed"] == 8)
+        bad = live.player.create_publisher(Image, "/camera/color/image_raw", 10)
+        time.sleep(0.5)
+        msg = Image(height=48, width=64, encoding="yuv422", step=128, data=bytes(48 * 128))
+        bad.publish(msg)  # an unknown encoding: counted, warned, nothing written
+        assert live.wait_for(lambda: live.node.counts()["dropped_bad_message"] == 1, 10.0)
+        client = live.player.create_client(Trigger, "/detic_memory/save_memory")
+        assert client.wait_for_service(10.0)
+        response = client.call(Trigger.Request())
+        assert response.success and os.path.isfile(path), response.message
+        cells = live.node.predictor.memory_store.get("walk").num_cells
+        assert cells > 0
+        reset = live.player.create_client(Trigger, "/detic_memory/reset")
+        assert reset.wait_for_service(10.0) and reset.call(Trigger.Request()).success
+        assert "walk" not in live.node.predictor.memory_store
+    finally:
+        live.close()  # saves the (now empty) memory: the file holds no stream
+    saved = torch.load(path, weights_only=False)
+    assert _tensors(saved) == {} or not any("walk" in k for k in _tensors(saved))
+    # the next visit: a memory file saved before is loaded at start
+    again = Running(ros_context, base_params(weights, memory_path=str(tmp_path / "visit.pth")))
+    try:
+        again.play(bag)
+        assert again.wait_for(lambda: again.node.counts()["processed"] == 8)
+    finally:
+        again.close()
+    restarted = Running(ros_context, base_params(weights, memory_path=str(tmp_path / "visit.pth")))
+    try:
+        assert restarted.node.predictor.memory_store.get("walk").num_cells == cells
+    finally:
+        restarted.close()
+
+
+def test_a_fast_camera_and_a_slow_model_with_latest(recording, ros_context):
+    """30 Hz against a model several times slower: processed + dropped = received, and the frames taken are the
+    newest each time (the lag stays bounded)."""
+    bag, weights = recording
+    live = Running(ros_context, base_params(weights, drop_policy="latest", queue_size=3))
+    try:
+        live.play(bag, rate=3.0)  # the 10 Hz recording at 30 Hz
+        live.node.drain()
+        assert live.wait_for(lambda: live.node.counts()["pending"] == 0, 20.0)
+        counts = live.node.counts()
+        dropped = sum(v for k, v in counts.items() if k.startswith("dropped_"))
+        assert counts["received"] == 8 and counts["processed"] + dropped == 8, counts
+        assert counts["processed"] >= 1
+        stamps = [m["stamp"]["sec"] * 10 ** 9 + m["stamp"]["nanosec"] for m in live.detections]
+        assert stamps == sorted(stamps)
+    finally:
+        live.close()

@@ -19,8 +19,18 @@ def depth(value=2.0):
     return np.full((48, 64), value, dtype=np.float32)
 
 
-def assembler(**kw):
-    a = FrameAssembler(**kw)
+class Clock:
+    """Seconds that pass when the test says so."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def assembler(clock=None, **kw):
+    a = FrameAssembler(clock=clock or Clock(), **kw)
     a.set_camera_info(K, 64, 48)
     return a
 
@@ -35,7 +45,7 @@ def test_a_colour_takes_the_nearest_depth_and_the_pose_between_its_two_neighbour
     a.add_color(100 * MS, "cam", rgb(1))
     a.add_depth(95 * MS, depth(1.0))
     a.add_depth(108 * MS, depth(3.0))  # 8 ms away: farther than the 5 ms one
-    assert a.take() == []  # no pose after the stamp yet, and message time (108 ms) is within max_pose_age
+    assert a.take() == []  # no pose after the stamp yet, and the pose input is not quiet
     a.add_pose(200 * MS, (2.0, 0.0, 0.0), (0, 0, 0, 1))
     [frame] = a.take()
     assert frame.stamp == 100 * MS and frame.frame_id == "cam" and frame.index == 0
@@ -61,32 +71,47 @@ def test_the_camera_mount_is_the_optical_frame_in_the_body_frame():
         mount_transform([0, 0, 0, 1])
 
 
-def test_waits_and_drops_by_reason_in_message_time():
-    a = assembler(pair_tolerance=0.01, max_pose_age=0.05)
+def test_each_input_is_waited_for_until_it_has_passed_the_stamp_or_is_quiet():
+    clock = Clock()
+    a = assembler(clock, pair_tolerance=0.01, max_pose_age=0.05)
     a.add_color(0, "cam", rgb())  # no depth ever
     a.add_pose(0, (0, 0, 0), (0, 0, 0, 1))
-    assert a.take() == [] and a.pending == 1
-    a.add_depth(60 * MS, depth())  # far from the colour: message time 60 ms > the 50 ms it may wait
-    assert a.take() == [] and a.dropped["no_depth_partner"] == 1
-    a.add_color(60 * MS, "cam", rgb())  # its depth is there; the last pose is 60 ms old, beyond max_pose_age
-    a.add_pose(1, (0, 0, 0), (0, 0, 0, 1))
-    assert a.take() == []  # waiting for a pose after the stamp
-    assert a.take(quiet_s=0.2) == [] and a.dropped["no_pose"] == 1  # the inputs are quiet: decided, no pose
-    b = FrameAssembler()  # no CameraInfo
+    a.add_pose(S, (0, 0, 0), (0, 0, 0, 1))
+    a.add_color(60 * MS, "cam", rgb())  # messages of other topics, later stamps: they decide nothing for frame 0
+    assert a.take() == [] and a.pending == 2
+    a.add_depth(60 * MS, depth())  # the depth input has passed frame 0's stamp, 60 ms away: no partner
+    [frame] = a.take()
+    assert frame.stamp == 60 * MS and a.dropped["no_depth_partner"] == 1
+    b = assembler(clock, pair_tolerance=0.01, max_pose_age=0.05)
     b.add_pose(0, (0, 0, 0), (0, 0, 0, 1))
-    b.add_pose(S, (0, 0, 0), (0, 0, 0, 1))
-    b.add_color(10 * MS, "cam", rgb())
-    b.add_depth(10 * MS, depth())
-    assert b.take() == [] and b.take(quiet_s=1.0) == [] and b.dropped["no_camera_info"] == 1
-    c = assembler()
+    b.add_color(40 * MS, "cam", rgb())
+    b.add_depth(40 * MS, depth())
+    assert b.take() == []  # no pose stamped after it yet, and the pose input is not quiet
+    clock.t += 0.06  # the poses stopped: the last one, 40 ms before, is held (within max_pose_age)
+    [frame] = b.take()
+    assert frame.stamp == 40 * MS
+    b.add_color(100 * MS, "cam", rgb())
+    b.add_depth(100 * MS, depth())
+    assert b.take() == [] and b.dropped["no_pose"] == 0  # it waits for a pose from when it came
+    clock.t += 0.06
+    assert b.take() == [] and b.dropped["no_pose"] == 1  # quiet, and the last pose 100 ms before: no pose
+    c = FrameAssembler(clock=clock)  # no CameraInfo
     c.add_pose(0, (0, 0, 0), (0, 0, 0, 1))
     c.add_pose(S, (0, 0, 0), (0, 0, 0, 1))
     c.add_color(10 * MS, "cam", rgb())
-    c.add_depth(10 * MS, np.zeros((24, 32), np.float32))  # not the colour's size
-    assert c.take() == [] and c.dropped["bad_message"] == 1
+    c.add_depth(10 * MS, depth())
+    assert c.take() == []
+    clock.t += 1.0
+    assert c.take() == [] and c.dropped["no_camera_info"] == 1
+    d = assembler(clock)
+    d.add_pose(0, (0, 0, 0), (0, 0, 0, 1))
+    d.add_pose(S, (0, 0, 0), (0, 0, 0, 1))
+    d.add_color(10 * MS, "cam", rgb())
+    d.add_depth(10 * MS, np.zeros((24, 32), np.float32))  # not the colour's size
+    assert d.take() == [] and d.dropped["bad_message"] == 1
     with pytest.raises(ValueError, match="not finite"):
-        c.add_pose(2 * S, (np.nan, 0, 0), (0, 0, 0, 1))
-    assert c.dropped["bad_message"] == 2
+        d.add_pose(2 * S, (np.nan, 0, 0), (0, 0, 0, 1))
+    assert d.dropped["bad_message"] == 2
 
 
 def test_latest_takes_the_newest_complete_frame_and_never_takes_them_all_in_order():
