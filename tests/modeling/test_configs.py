@@ -10,9 +10,10 @@ from detic_memory.modeling import MemoryBackbone, build_model, memory_enabled
 
 from helpers import REPO
 
-# Detectron2 configs; configs/experiments/ holds experiment files (tests/bench/test_experiments.py loads them)
+# Detectron2 configs; configs/experiments/ holds experiment files (tests/bench/test_experiments.py loads them),
+# configs/ros2/ the live node's parameter files (tests/ros2/test_node.py)
 CONFIGS = sorted(p for p in glob.glob(os.path.join(REPO, "configs", "**", "*.yaml"), recursive=True)
-                 if os.sep + "experiments" + os.sep not in p)
+                 if os.sep + "experiments" + os.sep not in p and os.sep + "ros2" + os.sep not in p)
 # The paper's settings (Section V.A) per memory type: (lambda, tau_s).
 PAPER = {"implicit_object": (5.0, 0.3), "explicit_object": (100.0, 0.3), "implicit_pixel": (20.0, None),
          "mamba": (1.0, None), "mamba_pixel": (1.0, None)}

@@ -264,3 +264,18 @@ def test_a_fast_camera_and_a_slow_model_with_latest(recording, ros_context):
         assert stamps == sorted(stamps)
     finally:
         live.close()
+
+
+def test_the_parameter_file_names_declared_parameters_only():
+    """configs/ros2/detic_memory.yaml: a --params-file of the node, every key one the node declares, each value of
+    the declared default's type."""
+    import yaml
+
+    from detic_memory.ros2.node import PARAMETERS
+
+    with open(os.path.join(REPO, "configs", "ros2", "detic_memory.yaml")) as f:
+        params = yaml.safe_load(f)["detic_memory"]["ros__parameters"]
+    assert set(params) <= set(PARAMETERS), set(params) - set(PARAMETERS)
+    for name, value in params.items():
+        default = PARAMETERS[name][0]
+        assert isinstance(value, type(default)) or (isinstance(default, float) and isinstance(value, int)), name
