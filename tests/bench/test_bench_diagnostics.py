@@ -233,6 +233,7 @@ def test_the_occupancy_gate_refuses_what_the_memory_cannot_do(key, memory_type, 
         build_model(cfg)
 
 
+@pytest.mark.slow
 def test_with_every_switch_off_it_is_the_plugins_model():
     """The same weights and frames: the same detections and the same memory, bit for bit, as the plugin's own
     EmbodiedDetector (its hooks at their defaults)."""

@@ -369,6 +369,7 @@ def test_precomputed_memory_is_shared_by_arms_that_write_the_same_memory():
         assert key(*opts) != paper, opts
 
 
+@pytest.mark.slow
 def test_a_saved_config_with_the_mappers_noise_keys_at_zero_is_the_same_training(tmp_path):
     """INPUT.DEPTH_NOISE, INPUT.POSE_NOISE_POSITION, INPUT.POSE_NOISE_HEADING, INPUT.GEOMETRY_NOISE_FACTOR and
     INPUT.NOISE_SEED (keys configs saved by trainings may hold, which the project's configs do not) at 0 change nothing:

@@ -80,6 +80,7 @@ def same_state(a, b):
     [lambda: faster_rcnn_cfg(small=False), centernet2_cfg, lambda: centernet2_cfg("Detic-C2_R50_FPN_MP3D15.yaml")],
     ids=["faster_rcnn", "centernet2", "detic_style"],
 )
+@pytest.mark.slow
 def test_configs_build_with_and_without_memory(make_cfg):
     cfg = make_cfg()
     torch.manual_seed(0)
@@ -300,6 +301,7 @@ def test_zero_shot_classifier_with_real_clip_embeddings():
     torch.testing.assert_close(torch.sigmoid(logits.diagonal()), torch.ones(len(names)))
 
 
+@pytest.mark.slow
 def test_swapping_to_synonym_embeddings_needs_no_code_change():
     cfg = centernet2_cfg("Detic-C2_R50_FPN_MP3D15.yaml")
     rows = list(cfg.MODEL.ROI_BOX_HEAD.ZEROSHOT_WEIGHT_ROWS)
@@ -682,6 +684,7 @@ def test_a_c4_model_is_embodied_reads_at_stride_centres_and_embeds_with_res5():
                                atol=1e-6, rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_the_pixel_memory_writes_feature_pixels_at_their_stride_centres():
     """The implicit pixel memory on a DC5 model (res5 at stride 16, no size divisibility), 479 x 641 frame: the
     30 x 41 res5 features are written as the pixels of a depth image padded (no return) to 480 x 656 = 16 x (30, 41),
