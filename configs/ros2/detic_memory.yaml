@@ -18,6 +18,7 @@ detic_memory:
     camera_mount: [0.1, 0.0, 1.2, -0.5, 0.5, -0.5, 0.5]
     pair_tolerance: 0.02
     max_pose_age: 0.1
+    input_timeout: 1.0
     depth_scale: 1000.0                 # 16UC1 in millimetres
     input_qos: SENSOR_DATA
     color_transport: raw

@@ -21,6 +21,7 @@ detections, with ``publish_overlay``), ``~/query_result`` (``std_msgs/String``, 
 """
 from __future__ import annotations
 
+import json
 import os
 import statistics
 import threading
@@ -55,7 +56,7 @@ from ..runtime.live import DROP_POLICIES, DROP_REASONS, FrameAssembler
 from ..runtime.predictor import BasePredictor, EmbodiedPredictor
 from ..runtime.stream_runner import class_names, detection_records
 from ..visualization import draw_instances, semantic_map_image
-from ..vocabulary import vocabulary_from_args
+from ..vocabulary import config_vocabulary, vocabulary_from_args
 from .messages import (
     POSE_TYPES,
     camera_info_matrix,
@@ -93,7 +94,9 @@ PARAMETERS = {
     "camera_mount": ([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], "x y z qx qy qz qw: the camera's optical frame in the "
                      "pose's body frame (identity: the pose is the optical frame's)"),
     "pair_tolerance": (0.02, "seconds between a colour and a depth stamp that pair"),
-    "max_pose_age": (0.1, "seconds a pose is held beyond the last one (never extrapolated); a frame waits that long"),
+    "max_pose_age": (0.1, "seconds of stamp time a pose is held beyond the last one (never extrapolated)"),
+    "input_timeout": (1.0, "seconds (wall time) a frame waits for its depth, pose or CameraInfo while that input is "
+                           "quiet, before it is dropped"),
     "depth_scale": (1000.0, "16UC1 depth units per metre (1000: millimetres, RealSense's)"),
     "input_qos": ("SENSOR_DATA", f"the inputs' QoS: one of {tuple(INPUT_QOS)} (as the RealSense driver names them)"),
     "color_transport": ("raw", "raw (color/image) or compressed (color/image/compressed)"),
@@ -143,7 +146,8 @@ class DeticMemoryNode(Node):
         qos = INPUT_QOS[p["input_qos"]]
         for camera in self.cameras:
             self.assemblers[camera] = FrameAssembler(
-                pair_tolerance=p["pair_tolerance"], max_pose_age=p["max_pose_age"], drop_policy=p["drop_policy"],
+                pair_tolerance=p["pair_tolerance"], max_pose_age=p["max_pose_age"],
+                input_timeout=p["input_timeout"], drop_policy=p["drop_policy"],
                 queue_size=p["queue_size"], camera_mount=tuple(p["camera_mount"]), camera=camera)
             prefix = f"{camera}/" if camera else ""
             compressed = p["color_transport"] == "compressed"
@@ -370,17 +374,13 @@ class DeticMemoryNode(Node):
                 value.set()
 
     def _answer(self, text: str) -> str:
-        import json
-
+        """The JSON answer to a query (``tools/query_memory.py --json``'s): over the run-time vocabulary, else the
+        config's, as that tool reads it."""
         try:
             if not self.has_memory or not has_semantic_map(self.predictor):
                 raise ValueError("the model has no object memory to ask")
-            streams = [s for s in self.predictor.memory_store.stream_ids]
-            vocabulary = self.vocabulary if self.vocabulary is not None else None
-            if vocabulary is None:
-                from ..vocabulary import config_vocabulary
-
-                vocabulary = config_vocabulary(self.cfg)
+            streams = list(self.predictor.memory_store.stream_ids)
+            vocabulary = self.vocabulary if self.vocabulary is not None else config_vocabulary(self.cfg)
             name = text[len("class:"):].strip() if text.startswith("class:") else None
             answer = answer_query(self.predictor, streams, vocabulary, text=None if name is not None else text,
                                   class_name=name, clip_weights=self._params["clip_weights"] or None)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import importlib
 import time
-from typing import Dict, Iterator, List, Optional, Sequence, Tuple
+from typing import Dict, Iterator, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -90,8 +90,3 @@ def play_bag(node, path: str, rate: float = 1.0, loop: bool = False, topics: Opt
         if not loop or (times and passes >= times) or (stop is not None and stop()):
             return published
 
-
-def topics_of(path: str) -> List[str]:
-    """The bag's topics of the played types."""
-    with _open_reader(path) as reader:
-        return sorted({c.topic for c in reader.connections if c.msgtype in PLAYED_TYPES})

@@ -12,11 +12,12 @@ gives.
 
 Waiting is by input, so that messages of several topics arriving out of order decide nothing early: a colour image
 is paired once a depth image stamped at or after it has arrived (or the depth input has been quiet for
-``max(pair_tolerance, max_pose_age)`` seconds), and posed once a pose stamped at or after it has arrived (interpolated)
-or the pose input has been quiet for ``max_pose_age`` seconds (the last pose held, if within ``max_pose_age`` of the
-stamp); a colour image without intrinsics waits as long. Then it is dropped and counted by reason
-(:data:`DROP_REASONS`). Every colour image received is taken once or dropped once. Quiet means by ``clock`` (seconds,
-default ``time.monotonic``).
+``input_timeout`` seconds), and posed once a pose stamped at or after it has arrived (interpolated) or the pose input
+has been quiet for ``input_timeout`` seconds (then the last pose is held, if within ``max_pose_age`` of the stamp); a
+colour image without intrinsics waits as long. Then it is dropped and counted by reason (:data:`DROP_REASONS`). Every
+colour image received is taken once or dropped once. Quiet means by ``clock`` (seconds, default ``time.monotonic``):
+``input_timeout`` is wall time, so a busy process that delays its callbacks must not be mistaken for a quiet input;
+``pair_tolerance`` and ``max_pose_age`` are stamp time.
 
 ``drop_policy``: ``"latest"`` takes only the newest complete frame when several are ready (the model is slower than
 the camera: the older ones are dropped as ``queue``), so the lag stays bounded; ``"never"`` takes every complete frame
@@ -85,6 +86,7 @@ class FrameAssembler:
 
     pair_tolerance: float = 0.02
     max_pose_age: float = 0.1
+    input_timeout: float = 1.0
     drop_policy: str = "latest"
     queue_size: int = 10
     camera_mount: Tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
@@ -97,15 +99,16 @@ class FrameAssembler:
     def __post_init__(self):
         if self.drop_policy not in DROP_POLICIES:
             raise ValueError(f"drop_policy {self.drop_policy!r}: expected one of {DROP_POLICIES}")
-        if not (self.pair_tolerance >= 0 and self.max_pose_age >= 0 and int(self.queue_size) >= 1):
-            raise ValueError(f"pair_tolerance {self.pair_tolerance} and max_pose_age {self.max_pose_age} must be >= 0 "
-                             f"s and queue_size {self.queue_size} >= 1")
+        if not (self.pair_tolerance >= 0 and self.max_pose_age >= 0 and self.input_timeout >= 0
+                and int(self.queue_size) >= 1):
+            raise ValueError(f"pair_tolerance {self.pair_tolerance}, max_pose_age {self.max_pose_age} and input_timeout "
+                             f"{self.input_timeout} must be >= 0 s and queue_size {self.queue_size} >= 1")
         translation, quaternion = mount_transform(self.camera_mount)
         self._colors: Deque[_Color] = collections.deque()
         self._depths: Deque[Tuple[int, np.ndarray]] = collections.deque()
         self._tree = TransformTree()
         self._tree.add(BODY, CAMERA, 0, tuple(translation), tuple(quaternion), static=True)
-        self._pose_stamps: List[int] = []
+        self._newest_pose: Optional[int] = None  # the latest pose stamp received (ns)
         self._intrinsics: Optional[np.ndarray] = None
         self._info_size: Optional[Tuple[int, int]] = None
         self._arrived = {"color": None, "depth": None, "pose": None}  # clock() at each input's last message
@@ -146,7 +149,7 @@ class FrameAssembler:
                              f"{position.tolist()} {quaternion.tolist()}")
         self._arrived["pose"] = self.clock()
         self._tree.add(WORLD, BODY, int(stamp), tuple(position), tuple(quaternion))
-        self._pose_stamps.append(int(stamp))
+        self._newest_pose = int(stamp) if self._newest_pose is None else max(self._newest_pose, int(stamp))
 
     def bad_message(self) -> None:
         """A message that could not be decoded (counted; nothing kept)."""
@@ -183,7 +186,7 @@ class FrameAssembler:
 
     def _complete(self, color: _Color):
         """(the frame, None, True) when ``color`` is complete; else (None, what it lacks, whether that is final)."""
-        wait = max(self.pair_tolerance, self.max_pose_age)
+        wait = self.input_timeout
         if self._intrinsics is None:
             return None, "no_camera_info", self.clock() - color.arrived >= wait
         if not self._depths:
@@ -200,10 +203,10 @@ class FrameAssembler:
             return None, "no_depth_partner", False
         depth = self._depths[int(order[nearest[0]])][1]
         # the pose after the stamp may still come (interpolate rather than hold) until the pose input is quiet
-        later = bool(self._pose_stamps) and max(self._pose_stamps) >= color.stamp
-        if not later and self._quiet("pose", color) < self.max_pose_age:
+        later = self._newest_pose is not None and self._newest_pose >= color.stamp
+        if not later and self._quiet("pose", color) < wait:
             return None, "no_pose", False
-        if not self._pose_stamps:
+        if self._newest_pose is None:
             return None, "no_pose", True
         try:
             pose = self._tree.lookup(WORLD, CAMERA, color.stamp, max_time_diff=self.max_pose_age)
@@ -226,4 +229,3 @@ class FrameAssembler:
             self._depths.popleft()
         keep_from = limit - int(round(self.max_pose_age * NS))
         self._tree.forget_before(keep_from)
-        self._pose_stamps = [s for s in self._pose_stamps if s >= keep_from] or self._pose_stamps[-1:]

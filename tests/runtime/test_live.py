@@ -73,7 +73,7 @@ def test_the_camera_mount_is_the_optical_frame_in_the_body_frame():
 
 def test_each_input_is_waited_for_until_it_has_passed_the_stamp_or_is_quiet():
     clock = Clock()
-    a = assembler(clock, pair_tolerance=0.01, max_pose_age=0.05)
+    a = assembler(clock, pair_tolerance=0.01, max_pose_age=0.05, input_timeout=0.05)
     a.add_color(0, "cam", rgb())  # no depth ever
     a.add_pose(0, (0, 0, 0), (0, 0, 0, 1))
     a.add_pose(S, (0, 0, 0), (0, 0, 0, 1))
@@ -82,7 +82,7 @@ def test_each_input_is_waited_for_until_it_has_passed_the_stamp_or_is_quiet():
     a.add_depth(60 * MS, depth())  # the depth input has passed frame 0's stamp, 60 ms away: no partner
     [frame] = a.take()
     assert frame.stamp == 60 * MS and a.dropped["no_depth_partner"] == 1
-    b = assembler(clock, pair_tolerance=0.01, max_pose_age=0.05)
+    b = assembler(clock, pair_tolerance=0.01, max_pose_age=0.05, input_timeout=0.05)
     b.add_pose(0, (0, 0, 0), (0, 0, 0, 1))
     b.add_color(40 * MS, "cam", rgb())
     b.add_depth(40 * MS, depth())
