@@ -2,20 +2,36 @@
 # `make test-fast` runs the tests not marked slow (trainings, end-to-end tool runs, fresh processes, whole R50 and
 # Detic models). Without CUDA the tests
 # marked cuda are deselected (tests/conftest.py); `bash tools/check_device.sh` runs them on a machine with a GPU.
+#
+# Pinned installs: `make install` installs requirements-lock.txt, every package at the version it was locked at,
+# without resolving dependencies. `LOCK=0` installs the loose requirements*.txt instead (on a new venv: `rm -rf
+# .venv` first, as the stamp below keeps an installed venv). The lock leaves out torch, torchvision and what only
+# they require (a CUDA build's nvidia-*, cuda-* and triton packages, sympy, ...): tools/setup_env.sh installs torch
+# from TORCH_REQ only when none is importable, so a torch of your own (e.g. a CUDA build) is never replaced.
+# `make lock` installs the loose requirements into the venv (what is installed and still fits stays) and
+# rewrites requirements-lock.txt and requirements-ros2-lock.txt from it (tools/lock_requirements.py); `rm -rf .venv && make lock` locks the
+# newest versions the requirement files allow.
 VENV ?= .venv
 PY := $(VENV)/bin/python
-export VENV
+LOCK ?= 1
+export VENV LOCK
 STAMP := $(VENV)/.detic_memory_setup
 PYTEST_ARGS ?=
 
-.PHONY: install test test-fast lint demo clean
+.PHONY: install lock test test-fast lint demo clean
 
 install: $(STAMP)
 
-$(STAMP): tools/setup_env.sh tools/install_detectron2.py setup.py requirements.txt requirements-test.txt requirements-detic.txt \
-		requirements-ros2.txt
+$(STAMP): tools/setup_env.sh tools/install_detectron2.py tools/lock_requirements.py setup.py requirements-lock.txt \
+		requirements-ros2-lock.txt \
+		requirements.txt requirements-test.txt requirements-detic.txt requirements-ros2.txt
 	bash tools/setup_env.sh
 	@touch $@
+
+lock:
+	LOCK=0 bash tools/setup_env.sh
+	$(PY) tools/lock_requirements.py --output requirements-lock.txt --ros-output requirements-ros2-lock.txt
+	@touch $(STAMP)
 
 test: install
 	$(PY) -m pytest -q tests $(PYTEST_ARGS)
