@@ -20,6 +20,10 @@ embedded synthetic benchmark. Everything runs here, on CPU, with the project's o
    (Section VI), next to a map built from ground truth, under ``output/demo/``.
 
 The same steps with the command-line tools are printed at the end. Logs: ``output/demo/log.txt``.
+
+torch runs on ``--threads`` CPU threads (default 2), set before any torch work, whatever the number of cores: the
+summation order of its kernels, and so the trained weights and the table, follow the thread count, so a machine
+with one core or with 64 prints the same table (the time per frame differs).
 """
 import argparse
 import json
@@ -55,8 +59,21 @@ from .synthetic.generate import generate_split_cached  # noqa: E402
 
 BASE_CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic.yaml")
 MEMORY_CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
+DEFAULT_THREADS = 2
+# read by the processes a run may start (detic_memory's launcher and tools keep OMP_NUM_THREADS when it is set)
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
 # name -> (generator split, scenes, seed offset)
 SPLITS = {"train": ("train", None, 0), "test": ("test", 2, 1000), "ood": ("ood", 2, 2000)}
+
+
+def fix_threads(threads):
+    """torch's intra-op threads set to ``threads`` here and, through the environment, in any process started from
+    here. DataLoader workers (none at the configs' DATALOADER.NUM_WORKERS 0) run one thread each: torch sets that."""
+    if threads < 1:
+        raise SystemExit(f"--threads must be at least 1, got {threads}")
+    for name in THREAD_VARIABLES:
+        os.environ[name] = str(threads)
+    torch.set_num_threads(threads)
 
 
 def make_splits(args):
@@ -168,12 +185,19 @@ def main(argv=None):
     parser.add_argument("--score-thresh", type=float, default=0.3, help="tau_s of Eq. 4 (the paper: 0.3)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--output", default=os.path.join(REPO, "output", "demo"))
+    parser.add_argument("--threads", type=int, default=DEFAULT_THREADS,
+                        help="torch's CPU threads, also for the processes the demo starts (default %(default)s): "
+                             "fixed so that the table is the same whatever the machine's number of cores; "
+                             "another count sums in another order and trains slightly other weights")
     args = parser.parse_args(argv)
+    fix_threads(args.threads)
     start = time.time()
     os.makedirs(args.output, exist_ok=True)
     log_to_file(os.path.join(args.output, "log.txt"))
     torch.manual_seed(args.seed)
 
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    print(f"[demo] torch on {torch.get_num_threads()} CPU threads (--threads), {cores} cores available")
     print("[demo] 1/6 synthetic data")
     datasets = make_splits(args)
     names = list(MetadataCatalog.get(datasets["test"]).thing_classes)
@@ -260,7 +284,7 @@ def main(argv=None):
     summary = {"ap50": [dict(zip(("split", "base", "implicit_object_memory", "implicit_object_memory_episode_reset"), r))
                         for r in table],
                "ms_per_frame": {s: {"base": 1000 * a, "memory": 1000 * b} for s, (a, b) in timing.items()},
-               "seconds": round(time.time() - start, 1)}
+               "threads": args.threads, "seconds": round(time.time() - start, 1)}
     atomic_write(os.path.join(args.output, "summary.json"), lambda f: f.write(json.dumps(summary, indent=1).encode()))
     print("\nThe same with the command-line tools:")
     print(f"  python tools/train_net.py --config-file {os.path.relpath(BASE_CONFIG, REPO)}")
