@@ -8,6 +8,7 @@ import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 LOCK = os.path.join(REPO, "requirements-lock.txt")
+ROS_LOCK = os.path.join(REPO, "requirements-ros2-lock.txt")
 
 
 @pytest.fixture(scope="module")
@@ -29,6 +30,15 @@ def test_lock_satisfies_the_requirement_files(lock_tool):
     files = [os.path.join(REPO, name) for name in lock_tool.REQUIREMENT_FILES]
     assert lock_tool.check(LOCK, files, [centernet2_requirement()]) == []
     assert lock_tool.main(["--check", LOCK, "--require", centernet2_requirement()]) == 0
+    ros_file = os.path.join(REPO, lock_tool.ROS_REQUIREMENT_FILE)
+    assert lock_tool.check(ROS_LOCK, [ros_file], []) == []
+
+
+def test_the_two_locks_share_no_distribution(lock_tool):
+    pins, ros_pins = lock_tool.read_lock(LOCK), lock_tool.read_lock(ROS_LOCK)
+    assert "ros-rclpy" in ros_pins and "numpy" in pins
+    assert not set(pins) & set(ros_pins)
+    assert not any(name.startswith("ros-") for name in pins)
 
 
 def test_lock_pins_everything_but_torch_and_the_project(lock_tool):
@@ -55,12 +65,14 @@ def test_check_reports_what_the_lock_lacks(lock_tool, tmp_path):
         lock_tool.read_lock(str(lock))
 
 
-def make_dist(site, name, version, requires=(), editable=False):
+def make_dist(site, name, version, requires=(), editable=False, bundled=False):
     info = site / f"{name.replace('-', '_')}-{version}.dist-info"
     info.mkdir()
     lines = ["Metadata-Version: 2.1", f"Name: {name}", f"Version: {version}"]
     lines += [f"Requires-Dist: {r}" for r in requires]
     (info / "METADATA").write_text("\n".join(lines) + "\n")
+    if not bundled:
+        (info / "INSTALLER").write_text("pip\n")
     if editable:
         (info / "direct_url.json").write_text('{"dir_info": {"editable": true}, "url": "file:///src"}')
 
@@ -85,13 +97,20 @@ def test_generator_leaves_out_what_only_torch_requires(lock_tool, tmp_path):
     make_dist(tmp_path, "timm", "0.5.4", ["torch", "torchvision"])
     make_dist(tmp_path, "pip", "23.2.1")
     make_dist(tmp_path, "detic_memory", "0.1.0", ["torch>=1.13", "numpy"], editable=True)
+    make_dist(tmp_path, "ros-rclpy", "9.1.2", ["ros-rcl==9", "numpy", "empy"])
+    make_dist(tmp_path, "ros-rcl", "9")
+    make_dist(tmp_path, "empy", "4.2")  # only ROS 2 requires it
+    make_dist(tmp_path, "rclpy", "9.1.2", bundled=True)  # the egg-info inside the ros-rclpy wheel
     dists = lock_tool.installed_distributions([str(tmp_path)])
     graph = lock_tool.dependency_graph(dists)
     assert graph["fancy"] == {"fast"} and graph["torch"] == {"filelock", "sympy", "nvidia-cublas", "triton"}
     assert lock_tool.torch_only(graph) == {"torch", "torchvision", "nvidia-cublas", "triton"}
-    text = lock_tool.lock_text(dists)
+    text = lock_tool.lock_text(dists, ros=("ros-rclpy",))
     pins = [line for line in text.splitlines() if not line.startswith("#")]
     assert pins == ["fancy==2.0", "fast==1.0", "filelock==3.0", "hub==1.0", "matplotlib==3.8", "mpmath==1.3.0",
                     "numpy==1.26.0",
                     "opt-einsum==3.3", "Pillow==9.5.0", "slow==1.0", "sympy==1.12", "timm==0.5.4"]
     assert "#   torch==2.0.0 torchvision==0.15.0 nvidia-cublas==1 triton==3" in text
+    ros_text = lock_tool.ros_lock_text(dists, ("ros-rclpy",))
+    assert [line for line in ros_text.splitlines() if not line.startswith("#")] == [
+        "empy==4.2", "ros-rcl==9", "ros-rclpy==9.1.2"]
