@@ -18,7 +18,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bag", help="a .bag, .mcap or .db3 file, or a ROS 2 bag folder")
     p.add_argument("--rate", type=float, default=1.0, help="the recording's pace times this (0: as fast as it goes)")
-    p.add_argument("--loop", action="store_true", help="play it again and again (until SIGINT)")
+    p.add_argument("--loop", action="store_true", help="play it again and again (until SIGINT), each pass stamped "
+                   "after the one before")
     p.add_argument("--topics", nargs="*", default=None, help="the topics to play (default: every image, CameraInfo "
                    "and pose topic)")
     args = p.parse_args(argv)

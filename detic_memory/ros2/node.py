@@ -35,12 +35,14 @@ from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import OccupancyGrid, Odometry
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (
     DurabilityPolicy,
     QoSProfile,
     ReliabilityPolicy,
+    qos_policy_name_from_kind,
     qos_profile_sensor_data,
     qos_profile_system_default,
 )
@@ -142,6 +144,7 @@ class DeticMemoryNode(Node):
         self.cameras = list(p["cameras"]) or [""]
         self._lock = threading.Lock()  # the assemblers, between the callbacks and the worker
         self._wake = threading.Event()
+        self.incompatible_publishers = 0  # publishers found on an input whose QoS cannot reach the node
         self.assemblers: Dict[str, FrameAssembler] = {}
         qos = INPUT_QOS[p["input_qos"]]
         for camera in self.cameras:
@@ -151,14 +154,13 @@ class DeticMemoryNode(Node):
                 queue_size=p["queue_size"], camera_mount=tuple(p["camera_mount"]), camera=camera)
             prefix = f"{camera}/" if camera else ""
             compressed = p["color_transport"] == "compressed"
-            self.create_subscription(CompressedImage if compressed else Image,
-                                     prefix + ("color/image/compressed" if compressed else "color/image"),
-                                     lambda m, c=camera, z=compressed: self._on_color(c, m, z), qos)
-            self.create_subscription(Image, prefix + "depth/image", lambda m, c=camera: self._on_depth(c, m), qos)
-            self.create_subscription(CameraInfo, prefix + "color/camera_info", lambda m, c=camera: self._on_info(c, m),
-                                     qos)
-            self.create_subscription(POSE_MESSAGES[p["pose_type"]], prefix + "pose",
-                                     lambda m, c=camera: self._on_pose(c, m), qos)
+            color = prefix + ("color/image/compressed" if compressed else "color/image")
+            self._subscribe(CompressedImage if compressed else Image, color,
+                            lambda m, c=camera, z=compressed: self._on_color(c, m, z), qos)
+            self._subscribe(Image, prefix + "depth/image", lambda m, c=camera: self._on_depth(c, m), qos)
+            self._subscribe(CameraInfo, prefix + "color/camera_info", lambda m, c=camera: self._on_info(c, m), qos)
+            self._subscribe(POSE_MESSAGES[p["pose_type"]], prefix + "pose", lambda m, c=camera: self._on_pose(c, m),
+                            qos)
         self.pub_detections = self.create_publisher(String, "~/detections", 10)
         self.pub_markers = self.create_publisher(MarkerArray, "~/markers", 10)
         self.pub_map = self.create_publisher(OccupancyGrid, "~/map", MAP_QOS)
@@ -238,6 +240,21 @@ class DeticMemoryNode(Node):
         self._wake.set()
 
     # ------------------------------------------------------------------------------------------------ callbacks
+    def _subscribe(self, message_type, topic: str, callback, qos) -> None:
+        """An input subscription that warns when a publisher's QoS cannot reach it (DDS delivers nothing then)."""
+        events = SubscriptionEventCallbacks(incompatible_qos=lambda event, t=topic: self._on_incompatible(t, event))
+        self.create_subscription(message_type, topic, callback, qos, event_callbacks=events)
+
+    def _on_incompatible(self, topic: str, event) -> None:
+        with self._lock:
+            self.incompatible_publishers += 1
+        name = self.resolve_topic_name(topic)
+        policy = qos_policy_name_from_kind(event.last_policy_kind)
+        self.get_logger().warning(
+            f"a publisher on {name} offers a QoS that input_qos {self._params['input_qos']} cannot receive "
+            f"({policy}): nothing arrives from it. A best-effort camera driver needs input_qos SENSOR_DATA; a "
+            "reliable one works with any", throttle_duration_sec=5.0)
+
     def _stored(self, camera: str, what: str, store) -> None:
         """Run ``store`` (decode and keep a message) under the lock; a message that cannot be used is counted and
         warned about (throttled), never raised into the executor."""
@@ -298,6 +315,10 @@ class DeticMemoryNode(Node):
                 self._serve_requests()
                 with self._lock:
                     frames = [f for a in self.assemblers.values() for f in a.take()]
+                    problems = [(a.camera, a.problems.popleft()) for a in self.assemblers.values()
+                                for _ in range(len(a.problems))]
+                for camera, problem in problems:
+                    self.get_logger().warning(f"{camera + ': ' if camera else ''}{problem}", throttle_duration_sec=5.0)
                 if frames:
                     self._process(frames)
                 now = time.monotonic()
@@ -410,7 +431,8 @@ class DeticMemoryNode(Node):
         with self._lock:
             out = {"received": sum(a.received["color"] for a in self.assemblers.values()),
                    "processed": self.processed,
-                   "pending": sum(a.pending for a in self.assemblers.values())}
+                   "pending": sum(a.pending for a in self.assemblers.values()),
+                   "incompatible_publishers": self.incompatible_publishers}
             for reason in DROP_REASONS:
                 out[f"dropped_{reason}"] = sum(a.dropped[reason] for a in self.assemblers.values())
         return out

@@ -1,7 +1,8 @@
 """A recording played into ROS 2 (``tools/play_bag.py``): a ROS 1 / ROS 2 / MCAP bag's image, CameraInfo and pose
 messages read with rosbags and published with rclpy, with their own stamps, in bag order, at the recording's pace
 times ``rate`` (or as fast as they go, ``rate`` 0), so that the live node can be tried on a recording without the ROS 2
-command line."""
+command line. Looped, each pass after the first is stamped later than the one before (by the recording's span of
+stamps and one frame period), so that a node sees time go on rather than jump back."""
 from __future__ import annotations
 
 import importlib
@@ -10,9 +11,10 @@ from typing import Dict, Iterator, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..data.streams.rosbag import CAMERA_INFO, COMPRESSED, IMAGE, POSE_TYPES, _open_reader
+from ..data.streams.rosbag import CAMERA_INFO, COMPRESSED, IMAGE, POSE_TYPES, open_reader
+from .messages import stamp_ns, time_of
 
-__all__ = ["PLAYED_TYPES", "ros_message", "bag_messages", "play_bag"]
+__all__ = ["PLAYED_TYPES", "ros_message", "bag_messages", "play_bag", "loop_shift"]
 
 PLAYED_TYPES = (IMAGE, COMPRESSED, CAMERA_INFO) + POSE_TYPES
 
@@ -45,7 +47,7 @@ def ros_message(value, cls):
 
 def bag_messages(path: str, topics: Optional[Sequence[str]] = None) -> Iterator[Tuple[str, int, object]]:
     """(topic, bag time ns, rclpy message) of every message of the played types (or of ``topics``) in bag order."""
-    with _open_reader(path) as reader:
+    with open_reader(path) as reader:
         conns = [c for c in reader.connections
                  if (c.topic in topics if topics else c.msgtype in PLAYED_TYPES)]
         if not conns:
@@ -63,7 +65,7 @@ def play_bag(node, path: str, rate: float = 1.0, loop: bool = False, topics: Opt
     messages published by topic."""
     from rclpy.qos import qos_profile_sensor_data
 
-    with _open_reader(path) as reader:
+    with open_reader(path) as reader:
         types = {c.topic: c.msgtype for c in reader.connections
                  if (c.topic in topics if topics else c.msgtype in PLAYED_TYPES)}
     publishers = {topic: node.create_publisher(_ros_class(msgtype), topic, qos or qos_profile_sensor_data)
@@ -73,7 +75,7 @@ def play_bag(node, path: str, rate: float = 1.0, loop: bool = False, topics: Opt
     while time.monotonic() < end and not all(p.get_subscription_count() for p in publishers.values()):
         time.sleep(0.05)
     published: Dict[str, int] = {}
-    passes = 0
+    passes, offset, stamps = 0, 0, {}
     while True:
         started, first = time.monotonic(), None
         for topic, bag_time, msg in bag_messages(path, topics):
@@ -84,9 +86,25 @@ def play_bag(node, path: str, rate: float = 1.0, loop: bool = False, topics: Opt
                 wait = (bag_time - first) / 1e9 / rate - (time.monotonic() - started)
                 if wait > 0:
                     time.sleep(wait)
+            if passes == 0:
+                stamps.setdefault(topic, []).append(stamp_ns(msg.header.stamp))
+            elif offset:
+                msg.header.stamp = time_of(stamp_ns(msg.header.stamp) + offset)
             publishers[topic].publish(msg)
             published[topic] = published.get(topic, 0) + 1
         passes += 1
         if not loop or (times and passes >= times) or (stop is not None and stop()):
             return published
+        offset += loop_shift(stamps)
 
+
+def loop_shift(stamps: Dict[str, list]) -> int:
+    """Nanoseconds each looped pass is stamped after the one before: the span of the recording's header stamps and
+    one period (the median step) of its busiest topic."""
+    every = [s for values in stamps.values() for s in values]
+    if not every:
+        return 0
+    busiest = np.sort(np.asarray(max(stamps.values(), key=len), dtype=np.int64))
+    steps = np.diff(busiest)
+    period = int(np.median(steps[steps > 0])) if (steps > 0).any() else 1_000_000_000
+    return int(max(every) - min(every)) + period

@@ -82,7 +82,8 @@ class FrameAssembler:
     """One camera's frames from its colour, depth, CameraInfo and pose messages (see the module's documentation).
 
     ``camera_mount``: 7 numbers ``x y z qx qy qz qw``, the optical frame in the pose's body frame (identity: the
-    poses are the optical frame's). Counts: ``received`` (by input), ``dropped`` (by reason), ``taken``."""
+    poses are the optical frame's). Counts: ``received`` (by input), ``dropped`` (by reason), ``taken``; ``problems``:
+    what made the last bad frames bad, for the node to log."""
 
     pair_tolerance: float = 0.02
     max_pose_age: float = 0.1
@@ -95,6 +96,7 @@ class FrameAssembler:
     dropped: Dict[str, int] = field(default_factory=lambda: {reason: 0 for reason in DROP_REASONS})
     taken: int = 0
     clock: Callable[[], float] = time.monotonic
+    problems: Deque[str] = field(default_factory=lambda: collections.deque(maxlen=20))  # why frames were bad (newest)
 
     def __post_init__(self):
         if self.drop_policy not in DROP_POLICIES:
@@ -213,6 +215,11 @@ class FrameAssembler:
         except TFError:
             return None, "no_pose", True
         if depth.shape != color.rgb.shape[:2] or self._info_size != color.rgb.shape[:2]:
+            (h, w), (dh, dw), (ih, iw) = color.rgb.shape[:2], depth.shape[:2], self._info_size
+            self.problems.append(
+                f"the colour image at {color.stamp / NS:.9f} s is {w}x{h}, its depth image {dw}x{dh} and the "
+                f"CameraInfo {iw}x{ih}: dropped. The depth must be registered to the colour image (RealSense: "
+                "align_depth.enable:=true) and the CameraInfo must be the colour camera's")
             return None, "bad_message", True
         return LiveFrame(color.stamp, color.frame_id, color.rgb, depth, self._intrinsics.copy(), pose,
                          camera=self.camera), None, True

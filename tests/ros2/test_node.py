@@ -8,7 +8,6 @@ answers as tools/query_memory.py --json does; save, reset and a restart from mem
 never raised."""
 import json
 import os
-import random
 import threading
 import time
 
@@ -30,52 +29,12 @@ from detic_memory.data.streams import open_stream  # noqa: E402
 from detic_memory.maps.files import occupancy_image  # noqa: E402
 from detic_memory.maps.memory_maps import memory_semantic_map  # noqa: E402
 from detic_memory.runtime.stream_runner import run_stream  # noqa: E402
-from embodied_bench.synthetic.export_rosbag import CAMERA_MOUNT, OPTICAL_ROTATION, export_rosbag  # noqa: E402
-from embodied_bench.synthetic.generate import generate_split  # noqa: E402
 
 from helpers import REPO  # noqa: E402
+from node_setup import CONFIG, OPTS, REMAP, base_params  # noqa: E402
 
 pytestmark = pytest.mark.slow  # DDS discovery and a detector per test
 
-CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
-OPTS = ["MODEL.DEVICE", "cpu", "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.05", "MODEL.MEMORY.SCORE_THRESH", "0.05",
-        "MODEL.MEMORY.PROJ_INIT", "xavier"]
-REMAP = ["--ros-args", "-r", "color/image:=/camera/color/image_raw",
-         "-r", "depth/image:=/camera/aligned_depth_to_color/image_raw",
-         "-r", "color/camera_info:=/camera/color/camera_info", "-r", "pose:=/pose"]
-
-
-@pytest.fixture(scope="module")
-def recording(tmp_path_factory):
-    """A synthetic walk as a ROS 2 bag with /pose, random weights saved as a checkpoint (both sides load them)."""
-    root = tmp_path_factory.mktemp("ros2")
-    folder = str(root / "split")
-    generate_split(folder, "test", 1, 2, 4, (64, 48), seed=3, progress=False)
-    bag = str(root / "walk")
-    export_rosbag(os.path.join(folder, "annotations.json"), bag, "rosbag2", pose_topic=True)
-    torch.manual_seed(0)
-    predictor = EmbodiedPredictor(load_config(CONFIG, ["MODEL.WEIGHTS", ""] + OPTS))
-    weights = str(root / "weights.pth")
-    torch.save({"model": predictor.model.state_dict()}, weights)
-    return bag, weights
-
-
-@pytest.fixture
-def ros_context(monkeypatch):
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(10, 200)))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
-def mount():
-    """The bag's static chain base_link -> optical frame as camera_mount (x y z qx qy qz qw)."""
-    from scipy.spatial.transform import Rotation
-
-    R = CAMERA_MOUNT[:3, :3] @ OPTICAL_ROTATION
-    return [float(v) for v in CAMERA_MOUNT[:3, 3]] + [float(v) for v in Rotation.from_matrix(R).as_quat()]
 
 
 class Running:
@@ -119,14 +78,6 @@ class Running:
         self.thread.join(timeout=10)
         for n in (self.node, self.player, self.listener):
             n.destroy_node()
-
-
-def base_params(weights, **extra):
-    params = {"config_file": CONFIG, "weights": weights, "opts": OPTS, "stream_id": "walk", "drop_policy": "never", "pose_type": "pose",
-              "camera_mount": mount(), "pair_tolerance": 0.05, "max_pose_age": 0.1, "map_period": 0.3,
-              "input_qos": "DEFAULT", "queue_size": 100}
-    params.update(extra)
-    return params
 
 
 def test_fed_a_recording_in_order_the_node_is_run_stream_on_it(recording, ros_context, tmp_path):
@@ -279,3 +230,70 @@ def test_the_parameter_file_names_declared_parameters_only():
     for name, value in params.items():
         default = PARAMETERS[name][0]
         assert isinstance(value, type(default)) or (isinstance(default, float) and isinstance(value, int)), name
+
+
+def test_two_cameras_one_model_each_its_own_memory(recording, ros_context, tmp_path):
+    """Two camera namespaces fed the same recording, stream_per_camera: each camera's memory is run_stream's on the
+    recording (its cells exactly, its features to float32 rounding: frames of the two cameras run in one batch, whose
+    convolutions sum in another order than a single frame's, EmbodiedPredictor.batch), and each published its frames'
+    detections."""
+    bag, weights = recording
+    stream = open_stream(bag, pose_topic="/pose", pair_tolerance=0.05)
+    torch.manual_seed(0)
+    offline = EmbodiedPredictor(load_config(CONFIG, ["MODEL.WEIGHTS", weights] + OPTS))
+    run_stream(offline, stream, str(tmp_path / "offline"), stream_id="walk", video=False, overlays=False,
+               progress=False)
+    reference = _tensors(torch.load(str(tmp_path / "offline" / "memory.pth"), weights_only=False)["streams"]["walk"])
+    remaps = ["--ros-args"]
+    for camera in ("front", "rear"):
+        remaps += ["-r", f"{camera}/color/image:=/camera/color/image_raw",
+                   "-r", f"{camera}/depth/image:=/camera/aligned_depth_to_color/image_raw",
+                   "-r", f"{camera}/color/camera_info:=/camera/color/camera_info", "-r", f"{camera}/pose:=/pose"]
+    path = str(tmp_path / "two.pth")
+    live = Running(ros_context, base_params(weights, cameras=["front", "rear"], stream_per_camera=True,
+                                            memory_path=path), cli_args=remaps)
+    try:
+        live.play(bag)
+        assert live.wait_for(lambda: len(live.detections) == 2 * len(stream)), str(live.node.counts())
+        live.node.drain()
+        counts = live.node.counts()
+        assert counts["received"] == counts["processed"] == 2 * len(stream), counts
+        assert sorted(live.node.predictor.memory_store.stream_ids) == ["walk/front", "walk/rear"]
+    finally:
+        live.close()
+    saved = torch.load(path, weights_only=False)
+    for camera in ("front", "rear"):
+        mine = _tensors(saved["streams"][f"walk/{camera}"])
+        assert mine.keys() == reference.keys()
+        for key in mine:
+            if mine[key].is_floating_point():
+                torch.testing.assert_close(mine[key], reference[key], rtol=1e-5, atol=1e-6, msg=(camera, key))
+            else:
+                assert torch.equal(mine[key], reference[key]), (camera, key)
+
+
+def test_a_publisher_whose_qos_cannot_reach_the_node_is_warned_about_and_counted(recording, ros_context):
+    """A best-effort camera publisher against input_qos DEFAULT (reliable): DDS delivers nothing, the node says so
+    (and counts it in /diagnostics); with SENSOR_DATA the same publisher is received."""
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+
+    _, weights = recording
+    live = Running(ros_context, base_params(weights, input_qos="DEFAULT"))
+    try:
+        publisher = live.player.create_publisher(Image, "/camera/color/image_raw", qos_profile_sensor_data)
+        assert live.wait_for(lambda: live.node.counts()["incompatible_publishers"] >= 1, 10.0)
+        publisher.publish(Image(height=48, width=64, encoding="rgb8", step=192, data=bytes(48 * 192)))
+        time.sleep(0.5)
+        assert live.node.counts()["received"] == 0
+    finally:
+        live.close()
+    live = Running(ros_context, base_params(weights, input_qos="SENSOR_DATA"))
+    try:
+        publisher = live.player.create_publisher(Image, "/camera/color/image_raw", qos_profile_sensor_data)
+        assert live.wait_for(lambda: publisher.get_subscription_count() >= 1, 10.0)
+        publisher.publish(Image(height=48, width=64, encoding="rgb8", step=192, data=bytes(48 * 192)))
+        assert live.wait_for(lambda: live.node.counts()["received"] == 1, 10.0)
+        assert live.node.counts()["incompatible_publishers"] == 0
+    finally:
+        live.close()

@@ -135,3 +135,35 @@ def test_at_most_queue_size_colour_images_wait():
     assert a.pending == 3 and a.dropped["queue"] == 2 and accounted(a) == 5
     with pytest.raises(ValueError, match="drop_policy"):
         FrameAssembler(drop_policy="sometimes")
+
+
+def test_bad_inputs_are_counted_and_explained_and_never_taken():
+    clock = Clock()
+    a = assembler(clock, input_timeout=1.0)
+    a.add_pose(0, (0.0, 0.0, 0.0), (0, 0, 0, 1))
+    a.add_pose(2 * S, (0.0, 0.0, 0.0), (0, 0, 0, 1))
+    # a depth image of another size than its colour image: dropped as bad, with the sizes named
+    a.add_color(1 * S, "cam", rgb())
+    a.add_depth(1 * S, np.zeros((24, 32), np.float32))
+    assert a.take() == [] and a.dropped["bad_message"] == 1 and a.pending == 0
+    assert "is 64x48, its depth image 32x24 and the CameraInfo 64x48" in a.problems[-1]
+    # a CameraInfo of another size than the images
+    a.set_camera_info(K, 320, 240)
+    a.add_color(int(1.5 * S), "cam", rgb())
+    a.add_depth(int(1.5 * S), depth())
+    assert a.take() == [] and a.dropped["bad_message"] == 2
+    assert "CameraInfo 320x240" in a.problems[-1]
+    # a pose that is not finite, or whose quaternion has no length: refused with a message, counted, not kept
+    with pytest.raises(ValueError, match="not finite"):
+        a.add_pose(3 * S, (float("nan"), 0.0, 0.0), (0, 0, 0, 1))
+    with pytest.raises(ValueError, match="zero length"):
+        a.add_pose(3 * S, (0.0, 0.0, 0.0), (0, 0, 0, 0))
+    assert a.dropped["bad_message"] == 4 and a.received["pose"] == 4
+    # no CameraInfo at all: the colour image waits input_timeout seconds, then is dropped as no_camera_info
+    b = FrameAssembler(clock=clock, input_timeout=1.0)
+    b.add_pose(0, (0.0, 0.0, 0.0), (0, 0, 0, 1))
+    b.add_color(1 * S, "cam", rgb())
+    b.add_depth(1 * S, depth())
+    assert b.take() == [] and b.pending == 1
+    clock.t += 1.0
+    assert b.take() == [] and b.pending == 0 and b.dropped["no_camera_info"] == 1

@@ -68,7 +68,7 @@ from .frames import BadFrame, RecordedStream, StreamFrame, category_names, recor
 from .tf_tree import TFError, TransformTree, frame_name, stamp_ns
 
 __all__ = ["BagError", "BagOptions", "BagStream", "BAG_DEPTH_SCALE", "is_bag", "open_bag", "ground_truth_file", "image_header",
-           "decode_color", "decode_depth", "check_world_up", "pair_by_stamp"]
+           "decode_color", "decode_depth", "check_world_up", "pair_by_stamp", "open_reader"]
 
 BAG_DEPTH_SCALE = 1000.0  # 16UC1 depth: millimetres (REP 118)
 DEFAULT_MAX_TIME_DIFF = 0.1
@@ -250,7 +250,7 @@ class BagStream(RecordedStream):
     _compressed: bool = field(default=False, repr=False)
 
     def _reader(self):
-        return _open_reader(self.source)
+        return open_reader(self.source)
 
     def _decoder(self, color_msg, depth_msg, name: str):
         compressed, scale = self._compressed, self.depth_scale
@@ -328,7 +328,7 @@ class BagStream(RecordedStream):
                            f"({self.topics['color']}, {self.topics['depth']})")
 
 
-def _open_reader(path: str):
+def open_reader(path: str):
     """An opened-on-enter rosbags ``AnyReader`` of ``path``; types from the bag's own definitions (ROS 2 Humble's
     where a ROS 2 bag stores none)."""
     from rosbags.highlevel import AnyReader
@@ -567,7 +567,7 @@ def open_bag(path: str, options: BagOptions = BagOptions(), depth_scale: Optiona
     if depth_scale <= 0 or max_time_diff < 0:
         raise BagError(f"{path}: depth_scale must be > 0 and max_time_diff >= 0 (got {depth_scale}, {max_time_diff})")
     kind = _bag_kind(path)
-    with _open_reader(path) as reader:
+    with open_reader(path) as reader:
         topics, firsts, (color_topic, depth_topic, info_topic) = _choose_topics(
             reader, path, color_topic, depth_topic, info_topic, pose_topic)
         compressed = topics[color_topic] == COMPRESSED

@@ -1,0 +1,40 @@
+"""The live node's fixtures: a recording and weights for it, a ROS 2 context on its own domain, on the loopback."""
+import os
+import random
+
+import pytest
+import torch
+
+from detic_memory import EmbodiedPredictor
+from detic_memory.config import load_config
+from embodied_bench.synthetic.export_rosbag import export_rosbag
+from embodied_bench.synthetic.generate import generate_split
+
+from node_setup import CONFIG, OPTS
+
+
+@pytest.fixture(scope="session")
+def recording(tmp_path_factory):
+    """A synthetic walk as a ROS 2 bag with /pose, random weights saved as a checkpoint (both sides load them)."""
+    root = tmp_path_factory.mktemp("ros2")
+    folder = str(root / "split")
+    generate_split(folder, "test", 1, 2, 4, (64, 48), seed=3, progress=False)
+    bag = str(root / "walk")
+    export_rosbag(os.path.join(folder, "annotations.json"), bag, "rosbag2", pose_topic=True)
+    torch.manual_seed(0)
+    predictor = EmbodiedPredictor(load_config(CONFIG, ["MODEL.WEIGHTS", ""] + OPTS))
+    weights = str(root / "weights.pth")
+    torch.save({"model": predictor.model.state_dict()}, weights)
+    return bag, weights
+
+
+@pytest.fixture
+def ros_context(monkeypatch):
+    """An rclpy context of its own on a random ROS_DOMAIN_ID, discovery on this host only; shut down after."""
+    rclpy = pytest.importorskip("rclpy")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(10, 200)))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    yield context
+    rclpy.try_shutdown(context=context)
