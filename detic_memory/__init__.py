@@ -8,16 +8,22 @@ python-only detectron2 made usable, CenterNet2 fixed for current PyTorch, a warn
 - ``BACKBONE_REGISTRY``: ``MemoryBackbone``;
 - ``ROI_HEADS_REGISTRY``: ``ZeroShotROIHeads`` and, with CenterNet2 installed, ``ZeroShotCascadeROIHeads``.
 """
-from . import compat
+import warnings
 
-compat.install_detectron2_stand_in()
-compat.install_centernet_fix()
-compat.install_memory_flag_warning()
+# Detectron2 0.6 decorates functions with torch.jit.script as it is imported, which current PyTorch answers with a
+# FutureWarning a user cannot act on: not shown while the plugin imports it (warnings at run time still are)
+with warnings.catch_warnings():
+    warnings.filterwarnings("ignore", message=r".*torch\.jit\.script.* is deprecated", category=FutureWarning)
+    from . import compat
 
-from . import data  # noqa: E402  (registers the mapper and the builtin synthetic splits)
-from .config import add_detic_memory_config  # noqa: E402
-from .modeling import EmbodiedDetector, MemoryBackbone, MemoryStore, build_model  # noqa: E402
-from .runtime.predictor import EmbodiedPredictor  # noqa: E402
+    compat.install_detectron2_stand_in()
+    compat.install_centernet_fix()
+    compat.install_memory_flag_warning()
+
+    from . import data  # noqa: E402  (registers the mapper and the builtin synthetic splits)
+    from .config import add_detic_memory_config  # noqa: E402
+    from .modeling import EmbodiedDetector, MemoryBackbone, MemoryStore, build_model  # noqa: E402
+    from .runtime.predictor import EmbodiedPredictor  # noqa: E402
 
 __version__ = "0.1.0"
 
