@@ -21,7 +21,7 @@ from ..data.streams.tf_tree import frame_name, stamp_ns
 from ..maps.files import FREE_PIXEL, OCCUPIED, occupancy_image
 
 __all__ = ["POSE_TYPES", "decode_color", "decode_depth", "stamp_ns", "frame_name", "pose_of", "camera_info_matrix",
-           "detections_json", "occupancy_grid", "object_markers", "image_message", "time_of"]
+           "detections_json", "detection_2d_array", "occupancy_grid", "object_markers", "image_message", "time_of"]
 
 POSE_TYPES = ("odometry", "pose", "pose_with_covariance", "tf")
 
@@ -54,6 +54,35 @@ def detections_json(stamp: int, frame_id: str, records: Sequence[Dict], names: S
                        "frame_id": frame_id,
                        "detections": [{"bbox": r["bbox"], "score": r["score"], "category_id": r["category_id"],
                                        "class": names[r["category_id"] - 1]} for r in records]})
+
+
+def detection_2d_array(records: Sequence[Dict], names: Sequence[str], header: Header, vision_msgs):
+    """One frame's detections as a ``vision_msgs/Detection2DArray`` with ``header`` (the image's), from the module
+    ``vision_msgs.msg`` given (a ROS 2 install's; not on PyPI). Each detection: its box's centre and size in pixels,
+    one hypothesis (the class name as ``class_id``, the score), ``id`` the detection's rank in the frame. Written
+    for vision_msgs 4 (Humble and later: ``hypothesis.class_id``, ``center.position``) and for the older layout
+    (``id`` and ``score`` on the hypothesis, ``center.x``)."""
+    out = vision_msgs.Detection2DArray(header=header)
+    for k, record in enumerate(records):
+        x, y, w, h = (float(v) for v in record["bbox"])
+        detection = vision_msgs.Detection2D(header=header)
+        if hasattr(detection, "id"):
+            detection.id = str(k)
+        box = detection.bbox
+        if hasattr(box.center, "position"):
+            box.center.position.x, box.center.position.y = x + w / 2, y + h / 2
+        else:
+            box.center.x, box.center.y = x + w / 2, y + h / 2
+        box.size_x, box.size_y = w, h
+        result = vision_msgs.ObjectHypothesisWithPose()
+        name, score = names[record["category_id"] - 1], float(record["score"])
+        if hasattr(result, "hypothesis"):
+            result.hypothesis.class_id, result.hypothesis.score = name, score
+        else:
+            result.id, result.score = name, score
+        detection.results.append(result)
+        out.detections.append(detection)
+    return out
 
 
 def occupancy_grid(smap, header: Header) -> OccupancyGrid:

@@ -13,7 +13,8 @@ registered to the colour image), ``color/camera_info``, ``pose`` (``nav_msgs/Odo
 or ``PoseWithCovarianceStamped`` by ``pose_type``: the pose of a body frame in ``world_frame``; ``camera_mount`` is the
 optical frame in that body frame).
 
-Outputs: ``~/detections`` (``std_msgs/String``, a JSON message per frame processed), ``~/markers``
+Outputs: ``~/detections`` (``std_msgs/String``, a JSON message per frame processed; where ``vision_msgs`` is importable,
+also ``vision_msgs/Detection2DArray`` on ``~/detections_2d``), ``~/markers``
 (``visualization_msgs/MarkerArray``, the memory's objects), ``~/map`` (``nav_msgs/OccupancyGrid``, reliable and
 transient local, every ``map_period`` s), ``~/semantic_map`` (``sensor_msgs/Image``), ``~/overlay`` (the frame with its
 detections, with ``publish_overlay``), ``~/query_result`` (``std_msgs/String``, the answer to ``~/query``),
@@ -64,6 +65,7 @@ from .messages import (
     camera_info_matrix,
     decode_color,
     decode_depth,
+    detection_2d_array,
     detections_json,
     image_message,
     object_markers,
@@ -114,6 +116,15 @@ PARAMETERS = {
 }
 
 
+def _vision_msgs():
+    """``vision_msgs.msg`` where it is importable (a robot's ROS 2 install), else None (it is not on PyPI)."""
+    try:
+        import vision_msgs.msg
+    except ImportError:
+        return None
+    return vision_msgs.msg
+
+
 class DeticMemoryNode(Node):
     """The node (see the module's documentation); ``shutdown()`` stops the worker and saves the memory."""
 
@@ -162,6 +173,10 @@ class DeticMemoryNode(Node):
             self._subscribe(POSE_MESSAGES[p["pose_type"]], prefix + "pose", lambda m, c=camera: self._on_pose(c, m),
                             qos)
         self.pub_detections = self.create_publisher(String, "~/detections", 10)
+        self.vision_msgs = _vision_msgs()
+        self.pub_detections_2d = None
+        if self.vision_msgs is not None:  # a ROS 2 install's vision_msgs: the standard message as well
+            self.pub_detections_2d = self.create_publisher(self.vision_msgs.Detection2DArray, "~/detections_2d", 10)
         self.pub_markers = self.create_publisher(MarkerArray, "~/markers", 10)
         self.pub_map = self.create_publisher(OccupancyGrid, "~/map", MAP_QOS)
         self.pub_semantic_map = self.create_publisher(Image, "~/semantic_map", MAP_QOS)
@@ -355,6 +370,8 @@ class DeticMemoryNode(Node):
             _, _, _, records = detection_records(instances, {})
             header = Header(stamp=time_of(frame.stamp), frame_id=frame.frame_id)
             self.pub_detections.publish(String(data=detections_json(frame.stamp, frame.frame_id, records, self.names)))
+            if self.pub_detections_2d is not None:
+                self.pub_detections_2d.publish(detection_2d_array(records, self.names, header, self.vision_msgs))
             self.processed += 1
             self.latencies.append(time.time() - frame.stamp / 1e9)
             self.latencies = self.latencies[-1000:]

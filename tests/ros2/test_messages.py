@@ -95,3 +95,66 @@ def test_detections_json_is_the_records_with_their_stamp_and_class():
     assert message == {"stamp": {"sec": 5, "nanosec": 1}, "frame_id": "cam",
                        "detections": [{"bbox": [1.0, 2.0, 3.0, 4.0], "score": 0.5, "category_id": 2,
                                        "class": "chair"}]}
+
+
+class Fields:
+    """A stand-in message: keyword fields, nested ones made on first use by the subclasses below."""
+
+    def __init__(self, **fields):
+        self.__dict__.update(fields)
+
+
+def vision_msgs_module(humble):
+    """A stand-in for ``vision_msgs.msg`` (not on PyPI) with vision_msgs 4's layout (Humble and later) or the older
+    one, with the fields detection_2d_array writes."""
+    class Center(Fields):
+        def __init__(self):
+            if humble:
+                super().__init__(position=Fields(x=0.0, y=0.0), theta=0.0)
+            else:
+                super().__init__(x=0.0, y=0.0, theta=0.0)
+
+    class BoundingBox2D(Fields):
+        def __init__(self):
+            super().__init__(center=Center(), size_x=0.0, size_y=0.0)
+
+    class Detection2D(Fields):
+        def __init__(self, header=None):
+            super().__init__(header=header, results=[], bbox=BoundingBox2D(), **({"id": ""} if humble else {}))
+
+    class ObjectHypothesisWithPose(Fields):
+        def __init__(self):
+            if humble:
+                super().__init__(hypothesis=Fields(class_id="", score=0.0))
+            else:
+                super().__init__(id="", score=0.0)
+
+    class Detection2DArray(Fields):
+        def __init__(self, header=None):
+            super().__init__(header=header, detections=[])
+
+    return Fields(Detection2DArray=Detection2DArray, Detection2D=Detection2D,
+                  ObjectHypothesisWithPose=ObjectHypothesisWithPose)
+
+
+@pytest.mark.parametrize("humble", [True, False], ids=["vision_msgs4", "older"])
+def test_detections_as_vision_msgs_boxes_centred_in_pixels(humble):
+    from std_msgs.msg import Header
+
+    from detic_memory.ros2.messages import detection_2d_array
+
+    header = Header(frame_id="cam")
+    records = [{"bbox": [10.0, 20.0, 4.0, 6.0], "score": 0.75, "category_id": 1},
+               {"bbox": [0.0, 0.0, 1.0, 1.0], "score": 0.5, "category_id": 2}]
+    out = detection_2d_array(records, ["mug", "chair"], header, vision_msgs_module(humble))
+    assert out.header is header and len(out.detections) == 2
+    first = out.detections[0]
+    centre = first.bbox.center.position if humble else first.bbox.center
+    assert (centre.x, centre.y, first.bbox.size_x, first.bbox.size_y) == (12.0, 23.0, 4.0, 6.0)
+    [hypothesis] = first.results
+    got = (hypothesis.hypothesis.class_id, hypothesis.hypothesis.score) if humble else (hypothesis.id, hypothesis.score)
+    assert got == ("mug", 0.75)
+    second = out.detections[1].results[0]
+    assert (second.hypothesis.class_id if humble else second.id) == "chair"
+    if humble:
+        assert [d.id for d in out.detections] == ["0", "1"]
