@@ -17,6 +17,9 @@ LOCK ?= 1
 export VENV LOCK
 STAMP := $(VENV)/.detic_memory_setup
 PYTEST_ARGS ?=
+# the tests not marked slow run in TEST_WORKERS pytest-xdist processes of one torch thread each (tests/conftest.py);
+# the slow ones (trainings, the ROS 2 node, fresh processes, timing-sensitive runs) one at a time after them.
+TEST_WORKERS ?= 2
 
 .PHONY: install lock test test-fast lint demo clean
 
@@ -33,11 +36,11 @@ lock:
 	$(PY) tools/lock_requirements.py --output requirements-lock.txt --ros-output requirements-ros2-lock.txt
 	@touch $(STAMP)
 
-test: install
-	$(PY) -m pytest -q tests $(PYTEST_ARGS)
+test: test-fast
+	$(PY) -m pytest -q tests -m slow $(PYTEST_ARGS)
 
 test-fast: install
-	$(PY) -m pytest -q tests -m "not slow" $(PYTEST_ARGS)
+	$(PY) -m pytest -q tests -m "not slow" -n $(TEST_WORKERS) $(PYTEST_ARGS)
 
 # ruff (pyflakes and import order, ruff.toml) over the packages, tools and tests.
 lint: install
