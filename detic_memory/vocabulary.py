@@ -156,14 +156,16 @@ def _clip_package():
 
 def _clip_model(path: str, device):
     """CLIP loaded from ``path`` by the ``clip`` package's own loader (a JIT archive or a state dict), kept for the
-    process."""
+    process. The loader builds the model before it copies the weights in, drawing its initial values: it draws from
+    a fork of torch's random state, so that loading CLIP (or finding it loaded) leaves the caller's draws as they
+    were: a run that encodes its vocabulary draws its untrained detector as one that reads them from the cache."""
     stat = os.stat(path)
     key = (os.path.realpath(path), stat.st_size, stat.st_mtime_ns, str(device))
     if key not in _ENCODERS:
         clip = _clip_package()
         try:
-            with warnings.catch_warnings():  # torch.jit.load's deprecation, tried first on every file
-                warnings.simplefilter("ignore", FutureWarning)
+            with warnings.catch_warnings(), torch.random.fork_rng(devices=[]):
+                warnings.simplefilter("ignore", FutureWarning)  # torch.jit.load's deprecation, tried first on every file
                 model, _ = clip.load(path, device=device, jit=False)
         except Exception as e:  # the loader raises many types for a file that is not CLIP
             raise ValueError(f"{path}: cannot be loaded as CLIP weights ({type(e).__name__}: {e})") from e

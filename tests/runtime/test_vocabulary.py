@@ -300,3 +300,14 @@ def test_a_vocabulary_that_names_every_class_of_the_ground_truth_is_scored_on_it
     assert len(summary["vocabulary"]["names"]) == 20 and "ap50" in summary and "ground_truth" not in summary
     assert load_json(os.path.join(out, "recall.json"))["classes"] == list(load_json(
         os.path.join(walk, "annotations.json"))["categories"][k]["name"] for k in range(15))
+
+
+def test_loading_clip_leaves_torchs_random_draws_as_they_were(tiny_clip):
+    """The loader builds CLIP (drawing initial values) before it copies the weights in: from a fork of the random
+    state, so a run that loads CLIP draws its untrained detector as a run that finds the embeddings cached does."""
+    vocab._ENCODERS.clear()
+    torch.manual_seed(3)
+    expected = torch.rand(4)
+    torch.manual_seed(3)
+    vocab._clip_model(tiny_clip, "cpu")
+    assert torch.equal(torch.rand(4), expected)
