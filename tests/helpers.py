@@ -17,11 +17,13 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SYNTHETIC_BASE = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic.yaml")
 SYNTHETIC_IMPLICIT_OBJECT = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
 
+# A narrower FPN and box head for the tests' trainings (64 channels, 64-wide fully connected layers): 12.3 M
+# parameters instead of the synthetic R18's 18.1 M, so each checkpoint they write is a third smaller (148 MB, with
+# the optimiser's state).
+NARROW = ["MODEL.FPN.OUT_CHANNELS", "64", "MODEL.ROI_BOX_HEAD.FC_DIM", "64"]
+
 # Trainings of a few iterations on 64 x 48 frames: checkpoint at iteration 1, evaluate at 1 and after the last.
-# A narrower FPN and box head (64 channels, 64-wide fully connected layers): 12.3 M parameters instead of 18.1 M,
-# so each checkpoint the trainings write is a third smaller.
-TINY = [
-    "MODEL.FPN.OUT_CHANNELS", "64", "MODEL.ROI_BOX_HEAD.FC_DIM", "64",
+TINY = NARROW + [
     "INPUT.MIN_SIZE_TRAIN", "(48,)", "INPUT.MAX_SIZE_TRAIN", "64", "INPUT.MIN_SIZE_TEST", "48",
     "INPUT.MAX_SIZE_TEST", "64", "DATALOADER.FRAMES_PER_EPISODE", "2", "SOLVER.WARMUP_ITERS", "1",
     "SOLVER.STEPS", "()", "SOLVER.MAX_ITER", "3", "SOLVER.CHECKPOINT_PERIOD", "2", "TEST.EVAL_PERIOD", "2",

@@ -21,7 +21,7 @@ from embodied_bench.experiments.spec import BenchmarkSpec
 KEEP_ALL = ["MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0", "MODEL.CENTERNET.INFERENCE_TH", "0.0",
             "MODEL.MEMORY.SCORE_THRESH", "0.0"]
 
-from helpers import REPO
+from helpers import NARROW, REPO
 
 BASE = "configs/synthetic/Detic-C2_R18_Synthetic.yaml"
 MEMORY = "configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml"
@@ -34,12 +34,12 @@ def tiny_experiment(**changes):
         "splits": {"train": {"style": "train", "scenes": 1, "episodes": 2, "frames": 2, "seed": 1},
                    "test": {"style": "test", "scenes": 1, "episodes": 2, "frames": 2, "seed": 2}},
         "base": {"config": BASE, "split": "train", "iterations": 2, "seed": 0,
-                 "opts": ["DATALOADER.FRAMES_PER_EPISODE", "2"]},
+                 "opts": ["DATALOADER.FRAMES_PER_EPISODE", "2", *NARROW]},
         "finetune": {"split": "train", "iterations": 1, "base_lr": 0.0001},
         "seeds": [0, 1],
-        "arms": [{"model": "control", "config": BASE, "opts": ["DATALOADER.FRAMES_PER_EPISODE", "2"]},
+        "arms": [{"model": "control", "config": BASE, "opts": ["DATALOADER.FRAMES_PER_EPISODE", "2", *NARROW]},
                  {"model": "implicit_object", "config": MEMORY, "precompute": True,
-                  "opts": ["DATALOADER.FRAMES_PER_EPISODE", "2"]}],
+                  "opts": ["DATALOADER.FRAMES_PER_EPISODE", "2", *NARROW]}],
         "evaluations": [{"splits": ["test"], "protocol": "scene"},
                         {"splits": ["test"], "protocol": "episode", "models": ["implicit_object"]}],
     }
@@ -257,7 +257,7 @@ def test_tiny_experiment_end_to_end_and_cached(tmp_path):
     assert again.run()["rows"] == more_results["rows"] and again.ran == []
 
     # another base (here with a linear classifier), trained once under base_<name>/, and an arm fine-tuned from it
-    linear = ["MODEL.ROI_HEADS.NAME", "CustomCascadeROIHeads", "DATALOADER.FRAMES_PER_EPISODE", "2"]
+    linear = ["MODEL.ROI_HEADS.NAME", "CustomCascadeROIHeads", "DATALOADER.FRAMES_PER_EPISODE", "2", *NARROW]
     other = load_experiment(write_yaml(tmp_path, {
         "extends": "tiny", "bases": {"linear": {"opts": linear}},
         "arms": [{"model": "control_linear", "config": BASE, "opts": linear, "base": "linear"}],
@@ -275,8 +275,8 @@ def test_tiny_experiment_end_to_end_and_cached(tmp_path):
 
     # a base trained on from the base's final weights (start: base), for its own iterations and steps
     more_iterations = load_experiment(write_yaml(tmp_path, {
-        "extends": "tiny", "bases": {"longer": {"start": "base", "iterations": 2, "steps": [1]}},
-        "arms": [{"model": "control_longer", "config": BASE, "base": "longer"}],
+        "extends": "tiny", "bases": {"longer": {"start": "base", "iterations": 2, "steps": [1], "opts": NARROW}},
+        "arms": [{"model": "control_longer", "config": BASE, "base": "longer", "opts": NARROW}],
         "evaluations": [{"splits": ["test"], "models": ["control_longer"]}]}, "tiny_longer.yaml"))
     longer = ExperimentRunner(more_iterations, **kwargs)
     longer.run()
@@ -589,7 +589,7 @@ def test_an_interrupted_stage_resumes_to_the_weights_of_one_never_stopped(tmp_pa
     from embodied_bench.diagnostics import BenchmarkTrainer
 
     spec = load_experiment(write_yaml(tmp_path, tiny_experiment(base={
-        "config": BASE, "split": "train", "iterations": 5, "seed": 0, "opts": ["DATALOADER.FRAMES_PER_EPISODE", "2"]})))
+        "config": BASE, "split": "train", "iterations": 5, "seed": 0, "opts": ["DATALOADER.FRAMES_PER_EPISODE", "2", *NARROW]})))
     said = []
     kwargs = dict(datasets_root=str(tmp_path / "datasets"), progress=False, say=said.append, resume_every=2)
     straight = ExperimentRunner(spec, output_root=str(tmp_path / "straight"), **kwargs).base()
@@ -628,9 +628,10 @@ def test_a_cross_fitted_memory_writes_each_fold_with_the_base_that_never_saw_it(
     two_scenes = {"train": {"style": "train", "scenes": 2, "episodes": 2, "frames": 2, "seed": 1},
                   "test": {"style": "test", "scenes": 1, "episodes": 2, "frames": 2, "seed": 2}}
     arm = {"model": "implicit_object_cross_fitted", "config": MEMORY, "precompute": True,
-           "opts": ["DATALOADER.FRAMES_PER_EPISODE", "2"] + KEEP_ALL, "cross_fit": ["fold0", "fold1"]}
+           "opts": ["DATALOADER.FRAMES_PER_EPISODE", "2", *NARROW] + KEEP_ALL, "cross_fit": ["fold0", "fold1"]}
     spec = load_experiment(write_yaml(tmp_path, tiny_experiment(
-        splits=two_scenes, bases={"fold0": {"hold_out": [0, 2]}, "fold1": {"hold_out": [1, 2]}},
+        splits=two_scenes, bases={"fold0": {"hold_out": [0, 2], "opts": NARROW},
+                                       "fold1": {"hold_out": [1, 2], "opts": NARROW}},
         arms=tiny_experiment()["arms"] + [arm],
         evaluations=[{"splits": ["test"], "models": ["implicit_object_cross_fitted"]}])))
     assert spec.bases["fold1"].hold_out == (1, 2) and spec.arm("implicit_object_cross_fitted").cross_fit == (
@@ -660,7 +661,7 @@ def test_a_cross_fitted_memory_writes_each_fold_with_the_base_that_never_saw_it(
     from embodied_bench.diagnostics import BenchmarkTrainer, load_config, precompute_benchmark_memory
 
     def walk(weights, fold, path):
-        cfg = load_config(MEMORY, ["DATALOADER.FRAMES_PER_EPISODE", "2", "INPUT.MIN_SIZE_TEST", "48",
+        cfg = load_config(MEMORY, ["DATALOADER.FRAMES_PER_EPISODE", "2", *NARROW, "INPUT.MIN_SIZE_TEST", "48",
                                    "INPUT.MAX_SIZE_TEST", "64", "MODEL.WEIGHTS", weights,
                                    "MODEL.MEMORY.PRECOMPUTED_PATH", "", "MODEL.DEVICE", "cpu"] + KEEP_ALL)
         model = BenchmarkTrainer.build_model(cfg)

@@ -8,11 +8,11 @@ import yaml
 from embodied_bench.experiments import load_experiment, run_experiment
 from embodied_bench.experiments.reproduce import compare_state_dicts
 
-from helpers import load_tool
+from helpers import NARROW, load_tool
 
 BASE = "configs/synthetic/Detic-C2_R18_Synthetic.yaml"
 MEMORY = "configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml"
-SHORT = ["DATALOADER.FRAMES_PER_EPISODE", "2"]
+SHORT = ["DATALOADER.FRAMES_PER_EPISODE", "2", *NARROW]
 
 
 def test_compare_state_dicts_names_what_differs():
