@@ -6,7 +6,7 @@ import sys
 
 def main(argv=None) -> int:
     import rclpy
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from .node import DeticMemoryNode
 
@@ -17,7 +17,9 @@ def main(argv=None) -> int:
         print(f"detic_memory: {error}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    executor = MultiThreadedExecutor(num_threads=2)
+    # One thread is enough (the callbacks only store messages; the model runs in the node's worker), and rclpy's
+    # MultiThreadedExecutor delays callbacks by up to seconds (ros2/rclpy#1452: it re-queues tasks not started yet)
+    executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
         executor.spin()

@@ -22,13 +22,14 @@ detections, with ``publish_overlay``), ``~/query_result`` (``std_msgs/String``, 
 """
 from __future__ import annotations
 
+import collections
 import json
 import os
 import statistics
 import threading
 import time
 from types import SimpleNamespace
-from typing import Dict, List, Optional
+from typing import Deque, Dict, List, Optional
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -143,14 +144,18 @@ class DeticMemoryNode(Node):
                                f"{p['drop_policy']}")
         opts = list(p["opts"]) + (["MODEL.WEIGHTS", p["weights"]] if p["weights"] else [])
         self.cfg = load_config(p["config_file"], opts)
-        self.vocabulary = self._vocabulary(p["vocabulary"]) if p["vocabulary"] else None
-        self.predictor = EmbodiedPredictor(self.cfg) if memory_enabled(self.cfg) else BasePredictor(self.cfg)
-        if self.vocabulary is not None:
-            self.predictor.set_vocabulary(self.vocabulary)
-        self.has_memory = isinstance(self.predictor, EmbodiedPredictor)
-        if self.has_memory and p["memory_path"] and os.path.isfile(p["memory_path"]):
-            loaded = self.predictor.load_memory(p["memory_path"])
-            self.get_logger().info(f"memory of {loaded} loaded from {p['memory_path']}")
+        # every torch computation of the node (the model built, run, saved; the vocabulary encoded) happens in the
+        # worker thread: torch's CPU threads form one OpenMP team per calling thread, and a second team (the
+        # model built here, run there) made each frame about 40 % slower on 2 cores
+        self._ready, self._initialised = threading.Event(), threading.Event()  # built; __init__ done
+        self._build_error: Optional[BaseException] = None
+        self._stop = threading.Event()
+        self._worker = threading.Thread(target=self._work, name="detic_memory worker", daemon=True)
+        self._worker.start()
+        self._ready.wait()
+        if self._build_error is not None:
+            self._worker.join()
+            raise self._build_error
         self.names = class_names(self.predictor)
         self.cameras = list(p["cameras"]) or [""]
         self._lock = threading.Lock()  # the assemblers, between the callbacks and the worker
@@ -183,22 +188,23 @@ class DeticMemoryNode(Node):
         self.pub_overlay = self.create_publisher(Image, "~/overlay", 10)
         self.pub_query = self.create_publisher(String, "~/query_result", 10)
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        # the services wait for the worker: a group of their own, so that a multi-threaded executor runs the
-        # callbacks that store messages meanwhile
+        # the services wait for the worker (at most the frame in progress and the save): under the single-threaded
+        # executor of python -m detic_memory.ros2 the inputs queue meanwhile, in DDS; a group of their own, so that a
+        # multi-threaded executor a user spins the node in runs the callbacks that store messages meanwhile
         services = MutuallyExclusiveCallbackGroup()
         self.create_service(Trigger, "~/save_memory", self._on_save, callback_group=services)
         self.create_service(Trigger, "~/reset", self._on_reset, callback_group=services)
         self.create_subscription(String, "~/query", self._on_query, 10)
         self.add_on_set_parameters_callback(self._on_parameters)
         self.processed = 0
-        self.latencies: List[float] = []  # seconds from a frame's stamp to its detections published (last 1000)
+        self.latencies: Deque[float] = collections.deque(maxlen=1000)  # a frame's stamp to its detections published
+        self.model_seconds: Deque[float] = collections.deque(maxlen=1000)  # the predictor's call, a frame
         self._requests: List = []  # work for the worker: ("vocabulary", names), ("query", text), ("save"/"reset")
         self._highlight: List[int] = []
         self._last_map = 0.0
         self._last_diagnostics = 0.0
-        self._stop = threading.Event()
-        self._worker = threading.Thread(target=self._work, name="detic_memory worker", daemon=True)
-        self._worker.start()
+        self._saved_at_stop: Optional[str] = None
+        self._initialised.set()
 
     # ------------------------------------------------------------------------------------------------ parameters
     def _param(self, name):
@@ -322,7 +328,27 @@ class DeticMemoryNode(Node):
         return response
 
     # ------------------------------------------------------------------------------------------------ worker
+    def _build(self) -> None:
+        """The detector (and the vocabulary, the memory of an earlier visit): in the worker thread."""
+        p = self._params
+        self.vocabulary = self._vocabulary(p["vocabulary"]) if p["vocabulary"] else None
+        self.predictor = EmbodiedPredictor(self.cfg) if memory_enabled(self.cfg) else BasePredictor(self.cfg)
+        if self.vocabulary is not None:
+            self.predictor.set_vocabulary(self.vocabulary)
+        self.has_memory = isinstance(self.predictor, EmbodiedPredictor)
+        if self.has_memory and p["memory_path"] and os.path.isfile(p["memory_path"]):
+            loaded = self.predictor.load_memory(p["memory_path"])
+            self.get_logger().info(f"memory of {loaded} loaded from {p['memory_path']}")
+
     def _work(self) -> None:
+        try:
+            self._build()
+        except BaseException as error:  # raised again by __init__, in the thread that made the node
+            self._build_error = error
+            return
+        finally:
+            self._ready.set()
+        self._initialised.wait()
         while not self._stop.is_set():
             self._wake.wait(0.05)
             self._wake.clear()
@@ -345,6 +371,7 @@ class DeticMemoryNode(Node):
                     self.publish_diagnostics()
             except Exception as error:  # the node keeps running: the error is logged, the frame lost
                 self.get_logger().error(f"worker: {type(error).__name__}: {error}")
+        self._saved_at_stop = self.save_memory()  # in this thread too
 
     def _stream_of(self, camera: str) -> str:
         sid = self._params["stream_id"]
@@ -364,7 +391,9 @@ class DeticMemoryNode(Node):
         n = int(self._params["frames_per_episode"])
         calls = [dict(rgb=f.rgb, depth=f.depth, intrinsics=f.intrinsics, pose=f.pose, stream_id=self._stream_of(f.camera),
                       episode_id=f.index // n) for f in frames]
+        start = time.perf_counter()
         outputs = [self.predictor(**calls[0])] if len(calls) == 1 else self.predictor.batch(calls)
+        self.model_seconds.append((time.perf_counter() - start) / len(calls))
         for frame, instances in zip(frames, outputs):
             instances = instances.to("cpu")
             _, _, _, records = detection_records(instances, {})
@@ -374,7 +403,6 @@ class DeticMemoryNode(Node):
                 self.pub_detections_2d.publish(detection_2d_array(records, self.names, header, self.vision_msgs))
             self.processed += 1
             self.latencies.append(time.time() - frame.stamp / 1e9)
-            self.latencies = self.latencies[-1000:]
             if self._params["publish_overlay"]:
                 picture = draw_instances(frame.rgb, instances, self.names, min_score=self._min_score())
                 self.pub_overlay.publish(image_message(picture, header))
@@ -459,6 +487,7 @@ class DeticMemoryNode(Node):
         if self.latencies:
             values["latency_p50_ms"] = round(1e3 * statistics.median(self.latencies), 1)
             values["latency_p95_ms"] = round(1e3 * float(np.percentile(self.latencies, 95)), 1)
+            values["model_p50_ms"] = round(1e3 * statistics.median(self.model_seconds), 1)
         if self.has_memory:
             values["memory_cells"] = sum(self.predictor.memory_store.get(s).num_cells
                                          for s in self.predictor.memory_store.stream_ids)
@@ -496,6 +525,6 @@ class DeticMemoryNode(Node):
         self._stop.set()
         self._wake.set()
         self._worker.join(timeout=60.0)
-        saved = self.save_memory()
+        saved = self._saved_at_stop if not self._worker.is_alive() else self.save_memory()
         if saved:
             self.get_logger().info(f"memory saved to {saved}")

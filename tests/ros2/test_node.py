@@ -17,7 +17,7 @@ import torch
 
 rclpy = pytest.importorskip("rclpy", reason="ROS 2's Python client: make install installs it (requirements-ros2.txt)")
 
-from rclpy.executors import MultiThreadedExecutor  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
@@ -53,7 +53,7 @@ class Running:
                                           lambda m: self.detections.append(json.loads(m.data)), 100)
         self.listener.create_subscription(String, "/detic_memory/query_result",
                                           lambda m: self.answers.append(json.loads(m.data)), 10)
-        self.executor = MultiThreadedExecutor(num_threads=3, context=context)
+        self.executor = SingleThreadedExecutor(context=context)  # as python -m detic_memory.ros2 spins
         for n in (self.node, self.player, self.listener):
             self.executor.add_node(n)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
