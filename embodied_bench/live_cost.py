@@ -1,0 +1,197 @@
+"""What the live ROS 2 node costs over :class:`~detic_memory.EmbodiedPredictor` called directly
+(``tools/benchmark_live.py``).
+
+The same synthetic frames go through both, at each image size, each run in a fresh process of its own (as a robot
+runs the node: nothing else in the process has used torch): called directly, one after another (the time of each
+call), and through the node (one camera, ``drop_policy never``, the default ``map_period``, spun as
+``python -m detic_memory.ros2`` spins it) with a publisher node in the same process: each frame's colour, depth,
+CameraInfo and pose published over DDS on the loopback, stamped with the wall clock when published, the next one
+once the node has published the detections of the last. The node's latency of a frame is its own: from the stamp to
+its detections published (what ``/diagnostics`` reports); the overhead is the node's median latency over the direct
+call's median time. Both use the same random weights and start from an empty memory. The arms alternate,
+``--repeats`` times; the median and range over the repeats are printed and written as JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import os
+import random
+import statistics
+import tempfile
+import threading
+import time
+
+import numpy as np
+import torch
+
+from detic_memory.io import atomic_write_json
+
+from .provenance import git_commit
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
+OPTS = ["MODEL.DEVICE", "cpu", "MODEL.WEIGHTS", "", "MODEL.MEMORY.PROJ_INIT", "xavier"]
+SIZES = ((160, 120), (640, 480))
+
+
+def make_frames(size, count, seed=0):
+    """``count`` frames of one synthetic walk at ``size`` (W, H): (rgb, depth, intrinsics, pose) each."""
+    from detic_memory.data.streams import open_stream
+    from embodied_bench.synthetic.generate import generate_split
+
+    with tempfile.TemporaryDirectory() as folder:
+        generate_split(folder, "test", 1, 1, count, tuple(size), seed=seed, progress=False)
+        stream = open_stream(os.path.join(folder, "annotations.json"))
+        return [(*frame.load(), frame.intrinsics, frame.pose) for frame in stream.frames]
+
+
+def size_opts(size):
+    w, h = size
+    return ["INPUT.MIN_SIZE_TEST", str(min(w, h)), "INPUT.MAX_SIZE_TEST", str(max(w, h))]
+
+
+def direct_times(frames, size):
+    """Seconds of each EmbodiedPredictor call on the frames, in order, from an empty memory."""
+    from detic_memory import EmbodiedPredictor
+    from detic_memory.config import load_config
+
+    torch.manual_seed(0)
+    predictor = EmbodiedPredictor(load_config(CONFIG, OPTS + size_opts(size)))
+    times = []
+    for rgb, depth, K, pose in frames:
+        start = time.perf_counter()
+        predictor(rgb, depth, K, pose, stream_id="bench", episode_id=0)
+        times.append(time.perf_counter() - start)
+    return times
+
+
+def node_latencies(frames, size, map_period=1.0):
+    """The node's latency of each frame (its stamp to its detections published) and its predictor call's seconds,
+    each frame published once the last one's detections are out."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from scipy.spatial.transform import Rotation
+    from sensor_msgs.msg import CameraInfo, Image
+    from std_msgs.msg import Header
+
+    from detic_memory.ros2.messages import time_of
+    from detic_memory.ros2.node import DeticMemoryNode
+
+    os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(10, 200)))
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    torch.manual_seed(0)
+    params = {"config_file": CONFIG, "opts": OPTS + size_opts(size), "stream_id": "bench", "drop_policy": "never",
+              "pose_type": "pose", "input_qos": "DEFAULT", "queue_size": 100, "map_period": float(map_period)}
+    node = DeticMemoryNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    publisher = rclpy.create_node("bench_camera", context=context)
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    pubs = {name: publisher.create_publisher(cls, name, qos) for name, cls in
+            (("color/image", Image), ("depth/image", Image), ("color/camera_info", CameraInfo), ("pose", PoseStamped))}
+    executor = SingleThreadedExecutor(context=context)  # as python -m detic_memory.ros2 spins
+    executor.add_node(node)
+    executor.add_node(publisher)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    try:
+        end = time.monotonic() + 10
+        while time.monotonic() < end and not all(p.get_subscription_count() for p in pubs.values()):
+            time.sleep(0.02)
+        latencies = []
+        for k, (rgb, depth, K, pose) in enumerate(frames):
+            h, w = depth.shape
+            header = Header(stamp=time_of(time.time_ns()), frame_id="camera")
+            info = CameraInfo(header=header, width=w, height=h, k=[float(v) for v in np.asarray(K).reshape(-1)])
+            msg = PoseStamped(header=Header(stamp=header.stamp, frame_id="map"))
+            msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in pose[:3, 3])
+            q = Rotation.from_matrix(pose[:3, :3]).as_quat()
+            o = msg.pose.orientation
+            o.x, o.y, o.z, o.w = (float(v) for v in q)
+            pubs["color/camera_info"].publish(info)
+            pubs["pose"].publish(msg)
+            pubs["depth/image"].publish(Image(header=header, height=h, width=w, encoding="32FC1", step=4 * w,
+                                              data=np.ascontiguousarray(depth, np.float32).tobytes()))
+            pubs["color/image"].publish(Image(header=header, height=h, width=w, encoding="rgb8", step=3 * w,
+                                              data=np.ascontiguousarray(rgb).tobytes()))
+            end = time.monotonic() + 60
+            while time.monotonic() < end and node.processed <= k:
+                time.sleep(0.005)  # the latency is the node's own count: this wait only paces the frames
+            if node.processed <= k:
+                raise RuntimeError(f"the node did not process frame {k}: {node.counts()}")
+            latencies.append(node.latencies[-1])
+        return latencies, list(node.model_seconds)
+    finally:
+        node.shutdown()
+        executor.shutdown()
+        thread.join(timeout=10)
+        node.destroy_node()
+        publisher.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def run_arm(arm, size, count):
+    """One arm's seconds a frame after 2 warm-up frames, in this process: the direct calls', or the node's latencies
+    and its predictor calls'."""
+    frames = make_frames(size, count)
+    if arm == "direct":
+        return direct_times(frames, size)[2:]
+    latencies, calls = node_latencies(frames, size)
+    return latencies[2:], calls[2:]
+
+
+def in_fresh_process(arm, size, count):
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(run_arm, arm, size, count).result()
+
+
+def summary(values):
+    return {"median": statistics.median(values), "min": min(values), "max": max(values)}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.strip().split("\n")[0])
+    ap.add_argument("--frames", type=int, default=30, help="frames a run (the first 2 of each are a warm-up)")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--sizes", default=",".join(f"{w}x{h}" for w, h in SIZES), help="W x H, comma-separated")
+    ap.add_argument("--output", default=os.path.join(REPO, "docs", "results", "live_node.json"))
+    args = ap.parse_args(argv)
+    sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes.split(",")]
+    results = {"commit": git_commit(), "threads": torch.get_num_threads(),
+               "cpu_capability": torch.backends.cpu.get_cpu_capability(), "frames": args.frames,
+               "repeats": args.repeats, "sizes": {}}
+    for size in sizes:
+        runs = []
+        for repeat in range(args.repeats):
+            direct = in_fresh_process("direct", size, args.frames)
+            live, calls = in_fresh_process("node", size, args.frames)
+            d, n = statistics.median(direct), statistics.median(live)
+            own = statistics.median([a - b for a, b in zip(live, calls)])  # the node's own work, frame by frame
+            runs.append({"direct_ms": 1e3 * d, "node_p50_ms": 1e3 * n,
+                         "node_p95_ms": 1e3 * float(np.percentile(live, 95)), "overhead": n / d - 1,
+                         "node_model_ms": 1e3 * statistics.median(calls), "node_own_ms": 1e3 * own,
+                         "node_own_share": own / statistics.median(calls), "node_fps": 1 / statistics.mean(live)})
+            print(f"[live] {size[0]}x{size[1]} run {repeat + 1}: direct {1e3 * d:.1f} ms, node p50 {1e3 * n:.1f} ms "
+                  f"(overhead {100 * (n / d - 1):+.1f} %), of which the model {1e3 * statistics.median(calls):.1f} "
+                  f"ms and the node's own work {1e3 * own:.1f} ms", flush=True)
+        results["sizes"][f"{size[0]}x{size[1]}"] = {key: summary([r[key] for r in runs]) for key in runs[0]}
+    for name, row in results["sizes"].items():
+        o = row["overhead"]
+        print(f"[live] {name}: direct {row['direct_ms']['median']:.1f} ms, node p50 {row['node_p50_ms']['median']:.1f} "
+              f"ms, p95 {row['node_p95_ms']['median']:.1f} ms, {row['node_fps']['median']:.1f} frames/s; overhead "
+              f"{100 * o['median']:+.1f} % (range {100 * o['min']:+.1f} to {100 * o['max']:+.1f} %); the node's own work "
+              f"{row['node_own_ms']['median']:.1f} ms a frame, {100 * row['node_own_share']['median']:.1f} % of its "
+              f"model call (range {100 * row['node_own_share']['min']:.1f} to {100 * row['node_own_share']['max']:.1f} %)")
+    atomic_write_json(args.output, results)
+    print(f"[live] wrote {args.output}")
+    return results
+
+
+if __name__ == "__main__":
+    main()
