@@ -9,6 +9,8 @@ from helpers import REPO
 CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
 OPTS = ["MODEL.DEVICE", "cpu", "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.05", "MODEL.MEMORY.SCORE_THRESH", "0.05",
         "MODEL.MEMORY.PROJ_INIT", "xavier"]
+# the recording's topics the node subscribes to (its /odom and /tf have no subscriber: the player need not wait)
+PLAYED = ["/camera/color/image_raw", "/camera/aligned_depth_to_color/image_raw", "/camera/color/camera_info", "/pose"]
 REMAP = ["--ros-args", "-r", "color/image:=/camera/color/image_raw",
          "-r", "depth/image:=/camera/aligned_depth_to_color/image_raw",
          "-r", "color/camera_info:=/camera/color/camera_info", "-r", "pose:=/pose"]

@@ -31,7 +31,7 @@ from detic_memory.maps.memory_maps import memory_semantic_map  # noqa: E402
 from detic_memory.runtime.stream_runner import run_stream  # noqa: E402
 
 from helpers import REPO  # noqa: E402
-from node_setup import CONFIG, OPTS, REMAP, base_params  # noqa: E402
+from node_setup import CONFIG, OPTS, PLAYED, REMAP, base_params  # noqa: E402
 
 pytestmark = pytest.mark.slow  # DDS discovery and a detector per test
 
@@ -64,7 +64,7 @@ class Running:
         from detic_memory.ros2.player import play_bag
 
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE) if reliable else None
-        return play_bag(self.player, bag, rate=rate, qos=qos)
+        return play_bag(self.player, bag, rate=rate, qos=qos, topics=PLAYED)
 
     def wait_for(self, condition, timeout=60.0):
         end = time.monotonic() + timeout

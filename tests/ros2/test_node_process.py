@@ -22,7 +22,7 @@ from std_msgs.msg import String  # noqa: E402
 from detic_memory.ros2.player import play_bag  # noqa: E402
 
 from helpers import REPO  # noqa: E402
-from node_setup import CONFIG, OPTS, REMAP, base_params  # noqa: E402
+from node_setup import CONFIG, OPTS, PLAYED, REMAP, base_params  # noqa: E402
 
 pytestmark = pytest.mark.slow  # a fresh interpreter with torch, Detectron2 and rclpy per test
 
@@ -68,6 +68,7 @@ def test_a_signal_ends_the_node_with_its_memory_saved(recording, ros_env, tmp_pa
             executor.spin_once(timeout_sec=0.1)
         assert node.count_publishers("/detic_memory/detections") == 1, stop(process)
         published = play_bag(node, bag, rate=2.0, qos=QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
+                             topics=PLAYED,
                              wait_for_subscribers=30.0)
         assert published["/camera/color/image_raw"] == 8
         end = time.monotonic() + 120
