@@ -7,6 +7,8 @@ import torch
 
 from detic_memory import EmbodiedPredictor
 from detic_memory.config import load_config
+from detic_memory.data.streams import open_stream
+from detic_memory.runtime.stream_runner import run_stream
 from embodied_bench.synthetic.export_rosbag import export_rosbag
 from embodied_bench.synthetic.generate import generate_split
 
@@ -26,6 +28,19 @@ def recording(tmp_path_factory):
     weights = str(root / "weights.pth")
     torch.save({"model": predictor.model.state_dict()}, weights)
     return bag, weights
+
+
+@pytest.fixture(scope="session")
+def offline_run(recording, tmp_path_factory):
+    """run_stream on the recording with its weights, as tools/run_stream.py runs it: (the stream, the run's folder,
+    with detections.json and memory.pth), the reference the live node is held to."""
+    bag, weights = recording
+    stream = open_stream(bag, pose_topic="/pose", pair_tolerance=0.05)
+    torch.manual_seed(0)
+    offline = EmbodiedPredictor(load_config(CONFIG, ["MODEL.WEIGHTS", weights] + OPTS))
+    folder = str(tmp_path_factory.mktemp("offline"))
+    run_stream(offline, stream, folder, stream_id="walk", video=False, overlays=False, progress=False)
+    return stream, folder
 
 
 @pytest.fixture

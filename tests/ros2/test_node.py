@@ -22,16 +22,12 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
-from detic_memory import EmbodiedPredictor  # noqa: E402
-from detic_memory.config import load_config  # noqa: E402
 from detic_memory.data.format import load_json  # noqa: E402
-from detic_memory.data.streams import open_stream  # noqa: E402
 from detic_memory.maps.files import occupancy_image  # noqa: E402
 from detic_memory.maps.memory_maps import memory_semantic_map  # noqa: E402
-from detic_memory.runtime.stream_runner import run_stream  # noqa: E402
 
 from helpers import REPO  # noqa: E402
-from node_setup import CONFIG, OPTS, PLAYED, REMAP, base_params  # noqa: E402
+from node_setup import PLAYED, REMAP, base_params  # noqa: E402
 
 pytestmark = pytest.mark.slow  # DDS discovery and a detector per test
 
@@ -80,14 +76,10 @@ class Running:
             n.destroy_node()
 
 
-def test_fed_a_recording_in_order_the_node_is_run_stream_on_it(recording, ros_context, tmp_path):
+def test_fed_a_recording_in_order_the_node_is_run_stream_on_it(recording, offline_run, ros_context, tmp_path):
     bag, weights = recording
-    stream = open_stream(bag, pose_topic="/pose", pair_tolerance=0.05)
-    torch.manual_seed(0)
-    offline = EmbodiedPredictor(load_config(CONFIG, ["MODEL.WEIGHTS", weights] + OPTS))
-    run_stream(offline, stream, str(tmp_path / "offline"), stream_id="walk", video=False, overlays=False,
-               progress=False)
-    expected = load_json(str(tmp_path / "offline" / "detections.json"))
+    stream, offline = offline_run
+    expected = load_json(os.path.join(offline, "detections.json"))
     live = Running(ros_context, base_params(weights, memory_path=str(tmp_path / "live.pth")))
     try:
         published = live.play(bag)
@@ -135,7 +127,7 @@ def test_fed_a_recording_in_order_the_node_is_run_stream_on_it(recording, ros_co
         live.close()
     # the memory, tensor for tensor (saved on shutdown)
     saved = torch.load(str(tmp_path / "live.pth"), weights_only=False)
-    reference = torch.load(str(tmp_path / "offline" / "memory.pth"), weights_only=False)
+    reference = torch.load(os.path.join(offline, "memory.pth"), weights_only=False)
     assert saved.keys() == reference.keys()
     flat_a, flat_b = _tensors(saved), _tensors(reference)
     assert flat_a.keys() == flat_b.keys()
@@ -232,18 +224,14 @@ def test_the_parameter_file_names_declared_parameters_only():
         assert isinstance(value, type(default)) or (isinstance(default, float) and isinstance(value, int)), name
 
 
-def test_two_cameras_one_model_each_its_own_memory(recording, ros_context, tmp_path):
+def test_two_cameras_one_model_each_its_own_memory(recording, offline_run, ros_context, tmp_path):
     """Two camera namespaces fed the same recording, stream_per_camera: each camera's memory is run_stream's on the
     recording (its cells exactly, its features to float32 rounding: frames of the two cameras run in one batch, whose
     convolutions sum in another order than a single frame's, EmbodiedPredictor.batch), and each published its frames'
     detections."""
     bag, weights = recording
-    stream = open_stream(bag, pose_topic="/pose", pair_tolerance=0.05)
-    torch.manual_seed(0)
-    offline = EmbodiedPredictor(load_config(CONFIG, ["MODEL.WEIGHTS", weights] + OPTS))
-    run_stream(offline, stream, str(tmp_path / "offline"), stream_id="walk", video=False, overlays=False,
-               progress=False)
-    reference = _tensors(torch.load(str(tmp_path / "offline" / "memory.pth"), weights_only=False)["streams"]["walk"])
+    stream, offline = offline_run
+    reference = _tensors(torch.load(os.path.join(offline, "memory.pth"), weights_only=False)["streams"]["walk"])
     remaps = ["--ros-args"]
     for camera in ("front", "rear"):
         remaps += ["-r", f"{camera}/color/image:=/camera/color/image_raw",
