@@ -78,7 +78,7 @@ def node_latencies(frames, size, map_period=1.0):
     from sensor_msgs.msg import CameraInfo, Image
     from std_msgs.msg import Header
 
-    from detic_memory.ros2.messages import time_of
+    from detic_memory.ros2.messages import image_message, time_of
     from detic_memory.ros2.node import DeticMemoryNode
 
     os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(10, 200)))
@@ -116,8 +116,7 @@ def node_latencies(frames, size, map_period=1.0):
             pubs["pose"].publish(msg)
             pubs["depth/image"].publish(Image(header=header, height=h, width=w, encoding="32FC1", step=4 * w,
                                               data=np.ascontiguousarray(depth, np.float32).tobytes()))
-            pubs["color/image"].publish(Image(header=header, height=h, width=w, encoding="rgb8", step=3 * w,
-                                              data=np.ascontiguousarray(rgb).tobytes()))
+            pubs["color/image"].publish(image_message(rgb, header))
             end = time.monotonic() + 60
             while time.monotonic() < end and node.processed <= k:
                 time.sleep(0.005)  # the latency is the node's own count: this wait only paces the frames

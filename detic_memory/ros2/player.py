@@ -75,7 +75,7 @@ def play_bag(node, path: str, rate: float = 1.0, loop: bool = False, topics: Opt
     while time.monotonic() < end and not all(p.get_subscription_count() for p in publishers.values()):
         time.sleep(0.05)
     published: Dict[str, int] = {}
-    passes, offset, stamps = 0, 0, {}
+    passes, offset, shift, stamps = 0, 0, 0, {}
     while True:
         started, first = time.monotonic(), None
         for topic, bag_time, msg in bag_messages(path, topics):
@@ -95,7 +95,8 @@ def play_bag(node, path: str, rate: float = 1.0, loop: bool = False, topics: Opt
         passes += 1
         if not loop or (times and passes >= times) or (stop is not None and stop()):
             return published
-        offset += loop_shift(stamps)
+        shift = shift or loop_shift(stamps)  # from the first pass's stamps, once
+        offset += shift
 
 
 def loop_shift(stamps: Dict[str, list]) -> int:
