@@ -44,11 +44,16 @@ def offline_run(recording, tmp_path_factory):
 
 
 @pytest.fixture
-def ros_context(monkeypatch):
-    """An rclpy context of its own on a random ROS_DOMAIN_ID, discovery on this host only; shut down after."""
-    rclpy = pytest.importorskip("rclpy")
+def ros_domain(monkeypatch):
+    """A random ROS_DOMAIN_ID with discovery on this host only, for this process and the processes it starts."""
     monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(10, 200)))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+
+@pytest.fixture
+def ros_context(ros_domain):
+    """An rclpy context of its own on that domain; shut down after."""
+    rclpy = pytest.importorskip("rclpy")
     context = rclpy.Context()
     rclpy.init(context=context)
     yield context

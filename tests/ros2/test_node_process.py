@@ -3,7 +3,6 @@ on the command line, SIGINT (Ctrl-C) and SIGTERM (a launch system stopping it) b
 and a mistake in its parameters one line and exit status 2, no traceback."""
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -28,9 +27,8 @@ pytestmark = pytest.mark.slow  # a fresh interpreter with torch, Detectron2 and 
 
 
 @pytest.fixture
-def ros_env(monkeypatch):
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(10, 200)))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+def ros_env(ros_domain):
+    """The node process's environment: the test's ROS 2 domain, one torch thread."""
     return dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=REPO)
 
 
@@ -46,17 +44,15 @@ def stop(process):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_a_signal_ends_the_node_with_its_memory_saved(recording, ros_env, tmp_path, sig):
+def test_a_signal_ends_the_node_with_its_memory_saved(recording, ros_env, ros_context, tmp_path, sig):
     bag, weights = recording
     memory = tmp_path / "home.pth"
     params = base_params(weights, memory_path=str(memory), map_period=10.0)
     params_file = tmp_path / "params.yaml"
     params_file.write_text(yaml.safe_dump({"detic_memory": {"ros__parameters": params}}))
     process = start(params_file, ros_env)
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node("player", context=context)
-    executor = SingleThreadedExecutor(context=context)
+    node = rclpy.create_node("player", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
     detections = []
     node.create_subscription(String, "/detic_memory/detections", lambda m: detections.append(json.loads(m.data)), 100)
@@ -82,7 +78,6 @@ def test_a_signal_ends_the_node_with_its_memory_saved(recording, ros_env, tmp_pa
         stop(process)
         executor.shutdown()
         node.destroy_node()
-        rclpy.try_shutdown(context=context)
     assert process.returncode == 0, err
     assert "Traceback" not in err, err
     saved = torch.load(str(memory), weights_only=False)
