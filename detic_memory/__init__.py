@@ -2,7 +2,7 @@
 
 Importing this package applies the changes it makes to other packages (all in :mod:`detic_memory.compat`: a
 python-only detectron2 made usable, CenterNet2 fixed for current PyTorch, a warning when Detectron2's
-``build_model`` ignores ``MODEL.MEMORY.ENABLED``) and registers the plugin's components in Detectron2's registries:
+``build_model`` ignores ``MODEL.MEMORY.ENABLED``, torch's meshgrid notice to those packages hidden) and registers the plugin's components in Detectron2's registries:
 
 - ``META_ARCH_REGISTRY``: ``EmbodiedDetector`` (``MODEL.MEMORY.BASE_META_ARCHITECTURE`` made embodied);
 - ``BACKBONE_REGISTRY``: ``MemoryBackbone``;
@@ -19,6 +19,7 @@ with warnings.catch_warnings():
     compat.install_detectron2_stand_in()
     compat.install_centernet_fix()
     compat.install_memory_flag_warning()
+    compat.install_meshgrid_notice_filter()
 
     from . import data  # noqa: E402  (registers the mapper and the builtin synthetic splits)
     from .config import add_detic_memory_config  # noqa: E402

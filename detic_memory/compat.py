@@ -51,6 +51,7 @@ import inspect
 import logging
 import sys
 import types
+import warnings
 
 from . import detectron2_stand_in
 from .detectron2_stand_in import MissingCompiledOpError
@@ -241,3 +242,14 @@ def install_memory_flag_warning():
     from detectron2.modeling.meta_arch import GeneralizedRCNN
 
     GeneralizedRCNN.from_config = classmethod(_warn_when_memory_is_ignored(GeneralizedRCNN.from_config.__func__))
+
+
+# torch.meshgrid's notice that its default indexing ("ij") must be named one day: Detectron2's anchor generator,
+# CenterNet2's dense head and Detic's Swin backbone call it with that default, the one they mean, on a model's first
+# frame. The plugin's own calls name it.
+MESHGRID_NOTICE = r"torch\.meshgrid: in an upcoming release, it will be required to pass the indexing argument"
+
+
+def install_meshgrid_notice_filter():
+    """Hide torch's meshgrid notice (:data:`MESHGRID_NOTICE`, that message only), which a user cannot act on."""
+    warnings.filterwarnings("ignore", message=MESHGRID_NOTICE, category=UserWarning)

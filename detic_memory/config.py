@@ -15,8 +15,11 @@ in ``MODEL.MEMORY.BASE_META_ARCHITECTURE``: Detectron2's own ``build_model`` (so
 ``train_net.py``) builds it. ``MODEL.MEMORY.ENABLED True`` is a shorthand of this project's tools and of
 :func:`detic_memory.build_model`: it makes ``MODEL.META_ARCHITECTURE`` itself embodied (:func:`memory_enabled`).
 """
+import difflib
 import logging
-from typing import Callable, Sequence
+import os
+import re
+from typing import Callable, List, Sequence
 
 import torch
 from detectron2.config import CfgNode, get_cfg
@@ -372,14 +375,92 @@ def load_config(config_file: str = "", opts: Sequence[str] = (), freeze: bool = 
 
     A CUDA device on a machine without CUDA falls back to the CPU (with a warning), so every config runs
     anywhere."""
+    if config_file and not os.path.isfile(config_file):
+        raise FileNotFoundError(f"config file {config_file}: no such file (the shipped configs are in configs/, "
+                                "e.g. configs/synthetic/ for CPU-sized models)")
     cfg = new_config(config_file, add_keys)
     if config_file:
-        cfg.merge_from_file(config_file)
-    cfg.merge_from_list(list(opts))
-    if str(cfg.MODEL.DEVICE).startswith("cuda") and not torch.cuda.is_available():
-        logging.getLogger(__name__).warning("MODEL.DEVICE=%s but CUDA is not available: running on cpu",
-                                            cfg.MODEL.DEVICE)
-        cfg.MODEL.DEVICE = "cpu"
+        with _named_key_errors(cfg, f"{config_file}"):
+            cfg.merge_from_file(config_file)
+    opts = list(opts)
+    if len(opts) % 2:
+        raise ConfigError(f"config overrides {opts}: an odd number of words; they come in pairs, KEY VALUE")
+    with _named_key_errors(cfg, "the command line's overrides"):
+        cfg.merge_from_list(opts)
+    use_available_device(cfg)
     if freeze:
         cfg.freeze()
     return cfg
+
+
+class ConfigError(ValueError):
+    """A config file or override names a key the config does not have, or gives a value it cannot take."""
+
+
+def config_keys(cfg, prefix: str = "") -> List[str]:
+    """Every dotted key of ``cfg`` (leaves only)."""
+    keys = []
+    for key, value in cfg.items():
+        if isinstance(value, CfgNode):
+            keys += config_keys(value, prefix + key + ".")
+        else:
+            keys.append(prefix + key)
+    return keys
+
+
+def nearest_keys(cfg, key: str, n: int = 3) -> List[str]:
+    """The keys of ``cfg`` whose spelling is nearest to ``key``'s (its last part weighs most: a typo is usually
+    there), at most ``n``."""
+    keys = config_keys(cfg)
+    by_leaf = {}
+    for k in keys:
+        by_leaf.setdefault(k.rsplit(".", 1)[-1], []).append(k)
+    leaf, parent = key.rsplit(".", 1)[-1], key.rsplit(".", 1)[0] if "." in key else ""
+    found = []
+    for close in difflib.get_close_matches(leaf, list(by_leaf), n=n * 2, cutoff=0.6):
+        # the same section first (MODEL.MEMORY.SCORE_THRES -> MODEL.MEMORY.SCORE_THRESH)
+        found += sorted(by_leaf[close], key=lambda k: (k.rsplit(".", 1)[0] != parent, k))
+    found += difflib.get_close_matches(key, keys, n=n, cutoff=0.6)
+    return list(dict.fromkeys(found))[:n]
+
+
+class _named_key_errors:
+    """yacs's errors for an unknown key (``KeyError`` from a file, ``AssertionError`` from a list) and a bad value as
+    one :class:`ConfigError` naming where the key came from and the nearest keys that exist."""
+
+    def __init__(self, cfg, where: str):
+        self.cfg, self.where = cfg, where
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, error, _traceback):
+        if error is None or not isinstance(error, (KeyError, AssertionError, ValueError, TypeError)):
+            return False
+        message = error.args[0] if error.args and isinstance(error.args[0], str) else str(error)
+        mismatch = re.match(r"Type mismatch \((.+?) vs\. (.+?)\) with values \((.*) vs\. (.*)\) for config key: (\S+)",
+                            message)
+        if mismatch:
+            wanted, _, default, given, key = mismatch.groups()
+            wanted = re.sub(r"<class '(\w+)'>", r"\1", wanted)
+            raise ConfigError(f"{self.where}: {key} {given}: expected a {wanted} (the config has {default})") from error
+        unknown = re.match(r"Non-existent (?:config )?key: (\S+)", message)
+        if unknown:
+            key = unknown.group(1)
+            near = nearest_keys(self.cfg, key)
+            hint = f"; did you mean {' or '.join(near)}?" if near else " (docs/config.md lists every key)"
+            raise ConfigError(f"{self.where}: no config key {key}{hint}") from error
+        raise ConfigError(f"{self.where}: {message}") from error
+
+
+def use_available_device(cfg) -> None:
+    """``MODEL.DEVICE`` a CUDA device on a machine without CUDA: set to ``cpu``, with one warning, so that every
+    config (Detectron2's default device is ``cuda``) runs anywhere. ``cfg`` is changed in place (frozen or not)."""
+    if str(cfg.MODEL.DEVICE).startswith("cuda") and not torch.cuda.is_available():
+        logging.getLogger(__name__).warning("MODEL.DEVICE=%s but CUDA is not available: running on cpu "
+                                            "(set MODEL.DEVICE cpu to say so)", cfg.MODEL.DEVICE)
+        frozen = cfg.is_frozen()
+        cfg.defrost()
+        cfg.MODEL.DEVICE = "cpu"
+        if frozen:
+            cfg.freeze()

@@ -34,7 +34,6 @@ import warnings
 
 # Deprecation notices of torch that detectron2 0.6 / CenterNet2 trigger; the demo's terminal shows results only.
 warnings.filterwarnings("ignore", message=r".*torch\.jit\.script.* is deprecated")
-warnings.filterwarnings("ignore", message=r".*torch\.meshgrid: in an upcoming release")
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402

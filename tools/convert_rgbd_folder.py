@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Make an (unlabelled) embodied dataset JSON from a TUM-style RGB-D folder with a poses file.
+r"""Make an (unlabelled) embodied dataset JSON from a TUM-style RGB-D folder with a poses file.
 
     python tools/convert_rgbd_folder.py path/to/rgbd_dataset_freiburg1_room --output datasets/robot/room.json \
         --intrinsics 517.3 516.5 318.6 255.3 --depth-scale 5000
@@ -38,4 +38,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from detic_memory.cli import run_tool
+
+    sys.exit(run_tool(main))

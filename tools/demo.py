@@ -9,4 +9,6 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from embodied_bench.demo import main  # noqa: E402
 
 if __name__ == "__main__":
-    main()
+    from detic_memory.cli import run_tool
+
+    sys.exit(run_tool(main))

@@ -60,7 +60,7 @@ def encode_clip(texts, weights, cache_dir, device):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--names", help="comma-separated class names")
     source.add_argument("--names-file", help="a .txt file (one name a line) or a .json list of names")
@@ -90,4 +90,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from detic_memory.cli import run_tool
+
+    sys.exit(run_tool(main))

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Export a saved memory as maps for navigation and spatial queries: a ROS map_server occupancy grid (map.pgm +
+r"""Export a saved memory as maps for navigation and spatial queries: a ROS map_server occupancy grid (map.pgm +
 map.yaml), a picture (semantic_map.png), the cells with their class scores (cells.npz), the objects (objects.json)
 and a point cloud of the object cells (objects.ply). See detic_memory/maps/files.py.
 
@@ -64,4 +64,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from detic_memory.cli import run_tool
+
+    sys.exit(run_tool(main))

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Render a synthetic embodied split (procedural indoor scenes, RGB-D frames with poses and annotations).
+r"""Render a synthetic embodied split (procedural indoor scenes, RGB-D frames with poses and annotations).
 
 Example (the folder is the split folder that holds annotations.json; `datasets/synthetic/<split>` is what the
 builtin dataset names `embodied_synthetic_<split>` look for):
@@ -180,4 +180,6 @@ def export_walks(args) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from detic_memory.cli import run_tool
+
+    sys.exit(run_tool(main))

@@ -16,7 +16,6 @@ import sys
 import warnings
 
 warnings.filterwarnings("ignore", message=r".*torch\.jit\.script.* is deprecated")
-warnings.filterwarnings("ignore", message=r".*torch\.meshgrid: in an upcoming release")
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
@@ -37,7 +36,7 @@ def _cell(values):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("experiment", help="configs/experiments/<name>.yaml")
     parser.add_argument("--models", nargs="+", required=True)
     parser.add_argument("--splits", nargs="+", default=["val"])
@@ -95,4 +94,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    from detic_memory.cli import run_tool
+
+    sys.exit(run_tool(main))

@@ -144,7 +144,7 @@ def differences(a, b, where=""):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("mode", choices=("record", "compare"))
     ap.add_argument("path")
     args = ap.parse_args(argv)
@@ -165,4 +165,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from detic_memory.cli import run_tool
+
+    sys.exit(run_tool(main))

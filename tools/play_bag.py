@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Play a ROS 1 / ROS 2 / MCAP recording into ROS 2: its image, CameraInfo and pose topics, with their stamps, at the
+r"""Play a ROS 1 / ROS 2 / MCAP recording into ROS 2: its image, CameraInfo and pose topics, with their stamps, at the
 recording's pace (``--rate``), once or ``--loop``-ed, so that the live node (``python -m detic_memory.ros2``) can be
 tried on a recording without the ROS 2 command line (rosbags reads, rclpy publishes).
 
@@ -47,4 +47,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from detic_memory.cli import run_tool
+
+    sys.exit(run_tool(main))

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Pre-compute the training scenes' memory with the base detector (the paper's training recipe, Section V.A).
+r"""Pre-compute the training scenes' memory with the base detector (the paper's training recipe, Section V.A).
 
     python tools/precompute_memory.py \
         --config-file configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml \
@@ -23,12 +23,14 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+import detic_memory  # noqa: E402,F401  (first: registers the plugin, quiets Detectron2's import)
+
+# isort: split
 from detectron2.checkpoint import DetectionCheckpointer  # noqa: E402
 from detectron2.utils import comm  # noqa: E402
 from detectron2.utils.logger import setup_logger  # noqa: E402
 from torch.multiprocessing.spawn import ProcessException  # noqa: E402
 
-import detic_memory  # noqa: E402,F401  (registers the plugin)
 from detic_memory.config import load_config  # noqa: E402
 from detic_memory.engine import EmbodiedTrainer, launch, precompute_memory  # noqa: E402
 from detic_memory.engine.precompute import shard_path  # noqa: E402
@@ -108,4 +110,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from detic_memory.cli import run_tool
+
+    sys.exit(run_tool(main))

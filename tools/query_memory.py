@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Ask a saved memory where something is: the objects and cells whose embeddings are most similar (cosine) to a
+r"""Ask a saved memory where something is: the objects and cells whose embeddings are most similar (cosine) to a
 text's CLIP embedding or to a class of the vocabulary, with their world positions (metres) and similarities.
 
     # a free text (needs CLIP weights: --clip-weights, or the vocabulary module's default)
@@ -75,4 +75,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from detic_memory.cli import run_tool
+
+    sys.exit(run_tool(main))

@@ -24,7 +24,7 @@ from embodied_bench.experiments.reproduce import reproduce_stage  # noqa: E402
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("stage", help="a finished stage folder: config.yaml, stamp.json, model_final.pth")
     ap.add_argument("--output", default="", help="where the retraining writes (default: a temporary folder)")
     ap.add_argument("--keep", action="store_true", help="keep the temporary folder")
@@ -59,4 +59,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from detic_memory.cli import run_tool
+
+    sys.exit(run_tool(main))

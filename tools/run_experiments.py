@@ -16,7 +16,6 @@ import time
 import warnings
 
 warnings.filterwarnings("ignore", message=r".*torch\.jit\.script.* is deprecated")
-warnings.filterwarnings("ignore", message=r".*torch\.meshgrid: in an upcoming release")
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
@@ -27,7 +26,7 @@ from embodied_bench.experiments import load_experiment, run_experiment, update_r
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("names", nargs="*", help="experiments (configs/experiments/<name>.yaml, or YAML paths)")
     parser.add_argument("--report-only", action="store_true",
                         help="only regenerate docs/results.md and the README's results tables")
@@ -63,4 +62,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from detic_memory.cli import run_tool
+
+    sys.exit(run_tool(main))

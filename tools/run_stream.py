@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Run the embodied detector over a recorded RGB-D stream: a TUM-style RGB-D folder, a dataset in the project's
+r"""Run the embodied detector over a recorded RGB-D stream: a TUM-style RGB-D folder, a dataset in the project's
 format, the paper's HDF5 episodes, or a ROS bag as a robot records it (a ROS 1 .bag, a ROS 2 bag folder with sqlite3
 or MCAP storage, a standalone .mcap), all read directly (see detic_memory/data/streams/, one module a reader).
 
@@ -57,7 +57,7 @@ from detic_memory.config import load_config  # noqa: E402
 from detic_memory.data.streams import BadFrame, BagOptions, load_checked, open_stream  # noqa: E402
 from detic_memory.io import atomic_write_json  # noqa: E402
 from detic_memory.modeling import memory_enabled  # noqa: E402
-from detic_memory.runtime.predictor import BasePredictor, EmbodiedPredictor  # noqa: E402
+from detic_memory.runtime.predictor import BasePredictor, EmbodiedPredictor, check_weights_file  # noqa: E402
 from detic_memory.runtime.stream_runner import ON_BAD_FRAME, RunStopped, read_checkpoint, run_stream  # noqa: E402
 from detic_memory.vocabulary import add_vocabulary_arguments, vocabulary_from_args, vocabulary_requested  # noqa: E402
 
@@ -171,9 +171,7 @@ def _run(p, args, argv, resuming: bool) -> int:
     if args.autosave_every < 0:
         p.error(f"--autosave-every {args.autosave_every}: a number of frames (0: no checkpoints)")
     cfg = load_config(args.config_file, args.opts)
-    if cfg.MODEL.WEIGHTS and "://" not in cfg.MODEL.WEIGHTS and not os.path.isfile(cfg.MODEL.WEIGHTS):
-        raise FileNotFoundError(f"MODEL.WEIGHTS {cfg.MODEL.WEIGHTS}: no such file (train one, e.g. with `make demo`, "
-                                "and pass MODEL.WEIGHTS <its model_final.pth>; MODEL.WEIGHTS '' runs untrained)")
+    check_weights_file(cfg)  # before any output is written
     opened = time.perf_counter()
     stream = open_stream(args.input, intrinsics=args.intrinsics, depth_scale=args.depth_scale,
                          frames_per_episode=args.frames_per_episode, poses_file=args.poses, world_up=args.world_up,
@@ -251,4 +249,6 @@ def _run(p, args, argv, resuming: bool) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from detic_memory.cli import run_tool
+
+    sys.exit(run_tool(main))

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Train and evaluate embodied detectors, Detectron2 style.
+r"""Train and evaluate embodied detectors, Detectron2 style.
 
     # base detector (memory off), then the same detector with implicit object memory:
     python tools/train_net.py --config-file configs/synthetic/Detic-C2_R18_Synthetic.yaml
@@ -26,11 +26,13 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+import detic_memory  # noqa: E402,F401  (first: registers the plugin, quiets Detectron2's import)
+
+# isort: split
 from detectron2.checkpoint import DetectionCheckpointer  # noqa: E402
 from detectron2.engine import default_argument_parser  # noqa: E402
 from detectron2.utils import comm  # noqa: E402
 
-import detic_memory  # noqa: E402,F401  (registers the plugin)
 from detic_memory.engine import EmbodiedTrainer, launch, setup  # noqa: E402
 from detic_memory.engine.resume import resumable  # noqa: E402
 from detic_memory.engine.trainer import train_in_process  # noqa: E402
@@ -59,14 +61,21 @@ def main(args):
 
 def argument_parser():
     parser = default_argument_parser()
+    parser.description = __doc__  # its examples, as written (Detectron2's parser keeps the line breaks)
     parser.add_argument("--resume-every", type=int, default=0, metavar="N",
                         help="save the whole training state every N iterations and go on exactly from the one "
                              "OUTPUT_DIR holds for this config (one process; 0: off)")
     return parser
 
 
-if __name__ == "__main__":
-    args = argument_parser().parse_args()
+def command_line(argv):
+    args = argument_parser().parse_args(argv)
     print("Command Line Args:", args)
     launch(main, args.num_gpus, num_machines=args.num_machines, machine_rank=args.machine_rank,
            dist_url=args.dist_url, args=(args,))
+
+
+if __name__ == "__main__":
+    from detic_memory.cli import run_tool
+
+    sys.exit(run_tool(command_line))

@@ -32,4 +32,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from detic_memory.cli import run_tool
+
+    sys.exit(run_tool(main))

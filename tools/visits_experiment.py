@@ -25,7 +25,7 @@ from embodied_bench.experiments.visits import run_visits  # noqa: E402
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("experiment", help="configs/experiments/<name>.yaml: its fine-tuned arms are the detectors")
     p.add_argument("--control", default="control_1000", help="the arm without memory (the base)")
     p.add_argument("--memory", default="implicit_object_normalized_1000", help="the memory arm")
@@ -52,4 +52,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from detic_memory.cli import run_tool
+
+    sys.exit(run_tool(main))

@@ -29,6 +29,7 @@ __all__ = [
     "intrinsics_problem",
     "pose_problem",
     "valid_depth_mask",
+    "metric_depth",
     "scale_intrinsics",
     "nearest_source_index",
     "intrinsics_from_fov",
@@ -106,6 +107,28 @@ def camera_problem(intrinsics=None, pose=None, depth_size: Optional[Sequence[int
         return "depth", (f"is {tuple(depth_size)[1]} x {tuple(depth_size)[0]} (W x H), the image "
                          f"{tuple(image_size)[1]} x {tuple(image_size)[0]}: depth must be aligned with the image")
     return None
+
+
+def metric_depth(depth, depth_scale: Optional[float] = None, where: str = "depth"):
+    """``depth`` as float32 metres (a NumPy array or a tensor, as given), the one rule wherever depth enters:
+    float depth is metres as it is; integer depth (a RealSense's or a TUM folder's 16-bit units) needs its
+    ``depth_scale``, the units per metre (1000 for millimetres), and is divided by it; without one it is an error
+    naming the dtype and the fix, never silently read as metres. ``where`` names the input in the error."""
+    is_tensor = torch.is_tensor(depth)
+    if not is_tensor:
+        depth = np.asarray(depth)
+    dtype = depth.dtype
+    floating = dtype.is_floating_point if is_tensor else np.issubdtype(dtype, np.floating)
+    if depth_scale is not None:
+        scale = float(depth_scale)
+        if not math.isfinite(scale) or scale <= 0:
+            raise ValueError(f"{where}: depth_scale {depth_scale!r} must be a positive number of units per metre "
+                             "(1000 for millimetres)")
+    elif not floating:
+        raise ValueError(f"{where} is {dtype} (integer units, e.g. a RealSense's millimetres): depth must be float "
+                         "metres; pass depth_scale=1000 (its units per metre), or give depth / 1000.0 as float32")
+    out = depth.to(torch.float32) if is_tensor else depth.astype(np.float32, copy=False)
+    return out if depth_scale is None else out / np.float32(scale)
 
 
 def valid_depth_mask(depth: Tensor, max_depth: Optional[float] = None) -> Tensor:

@@ -46,7 +46,7 @@ from detectron2.modeling.meta_arch import GeneralizedRCNN
 from detectron2.structures import Instances
 
 from ..config import MAMBA_TYPES, NOISE_KEYS, check_memory_config, memory_weight
-from ..geometry import camera_problem, perturb_depth_and_pose
+from ..geometry import camera_problem, metric_depth, perturb_depth_and_pose
 from .mamba_hooks import box_head_output
 from .memory_backbone import MemoryBackbone, MemoryContext, resolve_memory_levels
 from .memory_factory import build_memory
@@ -85,7 +85,7 @@ def check_geometry(index: int, item: dict, persist: str = "scene"):
     if persist == "episode" and "episode_id" not in item:
         raise KeyError(f"{where} has no 'episode_id', which MODEL.MEMORY.PERSIST='episode' needs")
     height, width = item["image"].shape[-2:]
-    depth = torch.as_tensor(item["depth"], dtype=torch.float32)
+    depth = metric_depth(torch.as_tensor(item["depth"]), where=f"{where}: 'depth'")
     if depth.dim() == 3 and depth.shape[0] == 1:
         depth = depth[0]
     intrinsics = torch.as_tensor(item["intrinsics"], dtype=torch.float32)

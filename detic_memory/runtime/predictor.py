@@ -22,6 +22,7 @@ intrinsics rescaled to match), reads and writes the stream's memory, and returns
 input frame's resolution, with ``pred_embeddings``.
 """
 import functools
+import os
 import threading
 from typing import Optional
 
@@ -31,7 +32,9 @@ from detectron2.checkpoint import DetectionCheckpointer
 from detectron2.data import transforms as T
 from detectron2.structures import Boxes, Instances
 
+from ..config import use_available_device
 from ..data.transforms import transform_depth, transform_intrinsics
+from ..geometry import metric_depth
 from ..modeling import build_model, memory_enabled
 from ..modeling.precision import autocast_dtype, inference_autocast
 from ..vocabulary import DETIC_PROMPT, Vocabulary, encode_vocabulary, set_model_vocabulary, vocabulary_from_file
@@ -92,16 +95,52 @@ class _VocabularyMixin:
         return vocabulary
 
 
+def construction_seed(cfg) -> int:
+    """The seed a predictor's model is initialised from: ``SEED``, or 0 where it is negative (Detectron2's default,
+    -1). With ``MODEL.WEIGHTS ""`` the model is this initialisation, the same in every process; with weights, the
+    parameters the checkpoint lacks are (e.g. a base checkpoint's missing W_m)."""
+    return int(cfg.SEED) if int(cfg.SEED) >= 0 else 0
+
+
+def check_weights_file(cfg) -> None:
+    """``MODEL.WEIGHTS`` names a file that exists (or a URL, or nothing): else a ``FileNotFoundError`` that says
+    what to do."""
+    weights = cfg.MODEL.WEIGHTS
+    if weights and "://" not in weights and not os.path.isfile(weights):
+        raise FileNotFoundError(f"MODEL.WEIGHTS {weights}: no such file (`make demo` writes "
+                                f"{DEMO_WEIGHTS}; MODEL.WEIGHTS '' runs an untrained model, initialised from SEED)")
+
+
+# The weights `make demo` trains (embodied_bench/demo.py): a detector with implicit object memory.
+DEMO_WEIGHTS = "output/demo/memory/model_final.pth"
+DEMO_CONFIG = "configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml"
+
+
+def build_predictor_model(cfg, build):
+    """``build(cfg)`` initialised from :func:`construction_seed` (the global random state left as it was), in eval
+    mode, with ``MODEL.WEIGHTS`` loaded."""
+    check_weights_file(cfg)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(construction_seed(cfg))
+        model = build(cfg)
+    model.eval()
+    if cfg.MODEL.WEIGHTS:
+        DetectionCheckpointer(model).load(cfg.MODEL.WEIGHTS)
+    return model
+
+
 class EmbodiedPredictor(_VocabularyMixin):
+    """See the module's docstring. ``cfg``: a config with memory; its ``MODEL.DEVICE`` a CUDA device on a machine
+    without CUDA runs on the CPU (one warning). ``MODEL.WEIGHTS ""``: an untrained model initialised from ``SEED``
+    (:func:`construction_seed`), the same in every process."""
+
     def __init__(self, cfg):
         if not memory_enabled(cfg):
             raise ValueError("EmbodiedPredictor needs memory: MODEL.MEMORY.ENABLED True or MODEL.META_ARCHITECTURE "
                              "EmbodiedDetector")
         self.cfg = cfg.clone()
-        self.model = build_model(self.cfg)
-        self.model.eval()
-        if cfg.MODEL.WEIGHTS:
-            DetectionCheckpointer(self.model).load(cfg.MODEL.WEIGHTS)
+        use_available_device(self.cfg)
+        self.model = build_predictor_model(self.cfg, build_model)
         self.resize = T.ResizeShortestEdge([cfg.INPUT.MIN_SIZE_TEST] * 2, cfg.INPUT.MAX_SIZE_TEST)
         self.input_format = cfg.INPUT.FORMAT
         if self.input_format not in ("RGB", "BGR"):
@@ -171,21 +210,25 @@ class EmbodiedPredictor(_VocabularyMixin):
 
     @_serialised
     @torch.no_grad()
-    def __call__(self, rgb, depth, intrinsics, pose, stream_id="default", episode_id: Optional[int] = 0):
+    def __call__(self, rgb, depth, intrinsics, pose, stream_id="default", episode_id: Optional[int] = 0,
+                 depth_scale: Optional[float] = None):
         """Detect objects in one frame.
 
         Args:
             rgb: H x W x 3 uint8 image in RGB order.
-            depth: H x W depth in metres (invalid: 0, negative, NaN, inf).
+            depth: H x W depth, float metres (invalid: 0, negative, NaN, inf); integer depth (a RealSense's uint16
+                millimetres) only with its ``depth_scale``, else an error.
             intrinsics: 3 x 3 camera matrix for the H x W image.
             pose: 4 x 4 camera-to-world matrix (OpenCV camera axes).
             stream_id: the place being explored; its memory is read and updated.
             episode_id: with ``MODEL.MEMORY.PERSIST episode`` a new id starts from an empty memory.
+            depth_scale: ``depth``'s units per metre (1000: millimetres); depth is divided by it. None: depth is
+                float metres.
 
         Returns:
             ``Instances`` at the input resolution: pred_boxes, scores, pred_classes, pred_embeddings.
         """
-        inputs = self._model_input(rgb, depth, intrinsics, pose, stream_id, episode_id)
+        inputs = self._model_input(rgb, depth, intrinsics, pose, stream_id, episode_id, depth_scale)
         return self._run([inputs])[0]
 
     @_serialised
@@ -194,7 +237,7 @@ class EmbodiedPredictor(_VocabularyMixin):
         """Detect objects in several frames (a fleet's streams, a robot's cameras) in one forward pass of the model.
 
         ``frames``: a list of dicts, each with the arguments of a call by name: ``rgb``, ``depth``, ``intrinsics``,
-        ``pose``, and optionally ``stream_id`` (default ``"default"``) and ``episode_id`` (default 0). Returns one
+        ``pose``, and optionally ``stream_id`` (default ``"default"``), ``episode_id`` (default 0) and ``depth_scale``. Returns one
         ``Instances`` per frame, in order, as a call gives. Every frame is checked before any runs: a frame at fault
         raises the call's error, prefixed with ``frames[i]``, and no memory changes.
 
@@ -229,7 +272,7 @@ class EmbodiedPredictor(_VocabularyMixin):
             item["frame_index"] = self._next_frame_index(item["stream_id"])
         return self._run(inputs)
 
-    _FRAME_KEYS = ("rgb", "depth", "intrinsics", "pose", "stream_id", "episode_id")
+    _FRAME_KEYS = ("rgb", "depth", "intrinsics", "pose", "stream_id", "episode_id", "depth_scale")
 
     def _next_frame_index(self, stream_id) -> int:
         index = self._frame_index.get(stream_id, 0)
@@ -237,10 +280,10 @@ class EmbodiedPredictor(_VocabularyMixin):
         return index
 
     def _model_input(self, rgb, depth, intrinsics, pose, stream_id="default", episode_id: Optional[int] = 0,
-                     count: bool = True) -> dict:
+                     depth_scale: Optional[float] = None, count: bool = True) -> dict:
         """The model's input dict of one frame, checked (``count``: number the frame in its stream now)."""
         rgb = np.asarray(rgb)
-        depth = np.asarray(depth, dtype=np.float32)
+        depth = metric_depth(depth.cpu().numpy() if torch.is_tensor(depth) else depth, depth_scale)
         if rgb.ndim != 3 or rgb.shape[2] != 3:
             raise ValueError(f"rgb must be H x W x 3, got shape {rgb.shape}")
         if depth.shape != rgb.shape[:2]:
@@ -308,7 +351,11 @@ class BasePredictor(_VocabularyMixin):
         if memory_enabled(cfg):
             raise ValueError("BasePredictor runs a detector without memory; use EmbodiedPredictor for this config")
         self.cfg = cfg.clone()
-        self._predictor = DefaultPredictor(self.cfg)
+        use_available_device(self.cfg)
+        check_weights_file(self.cfg)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(construction_seed(self.cfg))
+            self._predictor = DefaultPredictor(self.cfg)
         self.model = self._predictor.model
         self._lock = threading.RLock()
 

@@ -1,6 +1,7 @@
 """The checkpoint of a stream run that autosaves (``run_stream(..., autosave_every=N)``, ``tools/run_stream.py
 --autosave-every N`` / ``--resume OUT``): ``OUT/checkpoint/frames.jsonl``, a journal of each frame's results appended as
 the run goes, and ``OUT/checkpoint/checkpoint.pth``, written last and atomically, naming the journal's length."""
+import hashlib
 import json
 import os
 from typing import Dict, List, Optional
@@ -11,7 +12,7 @@ import torch
 from ..io import atomic_write
 
 __all__ = ["CHECKPOINT_DIR", "CHECKPOINT_FILE", "JOURNAL_FILE", "RunStopped", "RunJournal", "checkpoint_folder",
-           "read_checkpoint", "write_checkpoint", "truth_record", "truth_frame"]
+           "read_checkpoint", "write_checkpoint", "truth_record", "truth_frame", "weights_record", "weights_problem"]
 
 CHECKPOINT_DIR = "checkpoint"
 CHECKPOINT_FILE = "checkpoint.pth"
@@ -107,6 +108,42 @@ def truth_frame(record: Dict) -> Dict:
             "classes": np.array(record["classes"], dtype=np.int64).reshape(-1),
             "gt_boxes": np.array(record["gt_boxes"], dtype=np.float64).reshape(-1, 4),
             "gt_classes": np.array(record["gt_classes"], dtype=np.int64).reshape(-1)}
+
+
+def weights_record(cfg, seed: int) -> Dict:
+    """What the detector of a run is: ``MODEL.WEIGHTS`` (its absolute path and the SHA-256 of its bytes; a URL as
+    given, undigested) and the seed its parameters were initialised from (all of them, with no weights)."""
+    path = cfg.MODEL.WEIGHTS
+    record = {"path": path, "sha256": None, "seed": int(seed)}
+    if path and "://" not in path:
+        record["path"] = os.path.abspath(path)
+        with open(path, "rb") as f:
+            record["sha256"] = hashlib.file_digest(f, "sha256").hexdigest()
+    return record
+
+
+def _describe_weights(record: Dict) -> str:
+    if not record["path"]:
+        return f"no weights (MODEL.WEIGHTS '', initialised from seed {record['seed']})"
+    digest = f", sha256 {record['sha256'][:12]}" if record["sha256"] else ""
+    return f"MODEL.WEIGHTS {record['path']}{digest}"
+
+
+def weights_problem(saved: Dict, current: Dict) -> Optional[str]:
+    """Why a run checkpointed with the detector ``saved`` (:func:`weights_record`) cannot go on with ``current``, or
+    None: the same bytes (wherever the file now is), or with no weights the same seed."""
+    if bool(saved["path"]) != bool(current["path"]):
+        same = False
+    elif not saved["path"]:
+        same = saved["seed"] == current["seed"]
+    elif saved["sha256"] or current["sha256"]:
+        same = saved["sha256"] == current["sha256"]
+    else:
+        same = saved["path"] == current["path"]
+    if same:
+        return None
+    return (f"the run was checkpointed with {_describe_weights(saved)}, and this one has {_describe_weights(current)}: "
+            "its memory would go on with another detector; resume with the run's weights, or start a new run")
 
 
 def write_checkpoint(output: str, data: Dict) -> None:

@@ -29,7 +29,9 @@ Outputs under the output folder:
   detections, COCO image and annotations, and the detections and ground truth the scores at the end need), appended
   as the run goes, and ``checkpoint.pth``, the last save: the memory of every stream with its episode, the
   predictor's frame counters, the states of the model's random generators, the position in the stream, the counts
-  and seconds so far, the video files written, and the journal's length at the save. The journal is on disk before
+  and seconds so far, the video files written, the journal's length at the save, and the detector it ran with
+  (``MODEL.WEIGHTS``' path and SHA-256, or with no weights the seed the model was initialised from): a resumed
+  run with another detector is refused. The journal is on disk before
   the checkpoint naming its length replaces the last one (one atomic rename), so a crash at any point leaves the
   last checkpoint whole; a resumed run cuts the journal to that length, rebuilds the results from it and goes on
   with the next frame, and the memory and outputs it ends with are those of the run never interrupted (bit for bit,
@@ -59,7 +61,7 @@ from ..maps.memory_maps import export_memory_map, has_semantic_map, stream_cell_
 from ..modeling.object_embeddings import text_embeddings
 from ..visualization import add_title, draw_instances, legend_image, semantic_map_image
 from ..vocabulary import Vocabulary, dataset_class_names
-from .predictor import EmbodiedPredictor
+from .predictor import EmbodiedPredictor, construction_seed
 from .run_checkpoint import (
     JOURNAL_FILE,
     RunJournal,
@@ -68,6 +70,8 @@ from .run_checkpoint import (
     read_checkpoint,
     truth_frame,
     truth_record,
+    weights_problem,
+    weights_record,
     write_checkpoint,
 )
 from .video import PANEL_HEIGHT, VideoWriter, fit_picture
@@ -182,6 +186,9 @@ class StreamRun:
         self.run_so_far = {"frames": 0, "seconds": 0.0, "detect_seconds": 0.0, "last_scene": None, "videos": []}
         self.start = 0
         self.resumed = resume is not None
+        # the detector's weights (path and digest) or seed: a resumed run refuses another detector
+        self.weights = weights_record(predictor.cfg, construction_seed(predictor.cfg)) \
+            if autosave_every > 0 or resume is not None else None
         journal_path = os.path.join(self.folder, JOURNAL_FILE)
         if resume is not None:
             self.restore(resume, journal_path)
@@ -205,6 +212,10 @@ class StreamRun:
         if resume["source"] != stream.source or resume["frames_in_stream"] != len(stream) or resume["total"] != total:
             raise ValueError(f"{where}: a run over {resume['total']} of the {resume['frames_in_stream']} frames of "
                              f"{resume['source']}; this one is over {total} of the {len(stream)} of {stream.source}")
+        if resume.get("weights") is not None:
+            problem = weights_problem(resume["weights"], self.weights)
+            if problem is not None:
+                raise ValueError(f"{where}: {problem}")
         self.start = int(resume["position"])
         run = self.run_so_far
         run.update({key: resume[key] for key in run})
@@ -254,6 +265,7 @@ class StreamRun:
                 "seconds": run["seconds"] + time.perf_counter() - self.started,
                 "detect_seconds": run["detect_seconds"], "last_scene": run["last_scene"],
                 "seen_classes": sorted(self.seen_classes), "videos": videos, "journal_bytes": nbytes,
+                "weights": self.weights,
                 "run_state": predictor.run_state() if self.has_memory else None}
         write_checkpoint(self.output, data)
 
