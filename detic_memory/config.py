@@ -139,8 +139,9 @@ def _add_memory_keys(cfg):
     m.MAX_CELLS = memory_defaults.MAX_CELLS
     # A frame whose new cells would pass MAX_CELLS: "evict" first drops the cells seen least recently (never one the
     # frame views; ties: the cell observed first goes first), in one batch of the write's shortfall plus
-    # EVICT_FRACTION x MAX_CELLS cells, then writes; "error" raises MemoryCapacityError, the memory unchanged. Either
-    # way a frame that alone views more than MAX_CELLS cells raises MemoryCapacityError.
+    # EVICT_FRACTION x MAX_CELLS cells, then writes; "error" raises MemoryCapacityError, the memory unchanged. A
+    # frame that alone views more than MAX_CELLS cells: "evict" skips it (counted, run_stream's summary.json
+    # "frames_over_capacity"), "error" raises.
     m.ON_FULL = memory_defaults.ON_FULL
     m.EVICT_FRACTION = memory_defaults.EVICT_FRACTION
     # The box write's algorithm (box-only detections of the object memories): "auto" (the grid on CPU, fewer flops;

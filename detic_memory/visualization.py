@@ -7,13 +7,14 @@ explicit semantic map: each cell that holds an object feature takes the class wh
 cosine-similar to |M|. The explicit object memory's own labels (Eq. 11-12) are drawn the same way.
 """
 import functools
+import math
 from typing import List, Optional, Sequence
 
 import numpy as np
 import torch
 
 __all__ = ["PALETTE", "add_title", "class_color", "draw_boxes", "draw_instances", "legend", "legend_image",
-           "cell_classes", "semantic_map_image"]
+           "cell_classes", "semantic_map_image", "map_scale", "scale_bar_length", "scale_bar_image", "map_picture"]
 
 PALETTE = np.array(
     [[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180], [70, 240, 240],
@@ -52,7 +53,32 @@ def _visualizer_class():
         def _jitter(self, color):
             return tuple(color)
 
+        def draw_text(self, text, position, **kwargs):
+            # the base class puts a label at its box's corner, off the picture for a box at its right or bottom
+            # edge: the label is moved, whole, inside
+            out = super().draw_text(text, position, **kwargs)
+            _keep_inside(self.output, self.output.ax.texts[-1])
+            return out
+
     return ClassColourVisualizer
+
+
+def _keep_inside(output, artist, margin: float = 2.0) -> None:
+    """Move the text ``artist`` of detectron2's ``VisImage`` ``output`` (with its background box) inside the
+    picture, ``margin`` pixels from each edge, when it reaches past one."""
+    renderer = output.canvas.get_renderer()
+    box = artist.get_window_extent(renderer)  # display pixels, origin at the bottom left
+    pad = artist.get_bbox_patch().get_boxstyle().pad * artist.get_size() * output.fig.dpi / 72.0 \
+        if artist.get_bbox_patch() is not None else 0.0
+    width, height = output.width * output.scale, output.height * output.scale
+    x0, x1, y0, y1 = box.x0 - pad - margin, box.x1 + pad + margin, box.y0 - pad - margin, box.y1 + pad + margin
+    dx = min(0.0, width - x1)
+    dx = dx if x0 + dx >= 0 else -x0
+    dy = min(0.0, height - y1)
+    dy = dy if y0 + dy >= 0 else -y0
+    if dx or dy:
+        x, y = artist.get_position()  # data coordinates: pixels of the unscaled image, y down
+        artist.set_position((x + dx / output.scale, y - dy / output.scale))
 
 
 def _visualizer(rgb: np.ndarray, names: Sequence[str], short_side: int):
@@ -124,8 +150,17 @@ def cell_classes(state, class_embeddings: torch.Tensor, cell_labels: Optional[to
     return cells, torch.where(has_object, nearest, torch.full_like(nearest, -1))
 
 
+def map_scale(cells: torch.Tensor, target: int = 480) -> int:
+    """Pixels per cell of :func:`semantic_map_image`'s picture of ``cells``: its longer side at most ``target``."""
+    if len(cells) == 0:
+        return 1
+    extent = (cells.max(0).values - cells.min(0).values + 1).tolist()
+    return max(1, target // max(extent))
+
+
 def semantic_map_image(cells: torch.Tensor, labels: torch.Tensor, scale: int = 0, target: int = 480) -> np.ndarray:
-    """Top-down picture (x to the right, y up): unseen dark, seen free cells grey, object cells in class colour."""
+    """Top-down picture (x to the right, y up): unseen dark, seen free cells grey, object cells in class colour;
+    ``scale`` pixels per cell (0: :func:`map_scale`). :func:`map_picture` adds its scale bar and legend."""
     if len(cells) == 0:
         return np.full((target, target, 3), UNSEEN[0], dtype=np.uint8)
     lo = cells.min(0).values
@@ -139,6 +174,52 @@ def semantic_map_image(cells: torch.Tensor, labels: torch.Tensor, scale: int = 0
     picture = np.ascontiguousarray(np.flipud(np.transpose(picture, (1, 0, 2))))
     scale = scale or max(1, target // max(picture.shape[:2]))
     return np.repeat(np.repeat(picture, scale, axis=0), scale, axis=1)
+
+
+def scale_bar_length(width_m: float) -> float:
+    """A round length (1, 2 or 5 times a power of ten, metres) of about a quarter of ``width_m``, at most it."""
+    target = max(float(width_m), 1e-9) / 4
+    power = 10.0 ** math.floor(math.log10(target))
+    for step in (5, 2, 1):
+        if step * power <= target * (1 + 1e-9):
+            return step * power
+    return power
+
+
+def scale_bar_image(width: int, pixels_per_metre: float, span_m: float) -> np.ndarray:
+    """A white strip ``width`` pixels wide with a black bar of :func:`scale_bar_length` (``span_m``: the width the
+    map shows) at ``pixels_per_metre``, labelled with its length."""
+    from PIL import Image, ImageDraw
+
+    length = scale_bar_length(span_m)
+    bar = max(1, int(round(length * pixels_per_metre)))
+    strip = Image.new("RGB", (width, 22), (255, 255, 255))
+    draw = ImageDraw.Draw(strip)
+    draw.rectangle([6, 8, 6 + bar - 1, 12], fill=(0, 0, 0))
+    draw.line([6, 4, 6, 16], fill=(0, 0, 0))
+    draw.line([5 + bar, 4, 5 + bar, 16], fill=(0, 0, 0))
+    label = f"{length:g} m" if length >= 1 else f"{length * 100:g} cm"
+    draw.text((12 + bar, 4), label, fill=(0, 0, 0))
+    return np.asarray(strip)
+
+
+def map_picture(cells: torch.Tensor, labels: torch.Tensor, names: Sequence[str], cell_size: float,
+                title: str = "", target: int = 480, min_width: int = 160) -> np.ndarray:
+    """The semantic map of ``cells`` (``cell_size`` metres each) as a user reads it: :func:`semantic_map_image`
+    (its longer side ``target`` pixels at most), ``title`` at its top left, a scale bar under it and the legend of
+    its classes' colours (``names``) under that; at least ``min_width`` pixels wide (white beside the map)."""
+    scale = map_scale(cells, target)
+    picture = semantic_map_image(cells, labels, scale=scale, target=target)
+    if title:
+        picture = add_title(picture, title)
+    width = max(picture.shape[1], min_width)
+    canvas = np.full((picture.shape[0], width, 3), 255, dtype=np.uint8)
+    canvas[:, : picture.shape[1]] = picture
+    span = picture.shape[1] / scale * cell_size if len(cells) else target * cell_size
+    bar = scale_bar_image(width, scale / cell_size, span)
+    present = labels[labels >= 0].tolist() if len(labels) else []
+    key = legend_image(list(names), present, width)
+    return np.concatenate([canvas, bar, key], axis=0)
 
 
 def legend(names: List[str], present: Sequence[int]) -> str:

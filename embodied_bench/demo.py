@@ -52,7 +52,7 @@ from detic_memory.maps.semantic_map import cell_classes
 from detic_memory.memory import ImplicitObjectMemory, ObjectObservations  # noqa: E402
 from detic_memory.modeling.object_embeddings import last_box_stage  # noqa: E402
 from detic_memory.paths import PROJECT_ROOT as REPO  # noqa: E402
-from detic_memory.visualization import add_title, draw_boxes, draw_instances, legend, legend_image, semantic_map_image
+from detic_memory.visualization import draw_boxes, draw_instances, legend, map_picture
 
 from .synthetic.generate import generate_split_cached  # noqa: E402
 
@@ -256,14 +256,13 @@ def main(argv=None):
         cells, labels = cell_classes(state.to("cpu"), text)
         truth = ground_truth_map(dataset, scene_id, memory_model.memory, text)
         gt_cells, gt_labels = cell_classes(truth, text)
-        detector_map, truth_map = semantic_map_image(cells, labels), semantic_map_image(gt_cells, gt_labels)
-        height = max(detector_map.shape[0], truth_map.shape[0])
-        pad = [np.pad(m, ((0, height - m.shape[0]), (0, 8), (0, 0)), constant_values=255)
-               for m in (add_title(detector_map, "memory of the detector"), add_title(truth_map, "from ground truth"))]
-        maps = np.concatenate(pad, axis=1)
-        key = legend_image(names, labels[labels >= 0].tolist() + gt_labels[gt_labels >= 0].tolist(), maps.shape[1])
+        cell_size = float(memory_model.memory.cell_size)
+        drawn = [map_picture(c, lab, names, cell_size, title=title) for c, lab, title in
+                 ((cells, labels, "memory of the detector"), (gt_cells, gt_labels, "from ground truth"))]
+        height = max(m.shape[0] for m in drawn)
+        pad = [np.pad(m, ((0, height - m.shape[0]), (0, 8), (0, 0)), constant_values=255) for m in drawn]
         path = os.path.join(args.output, f"semantic_map_{split}.png")
-        Image.fromarray(np.concatenate([maps, key], axis=0)).save(path)
+        Image.fromarray(np.concatenate(pad, axis=1)).save(path)
         written.append(path)
         pictures[split] = legend(names, labels[labels >= 0].tolist())
 

@@ -20,7 +20,6 @@ Plain numpy / PIL / plyfile; nothing here imports Detectron2.
 from __future__ import annotations
 
 import io
-import math
 import os
 from typing import Dict
 
@@ -28,7 +27,7 @@ import numpy as np
 import torch
 
 from ..io import atomic_write, atomic_write_json
-from ..visualization import PALETTE, add_title, legend_image, semantic_map_image
+from ..visualization import PALETTE, map_picture, scale_bar_length  # noqa: F401  (scale_bar_length: public here)
 from .semantic_map import SemanticMap
 
 __all__ = ["MAP_FILES", "OCCUPIED", "FREE_PIXEL", "UNKNOWN", "occupancy_image", "map_yaml", "write_pgm",
@@ -83,41 +82,11 @@ def write_pgm(path: str, picture: np.ndarray) -> None:
 
 
 # ---------------------------------------------------------------------------------------------------- picture
-def scale_bar_length(width_m: float) -> float:
-    """A round length (1, 2 or 5 times a power of ten, metres) of about a quarter of ``width_m``, at most it."""
-    target = max(float(width_m), 1e-9) / 4
-    power = 10.0 ** math.floor(math.log10(target))
-    for step in (5, 2, 1):
-        if step * power <= target * (1 + 1e-9):
-            return step * power
-    return power
-
-
 def semantic_map_picture(smap: SemanticMap, title: str = "", target: int = 480) -> np.ndarray:
-    """(H, W, 3) uint8: the cells in their classes' colours (x right, y up), a scale bar and a legend."""
-    from PIL import Image, ImageDraw
-
-    cells = torch.from_numpy(smap.cells)
-    labels = torch.from_numpy(smap.labels)
-    picture = semantic_map_image(cells, labels, target=target)
-    lo, hi = smap.bounds()
-    span = int(hi[0] - lo[0] + 1)
-    scale = picture.shape[1] // span  # pixels per cell
-    if title:
-        picture = add_title(picture, title)
-    width = max(picture.shape[1], 160)
-    canvas = np.full((picture.shape[0], width, 3), 255, dtype=np.uint8)
-    canvas[:, : picture.shape[1]] = picture
-    length = scale_bar_length(span * smap.cell_size)
-    bar_px = max(1, int(round(length / smap.cell_size * scale)))
-    strip = Image.new("RGB", (width, 22), (255, 255, 255))
-    draw = ImageDraw.Draw(strip)
-    draw.rectangle([6, 8, 6 + bar_px - 1, 12], fill=(0, 0, 0))
-    draw.line([6, 4, 6, 16], fill=(0, 0, 0))
-    draw.line([5 + bar_px, 4, 5 + bar_px, 16], fill=(0, 0, 0))
-    draw.text((12 + bar_px, 4), f"{length:g} m", fill=(0, 0, 0))
-    key = legend_image(smap.names, smap.labels[smap.labels >= 0].tolist(), width)
-    return np.concatenate([canvas, np.asarray(strip), key], axis=0)
+    """(H, W, 3) uint8: the cells in their classes' colours (x right, y up), a scale bar and a legend
+    (:func:`~detic_memory.visualization.map_picture`)."""
+    return map_picture(torch.from_numpy(smap.cells), torch.from_numpy(smap.labels), smap.names, smap.cell_size,
+                       title=title, target=target)
 
 
 # ---------------------------------------------------------------------------------------------------- cells

@@ -113,8 +113,8 @@ class ImplicitObjectMemory(SpatialMemory):
         # (the (objects, cells) tables are sized by it)
         frame = pc.frame_slots(b, also=(kept.sum(),))
         cells = frame.keys
-        if cells.numel() == 0:
-            return  # nothing seen: no view counted, nothing written
+        if cells.numel() == 0 or st.skip_frame_over_capacity(cells.numel()):
+            return  # nothing seen (no view counted, nothing written), or more cells than the cap (counted)
         rows = st.observe(cells)  # V += 1 and last_seen = this frame for every seen cell (evicting others if full)
         n_keep = frame.also[0]
         if n_keep == 0:

@@ -85,8 +85,8 @@ class ImplicitPixelMemory(SpatialMemory):
         wdtype = self.gru.weight_ih.dtype
         for b, st in enumerate(states):
             cells, inverse = pc.frame_cells(b)
-            if cells.numel() == 0:
-                continue
+            if cells.numel() == 0 or st.skip_frame_over_capacity(cells.numel()):
+                continue  # nothing seen, or more cells than the cap (counted)
             rows = st.observe(cells)  # V += 1, last_seen = this frame (evicting other cells if full)
             n = cells.numel()
             # every pixel summed into its cell's row, the pixels without a return (or with non-finite features)

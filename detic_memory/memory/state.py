@@ -25,8 +25,12 @@ frame of a memory's write that sees something); the cells of the i-th such frame
   the following writes find room (fewer when fewer cells lie outside the frame).  Cells are ranked by ``last_seen``,
   ties by row (the cell first inserted goes first).  Eviction removes the cells' rows and their feature rows (features
   and aux fields) and compacts both tables: the surviving rows keep their relative order and their values bit for bit,
-  and the freed rows are reused.  A frame viewing more than ``max_cells`` cells raises :class:`MemoryCapacityError`
-  either way, with the state unchanged.
+  and the freed rows are reused.
+
+A frame that alone views more than ``max_cells`` cells cannot be written whole: with ``"evict"`` the memories skip
+it (:meth:`MemoryState.skip_frame_over_capacity`: nothing written, the frame counted in ``frames_over_capacity``) and
+the run goes on; with ``"error"``, and for a direct :meth:`MemoryState.insert`, it raises
+:class:`MemoryCapacityError`, the state unchanged.
 
 Row indices never change except by an eviction's compaction.
 """
@@ -118,6 +122,7 @@ class MemoryState:
         self.num_cells = 0
         self.num_feature_rows = 0
         self.frame = 0
+        self.frames_over_capacity = 0  # frames not written: alone they view more than max_cells cells
         self.keys = torch.zeros(cap, dtype=torch.int64, device=dev)
         self.counts = torch.zeros(cap, dtype=torch.int64, device=dev)
         self.feature_index = torch.full((cap,), -1, dtype=torch.int64, device=dev)
@@ -183,8 +188,9 @@ class MemoryState:
                 raise MemoryCapacityError(
                     f"spatial memory is full: writing this frame needs {n + k} observed cells but "
                     f"max_cells={self.max_cells} (cell_size={self.cell_size} m, i.e. "
-                    f"{self.max_cells * self.cell_size ** 2:.0f} m^2){evicting}. Raise the limit with the memory's "
-                    f"max_cells argument, use a larger cell_size, or reset the state."
+                    f"{self.max_cells * self.cell_size ** 2:.0f} m^2){evicting}. Raise MODEL.MEMORY.MAX_CELLS (the "
+                    "memory's max_cells), set MODEL.MEMORY.ON_FULL evict (old cells make room; a frame larger than "
+                    "the cap is skipped), use a larger MODEL.MEMORY.CELL_SIZE, or reset the memory."
                 )
             shortfall = n + k - self.max_cells
             count = min(n - (in_frame - k), shortfall + self.evict_headroom)
@@ -210,6 +216,16 @@ class MemoryState:
         self.sorted_keys, self.sorted_rows = merged_k, merged_r
         self.num_cells = n + k
         return rows
+
+    def skip_frame_over_capacity(self, num_keys: int) -> bool:
+        """True, and the frame counted in ``frames_over_capacity``, when ``on_full`` is ``"evict"`` and a frame
+        viewing ``num_keys`` cells views more than ``max_cells``: evicting every other cell cannot make room, and the
+        memory's write leaves the frame out (the state unchanged but for the count). False otherwise (with
+        ``"error"`` the write goes on and :meth:`insert` raises)."""
+        if self.on_full != "evict" or int(num_keys) <= self.max_cells:
+            return False
+        self.frames_over_capacity += 1
+        return True
 
     def observe(self, keys: Tensor) -> Tensor:
         """One frame's view of the cells ``keys`` (1-D, unique): :meth:`insert` them, then ``V += 1`` on each, count
@@ -433,6 +449,7 @@ class MemoryState:
             "feature_index": self.feature_index[:n].detach().cpu().clone(),
             "last_seen": self.last_seen[:n].detach().cpu().clone(),
             "frame": int(self.frame),
+            "frames_over_capacity": int(self.frames_over_capacity),
             "features": self.features[:m].detach().cpu().clone(),
         }
         for k, v in self.aux.items():
@@ -477,6 +494,7 @@ class MemoryState:
         if frame is None:
             frame = int(last_seen.max()) if last_seen is not None and n > 0 else 0
         self.frame = int(frame)
+        self.frames_over_capacity = int(sd.get("frames_over_capacity", 0))
         self.features[:m] = sd["features"].to(device=dev, dtype=self.dtype)
         for k in self.aux_fields:
             self.aux[k][:m] = sd["aux." + k].to(device=dev, dtype=self.aux[k].dtype)

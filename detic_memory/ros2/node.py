@@ -59,7 +59,7 @@ from ..modeling import memory_enabled
 from ..runtime.live import DROP_POLICIES, DROP_REASONS, FrameAssembler
 from ..runtime.predictor import BasePredictor, EmbodiedPredictor
 from ..runtime.stream_runner import class_names, detection_records
-from ..visualization import draw_instances, semantic_map_image
+from ..visualization import draw_instances, map_picture
 from ..vocabulary import config_vocabulary, vocabulary_from_args
 from .messages import (
     POSE_TYPES,
@@ -467,7 +467,8 @@ class DeticMemoryNode(Node):
         self.pub_map.publish(occupancy_grid(smap, header))
         drawn = stream_cell_classes(self.predictor, sid)
         if drawn is not None:
-            self.pub_semantic_map.publish(image_message(semantic_map_image(*drawn), header))
+            picture = map_picture(*drawn, self.names, float(self.predictor.cfg.MODEL.MEMORY.CELL_SIZE))
+            self.pub_semantic_map.publish(image_message(picture, header))
         self.pub_markers.publish(object_markers(smap, header, 2.0 * float(self._params["map_period"]),
                                                 self._highlight))
 

@@ -22,8 +22,9 @@ Outputs under the output folder:
 - ``summary.json``: frames run (``frames``) and read (``frames_read``: with the skipped ones), seconds, frames per
   second, what was written, the frames skipped by reason (``skipped``: a bag's frames without a depth partner or a
   pose, and the frames that could not be used, by :data:`~detic_memory.data.streams.BAD_FRAME_KINDS` kind or
-  ``invalid_frame``), and for a run that stopped before the end why (``stopped``) or for a resumed one where it
-  resumed (``resumed_at``);
+  ``invalid_frame``), the frames detected but left out of the memory for viewing more cells than
+  ``MODEL.MEMORY.MAX_CELLS`` with ``ON_FULL evict`` (``frames_over_capacity``), and for a run that stopped before the
+  end why (``stopped``) or for a resumed one where it resumed (``resumed_at``);
 - ``run_args.json`` (``tools/run_stream.py``): the run's arguments and working folder, for ``--resume``;
 - ``checkpoint/`` while a run with autosaves is not finished: ``frames.jsonl``, one JSON line per frame run (its
   detections, COCO image and annotations, and the detections and ground truth the scores at the end need), appended
@@ -59,7 +60,7 @@ from ..evaluation.object_recall import object_recall
 from ..io import atomic_write_json
 from ..maps.memory_maps import export_memory_map, has_semantic_map, stream_cell_classes
 from ..modeling.object_embeddings import text_embeddings
-from ..visualization import add_title, draw_instances, legend_image, semantic_map_image
+from ..visualization import draw_instances, map_picture
 from ..vocabulary import Vocabulary, dataset_class_names
 from .predictor import EmbodiedPredictor, construction_seed
 from .run_checkpoint import (
@@ -74,7 +75,7 @@ from .run_checkpoint import (
     weights_record,
     write_checkpoint,
 )
-from .video import PANEL_HEIGHT, VideoWriter, fit_picture
+from .video import PANEL_HEIGHT, VideoWriter, fit_picture, memory_panel
 
 __all__ = ["run_stream", "StreamRun", "detection_records", "class_names", "VideoWriter", "RunStopped", "read_checkpoint", "checkpoint_folder", "ON_BAD_FRAME"]
 
@@ -130,6 +131,16 @@ def _frame_counter(predictor, stream_id) -> int:
     return getattr(predictor, "_frame_index", {}).get(stream_id, 0)
 
 
+def _over_capacity(predictor, stream_id) -> tuple:
+    """The memory state of ``stream_id`` (None before its first frame) and how many frames it left out for viewing
+    more cells than ``MODEL.MEMORY.MAX_CELLS`` (``ON_FULL evict``; 0 for a memory without the count)."""
+    store = getattr(getattr(predictor, "model", None), "memory_store", None)
+    if store is None or stream_id not in store.stream_ids:
+        return None, 0
+    state = store.get(stream_id)
+    return state, int(getattr(state, "frames_over_capacity", 0))
+
+
 def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
                video: bool = True, overlays: bool = True, max_frames: int = 0, recall_episode_length: int = 100,
                progress: bool = True, say=print, autosave_every: int = 0, on_bad_frame: str = "skip",
@@ -183,7 +194,8 @@ class StreamRun:
         self.results, self.recall_frames, self.seen_classes = [], [], set()
         self.coco = CocoDetections(self.names, description=f"detections of run_stream on {stream.source}")
         self.bad: Dict[str, int] = {}
-        self.run_so_far = {"frames": 0, "seconds": 0.0, "detect_seconds": 0.0, "last_scene": None, "videos": []}
+        self.run_so_far = {"frames": 0, "seconds": 0.0, "detect_seconds": 0.0, "last_scene": None, "videos": [],
+                           "frames_over_capacity": 0}
         self.start = 0
         self.resumed = resume is not None
         # the detector's weights (path and digest) or seed: a resumed run refuses another detector
@@ -218,7 +230,7 @@ class StreamRun:
                 raise ValueError(f"{where}: {problem}")
         self.start = int(resume["position"])
         run = self.run_so_far
-        run.update({key: resume[key] for key in run})
+        run.update({key: resume.get(key, run[key]) for key in run})
         run["videos"] = list(run["videos"])
         self.bad.update({k: int(v) for k, v in resume["skipped"].items()})
         self.seen_classes.update(int(c) for c in resume["seen_classes"])
@@ -264,6 +276,7 @@ class StreamRun:
                 "frames": run["frames"], "skipped": dict(self.bad),
                 "seconds": run["seconds"] + time.perf_counter() - self.started,
                 "detect_seconds": run["detect_seconds"], "last_scene": run["last_scene"],
+                "frames_over_capacity": run["frames_over_capacity"],
                 "seen_classes": sorted(self.seen_classes), "videos": videos, "journal_bytes": nbytes,
                 "weights": self.weights,
                 "run_state": predictor.run_state() if self.has_memory else None}
@@ -278,6 +291,7 @@ class StreamRun:
             return None, None, (e.kind, str(e))
         predictor = self.predictor
         counted = _frame_counter(predictor, sid)
+        over = _over_capacity(predictor, sid)
         t0 = time.perf_counter()
         try:
             instances = predictor(rgb, depth, frame.intrinsics, frame.pose, stream_id=sid,
@@ -288,6 +302,16 @@ class StreamRun:
             return None, None, ("invalid_frame", f"{frame.name}: {e}")
         finally:
             self.run_so_far["detect_seconds"] += time.perf_counter() - t0
+        state, now = _over_capacity(predictor, sid)
+        if now > (over[1] if state is over[0] else 0):  # a new episode's state counts from 0
+            run = self.run_so_far
+            run["frames_over_capacity"] += 1
+            if run["frames_over_capacity"] == 1:
+                cap = predictor.cfg.MODEL.MEMORY.MAX_CELLS
+                self.warn(f"[run_stream] WARNING: {frame.name} alone views more cells than MODEL.MEMORY.MAX_CELLS="
+                          f"{cap}: it is detected but not written to the memory, as every such frame "
+                          "(counted in summary.json's frames_over_capacity); raise MODEL.MEMORY.MAX_CELLS or "
+                          "MODEL.MEMORY.CELL_SIZE")
         return rgb, instances, None
 
     def record(self, n: int, frame, rgb, instances) -> None:
@@ -324,7 +348,7 @@ class StreamRun:
             if drawn is not None:
                 cells, labels = drawn
                 self.seen_classes.update(labels[labels >= 0].tolist())
-                map_panel = fit_picture(semantic_map_image(cells, labels), PANEL_HEIGHT, PANEL_HEIGHT)
+                map_panel = memory_panel(cells, labels, self.names, float(self.predictor.cfg.MODEL.MEMORY.CELL_SIZE))
             else:
                 map_panel = np.zeros((PANEL_HEIGHT, PANEL_HEIGHT, 3), dtype=np.uint8)
             self.writer.add(np.concatenate([panel, map_panel], axis=1))
@@ -409,6 +433,8 @@ def _finish(predictor, stream, output, names, stream_id, run, seconds, position,
                "detections": len(results), "written": {}}
     if start:
         summary["resumed_at"] = start
+    if has_memory:
+        summary["frames_over_capacity"] = int(run["frames_over_capacity"])
     skipped = getattr(stream, "skipped", None)
     if skipped is not None or bad:
         summary["skipped"] = {k: int(v) for k, v in (skipped or {}).items()}
@@ -424,10 +450,10 @@ def _finish(predictor, stream, output, names, stream_id, run, seconds, position,
         from PIL import Image
 
         cells, labels = drawn
-        picture = add_title(semantic_map_image(cells, labels), f"memory of {last_sid}")
-        key = legend_image(names, labels[labels >= 0].tolist(), picture.shape[1])
+        picture = map_picture(cells, labels, names, float(predictor.cfg.MODEL.MEMORY.CELL_SIZE),
+                              title=f"memory of {last_sid}")
         path = os.path.join(output, "memory_map.png")
-        Image.fromarray(np.concatenate([picture, key], axis=0)).save(path + ".tmp.png")
+        Image.fromarray(picture).save(path + ".tmp.png")
         os.replace(path + ".tmp.png", path)
         summary["written"]["memory_map"] = "memory_map.png"
     if has_memory:

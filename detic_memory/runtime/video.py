@@ -5,7 +5,9 @@ from typing import List, Optional
 
 import numpy as np
 
-__all__ = ["PANEL_HEIGHT", "fit_picture", "VideoWriter"]
+from ..visualization import legend_image, map_picture
+
+__all__ = ["PANEL_HEIGHT", "fit_picture", "memory_panel", "VideoWriter"]
 
 PANEL_HEIGHT = 240  # rows of each panel of the video
 
@@ -25,6 +27,15 @@ def fit_picture(picture: np.ndarray, height: int, width: Optional[int] = None) -
     canvas = np.zeros((height, width, 3), dtype=np.uint8)
     canvas[: out.shape[0], : out.shape[1]] = out
     return canvas
+
+
+def memory_panel(cells, labels, names, cell_size: float, size: int = PANEL_HEIGHT) -> np.ndarray:
+    """The video's map panel, ``size`` x ``size``: the memory's semantic map with its scale bar and legend
+    (:func:`~detic_memory.visualization.map_picture`), the map drawn small enough for both to fit unshrunk."""
+    present = labels[labels >= 0].tolist() if len(labels) else []
+    below = 22 + legend_image(list(names), present, size).shape[0]  # the scale bar's strip and the legend
+    picture = map_picture(cells, labels, names, cell_size, target=max(size // 4, size - below), min_width=size)
+    return fit_picture(picture, size, size)
 
 
 class VideoWriter:

@@ -160,7 +160,7 @@ def test_on_full_error_raises_and_leaves_the_state_unchanged():
     before = tensors(st.state_dict())
     with pytest.raises(MemoryCapacityError, match="max_cells=10") as err:
         st.observe(keys((1, 0), (4, 0), (4, 1), (4, 2)))
-    assert "Raise the limit" in str(err.value)
+    assert "Raise MODEL.MEMORY.MAX_CELLS" in str(err.value)
     assert_same(tensors(st.state_dict()), before)
     check_tables(st)
     st.observe(keys((4, 0)))  # what fits is written

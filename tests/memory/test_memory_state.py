@@ -49,12 +49,20 @@ def test_grid_grows_without_changing_earlier_cells():
     assert s.lookup(keys_of([[100, 100]])).tolist() == [-1]
 
 
-def test_hard_limit_raises_a_clear_error():
-    mem = ImplicitObjectMemory(feature_dim=4, max_cells=3)
+def test_a_frame_larger_than_the_cap_is_skipped_and_counted_when_evicting_and_raises_otherwise():
+    depth = torch.full((1, 2, 4), 2.1)  # the frame views 4 cells
+    mem = ImplicitObjectMemory(feature_dim=4, max_cells=3, on_full="evict")
+    s = mem.init_state()
+    mem.write([s], depth, K1, POSE1, [ObjectObservations.empty(4)])
+    assert s.num_cells == 0 and s.frame == 0 and s.frames_over_capacity == 1  # nothing written, the frame counted
+    mem.write([s], depth, K1, POSE1, [ObjectObservations.empty(4)])
+    assert s.frames_over_capacity == 2
+    assert mem.init_state().load_state_dict(s.state_dict()).frames_over_capacity == 2  # saved with the state
+    mem = ImplicitObjectMemory(feature_dim=4, max_cells=3, on_full="error")
     s = mem.init_state()
     with pytest.raises(MemoryCapacityError, match="max_cells=3") as err:
-        mem.write([s], torch.full((1, 2, 4), 2.1), K1, POSE1, [ObjectObservations.empty(4)])  # needs 4 cells
-    assert "Raise the limit" in str(err.value)
+        mem.write([s], depth, K1, POSE1, [ObjectObservations.empty(4)])
+    assert "Raise MODEL.MEMORY.MAX_CELLS" in str(err.value) and s.frames_over_capacity == 0
     mem2 = ImplicitObjectMemory(feature_dim=4, max_cells=4)
     s2 = mem2.init_state()
     mem2.write([s2], torch.full((1, 2, 4), 2.1), K1, POSE1, [ObjectObservations.empty(4)])
