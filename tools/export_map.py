@@ -3,7 +3,7 @@ r"""Export a saved memory as maps for navigation and spatial queries: a ROS map_
 map.yaml), a picture (semantic_map.png), the cells with their class scores (cells.npz), the objects (objects.json)
 and a point cloud of the object cells (objects.ply). See detic_memory/maps/files.py.
 
-    python tools/export_map.py --config-file configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml \
+    python tools/export_map.py --config-file output/demo/implicit_object/config.yaml \
         --memory output/stream/kitchen.pth --output output/maps/kitchen
 
     # one stream of the file, read with another vocabulary (CLIP weights needed for the text)

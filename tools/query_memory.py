@@ -3,7 +3,7 @@ r"""Ask a saved memory where something is: the objects and cells whose embedding
 text's CLIP embedding or to a class of the vocabulary, with their world positions (metres) and similarities.
 
     # a free text (needs CLIP weights: --clip-weights, or the vocabulary module's default)
-    python tools/query_memory.py --config-file configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml \
+    python tools/query_memory.py --config-file output/demo/implicit_object/config.yaml \
         --memory output/stream/kitchen.pth --text "a red mug" --clip-weights ViT-B-32.pt
 
     # a class of the vocabulary (offline), as JSON

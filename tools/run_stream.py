@@ -3,9 +3,10 @@ r"""Run the embodied detector over a recorded RGB-D stream: a TUM-style RGB-D fo
 format, the paper's HDF5 episodes, or a ROS bag as a robot records it (a ROS 1 .bag, a ROS 2 bag folder with sqlite3
 or MCAP storage, a standalone .mcap), all read directly (see detic_memory/data/streams/, one module a reader).
 
-    python tools/run_stream.py --config-file configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml \
+    # the detector with memory `make demo` trains: its config as trained and its weights
+    python tools/run_stream.py --config-file output/demo/implicit_object/config.yaml \
         --input recordings/walk --output output/stream/walk --save-memory output/stream/walk.pth \
-        MODEL.WEIGHTS output/demo/memory/model_final.pth
+        MODEL.WEIGHTS output/demo/implicit_object/model_final.pth
 
     # the next visit, starting from the memory of the first (the same --stream-id names the place)
     python tools/run_stream.py --config-file ... --input recordings/walk_2 --output output/stream/walk_2 \
@@ -33,6 +34,9 @@ with scores and, for a model with masks, RLE segmentations), overlays/ (drawn by
 without a depth partner, without a pose) and, when the stream has ground truth, recall.json (the paper's
 object-recall task) and the run's AP50 (in summary.json). A config without memory runs the base detector on the
 same stream, for comparison. run_args.json holds the run's arguments (and working folder), for --resume.
+
+MODEL.WEIGHTS "" runs the config's model untrained, initialised from its SEED (0 where negative): two such runs
+give the same detections and memory, noise that checks a recording and the outputs, not a detector.
 
 A frame that cannot be used (an unreadable image or depth, a depth of another size, a pose that is not a finite rigid
 transform, intrinsics that are not finite, input the predictor refuses) is skipped with a warning and counted by kind

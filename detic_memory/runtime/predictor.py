@@ -39,7 +39,7 @@ from ..modeling import build_model, memory_enabled
 from ..modeling.precision import autocast_dtype, inference_autocast
 from ..vocabulary import DETIC_PROMPT, Vocabulary, encode_vocabulary, set_model_vocabulary, vocabulary_from_file
 
-__all__ = ["EmbodiedPredictor", "BasePredictor"]
+__all__ = ["EmbodiedPredictor", "BasePredictor", "DEMO_CONFIG", "DEMO_WEIGHTS", "construction_seed"]
 
 
 def _serialised(method):
@@ -107,13 +107,15 @@ def check_weights_file(cfg) -> None:
     what to do."""
     weights = cfg.MODEL.WEIGHTS
     if weights and "://" not in weights and not os.path.isfile(weights):
-        raise FileNotFoundError(f"MODEL.WEIGHTS {weights}: no such file (`make demo` writes "
-                                f"{DEMO_WEIGHTS}; MODEL.WEIGHTS '' runs an untrained model, initialised from SEED)")
+        raise FileNotFoundError(f"MODEL.WEIGHTS {weights}: no such file (`make demo` writes {DEMO_WEIGHTS}, "
+                                f"to run with its config {DEMO_CONFIG}; MODEL.WEIGHTS '' runs an untrained model, "
+                                "initialised from SEED)")
 
 
-# The weights `make demo` trains (embodied_bench/demo.py): a detector with implicit object memory.
-DEMO_WEIGHTS = "output/demo/memory/model_final.pth"
-DEMO_CONFIG = "configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml"
+# What `make demo` trains (embodied_bench/demo.py), relative to the repository: the detector with implicit object
+# memory, its config as trained and its weights.
+DEMO_CONFIG = "output/demo/implicit_object/config.yaml"
+DEMO_WEIGHTS = "output/demo/implicit_object/model_final.pth"
 
 
 def build_predictor_model(cfg, build):

@@ -94,3 +94,57 @@ def test_add_title_puts_white_text_on_a_black_bar_at_the_top_left():
 
 def test_legend_names_the_classes_present_in_class_order():
     assert legend(["a", "b", "c"], [2, 0, 2]) == "a, c"
+
+
+WHITE = np.array([255, 255, 255])
+
+
+def _label_pixels(out):
+    """The pixels of a drawn label: its background box, black at alpha 0.8 over white (51), and darker."""
+    return (out.astype(int) <= 90).all(axis=2)
+
+
+def test_every_boxs_label_is_drawn_whole_inside_the_picture_at_every_edge():
+    """detectron2 puts a label at its box's top left corner (or, for a small box, its bottom left, or its top right
+    at the bottom edge): off the picture for boxes at the right or bottom edge. Each box here is drawn alone on
+    white; its label's background must be as large as that of the same box's label in the middle of the frame
+    (the font size follows the box's height), and leave the picture's border rows and columns free."""
+    rgb = np.broadcast_to(WHITE.astype(np.uint8), (48, 64, 3)).copy()
+    names = ["television"]  # a long label: "television 90%"
+
+    def label_size(x0, y0, x1, y1):
+        w, h = x1 - x0, y1 - y0
+        centred = [32 - w / 2, 24 - h / 2, 32 + w / 2, 24 + h / 2]
+        return _label_pixels(draw_instances(rgb, _instances([centred], [0], [0.9]), names)).sum()
+
+    boxes = {"top left": [0, 0, 20, 14], "top right": [44, 0, 64, 14], "right": [50, 18, 64, 30],
+             "bottom right": [44, 34, 64, 48], "bottom": [20, 38, 44, 48], "bottom left": [0, 34, 20, 48],
+             "left": [0, 18, 12, 30], "small at the bottom right": [60, 45, 64, 48],
+             "whole frame": [0, 0, 64, 48]}
+    for where, box in boxes.items():
+        out = draw_instances(rgb, _instances([box], [0], [0.9]), names)
+        label, middle = _label_pixels(out), label_size(*box)
+        assert middle > 300 and label.sum() >= 0.97 * middle, (where, label.sum(), middle)
+        assert not (label[0].any() or label[-1].any() or label[:, 0].any() or label[:, -1].any()), where
+
+
+def test_a_map_picture_has_a_scale_bar_of_round_length_and_a_legend():
+    from detic_memory.runtime.video import PANEL_HEIGHT, memory_panel
+    from detic_memory.visualization import map_picture
+
+    cells = torch.tensor([[x, 0] for x in range(10)] + [[x, 1] for x in range(10)])  # 10 x 2 cells of 0.2 m
+    labels = torch.tensor([3] + [-1] * 19)
+    picture = map_picture(cells, labels, ["a", "b", "c", "mug"], 0.2, target=480)
+    # 48 pixels a cell (480 // 10): the map is 96 rows; the 2 m it spans get a bar of 0.5 m, 120 pixels
+    assert picture.shape[1] == 480
+    bar_row = picture[96 + 10]
+    black = np.flatnonzero((bar_row == 0).all(axis=1))
+    assert black.min() == 6 and black.max() >= 6 + 120 - 1 and ((bar_row[6:126] == 0).all(axis=1)).all()
+    assert not (bar_row[126:131] == 0).all(axis=1).any()  # the bar ends at 0.5 m (its label begins at 132)
+    legend_rows = picture[96 + 22:]
+    assert (legend_rows == PALETTE[3]).all(axis=2).sum() >= 9 * 9  # the mug's colour swatch
+    assert (legend_rows == FREE).all(axis=2).any() and (legend_rows == UNSEEN).all(axis=2).any()
+    panel = memory_panel(cells, labels, ["a", "b", "c", "mug"], 0.2)
+    assert panel.shape == (PANEL_HEIGHT, PANEL_HEIGHT, 3)
+    assert (panel == PALETTE[3]).all(axis=2).sum() > 9 * 9  # the legend fits in the video's panel
+    assert ((panel == 0).all(axis=2).sum(axis=1) >= 20).any()  # and so does the scale bar

@@ -278,3 +278,66 @@ def test_poses_and_intrinsics_a_frame_cannot_have():
     with pytest.raises(BadFrame, match="f: the intrinsics have focal lengths") as bad:
         load_checked(dataclasses.replace(frame, intrinsics=np.zeros((3, 3))))
     assert bad.value.kind == "bad_intrinsics"
+
+
+def test_a_resumed_run_refuses_another_detector_and_goes_on_with_its_own(broken_walk, opts, weights, tmp_path):
+    folder, _, names = broken_walk
+    mine = str(tmp_path / "mine.pth")
+    shutil.copyfile(weights, mine)
+    own = [mine if value == weights else value for value in opts]
+    out = str(tmp_path / "run")
+    args = ["--config-file", MEMORY_CONFIG, "--input", folder, "--output", out, "--no-video", "--no-overlays",
+            "--on-bad-frame", "stop", "--autosave-every", "2"]
+    assert run_stream.main(args + own) == 1  # stopped at frame 5 (unreadable), a checkpoint after frame 4
+    saved = read_checkpoint(out)["weights"]
+    assert saved["path"] == os.path.abspath(mine) and len(saved["sha256"]) == 64
+    original = open(mine, "rb").read()
+    torch.manual_seed(1)  # the file retrained (or replaced) in place: other bytes at the same path
+    torch.save({"model": build_model(load_config(MEMORY_CONFIG, SMALL)).state_dict()}, mine)
+    with pytest.raises(ValueError, match=r"checkpoint.pth: the run was checkpointed with MODEL.WEIGHTS .*mine.pth, "
+                                         rf"sha256 {saved['sha256'][:12]}, and this one has .*start a new run"):
+        run_stream.main(["--resume", out])
+    open(mine, "wb").write(original)
+    moved = str(tmp_path / "moved.pth")
+    os.replace(mine, moved)  # the same bytes elsewhere: the same detector
+    args_file = os.path.join(out, "run_args.json")
+    run_args = json.load(open(args_file))
+    run_args["argv"] = [moved if value == mine else value for value in run_args["argv"]]
+    json.dump(run_args, open(args_file, "w"))
+    assert run_stream.main(["--resume", out]) == 1  # goes on, and stops at the same unreadable frame again
+    assert load_json(os.path.join(out, "summary.json"))["resumed_at"] == 4
+
+
+def test_which_detectors_a_run_checkpoint_takes_for_its_own():
+    from detic_memory.runtime.run_checkpoint import weights_problem
+
+    def record(path="", sha=None, seed=0):
+        return {"path": path, "sha256": sha, "seed": seed}
+
+    assert weights_problem(record(), record()) is None  # untrained, the same seed: the same model
+    assert "initialised from seed 0" in weights_problem(record(), record(seed=3))
+    assert weights_problem(record("/a.pth", "f" * 64), record("/b.pth", "f" * 64)) is None  # moved
+    assert "sha256 ffffffffffff" in weights_problem(record("/a.pth", "f" * 64), record("/a.pth", "e" * 64))
+    assert "no weights" in weights_problem(record(), record("/a.pth", "f" * 64))
+    assert weights_problem(record("https://x/m.pth"), record("https://x/m.pth")) is None  # a URL, as given
+
+
+def test_untrained_runs_repeat_and_frames_larger_than_the_cap_are_skipped_and_counted(walk, tmp_path):
+    flags = ["--config-file", MEMORY_CONFIG, "--input", walk, "--no-video", "--no-overlays", "--max-frames", "4"]
+    untrained = ["MODEL.WEIGHTS", "", "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0", "MODEL.MEMORY.SCORE_THRESH",
+                 "0.0"] + SMALL
+    runs = [str(tmp_path / name) for name in ("a", "b")]
+    for out in runs:
+        assert run_stream.main(flags + ["--output", out] + untrained) == 0
+    assert load_json(os.path.join(runs[0], "detections.json")) == load_json(os.path.join(runs[1], "detections.json"))
+    assert_same_memory(os.path.join(runs[0], "memory.pth"), os.path.join(runs[1], "memory.pth"))
+    assert load_json(os.path.join(runs[0], "summary.json"))["frames_over_capacity"] == 0
+    # every frame of the walk views floor and walls: more than 1 cell. With ON_FULL evict each is detected, not
+    # written, and counted; the run goes on to the end
+    capped = str(tmp_path / "capped")
+    assert run_stream.main(flags + ["--output", capped] + untrained + ["MODEL.MEMORY.MAX_CELLS", "1",
+                                                                        "MODEL.MEMORY.ON_FULL", "evict"]) == 0
+    summary = load_json(os.path.join(capped, "summary.json"))
+    assert summary["frames"] == 4 and summary["frames_over_capacity"] == 4
+    assert load_json(os.path.join(capped, "detections.json")) == load_json(os.path.join(runs[0], "detections.json"))
+    assert all(len(s["keys"]) == 0 for s in _states(os.path.join(capped, "memory.pth")).values())
