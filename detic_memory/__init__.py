@@ -19,12 +19,13 @@ with warnings.catch_warnings():
     compat.install_detectron2_stand_in()
     compat.install_centernet_fix()
     compat.install_memory_flag_warning()
-    compat.install_meshgrid_notice_filter()
 
     from . import data  # noqa: E402  (registers the mapper and the builtin synthetic splits)
     from .config import add_detic_memory_config  # noqa: E402
     from .modeling import EmbodiedDetector, MemoryBackbone, MemoryStore, build_model  # noqa: E402
     from .runtime.predictor import EmbodiedPredictor  # noqa: E402
+
+compat.install_meshgrid_notice_filter()  # outside the block above, which restores the filters it found
 
 __version__ = "0.1.0"
 

@@ -1,6 +1,8 @@
 """A user's mistakes at the tools end in one line ``<tool>: error: ...`` and exit code 2 (detic_memory.cli), a bug
 keeps its traceback, ``--debug`` shows the mistake's; a misspelt config key names the nearest keys."""
 import os
+import subprocess
+import sys
 
 import pytest
 
@@ -126,3 +128,20 @@ def test_every_tools_help_keeps_its_example_lines(capsys):
         assert examples, name
         for example in examples:
             assert example in [line.strip() for line in text.splitlines()], (name, example)
+
+
+@pytest.mark.slow
+def test_a_run_from_the_command_line_prints_no_warning_a_user_cannot_act_on(bag, tmp_path):
+    """Detectron2's torch.jit.script FutureWarnings at import and torch's meshgrid notice on the first frame (from
+    Detectron2's, CenterNet2's and Detic's calls) are not the user's concern: a fresh process shows none."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=REPO)
+    env.pop("PYTHONWARNINGS", None)
+    out = str(tmp_path / "out")
+    for cmd in ([os.path.join(REPO, "tools", "run_stream.py"), "--config-file", SYNTHETIC_IMPLICIT_OBJECT, "--input",
+                 bag, "--output", out, "--no-video", "MODEL.WEIGHTS", ""],
+                [os.path.join(REPO, "tools", "export_map.py"), "--config-file", SYNTHETIC_IMPLICIT_OBJECT, "--memory",
+                 os.path.join(out, "memory.pth"), "--output", str(tmp_path / "maps")]):
+        done = subprocess.run([sys.executable] + cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr[-2000:]
+        noise = [line for line in done.stderr.splitlines() if "Warning" in line or "warnings.warn" in line]
+        assert not noise, noise

@@ -16,7 +16,6 @@ Times are integer nanoseconds.
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 __all__ = ["TFError", "TransformTree", "frame_name", "stamp_ns"]
 
@@ -61,6 +60,8 @@ class _Edge:
             if np.any(~np.isfinite(norms) | (norms < 1e-9)):
                 raise TFError(f"TF {self.parent} -> {self.child}: a quaternion of zero length or not finite "
                               f"({self.source})")
+            from scipy.spatial.transform import Rotation  # here: scipy.spatial takes 0.2 s to import
+
             self._arrays = (stamps_sorted, np.asarray(self.translations, dtype=np.float64)[keep].reshape(-1, 3),
                             Rotation.from_quat(quats))
         return self._arrays
@@ -84,7 +85,7 @@ class _Edge:
         t = translations[i] + fraction[:, None] * (translations[i + 1] - translations[i])
         before = rotations[i]
         turn = (before.inv() * rotations[i + 1]).as_rotvec()
-        R = (before * Rotation.from_rotvec(fraction[:, None] * turn)).as_matrix()
+        R = (before * type(before).from_rotvec(fraction[:, None] * turn)).as_matrix()  # type: scipy's Rotation
         return R, t, valid
 
     def forget_before(self, stamp: int) -> None:
