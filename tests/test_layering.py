@@ -13,7 +13,7 @@ ROOMS = [
     ("detic_memory.io", "detic_memory.paths", "detic_memory.detectron2_stand_in"),
     ("detic_memory.geometry",),
     ("detic_memory.memory",),
-    ("detic_memory.config",),
+    ("detic_memory.config", "detic_memory.cli"),
     ("detic_memory.evaluation",),
     ("detic_memory.data",),
     ("detic_memory.modeling",),

@@ -4,7 +4,8 @@ process, the commands taken in turn ``--repeats`` times (so the machine's noise 
 range of their wall-clock seconds and the warning lines on their stderr.
 
     python tools/benchmark_startup.py --repeats 5
-    python tools/benchmark_startup.py --repo ../other_checkout --json startup.json   # another checkout's tools
+    # this checkout against another (e.g. a worktree of an earlier commit), their commands taken in turn
+    python tools/benchmark_startup.py --repo . --repo ../other_checkout --json startup.json
 
 The commands: the interpreter alone, ``import torch``, ``import detectron2.modeling``, ``import detic_memory``,
 ``--help`` of run_stream, export_map and query_memory, and a run_stream whose ``--input`` does not exist (start-up
@@ -42,34 +43,39 @@ def commands(repo: str, scratch: str) -> dict:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--repo", default=HERE, help="the checkout whose tools and package are started")
+    ap.add_argument("--repo", action="append", default=None,
+                    help="a checkout whose tools and package are started (again for several: their commands are "
+                         "taken in turn; default: this one)")
     ap.add_argument("--json", default="", help="also write the figures here")
     args = ap.parse_args(argv)
     if args.repeats < 1:
         ap.error("--repeats must be at least 1")
-    repo = os.path.abspath(args.repo)
-    env = dict(os.environ, PYTHONPATH=repo)
-    env.pop("DETIC_MEMORY_DEBUG", None)
+    repos = [os.path.abspath(r) for r in (args.repo or [HERE])]
+    result = {"repeats": args.repeats, "python": sys.version.split()[0], "repos": {}}
     with tempfile.TemporaryDirectory() as scratch:
-        todo = commands(repo, scratch)
-        seconds = {name: [] for name in todo}
-        warnings, last_line = {}, {}
+        todo = {repo: commands(repo, scratch) for repo in repos}
+        seconds = {repo: {name: [] for name in cmds} for repo, cmds in todo.items()}
+        warnings, last_line = {repo: {} for repo in repos}, {repo: {} for repo in repos}
         for _ in range(args.repeats):
-            for name, cmd in todo.items():
-                start = time.perf_counter()
-                done = subprocess.run(cmd, cwd=repo, env=env, capture_output=True, text=True)
-                seconds[name].append(time.perf_counter() - start)
-                lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
-                warnings[name] = [ln for ln in lines if "Warning" in ln]
-                last_line[name] = lines[-1] if lines else ""
-    result = {"repo": repo, "repeats": args.repeats, "python": sys.version.split()[0], "commands": {}}
-    print(f"{'command':36s} {'median s':>9s} {'range s':>13s}  warning lines")
-    for name, values in seconds.items():
-        result["commands"][name] = {"median_s": round(statistics.median(values), 3),
-                                    "min_s": round(min(values), 3), "max_s": round(max(values), 3),
-                                    "warning_lines": warnings[name], "last_stderr_line": last_line[name]}
-        print(f"{name:36s} {statistics.median(values):9.2f} {min(values):6.2f}-{max(values):5.2f}  "
-              f"{len(warnings[name])}")
+            for name in todo[repos[0]]:
+                for repo in repos:
+                    env = dict(os.environ, PYTHONPATH=repo)
+                    env.pop("DETIC_MEMORY_DEBUG", None)
+                    start = time.perf_counter()
+                    done = subprocess.run(todo[repo][name], cwd=repo, env=env, capture_output=True, text=True)
+                    seconds[repo][name].append(time.perf_counter() - start)
+                    lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
+                    warnings[repo][name] = [ln for ln in lines if "Warning" in ln]
+                    last_line[repo][name] = lines[-1] if lines else ""
+    for repo in repos:
+        print(f"\n{repo}\n{'command':36s} {'median s':>9s} {'range s':>13s}  warning lines")
+        figures = result["repos"][repo] = {}
+        for name, values in seconds[repo].items():
+            figures[name] = {"median_s": round(statistics.median(values), 3), "min_s": round(min(values), 3),
+                             "max_s": round(max(values), 3), "warning_lines": warnings[repo][name],
+                             "last_stderr_line": last_line[repo][name]}
+            print(f"{name:36s} {statistics.median(values):9.2f} {min(values):6.2f}-{max(values):5.2f}  "
+                  f"{len(warnings[repo][name])}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=1)
