@@ -291,6 +291,11 @@ def main(argv=None):
     print(f"  python tools/train_net.py --config-file {os.path.relpath(MEMORY_CONFIG, REPO)} --eval-only "
           f"{' '.join(recipe)} MODEL.WEIGHTS output/synthetic/implicit_object/model_final.pth "
           "DATASETS.TEST \"('embodied_synthetic_test',)\"")
+    print("\nThe detector with memory on a recording, and in Python (the README's snippet):")
+    print(f"  python tools/run_stream.py --config-file {os.path.relpath(os.path.join(memory_dir, 'config.yaml'), REPO)} "
+          f"--input {os.path.relpath(os.path.join(REPO, 'datasets', 'synthetic', 'demo_test'), REPO)} "
+          f"--output output/stream/demo_test MODEL.WEIGHTS "
+          f"{os.path.relpath(os.path.join(memory_dir, 'model_final.pth'), REPO)}")
     print("\nThis demo is one seed at a small size. The full experiment (128 training scenes, a control arm fine-tuned "
           "as long, 3 seeds, the sweeps and the oracle bound) and its numbers: docs/results.md, made by "
           "`python tools/run_experiments.py main`; what limits the gain, lever by lever: "
