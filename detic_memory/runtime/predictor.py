@@ -123,7 +123,7 @@ def build_predictor_model(cfg, build):
     mode, with ``MODEL.WEIGHTS`` loaded."""
     check_weights_file(cfg)
     with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(construction_seed(cfg))
+        torch.default_generator.manual_seed(construction_seed(cfg))  # the CPU, where models are built
         model = build(cfg)
     model.eval()
     if cfg.MODEL.WEIGHTS:
@@ -356,7 +356,7 @@ class BasePredictor(_VocabularyMixin):
         use_available_device(self.cfg)
         check_weights_file(self.cfg)
         with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(construction_seed(self.cfg))
+            torch.default_generator.manual_seed(construction_seed(self.cfg))
             self._predictor = DefaultPredictor(self.cfg)
         self.model = self._predictor.model
         self._lock = threading.RLock()

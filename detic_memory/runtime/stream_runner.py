@@ -59,6 +59,7 @@ from ..evaluation.embodied_ap50 import evaluate_ap50
 from ..evaluation.object_recall import object_recall
 from ..io import atomic_write_json
 from ..maps.memory_maps import export_memory_map, has_semantic_map, stream_cell_classes
+from ..memory import MemoryCapacityError
 from ..modeling.object_embeddings import text_embeddings
 from ..visualization import draw_instances, map_picture
 from ..vocabulary import Vocabulary, dataset_class_names
@@ -155,7 +156,9 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
     ``on_bad_frame``: a frame that cannot be used (:func:`~detic_memory.data.streams.load_checked`'s kinds, or
     ``invalid_frame``: the predictor refused its input) is ``"skip"``-ped (one warning line on stderr, counted by kind
     in the summary's ``skipped``; nothing of it reaches the memory), or ``"stop"``-s the run: the outputs so far are
-    written and :class:`RunStopped` (exit code 1) names the frame.
+    written and :class:`RunStopped` (exit code 1) names the frame. A frame the memory has no room for
+    (``MODEL.MEMORY.ON_FULL error``: :class:`~detic_memory.memory.MemoryCapacityError`) stops the run the same way,
+    the memory as it was before the frame.
 
     ``autosave_every``: every that many frames of the stream (skipped ones too) a checkpoint is saved, and on SIGINT
     or SIGTERM the run saves one after the frame in progress, writes its outputs so far and raises
@@ -356,7 +359,10 @@ class StreamRun:
     def step(self, n: int, frame) -> Optional[tuple]:
         """Frame ``n`` through the predictor, recorded and drawn; (message, exit code) when the run must stop."""
         sid = self.stream_id if self.stream_id is not None else frame.scene_id
-        rgb, instances, problem = self.detect(frame, sid)
+        try:
+            rgb, instances, problem = self.detect(frame, sid)
+        except MemoryCapacityError as e:  # ON_FULL error: the memory is as it was; the outputs so far are written
+            return f"stopped at frame {n + 1} of {self.total}, {frame.name}: {e}", 1
         if problem is not None:
             kind, message = problem
             if self.on_bad_frame == "stop":

@@ -341,3 +341,9 @@ def test_untrained_runs_repeat_and_frames_larger_than_the_cap_are_skipped_and_co
     assert summary["frames"] == 4 and summary["frames_over_capacity"] == 4
     assert load_json(os.path.join(capped, "detections.json")) == load_json(os.path.join(runs[0], "detections.json"))
     assert all(len(s["keys"]) == 0 for s in _states(os.path.join(capped, "memory.pth")).values())
+    # ON_FULL error: the first frame stops the run with the error, the outputs so far written
+    full = str(tmp_path / "full")
+    assert run_stream.main(flags + ["--output", full] + untrained + ["MODEL.MEMORY.MAX_CELLS", "1",
+                                                                      "MODEL.MEMORY.ON_FULL", "error"]) == 1
+    summary = load_json(os.path.join(full, "summary.json"))
+    assert summary["frames"] == 0 and "MODEL.MEMORY.MAX_CELLS" in summary["stopped"]
