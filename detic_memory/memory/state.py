@@ -123,6 +123,7 @@ class MemoryState:
         self.num_feature_rows = 0
         self.frame = 0
         self.frames_over_capacity = 0  # frames not written: alone they view more than max_cells cells
+        self.cells_evicted = 0  # cells dropped to make room, since the state was made or reset
         self.keys = torch.zeros(cap, dtype=torch.int64, device=dev)
         self.counts = torch.zeros(cap, dtype=torch.int64, device=dev)
         self.feature_index = torch.full((cap,), -1, dtype=torch.int64, device=dev)
@@ -257,6 +258,7 @@ class MemoryState:
         order = torch.sort(rank[:n], stable=True).indices  # stable: equal last_seen in row order
         keep = torch.ones(n, dtype=torch.bool, device=rank.device)
         keep.index_fill_(0, order[:count], False)
+        self.cells_evicted += int(count)
         return self._compact(keep, n - count)
 
     def _compact(self, keep: Tensor, n_keep: int) -> Tensor:
@@ -450,6 +452,7 @@ class MemoryState:
             "last_seen": self.last_seen[:n].detach().cpu().clone(),
             "frame": int(self.frame),
             "frames_over_capacity": int(self.frames_over_capacity),
+            "cells_evicted": int(self.cells_evicted),
             "features": self.features[:m].detach().cpu().clone(),
         }
         for k, v in self.aux.items():
@@ -495,6 +498,7 @@ class MemoryState:
             frame = int(last_seen.max()) if last_seen is not None and n > 0 else 0
         self.frame = int(frame)
         self.frames_over_capacity = int(sd.get("frames_over_capacity", 0))
+        self.cells_evicted = int(sd.get("cells_evicted", 0))
         self.features[:m] = sd["features"].to(device=dev, dtype=self.dtype)
         for k in self.aux_fields:
             self.aux[k][:m] = sd["aux." + k].to(device=dev, dtype=self.aux[k].dtype)

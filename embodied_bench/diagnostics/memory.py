@@ -118,8 +118,20 @@ class EpisodePartsRecorder:
         self.store = store
         self.current = {}  # stream -> (episode, copy of the state at the episode's start, or None: empty)
 
+    def _check_no_eviction(self, stream):
+        """Subtracting an episode's part is exact only when no cell of the walk was ever dropped: refuse one that
+        evicted (naming the keys to change)."""
+        state = self.store.get(stream)
+        evicted = int(getattr(state, "cells_evicted", 0))
+        if evicted:
+            raise ValueError(f"MODEL.MEMORY.PRECOMPUTED_EXCLUDE 'episode': the precomputed memory of stream {stream!r} "
+                             f"evicted {evicted} cells (MODEL.MEMORY.MAX_CELLS={state.max_cells}, ON_FULL "
+                             f"{state.on_full!r}), after which an episode's part cannot be subtracted exactly; raise "
+                             "MODEL.MEMORY.MAX_CELLS for the precomputation, or set PRECOMPUTED_EXCLUDE ''")
+
     def _close(self, stream):
         episode, start = self.current.pop(stream)
+        self._check_no_eviction(stream)
         state = self.store.get(stream)
         part = state.clone() if start is None else state.difference(start)
         self.store.episode_parts.setdefault(stream, {})[episode] = part

@@ -328,3 +328,26 @@ def test_box_feature_writes_refuse_what_they_cannot_do():
     cfg.MODEL.MEMORY.TYPE = "explicit_object"
     with pytest.raises(ValueError, match="not\\s+MODEL.MEMORY.TYPE='explicit_object'"):
         build_model(cfg)
+
+
+def test_episode_parts_of_a_memory_that_evicted_are_refused_naming_the_keys():
+    """An episode's part subtracted from a scene whose memory dropped cells is not what the other episodes wrote:
+    the recorder refuses the walk at the first episode it closes after an eviction."""
+    from detic_memory.memory import ImplicitObjectMemory
+    from embodied_bench.diagnostics import EpisodePartsStore
+    from embodied_bench.diagnostics.memory import EpisodePartsRecorder
+
+    memory = ImplicitObjectMemory(feature_dim=4, max_cells=5, on_full="evict", evict_fraction=0.0)
+    store = EpisodePartsStore(memory)
+    recorder = EpisodePartsRecorder(store)
+    recorder.before([{"stream_id": "s", "episode_id": 0}])
+    store.state("s", 0).observe(torch.tensor([1, 2, 3, 4]))  # 4 cells: within the cap
+    recorder.before([{"stream_id": "s", "episode_id": 1}])  # episode 0 closed, nothing evicted: its part recorded
+    assert sorted(store.episode_parts["s"]) == [0]
+    state = store.state("s", 1)
+    state.observe(torch.tensor([5, 6, 7]))  # 7 cells for 5: the 2 seen least recently go
+    assert state.num_cells == 5 and state.cells_evicted == 2
+    with pytest.raises(ValueError, match=r"PRECOMPUTED_EXCLUDE 'episode': the precomputed memory of stream 's' evicted "
+                                         r"2 cells \(MODEL.MEMORY.MAX_CELLS=5"):
+        recorder.finish()
+    assert memory.init_state().load_state_dict(state.state_dict()).cells_evicted == 2  # saved with the state
