@@ -23,7 +23,8 @@ precision = TP / (TP + FP), recall = TP / (TP + FN), accuracy = (TP + TN) / num_
 counts over episodes (``None`` where a denominator is 0). A class encountered with a wrong box while present is
 both a false positive and a false negative, and one wrong decision for the accuracy.
 """
-from typing import Dict, List, Optional, Sequence
+import itertools
+from typing import Dict, Iterable, List, Optional, Sequence
 
 import numpy as np
 
@@ -88,12 +89,12 @@ def _scores(tp: int, fp: int, fn: int, tn: int, decisions: int) -> Dict:
             "accuracy": _ratio(tp + tn, decisions)}
 
 
-def object_recall(frames: Sequence[Dict], num_classes: int, episode_length: int = 100, score_thresh: float = 0.3,
+def object_recall(frames: Iterable[Dict], num_classes: int, episode_length: int = 100, score_thresh: float = 0.3,
                   consecutive: int = 5, link_iou: float = 0.6, box_iou_thresh: float = 0.5) -> Dict:
     """The object-recall task over a stream.
 
     Args:
-        frames: one dict per image, in stream order: ``boxes`` (N x 4 XYXY), ``scores`` (N,), ``classes`` (N,
+        frames: one dict per image, in stream order (a sequence, or an iterable read one episode at a time): ``boxes`` (N x 4 XYXY), ``scores`` (N,), ``classes`` (N,
             0-based) of the detections; ``gt_boxes`` (M x 4), ``gt_classes`` (M,) of the ground truth.
         num_classes: the vocabulary's size (for the true negatives).
 
@@ -104,8 +105,11 @@ def object_recall(frames: Sequence[Dict], num_classes: int, episode_length: int 
         raise ValueError(f"episode_length must be >= 1, got {episode_length}")
     episodes: List[Dict] = []
     totals = np.zeros(4, dtype=np.int64)
-    for start in range(0, len(frames), episode_length):
-        chunk = frames[start:start + episode_length]
+    frames, start = iter(frames), 0
+    while True:
+        chunk = list(itertools.islice(frames, episode_length))  # one episode at a time: frames may be streamed
+        if not chunk:
+            break
         present = set()
         best: Dict[int, tuple] = {}  # class -> (score, frame in chunk, box)
         for f, frame in enumerate(chunk):
@@ -131,6 +135,7 @@ def object_recall(frames: Sequence[Dict], num_classes: int, episode_length: int 
         totals += counts
         episodes.append({"first_frame": start, "frames": len(chunk), "present": sorted(present),
                          "encountered": sorted(encountered), "correct": sorted(correct), **_scores(*counts.tolist(), num_classes)})
+        start += len(chunk)
     return {"overall": {"episodes": len(episodes),
                         **_scores(*totals.tolist(), num_classes * len(episodes))}, "episodes": episodes,
             "rules": {"episode_length": episode_length, "score_thresh": score_thresh, "consecutive": consecutive,
