@@ -4,7 +4,7 @@ the run goes, and ``OUT/checkpoint/checkpoint.pth``, written last and atomically
 import hashlib
 import json
 import os
-from typing import Dict, List, Optional
+from typing import Dict, Iterator, List, Optional
 
 import numpy as np
 import torch
@@ -81,6 +81,21 @@ class RunJournal:
         if len(data) < nbytes:
             raise ValueError(f"{path}: {len(data)} bytes, but the checkpoint covers {nbytes}")
         return [json.loads(line) for line in data.splitlines() if line]
+
+    @staticmethod
+    def records(path: str, nbytes: int) -> Iterator[Dict]:
+        """The journal's records in the first ``nbytes`` bytes, read one line at a time (the journal is never held
+        whole)."""
+        done = 0
+        with open(path, "rb") as f:
+            for line in f:
+                if done + len(line) > nbytes:
+                    break
+                done += len(line)
+                if line.strip():
+                    yield json.loads(line)
+        if done < nbytes:
+            raise ValueError(f"{path}: {done} bytes of whole lines, but the checkpoint covers {nbytes}")
 
     def add(self, record: Dict) -> None:
         self._file.write(json.dumps(record).encode() + b"\n")

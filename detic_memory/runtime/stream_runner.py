@@ -26,9 +26,12 @@ Outputs under the output folder:
   ``MODEL.MEMORY.MAX_CELLS`` with ``ON_FULL evict`` (``frames_over_capacity``), and for a run that stopped before the
   end why (``stopped``) or for a resumed one where it resumed (``resumed_at``);
 - ``run_args.json`` (``tools/run_stream.py``): the run's arguments and working folder, for ``--resume``;
-- ``checkpoint/`` while a run with autosaves is not finished: ``frames.jsonl``, one JSON line per frame run (its
+- ``checkpoint/`` while a run is not finished: ``frames.jsonl``, the journal, one JSON line per frame run (its
   detections, COCO image and annotations, and the detections and ground truth the scores at the end need), appended
-  as the run goes, and ``checkpoint.pth``, the last save: the memory of every stream with its episode, the
+  as the run goes: the run keeps counts, not its results, and at the end ``detections.json``,
+  ``detections_coco.json``, ``recall.json`` and the AP50 (:class:`~detic_memory.evaluation.streamed_ap50.StreamedAP50`,
+  pycocotools' figure) are written from the journal read back one line at a time, so a run of days holds no more of
+  its results in RAM at its end than at its start. With autosaves, also ``checkpoint.pth``, the last save: the memory of every stream with its episode, the
   predictor's frame counters, the states of the model's random generators, the position in the stream, the counts
   and seconds so far, the video files written, the journal's length at the save, and the detector it ran with
   (``MODEL.WEIGHTS``' path and SHA-256, or with no weights the seed the model was initialised from): a resumed
@@ -40,7 +43,7 @@ Outputs under the output folder:
   same); the video of the frames after it is ``run_resumed_at_<frames done>.mp4`` (``.gif``), the parts listed in
   ``summary.json`` (``video_parts``): a video cut by a kill may be unplayable (an MP4 is finished, a GIF written,
   on close), one of a run stopped by SIGINT / SIGTERM or a bad frame is closed. The folder is removed when the run
-  finishes.
+  finishes (or stops without autosaves: there is nothing to resume from).
 """
 import os
 import shutil
@@ -53,11 +56,11 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from ..data.coco_results import CocoDetections
+from ..data.coco_results import frame_records, write_coco_file, write_json_list
 from ..data.streams import BadFrame, RecordedStream, load_checked
-from ..evaluation.embodied_ap50 import evaluate_ap50
 from ..evaluation.object_recall import object_recall
-from ..io import atomic_write_json
+from ..evaluation.streamed_ap50 import StreamedAP50
+from ..io import atomic_write, atomic_write_json
 from ..maps.memory_maps import export_memory_map, has_semantic_map, stream_cell_classes
 from ..memory import MemoryCapacityError
 from ..modeling.object_embeddings import text_embeddings
@@ -111,20 +114,6 @@ def _in_truth_classes(frame: dict, to_truth: np.ndarray) -> dict:
     classes = to_truth[frame["classes"]]
     keep = classes >= 0
     return dict(frame, boxes=frame["boxes"][keep], scores=frame["scores"][keep], classes=classes[keep])
-
-
-def _ap50(recall_frames, names) -> Optional[float]:
-    """AP50 (percent, COCO at IoU 0.5) of the run's detections on the stream's ground truth."""
-    images, detections = [], []
-    for n, r in enumerate(recall_frames):
-        gt = r["gt_boxes"]
-        images.append({"eval_id": n, "height": 1, "width": 1, "episode_number": 1, "annotations": [
-            {"bbox": [b[0], b[1], b[2] - b[0], b[3] - b[1]], "category_id": int(c)}
-            for b, c in zip(gt, r["gt_classes"])]})
-        detections += [{"eval_id": n, "bbox": [b[0], b[1], b[2] - b[0], b[3] - b[1]], "score": float(s),
-                        "category_id": int(c)} for b, s, c in zip(r["boxes"], r["scores"], r["classes"])]
-    ap = evaluate_ap50(images, detections, names, stages=())["AP50"]
-    return None if ap != ap else round(ap, 3)
 
 
 def _frame_counter(predictor, stream_id) -> int:
@@ -194,11 +183,12 @@ class StreamRun:
         if not self.total:
             raise ValueError(f"{stream.source}: the stream has no frames")
         self.folder = checkpoint_folder(output)
-        self.results, self.recall_frames, self.seen_classes = [], [], set()
-        self.coco = CocoDetections(self.names, description=f"detections of run_stream on {stream.source}")
+        self.seen_classes = set()
+        self.description = f"detections of run_stream on {stream.source}"
         self.bad: Dict[str, int] = {}
+        # what the run has done, in counts (its results are in the journal, on disk)
         self.run_so_far = {"frames": 0, "seconds": 0.0, "detect_seconds": 0.0, "last_scene": None, "videos": [],
-                           "frames_over_capacity": 0}
+                           "frames_over_capacity": 0, "detections": 0, "annotations": 0, "truth_frames": 0}
         self.start = 0
         self.resumed = resume is not None
         # the detector's weights (path and digest) or seed: a resumed run refuses another detector
@@ -210,8 +200,8 @@ class StreamRun:
         elif os.path.isdir(self.folder):
             shutil.rmtree(self.folder)  # an earlier run's checkpoint, in this output folder: not this run's
         self.checkpointing = autosave_every > 0
-        self.journal = RunJournal(journal_path, int(resume["journal_bytes"]) if resume is not None else None) \
-            if self.checkpointing else None
+        # every frame's results, appended as the run goes: the outputs are assembled from it at the end
+        self.journal = RunJournal(journal_path, int(resume["journal_bytes"]) if resume is not None else None)
         stem = "run" if self.start == 0 else f"run_resumed_at_{self.start:06d}"
         self.writer = VideoWriter(os.path.join(output, stem)) if video else None
         # boxes drawn: those the memory would write (tau_s), or the paper's 0.3 for a model without memory
@@ -221,7 +211,8 @@ class StreamRun:
         self.started = None  # when run() starts its loop
 
     def restore(self, resume: Dict, journal_path: str) -> None:
-        """A resumed run's counts, results (from the journal, cut to the checkpoint's length) and predictor state."""
+        """A resumed run's counts and predictor state (its results are the journal's, cut to the checkpoint's
+        length)."""
         where = resume.get("path", "the checkpoint")
         stream, total = self.stream, self.total
         if resume["source"] != stream.source or resume["frames_in_stream"] != len(stream) or resume["total"] != total:
@@ -237,12 +228,11 @@ class StreamRun:
         run["videos"] = list(run["videos"])
         self.bad.update({k: int(v) for k, v in resume["skipped"].items()})
         self.seen_classes.update(int(c) for c in resume["seen_classes"])
-        for record in RunJournal.read(journal_path, int(resume["journal_bytes"])):
-            self.results += record["detections"]
-            self.coco.images.append(record["image"])
-            self.coco.annotations += record["annotations"]
-            if record["truth"] is not None:
-                self.recall_frames.append(truth_frame(record["truth"]))
+        if "annotations" not in resume:  # a checkpoint without the counts: counted from its journal
+            for record in RunJournal.records(journal_path, int(resume["journal_bytes"])):
+                run["detections"] += len(record["detections"])
+                run["annotations"] += len(record["annotations"])
+                run["truth_frames"] += record["truth"] is not None
         if self.has_memory:
             self.predictor.load_run_state(resume["run_state"], source=where)
 
@@ -279,7 +269,8 @@ class StreamRun:
                 "frames": run["frames"], "skipped": dict(self.bad),
                 "seconds": run["seconds"] + time.perf_counter() - self.started,
                 "detect_seconds": run["detect_seconds"], "last_scene": run["last_scene"],
-                "frames_over_capacity": run["frames_over_capacity"],
+                "frames_over_capacity": run["frames_over_capacity"], "detections": run["detections"],
+                "annotations": run["annotations"], "truth_frames": run["truth_frames"],
                 "seen_classes": sorted(self.seen_classes), "videos": videos, "journal_bytes": nbytes,
                 "weights": self.weights,
                 "run_state": predictor.run_state() if self.has_memory else None}
@@ -318,22 +309,20 @@ class StreamRun:
         return rgb, instances, None
 
     def record(self, n: int, frame, rgb, instances) -> None:
-        """Frame ``n``'s detections in the results, the COCO file, the scores' inputs and the journal."""
+        """Frame ``n``'s detections, COCO records and the scores' inputs, appended to the journal."""
         run = self.run_so_far
         run["frames"] += 1
         run["last_scene"] = frame.scene_id
         boxes, scores, classes, mine = detection_records(instances, {"image_id": n + 1, "file_name": frame.name})
-        self.results += mine
-        first = len(self.coco.annotations)
-        self.coco.add(n + 1, frame.name, rgb.shape[0], rgb.shape[1], instances)
+        image, annotations = frame_records(n + 1, frame.name, rgb.shape[0], rgb.shape[1], instances,
+                                           run["annotations"] + 1)
         truth = None
         if frame.gt_boxes is not None:
-            self.recall_frames.append({"boxes": boxes, "scores": scores, "classes": classes,
-                                       "gt_boxes": frame.gt_boxes, "gt_classes": frame.gt_classes})
             truth = truth_record(boxes, scores, classes, frame.gt_boxes, frame.gt_classes)
-        if self.journal is not None:
-            self.journal.add({"n": n, "detections": mine, "image": self.coco.images[-1],
-                              "annotations": self.coco.annotations[first:], "truth": truth})
+            run["truth_frames"] += 1
+        run["detections"] += len(mine)
+        run["annotations"] += len(annotations)
+        self.journal.add({"n": n, "detections": mine, "image": image, "annotations": annotations, "truth": truth})
 
     def draw(self, n: int, frame, rgb, instances, sid) -> None:
         """Frame ``n``'s overlay and its video frame: the overlay beside the memory as it is now."""
@@ -407,17 +396,17 @@ class StreamRun:
             complete = stopped is None and position >= total
             if self.checkpointing and not complete and saved_at != position:
                 self.save(position)
+            nbytes = self.journal.sync()
             summary = _finish(self.predictor, self.stream, self.output, self.names, self.stream_id, self.run_so_far,
-                              time.perf_counter() - self.started, position, self.results, self.coco,
-                              self.recall_frames, self.bad, self.writer, self.overlays, self.recall_episode_length,
+                              time.perf_counter() - self.started, position, (self.journal.path, nbytes),
+                              self.description, self.bad, self.writer, self.overlays, self.recall_episode_length,
                               start)
             if stopped is not None:
                 summary["stopped"] = stopped[0]
             atomic_write_json(os.path.join(self.output, "summary.json"), summary)
-            if self.journal is not None:
-                self.journal.close()
-            if complete and os.path.isdir(self.folder):
-                shutil.rmtree(self.folder)  # the outputs are whole: nothing to resume
+            self.journal.close()
+            if (complete or not self.checkpointing) and os.path.isdir(self.folder):
+                shutil.rmtree(self.folder)  # the outputs are whole, or there is no checkpoint: nothing to resume
         finally:
             for sig, handler in handlers.items():
                 signal.signal(sig, handler)
@@ -427,16 +416,22 @@ class StreamRun:
         return summary
 
 
-def _finish(predictor, stream, output, names, stream_id, run, seconds, position, results, coco, recall_frames, bad,
+def _journal_records(journal):
+    """The records of ``journal`` ((path, bytes)), read one line at a time."""
+    return RunJournal.records(*journal)
+
+
+def _finish(predictor, stream, output, names, stream_id, run, seconds, position, journal, description, bad,
             writer, overlays, recall_episode_length, start) -> Dict:
-    """Write the run's outputs (all but summary.json) and return its summary."""
+    """Write the run's outputs (all but summary.json), read from its journal on disk as they are written, and return
+    its summary."""
     has_memory = isinstance(predictor, EmbodiedPredictor)
     count = run["frames"]
     seconds = run["seconds"] + seconds
     summary = {"source": stream.source, "kind": stream.kind, "frames": count, "frames_read": position,
                "seconds": round(seconds, 3), "frames_per_second": round(count / max(seconds, 1e-9), 3),
                "detector_frames_per_second": round(count / max(run["detect_seconds"], 1e-9), 3),
-               "detections": len(results), "written": {}}
+               "detections": int(run["detections"]), "written": {}}
     if start:
         summary["resumed_at"] = start
     if has_memory:
@@ -446,9 +441,12 @@ def _finish(predictor, stream, output, names, stream_id, run, seconds, position,
         summary["skipped"] = {k: int(v) for k, v in (skipped or {}).items()}
         for kind, n in bad.items():
             summary["skipped"][kind] = summary["skipped"].get(kind, 0) + n
-    atomic_write_json(os.path.join(output, "detections.json"), results)
+    atomic_write(os.path.join(output, "detections.json"), lambda f: write_json_list(
+        f, (d for record in _journal_records(journal) for d in record["detections"])))
     summary["written"]["detections"] = "detections.json"
-    coco.write(os.path.join(output, "detections_coco.json"))
+    write_coco_file(os.path.join(output, "detections_coco.json"), names, description,
+                    lambda: (record["image"] for record in _journal_records(journal)),
+                    lambda: (a for record in _journal_records(journal) for a in record["annotations"]))
     summary["written"]["detections_coco"] = "detections_coco.json"
     last_sid = stream_id if stream_id is not None else run["last_scene"]
     drawn = stream_cell_classes(predictor, last_sid) if last_sid is not None else None
@@ -485,17 +483,28 @@ def _finish(predictor, stream, output, names, stream_id, run, seconds, position,
     truth_names = list(stream.classes)
     to_truth = np.array([truth_names.index(n) if n in truth_names else -1 for n in names], dtype=np.int64)
     comparable = vocabulary is None or (bool(truth_names) and set(truth_names) <= set(names))
-    if recall_frames and not comparable:
+    truth_frames = int(run["truth_frames"])
+    if truth_frames and not comparable:
         summary["ground_truth"] = (f"not evaluated: the run's vocabulary does not name all {len(truth_names)} of "
                                    "the stream's classes")
-    if recall_frames and len(recall_frames) == count and comparable:
+    if truth_frames and truth_frames == count and comparable:
         if vocabulary is not None:
-            recall_frames = [_in_truth_classes(r, to_truth) for r in recall_frames]
             names = truth_names
-        recall = object_recall(recall_frames, num_classes=len(names), episode_length=recall_episode_length)
+        ap = StreamedAP50(len(names))
+
+        def frames():  # read back one at a time, each also counted for the AP50 as it passes
+            for record in _journal_records(journal):
+                frame = truth_frame(record["truth"])
+                if vocabulary is not None:
+                    frame = _in_truth_classes(frame, to_truth)
+                ap.add(frame["boxes"], frame["scores"], frame["classes"], frame["gt_boxes"], frame["gt_classes"])
+                yield frame
+
+        recall = object_recall(frames(), num_classes=len(names), episode_length=recall_episode_length)
         recall["classes"] = names
         atomic_write_json(os.path.join(output, "recall.json"), recall)
         summary["written"]["recall"] = "recall.json"
         summary["recall"] = {k: recall["overall"][k] for k in ("precision", "recall", "accuracy")}
-        summary["ap50"] = _ap50(recall_frames, names)
+        value = ap.ap50()
+        summary["ap50"] = None if value is None else round(value, 3)
     return summary

@@ -347,3 +347,71 @@ def test_untrained_runs_repeat_and_frames_larger_than_the_cap_are_skipped_and_co
                                                                       "MODEL.MEMORY.ON_FULL", "error"]) == 1
     summary = load_json(os.path.join(full, "summary.json"))
     assert summary["frames"] == 0 and "MODEL.MEMORY.MAX_CELLS" in summary["stopped"]
+
+
+@pytest.mark.slow
+def test_a_long_run_streams_its_results_to_disk_equal_to_results_kept_in_ram_and_its_ram_stays_flat(walk, opts,
+                                                                                                      tmp_path):
+    """300 frames (the walk looped), the memory's cap reached and evicting all along: the files run_stream
+    assembles from its journal equal what the same frames' results give when kept in lists and scored in RAM
+    (pycocotools' AP50, the object-recall task), and the Python memory the run holds does not grow with its
+    frames (allocations traced, not timed)."""
+    import tracemalloc
+
+    from detic_memory.data.coco_results import CocoDetections
+    from detic_memory.evaluation.embodied_ap50 import evaluate_ap50
+    from detic_memory.evaluation.object_recall import object_recall
+    from detic_memory.runtime.stream_runner import StreamRun, detection_records
+
+    base = open_stream(walk)
+    frames = [dataclasses.replace(f, name=f"{k}/{f.name}") for k in range(13) for f in base.frames][:300]
+    stream = RecordedStream("tum", base.source, frames, base.classes)
+    capped = opts + ["MODEL.MEMORY.MAX_CELLS", "150", "MODEL.MEMORY.ON_FULL", "evict"]
+    predictor = EmbodiedPredictor(load_config(MEMORY_CONFIG, capped))
+    held, out = [], str(tmp_path / "run")
+    step = StreamRun.step
+
+    def traced_step(self, n, frame):
+        result = step(self, n, frame)
+        held.append(tracemalloc.get_traced_memory()[0])
+        return result
+
+    tracemalloc.start()
+    try:
+        StreamRun.step = traced_step
+        summary = run_stream_api(predictor, stream, out, video=False, overlays=False, progress=False,
+                                 recall_episode_length=20)
+    finally:
+        StreamRun.step = step
+        tracemalloc.stop()
+    state = predictor.memory_store.get("walk")
+    assert state.num_cells <= 150 and state.cells_evicted > 0  # the cap reached, evicting
+    assert summary["frames"] == 300 and summary["detections"] >= 300 * 10
+    growth = held[-1] - held[59]  # Python memory held after frame 300 against after frame 60
+    assert growth < 256 * 1024, growth  # kept in lists, 240 frames' results would be megabytes
+
+    # the same frames, their results kept in RAM and scored there
+    reference = EmbodiedPredictor(load_config(MEMORY_CONFIG, capped))
+    results, coco, truth = [], CocoDetections(list(base.classes), f"detections of run_stream on {base.source}"), []
+    for n, frame in enumerate(frames):
+        rgb, depth = load_checked(frame)
+        instances = reference(rgb, depth, frame.intrinsics, frame.pose, stream_id="walk",
+                              episode_id=frame.episode_id).to("cpu")
+        boxes, scores, classes, mine = detection_records(instances, {"image_id": n + 1, "file_name": frame.name})
+        results += mine
+        coco.add(n + 1, frame.name, rgb.shape[0], rgb.shape[1], instances)
+        truth.append({"boxes": boxes, "scores": scores, "classes": classes, "gt_boxes": frame.gt_boxes,
+                      "gt_classes": frame.gt_classes})
+    assert load_json(os.path.join(out, "detections.json")) == results
+    assert load_json(os.path.join(out, "detections_coco.json")) == json.loads(json.dumps(coco.as_dict()))
+    recall = object_recall(truth, num_classes=len(base.classes), episode_length=20)
+    assert load_json(os.path.join(out, "recall.json")) == json.loads(json.dumps(dict(recall, classes=base.classes)))
+    images, detections = [], []
+    for n, r in enumerate(truth):
+        images.append({"eval_id": n, "height": 1, "width": 1, "episode_number": 1, "annotations": [
+            {"bbox": [b[0], b[1], b[2] - b[0], b[3] - b[1]], "category_id": int(c)}
+            for b, c in zip(np.asarray(r["gt_boxes"], np.float64).reshape(-1, 4), r["gt_classes"])]})
+        detections += [{"eval_id": n, "bbox": [b[0], b[1], b[2] - b[0], b[3] - b[1]], "score": float(s),
+                        "category_id": int(c)} for b, s, c in zip(r["boxes"], r["scores"], r["classes"])]
+    ap = evaluate_ap50(images, detections, list(base.classes), stages=())["AP50"]
+    assert summary["ap50"] == round(ap, 3)
