@@ -50,6 +50,11 @@ def main(argv=None):
     ap.add_argument("--soak-opts", nargs="*", default=[], metavar="KEY VALUE",
                     help="config overrides of the soak's detector, e.g. MODEL.MEMORY.MAX_CELLS 4000 (a bounded map "
                          "that evicts all along)")
+    ap.add_argument("--soak-stream", type=int, default=0, metavar="N",
+                    help="instead: a soak of run_stream itself over N frames, autosaving and evicting all along "
+                         "(embodied_bench/stream_soak.py)")
+    ap.add_argument("--soak-autosave-every", type=int, default=1000, help="--soak-stream's autosave period")
+    ap.add_argument("--soak-max-cells", type=int, default=2000, help="--soak-stream's MODEL.MEMORY.MAX_CELLS")
     ap.add_argument("--batch", type=int, default=0, metavar="N",
                     help="instead: the per-frame time of EmbodiedPredictor.batch over N streams against N single calls")
     ap.add_argument("--ops", action="store_true",
@@ -69,6 +74,22 @@ def main(argv=None):
                                        image=[W, H], detections=DETECTIONS, frames=args.frames, rows=[],
                                        figures=figures))
         print(f"batch_per_frame_ratio={figures['batch_per_frame_ratio']:.4f}")
+        return 0
+    if args.soak_stream:
+        from embodied_bench.stream_soak import STREAM_SOAK_DESCRIPTION, run_stream_soak
+
+        command = " ".join(["tools/benchmark_memory.py", "--soak-stream", str(args.soak_stream),
+                            "--soak-autosave-every", str(args.soak_autosave_every), "--soak-max-cells",
+                            str(args.soak_max_cells)] + (["--json", args.json] if args.json else []))
+        figures = dict(experiment="soak_stream", kind="soak", rows=[], command=command, commit=git_commit(),
+                       description=STREAM_SOAK_DESCRIPTION,
+                       **run_stream_soak(args.soak_stream, autosave_every=args.soak_autosave_every,
+                                         max_cells=args.soak_max_cells, device=args.device))
+        print(json.dumps(figures))
+        if args.json:
+            write_json(args.json, figures)
+        print(f"soak_stream_growth_beyond_memory_mb={figures.get('growth_beyond_memory_mb')} "
+              f"soak_stream_time_drift_percent={figures['time_drift_percent']}")
         return 0
     if args.soak:
         from embodied_bench.soak import SOAK_DESCRIPTION, run_soak
