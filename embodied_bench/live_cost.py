@@ -159,7 +159,7 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=30, help="frames a run (the first 2 of each are a warm-up)")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--sizes", default=",".join(f"{w}x{h}" for w, h in SIZES), help="W x H, comma-separated")
-    ap.add_argument("--output", default=os.path.join(REPO, "docs", "results", "live_node.json"))
+    ap.add_argument("--output", default=os.path.join(REPO, "docs", "results", "benchmarks", "live_node.json"))
     args = ap.parse_args(argv)
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes.split(",")]
     results = {"commit": git_commit(), "threads": torch.get_num_threads(),

@@ -1,4 +1,5 @@
-"""``docs/results.md`` and its figures, regenerated from every ``docs/results/*.json`` (nothing typed by hand).
+"""``docs/results.md`` and its figures, regenerated from every ``docs/results/*.json`` (nothing typed by hand; the
+figures of benchmarks that docs/speed.md quotes, in ``docs/results/benchmarks/``, are not experiment results).
 
 Each experiment gets a section: what it asks, the commit and command that produced it, its splits, and one table per
 protocol (and evaluation variant): a row per model, a column per split, each cell the median AP50 over the seeds with
@@ -444,6 +445,46 @@ def _soak_section(result: Dict) -> List[str]:
     return lines + [""]
 
 
+def _stream_soak_section(result: Dict) -> List[str]:
+    """The result of ``tools/benchmark_memory.py --soak-stream N``: a whole run_stream run of N frames, autosaving
+    and evicting, its memory, time and autosaves at the warm-up's end and at the end."""
+    warm, end = result["after_warmup"], result["end"]
+
+    def mib(value):
+        return "–" if value is None else f"{value / 2 ** 20:.1f}"
+
+    frames = result["frames"]
+    lines = [f"- command: `python {result['command']}`, commit `{result.get('commit', 'unknown')}`, wall time "
+             f"{result.get('seconds', 0):.0f} s; device {result.get('device')}, {result.get('threads')} threads, "
+             f"{result.get('image')} frames, {frames} frames (a lap of {result.get('period')}), MODEL.MEMORY.MAX_CELLS "
+             f"{result['max_cells']}, an autosave every {result['autosave_every']} frames", "",
+             "| after frame | resident (MiB) | memory state (MiB) | cells | cells evicted so far |",
+             "| --- | --- | --- | --- | --- |"]
+    for label, mark in ((f"{frames // 10} (warm-up)", warm), (f"{frames} (end)", end)):
+        lines.append(f"| {label} | {mib(mark['resident_bytes'])} | {mib(mark['memory_bytes'])} | {mark['cells']} | "
+                     f"{mark['cells_evicted']} |")
+    lines.append("")
+    if "growth_beyond_memory_mb" in result:
+        lines.append(f"- resident growth after the warm-up: {result['resident_growth_mb']:.1f} MB, of which the memory "
+                     f"state's {result['memory_growth_mb']:.1f} MB; beyond it: {result['growth_beyond_memory_mb']:.1f} MB")
+    lines.append(f"- the map's largest size: {result['most_cells']} cells (the cap {result['max_cells']})")
+    lines.append(f"- per-frame time (a step of the run: detection, memory, journal), median of the first tenth "
+                 f"{result['first_tenth_ms']:.1f} ms, of the last tenth {result['last_tenth_ms']:.1f} ms: drift "
+                 f"{result['time_drift_percent']:+.1f} %")
+    first, last = result.get("autosave_first"), result.get("autosave_last")
+    if first and last:
+        lines.append(f"- {result['autosaves']} autosaves: median {result['autosave_seconds_median_first_tenth']:.3f} s "
+                     f"over the first tenth of them, {result['autosave_seconds_median_last_tenth']:.3f} s over the "
+                     f"last; the checkpoint {first['checkpoint_bytes'] / 1e6:.1f} MB at frame {first['position']}, "
+                     f"{last['checkpoint_bytes'] / 1e6:.1f} MB at frame {last['position']} (largest "
+                     f"{result['checkpoint_bytes_largest'] / 1e6:.1f} MB); the journal {last['journal_bytes'] / 1e6:.0f} "
+                     "MB at the end, appended, never rewritten")
+    lines.append(f"- outputs assembled from the journal at the end in {result['assemble_seconds']:.0f} s: "
+                 + ", ".join(f"{name} {size / 1e6:.0f} MB" for name, size in result["outputs_bytes"].items())
+                 + f" ({result['detections']} detections)")
+    return lines + [""]
+
+
 _OPS_STAGES = (("read", "read (z_m, W_m z_m)"), ("embeddings", "z_o"), ("write", "write"),
                ("memory", "the memory's stages"), ("rest", "the rest of the memory model's call"),
                ("base", "the base detector's call"))
@@ -543,7 +584,7 @@ def write_report(results_dir: str, output: str, figures: bool = True) -> str:
             lines += _benchmark_section(result)
             continue
         if result.get("kind") == "soak":
-            lines += _soak_section(result)
+            lines += _stream_soak_section(result) if "autosaves" in result else _soak_section(result)
             continue
         if result.get("kind") == "ops":
             lines += _ops_section(result)

@@ -724,3 +724,34 @@ def test_readme_tables_are_regenerated_between_their_markers(tmp_path):
     readme.write_text(f"x\n{start}\n| no end |\n")
     with pytest.raises(ValueError, match="README.md:2: no '<!-- end of results table -->' after the marker"):
         update_readme_tables(str(readme), str(folder))
+
+
+def test_the_committed_results_regenerate_the_report(tmp_path):
+    """Every ``docs/results/*.json`` is an experiment result the report reads (benchmarks' figures live in
+    ``docs/results/benchmarks/``)."""
+    folder = os.path.join(REPO, "docs", "results")
+    text = write_report(folder, str(tmp_path / "results.md"), figures=False)
+    for path in glob.glob(os.path.join(folder, "*.json")):
+        assert f"## {json.load(open(path))['experiment']}\n" in text, path
+
+
+def test_a_stream_soaks_result_reads_in_the_report(tmp_path):
+    folder = tmp_path / "results"
+    folder.mkdir()
+    mark = {"resident_bytes": 900 * 2 ** 20, "memory_bytes": 4 * 2 ** 20, "cells": 1800, "cells_evicted": 1095}
+    save = {"position": 1000, "seconds": 0.02, "checkpoint_bytes": 3_400_000, "journal_bytes": 13_000_000}
+    result = {"experiment": "soak_stream", "kind": "soak", "rows": [], "command": "tools/benchmark_memory.py "
+              "--soak-stream 2000", "commit": "abc", "frames": 2000, "period": 200, "device": "cpu", "threads": 2,
+              "image": "160x120", "max_cells": 2000, "autosave_every": 1000, "after_warmup": mark,
+              "end": dict(mark, resident_bytes=901 * 2 ** 20, cells_evicted=40000), "most_cells": 2000,
+              "first_tenth_ms": 60.0, "last_tenth_ms": 61.5, "time_drift_percent": 2.5, "autosaves": 2,
+              "autosave_first": save, "autosave_last": dict(save, position=2000, journal_bytes=26_000_000),
+              "autosave_seconds_median_first_tenth": 0.02, "autosave_seconds_median_last_tenth": 0.021,
+              "checkpoint_bytes_largest": 3_400_000, "outputs_bytes": {"detections.json": 9_000_000},
+              "detections": 100000, "assemble_seconds": 3.0, "seconds": 130.0, "resident_growth_mb": 1.049,
+              "memory_growth_mb": 0.0, "growth_beyond_memory_mb": 1.049}
+    (folder / "soak_stream.json").write_text(json.dumps(result))
+    text = write_report(str(folder), str(tmp_path / "results.md"), figures=False)
+    assert "| 200 (warm-up) | 900.0 | 4.0 | 1800 | 1095 |" in text and "| 2000 (end) | 901.0 | 4.0 | 1800 | 40000 |" in text
+    assert "beyond it: 1.0 MB" in text and "drift +2.5 %" in text and "the map's largest size: 2000 cells" in text
+    assert "2 autosaves: median 0.020 s over the first tenth of them, 0.021 s over the last" in text
