@@ -133,6 +133,8 @@ def main(argv=None):
     p.add_argument("--recall-episode-length", type=int, default=100, help="the object-recall task's episodes")
     p.add_argument("--max-frames", type=int, default=0, help="only the first N frames (0: all)")
     p.add_argument("--no-video", action="store_true")
+    p.add_argument("--video-part-frames", type=int, default=1000, metavar="N",
+                   help="frames of each part of the video (run.mp4, run_part0002.mp4, ...; each finished when full)")
     p.add_argument("--no-overlays", action="store_true")
     p.add_argument("--read-only", action="store_true",
                    help="only read and decode the stream's frames (no model, no outputs) and print how fast: a check "
@@ -172,6 +174,8 @@ def _run(p, args, argv, resuming: bool) -> int:
         p.error("--input is needed")
     if not args.read_only and not (args.config_file and args.output):
         p.error("--config-file and --output are needed (or --read-only)")
+    if args.video_part_frames < 1:
+        p.error(f"--video-part-frames {args.video_part_frames}: at least 1")
     if args.autosave_every < 0:
         p.error(f"--autosave-every {args.autosave_every}: a number of frames (0: no checkpoints)")
     cfg = load_config(args.config_file, args.opts)
@@ -234,7 +238,8 @@ def _run(p, args, argv, resuming: bool) -> int:
         summary = run_stream(predictor, stream, args.output, stream_id=args.stream_id, video=not args.no_video,
                              overlays=not args.no_overlays, max_frames=args.max_frames,
                              recall_episode_length=args.recall_episode_length, autosave_every=args.autosave_every,
-                             on_bad_frame=args.on_bad_frame, resume=checkpoint)
+                             on_bad_frame=args.on_bad_frame, resume=checkpoint,
+                             video_part_frames=args.video_part_frames)
     except RunStopped as e:
         again = f"; go on with: tools/run_stream.py --resume {args.output}" if args.autosave_every else ""
         print(f"[run_stream] {e}{again}", file=sys.stderr)

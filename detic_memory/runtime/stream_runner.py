@@ -10,7 +10,9 @@ Outputs under the output folder:
   :class:`~detic_memory.data.coco_results.CocoDetections`), which ``pycocotools.coco.COCO`` loads;
 - ``overlays/<position>.jpg``: each frame with its detections (boxes, masks where the model predicts them, class
   names, scores) drawn by detectron2's ``Visualizer``;
-- ``run.mp4`` (or ``run.gif`` where no MP4 encoder works): the frames beside the memory map as it grows;
+- ``run.mp4`` (or ``run.gif`` where no MP4 encoder works): the frames beside the memory map as it grows, in parts of
+  ``video_part_frames`` frames (``run_part0002.mp4``, ...; each finished when full, so a kill loses one part at
+  most, and a GIF part holds no more frames than that in memory);
 - ``memory_map.png``: the memory drawn as a semantic map (the paper's Fig. 5: each cell the class whose text
   embedding is nearest its mean feature) with a legend;
 - ``map/``: for an object memory, the map at the end in files a robot uses
@@ -134,6 +136,7 @@ def _over_capacity(predictor, stream_id) -> tuple:
 def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
                video: bool = True, overlays: bool = True, max_frames: int = 0, recall_episode_length: int = 100,
                progress: bool = True, say=print, autosave_every: int = 0, on_bad_frame: str = "skip",
+               video_part_frames: int = 1000,
                resume: Optional[Dict] = None) -> Dict:
     """Run ``predictor`` over ``stream`` (every frame, or the first ``max_frames``, in the order iterating it gives:
     a stream read lazily, such as a ROS bag's, is read once); write the outputs listed in the
@@ -154,6 +157,7 @@ def run_stream(predictor, stream: RecordedStream, output: str, stream_id=None,
     :class:`RunStopped` (exit code 128 + the signal's; a second signal exits at once). ``resume``: a checkpoint
     (:func:`read_checkpoint`) of this run, the predictor built as it was: the run goes on after its last frame."""
     return StreamRun(predictor, stream, output, stream_id=stream_id, video=video, overlays=overlays,
+                     video_part_frames=video_part_frames,
                      max_frames=max_frames, recall_episode_length=recall_episode_length, progress=progress,
                      autosave_every=autosave_every, on_bad_frame=on_bad_frame, resume=resume).run()
 
@@ -166,7 +170,8 @@ class StreamRun:
 
     def __init__(self, predictor, stream: RecordedStream, output: str, stream_id=None, video: bool = True,
                  overlays: bool = True, max_frames: int = 0, recall_episode_length: int = 100, progress: bool = True,
-                 autosave_every: int = 0, on_bad_frame: str = "skip", resume: Optional[Dict] = None):
+                 autosave_every: int = 0, on_bad_frame: str = "skip", resume: Optional[Dict] = None,
+                 video_part_frames: int = 1000):
         if on_bad_frame not in ON_BAD_FRAME:
             raise ValueError(f"on_bad_frame={on_bad_frame!r}: expected one of {ON_BAD_FRAME}")
         if autosave_every < 0:
@@ -203,7 +208,7 @@ class StreamRun:
         # every frame's results, appended as the run goes: the outputs are assembled from it at the end
         self.journal = RunJournal(journal_path, int(resume["journal_bytes"]) if resume is not None else None)
         stem = "run" if self.start == 0 else f"run_resumed_at_{self.start:06d}"
-        self.writer = VideoWriter(os.path.join(output, stem)) if video else None
+        self.writer = VideoWriter(os.path.join(output, stem), part_frames=video_part_frames) if video else None
         # boxes drawn: those the memory would write (tau_s), or the paper's 0.3 for a model without memory
         self.min_score = float(predictor.cfg.MODEL.MEMORY.SCORE_THRESH) if self.has_memory else 0.3
         self.bar = None
@@ -263,7 +268,7 @@ class StreamRun:
         predictor, run, writer = self.predictor, self.run_so_far, self.writer
         if self.has_memory:
             predictor.save_memory(os.path.join(self.output, "memory.pth"))
-        videos = run["videos"] + ([os.path.basename(writer.path)] if writer is not None and writer.path else [])
+        videos = run["videos"] + ([os.path.basename(path) for path in writer.paths] if writer is not None else [])
         data = {"source": self.stream.source,
                 "frames_in_stream": len(self.stream), "total": self.total, "position": position,
                 "frames": run["frames"], "skipped": dict(self.bad),
@@ -470,8 +475,8 @@ def _finish(predictor, stream, output, names, stream_id, run, seconds, position,
     if overlays:
         summary["written"]["overlays"] = "overlays/"
     if writer is not None:
-        path = writer.close()
-        parts = list(dict.fromkeys(run["videos"] + ([os.path.basename(path)] if path is not None else [])))
+        writer.close()
+        parts = list(dict.fromkeys(run["videos"] + [os.path.basename(path) for path in writer.paths]))
         if parts:
             summary["written"]["video"] = parts[-1]
         if len(parts) > 1:

@@ -39,38 +39,51 @@ def memory_panel(cells, labels, names, cell_size: float, size: int = PANEL_HEIGH
 
 
 class VideoWriter:
-    """Frames (H x W x 3 uint8, all one size) to an MP4 (OpenCV's encoder) or, where none opens, an animated GIF."""
+    """Frames (H x W x 3 uint8, all one size) to MP4 files (OpenCV's encoder) or, where none opens, animated GIFs,
+    in parts of ``part_frames`` frames: ``<stem>.mp4``, then ``<stem>_part0002.mp4``, ... Each part is finished when
+    it is full, so a run killed loses its last part at most, and a GIF part holds no more than ``part_frames``
+    frames in memory until it is written."""
 
-    def __init__(self, stem: str, fps: float = 10.0):
-        self.stem, self.fps = stem, fps
+    def __init__(self, stem: str, fps: float = 10.0, part_frames: int = 1000):
+        if part_frames < 1:
+            raise ValueError(f"part_frames={part_frames}: a part holds at least one frame")
+        self.stem, self.fps, self.part_frames = stem, fps, int(part_frames)
         self._mp4 = None
         self._gif: List[np.ndarray] = []
-        self.path: Optional[str] = None
+        self._in_part = 0
+        self.path: Optional[str] = None  # the part being written (or the last one, once closed)
+        self.paths: List[str] = []  # every part begun, in order
 
     def add(self, frame: np.ndarray) -> None:
-        if self._mp4 is None and not self._gif and self.path is None:
+        if self._in_part == self.part_frames:
+            self._finish_part()
+        if self._in_part == 0:
             self._open(frame.shape[1], frame.shape[0])
         if self._mp4 is not None:
             self._mp4.write(np.ascontiguousarray(frame[:, :, ::-1]))
         else:
             self._gif.append(frame)
+        self._in_part += 1
 
     def _open(self, width: int, height: int) -> None:
+        stem = self.stem if not self.paths else f"{self.stem}_part{len(self.paths) + 1:04d}"
+        self.path = stem + ".gif"
         try:
             import cv2
 
-            writer = cv2.VideoWriter(self.stem + ".mp4", cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (width, height))
+            writer = cv2.VideoWriter(stem + ".mp4", cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (width, height))
             if writer.isOpened():
-                self._mp4, self.path = writer, self.stem + ".mp4"
-                return
-            writer.release()
+                self._mp4, self.path = writer, stem + ".mp4"
+            else:
+                writer.release()
         except ImportError:
             pass
-        self.path = self.stem + ".gif"
+        self.paths.append(self.path)
 
-    def close(self) -> Optional[str]:
+    def _finish_part(self) -> None:
         if self._mp4 is not None:
             self._mp4.release()
+            self._mp4 = None
         elif self._gif:
             from PIL import Image
 
@@ -79,4 +92,10 @@ class VideoWriter:
             frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:],
                            duration=int(1000 / self.fps), loop=0)
             os.replace(tmp, self.path)
+            self._gif = []
+        self._in_part = 0
+
+    def close(self) -> Optional[str]:
+        """Finish the part being written; returns its path (None when no frame was added)."""
+        self._finish_part()
         return self.path
