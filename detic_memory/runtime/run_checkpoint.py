@@ -4,7 +4,7 @@ the run goes, and ``OUT/checkpoint/checkpoint.pth``, written last and atomically
 import hashlib
 import json
 import os
-from typing import Dict, Iterator, List, Optional
+from typing import Dict, Iterator, Optional
 
 import numpy as np
 import torch
@@ -73,14 +73,6 @@ class RunJournal:
         self._file = open(path, "r+b")
         self._file.truncate(keep)
         self._file.seek(keep)
-
-    @staticmethod
-    def read(path: str, nbytes: int) -> List[Dict]:
-        with open(path, "rb") as f:
-            data = f.read(nbytes)
-        if len(data) < nbytes:
-            raise ValueError(f"{path}: {len(data)} bytes, but the checkpoint covers {nbytes}")
-        return [json.loads(line) for line in data.splitlines() if line]
 
     @staticmethod
     def records(path: str, nbytes: int) -> Iterator[Dict]:
