@@ -26,7 +26,7 @@ from detic_memory.config import load_config
 from detic_memory.geometry import intrinsics_from_fov, pose_from_xyz_theta
 from detic_memory.paths import resolve_project_path
 
-__all__ = ["SOAK_CONFIG", "SOAK_DESCRIPTION", "resident_bytes", "lap_frames", "run_soak"]
+__all__ = ["SOAK_CONFIG", "SOAK_DESCRIPTION", "resident_bytes", "lap_frames", "median_ms", "drift_figures", "run_soak"]
 
 SOAK_DESCRIPTION = (
     "A long run: one EmbodiedPredictor (the synthetic R18 detector at 160x120, random weights, every detection written "
@@ -68,8 +68,24 @@ def lap_frames(period: int, radius: float = 1.5, seed: int = 0) -> List[tuple]:
     return frames
 
 
-def _median_ms(values: Sequence[float]) -> float:
+def median_ms(values: Sequence[float]) -> float:
     return round(1e3 * statistics.median(values), 3)
+
+
+def drift_figures(seconds: Sequence[float], warm: Dict, end: Dict) -> Dict:
+    """What a soak reports of its per-frame ``seconds`` (the medians of the first and last tenths, their drift) and of
+    its marks ``warm`` and ``end`` (``resident_bytes`` and ``memory_bytes`` after the warm-up and at the end): the
+    resident memory's growth, the memory state's, and the growth beyond it (where the resident size is known)."""
+    tenth = len(seconds) // 10
+    first, last = median_ms(seconds[:tenth]), median_ms(seconds[-tenth:])
+    out = {"first_tenth_ms": first, "last_tenth_ms": last, "time_drift_percent": round(100 * (last / first - 1), 2)}
+    if warm["resident_bytes"] is not None and end["resident_bytes"] is not None:
+        growth = end["resident_bytes"] - warm["resident_bytes"]
+        memory_growth = end["memory_bytes"] - warm["memory_bytes"]
+        out["resident_growth_mb"] = round(growth / 1e6, 3)
+        out["memory_growth_mb"] = round(memory_growth / 1e6, 3)
+        out["growth_beyond_memory_mb"] = round((growth - memory_growth) / 1e6, 3)
+    return out
 
 
 def run_soak(frames: int, period: int = 200, weights: str = "", device: str = "cpu", config_file: str = SOAK_CONFIG,
@@ -104,14 +120,6 @@ def run_soak(frames: int, period: int = 200, weights: str = "", device: str = "c
                 f"memory {marks[n + 1]['memory_bytes'] / 2 ** 20:.2f} MiB, {state.num_cells} cells, "
                 f"{time.perf_counter() - start:.0f} s")
     warm, end = marks[tenth], marks[frames]
-    first, last = _median_ms(seconds[:tenth]), _median_ms(seconds[-tenth:])
-    out = {"frames": frames, "period": period, "device": device, "image": f"{W}x{H}",
-           "threads": torch.get_num_threads(), "weights": weights or "random", "after_warmup": warm, "end": end,
-           "first_tenth_ms": first, "last_tenth_ms": last, "seconds": round(time.perf_counter() - start, 1)}
-    if warm["resident_bytes"] is not None:
-        growth = end["resident_bytes"] - warm["resident_bytes"]
-        out["resident_growth_mb"] = round(growth / 1e6, 3)
-        out["memory_growth_mb"] = round((end["memory_bytes"] - warm["memory_bytes"]) / 1e6, 3)
-        out["growth_beyond_memory_mb"] = round((growth - (end["memory_bytes"] - warm["memory_bytes"])) / 1e6, 3)
-    out["time_drift_percent"] = round(100 * (last / first - 1), 2)
-    return out
+    return {"frames": frames, "period": period, "device": device, "image": f"{W}x{H}",
+            "threads": torch.get_num_threads(), "weights": weights or "random", "after_warmup": warm, "end": end,
+            "seconds": round(time.perf_counter() - start, 1), **drift_figures(seconds, warm, end)}

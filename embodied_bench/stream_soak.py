@@ -24,7 +24,7 @@ from detic_memory.paths import resolve_project_path
 from detic_memory.runtime.run_checkpoint import CHECKPOINT_FILE, checkpoint_folder
 from detic_memory.runtime.stream_runner import StreamRun
 
-from .soak import SOAK_CONFIG, H, W, lap_frames, resident_bytes
+from .soak import SOAK_CONFIG, H, W, drift_figures, lap_frames, resident_bytes
 
 __all__ = ["STREAM_SOAK_DESCRIPTION", "looped_stream", "run_stream_soak"]
 
@@ -47,10 +47,6 @@ def looped_stream(frames: int, period: int = 200) -> RecordedStream:
                          intrinsics=lap[n % period][2], pose=lap[n % period][3], loader=loader(n % period))
              for n in range(frames)]
     return RecordedStream("soak", f"soak lap of {period} frames, looped", items, [])
-
-
-def _median_ms(values: Sequence[float]) -> float:
-    return round(1e3 * statistics.median(values), 3)
 
 
 def run_stream_soak(frames: int, autosave_every: int = 1000, max_cells: int = 2000, period: int = 200,
@@ -107,13 +103,11 @@ def run_stream_soak(frames: int, autosave_every: int = 1000, max_cells: int = 20
         outputs = {name: os.path.getsize(os.path.join(out, name)) for name in ("detections.json",
                                                                                 "detections_coco.json")}
     warm, end = marks[tenth], marks[frames]
-    first, last = _median_ms(seconds[:tenth]), _median_ms(seconds[-tenth:])
     save_seconds = [s["seconds"] for s in saves]
     out_figures = {
         "frames": frames, "period": period, "device": device, "image": f"{W}x{H}", "threads": torch.get_num_threads(),
         "max_cells": max_cells, "autosave_every": autosave_every, "after_warmup": warm, "end": end,
-        "most_cells": most_cells[0], "first_tenth_ms": first, "last_tenth_ms": last,
-        "time_drift_percent": round(100 * (last / first - 1), 2),
+        "most_cells": most_cells[0], **drift_figures(seconds, warm, end),
         "autosaves": len(saves), "autosave_first": saves[0] if saves else None,
         "autosave_last": saves[-1] if saves else None,
         "autosave_seconds_median_first_tenth": round(statistics.median(save_seconds[:max(1, len(saves) // 10)]), 4)
@@ -123,12 +117,6 @@ def run_stream_soak(frames: int, autosave_every: int = 1000, max_cells: int = 20
         "checkpoint_bytes_largest": max((s["checkpoint_bytes"] for s in saves), default=None),
         "journal_bytes_end": saves[-1]["journal_bytes"] if saves else None,
         "outputs_bytes": outputs, "detections": summary["detections"],
-        "assemble_seconds": round(total - sum(seconds) - sum(save_seconds), 1), "seconds": round(total, 1)}
-    if warm["resident_bytes"] is not None:
-        growth = end["resident_bytes"] - warm["resident_bytes"]
-        memory_growth = end["memory_bytes"] - warm["memory_bytes"]
-        out_figures["resident_growth_mb"] = round(growth / 1e6, 3)
-        out_figures["memory_growth_mb"] = round(memory_growth / 1e6, 3)
-        out_figures["growth_beyond_memory_mb"] = round((growth - memory_growth) / 1e6, 3)
-    out_figures["saves_seconds"] = save_seconds
+        "assemble_seconds": round(total - sum(seconds) - sum(save_seconds), 1), "seconds": round(total, 1),
+        "saves_seconds": save_seconds}
     return out_figures

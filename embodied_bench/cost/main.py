@@ -33,6 +33,16 @@ from .workload import (
 )
 
 
+def _report_soak(figures: dict, json_path: str, prefix: str) -> int:
+    """A soak's figures printed as JSON (and written to ``json_path``), then its two headline figures a line."""
+    print(json.dumps(figures))
+    if json_path:
+        write_json(json_path, figures)
+    print(f"{prefix}_growth_beyond_memory_mb={figures.get('growth_beyond_memory_mb')} "
+          f"{prefix}_time_drift_percent={figures['time_drift_percent']}")
+    return 0
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=DESCRIPTION.strip().split("\n")[0])
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -85,12 +95,7 @@ def main(argv=None):
                        description=STREAM_SOAK_DESCRIPTION,
                        **run_stream_soak(args.soak_stream, autosave_every=args.soak_autosave_every,
                                          max_cells=args.soak_max_cells, device=args.device))
-        print(json.dumps(figures))
-        if args.json:
-            write_json(args.json, figures)
-        print(f"soak_stream_growth_beyond_memory_mb={figures.get('growth_beyond_memory_mb')} "
-              f"soak_stream_time_drift_percent={figures['time_drift_percent']}")
-        return 0
+        return _report_soak(figures, args.json, "soak_stream")
     if args.soak:
         from embodied_bench.soak import SOAK_DESCRIPTION, run_soak
 
@@ -104,12 +109,7 @@ def main(argv=None):
                                                         else ""),
                        **run_soak(args.soak, period=args.soak_period, weights=args.soak_weights, device=args.device,
                                   opts=args.soak_opts))
-        print(json.dumps(figures))
-        if args.json:
-            write_json(args.json, figures)
-        print(f"soak_growth_beyond_memory_mb={figures.get('growth_beyond_memory_mb')} "
-              f"soak_time_drift_percent={figures['time_drift_percent']}")
-        return 0
+        return _report_soak(figures, args.json, "soak")
     device = torch.device(args.device)
     gen = torch.Generator().manual_seed(0)
     record = CostRecord()

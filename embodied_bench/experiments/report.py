@@ -419,27 +419,34 @@ def _benchmark_section(result: Dict) -> List[str]:
     return lines + [""]
 
 
-def _soak_section(result: Dict) -> List[str]:
-    """The ``kind: soak`` result of ``tools/benchmark_memory.py --soak N``: memory and time at the warm-up's end and at
-    the end of a long run."""
-    warm, end = result["after_warmup"], result["end"]
+def _soak_memory_lines(result: Dict, last_column: str, last_key: str) -> List[str]:
+    """A soak's table of the resident memory, the memory state's bytes, its cells and ``last_key`` (headed
+    ``last_column``) after the warm-up and at the end, then the resident growth beyond the memory state's."""
 
     def mib(value):
         return "–" if value is None else f"{value / 2 ** 20:.1f}"
 
-    lines = [f"- command: `python {result.get('command', 'tools/benchmark_memory.py --soak N')}`, commit "
-             f"`{result.get('commit', 'unknown')}`, wall time {result.get('seconds', 0):.0f} s; device "
-             f"{result.get('device')}, {result.get('threads')} threads, {result.get('image')} frames, "
-             f"{result['frames']} frames, a lap of {result.get('period')}", "",
-             "| after frame | resident (MiB) | memory state (MiB) | cells | feature rows |", "| --- | --- | --- | --- | --- |"]
     frames = result["frames"]
-    for label, mark in ((f"{frames // 10} (warm-up)", warm), (f"{frames} (end)", end)):
+    lines = [f"| after frame | resident (MiB) | memory state (MiB) | cells | {last_column} |",
+             "| --- | --- | --- | --- | --- |"]
+    for label, mark in ((f"{frames // 10} (warm-up)", result["after_warmup"]), (f"{frames} (end)", result["end"])):
         lines.append(f"| {label} | {mib(mark['resident_bytes'])} | {mib(mark['memory_bytes'])} | {mark['cells']} | "
-                     f"{mark['feature_rows']} |")
+                     f"{mark[last_key]} |")
     lines.append("")
     if "growth_beyond_memory_mb" in result:
         lines.append(f"- resident growth after the warm-up: {result['resident_growth_mb']:.1f} MB, of which the memory "
                      f"state's {result['memory_growth_mb']:.1f} MB; beyond it: {result['growth_beyond_memory_mb']:.1f} MB")
+    return lines
+
+
+def _soak_section(result: Dict) -> List[str]:
+    """The ``kind: soak`` result of ``tools/benchmark_memory.py --soak N``: memory and time at the warm-up's end and at
+    the end of a long run."""
+    lines = [f"- command: `python {result.get('command', 'tools/benchmark_memory.py --soak N')}`, commit "
+             f"`{result.get('commit', 'unknown')}`, wall time {result.get('seconds', 0):.0f} s; device "
+             f"{result.get('device')}, {result.get('threads')} threads, {result.get('image')} frames, "
+             f"{result['frames']} frames, a lap of {result.get('period')}", ""]
+    lines += _soak_memory_lines(result, "feature rows", "feature_rows")
     lines.append(f"- per-frame time, median of the first tenth {result['first_tenth_ms']:.1f} ms, of the last tenth "
                  f"{result['last_tenth_ms']:.1f} ms: drift {result['time_drift_percent']:+.1f} %")
     return lines + [""]
@@ -448,25 +455,11 @@ def _soak_section(result: Dict) -> List[str]:
 def _stream_soak_section(result: Dict) -> List[str]:
     """The result of ``tools/benchmark_memory.py --soak-stream N``: a whole run_stream run of N frames, autosaving
     and evicting, its memory, time and autosaves at the warm-up's end and at the end."""
-    warm, end = result["after_warmup"], result["end"]
-
-    def mib(value):
-        return "–" if value is None else f"{value / 2 ** 20:.1f}"
-
-    frames = result["frames"]
     lines = [f"- command: `python {result['command']}`, commit `{result.get('commit', 'unknown')}`, wall time "
              f"{result.get('seconds', 0):.0f} s; device {result.get('device')}, {result.get('threads')} threads, "
-             f"{result.get('image')} frames, {frames} frames (a lap of {result.get('period')}), MODEL.MEMORY.MAX_CELLS "
-             f"{result['max_cells']}, an autosave every {result['autosave_every']} frames", "",
-             "| after frame | resident (MiB) | memory state (MiB) | cells | cells evicted so far |",
-             "| --- | --- | --- | --- | --- |"]
-    for label, mark in ((f"{frames // 10} (warm-up)", warm), (f"{frames} (end)", end)):
-        lines.append(f"| {label} | {mib(mark['resident_bytes'])} | {mib(mark['memory_bytes'])} | {mark['cells']} | "
-                     f"{mark['cells_evicted']} |")
-    lines.append("")
-    if "growth_beyond_memory_mb" in result:
-        lines.append(f"- resident growth after the warm-up: {result['resident_growth_mb']:.1f} MB, of which the memory "
-                     f"state's {result['memory_growth_mb']:.1f} MB; beyond it: {result['growth_beyond_memory_mb']:.1f} MB")
+             f"{result.get('image')} frames, {result['frames']} frames (a lap of {result.get('period')}), "
+             f"MODEL.MEMORY.MAX_CELLS {result['max_cells']}, an autosave every {result['autosave_every']} frames", ""]
+    lines += _soak_memory_lines(result, "cells evicted so far", "cells_evicted")
     lines.append(f"- the map's largest size: {result['most_cells']} cells (the cap {result['max_cells']})")
     lines.append(f"- per-frame time (a step of the run: detection, memory, journal), median of the first tenth "
                  f"{result['first_tenth_ms']:.1f} ms, of the last tenth {result['last_tenth_ms']:.1f} ms: drift "
