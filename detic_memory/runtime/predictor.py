@@ -21,6 +21,7 @@ Each call resizes the frame as ``cfg.INPUT`` says (depth with nearest-neighbour 
 intrinsics rescaled to match), reads and writes the stream's memory, and returns the detections in the
 input frame's resolution, with ``pred_embeddings``.
 """
+import contextlib
 import functools
 import os
 import threading
@@ -95,6 +96,12 @@ class _VocabularyMixin:
         return vocabulary
 
 
+# What `make demo` trains (embodied_bench/demo.py), relative to the repository: the detector with implicit object
+# memory, its config as trained and its weights.
+DEMO_CONFIG = "output/demo/implicit_object/config.yaml"
+DEMO_WEIGHTS = "output/demo/implicit_object/model_final.pth"
+
+
 def construction_seed(cfg) -> int:
     """The seed a predictor's model is initialised from: ``SEED``, or 0 where it is negative (Detectron2's default,
     -1). With ``MODEL.WEIGHTS ""`` the model is this initialisation, the same in every process; with weights, the
@@ -112,23 +119,15 @@ def check_weights_file(cfg) -> None:
                                 "initialised from SEED)")
 
 
-# What `make demo` trains (embodied_bench/demo.py), relative to the repository: the detector with implicit object
-# memory, its config as trained and its weights.
-DEMO_CONFIG = "output/demo/implicit_object/config.yaml"
-DEMO_WEIGHTS = "output/demo/implicit_object/model_final.pth"
-
-
-def build_predictor_model(cfg, build):
-    """``build(cfg)`` initialised from :func:`construction_seed` (the global random state left as it was), in eval
-    mode, with ``MODEL.WEIGHTS`` loaded."""
+@contextlib.contextmanager
+def seeded_construction(cfg):
+    """Where a predictor builds its model: ``MODEL.WEIGHTS`` checked first (:func:`check_weights_file`), then the CPU
+    generator, where models are built, seeded with :func:`construction_seed`; the global random state is restored
+    after."""
     check_weights_file(cfg)
     with torch.random.fork_rng(devices=[]):
-        torch.default_generator.manual_seed(construction_seed(cfg))  # the CPU, where models are built
-        model = build(cfg)
-    model.eval()
-    if cfg.MODEL.WEIGHTS:
-        DetectionCheckpointer(model).load(cfg.MODEL.WEIGHTS)
-    return model
+        torch.default_generator.manual_seed(construction_seed(cfg))
+        yield
 
 
 class EmbodiedPredictor(_VocabularyMixin):
@@ -142,7 +141,11 @@ class EmbodiedPredictor(_VocabularyMixin):
                              "EmbodiedDetector")
         self.cfg = cfg.clone()
         use_available_device(self.cfg)
-        self.model = build_predictor_model(self.cfg, build_model)
+        with seeded_construction(self.cfg):
+            self.model = build_model(self.cfg)
+        self.model.eval()
+        if self.cfg.MODEL.WEIGHTS:
+            DetectionCheckpointer(self.model).load(self.cfg.MODEL.WEIGHTS)
         self.resize = T.ResizeShortestEdge([cfg.INPUT.MIN_SIZE_TEST] * 2, cfg.INPUT.MAX_SIZE_TEST)
         self.input_format = cfg.INPUT.FORMAT
         if self.input_format not in ("RGB", "BGR"):
@@ -354,9 +357,7 @@ class BasePredictor(_VocabularyMixin):
             raise ValueError("BasePredictor runs a detector without memory; use EmbodiedPredictor for this config")
         self.cfg = cfg.clone()
         use_available_device(self.cfg)
-        check_weights_file(self.cfg)
-        with torch.random.fork_rng(devices=[]):
-            torch.default_generator.manual_seed(construction_seed(self.cfg))
+        with seeded_construction(self.cfg):  # DefaultPredictor builds the model and loads MODEL.WEIGHTS
             self._predictor = DefaultPredictor(self.cfg)
         self.model = self._predictor.model
         self._lock = threading.RLock()
