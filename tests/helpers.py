@@ -225,3 +225,15 @@ def random_frame(stream, index, size=(48, 64)):
     pose = pose_from_xyz_theta(0.3 * stream, 0.0, 1.25, 0.4 * index).numpy()
     return dict(rgb=rng.integers(0, 256, size + (3,), dtype=np.uint8), depth=depth, intrinsics=SYNTHETIC_K, pose=pose,
                 stream_id=f"robot{stream}")
+
+
+def write_synthetic_recording(path, fmt="tum", episodes=1, frames=3, size="64x48", *extra):
+    """One synthetic test scene written by ``tools/make_synthetic.py`` as a recording of format ``fmt`` (``dataset``,
+    ``tum``, ``rosbag``, ``rosbag2``, ``mcap``) at ``path``: ``episodes`` episodes of ``frames`` frames of ``size``,
+    with ``extra`` arguments; returns ``path``."""
+    path = str(path)
+    assert load_tool("make_synthetic").main(["--format", fmt, "--output", path, "--split", "test", "--scenes", "1",
+                                             "--episodes-per-scene", str(episodes), "--frames-per-episode",
+                                             str(frames), "--size", size, *extra]) == 0
+    return path
+

@@ -15,15 +15,11 @@ from helpers import REPO, SYNTHETIC_IMPLICIT_OBJECT
 run_stream = helpers.load_tool("run_stream")
 export_map = helpers.load_tool("export_map")
 query_memory = helpers.load_tool("query_memory")
-make_synthetic = helpers.load_tool("make_synthetic")
 
 
 @pytest.fixture(scope="module")
 def bag(tmp_path_factory):
-    path = str(tmp_path_factory.mktemp("bag") / "walk")
-    assert make_synthetic.main(["--format", "rosbag2", "--output", path, "--split", "test", "--scenes", "1",
-                                "--episodes-per-scene", "1", "--frames-per-episode", "2", "--size", "64x48"]) == 0
-    return path
+    return helpers.write_synthetic_recording(tmp_path_factory.mktemp("bag") / "walk", "rosbag2", 1, 2)
 
 
 def one_line_error(capsys, tool, argv, prog):

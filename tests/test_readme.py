@@ -31,9 +31,7 @@ def test_the_readmes_snippet_runs_as_written(tmp_path, monkeypatch):
                                                            "INPUT.MAX_SIZE_TEST", "64"])
     (tmp_path / config).write_text(cfg.dump())  # as the demo's training writes its config.yaml
     torch.save({"model": build_model(cfg).state_dict()}, tmp_path / weights)  # Detectron2's checkpoint format
-    assert helpers.load_tool("make_synthetic").main([
-        "--output", str(tmp_path / recording), "--split", "test", "--scenes", "1", "--episodes-per-scene", "1",
-        "--frames-per-episode", "3", "--size", "64x48"]) == 0
+    helpers.write_synthetic_recording(tmp_path / recording, "dataset", 1, 3)
     monkeypatch.chdir(tmp_path)
     namespace = {}
     exec(compile(snippet, "README.md", "exec"), namespace)

@@ -10,7 +10,7 @@ from detic_memory.data.converters.conventions import matrix_to_quat_xyzw, quat_x
 from detic_memory.data.format import load_json
 from detic_memory.data.streams import open_stream, read_intrinsics_file
 
-from helpers import REPO, load_tool, write_paper_hdf5_episode
+from helpers import REPO, load_tool, write_paper_hdf5_episode, write_synthetic_recording
 
 make_synthetic = load_tool("make_synthetic")
 run_stream = load_tool("run_stream")
@@ -20,10 +20,7 @@ MEMORY_CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthet
 
 @pytest.fixture(scope="module")
 def walk(tmp_path_factory):
-    folder = str(tmp_path_factory.mktemp("tum") / "walk")
-    assert make_synthetic.main(["--format", "tum", "--output", folder, "--split", "test", "--scenes", "1",
-                                "--episodes-per-scene", "2", "--frames-per-episode", "3", "--size", "64x48"]) == 0
-    return folder
+    return write_synthetic_recording(tmp_path_factory.mktemp("tum") / "walk", "tum", 2, 3)
 
 
 def test_quaternion_round_trip_by_hand():
@@ -62,10 +59,7 @@ def test_a_smooth_tum_walk_moves_a_quarter_step_between_frames(tmp_path):
     """--substeps 4: the path's steps (0.25 m forward, or a turn of at most 50 degrees) are 4 frames each, so
     consecutive frames are at most 0.0625 m and 12.5 degrees apart (but where the walk goes on with a new episode,
     or a frame inside an object was left out)."""
-    folder = str(tmp_path / "smooth")
-    assert make_synthetic.main(["--format", "tum", "--output", folder, "--split", "test", "--scenes", "1",
-                                "--episodes-per-scene", "2", "--frames-per-episode", "8", "--size", "64x48",
-                                "--substeps", "4"]) == 0
+    folder = write_synthetic_recording(tmp_path / "smooth", "tum", 2, 8, "64x48", "--substeps", "4")
     stream = open_stream(folder)
     assert len(stream) == 16 and stream.has_ground_truth
     poses = np.stack([f.pose for f in stream])

@@ -29,9 +29,8 @@ from detic_memory.runtime.predictor import EmbodiedPredictor
 from detic_memory.runtime.stream_runner import RunStopped, read_checkpoint
 from detic_memory.runtime.stream_runner import run_stream as run_stream_api
 
-from helpers import REPO, load_tool
+from helpers import REPO, load_tool, write_synthetic_recording
 
-make_synthetic = load_tool("make_synthetic")
 run_stream = load_tool("run_stream")
 
 MEMORY_CONFIG = os.path.join(REPO, "configs", "synthetic", "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
@@ -40,10 +39,7 @@ FRAMES = 24  # the walk of the interrupted runs
 
 
 def _walk(folder, episodes, frames):
-    assert make_synthetic.main(["--format", "tum", "--output", folder, "--split", "test", "--scenes", "1",
-                                "--episodes-per-scene", str(episodes), "--frames-per-episode", str(frames),
-                                "--size", "64x48"]) == 0
-    return folder
+    return write_synthetic_recording(folder, "tum", episodes, frames)
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ from detic_memory.maps.semantic_map import cell_classes
 from detic_memory.memory.grid import decode_cell_keys
 from detic_memory.modeling.object_embeddings import text_embeddings
 
-from helpers import REPO, load_tool, write_tiny_clip
+from helpers import REPO, load_tool, write_synthetic_recording, write_tiny_clip
 
 SYNTHETIC = os.path.join(REPO, "configs", "synthetic")
 IMPLICIT = os.path.join(SYNTHETIC, "Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml")
@@ -209,15 +209,11 @@ def test_the_explicit_memory_relabels_its_cells_with_the_new_vocabulary(tiny_cli
 
 
 run_stream = load_tool("run_stream")
-make_synthetic = load_tool("make_synthetic")
 
 
 @pytest.fixture(scope="module")
 def walk(tmp_path_factory):
-    folder = str(tmp_path_factory.mktemp("tum") / "walk")
-    assert make_synthetic.main(["--format", "tum", "--output", folder, "--split", "test", "--scenes", "1",
-                                "--episodes-per-scene", "1", "--frames-per-episode", "3", "--size", "64x48"]) == 0
-    return folder
+    return write_synthetic_recording(tmp_path_factory.mktemp("tum") / "walk", "tum", 1, 3)
 
 
 OPTS = ["MODEL.WEIGHTS", "", "MODEL.ROI_HEADS.SCORE_THRESH_TEST", "0.0", "MODEL.MEMORY.SCORE_THRESH", "0.0"]
