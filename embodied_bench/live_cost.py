@@ -21,6 +21,7 @@ import statistics
 import tempfile
 import threading
 import time
+from typing import Dict
 
 import numpy as np
 import torch
@@ -66,19 +67,47 @@ def direct_times(frames, size):
     return times
 
 
-def node_latencies(frames, size, map_period=1.0):
-    """The node's latency of each frame (its stamp to its detections published) and its predictor call's seconds,
-    each frame published once the last one's detections are out."""
-    import rclpy
+def camera_publishers(node, qos) -> Dict[str, object]:
+    """``node``'s publishers of a frame's messages (:func:`frame_messages`), on the live node's input topics."""
     from geometry_msgs.msg import PoseStamped
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.parameter import Parameter
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import CameraInfo, Image
+
+    return {name: node.create_publisher(cls, name, qos) for name, cls in
+            (("color/camera_info", CameraInfo), ("pose", PoseStamped), ("depth/image", Image), ("color/image", Image))}
+
+
+def frame_messages(rgb, depth, K, pose, stamp: int, frame_id: str = "camera") -> Dict[str, object]:
+    """One frame as a camera driver and a SLAM publish it, every message stamped ``stamp`` (ns): by the node's input
+    topic, ``color/camera_info``, ``pose`` (``geometry_msgs/PoseStamped`` in ``map``), ``depth/image`` (32FC1 metres)
+    and ``color/image`` (rgb8), in the order they are to be published (the colour last: it completes the frame)."""
+    from geometry_msgs.msg import PoseStamped
     from scipy.spatial.transform import Rotation
     from sensor_msgs.msg import CameraInfo, Image
     from std_msgs.msg import Header
 
     from detic_memory.ros2.messages import image_message, time_of
+
+    h, w = depth.shape
+    header = Header(stamp=time_of(stamp), frame_id=frame_id)
+    info = CameraInfo(header=header, width=w, height=h, k=[float(v) for v in np.asarray(K).reshape(-1)])
+    msg = PoseStamped(header=Header(stamp=header.stamp, frame_id="map"))
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in pose[:3, 3])
+    o = msg.pose.orientation
+    o.x, o.y, o.z, o.w = (float(v) for v in Rotation.from_matrix(pose[:3, :3]).as_quat())
+    return {"color/camera_info": info, "pose": msg,
+            "depth/image": Image(header=header, height=h, width=w, encoding="32FC1", step=4 * w,
+                                 data=np.ascontiguousarray(depth, np.float32).tobytes()),
+            "color/image": image_message(rgb, header)}
+
+
+def node_latencies(frames, size, map_period=1.0):
+    """The node's latency of each frame (its stamp to its detections published) and its predictor call's seconds,
+    each frame published once the last one's detections are out."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
     from detic_memory.ros2.node import DeticMemoryNode
 
     os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(10, 200)))
@@ -90,9 +119,7 @@ def node_latencies(frames, size, map_period=1.0):
               "pose_type": "pose", "input_qos": "DEFAULT", "queue_size": 100, "map_period": float(map_period)}
     node = DeticMemoryNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
     publisher = rclpy.create_node("bench_camera", context=context)
-    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-    pubs = {name: publisher.create_publisher(cls, name, qos) for name, cls in
-            (("color/image", Image), ("depth/image", Image), ("color/camera_info", CameraInfo), ("pose", PoseStamped))}
+    pubs = camera_publishers(publisher, QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
     executor = SingleThreadedExecutor(context=context)  # as python -m detic_memory.ros2 spins
     executor.add_node(node)
     executor.add_node(publisher)
@@ -104,19 +131,8 @@ def node_latencies(frames, size, map_period=1.0):
             time.sleep(0.02)
         latencies = []
         for k, (rgb, depth, K, pose) in enumerate(frames):
-            h, w = depth.shape
-            header = Header(stamp=time_of(time.time_ns()), frame_id="camera")
-            info = CameraInfo(header=header, width=w, height=h, k=[float(v) for v in np.asarray(K).reshape(-1)])
-            msg = PoseStamped(header=Header(stamp=header.stamp, frame_id="map"))
-            msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in pose[:3, 3])
-            q = Rotation.from_matrix(pose[:3, :3]).as_quat()
-            o = msg.pose.orientation
-            o.x, o.y, o.z, o.w = (float(v) for v in q)
-            pubs["color/camera_info"].publish(info)
-            pubs["pose"].publish(msg)
-            pubs["depth/image"].publish(Image(header=header, height=h, width=w, encoding="32FC1", step=4 * w,
-                                              data=np.ascontiguousarray(depth, np.float32).tobytes()))
-            pubs["color/image"].publish(image_message(rgb, header))
+            for name, msg in frame_messages(rgb, depth, K, pose, time.time_ns()).items():
+                pubs[name].publish(msg)
             end = time.monotonic() + 60
             while time.monotonic() < end and node.processed <= k:
                 time.sleep(0.005)  # the latency is the node's own count: this wait only paces the frames
@@ -159,8 +175,19 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=30, help="frames a run (the first 2 of each are a warm-up)")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--sizes", default=",".join(f"{w}x{h}" for w, h in SIZES), help="W x H, comma-separated")
-    ap.add_argument("--output", default=os.path.join(REPO, "docs", "results", "benchmarks", "live_node.json"))
+    ap.add_argument("--output", default=None, help="the JSON written (default docs/results/benchmarks/live_node.json; "
+                                                   "with --soak, docs/results/soak_live.json)")
+    ap.add_argument("--soak", type=int, default=0, metavar="N",
+                    help="instead: a soak of the node in its own process, N frames of a lap published into it at "
+                         "--soak-rate, evicting and autosaving all along (embodied_bench/live_soak.py)")
+    ap.add_argument("--soak-rate", type=float, default=10.0, help="--soak's frames a second")
+    ap.add_argument("--soak-max-cells", type=int, default=2000, help="--soak's MODEL.MEMORY.MAX_CELLS")
+    ap.add_argument("--soak-autosave-every", type=int, default=1000, help="--soak's autosave_every")
     args = ap.parse_args(argv)
+    if args.soak:
+        soak_main(args)
+        return 0
+    args.output = args.output or os.path.join(REPO, "docs", "results", "benchmarks", "live_node.json")
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes.split(",")]
     results = {"commit": git_commit(), "threads": torch.get_num_threads(),
                "cpu_capability": torch.backends.cpu.get_cpu_capability(), "frames": args.frames,
@@ -189,7 +216,31 @@ def main(argv=None):
               f"model call (range {100 * row['node_own_share']['min']:.1f} to {100 * row['node_own_share']['max']:.1f} %)")
     atomic_write_json(args.output, results)
     print(f"[live] wrote {args.output}")
-    return results
+    return 0
+
+
+def soak_main(args) -> Dict:
+    """``--soak N``: the live node's soak, its figures printed and written as an experiment result."""
+    from .live_soak import LIVE_SOAK_DESCRIPTION, run_live_soak
+
+    output = args.output or os.path.join(REPO, "docs", "results", "soak_live.json")
+    command = " ".join(["tools/benchmark_live.py", "--soak", str(args.soak), "--soak-rate", f"{args.soak_rate:g}",
+                        "--soak-max-cells", str(args.soak_max_cells), "--soak-autosave-every",
+                        str(args.soak_autosave_every)])
+    started = time.perf_counter()
+    figures = run_live_soak(args.soak, rate=args.soak_rate, max_cells=args.soak_max_cells,
+                            autosave_every=args.soak_autosave_every)
+    result = dict(experiment="soak_live", kind="soak", rows=[], command=command, commit=git_commit(),
+                  description=LIVE_SOAK_DESCRIPTION, seconds=round(time.perf_counter() - started, 1), **figures)
+    warm, end = result["after_warmup"], result["end"]
+    print(f"[soak-live] the node's resident memory {warm['resident_bytes'] / 2 ** 20:.1f} MiB after the warm-up, "
+          f"{end['resident_bytes'] / 2 ** 20:.1f} MiB at the end ({result.get('resident_growth_mb', 0):+.1f} MB); lag "
+          f"median {result['lag_first_tenth_ms']} ms over the first tenth, {result['lag_last_tenth_ms']} ms over the "
+          f"last (drift {result.get('lag_drift_percent', 0):+.1f} %); {result['processed']} frames processed, dropped "
+          f"{result['dropped']}; the map's largest {result['most_cells']} cells (cap {result['max_cells']})")
+    atomic_write_json(output, result)
+    print(f"[soak-live] wrote {output}")
+    return result
 
 
 if __name__ == "__main__":
