@@ -115,6 +115,12 @@ class _HostTracker(TorchFunctionMode):
         elif func is torch.Tensor.to and this is not None and c.is_host(this):
             if _to_device(args, kwargs):
                 c.record_copy("copy host->device (.to)")
+                if out is this:  # on CPU the "copy" is the tensor itself: an alias stands for the device copy
+                    c.enabled = False
+                    try:
+                        out = this.view_as(this)
+                    finally:
+                        c.enabled = True
             else:
                 c.mark_host(out)  # a dtype conversion on the host
         elif func in _HOST_READS and this is not None and not c.is_host(this):

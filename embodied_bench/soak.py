@@ -16,7 +16,7 @@ import math
 import os
 import statistics
 import time
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -49,8 +49,10 @@ def resident_bytes() -> Optional[int]:
         return None
 
 
-def lap_frames(period: int, radius: float = 1.5, seed: int = 0) -> List[tuple]:
-    """The ``period`` frames of one lap: (rgb uint8 H x W x 3, depth H x W metres, K 3 x 3, pose 4 x 4)."""
+def lap_frames(period: int, radius: float = 1.5, seed: int = 0, size: Tuple[int, int] = (W, H)) -> List[tuple]:
+    """The ``period`` frames of one lap at ``size`` (W, H; the soak's 160 x 120 by default): (rgb uint8 H x W x 3,
+    depth H x W metres, K 3 x 3, pose 4 x 4)."""
+    W, H = size
     gen = np.random.default_rng(seed)
     K = intrinsics_from_fov(90.0, W, H).numpy()
     v = np.arange(H, dtype=np.float32)[:, None]

@@ -79,10 +79,10 @@ def run_arm(config, mask, opts):
     reads = []
     read_projected = memory.read_projected
 
-    def recorded(states, depth, intrinsics, pose, sizes, weight):
-        maps = read_projected(states, depth, intrinsics, pose, sizes, weight)
+    def recorded(states, depth, intrinsics, pose, sizes, weight, camera=None):
+        maps = read_projected(states, depth, intrinsics, pose, sizes, weight, camera=camera)
         with torch.no_grad():
-            plain = memory.read(states, depth, intrinsics, pose, sizes)
+            plain = memory.read(states, depth, intrinsics, pose, sizes, camera=camera)
         reads.append({"projected": [m.clone() for m in maps], "read": [m.clone() for m in plain]})
         return maps
 

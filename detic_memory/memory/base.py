@@ -8,11 +8,10 @@ from torch import Tensor, nn
 
 from . import defaults
 from .defaults import ON_FULL_MODES
-from .grid import GroundGrid, PixelCells
+from .grid import CameraConstants, GroundGrid, PixelCells
 from .state import MemoryState
 
 __all__ = ["SpatialMemory"]
-
 
 
 class SpatialMemory(nn.Module):
@@ -131,8 +130,10 @@ class SpatialMemory(nn.Module):
         """(B, h, w) cell keys and validity of each pixel of a map of ``size`` (default: image resolution)."""
         return self.grid.pixel_cells(depth, intrinsics, pose, size=size, max_depth=self.max_depth)
 
-    def pixel_cell_coords(self, depth: Tensor, intrinsics: Tensor, pose: Tensor, size=None) -> PixelCells:
-        return self.grid.pixel_cell_coords(depth, intrinsics, pose, size=size, max_depth=self.max_depth)
+    def pixel_cell_coords(self, depth: Tensor, intrinsics: Tensor, pose: Tensor, size=None,
+                          camera: Optional[CameraConstants] = None) -> PixelCells:
+        return self.grid.pixel_cell_coords(depth, intrinsics, pose, size=size, max_depth=self.max_depth,
+                                           camera=camera)
 
     #: subclasses whose values carry no autograd set this: their read fills one preallocated buffer (``out=``)
     _values_fill_out = False
@@ -144,10 +145,13 @@ class SpatialMemory(nn.Module):
         intrinsics: Tensor,
         pose: Tensor,
         sizes: Sequence[Sequence[int]],
+        camera: Optional[CameraConstants] = None,
     ) -> List[Tensor]:
-        """Egocentric memory features z_m: one ``(B, out_dim, h, w)`` tensor per ``(h, w)`` in ``sizes``."""
+        """Egocentric memory features z_m: one ``(B, out_dim, h, w)`` tensor per ``(h, w)`` in ``sizes``.
+        ``camera``: the frames' :meth:`GroundGrid.camera_constants` for these maps, made on the host (used where
+        they match; ``intrinsics`` and ``pose`` may be on the host too)."""
         dtype = torch.promote_types(states[0].dtype, torch.float32) if len(states) else torch.float32
-        return self._read_lookup(states, depth, intrinsics, pose, sizes, dtype)
+        return self._read_lookup(states, depth, intrinsics, pose, sizes, dtype, camera=camera)
 
     def forward(self, states, depth, intrinsics, pose, sizes):
         return self.read(states, depth, intrinsics, pose, sizes)
@@ -160,6 +164,7 @@ class SpatialMemory(nn.Module):
         pose: Tensor,
         sizes: Sequence[Sequence[int]],
         weight: Tensor,
+        camera: Optional[CameraConstants] = None,
     ) -> List[Tensor]:
         """``weight`` applied to every feature pixel of :meth:`read`'s maps: one ``(B, D, h, w)`` tensor per size, for
         a linear map without bias ``weight`` (D, out_dim) -- W_m of Eq. 8, ``W_m z_m``.
@@ -167,11 +172,12 @@ class SpatialMemory(nn.Module):
         The map is applied once per memory cell the frame's pixels see rather than once per feature pixel (pixels of
         one cell share their value), then spread to the pixels; the result equals projecting :meth:`read`'s output up
         to float rounding. Differentiable with respect to ``weight`` (and to the states, where their values are).
-        Without autograd the maps are views into one (B, D, sum h w) buffer (each row of a map contiguous)."""
+        Without autograd the maps are views into one (B, D, sum h w) buffer (each row of a map contiguous).
+        ``camera`` as :meth:`read` takes it."""
         self._check_batch(states, depth, intrinsics, pose)
         sizes = [(int(s[0]), int(s[1])) for s in sizes]
         B = depth.shape[0]
-        pc = self.grid.feature_cell_coords(depth, intrinsics, pose, sizes, max_depth=self.max_depth)
+        pc = self.grid.feature_cell_coords(depth, intrinsics, pose, sizes, max_depth=self.max_depth, camera=camera)
         P = pc.shape[-1]
         D = weight.shape[0]
         track = torch.is_grad_enabled()
@@ -248,6 +254,7 @@ class SpatialMemory(nn.Module):
         pose: Tensor,
         sizes: Sequence[Sequence[int]],
         dtype: torch.dtype,
+        camera: Optional[CameraConstants] = None,
     ) -> List[Tensor]:
         """Look up the cell of every feature pixel at every requested size and fill ``(B, out_dim, h, w)`` maps.
 
@@ -260,7 +267,7 @@ class SpatialMemory(nn.Module):
         self._check_batch(states, depth, intrinsics, pose)
         sizes = [(int(s[0]), int(s[1])) for s in sizes]
         B = depth.shape[0]
-        pc = self.grid.feature_cell_coords(depth, intrinsics, pose, sizes, max_depth=self.max_depth)
+        pc = self.grid.feature_cell_coords(depth, intrinsics, pose, sizes, max_depth=self.max_depth, camera=camera)
         P = pc.shape[-1]
         fill = self._values_fill_out
         out = torch.empty(B, P, self.out_dim, dtype=dtype, device=depth.device) if fill else None

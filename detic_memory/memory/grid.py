@@ -28,6 +28,9 @@ __all__ = [
     "decode_cell_keys",
     "positions_of",
     "counts_of",
+    "CameraConstants",
+    "coordinate_dtype",
+    "to_device_together",
     "KEY_OFFSET",
     "MAX_CELL_COORD",
 ]
@@ -119,6 +122,7 @@ class GroundGrid:
         pose: Tensor,
         size: Optional[Sequence[int]] = None,
         max_depth: Optional[float] = None,
+        camera: Optional["CameraConstants"] = None,
     ) -> "PixelCells":
         """Like :meth:`pixel_cells` but returns a :class:`PixelCells` (float cell coordinates + validity), from
         which keys and per-frame cell sets are derived without recomputing the geometry.
@@ -126,15 +130,20 @@ class GroundGrid:
         Only the two ground-plane coordinates are computed, in float32 (float64 when ``depth`` is float64):
         ``floor((t + d * (R K^-1 [u v 1])) / cell_size)``.  float32 resolves cells exactly up to 2^24 cells
         (3,355 km at 0.2 m) from the world origin; coordinates are clamped to the key range (+-2^30 cells).
+
+        ``intrinsics`` and ``pose`` may be on the host while ``depth`` is on a GPU: what is derived from them is
+        computed there and copied to the depth's device at once. ``camera``: those constants already made for this
+        map (:meth:`camera_constants`); used where they match, else made here.
         """
         if depth.dim() == 2:
             depth, intrinsics, pose = depth[None], intrinsics[None], pose[None]
         H, W = depth.shape[-2:]
         h, w = (H, W) if size is None else (int(size[0]), int(size[1]))
-        frame = self._frame(depth, intrinsics, pose, max_depth)
-        d = sample_depth_nearest(depth, (h, w)).to(frame.dtype)
-        rays, ok = self._rays(frame, (H, W), (h, w))
-        return self._cell_coords(frame, d, self._ray_maps(rays, h, w, frame.dtype), rays, ok, (w, h))
+        dtype = coordinate_dtype(depth)
+        camera = self._camera_for(camera, intrinsics, pose, (H, W), max_depth, dtype, size=(h, w)).to(depth.device)
+        d = sample_depth_nearest(depth, (h, w)).to(dtype)
+        ray_maps = camera.row[..., None] + camera.col[..., None, :]  # (B, 2, h, w): a u + b v + c, an outer sum
+        return self._cell_coords(camera, d, ray_maps, (w, h))
 
     def feature_cell_coords(
         self,
@@ -143,42 +152,84 @@ class GroundGrid:
         pose: Tensor,
         sizes: Sequence[Sequence[int]],
         max_depth: Optional[float] = None,
+        camera: Optional["CameraConstants"] = None,
     ) -> "PixelCells":
         """The pixels of several maps of one image (the levels of a feature pyramid) as one :class:`PixelCells` of
         shape (B, 1, sum h w): each map's pixels row-major, the maps in the order of ``sizes``.
 
         Every pixel's cell and validity are those :meth:`pixel_cell_coords` gives it at its map's size (the same
-        operations, element by element); the maps share one pass over their pixels and one frame window."""
+        operations, element by element); the maps share one pass over their pixels and one frame window.
+        ``intrinsics``, ``pose`` and ``camera`` as :meth:`pixel_cell_coords` takes them."""
         B, H, W = depth.shape
-        frame = self._frame(depth, intrinsics, pose, max_depth)
         sizes = tuple((int(h), int(w)) for h, w in sizes)
+        dtype = coordinate_dtype(depth)
+        camera = self._camera_for(camera, intrinsics, pose, (H, W), max_depth, dtype, sizes=sizes).to(depth.device)
         level, u, v, source = _map_pixels((H, W), sizes, depth.device)
-        d = depth.reshape(B, -1).index_select(1, source).to(frame.dtype)[:, None, :]  # sample_depth_nearest's pixels
+        d = depth.reshape(B, -1).index_select(1, source).to(dtype)[:, None, :]  # sample_depth_nearest's pixels
+        # as the single map's rays, pixel by pixel: (a u).to(dtype) + (b v + c).to(dtype), a, b, c of its map; both
+        # axes at once
+        per_pixel = camera.map_rays.permute(1, 2, 3, 0).index_select(3, level)  # (B, 2, 3, P)
+        ray_maps = ((per_pixel[:, :, 1] * v).add_(per_pixel[:, :, 2]).to(dtype)
+                    + (per_pixel[:, :, 0] * u).to(dtype))  # (B, 2, P)
+        # the window: every map's pixel centres lie in the image's extent [-0.5, W - 0.5] x [-0.5, H - 0.5]
+        return self._cell_coords(camera, d, ray_maps[:, :, None, :], (W, H), first=-0.5)
+
+    # ---------------------------------------------------------------------------------------------- constants
+    def camera_constants(
+        self,
+        intrinsics: Tensor,
+        pose: Tensor,
+        image_size: Sequence[int],
+        max_depth: Optional[float] = None,
+        dtype: torch.dtype = torch.float32,
+        size: Optional[Sequence[int]] = None,
+        sizes: Optional[Sequence[Sequence[int]]] = None,
+    ) -> "CameraConstants":
+        """What the pixel-to-cell maps of a batch of frames take from its ``intrinsics`` (B, 3, 3) and ``pose``
+        (B, 4, 4) for a depth image of ``image_size`` (H, W): one map of ``size`` (:meth:`pixel_cell_coords`) or
+        the maps ``sizes`` (:meth:`feature_cell_coords`); ``dtype``: the coordinates' (the depth's float32, or
+        float64). Computed on the device of ``intrinsics`` and ``pose``: the host, where a camera's numbers
+        arrive, costs a GPU nothing but their copy."""
+        H, W = int(image_size[0]), int(image_size[1])
+        frame = self._frame(dtype, intrinsics, pose, max_depth)
+        axes = _ground_index(self.ground_axes, frame.pose.device)
+        origin = frame.pose[:, :, 3].index_select(1, axes) / self.cell_size  # (B, 2) camera position in cells
+        common = dict(image_size=(H, W), dtype=dtype, bounded=frame.bounded, max_depth=frame.max_depth,
+                      limit=frame.limit, origin=origin, origin_cast=origin.to(dtype))
+        if sizes is None:
+            h, w = (H, W) if size is None else (int(size[0]), int(size[1]))
+            rays, ok = self._rays(frame, (H, W), (h, w))
+            u, v = _pixel_ranges(h, w, rays.device)
+            col = (rays[:, :, 0, None] * u).to(dtype)  # (B, 2, w)
+            row = (rays[:, :, 1, None] * v).add_(rays[:, :, 2, None]).to(dtype)  # (B, 2, h)
+            return CameraConstants(size=(h, w), sizes=None, ok=ok, row=row, col=col, map_rays=None, rays=rays,
+                                   **common)
+        sizes = tuple((int(h), int(w)) for h, w in sizes)
         # every map's rays at once (and the image's own, last, which bounds the window): rescale_intrinsics's
         # (K + shift) * scale - shift, element by element, with its constants per map
-        shift, scale = _rescaling((H, W), sizes, depth.device)
+        shift, scale = _rescaling((H, W), sizes, frame.K.device)
         K = ((frame.K + shift) * scale).sub_(shift)  # (maps + 1, B, 3, 3)
         inverse, info = torch.linalg.inv_ex(K)  # no error check: that would read `info` on the host
-        rays = (frame.pose[:, :3, :3] @ inverse).index_select(-2, _ground_index(self.ground_axes, depth.device))
+        rays = (frame.pose[:, :3, :3] @ inverse).index_select(-2, _ground_index(self.ground_axes, K.device))
         rays = rays / self.cell_size
-        # as _ray_maps, pixel by pixel: (a u).to(dtype) + (b v + c).to(dtype), a, b, c of its map; both axes at once
-        per_pixel = rays[:-1].permute(1, 2, 3, 0).index_select(3, level)  # (B, 2, 3, P)
-        ray_maps = ((per_pixel[:, :, 1] * v).add_(per_pixel[:, :, 2]).to(frame.dtype)
-                    + (per_pixel[:, :, 0] * u).to(frame.dtype))  # (B, 2, P)
-        # the window: every map's pixel centres lie in the image's extent [-0.5, W - 0.5] x [-0.5, H - 0.5]
-        return self._cell_coords(frame, d, ray_maps[:, :, None, :], rays[-1], (info == 0).all(dim=0), (W, H),
-                                 first=-0.5)
+        return CameraConstants(size=None, sizes=sizes, ok=(info == 0).all(dim=0), row=None, col=None,
+                               map_rays=rays[:-1], rays=rays[-1], **common)
+
+    def _camera_for(self, camera, intrinsics, pose, image_size, max_depth, dtype, size=None, sizes=None):
+        """``camera`` where it was made for this map, else :meth:`camera_constants` made now."""
+        if camera is not None and camera.matches(image_size, max_depth, dtype, size=size, sizes=sizes):
+            return camera
+        return self.camera_constants(intrinsics, pose, image_size, max_depth, dtype, size=size, sizes=sizes)
 
     # ---------------------------------------------------------------------------------------------- pieces
-    def _frame(self, depth: Tensor, intrinsics: Tensor, pose: Tensor, max_depth: Optional[float]) -> "_Frame":
-        """The frame's intrinsics and pose in float64 (identity where not finite) and its depth limit."""
-        dtype = torch.float64 if depth.dtype == torch.float64 else torch.float32
+    def _frame(self, dtype: torch.dtype, intrinsics: Tensor, pose: Tensor, max_depth: Optional[float]) -> "_Frame":
+        """The frame's intrinsics and pose in float64 (identity where not finite) and its depth limit (``dtype``)."""
         K, pose = intrinsics.to(torch.float64), pose.to(torch.float64)
         # a frame whose pose or intrinsics are not finite has no usable return at all: its depth limit is below 0
         frame_ok = torch.isfinite(pose).flatten(1).all(dim=1) & torch.isfinite(K).flatten(1).all(dim=1)
         bounded = max_depth is not None and math.isfinite(max_depth)
         limit = torch.where(frame_ok, float(max_depth) if bounded else math.inf, -1.0).to(dtype)[:, None, None]
-        eye = torch.eye(4, dtype=torch.float64, device=pose.device)
+        eye = torch.zeros_like(pose[0]).fill_diagonal_(1.0)  # made from the pose: where it is
         pose = torch.where(frame_ok[:, None, None], pose, eye)
         K = torch.where(frame_ok[:, None, None], K, eye[:3, :3])
         return _Frame(dtype, K, pose, limit, bounded, max_depth)
@@ -191,27 +242,17 @@ class GroundGrid:
         rays = (frame.pose[:, :3, :3] @ inverse).index_select(1, _ground_index(self.ground_axes, K.device))
         return rays / self.cell_size, info == 0
 
-    @staticmethod
-    def _ray_maps(rays: Tensor, h: int, w: int, dtype) -> Tensor:
-        """The two ray components ``a u + b v + c``, (B, 2, h, w), each an outer sum of a row and a column term."""
-        u, v = _pixel_ranges(h, w, rays.device)
-        col = (rays[:, :, 0, None] * u).to(dtype)  # (B, 2, w)
-        row = (rays[:, :, 1, None] * v).add_(rays[:, :, 2, None]).to(dtype)  # (B, 2, h)
-        return row[..., None] + col[..., None, :]
-
-    def _cell_coords(self, frame: "_Frame", d: Tensor, ray_maps: Tensor, rays: Tensor, ok: Tensor, extent,
-                     first: float = 0.0):
+    def _cell_coords(self, camera: "CameraConstants", d: Tensor, ray_maps: Tensor, extent, first: float = 0.0):
         """:class:`PixelCells` of depths ``d`` (B, h, w) along ``ray_maps`` (B, 2, h, w; consumed: the coordinates
-        are computed in it). ``rays`` at pixels ``first .. extent - 1 - first`` bound the frame window; ``ok`` (B,):
-        the frames whose intrinsics are invertible (the others have no return)."""
+        are computed in it). ``camera``'s rays at pixels ``first .. extent - 1 - first`` bound the frame window; the
+        frames whose intrinsics are not invertible (``camera.ok`` false) have no return."""
         # 0 < d <= max_depth (or d < inf when unbounded): also rejects NaN and +-inf
-        valid = (d > 0) & ((d <= frame.limit) if frame.bounded else (d < frame.limit))
-        valid &= ok[:, None, None]
-        origin = frame.pose[:, list(self.ground_axes), 3] / self.cell_size  # (B,2) camera position in cells
+        valid = (d > 0) & ((d <= camera.limit) if camera.bounded else (d < camera.limit))
+        valid &= camera.ok[:, None, None]
         # in place: no second buffer
-        x = torch.addcmul(origin[:, :, None, None].to(frame.dtype), ray_maps, d[:, None], out=ray_maps)
+        x = torch.addcmul(camera.origin_cast[:, :, None, None], ray_maps, d[:, None], out=ray_maps)
         x.floor_().clamp_(-MAX_CELL_COORD, MAX_CELL_COORD - 1)
-        return PixelCells(x[:, 0], x[:, 1], valid, rays, origin, frame.max_depth, d, self,
+        return PixelCells(x[:, 0], x[:, 1], valid, camera.rays, camera.origin, camera.max_depth, d, self,
                           corners=(first, extent[0] - 1.0 - first, first, extent[1] - 1.0 - first))
 
     def seen_cells(
@@ -239,8 +280,25 @@ def _map_pixels(image_size: Tuple[int, int], sizes: Tuple[Tuple[int, int], ...],
     return tuple(torch.cat(x) for x in (level, u, v, source))
 
 
-@functools.lru_cache(maxsize=32)
-def _rescaling(image_size: Tuple[int, int], sizes: Tuple[Tuple[int, int], ...], device) -> Tuple[Tensor, Tensor]:
+def _per_device(build):
+    """``build(*args)`` (host tensors, a few numbers) for a device: made afresh on the host (a copy there would
+    cost more than making them), and made once and kept on a GPU."""
+    @functools.lru_cache(maxsize=32)
+    def cached(args, device):
+        out = build(*args)
+        return tuple(t.to(device) for t in out) if isinstance(out, tuple) else out.to(device)
+
+    @functools.wraps(build)
+    def made(*args):
+        *args, device = args
+        device = torch.device(device)
+        return build(*args) if device.type == "cpu" else cached(tuple(args), device)
+
+    return made
+
+
+@_per_device
+def _rescaling(image_size: Tuple[int, int], sizes: Tuple[Tuple[int, int], ...]) -> Tuple[Tensor, Tensor]:
     """:func:`rescale_intrinsics`'s arithmetic as ``(K + shift) * scale - shift`` for the maps ``sizes`` of an
     ``image_size`` image and the image itself (last): ``shift`` (3, 3) 0.5 at the principal point's entries, ``scale``
     (maps + 1, 1, 3, 3) float64, ``sx`` on the first row, ``sy`` on the second's last two entries, else 1."""
@@ -251,18 +309,103 @@ def _rescaling(image_size: Tuple[int, int], sizes: Tuple[Tuple[int, int], ...], 
     for l, (h, w) in enumerate(sizes):
         scale[l, 0, 0, :] = w / W
         scale[l, 0, 1, 1:] = h / H
-    return shift.to(device), scale.to(device)
+    return shift, scale
 
 
-@functools.lru_cache(maxsize=32)
-def _ground_index(axes: Tuple[int, int], device) -> Tensor:
-    return torch.tensor(axes, dtype=torch.int64).to(device)
+@_per_device
+def _ground_index(axes: Tuple[int, int]) -> Tensor:
+    return torch.tensor(axes, dtype=torch.int64)
 
 
-@functools.lru_cache(maxsize=32)
-def _pixel_ranges(h: int, w: int, device) -> Tuple[Tensor, Tensor]:
+@_per_device
+def _pixel_ranges(h: int, w: int) -> Tuple[Tensor, Tensor]:
     """Pixel columns (w,) and rows (h,) as float64."""
-    return (torch.arange(w, dtype=torch.float64).to(device), torch.arange(h, dtype=torch.float64).to(device))
+    return torch.arange(w, dtype=torch.float64), torch.arange(h, dtype=torch.float64)
+
+
+def coordinate_dtype(depth: Tensor) -> torch.dtype:
+    """The cell coordinates' dtype for ``depth``: float64 for float64 depth, else float32."""
+    return torch.float64 if depth.dtype == torch.float64 else torch.float32
+
+
+class CameraConstants:
+    """What the pixel-to-cell maps of one batch of frames take from its intrinsics and poses (a few numbers a
+    frame), for one depth image size and one map (``size``) or set of maps (``sizes``):
+    :meth:`GroundGrid.camera_constants` makes them.
+
+    On the device the pixels are computed on: ``limit`` (B, 1, 1) the depth limit (below 0 for a frame without a
+    finite pose and intrinsics), ``ok`` (B,) the frames whose intrinsics are invertible, ``origin_cast`` (B, 2)
+    the camera's position in cells in the coordinates' dtype, and the rays: ``row`` (B, 2, h) and ``col``
+    (B, 2, w), whose outer sum is a map's ``a u + b v + c`` (one map), or ``map_rays`` (maps, B, 2, 3) float64
+    (several). Where they were made (the host): ``rays`` (B, 2, 3) of the whole image and ``origin`` (B, 2)
+    float64, which bound the frame's window of cells (:class:`PixelCells`) without reading the device."""
+
+    _ON_DEVICE = ("limit", "ok", "origin_cast", "row", "col", "map_rays")
+
+    def __init__(self, image_size, size, sizes, dtype, bounded, max_depth, limit, ok, origin, origin_cast, row, col,
+                 map_rays, rays):
+        self.image_size, self.size, self.sizes = tuple(image_size), size, sizes
+        self.dtype, self.bounded, self.max_depth = dtype, bounded, max_depth
+        self.limit, self.ok, self.origin_cast, self.row, self.col, self.map_rays = (limit, ok, origin_cast, row,
+                                                                                      col, map_rays)
+        self.rays, self.origin = rays, origin
+        # on the device the pixels are computed on: made from a GPU's tensors there, or moved (:meth:`to`)
+        self.placed = limit.device.type != "cpu"
+
+    def matches(self, image_size, max_depth, dtype, size=None, sizes=None) -> bool:
+        """Whether these constants are the ones of that map (or maps) of an ``image_size`` depth image."""
+        return (self.image_size == tuple(int(x) for x in image_size) and self.dtype == dtype
+                and self.max_depth == max_depth and self.sizes == (None if sizes is None else tuple(sizes))
+                and self.size == (None if size is None else tuple(size)))
+
+    def device_tensors(self) -> list:
+        """The tensors the pixels' computation takes, in :attr:`_ON_DEVICE` order (absent ones left out)."""
+        return [t for t in (getattr(self, name) for name in self._ON_DEVICE) if t is not None]
+
+    def with_device_tensors(self, tensors: Sequence[Tensor]) -> "CameraConstants":
+        """A copy whose :meth:`device_tensors` are ``tensors`` (the same, moved), the host's part shared."""
+        out = CameraConstants.__new__(CameraConstants)
+        out.__dict__.update(self.__dict__)
+        values = iter(tensors)
+        for name in self._ON_DEVICE:
+            if getattr(self, name) is not None:
+                setattr(out, name, next(values))
+        return out
+
+    def to(self, device) -> "CameraConstants":
+        """On ``device``: itself where it was made from tensors on that GPU or moved there already, else a copy
+        moved in one copy (:func:`to_device_together`)."""
+        tensors = self.device_tensors()
+        if self.placed and all(t.device == torch.device(device) for t in tensors):
+            return self
+        out = self.with_device_tensors(to_device_together(tensors, device))
+        out.placed = True
+        return out
+
+
+def to_device_together(tensors: Sequence[Tensor], device) -> list:
+    """``[t.to(device) for t in tensors]`` in one host-to-device copy: their bytes packed into one buffer (each at a
+    multiple of 8 bytes), the buffer copied, and each tensor a view of the copy, contiguous, with its dtype and
+    shape. Tensors already on a GPU ``device`` stay as they are; host tensors are packed and copied also when
+    ``device`` is the CPU (one memory copy there, the upload a GPU would make)."""
+    device = torch.device(device)
+    moving = [i for i, t in enumerate(tensors) if t.device != device or t.device.type == "cpu"]
+    out = list(tensors)
+    if not moving:
+        return out
+    spans, total = [], 0
+    for i in moving:
+        n = tensors[i].numel() * tensors[i].element_size()
+        spans.append((total, n))
+        total += -(-n // 8) * 8
+    buffer = torch.empty(total, dtype=torch.uint8)
+    for i, (start, n) in zip(moving, spans):
+        buffer[start:start + n] = tensors[i].contiguous().reshape(-1).view(torch.uint8)
+    copied = buffer.to(device)
+    for i, (start, n) in zip(moving, spans):
+        t = tensors[i]
+        out[i] = copied[start:start + n].view(t.dtype).view(t.shape)
+    return out
 
 
 class _Frame(NamedTuple):

@@ -11,7 +11,7 @@ from . import box_write as box_write_module
 from . import defaults
 from .base import SpatialMemory
 from .box_write import box_cell_counts, box_cell_counts_dense
-from .grid import positions_of
+from .grid import CameraConstants, positions_of
 from .observations import ObjectObservations, object_pixel_weights, one_per_box_mask
 from .state import MemoryState
 
@@ -92,13 +92,17 @@ class ImplicitObjectMemory(SpatialMemory):
         intrinsics: Tensor,
         pose: Tensor,
         observations: Sequence[ObjectObservations],
+        camera: Optional[CameraConstants] = None,
     ) -> None:
-        """Update ``states`` in place with one frame per batch element (Eq. 4-7).  Not differentiable."""
+        """Update ``states`` in place with one frame per batch element (Eq. 4-7).  Not differentiable.
+        ``camera``: the frames' :meth:`~detic_memory.memory.grid.GroundGrid.camera_constants` at the depth's
+        resolution, made on the host (used where they match; ``intrinsics`` and ``pose`` may be on the host
+        too)."""
         self._check_batch(states, depth, intrinsics, pose)
         B, H, W = depth.shape
         if len(observations) != B:
             raise ValueError(f"got {len(observations)} ObjectObservations for a batch of {B}")
-        pc = self.pixel_cell_coords(depth, intrinsics, pose)  # full image resolution
+        pc = self.pixel_cell_coords(depth, intrinsics, pose, camera=camera)  # full image resolution
         for b, st in enumerate(states):
             self._write_one(st, pc, b, depth[b], observations[b])
 
@@ -193,6 +197,7 @@ class ImplicitObjectMemory(SpatialMemory):
         intrinsics: Tensor,
         pose: Tensor,
         sizes: Sequence[Sequence[int]],
+        camera: Optional[CameraConstants] = None,
     ) -> List[Tensor]:
         """Egocentric memory features z_m (no autograd: the object memories have no parameters)."""
-        return super().read(states, depth, intrinsics, pose, sizes)
+        return super().read(states, depth, intrinsics, pose, sizes, camera=camera)

@@ -47,6 +47,7 @@ from detectron2.structures import Instances
 
 from ..config import MAMBA_TYPES, NOISE_KEYS, check_memory_config, memory_weight
 from ..geometry import camera_problem, metric_depth, perturb_depth_and_pose
+from ..memory.grid import coordinate_dtype, to_device_together
 from .mamba_hooks import box_head_output
 from .memory_backbone import MemoryBackbone, MemoryContext, resolve_memory_levels
 from .memory_factory import build_memory
@@ -213,15 +214,41 @@ class EmbodiedDetector:
         for i, (d, _, _) in enumerate(geometry):
             depth[i, : d.shape[0], : d.shape[1]] = d
         pose = torch.stack([p for _, _, p in geometry])
+        intrinsics = torch.stack([k for _, k, _ in geometry])
         if self._noise_generator is not None:  # the sensor noise of MODEL.MEMORY.NOISE, once per frame
             depth, pose = perturb_depth_and_pose(depth, pose, up_axis=self.memory_up_axis,
                                                  generator=self._noise_generator, **self.memory_noise)
-        return MemoryContext(
-            states=states,
-            depth=depth.to(device),
-            intrinsics=torch.stack([k for _, k, _ in geometry]).to(device),
-            pose=pose.to(device),
-        )
+        # what the read and the write derive from the intrinsics and poses, made here on the host, and the frame
+        # sent to the device with it in one copy
+        cameras = self.memory_cameras(depth, intrinsics, pose)
+        parts = [depth, intrinsics, pose] + [t for camera in cameras.values() for t in camera.device_tensors()]
+        moved = to_device_together(parts, device)
+        start = 3
+        for name, camera in cameras.items():
+            n = len(camera.device_tensors())
+            cameras[name] = camera.with_device_tensors(moved[start:start + n])
+            cameras[name].placed = True
+            start += n
+        return MemoryContext(states=states, depth=moved[0], intrinsics=moved[1], pose=moved[2],
+                             host_intrinsics=intrinsics, host_pose=pose, cameras=cameras)
+
+    def memory_cameras(self, depth, intrinsics, pose) -> dict:
+        """The grid's constants of this frame batch's read and write (host tensors ``depth`` (B, H, W),
+        ``intrinsics``, ``pose``), by stage, for the memories that compute pixel cells: made on the host, before
+        the frame goes to the device (:meth:`~detic_memory.memory.grid.GroundGrid.camera_constants`)."""
+        grid = getattr(self.memory, "grid", None)
+        if grid is None:
+            return {}
+        cameras = {}
+        maps = self.backbone.read_maps(tuple(depth.shape[-2:]))
+        if maps is not None:
+            size, sizes = maps
+            cameras["read"] = grid.camera_constants(intrinsics, pose, size, self.memory.max_depth,
+                                                    coordinate_dtype(depth), sizes=sizes)
+        write = self.memory_writer.write_camera(self.memory, depth, intrinsics, pose)
+        if write is not None:
+            cameras["write"] = write
+        return cameras
 
     def forward(self, batched_inputs):
         self.memory_writer.before_forward(self)

@@ -67,6 +67,12 @@ class MemoryContext:
     depth: torch.Tensor
     intrinsics: torch.Tensor
     pose: torch.Tensor
+    # the frames' intrinsics and poses where they arrived (the host), and the grid's constants made from them for
+    # the read ("read") and the write ("write") (:meth:`~detic_memory.memory.grid.GroundGrid.camera_constants`),
+    # uploaded with the depth: the memories use them where they match the maps they compute
+    host_intrinsics: Optional[torch.Tensor] = None
+    host_pose: Optional[torch.Tensor] = None
+    cameras: Dict[str, object] = field(default_factory=dict)
     # filled by the forward pass
     projected_memory: Dict[str, torch.Tensor] = field(default_factory=dict)  # W_m z_m per level
     base_features: Dict[str, torch.Tensor] = field(default_factory=dict)  # z_p per level
@@ -74,6 +80,11 @@ class MemoryContext:
     # at inference, the final detections of each input (with pred_embeddings, at the input's resolution), set by
     # the embodied model's hook on its ROI heads
     detections: Optional[List[Instances]] = None
+
+
+def _host_or(host: Optional[torch.Tensor], device: torch.Tensor) -> torch.Tensor:
+    """The host's copy of a frame's numbers where the context has one, else the device's."""
+    return device if host is None else host
 
 
 def default_memory_levels(backbone: Backbone) -> List[str]:
@@ -173,6 +184,25 @@ class MemoryBackbone(Backbone):
         finally:
             self._context = previous
 
+    def read_maps(self, image_size):
+        """What the memory read of a padded image batch of ``image_size`` (H, W) computes: the size of the depth it
+        reads and the maps it reads at, ``((grid_h, grid_w), [(h, w), ...])``; None for MAMBA, which reads no
+        map ahead.
+
+        Feature pixel u' of a stride-s level is centred at image coordinate s (u' + 0.5) - 0.5 (the convention of
+        Detectron2's aligned ROIAlign). The memory reads a map of size (h, w) of an (H, W) depth image at the
+        centres of an even resampling, (u' + 0.5) W / w - 0.5, which is that only when W = s w: so it reads a depth
+        padded (no return) to a multiple of every stride, and each map's first (h, w) pixels are kept. Images
+        already padded to such a multiple (an FPN's size divisibility) read as they are."""
+        if self.attends:
+            return None
+        height, width = int(image_size[0]), int(image_size[1])
+        shapes = self.base.output_shape()
+        strides = [int(shapes[f].stride) for f in self.in_features]
+        step = math.lcm(*strides)
+        grid_h, grid_w = -(-height // step) * step, -(-width // step) * step
+        return (grid_h, grid_w), [(grid_h // s, grid_w // s) for s in strides]
+
     def _read_memory(self, context: MemoryContext, image_size):
         if self.attends:  # nothing to read ahead: each level attends over its bank as it is enhanced
             return
@@ -184,21 +214,16 @@ class MemoryBackbone(Backbone):
             # the image batch was padded further (e.g. a square padding constraint): padding is no return
             context.depth = pad_depth(context.depth, height, width)
         shapes = self.base.output_shape()
-        strides = [int(shapes[f].stride) for f in self.in_features]
-        sizes = [(-(-height // s), -(-width // s)) for s in strides]
-        # Feature pixel u' of a stride-s level is centred at image coordinate s (u' + 0.5) - 0.5 (the convention of
-        # Detectron2's aligned ROIAlign). The memory reads a map of size (h, w) of an (H, W) depth image at the
-        # centres of an even resampling, (u' + 0.5) W / w - 0.5, which is that only when W = s w: so read a depth
-        # padded (no return) to a multiple of every stride, and keep each map's first (h, w) pixels. Images already
-        # padded to such a multiple (an FPN's size divisibility) read as they are.
-        step = math.lcm(*strides)
-        grid_h, grid_w = -(-height // step) * step, -(-width // step) * step
+        sizes = [(-(-height // s), -(-width // s)) for s in (int(shapes[f].stride) for f in self.in_features)]
+        (grid_h, grid_w), maps = self.read_maps((height, width))
         depth = pad_depth(context.depth, grid_h, grid_w)
         # W_m z_m, W_m applied once per memory cell the frame sees (not per feature pixel)
         weight = self.memory_proj.weight.view(self.memory_proj.out_channels, self.memory_proj.in_channels)
         with full_precision(depth.device):  # under autocast too: the states' dtype, float32 sums
-            maps = self.memory.read_projected(context.states, depth, context.intrinsics, context.pose,
-                                              [(grid_h // s, grid_w // s) for s in strides], weight)
+            maps = self.memory.read_projected(context.states, depth, _host_or(context.host_intrinsics,
+                                                                              context.intrinsics),
+                                              _host_or(context.host_pose, context.pose), maps, weight,
+                                              camera=context.cameras.get("read"))
         context.projected_memory = {f: m[..., :h, :w] for f, m, (h, w) in zip(self.in_features, maps, sizes)}
 
     def _enhance(self, name: str, z_p: torch.Tensor) -> torch.Tensor:

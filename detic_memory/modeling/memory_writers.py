@@ -19,6 +19,7 @@ from detectron2.structures import Boxes, Instances
 
 from ..geometry import subsample_pixels
 from ..memory import ObjectObservations
+from ..memory.grid import coordinate_dtype
 from .mamba_hooks import MambaInstanceHooks
 from .memory_backbone import MemoryContext, pad_depth
 from .precision import full_precision
@@ -54,6 +55,12 @@ class MemoryWriter:
     def after_forward(self, model, context: MemoryContext, batched_inputs, outputs) -> None:
         raise NotImplementedError
 
+    def write_camera(self, memory, depth: torch.Tensor, intrinsics: torch.Tensor, pose: torch.Tensor):
+        """The grid's constants of the write of a frame batch with this ``depth`` (B, H, W), ``intrinsics`` and
+        ``pose`` on the host (:meth:`~detic_memory.memory.grid.GroundGrid.camera_constants`), made before the
+        frame goes to the device; None where the write makes its own."""
+        return None
+
 
 class ObjectMemoryWriter(MemoryWriter):
     """The object memories' write: at inference, what :meth:`EmbodiedDetector.detections_to_write` gives (the frame's
@@ -77,7 +84,12 @@ class ObjectMemoryWriter(MemoryWriter):
             raise RuntimeError("the ROI heads produced no detections to write (was the forward hook bypassed?)")
         stride = self.write_stride
         height, width = context.depth.shape[-2:]
-        depth, intrinsics = subsample_pixels(context.depth, context.intrinsics, stride)
+        # the intrinsics and pose where they arrived (the host), when the context has them: what the write derives
+        # from them is computed there (or was, with the frame's upload: context.cameras["write"])
+        host = context.host_intrinsics is not None and context.host_pose is not None
+        depth, intrinsics = subsample_pixels(context.depth, context.host_intrinsics if host else context.intrinsics,
+                                             stride)
+        pose = context.host_pose if host else context.pose
         observations = []
         for b, inst in enumerate(detections):
             masks = inst.pred_masks if self.write_masks and inst.has("pred_masks") and len(inst) > 0 else None
@@ -94,7 +106,13 @@ class ObjectMemoryWriter(MemoryWriter):
                 obs = ObjectObservations(obs.features, obs.scores, masks=pasted, boxes=obs.boxes)
             observations.append(obs)
         with full_precision(depth.device):
-            memory.write(context.states, depth, intrinsics, context.pose, observations)
+            memory.write(context.states, depth, intrinsics, pose, observations, camera=context.cameras.get("write"))
+
+    def write_camera(self, memory, depth, intrinsics, pose):
+        depth, intrinsics = subsample_pixels(depth, intrinsics, self.write_stride)
+        size = tuple(depth.shape[-2:])
+        return memory.grid.camera_constants(intrinsics, pose, size, memory.max_depth, coordinate_dtype(depth),
+                                            size=size)
 
 
 class PixelMemoryWriter(MemoryWriter):

@@ -32,7 +32,7 @@ from detectron2.structures import Boxes, Instances
 from torch import nn
 
 __all__ = ["last_box_stage", "object_embedding_dim", "box_feature_dim", "text_embeddings",
-           "compute_object_embeddings", "ScoredBoxFeatures"]
+           "compute_object_embeddings", "ScoredBoxFeatures", "pool_without_host_reads"]
 
 
 def _is_res5_heads(roi_heads: nn.Module) -> bool:
@@ -117,7 +117,34 @@ def _pool(roi_heads: nn.Module, features: Dict[str, torch.Tensor], boxes: List[B
     if box_head is None:  # Res5ROIHeads: as its forward computes the box predictor's input
         box_features = roi_heads._shared_roi_transform([features[f] for f in roi_heads.in_features], boxes)
         return box_features.mean(dim=[2, 3])
-    return box_head(roi_heads.box_pooler([features[f] for f in roi_heads.box_in_features], boxes))
+    return box_head(pool_without_host_reads(roi_heads.box_pooler, [features[f] for f in roi_heads.box_in_features],
+                                            boxes))
+
+
+def pool_without_host_reads(pooler: nn.Module, x: List[torch.Tensor], box_lists: List[Boxes]) -> torch.Tensor:
+    """What Detectron2's ``ROIPooler`` ``pooler`` returns for ``box_lists`` (one ``Boxes`` per image of the
+    feature maps ``x``), bit for bit, without its host reads. The pooler selects each level's boxes by a ``nonzero``
+    and numbers the boxes' images by a ``repeat_interleave`` of their counts, each a device-to-host copy on a GPU.
+    Here every box is pooled at every level, and each box keeps its own level's result: a box's pooled feature
+    depends on no other box in the call. The image numbers come from the counts the host knows. The price is each
+    level's ROIAlign over all the boxes, small for a frame's detections. A pooler with hooks (MAMBA's, which
+    record what it pools) is called as it is."""
+    if pooler._forward_pre_hooks or pooler._forward_hooks or not box_lists:
+        return pooler(x, box_lists)
+    if len(pooler.level_poolers) != len(x) or len(box_lists) != x[0].shape[0]:
+        return pooler(x, box_lists)  # the pooler's own errors
+    boxes = torch.cat([b.tensor for b in box_lists])
+    numbers = [torch.full((len(b), 1), float(i), dtype=boxes.dtype, device=boxes.device)
+               for i, b in enumerate(box_lists)]
+    rois = torch.cat([torch.cat(numbers), boxes], dim=1)  # (N, 5): image, x0, y0, x1, y1
+    if len(pooler.level_poolers) == 1:
+        return pooler.level_poolers[0](x[0], rois)
+    from detectron2.modeling.poolers import assign_boxes_to_levels
+
+    level = assign_boxes_to_levels(box_lists, pooler.min_level, pooler.max_level, pooler.canonical_box_size,
+                                   pooler.canonical_level)
+    pooled = torch.stack([level_pooler(x_l, rois) for level_pooler, x_l in zip(pooler.level_poolers, x)])
+    return pooled[level, torch.arange(rois.shape[0], device=rois.device)]
 
 
 class ScoredBoxFeatures:

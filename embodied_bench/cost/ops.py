@@ -85,6 +85,69 @@ def count_ops(mask, frames=3, warmup=3, opts=(), box_write="dense"):
             "detections": statistics.median(detections), **result}
 
 
+# the two sizes the whole count is taken at: (config with memory, its base, (W, H), detections a frame)
+WHOLE_SIZES = (
+    ("configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml", "configs/synthetic/Detic-C2_R18_Synthetic.yaml",
+     (160, 120), 50),
+    ("configs/Detic-C2_R50_FPN_MP3D15_ImplicitObjectMemory.yaml", "configs/Detic-C2_R50_FPN_MP3D15.yaml",
+     (640, 480), 100),
+)
+
+
+def _difference(counts: Counter, base: Counter) -> Counter:
+    """``counts`` less ``base``, name by name, negative differences kept (ops the base runs more often)."""
+    out = Counter()
+    for name in set(counts) | set(base):
+        if counts[name] != base[name]:
+            out[name] = counts[name] - base[name]
+    return out
+
+
+def count_whole(config_file, base_config_file, size, detections, frames=3, warmup=3, box_write="dense", opts=()):
+    """What the memory adds to a frame, whole: the ops of an :class:`EmbodiedPredictor` call less those of a
+    :class:`~detic_memory.runtime.predictor.BasePredictor` call with the same weights on the same frame (the soak's
+    lap at ``size``, W x H, the stream written along ``warmup`` frames first; ``detections`` a frame, every one
+    written). Returns the classified difference per frame (:func:`embodied_bench.op_counts.summarise`) with both
+    calls' own kernels and syncs."""
+    from detic_memory.runtime.predictor import BasePredictor
+    from embodied_bench.op_counts import OpCounter, summarise
+    from embodied_bench.soak import lap_frames
+
+    w, h = size
+    common = ("INPUT.MIN_SIZE_TEST", str(min(w, h)), "INPUT.MAX_SIZE_TEST", str(max(w, h)),
+              "TEST.DETECTIONS_PER_IMAGE", str(detections), *opts)
+    base = BasePredictor(ops_config(base_config_file, False, common))
+    weights = {k: v.clone() for k, v in base.model.state_dict().items()}
+    predictor = EmbodiedPredictor(ops_config(config_file, False, (*common, "MODEL.MEMORY.BOX_WRITE", box_write)))
+    missing, unexpected = predictor.model.load_state_dict(weights, strict=False)
+    if unexpected or any(not k.startswith(("backbone.memory_proj.", "backbone.memory.")) for k in missing):
+        raise RuntimeError(f"weights do not map onto the memory model: missing {missing}, unexpected {unexpected}")
+    counter = OpCounter()
+    lap = lap_frames(20, size=size)
+    written = []
+    for k in range(warmup + frames):
+        rgb, depth, K, pose = lap[k % len(lap)]
+        counting = k >= warmup
+        with counter if counting else contextlib.nullcontext():
+            with counter.stage("embodied"):
+                out = predictor(rgb, depth, K, pose, stream_id="ops")
+            with counter.stage("base"):
+                base(rgb)
+        if counting:
+            written.append(len(out))
+    embodied, plain = counter.summary("embodied"), counter.summary("base")
+    whole = summarise(_difference(counter.counts["embodied"], counter.counts["base"]),
+                      _difference(counter.syncs["embodied"], counter.syncs["base"]))
+    for value in (whole, embodied, plain):
+        for key in ("ops", "kernels", "views", "allocations", "syncs", "host_ops"):
+            value[key] = round(value[key] / frames, 2)
+        for key in ("kernels_by_name", "syncs_by_name"):
+            value[key] = {name: round(n / frames, 2) for name, n in value[key].items()}
+    return {"config": config_file, "base_config": base_config_file, "image": list(size), "box_write": box_write,
+            "frames": frames, "warmup_frames": warmup, "detections": statistics.median(written), "whole": whole,
+            "embodied": {k: embodied[k] for k in ("kernels", "syncs")}, "base": {k: plain[k] for k in ("kernels", "syncs")}}
+
+
 def _path_label(row):
     if row["path"] != "box":
         return f"{row['path']} path"
