@@ -7,7 +7,9 @@ through the dispatcher, where a :class:`~torch.utils._python_dispatch.TorchDispa
 device. :class:`OpCounter` records each op under the stage in progress (:meth:`OpCounter.stage`) and classifies it:
 
 * **views** (``func.is_view``: ``view``, ``select``, ``slice``, ``t``, ``expand``, ``detach``, ...) and
-  **allocations** (``empty*``, ``lift_fresh``) and shape queries launch no kernel;
+  **allocations** (``empty*``, ``lift_fresh``) and shape queries launch no kernel, nor does a Python number wrapped
+  as a tensor for an op (``scalar_tensor``: ``x[i] = 0.5``, ``torch.where(m, x, 0.0)``), which goes with the op
+  as its argument;
 * **host ops**: ops whose tensors all live on the host even when the model runs on a GPU (made by a factory without
   a ``device``, or copied there by ``.cpu()`` / ``.to("cpu")``: :class:`_HostTracker` follows them); they are
   counted apart and neither launch a kernel nor synchronise;
@@ -64,7 +66,10 @@ NO_KERNEL_OPS = frozenset({
     "empty", "empty_like", "empty_strided", "new_empty", "new_empty_strided", "lift_fresh", "lift_fresh_copy_",
     "sym_size", "sym_stride", "sym_numel", "sym_storage_offset", "is_same_size", "_has_compatible_shallow_copy_type",
     "set_", "resize_", "_local_scalar_dense", "promote_types", "result_type", "_linalg_check_errors",
+    "scalar_tensor",
 })
+#: ATen ops that wrap a Python number as a 0-dim tensor for the op that takes it (an argument, on a GPU too)
+_SCALAR_WRAPS = frozenset({"scalar_tensor"})
 # a `_local_scalar_dense` is a copy (counted as a sync), not a kernel; `lift_fresh` is torch.tensor's wrapping
 
 _FACTORIES = {
@@ -157,6 +162,7 @@ class OpCounter(TorchDispatchMode):
         self.host: Dict[str, Counter] = defaultdict(Counter)
         self._stages = ["other"]
         self._host_ids: Dict[int, "weakref.ref"] = {}  # id -> weak reference of the host tensors
+        self._scalar_ids: Dict[int, "weakref.ref"] = {}  # id -> weak reference of the wrapped Python numbers
         self._tracker = _HostTracker(self)
         self.enabled = True
         self.host_depth = 0  # > 0 inside a host factory
@@ -170,6 +176,18 @@ class OpCounter(TorchDispatchMode):
 
     def is_host(self, t: torch.Tensor) -> bool:
         ref = self._host_ids.get(id(t))
+        return ref is not None and ref() is t
+
+    def mark_scalar(self, out) -> None:
+        for t in _tensors(out):
+            self._scalar_ids[id(t)] = weakref.ref(t)
+        if len(self._scalar_ids) > 4096:
+            self._scalar_ids = {k: r for k, r in self._scalar_ids.items() if r() is not None}
+
+    def is_scalar(self, t: torch.Tensor) -> bool:
+        """A Python number wrapped as a tensor for an op (``x[i] = 0.5``, ``torch.where(m, x, 0.0)``): it goes with
+        the op as an argument and makes no operand of its own."""
+        ref = self._scalar_ids.get(id(t))
         return ref is not None and ref() is t
 
     def record_copy(self, name: str) -> None:
@@ -211,7 +229,12 @@ class OpCounter(TorchDispatchMode):
         name = func.name().split("::", 1)[-1]
         packet = name.split(".", 1)[0]
         inputs = list(_tensors(args)) + list(_tensors(kwargs))
-        if self.host_depth or (inputs and all(self.is_host(t) for t in inputs)):
+        if not inputs and packet in _SCALAR_WRAPS:  # a Python number wrapped for an op: no kernel, either side
+            self.counts[stage][name] += 1
+            self.mark_scalar(out)
+            return out
+        operands = [t for t in inputs if not self.is_scalar(t)]
+        if self.host_depth or (operands and all(self.is_host(t) for t in operands)):
             self.host[stage][name] += 1
             self.mark_host(out)
             return out

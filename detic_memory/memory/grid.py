@@ -303,13 +303,9 @@ def _rescaling(image_size: Tuple[int, int], sizes: Tuple[Tuple[int, int], ...]) 
     ``image_size`` image and the image itself (last): ``shift`` (3, 3) 0.5 at the principal point's entries, ``scale``
     (maps + 1, 1, 3, 3) float64, ``sx`` on the first row, ``sy`` on the second's last two entries, else 1."""
     H, W = image_size
-    shift = torch.zeros(3, 3, dtype=torch.float64)
-    shift[0, 2] = shift[1, 2] = 0.5
-    scale = torch.ones(len(sizes) + 1, 1, 3, 3, dtype=torch.float64)
-    for l, (h, w) in enumerate(sizes):
-        scale[l, 0, 0, :] = w / W
-        scale[l, 0, 1, 1:] = h / H
-    return shift, scale
+    shift = torch.tensor([[0.0, 0.0, 0.5], [0.0, 0.0, 0.5], [0.0, 0.0, 0.0]], dtype=torch.float64)
+    rows = [[[w / W] * 3, [1.0, h / H, h / H], [1.0] * 3] for h, w in sizes] + [[[1.0] * 3] * 3]
+    return shift, torch.tensor(rows, dtype=torch.float64)[:, None]
 
 
 @_per_device

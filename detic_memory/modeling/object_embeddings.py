@@ -175,20 +175,31 @@ class ScoredBoxFeatures:
         return record
 
 
+def _clip(boxes: torch.Tensor, image_size) -> torch.Tensor:
+    """(M, 4) XYXY boxes clipped to an image of ``image_size`` (h, w), as ``fast_rcnn_inference`` clips the boxes
+    it keeps (``Boxes.clip``'s arithmetic, without its check that every box is finite: a host read on a GPU; a box
+    that is not finite matches no detection)."""
+    h, w = image_size
+    return torch.stack([boxes[:, 0].clamp(min=0, max=w), boxes[:, 1].clamp(min=0, max=h),
+                        boxes[:, 2].clamp(min=0, max=w), boxes[:, 3].clamp(min=0, max=h)], dim=-1)
+
+
 def _proposal_of_each_detection(box_predictor: nn.Module, record, instances: List) -> Optional[torch.Tensor]:
     """For every final detection (all images, in order), the row of the recorded features of the proposal whose
     regressed and clipped box is the detection's box (for a class-specific regression, its class's box), or -1."""
     proposal_boxes, _, predictions = record
     if len(proposal_boxes) != len(instances):
         return None
-    proposals = [Instances(inst.image_size, proposal_boxes=b) for inst, b in zip(instances, proposal_boxes)]
-    regressed = box_predictor.predict_boxes(predictions, proposals)
+    kept = getattr(box_predictor, "last_predicted_boxes", None)  # the ROI heads' own decoding of these predictions
+    if kept is not None and kept[0] is predictions:
+        regressed = kept[1]
+    else:
+        proposals = [Instances(inst.image_size, proposal_boxes=b) for inst, b in zip(instances, proposal_boxes)]
+        regressed = box_predictor.predict_boxes(predictions, proposals)
     rows, offset = [], 0
     for inst, boxes in zip(instances, regressed):
         n_props, n_classes = boxes.shape[0], boxes.shape[1] // 4
-        clipped = Boxes(boxes.reshape(-1, 4))
-        clipped.clip(inst.image_size)  # as fast_rcnn_inference does
-        clipped = clipped.tensor.view(n_props, n_classes, 4)
+        clipped = _clip(boxes.reshape(-1, 4), inst.image_size).view(n_props, n_classes, 4)
         final = inst.pred_boxes.tensor
         if n_classes == 1:
             same = (final[:, None, :] == clipped[None, :, 0, :]).all(dim=2)  # (N, R)

@@ -135,6 +135,7 @@ class ZeroShotFastRCNNOutputLayers(FastRCNNOutputLayers):
         input_size = input_shape.channels * (input_shape.width or 1) * (input_shape.height or 1)
         self.cls_score = ZeroShotClassifier(input_size, text_embeddings, temperature)
         self.use_sigmoid_ce = use_sigmoid_ce
+        self.last_predicted_boxes = None  # (predictions, boxes) of the last inference call of predict_boxes
 
     @classmethod
     def from_config(cls, cfg, input_shape, box2box_transform: Optional[Box2BoxTransform] = None):
@@ -156,6 +157,15 @@ class ZeroShotFastRCNNOutputLayers(FastRCNNOutputLayers):
     @property
     def embedding_dim(self) -> int:
         return self.cls_score.embedding_dim
+
+    def predict_boxes(self, predictions, proposals):
+        """:class:`FastRCNNOutputLayers`' boxes; at inference the last call's are kept with its ``predictions``
+        (:attr:`last_predicted_boxes`): the object embeddings match the final detections to their proposals
+        with them instead of decoding the boxes again."""
+        boxes = super().predict_boxes(predictions, proposals)
+        if not self.training:
+            self.last_predicted_boxes = (predictions, boxes)
+        return boxes
 
     def embed(self, x: torch.Tensor) -> torch.Tensor:
         """Object embeddings z_o of box-head features, in the classifier's embedding space."""
