@@ -233,7 +233,9 @@ class OpCounter(TorchDispatchMode):
             self.counts[stage][name] += 1
             self.mark_scalar(out)
             return out
-        operands = [t for t in inputs if not self.is_scalar(t)]
+        # a 0-dim tensor beside host tensors is a number the op takes (a wrapped Python number, or a 0-dim tensor,
+        # which may go with tensors of any device): the op is the host's when its other operands are
+        operands = [t for t in inputs if not (self.is_scalar(t) or (t.dim() == 0 and not self.is_host(t)))]
         if self.host_depth or (operands and all(self.is_host(t) for t in operands)):
             self.host[stage][name] += 1
             self.mark_host(out)

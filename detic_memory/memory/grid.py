@@ -140,7 +140,8 @@ class GroundGrid:
         H, W = depth.shape[-2:]
         h, w = (H, W) if size is None else (int(size[0]), int(size[1]))
         dtype = coordinate_dtype(depth)
-        camera = self._camera_for(camera, intrinsics, pose, (H, W), max_depth, dtype, size=(h, w)).to(depth.device)
+        camera = self._camera_for(camera, intrinsics, pose, (H, W), max_depth, dtype, depth.device,
+                                  size=(h, w)).to(depth.device)
         d = sample_depth_nearest(depth, (h, w)).to(dtype)
         ray_maps = camera.row[..., None] + camera.col[..., None, :]  # (B, 2, h, w): a u + b v + c, an outer sum
         return self._cell_coords(camera, d, ray_maps, (w, h))
@@ -163,7 +164,8 @@ class GroundGrid:
         B, H, W = depth.shape
         sizes = tuple((int(h), int(w)) for h, w in sizes)
         dtype = coordinate_dtype(depth)
-        camera = self._camera_for(camera, intrinsics, pose, (H, W), max_depth, dtype, sizes=sizes).to(depth.device)
+        camera = self._camera_for(camera, intrinsics, pose, (H, W), max_depth, dtype, depth.device,
+                                  sizes=sizes).to(depth.device)
         level, u, v, source = _map_pixels((H, W), sizes, depth.device)
         d = depth.reshape(B, -1).index_select(1, source).to(dtype)[:, None, :]  # sample_depth_nearest's pixels
         # as the single map's rays, pixel by pixel: (a u).to(dtype) + (b v + c).to(dtype), a, b, c of its map; both
@@ -215,11 +217,14 @@ class GroundGrid:
         return CameraConstants(size=None, sizes=sizes, ok=(info == 0).all(dim=0), row=None, col=None,
                                map_rays=rays[:-1], rays=rays[-1], **common)
 
-    def _camera_for(self, camera, intrinsics, pose, image_size, max_depth, dtype, size=None, sizes=None):
-        """``camera`` where it was made for this map, else :meth:`camera_constants` made now."""
+    def _camera_for(self, camera, intrinsics, pose, image_size, max_depth, dtype, device, size=None, sizes=None):
+        """``camera`` where it was made for this map, else :meth:`camera_constants` made now, on the device of
+        ``intrinsics`` and ``pose``: placed when that is ``device`` (the depth's), else to be copied there."""
         if camera is not None and camera.matches(image_size, max_depth, dtype, size=size, sizes=sizes):
             return camera
-        return self.camera_constants(intrinsics, pose, image_size, max_depth, dtype, size=size, sizes=sizes)
+        made = self.camera_constants(intrinsics, pose, image_size, max_depth, dtype, size=size, sizes=sizes)
+        made.placed = intrinsics.device == device and pose.device == device
+        return made
 
     # ---------------------------------------------------------------------------------------------- pieces
     def _frame(self, dtype: torch.dtype, intrinsics: Tensor, pose: Tensor, max_depth: Optional[float]) -> "_Frame":
@@ -345,8 +350,9 @@ class CameraConstants:
         self.limit, self.ok, self.origin_cast, self.row, self.col, self.map_rays = (limit, ok, origin_cast, row,
                                                                                       col, map_rays)
         self.rays, self.origin = rays, origin
-        # on the device the pixels are computed on: made from a GPU's tensors there, or moved (:meth:`to`)
-        self.placed = limit.device.type != "cpu"
+        # on the device the pixels are computed on: made there, or moved there (:meth:`to`); made constants are the
+        # host's, to be copied, until their maker says otherwise
+        self.placed = False
 
     def matches(self, image_size, max_depth, dtype, size=None, sizes=None) -> bool:
         """Whether these constants are the ones of that map (or maps) of an ``image_size`` depth image."""
@@ -369,8 +375,8 @@ class CameraConstants:
         return out
 
     def to(self, device) -> "CameraConstants":
-        """On ``device``: itself where it was made from tensors on that GPU or moved there already, else a copy
-        moved in one copy (:func:`to_device_together`)."""
+        """On ``device``: itself where it is placed there already (made there, or moved), else a copy moved in one
+        copy (:func:`to_device_together`)."""
         tensors = self.device_tensors()
         if self.placed and all(t.device == torch.device(device) for t in tensors):
             return self

@@ -22,7 +22,12 @@ from .timing import StageHooks
 OPS_CONFIG = "configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml"
 OPS_BASE_CONFIG = "configs/synthetic/Detic-C2_R18_Synthetic.yaml"
 OPS_DESCRIPTION = (
-    "What the memory dispatches per frame, counted on CPU with a TorchDispatchMode (embodied_bench/op_counts.py): "
+    "What the memory dispatches per frame, counted on CPU with a TorchDispatchMode (embodied_bench/op_counts.py). "
+    "Whole: an EmbodiedPredictor call less a BasePredictor call with the same weights on the same frame (everything "
+    "the predictor does with memory that it does without), at 160x120 with the synthetic R18 detector and 50 "
+    "detections a frame and at 640x480 with the paper's R50 detector (configs/Detic-C2_R50_FPN_MP3D15_"
+    "ImplicitObjectMemory.yaml) and 100, every detection written, on the CUDA path (the dense box write) and the CPU "
+    "path (the grid). By stage: "
     "ATen ops of the memory's stages (read: z_m and W_m z_m; z_o; write) and of the base detector on the same frame, "
     "kernel-launching (views and allocations apart) and sync-forcing on CUDA, by name. The synthetic R18 detector "
     "(configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml, random weights, W_m zero) at 160x120, "
@@ -157,6 +162,54 @@ def _path_label(row):
     return f"box path, box write {row.get('box_write')!r}" + (f" (what {on} runs)" if on else "")
 
 
+def dense_box_write_peak(size=(640, 480), boxes=100, device="cpu", seed=0) -> dict:
+    """The peak memory of the dense box write (:func:`~detic_memory.memory.box_write.box_cell_counts_dense`, what
+    CUDA runs) over ``boxes`` boxes of 20-320 x 20-270 pixels at random in a frame of ``size`` (W, H) with depths
+    of 0.5-5.5 m: on CUDA ``torch.cuda.max_memory_allocated`` beyond what was allocated before, on the CPU the
+    allocator's trace (``torch.profiler`` with ``profile_memory``), its live bytes at their largest."""
+    from torch.profiler import ProfilerActivity, profile
+
+    from detic_memory.memory.box_write import box_cell_counts_dense
+
+    w, h = size
+    g = torch.Generator().manual_seed(seed)
+    depth = (torch.rand(h, w, generator=g) * 5 + 0.5).to(device)
+    valid = (torch.rand(h, w, generator=g) > 0.1).to(device)
+    n_cells = 900
+    index = torch.randint(0, n_cells, (h * w,), generator=g, dtype=torch.int32).to(device)
+    x0, y0 = torch.rand(boxes, generator=g) * (w - 140), torch.rand(boxes, generator=g) * (h - 100)
+    box = torch.stack([x0, y0, x0 + 20 + torch.rand(boxes, generator=g) * 300,
+                       y0 + 20 + torch.rand(boxes, generator=g) * 250], 1).to(device)
+    args = (box, depth, valid, index, n_cells, 0.25)
+    if torch.device(device).type == "cuda":
+        torch.cuda.synchronize()
+        torch.cuda.reset_peak_memory_stats()
+        before = torch.cuda.memory_allocated()
+        box_cell_counts_dense(*args)
+        torch.cuda.synchronize()
+        peak, how = torch.cuda.max_memory_allocated() - before, "torch.cuda.max_memory_allocated"
+    else:
+        with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
+            box_cell_counts_dense(*args)
+        # allocations at their op's start, frees at their event's end, in time order: the live bytes at their largest
+        events = sorted((e for e in prof.events() if e.self_cpu_memory_usage),
+                        key=lambda e: e.time_range.end if e.self_cpu_memory_usage < 0 else e.time_range.start)
+        live = peak = 0
+        for e in events:
+            live += e.self_cpu_memory_usage
+            peak = max(peak, live)
+        how = "the CPU allocator's trace (torch.profiler, profile_memory)"
+    return {"image": [w, h], "boxes": boxes, "device": str(device), "peak_bytes": int(peak), "measured_by": how}
+
+
+def print_whole(row):
+    w = row["whole"]
+    names = ", ".join(f"{n} {c:g}" for n, c in w["syncs_by_name"].items())
+    print(f"  whole, {row['image'][0]}x{row['image'][1]}, {row['detections']:g} detections, box write "
+          f"{row['box_write']!r}: {w['kernels']:g} kernel-launching ops and {w['syncs']:g} sync-forcing ops a frame "
+          f"more than the base ({row['embodied']['kernels']:g} against {row['base']['kernels']:g}); syncs: {names}")
+
+
 def print_ops(row):
     print(f"  {_path_label(row)} ({row['detections']} detections a frame, {row['frames']} frames), per frame:")
     print(f"    {'stage':12s} {'kernels':>8s} {'views':>6s} {'allocs':>6s} {'syncs':>6s}  sync-forcing ops")
@@ -168,6 +221,17 @@ def print_ops(row):
 
 def run_ops(args, argv):
     commit = git_commit()
+    whole = []
+    # what the memory adds to a frame, whole: the CUDA path (the dense box write) and the CPU path (the grid)
+    for config_file, base_config_file, size, detections in WHOLE_SIZES:
+        for algorithm in ("dense", "grid"):
+            row = count_whole(config_file, base_config_file, size, detections, frames=args.ops_frames,
+                              box_write=algorithm)
+            print_whole(row)
+            whole.append(row)
+    peak = dense_box_write_peak()
+    print(f"  the dense box write's peak at {peak['image'][0]}x{peak['image'][1]} with {peak['boxes']} boxes: "
+          f"{peak['peak_bytes'] / 2 ** 20:.0f} MiB ({peak['measured_by']})")
     rows = []
     # the box path with each box write (box_write.algorithm: "dense" on CUDA, "grid" on CPU), then the mask path
     for mask, algorithm in ((False, "dense"), (False, "grid"), (True, "dense")):
@@ -180,7 +244,10 @@ def run_ops(args, argv):
                            + ["--json", args.json])
         write_json(args.json, {"experiment": os.path.splitext(os.path.basename(args.json))[0], "kind": "ops",
                                "description": OPS_DESCRIPTION, "command": command, "commit": commit,
-                               "config": OPS_CONFIG, "device": "cpu", "image": [160, 120], "rows": rows})
+                               "config": OPS_CONFIG, "device": "cpu", "image": [160, 120], "whole": whole,
+                               "dense_box_write_peak": peak, "rows": rows})
         print(f"wrote {args.json}")
-    print(f"memory_kernels_per_frame={rows[0]['memory']['kernels']} memory_syncs_per_frame={rows[0]['memory']['syncs']}")
+    cuda = [row["whole"] for row in whole if row["box_write"] == "dense"]
+    print(f"whole_kernels_per_frame={max(r['kernels'] for r in cuda):g} "
+          f"whole_syncs_per_frame={max(r['syncs'] for r in cuda):g} (the CUDA path, the larger of the sizes)")
     return 0

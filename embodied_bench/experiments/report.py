@@ -490,6 +490,26 @@ def _ops_section(result: Dict) -> List[str]:
     lines = [f"- command: `python {result.get('command', 'tools/benchmark_memory.py --ops')}` "
              f"(`{result.get('config', '')}`), commit `{result.get('commit', 'unknown')}`; counted on "
              f"{result.get('device', 'cpu')}, {image[0]}x{image[1]} frames", ""]
+    if result.get("whole"):
+        lines += ["What the memory adds to a frame, whole: an EmbodiedPredictor call less a BasePredictor call with "
+                  "the same weights, per frame (goal on the CUDA path: at most 250 kernel-launching ops and 8 "
+                  "sync-forcing ops at both sizes):", "",
+                  "| frame | config | detections | path | kernel-launching ops | sync-forcing ops | which | with memory "
+                  "(kernels) | without (kernels) |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for row in result["whole"]:
+            w = row["whole"]
+            on = AUTO_CHOICE_ON.get(row["box_write"], "")
+            which = ", ".join(f"`{name}` {n:g}" for name, n in w["syncs_by_name"].items()) or "–"
+            lines.append(f"| {row['image'][0]}x{row['image'][1]} | `{os.path.basename(row['config'])}` | "
+                         f"{row['detections']:g} | {on} (box write `{row['box_write']}`) | {w['kernels']:g} | "
+                         f"{w['syncs']:g} | {which} | {row['embodied']['kernels']:g} | {row['base']['kernels']:g} |")
+        lines.append("")
+    peak = result.get("dense_box_write_peak")
+    if peak:
+        lines += [f"- the dense box write (CUDA's) at {peak['image'][0]}x{peak['image'][1]} with {peak['boxes']} "
+                  f"boxes holds at most {peak['peak_bytes'] / 2 ** 20:.0f} MiB at once on {peak['device']} "
+                  f"({peak['measured_by']})", ""]
+    lines += ["By stage, the synthetic detector at 160x120:", ""]
     for row in result["rows"]:
         path = f"{row['path']} path"
         if row["path"] == "box" and row.get("box_write"):

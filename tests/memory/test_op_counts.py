@@ -1,11 +1,12 @@
 """The op counter (embodied_bench/op_counts.py) and the memory's op budget: what its write and read dispatch per frame,
 and the index arithmetic that replaced host reads, against the straightforward computations."""
+import pytest
 import torch
 
 from detic_memory.memory import ImplicitObjectMemory, ObjectObservations
-from detic_memory.memory.grid import counts_of, positions_of
+from detic_memory.memory.grid import counts_of, positions_of, to_device_together
 from detic_memory.memory.observations import one_per_box, one_per_box_mask
-from embodied_bench.cost.ops import count_ops
+from embodied_bench.cost.ops import WHOLE_SIZES, count_whole
 from embodied_bench.op_counts import OpCounter
 from embodied_bench.soak import lap_frames
 
@@ -33,6 +34,20 @@ def test_counter_classifies_views_allocations_syncs_and_host_ops():
                                   "_unique2": 1, "copy device->host (.tolist())": 1, "copy device->host (.cpu())": 1,
                                   "copy host->device (torch.tensor)": 1}
     assert "add.Tensor" not in s["kernels_by_name"] and "view" not in s["kernels_by_name"]
+
+
+def test_counter_follows_host_tensors_to_the_device_and_wrapped_numbers():
+    with OpCounter() as c:
+        with c.stage("s"):
+            host = torch.zeros(4)  # a host factory (no device named)
+            host[1] = 0.5  # a Python number wrapped for the op: the host's op still
+            torch.where(host > 0, host, 0.0)  # the same on the host
+            moved = host.to(torch.device("cpu"))  # the upload; on the CPU the same tensor, on a GPU a copy
+            moved * 2  # the device's op: a kernel
+    s = c.summary("s")
+    assert s["syncs_by_name"] == {"copy host->device (.to)": 1}
+    assert s["kernels_by_name"] == {"mul.Tensor": 1}, s["kernels_by_name"]
+    assert s["host_ops"] >= 3
 
 
 def test_index_arithmetic_equals_the_masked_computations():
@@ -72,6 +87,8 @@ def _frame_and_detections(k, n=50, masks=True):
 
 
 def _count_frame(masks, box_write="auto"):
+    """One frame's read and write counted as the predictor runs them: the camera's constants made on the host and
+    sent to the device with the depth in one copy (outside the count, as the model does before the forward pass)."""
     memory = ImplicitObjectMemory(feature_dim=64, score_thresh=0.0, box_write=box_write)
     state = memory.init_state()
     for k in range(3):  # a memory already written
@@ -81,44 +98,61 @@ def _count_frame(masks, box_write="auto"):
     sizes = [(15, 20), (8, 10), (4, 5), (2, 3), (1, 2)]  # the P3-P7 maps of a 160x120 frame
     weight = torch.randn(32, 64)
     memory.read_projected([state], depth, K, pose, sizes, weight)  # the sizes' constants, made once
+    image = tuple(depth.shape[-2:])
     with OpCounter() as c:
+        host_depth, host_K, host_pose = depth.cpu(), K.cpu(), pose.cpu()  # where a frame arrives
+        read = memory.grid.camera_constants(host_K, host_pose, image, memory.max_depth, sizes=sizes)
+        write = memory.grid.camera_constants(host_K, host_pose, image, memory.max_depth, size=image)
+        with c.stage("upload"):
+            moved = to_device_together([host_depth, *read.device_tensors(), *write.device_tensors()], depth.device)
+        n = len(read.device_tensors())
+        read, write = read.with_device_tensors(moved[1:1 + n]), write.with_device_tensors(moved[1 + n:])
+        read.placed = write.placed = True
         with c.stage("read"):
-            memory.read_projected([state], depth, K, pose, sizes, weight)
+            memory.read_projected([state], moved[0], host_K, host_pose, sizes, weight, camera=read)
         with c.stage("write"):
-            memory.write([state], depth, K, pose, [obs])
-    return c.summary("read"), c.summary("write")
+            memory.write([state], moved[0], host_K, host_pose, [obs], camera=write)
+    return c.summary("read"), c.summary("write"), c.summary("upload")
 
 
 def test_the_read_reads_the_host_once_and_the_mask_write_little():
-    read, write = _count_frame(masks=True)
+    read, write, upload = _count_frame(masks=True)
+    # the frame's upload: one copy of the depth and the camera's constants, no kernel
+    assert upload["syncs_by_name"] == {"copy host->device (.to)": 1} and upload["kernels"] == 0
     # the read's one host read: how many cells hold a feature row (W_m is applied once per such cell)
     assert read["syncs_by_name"] == {"copy device->host (.tolist())": 1}
-    # the write's: the window's geometry, the frame's cells, the new cells, the kept detections, the hit cells
-    assert write["syncs"] <= 5, write["syncs_by_name"]
-    _, box_write = _count_frame(masks=False)
+    # the write's: the frame's cells with the kept detections, the new cells, the hit cells; the window's bounds
+    # come from the host's rays
+    assert write["syncs"] == 3, write["syncs_by_name"]
+    _, box_write, _ = _count_frame(masks=False)
     # the box-only write's per-(object, cell) counting on CPU (box_write.py's grid) sizes its tables on the host
     assert box_write["syncs"] <= 16, box_write["syncs_by_name"]
 
 
 def test_the_box_write_on_cuda_reads_the_host_as_the_mask_write_does():
     # the dense counting the box write runs on CUDA (box_write.algorithm) reads nothing from the host
-    _, box_write = _count_frame(masks=False, box_write="dense")
-    _, mask_write = _count_frame(masks=True)
+    _, box_write, _ = _count_frame(masks=False, box_write="dense")
+    _, mask_write, _ = _count_frame(masks=True)
     assert box_write["syncs_by_name"] == mask_write["syncs_by_name"], (box_write, mask_write)
 
 
-def test_the_predictors_memory_stages_within_the_budget_on_the_mask_path():
-    # what tools/benchmark_memory.py --ops counts: the synthetic R18 detector at 160x120, 50 detections a frame
-    row = count_ops(mask=True, frames=1, warmup=2)
-    read, write = row["read"], row["write"]
-    assert read["kernels"] + write["kernels"] <= 250
-    assert read["syncs"] + write["syncs"] <= 8
+def _check_whole(row, detections):
+    whole = row["whole"]
+    assert row["detections"] >= detections  # every detection written: the write's work is there to count
+    assert whole["kernels"] <= 250, whole["kernels_by_name"]
+    assert whole["syncs"] <= 8, whole["syncs_by_name"]
+    # the one upload of the frame, and the memory's own host reads (its tables' sizes) among them
+    assert whole["syncs_by_name"].get("copy host->device (.to)") == 1, whole["syncs_by_name"]
+    assert "nonzero" not in whole["syncs_by_name"] and "repeat_interleave.Tensor" not in whole["syncs_by_name"]
 
 
-def test_the_predictors_memory_stages_within_the_budget_on_the_box_path_as_cuda_runs_it():
-    # the box write as CUDA runs it (box_write "dense", counted on CPU): the bound of 250 kernels and 8 syncs
-    row = count_ops(mask=False, frames=1, warmup=2, box_write="dense")
-    read, write = row["read"], row["write"]
-    assert row["detections"] >= 40
-    assert read["kernels"] + write["kernels"] <= 250, (read["kernels_by_name"], write["kernels_by_name"])
-    assert read["syncs"] + write["syncs"] <= 8, (read["syncs_by_name"], write["syncs_by_name"])
+def test_what_the_memory_adds_to_a_frame_whole_within_the_budget_at_160x120():
+    # tools/benchmark_memory.py --ops: EmbodiedPredictor less BasePredictor with the same weights, the synthetic R18
+    # detector at 160x120, 50 detections a frame, all written, the box write CUDA runs
+    _check_whole(count_whole(*WHOLE_SIZES[0], frames=1, warmup=2, box_write="dense"), 40)
+
+
+@pytest.mark.slow
+def test_what_the_memory_adds_to_a_frame_whole_within_the_budget_at_640x480():
+    # the paper's R50 detector at 640x480, 100 detections a frame (scored object embeddings)
+    _check_whole(count_whole(*WHOLE_SIZES[1], frames=1, warmup=1, box_write="dense"), 90)
