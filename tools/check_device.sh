@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The device check, on a machine with CUDA: the tests marked cuda (tests/bench/test_cuda.py: the memories, the geometry and
-# an EmbodiedPredictor's frames on CUDA against CPU) and the cost benchmark's headline comparison on CUDA, written to
-# docs/results/cost_cuda.json. Exits non-zero, saying why, where torch sees no CUDA device.
+# an EmbodiedPredictor's frames on CUDA against CPU), the cost benchmark's headline comparison on CUDA, written to
+# docs/results/cost_cuda.json, and the dense box write's peak memory on CUDA. Exits non-zero, saying why, where torch
+# sees no CUDA device.
 #   bash tools/check_device.sh [extra pytest arguments]
 # PY: the Python to use (default $VENV/bin/python, VENV default .venv, as the Makefile).
 set -euo pipefail
@@ -16,3 +17,5 @@ echo "== tests marked cuda (CUDA against CPU)"
 "$PY" -m pytest -q -m cuda tests "$@"
 echo "== cost benchmark on CUDA (headline comparison) -> docs/results/cost_cuda.json"
 "$PY" tools/benchmark_memory.py --device cuda --quick --json docs/results/cost_cuda.json
+echo "== the dense box write's peak memory on CUDA (640x480, 100 boxes; torch.cuda.max_memory_allocated)"
+"$PY" -c "import sys; sys.path.insert(0, '.'); import detic_memory; from embodied_bench.cost.ops import dense_box_write_peak; p = dense_box_write_peak(device='cuda'); print(f\"dense box write peak: {p['peak_bytes'] / 2 ** 20:.0f} MiB ({p['measured_by']})\")"

@@ -478,6 +478,41 @@ def _stream_soak_section(result: Dict) -> List[str]:
     return lines + [""]
 
 
+def _live_soak_section(result: Dict) -> List[str]:
+    """The result of ``tools/benchmark_live.py --soak N``: the live node in its own process fed N frames at a fixed
+    rate, its resident memory and the lag of its detections after the warm-up and at the end."""
+
+    def mib(value):
+        return "–" if value is None else f"{value / 2 ** 20:.1f}"
+
+    frames = result["frames"]
+    lines = [f"- command: `python {result['command']}`, commit `{result.get('commit', 'unknown')}`, wall time "
+             f"{result.get('seconds', 0):.0f} s; the node on {result.get('device')}, {result.get('threads')} torch "
+             f"thread(s), {result.get('image')} frames at {result['rate']:g} a second, {frames} frames (a lap of "
+             f"{result.get('period')}), MODEL.MEMORY.MAX_CELLS {result['max_cells']}, an autosave every "
+             f"{result['autosave_every']} frames", "",
+             "| after frame | the node's resident memory (MiB) | memory file (MiB) | frames' detections received |",
+             "| --- | --- | --- | --- |"]
+    for mark in result.get("marks", []):
+        label = f"{mark['frame']}" + (" (warm-up)" if mark["frame"] == result["after_warmup"]["frame"] else "") \
+            + (" (end)" if mark["frame"] == frames else "")
+        lines.append(f"| {label} | {mib(mark['resident_bytes'])} | {mib(mark['memory_file_bytes'])} | "
+                     f"{mark['detections_received']} |")
+    lines.append("")
+    if "resident_growth_mb" in result:
+        lines.append(f"- the node's resident growth after the warm-up: {result['resident_growth_mb']:+.1f} MB")
+    lines.append(f"- lag (a frame's stamp to its detections at the player): median {result['lag_first_tenth_ms']:.1f} "
+                 f"ms over the first tenth, {result['lag_last_tenth_ms']:.1f} ms over the last (drift "
+                 f"{result.get('lag_drift_percent', 0):+.1f} %); 95th percentile {result['lag_p95_first_tenth_ms']:.1f} "
+                 f"and {result['lag_p95_last_tenth_ms']:.1f} ms; the node's model call {result['model_ms_after_warmup']} "
+                 f"ms after the warm-up and {result['model_ms_end']} ms at the end (its median over its last 1000)")
+    dropped = ", ".join(f"{reason} {n}" for reason, n in result["dropped"].items() if n) or "none"
+    lines.append(f"- {result['processed']} of {frames} frames processed; dropped: {dropped}; the map's largest size "
+                 f"seen on /diagnostics: {result['most_cells']} cells (the cap {result['max_cells']}); the node's exit "
+                 f"status {result['node_exit_status']}")
+    return lines + [""]
+
+
 _OPS_STAGES = (("read", "read (z_m, W_m z_m)"), ("embeddings", "z_o"), ("write", "write"),
                ("memory", "the memory's stages"), ("rest", "the rest of the memory model's call"),
                ("base", "the base detector's call"))
@@ -597,7 +632,12 @@ def write_report(results_dir: str, output: str, figures: bool = True) -> str:
             lines += _benchmark_section(result)
             continue
         if result.get("kind") == "soak":
-            lines += _stream_soak_section(result) if "autosaves" in result else _soak_section(result)
+            if "lag_first_tenth_ms" in result:
+                lines += _live_soak_section(result)
+            elif "autosaves" in result:
+                lines += _stream_soak_section(result)
+            else:
+                lines += _soak_section(result)
             continue
         if result.get("kind") == "ops":
             lines += _ops_section(result)

@@ -755,3 +755,22 @@ def test_a_stream_soaks_result_reads_in_the_report(tmp_path):
     assert "| 200 (warm-up) | 900.0 | 4.0 | 1800 | 1095 |" in text and "| 2000 (end) | 901.0 | 4.0 | 1800 | 40000 |" in text
     assert "beyond it: 1.0 MB" in text and "drift +2.5 %" in text and "the map's largest size: 2000 cells" in text
     assert "2 autosaves: median 0.020 s over the first tenth of them, 0.021 s over the last" in text
+
+
+def test_a_live_soaks_result_reads_in_the_report(tmp_path):
+    folder = tmp_path / "results"
+    folder.mkdir()
+    marks = [{"frame": f, "resident_bytes": (900 + f // 1000) * 2 ** 20, "memory_file_bytes": 3 * 2 ** 20,
+              "detections_received": f - 5, "diagnostics": {}} for f in (100, 200)]
+    result = {"experiment": "soak_live", "kind": "soak", "rows": [], "command": "tools/benchmark_live.py --soak 200",
+              "commit": "abc", "frames": 200, "period": 200, "rate": 8.0, "device": "cpu", "threads": 1,
+              "image": "160x120", "max_cells": 2000, "autosave_every": 100, "marks": marks,
+              "after_warmup": marks[0], "end": marks[1], "processed": 195, "dropped": {"queue": 5, "no_pose": 0},
+              "most_cells": 1990, "lag_first_tenth_ms": 88.5, "lag_last_tenth_ms": 92.5, "lag_drift_percent": 4.52,
+              "lag_p95_first_tenth_ms": 120.0, "lag_p95_last_tenth_ms": 130.0, "model_ms_after_warmup": 76.1,
+              "model_ms_end": 82.4, "node_exit_status": 0, "resident_growth_mb": -0.4, "seconds": 30.0}
+    (folder / "soak_live.json").write_text(json.dumps(result))
+    text = write_report(str(folder), str(tmp_path / "results.md"), figures=False)
+    assert "| 100 (warm-up) | 900.0 | 3.0 | 95 |" in text and "| 200 (end) | 900.0 | 3.0 | 195 |" in text
+    assert "median 88.5 ms over the first tenth, 92.5 ms over the last (drift +4.5 %)" in text
+    assert "dropped: queue 5;" in text and "1990 cells (the cap 2000)" in text and "growth after the warm-up: -0.4 MB" in text

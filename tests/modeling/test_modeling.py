@@ -328,9 +328,9 @@ def test_a_resized_frame_writes_its_detections_at_the_input_resolution():
     written = []
     write = predictor.model.memory.write
 
-    def spy(states, depth, intrinsics, pose, observations):
+    def spy(states, depth, intrinsics, pose, observations, camera=None):
         written.append((depth.shape[-2:], observations[0].boxes.clone()))
-        return write(states, depth, intrinsics, pose, observations)
+        return write(states, depth, intrinsics, pose, observations, camera=camera)
 
     predictor.model.memory.write = spy
     f = frame("kitchen")
