@@ -32,11 +32,13 @@ Sections (skip with --quick: only the first):
 calls of the same frames on a second predictor with the same weights and memories (``--frames`` repeats after 2
 warm-up ones, the two arms' order alternating), and checks that both give the same detections.
 
-``--ops`` instead counts, on CPU, the ATen ops that the memory's stages (read, z_o, write) and the base detector
-dispatch per frame (:mod:`embodied_bench.op_counts`): the kernel-launching ones and those that force a host-device
-synchronisation on CUDA, by name, for the box path and the mask path of the synthetic R18 detector at 160x120 with 50
-detections a frame, all written, the box path with each of the box write's algorithms (``dense``, what CUDA runs;
-``grid``, what CPU runs) (``docs/results/ops.json``, rendered in ``docs/results.md``).
+``--ops`` instead counts, on CPU, the ATen ops dispatched per frame (:mod:`embodied_bench.op_counts`): the
+kernel-launching ones and those that force a host-device synchronisation on CUDA, by name. First what the memory adds
+to a frame, whole (an ``EmbodiedPredictor`` call less a ``BasePredictor`` call with the same weights): the synthetic
+R18 detector at 160x120 with 50 detections and the paper's R50 detector at 640x480 with 100, all written, each with
+the box write CUDA runs (``dense``) and the one CPU runs (``grid``); with the dense box write's peak memory at
+640x480. Then the memory's stages (read, z_o, write) and the base detector, for the box path and the mask path of the
+synthetic detector at 160x120 (``docs/results/ops.json``, rendered in ``docs/results.md``).
 
 ``--json FILE`` also writes every figure to a file (``docs/results/cost.json``: the ``cost`` experiment, rendered in
 ``docs/results.md``). The last line is ``memory_overhead_ratio=<end-to-end time with memory / without, implicit
