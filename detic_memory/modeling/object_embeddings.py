@@ -24,6 +24,7 @@ The box feature is projected into the text space:
 
 :func:`text_embeddings` gives the classifier's L2-normalised class embeddings z_l (C x D), for the explicit memory.
 """
+import contextlib
 from typing import Dict, List, Optional
 
 import torch
@@ -32,7 +33,8 @@ from detectron2.structures import Boxes, Instances
 from torch import nn
 
 __all__ = ["last_box_stage", "object_embedding_dim", "box_feature_dim", "text_embeddings",
-           "compute_object_embeddings", "ScoredBoxFeatures", "pool_without_host_reads"]
+           "compute_object_embeddings", "ScoredBoxFeatures", "pool_again", "pool_without_host_reads", "pooling_as_on",
+           "POOL_WITHOUT_HOST_READS_ON"]
 
 
 def _is_res5_heads(roi_heads: nn.Module) -> bool:
@@ -117,8 +119,33 @@ def _pool(roi_heads: nn.Module, features: Dict[str, torch.Tensor], boxes: List[B
     if box_head is None:  # Res5ROIHeads: as its forward computes the box predictor's input
         box_features = roi_heads._shared_roi_transform([features[f] for f in roi_heads.in_features], boxes)
         return box_features.mean(dim=[2, 3])
-    return box_head(pool_without_host_reads(roi_heads.box_pooler, [features[f] for f in roi_heads.box_in_features],
-                                            boxes))
+    return box_head(pool_again(roi_heads.box_pooler, [features[f] for f in roi_heads.box_in_features], boxes))
+
+
+#: device types whose box pooling goes without host reads (:func:`pool_again`); the others call the pooler, which
+#: on CPU costs less (it samples each box's level only, and a host read costs nothing there)
+POOL_WITHOUT_HOST_READS_ON = {"cuda"}
+
+
+@contextlib.contextmanager
+def pooling_as_on(device_type: str):
+    """Inside the block, box pooling on any device runs as it runs on ``device_type`` (what a benchmark that counts
+    a GPU's ops on the CPU needs)."""
+    global POOL_WITHOUT_HOST_READS_ON
+    kept = POOL_WITHOUT_HOST_READS_ON
+    POOL_WITHOUT_HOST_READS_ON = {"cpu", "cuda"} if device_type in kept else set()
+    try:
+        yield
+    finally:
+        POOL_WITHOUT_HOST_READS_ON = kept
+
+
+def pool_again(pooler: nn.Module, x: List[torch.Tensor], box_lists: List[Boxes]) -> torch.Tensor:
+    """``pooler(x, box_lists)``, by :func:`pool_without_host_reads` on the devices of
+    :data:`POOL_WITHOUT_HOST_READS_ON` (a GPU): the same values either way."""
+    if x and x[0].device.type in POOL_WITHOUT_HOST_READS_ON:
+        return pool_without_host_reads(pooler, x, box_lists)
+    return pooler(x, box_lists)
 
 
 def pool_without_host_reads(pooler: nn.Module, x: List[torch.Tensor], box_lists: List[Boxes]) -> torch.Tensor:
@@ -127,8 +154,9 @@ def pool_without_host_reads(pooler: nn.Module, x: List[torch.Tensor], box_lists:
     and numbers the boxes' images by a ``repeat_interleave`` of their counts, each a device-to-host copy on a GPU.
     Here every box is pooled at every level, and each box keeps its own level's result: a box's pooled feature
     depends on no other box in the call. The image numbers come from the counts the host knows. The price is each
-    level's ROIAlign over all the boxes, small for a frame's detections. A pooler with hooks (MAMBA's, which
-    record what it pools) is called as it is."""
+    level's ROIAlign over all the boxes: on a GPU small against the host reads, on CPU about twice the pooler's time
+    (:func:`pool_again` calls the pooler there). A pooler with hooks (MAMBA's, which record what it pools) is called
+    as it is."""
     if pooler._forward_pre_hooks or pooler._forward_hooks or not box_lists:
         return pooler(x, box_lists)
     if len(pooler.level_poolers) != len(x) or len(box_lists) != x[0].shape[0]:

@@ -114,6 +114,8 @@ def count_whole(config_file, base_config_file, size, detections, frames=3, warmu
     lap at ``size``, W x H, the stream written along ``warmup`` frames first; ``detections`` a frame, every one
     written). Returns the classified difference per frame (:func:`embodied_bench.op_counts.summarise`) with both
     calls' own kernels and syncs."""
+    from detic_memory.memory.box_write import AUTO_CHOICE_ON
+    from detic_memory.modeling.object_embeddings import pooling_as_on
     from detic_memory.runtime.predictor import BasePredictor
     from embodied_bench.op_counts import OpCounter, summarise
     from embodied_bench.soak import lap_frames
@@ -133,7 +135,8 @@ def count_whole(config_file, base_config_file, size, detections, frames=3, warmu
     for k in range(warmup + frames):
         rgb, depth, K, pose = lap[k % len(lap)]
         counting = k >= warmup
-        with counter if counting else contextlib.nullcontext():
+        # the box write and the pooling again as the path counted runs them (the CUDA path's on CPU too)
+        with counter if counting else contextlib.nullcontext(), pooling_as_on(AUTO_CHOICE_ON[box_write].lower()):
             with counter.stage("embodied"):
                 out = predictor(rgb, depth, K, pose, stream_id="ops")
             with counter.stage("base"):

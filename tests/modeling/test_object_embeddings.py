@@ -166,3 +166,36 @@ def test_an_image_without_proposals_has_no_detection_to_match():
         z = compute_object_embeddings(heads, features, instances, record)
     assert rows.shape == (len(instances[1]),) and bool((rows >= 0).all())
     assert z[0].shape == (0, 512) and z[1].shape == (len(instances[1]), 512)
+
+
+def test_pooling_without_host_reads_is_the_poolers_bit_for_bit():
+    from detectron2.modeling.poolers import ROIPooler
+
+    from detic_memory.modeling.object_embeddings import pool_again, pool_without_host_reads, pooling_as_on
+    from embodied_bench.op_counts import OpCounter
+
+    g = torch.Generator().manual_seed(0)
+    pooler = ROIPooler(output_size=7, scales=(1 / 8, 1 / 16, 1 / 32, 1 / 64), sampling_ratio=0,
+                       pooler_type="ROIAlignV2")
+    x = [torch.randn(2, 16, 96 // s, 128 // s, generator=g) for s in (8, 16, 32, 64)]
+
+    def boxes(n):
+        x0, y0 = torch.rand(n, generator=g) * 100, torch.rand(n, generator=g) * 70
+        return Boxes(torch.stack([x0, y0, x0 + 1 + torch.rand(n, generator=g) * 120,
+                                  y0 + 1 + torch.rand(n, generator=g) * 90], 1))
+
+    lists = [boxes(13), boxes(0)], [boxes(5), boxes(9)]  # boxes of every level, an image without boxes
+    for box_lists in lists:
+        expected = pooler(x, box_lists)
+        assert torch.equal(pool_without_host_reads(pooler, x, box_lists), expected)
+        with OpCounter() as c:
+            with c.stage("s"):
+                pool_without_host_reads(pooler, x, box_lists)
+        assert c.summary("s")["syncs"] == 0, c.summary("s")["syncs_by_name"]
+    # on CPU pool_again calls the pooler (its host reads cost nothing there); as on a GPU, the one without them
+    with OpCounter() as c:
+        with c.stage("cpu"):
+            pool_again(pooler, x, lists[1])
+        with pooling_as_on("cuda"), c.stage("cuda"):
+            pool_again(pooler, x, lists[1])
+    assert c.summary("cpu")["syncs"] > 0 and c.summary("cuda")["syncs"] == 0
