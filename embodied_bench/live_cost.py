@@ -67,6 +67,13 @@ def direct_times(frames, size):
     return times
 
 
+def use_local_ros_domain() -> None:
+    """This process's ROS 2 traffic (and its children's, which inherit the environment) on the loopback: a random
+    ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, where they are not set already."""
+    os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(10, 200)))
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+
 def camera_publishers(node, qos) -> Dict[str, object]:
     """``node``'s publishers of a frame's messages (:func:`frame_messages`), on the live node's input topics."""
     from geometry_msgs.msg import PoseStamped
@@ -110,8 +117,7 @@ def node_latencies(frames, size, map_period=1.0):
 
     from detic_memory.ros2.node import DeticMemoryNode
 
-    os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(10, 200)))
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    use_local_ros_domain()
     context = rclpy.Context()
     rclpy.init(context=context)
     torch.manual_seed(0)

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
 import statistics
 import subprocess
@@ -33,7 +32,7 @@ import yaml
 
 from detic_memory.paths import resolve_project_path
 
-from .live_cost import camera_publishers, frame_messages
+from .live_cost import camera_publishers, frame_messages, use_local_ros_domain
 from .soak import SOAK_CONFIG, H, W, lap_frames
 
 __all__ = ["LIVE_SOAK_DESCRIPTION", "process_resident_bytes", "soak_parameters", "run_live_soak"]
@@ -92,12 +91,9 @@ def run_live_soak(frames: int, rate: float = 10.0, max_cells: int = 2000, autosa
         raise ValueError(f"--soak-rate {rate}: frames a second, above 0")
     lap = lap_frames(period)
     tenth = frames // 10
+    use_local_ros_domain()  # the node's process and this one's player on the same domain
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (resolve_project_path("."),
                                                                  os.environ.get("PYTHONPATH")) if p))
-    env.setdefault("ROS_DOMAIN_ID", str(random.randint(10, 200)))
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
 
     with tempfile.TemporaryDirectory() as folder:
         memory_path = os.path.join(folder, "patrol.pth")

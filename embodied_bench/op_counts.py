@@ -111,21 +111,13 @@ class _HostTracker(TorchFunctionMode):
             if this is not None and not c.is_host(this):
                 c.record_copy("copy device->host (.cpu())")
             if out is this:  # on CPU the "copy" is the tensor itself: an alias stands for the host copy
-                c.enabled = False
-                try:
-                    out = this.view_as(this)
-                finally:
-                    c.enabled = True
+                out = c.alias(this)
             c.mark_host(out)
         elif func is torch.Tensor.to and this is not None and c.is_host(this):
             if _to_device(args, kwargs):
                 c.record_copy("copy host->device (.to)")
                 if out is this:  # on CPU the "copy" is the tensor itself: an alias stands for the device copy
-                    c.enabled = False
-                    try:
-                        out = this.view_as(this)
-                    finally:
-                        c.enabled = True
+                    out = c.alias(this)
             else:
                 c.mark_host(out)  # a dtype conversion on the host
         elif func in _HOST_READS and this is not None and not c.is_host(this):
@@ -161,34 +153,35 @@ class OpCounter(TorchDispatchMode):
         self.syncs: Dict[str, Counter] = defaultdict(Counter)
         self.host: Dict[str, Counter] = defaultdict(Counter)
         self._stages = ["other"]
-        self._host_ids: Dict[int, "weakref.ref"] = {}  # id -> weak reference of the host tensors
-        self._scalar_ids: Dict[int, "weakref.ref"] = {}  # id -> weak reference of the wrapped Python numbers
+        self._host = _TensorSet()  # the host tensors
+        self._scalars = _TensorSet()  # the wrapped Python numbers
         self._tracker = _HostTracker(self)
         self.enabled = True
         self.host_depth = 0  # > 0 inside a host factory
 
     # ------------------------------------------------------------------------------------------ host tensors
     def mark_host(self, out) -> None:
-        for t in _tensors(out):
-            self._host_ids[id(t)] = weakref.ref(t)
-        if len(self._host_ids) > 4096:
-            self._host_ids = {k: r for k, r in self._host_ids.items() if r() is not None}
+        self._host.add(out)
 
     def is_host(self, t: torch.Tensor) -> bool:
-        ref = self._host_ids.get(id(t))
-        return ref is not None and ref() is t
+        return t in self._host
 
     def mark_scalar(self, out) -> None:
-        for t in _tensors(out):
-            self._scalar_ids[id(t)] = weakref.ref(t)
-        if len(self._scalar_ids) > 4096:
-            self._scalar_ids = {k: r for k, r in self._scalar_ids.items() if r() is not None}
+        self._scalars.add(out)
 
     def is_scalar(self, t: torch.Tensor) -> bool:
         """A Python number wrapped as a tensor for an op (``x[i] = 0.5``, ``torch.where(m, x, 0.0)``): it goes with
         the op as an argument and makes no operand of its own."""
-        ref = self._scalar_ids.get(id(t))
-        return ref is not None and ref() is t
+        return t in self._scalars
+
+    def alias(self, t: torch.Tensor) -> torch.Tensor:
+        """A view of ``t``, uncounted: on CPU, where a copy between host and device is the tensor itself, it stands
+        for the copy."""
+        self.enabled = False
+        try:
+            return t.view_as(t)
+        finally:
+            self.enabled = True
 
     def record_copy(self, name: str) -> None:
         self.syncs[self._stages[-1]][name] += 1
@@ -257,6 +250,23 @@ class OpCounter(TorchDispatchMode):
         self.counts.clear()
         self.syncs.clear()
         self.host.clear()
+
+
+class _TensorSet:
+    """Tensors by identity, held weakly (a tensor freed leaves the set; its id may be reused)."""
+
+    def __init__(self):
+        self._refs: Dict[int, "weakref.ref"] = {}
+
+    def add(self, obj) -> None:
+        for t in _tensors(obj):
+            self._refs[id(t)] = weakref.ref(t)
+        if len(self._refs) > 4096:
+            self._refs = {k: r for k, r in self._refs.items() if r() is not None}
+
+    def __contains__(self, t) -> bool:
+        ref = self._refs.get(id(t))
+        return ref is not None and ref() is t
 
 
 def _tensors(obj) -> Iterator[torch.Tensor]:

@@ -365,13 +365,15 @@ class CameraConstants:
         return [t for t in (getattr(self, name) for name in self._ON_DEVICE) if t is not None]
 
     def with_device_tensors(self, tensors: Sequence[Tensor]) -> "CameraConstants":
-        """A copy whose :meth:`device_tensors` are ``tensors`` (the same, moved), the host's part shared."""
+        """A copy whose :meth:`device_tensors` are ``tensors`` (the same, moved to the device the pixels are
+        computed on: the copy is placed there), the host's part shared."""
         out = CameraConstants.__new__(CameraConstants)
         out.__dict__.update(self.__dict__)
         values = iter(tensors)
         for name in self._ON_DEVICE:
             if getattr(self, name) is not None:
                 setattr(out, name, next(values))
+        out.placed = True
         return out
 
     def to(self, device) -> "CameraConstants":
@@ -380,9 +382,7 @@ class CameraConstants:
         tensors = self.device_tensors()
         if self.placed and all(t.device == torch.device(device) for t in tensors):
             return self
-        out = self.with_device_tensors(to_device_together(tensors, device))
-        out.placed = True
-        return out
+        return self.with_device_tensors(to_device_together(tensors, device))
 
 
 def to_device_together(tensors: Sequence[Tensor], device) -> list:

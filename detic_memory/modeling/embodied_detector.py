@@ -221,14 +221,12 @@ class EmbodiedDetector:
         # what the read and the write derive from the intrinsics and poses, made here on the host, and the frame
         # sent to the device with it in one copy
         cameras = self.memory_cameras(depth, intrinsics, pose)
-        parts = [depth, intrinsics, pose] + [t for camera in cameras.values() for t in camera.device_tensors()]
-        moved = to_device_together(parts, device)
+        parts = {name: camera.device_tensors() for name, camera in cameras.items()}
+        moved = to_device_together([depth, intrinsics, pose] + [t for p in parts.values() for t in p], device)
         start = 3
-        for name, camera in cameras.items():
-            n = len(camera.device_tensors())
-            cameras[name] = camera.with_device_tensors(moved[start:start + n])
-            cameras[name].placed = True
-            start += n
+        for name, tensors in parts.items():
+            cameras[name] = cameras[name].with_device_tensors(moved[start:start + len(tensors)])
+            start += len(tensors)
         return MemoryContext(states=states, depth=moved[0], intrinsics=moved[1], pose=moved[2],
                              host_intrinsics=intrinsics, host_pose=pose, cameras=cameras)
 

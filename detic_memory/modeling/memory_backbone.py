@@ -73,6 +73,13 @@ class MemoryContext:
     host_intrinsics: Optional[torch.Tensor] = None
     host_pose: Optional[torch.Tensor] = None
     cameras: Dict[str, object] = field(default_factory=dict)
+
+    def camera_numbers(self):
+        """(intrinsics, pose) where they arrived (the host) when the context has both, else the device's: what the
+        memories derive their constants from."""
+        if self.host_intrinsics is not None and self.host_pose is not None:
+            return self.host_intrinsics, self.host_pose
+        return self.intrinsics, self.pose
     # filled by the forward pass
     projected_memory: Dict[str, torch.Tensor] = field(default_factory=dict)  # W_m z_m per level
     base_features: Dict[str, torch.Tensor] = field(default_factory=dict)  # z_p per level
@@ -80,11 +87,6 @@ class MemoryContext:
     # at inference, the final detections of each input (with pred_embeddings, at the input's resolution), set by
     # the embodied model's hook on its ROI heads
     detections: Optional[List[Instances]] = None
-
-
-def _host_or(host: Optional[torch.Tensor], device: torch.Tensor) -> torch.Tensor:
-    """The host's copy of a frame's numbers where the context has one, else the device's."""
-    return device if host is None else host
 
 
 def default_memory_levels(backbone: Backbone) -> List[str]:
@@ -220,9 +222,7 @@ class MemoryBackbone(Backbone):
         # W_m z_m, W_m applied once per memory cell the frame sees (not per feature pixel)
         weight = self.memory_proj.weight.view(self.memory_proj.out_channels, self.memory_proj.in_channels)
         with full_precision(depth.device):  # under autocast too: the states' dtype, float32 sums
-            maps = self.memory.read_projected(context.states, depth, _host_or(context.host_intrinsics,
-                                                                              context.intrinsics),
-                                              _host_or(context.host_pose, context.pose), maps, weight,
+            maps = self.memory.read_projected(context.states, depth, *context.camera_numbers(), maps, weight,
                                               camera=context.cameras.get("read"))
         context.projected_memory = {f: m[..., :h, :w] for f, m, (h, w) in zip(self.in_features, maps, sizes)}
 

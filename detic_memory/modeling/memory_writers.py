@@ -84,12 +84,10 @@ class ObjectMemoryWriter(MemoryWriter):
             raise RuntimeError("the ROI heads produced no detections to write (was the forward hook bypassed?)")
         stride = self.write_stride
         height, width = context.depth.shape[-2:]
-        # the intrinsics and pose where they arrived (the host), when the context has them: what the write derives
-        # from them is computed there (or was, with the frame's upload: context.cameras["write"])
-        host = context.host_intrinsics is not None and context.host_pose is not None
-        depth, intrinsics = subsample_pixels(context.depth, context.host_intrinsics if host else context.intrinsics,
-                                             stride)
-        pose = context.host_pose if host else context.pose
+        # what the write derives from the intrinsics and pose is computed where they arrived (or was, with the
+        # frame's upload: context.cameras["write"])
+        intrinsics, pose = context.camera_numbers()
+        depth, intrinsics = subsample_pixels(context.depth, intrinsics, stride)
         observations = []
         for b, inst in enumerate(detections):
             masks = inst.pred_masks if self.write_masks and inst.has("pred_masks") and len(inst) > 0 else None

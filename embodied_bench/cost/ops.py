@@ -42,6 +42,16 @@ def ops_config(config_file, mask, opts=()):
                         "MODEL.MEMORY.SCORE_THRESH", "0.0", "MODEL.MASK_ON", str(bool(mask)), *opts])
 
 
+def with_base_weights(predictor, base_model):
+    """``predictor`` (an :class:`EmbodiedPredictor`) with ``base_model``'s weights, its own W_m and memory as they
+    are; an error where the base's weights do not map onto it."""
+    weights = {k: v.clone() for k, v in base_model.state_dict().items()}
+    missing, unexpected = predictor.model.load_state_dict(weights, strict=False)
+    if unexpected or any(not k.startswith(("backbone.memory_proj.", "backbone.memory.")) for k in missing):
+        raise RuntimeError(f"weights do not map onto the memory model: missing {missing}, unexpected {unexpected}")
+    return predictor
+
+
 def count_ops(mask, frames=3, warmup=3, opts=(), box_write="dense"):
     """Per-frame op counts (:func:`embodied_bench.op_counts.summarise`) of the memory's stages and of the base
     detector on the same frames of the soak's lap (:func:`embodied_bench.soak.lap_frames`): the stream is written
@@ -55,11 +65,8 @@ def count_ops(mask, frames=3, warmup=3, opts=(), box_write="dense"):
 
     torch.manual_seed(0)
     base = DefaultPredictor(ops_config(OPS_BASE_CONFIG, mask, opts))
-    weights = {k: v.clone() for k, v in base.model.state_dict().items()}
-    predictor = EmbodiedPredictor(ops_config(OPS_CONFIG, mask, (*opts, "MODEL.MEMORY.BOX_WRITE", box_write)))
-    missing, unexpected = predictor.model.load_state_dict(weights, strict=False)
-    if unexpected or any(not k.startswith(("backbone.memory_proj.", "backbone.memory.")) for k in missing):
-        raise RuntimeError(f"weights do not map onto the memory model: missing {missing}, unexpected {unexpected}")
+    predictor = with_base_weights(EmbodiedPredictor(ops_config(OPS_CONFIG, mask, (*opts, "MODEL.MEMORY.BOX_WRITE",
+                                                                                box_write))), base.model)
     counter = OpCounter()
     StageHooks(predictor, counter.wrap)
     lap = lap_frames(200)
@@ -124,11 +131,8 @@ def count_whole(config_file, base_config_file, size, detections, frames=3, warmu
     common = ("INPUT.MIN_SIZE_TEST", str(min(w, h)), "INPUT.MAX_SIZE_TEST", str(max(w, h)),
               "TEST.DETECTIONS_PER_IMAGE", str(detections), *opts)
     base = BasePredictor(ops_config(base_config_file, False, common))
-    weights = {k: v.clone() for k, v in base.model.state_dict().items()}
-    predictor = EmbodiedPredictor(ops_config(config_file, False, (*common, "MODEL.MEMORY.BOX_WRITE", box_write)))
-    missing, unexpected = predictor.model.load_state_dict(weights, strict=False)
-    if unexpected or any(not k.startswith(("backbone.memory_proj.", "backbone.memory.")) for k in missing):
-        raise RuntimeError(f"weights do not map onto the memory model: missing {missing}, unexpected {unexpected}")
+    predictor = with_base_weights(EmbodiedPredictor(ops_config(config_file, False, (*common, "MODEL.MEMORY.BOX_WRITE",
+                                                                                  box_write))), base.model)
     counter = OpCounter()
     lap = lap_frames(20, size=size)
     written = []

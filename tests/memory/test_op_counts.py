@@ -107,7 +107,6 @@ def _count_frame(masks, box_write="auto"):
             moved = to_device_together([host_depth, *read.device_tensors(), *write.device_tensors()], depth.device)
         n = len(read.device_tensors())
         read, write = read.with_device_tensors(moved[1:1 + n]), write.with_device_tensors(moved[1 + n:])
-        read.placed = write.placed = True
         with c.stage("read"):
             memory.read_projected([state], moved[0], host_K, host_pose, sizes, weight, camera=read)
         with c.stage("write"):
