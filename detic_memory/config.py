@@ -147,6 +147,9 @@ def _add_memory_keys(cfg):
     # The box write's algorithm (box-only detections of the object memories): "auto" (the grid on CPU, fewer flops;
     # the dense pass elsewhere, a fixed number of kernels and no host read), "grid" or "dense". The counts are equal.
     m.BOX_WRITE = memory_defaults.BOX_WRITE
+    # The dense box write's working memory at most, MiB: it takes a frame's boxes in chunks that fit (on a GPU three
+    # chunks at 640x480 with 100 boxes of up to 320x270 pixels; each chunk launches 8 kernels).
+    m.BOX_WRITE_MAX_MIB = memory_defaults.BOX_WRITE_MAX_MIB
     # Initialisation of W_m: "zeros" (the wrapped model starts as the base model) or "xavier".
     m.PROJ_INIT = "zeros"
     # Memory file of tools/precompute_memory.py (the training scenes' memory written by the base
@@ -285,6 +288,9 @@ def check_memory_config(cfg):
             raise ValueError(f"MODEL.MEMORY.MAMBA.WRITE_SCORE={b.WRITE_SCORE!r} must be in [0, 1]")
     if m.BOX_WRITE not in BOX_WRITES:
         raise ValueError(f"MODEL.MEMORY.BOX_WRITE={m.BOX_WRITE!r}: expected one of {BOX_WRITES}")
+    if not (_number(m.BOX_WRITE_MAX_MIB) and m.BOX_WRITE_MAX_MIB > 0):
+        raise ValueError(f"MODEL.MEMORY.BOX_WRITE_MAX_MIB={m.BOX_WRITE_MAX_MIB!r} must be a number of MiB > 0 (the "
+                         "dense box write's working memory at most)")
     if m.ON_FULL not in ON_FULL_MODES:
         raise ValueError(f"MODEL.MEMORY.ON_FULL={m.ON_FULL!r}: expected one of {ON_FULL_MODES}")
     if not (_number(m.EVICT_FRACTION) and 0 <= m.EVICT_FRACTION <= 1):

@@ -18,4 +18,4 @@ echo "== tests marked cuda (CUDA against CPU)"
 echo "== cost benchmark on CUDA (headline comparison) -> docs/results/cost_cuda.json"
 "$PY" tools/benchmark_memory.py --device cuda --quick --json docs/results/cost_cuda.json
 echo "== the dense box write's peak memory on CUDA (640x480, 100 boxes; torch.cuda.max_memory_allocated)"
-"$PY" -c "import sys; sys.path.insert(0, '.'); import detic_memory; from embodied_bench.cost.ops import dense_box_write_peak; p = dense_box_write_peak(device='cuda'); print(f\"dense box write peak: {p['peak_bytes'] / 2 ** 20:.0f} MiB ({p['measured_by']})\")"
+"$PY" -c "import sys; sys.path.insert(0, '.'); import detic_memory; from embodied_bench.cost.ops import dense_box_write_peak, peak_text; p = dense_box_write_peak(device='cuda'); print(peak_text(p)); sys.exit(0 if p['peak_bytes'] <= p['max_mib'] * 2 ** 20 else 'the dense box write held more than MODEL.MEMORY.BOX_WRITE_MAX_MIB')"

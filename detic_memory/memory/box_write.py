@@ -26,13 +26,17 @@ computation's exactly. When the grid or the signature table would be too large f
 :func:`box_cell_counts` returns ``None`` and the caller writes densely.
 
 That algorithm saves flops but sizes five tables on the host and launches about 260 kernels. On a GPU, where the
-kernels and the host's waits are what cost, :func:`box_cell_counts_dense` computes the same counts with a fixed number
-of kernels (about 25) and no host read: one (K x H * W) pass, each box's median by one ``kthvalue`` of its row.
+kernels and the host's waits are what cost, the dense write (:class:`DenseBoxSpans`, :func:`box_cell_counts_dense`)
+computes the same counts with 16 kernels and 8 more per chunk of boxes, and no host read of its own: per chunk one
+(boxes x H * W) pass, each box's median by one ``kthvalue`` of its row. The bound on the medians' ranks that sizes
+the rows is read with the frame's cells. The chunks keep its working memory within ``MODEL.MEMORY.BOX_WRITE_MAX_MIB``
+(:func:`dense_chunk`; at 640x480 with 100 boxes of up to 320x270 pixels, 3 chunks on a GPU).
 A memory's ``box_write`` (``MODEL.MEMORY.BOX_WRITE``) chooses between them (:func:`algorithm`): ``"auto"``, the grid
 on CPU and the dense pass on any other device; ``"grid"``; ``"dense"``. Both are exact: they give equal counts.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import Optional, Tuple, Union
 
@@ -44,7 +48,8 @@ from .grid import counts_of, positions_of
 from .observations import _bin_holding, box_spans, kth_smallest_per_group
 
 __all__ = ["AUTO_CHOICE_ON", "algorithm", "box_median_depths_on_grid", "band_limits", "box_cell_counts",
-           "box_cell_counts_dense"]
+           "box_cell_counts_dense", "DenseBoxSpans", "dense_chunk", "selection_as_on", "selection_bytes",
+           "SELECTION_BYTES"]
 
 #: where "auto" chooses each algorithm (:func:`algorithm`), as benchmarks and reports name it
 AUTO_CHOICE_ON = {"grid": "CPU", "dense": "CUDA"}
@@ -304,35 +309,130 @@ def algorithm(device, choice: str = defaults.BOX_WRITE) -> str:
     return "grid" if torch.device(device).type == "cpu" else "dense"
 
 
-def box_cell_counts_dense(boxes: Tensor, depth: Tensor, valid: Tensor, cell_index: Tensor, n_cells: int,
-                          depth_tolerance: float, dtype: torch.dtype = torch.float32) -> Tensor:
-    """:func:`box_cell_counts` (the same arguments; no ``depth_range``, and never ``None``) by one pass over (K, H * W):
-    a fixed number of kernels, no host read.
+#: bytes a pixel of a box holds while the dense write selects the box's median (``kthvalue``), by device type: the
+#: float32 value alone where the selection reads its input in place (CUDA's radix select); on CPU also the copy
+#: that ``kthvalue`` partitions and its int64 indices
+SELECTION_BYTES = {"cpu": 16}
+_SELECTION_BYTES_ELSEWHERE = 4
+_HALVES_EXACT = 1 << 23  # float32 holds every half-integer below it
+_selection_as_on: Optional[str] = None
 
-    Each box's row holds the depths of its pixels with a return and +inf elsewhere. Its lower median, the r-th
-    smallest (r = (n - 1) // 2 of its n depths), is the C-th smallest (C = (H W - 1) // 2, the same for every row)
-    of the row followed by C - r entries -inf and +inf after them: one ``kthvalue`` for all boxes, the exact value (a
-    box without depth gets -inf there, and its row owns nothing). A pixel is the object's where
-    ``|d - median| <= tolerance`` in float32 (the dense write's test; +inf rows fail it), and the 0 / 1 results are
-    summed per cell by one ``index_add_`` (integer sums, exact in any order)."""
-    H, W = depth.shape
-    dev = depth.device
-    K, P = int(boxes.shape[0]), H * W
-    if K == 0 or P == 0 or depth_tolerance < 0:
-        return torch.zeros(K, n_cells, dtype=dtype, device=dev)
-    in_u, in_v = box_spans(boxes.to(dev), H, W)
-    member = (in_v[:, :, None] & in_u[:, None, :]).logical_and_(valid[None]).view(K, P)  # inside, with a return
-    inf = torch.full((), float("inf"), dtype=torch.float32, device=dev)
-    rows = torch.where(member, depth.reshape(-1).to(torch.float32)[None, :], inf)  # (K, P)
-    C = (P - 1) // 2
-    # C - r = (2 C + 2 - n) // 2 entries -inf (C + 1 for a box without depth: the pad is C + 2 wide), the rest +inf:
-    # (C - r - j - 1 / 2) * -inf at pad entry j (never 0: the halves keep the sign)
-    low = torch.rsub(member.sum(dim=1), 2 * C + 2).bitwise_right_shift_(1)
-    pad_at = torch.arange(0.5, C + 2, dtype=torch.float64 if P >= 1 << 22 else torch.float32, device=dev)
-    pad = (low[:, None] - pad_at).mul_(-math.inf)
-    med = torch.kthvalue(torch.cat([rows, pad.to(torch.float32)], dim=1), C + 1, dim=1).values
-    owned = (rows - med[:, None]).abs_().le_(depth_tolerance)  # 1 / 0, float32
-    if not math.isfinite(depth_tolerance):
-        owned.mul_(member)  # |inf - median| <= inf: only the box's pixels with a return
-    counts = torch.zeros(K, n_cells + 1, dtype=dtype, device=dev)
-    return counts.index_add_(1, cell_index.clamp(min=0), owned.to(dtype))[:, :n_cells]
+
+@contextlib.contextmanager
+def selection_as_on(device_type: str):
+    """Inside the block, the dense write sizes its chunks of boxes as on ``device_type`` whatever the device (what
+    a benchmark that counts a GPU's ops on the CPU needs)."""
+    global _selection_as_on
+    kept = _selection_as_on
+    _selection_as_on = device_type
+    try:
+        yield
+    finally:
+        _selection_as_on = kept
+
+
+def selection_bytes(device) -> int:
+    """Bytes per (box, pixel) of the dense write's median selection on ``device`` (:data:`SELECTION_BYTES`)."""
+    return SELECTION_BYTES.get(_selection_as_on or torch.device(device).type, _SELECTION_BYTES_ELSEWHERE)
+
+
+def dense_chunk(boxes: int, pixels: int, pad: int, n_cells: int, side: int, index_bytes: int, device,
+                max_mib: float = defaults.BOX_WRITE_MAX_MIB) -> int:
+    """How many boxes :meth:`DenseBoxSpans.cell_counts` takes at once so that its working memory stays within
+    ``max_mib`` MiB: what every chunk shares (the frame's depths, the cell index, the counts, the boxes' spans) and,
+    per box, a row of ``pixels + pad`` values at :func:`selection_bytes` each. At least one box; the chunks are
+    then evened out (``ceil(boxes / chunks)`` each)."""
+    shared = 4 * pixels + index_bytes * pixels + 4 * boxes * (n_cells + 1) + 5 * boxes * 2 * side + 8 * boxes
+    row = (pixels + pad) * selection_bytes(device)
+    most = max(1, min(boxes, int((max_mib * 2 ** 20 - shared) // row)))
+    chunks = -(-boxes // most)
+    return -(-boxes // chunks)
+
+
+class DenseBoxSpans:
+    """What the dense box write (:meth:`cell_counts`) takes of a frame's boxes before the frame's host read: each
+    box's columns and rows, and how many of its pixels have a return. :attr:`most` (a device int64 scalar), the most
+    pixels with a return in any box, bounds the rank of every box's median: read on the host with the frame's other
+    counts, it sizes the selection's rows and so the chunks of boxes.
+
+    Args:
+        boxes: (N, 4) ``x0, y0, x1, y1`` in image pixels; pixel (u, v) is inside when ``x0 <= u + 0.5 <= x1`` and
+            ``y0 <= v + 0.5 <= y1`` (:func:`~detic_memory.memory.observations.box_spans`, float32).
+        valid: (H, W) bool, the pixels with a return.
+    """
+
+    def __init__(self, boxes: Tensor, valid: Tensor):
+        H, W = valid.shape
+        dev = valid.device
+        self.valid = valid
+        boxes = boxes.to(device=dev, dtype=torch.float32)
+        centres = torch.arange(0.5, max(H, W), dtype=torch.float32, device=dev)  # u + 0.5 and v + 0.5 (exact)
+        #: (N, 2, max(W, H)) bool: the columns each box holds (the first W), then its rows (the first H)
+        self.inside = (centres >= boxes[:, 0:2, None]) & (centres <= boxes[:, 2:4, None])
+        ones = self.inside.to(torch.float32)
+        # rows @ valid @ columns: sums of 0 / 1 below 2^24, exact in float32 (in TF32 too, which rounds the inputs)
+        #: (N,) float32, the pixels with a return in each box
+        self.returns = (ones[:, 1, :H] @ valid.to(torch.float32)).mul_(ones[:, 0, :W]).sum(dim=1)
+        #: the most pixels with a return in a box (int64, on the device; 0 without boxes)
+        self.most = (self.returns.amax() if boxes.shape[0] else self.returns.new_zeros(())).to(torch.int64)
+
+    def cell_counts(self, depth: Tensor, cell_index: Tensor, n_cells: int, depth_tolerance: float,
+                    dtype: torch.dtype = torch.float32, keep: Optional[Tensor] = None, most: Optional[int] = None,
+                    max_mib: float = defaults.BOX_WRITE_MAX_MIB) -> Tensor:
+        """How many of each box's pixels land in each cell, (K, n_cells) of ``dtype``: :func:`box_cell_counts`'s
+        counts, for the boxes ``keep`` (indices; all when ``None``), with a fixed number of kernels per chunk of
+        boxes and no host read. ``depth`` (H, W); ``cell_index`` (H * W,) as :func:`box_cell_counts` takes it.
+        ``most``: :attr:`most` as read on the host (read here when ``None``). The boxes go in chunks whose working
+        memory stays within ``max_mib`` MiB (:func:`dense_chunk`).
+
+        Each box's row holds the depths of its pixels with a return and +inf elsewhere. Its lower median, the r-th
+        smallest (r = (n - 1) // 2 of its n depths), is the (C + 1)-th smallest (C = (most - 1) // 2, at least
+        every r) of the row followed by C - r entries -inf and +inf after them: one ``kthvalue`` for the chunk, the
+        exact value (a box without depth gets -inf, and its row owns nothing). A pixel is the object's where
+        ``|d - median| <= tolerance`` in float32 (the +inf entries fail it), and the 0 / 1 results are summed per
+        cell by one ``index_add_`` (integer sums, exact in any order)."""
+        H, W = self.valid.shape
+        P = H * W
+        dev = depth.device
+        inside, returns = self.inside, self.returns
+        if keep is not None:
+            inside, returns = inside.index_select(0, keep), returns.index_select(0, keep)
+        K = int(inside.shape[0])
+        if K == 0 or P == 0 or depth_tolerance < 0:
+            return torch.zeros(K, n_cells, dtype=dtype, device=dev)  # no pixel is within a negative tolerance
+        C = max(int(self.most if most is None else most) - 1, 0) // 2
+        # +inf where a box does not reach (added to the depths), +0 where it does (which leaves a depth as it is)
+        beyond = torch.where(inside, 0.0, math.inf)
+        d = torch.where(self.valid.reshape(-1), depth.reshape(-1).to(torch.float32), math.inf)
+        # the pad: entry j of a row holding n depths is -inf where 2 (C - j) + 1 / 2 > n, C - r entries (C + 1 for
+        # n = 0), +inf elsewhere; lerp(key, n, inf) = key + inf (n - key) is that sign (n - key is never 0). The
+        # halves stay exact in float32 below 2^23
+        wide = torch.float64 if 2 * C + 1 >= _HALVES_EXACT else torch.float32
+        key = torch.arange(2 * C + 0.5, 0.0, -2.0, dtype=wide, device=dev)  # C + 1 entries: 2 (C - j) + 1 / 2
+        returns = returns.to(wide)
+        tolerance = depth_tolerance if math.isfinite(depth_tolerance) else torch.finfo(torch.float32).max
+        index = cell_index.clamp(min=0)
+        counts = torch.zeros(K, n_cells + 1, dtype=torch.float32, device=dev)
+        side = inside.shape[2]
+        step = dense_chunk(K, P, C + 1, n_cells, side, index.element_size(), dev, max_mib)
+        buf = torch.empty(step, P + C + 1, dtype=torch.float32, device=dev)
+        for k0 in range(0, K, step):
+            k1 = min(k0 + step, K)
+            rows = buf[:k1 - k0, :P]
+            torch.add(d.view(1, H, W), beyond[k0:k1, 1, :H, None], out=rows.view(k1 - k0, H, W))
+            rows.view(k1 - k0, H, W).add_(beyond[k0:k1, 0, None, :W])
+            torch.lerp(key[None, :], returns[k0:k1, None], math.inf, out=buf[:k1 - k0, P:])
+            med = torch.kthvalue(buf[:k1 - k0], C + 1, dim=1).values
+            rows.sub_(med[:, None]).abs_().le_(tolerance)  # 1 / 0
+            counts[k0:k1].index_add_(1, index, rows)
+        return counts[:, :n_cells].to(dtype)
+
+
+def box_cell_counts_dense(boxes: Tensor, depth: Tensor, valid: Tensor, cell_index: Tensor, n_cells: int,
+                          depth_tolerance: float, dtype: torch.dtype = torch.float32,
+                          max_mib: float = defaults.BOX_WRITE_MAX_MIB) -> Tensor:
+    """:func:`box_cell_counts` (the same arguments; no ``depth_range``, and never ``None``) by passes over (boxes x
+    pixels) (:class:`DenseBoxSpans`), with one host read (:attr:`DenseBoxSpans.most`). A memory's write reads it with
+    the frame's cells instead, in the same copy."""
+    spans = DenseBoxSpans(boxes, valid)
+    return spans.cell_counts(depth, cell_index, n_cells, depth_tolerance, dtype, max_mib=max_mib)

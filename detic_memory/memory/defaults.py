@@ -12,3 +12,4 @@ ON_FULL = "evict"
 EVICT_FRACTION = 0.1  # of MAX_CELLS, freed beyond what the write needs when a full memory evicts
 BOX_WRITES = ("auto", "grid", "dense")  # the box write's algorithm (detic_memory.memory.box_write.algorithm)
 BOX_WRITE = "auto"
+BOX_WRITE_MAX_MIB = 64.0  # the dense box write's working memory at most (it takes the boxes in chunks that fit)

@@ -59,6 +59,7 @@ class ExplicitObjectMemory(ImplicitObjectMemory):
         on_full: str = defaults.ON_FULL,
         evict_fraction: float = defaults.EVICT_FRACTION,
         box_write: str = defaults.BOX_WRITE,
+        box_write_max_mib: float = defaults.BOX_WRITE_MAX_MIB,
     ):
         class_embeddings = torch.as_tensor(class_embeddings)
         if class_embeddings.dim() != 2:
@@ -78,6 +79,7 @@ class ExplicitObjectMemory(ImplicitObjectMemory):
             on_full=on_full,
             evict_fraction=evict_fraction,
             box_write=box_write,
+            box_write_max_mib=box_write_max_mib,
         )
         self.occupancy_thresh = float(occupancy_thresh)
         self.register_buffer("class_embeddings", torch.zeros(0, d2), persistent=False)

@@ -10,7 +10,7 @@ from torch import Tensor
 from . import box_write as box_write_module
 from . import defaults
 from .base import SpatialMemory
-from .box_write import box_cell_counts, box_cell_counts_dense
+from .box_write import DenseBoxSpans, box_cell_counts
 from .grid import CameraConstants, positions_of
 from .observations import ObjectObservations, object_pixel_weights, one_per_box_mask
 from .state import MemoryState
@@ -36,9 +36,10 @@ class ImplicitObjectMemory(SpatialMemory):
        ``last_seen`` set to the frame: :meth:`MemoryState.observe`).
 
     Writes use the full depth-image resolution. Box-only detections are counted per (object, cell) on CPU without an
-    (objects x pixels) pass (:func:`detic_memory.memory.box_write.box_cell_counts`), elsewhere by one such pass with a
-    fixed number of kernels and no host read (:func:`~detic_memory.memory.box_write.box_cell_counts_dense`); the
-    same counts exactly either way (``box_write`` chooses: :func:`~detic_memory.memory.box_write.algorithm`).
+    (objects x pixels) pass (:func:`detic_memory.memory.box_write.box_cell_counts`), elsewhere by such passes, a
+    chunk of boxes each, with a fixed number of kernels and no host read of their own
+    (:class:`~detic_memory.memory.box_write.DenseBoxSpans`); the same counts exactly either way (``box_write``
+    chooses: :func:`~detic_memory.memory.box_write.algorithm`).
 
     **Read** (Eq. 8-9), for each requested feature-map size ``(h, w)``: depth is sampled at the feature pixels
     (nearest image pixel to the feature pixel centre, :func:`detic_memory.geometry.sample_depth_nearest`), the
@@ -53,6 +54,8 @@ class ImplicitObjectMemory(SpatialMemory):
         normalize_features: L2-normalise object features before writing (off: the paper writes z_o as is).
         box_write: the box write's algorithm, ``"auto"``, ``"grid"`` or ``"dense"``
             (:func:`~detic_memory.memory.box_write.algorithm`).
+        box_write_max_mib: the dense box write's working memory at most, MiB: it takes the boxes in chunks that fit
+            (:func:`~detic_memory.memory.box_write.dense_chunk`).
         cell_size, up_axis, max_depth, max_cells, on_full, evict_fraction: see :class:`SpatialMemory`.
     """
 
@@ -71,14 +74,19 @@ class ImplicitObjectMemory(SpatialMemory):
         on_full: str = defaults.ON_FULL,
         evict_fraction: float = defaults.EVICT_FRACTION,
         box_write: str = defaults.BOX_WRITE,
+        box_write_max_mib: float = defaults.BOX_WRITE_MAX_MIB,
     ):
         box_write_module.algorithm("cpu", box_write)  # a clear error for an unknown choice, now
+        if isinstance(box_write_max_mib, bool) or not (isinstance(box_write_max_mib, (int, float)) and box_write_max_mib > 0):
+            raise ValueError(f"box_write_max_mib must be a number of MiB > 0 (MODEL.MEMORY.BOX_WRITE_MAX_MIB), "
+                             f"got {box_write_max_mib!r}")
         super().__init__(feature_dim, cell_size=cell_size, up_axis=up_axis, max_depth=max_depth, max_cells=max_cells,
                          on_full=on_full, evict_fraction=evict_fraction)
         self.score_thresh = float(score_thresh)
         self.depth_tolerance = float(depth_tolerance)
         self.normalize_features = bool(normalize_features)
         self.box_write = str(box_write)
+        self.box_write_max_mib = float(box_write_max_mib)
 
     def extra_repr(self) -> str:
         return super().extra_repr() + f", score_thresh={self.score_thresh}, depth_tolerance={self.depth_tolerance}"
@@ -113,9 +121,12 @@ class ImplicitObjectMemory(SpatialMemory):
         finite = (feats - feats).add_((scores - scores)[:, None]).eq_(0).all(dim=1)
         kept = (scores > self.score_thresh) & finite
         kept = one_per_box_mask(obs, kept)
+        dense = None  # box-only detections on the dense write: their spans, and the most returns in a box to read
+        if obs.masks is None and box_write_module.algorithm(depth.device, self.box_write) == "dense":
+            dense = DenseBoxSpans(obs.boxes, pc.valid[b])
         # the sorted unique cells seen and every pixel's slot; with them, on the host, how many detections are kept
-        # (the (objects, cells) tables are sized by it)
-        frame = pc.frame_slots(b, also=(kept.sum(),))
+        # (the (objects, cells) tables are sized by it) and the dense write's bound on its boxes' medians' ranks
+        frame = pc.frame_slots(b, also=(kept.sum(),) if dense is None else (kept.sum(), dense.most))
         cells = frame.keys
         if cells.numel() == 0 or st.skip_frame_over_capacity(cells.numel()):
             return  # nothing seen (no view counted, nothing written), or more cells than the cap (counted)
@@ -129,14 +140,15 @@ class ImplicitObjectMemory(SpatialMemory):
         if self.normalize_features:
             feats = feats / feats.norm(dim=1, keepdim=True).clamp(min=1e-12)
         counts = None  # pixels per (object, cell)
-        if obs.masks is None:  # box-only detections: no (objects x pixels) pass (box_write.py), the same counts
-            boxes = obs.boxes.to(device=depth.device, dtype=torch.float32).index_select(0, keep.to(depth.device))
+        if obs.masks is None:  # box-only detections: no (objects x pixels) table (box_write.py), the same counts
             # each pixel's cell, int32, cells.numel() without a return (a compact table for the per-cell counting)
             index = frame.index(missing=cells.numel(), dtype=torch.int32)
-            if box_write_module.algorithm(depth.device, self.box_write) == "dense":  # a fixed number of kernels, no host read
-                counts = box_cell_counts_dense(boxes, depth, pc.valid[b], index, cells.numel(), self.depth_tolerance,
-                                               work)
+            if dense is not None:  # a fixed number of kernels per chunk of boxes, no host read of its own
+                counts = dense.cell_counts(depth, index, cells.numel(), self.depth_tolerance, work,
+                                           keep=keep.to(depth.device), most=frame.also[1],
+                                           max_mib=self.box_write_max_mib)
             else:
+                boxes = obs.boxes.to(device=depth.device, dtype=torch.float32).index_select(0, keep.to(depth.device))
                 bounded = self.max_depth is not None and math.isfinite(self.max_depth)
                 counts = box_cell_counts(boxes, depth, pc.valid[b], index, cells.numel(), self.depth_tolerance, work,
                                          depth_range=(0.0, self.max_depth) if bounded else None)

@@ -1,6 +1,7 @@
 """``ObjectObservations``: the detections of one frame, and which pixels belong to each kept object."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Optional, Tuple
 
@@ -164,6 +165,8 @@ def object_pixel_weights(
     inf = torch.full((), float("inf"), dtype=torch.float32, device=dev)
     d = torch.where(valid, depth.to(torch.float32), inf).reshape(-1)
     med = box_median_depths(d, inside, valid.reshape(-1))
+    if depth_tolerance == math.inf:  # |inf - median| <= inf would own the pixels without a return
+        depth_tolerance = torch.finfo(torch.float32).max
     if dtype == torch.bool:
         return inside.logical_and_((d[None, :] - med[:, None]).abs_() <= depth_tolerance)
     # |d - median| <= tolerance as 1 / 0 in place (0 where d is +inf), times inside: float passes only, each

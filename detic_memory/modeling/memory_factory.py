@@ -50,7 +50,8 @@ def build_memory(
                            top_proposals=b.TOP_PROPOSALS, seed=b.SEED)
     if m.TYPE == "implicit_pixel":
         return ImplicitPixelMemory(pixel_dim=pixel_dim, hidden_dim=m.PIXEL_HIDDEN_DIM, **geometry)
-    objects = dict(score_thresh=m.SCORE_THRESH, depth_tolerance=m.BOX_DEPTH_TOLERANCE, box_write=m.BOX_WRITE, **geometry)
+    objects = dict(score_thresh=m.SCORE_THRESH, depth_tolerance=m.BOX_DEPTH_TOLERANCE, box_write=m.BOX_WRITE,
+                   box_write_max_mib=m.BOX_WRITE_MAX_MIB, **geometry)
     if m.TYPE == "explicit_object":
         if class_embeddings is None:
             raise ValueError(

@@ -52,6 +52,17 @@ def with_base_weights(predictor, base_model):
     return predictor
 
 
+@contextlib.contextmanager
+def paths_as_on(device_type: str):
+    """The box pooling again and the dense box write's chunks as on ``device_type`` (``"cuda"`` or ``"cpu"``),
+    whatever the device: a CPU run then counts the ops that device's path dispatches."""
+    from detic_memory.memory.box_write import selection_as_on
+    from detic_memory.modeling.object_embeddings import pooling_as_on
+
+    with pooling_as_on(device_type), selection_as_on(device_type):
+        yield
+
+
 def count_ops(mask, frames=3, warmup=3, opts=(), box_write="dense"):
     """Per-frame op counts (:func:`embodied_bench.op_counts.summarise`) of the memory's stages and of the base
     detector on the same frames of the soak's lap (:func:`embodied_bench.soak.lap_frames`): the stream is written
@@ -60,6 +71,7 @@ def count_ops(mask, frames=3, warmup=3, opts=(), box_write="dense"):
     the grid). Returns ``{"base": ..., "read": ..., "embeddings": ..., "write": ..., "rest": ...,
     "memory": ...}``: ``rest`` is the memory model's call outside the three stages (the base model's own work, the
     frame's checks, depth resizing and padding), ``memory`` the three stages together."""
+    from detic_memory.memory.box_write import AUTO_CHOICE_ON
     from embodied_bench.op_counts import OpCounter, summarise
     from embodied_bench.soak import lap_frames
 
@@ -74,7 +86,7 @@ def count_ops(mask, frames=3, warmup=3, opts=(), box_write="dense"):
     for k in range(warmup + frames):
         rgb, depth, K, pose = lap[k]
         counting = k >= warmup
-        with counter if counting else contextlib.nullcontext():
+        with counter if counting else contextlib.nullcontext(), paths_as_on(AUTO_CHOICE_ON[box_write].lower()):
             with counter.stage("memory model"):
                 out = predictor(rgb, depth, K, pose, stream_id="ops")
             with counter.stage("base"):
@@ -122,7 +134,6 @@ def count_whole(config_file, base_config_file, size, detections, frames=3, warmu
     written). Returns the classified difference per frame (:func:`embodied_bench.op_counts.summarise`) with both
     calls' own kernels and syncs."""
     from detic_memory.memory.box_write import AUTO_CHOICE_ON
-    from detic_memory.modeling.object_embeddings import pooling_as_on
     from detic_memory.runtime.predictor import BasePredictor
     from embodied_bench.op_counts import OpCounter, summarise
     from embodied_bench.soak import lap_frames
@@ -140,7 +151,7 @@ def count_whole(config_file, base_config_file, size, detections, frames=3, warmu
         rgb, depth, K, pose = lap[k % len(lap)]
         counting = k >= warmup
         # the box write and the pooling again as the path counted runs them (the CUDA path's on CPU too)
-        with counter if counting else contextlib.nullcontext(), pooling_as_on(AUTO_CHOICE_ON[box_write].lower()):
+        with counter if counting else contextlib.nullcontext(), paths_as_on(AUTO_CHOICE_ON[box_write].lower()):
             with counter.stage("embodied"):
                 out = predictor(rgb, depth, K, pose, stream_id="ops")
             with counter.stage("base"):
@@ -169,14 +180,22 @@ def _path_label(row):
     return f"box path, box write {row.get('box_write')!r}" + (f" (what {on} runs)" if on else "")
 
 
-def dense_box_write_peak(size=(640, 480), boxes=100, device="cpu", seed=0) -> dict:
-    """The peak memory of the dense box write (:func:`~detic_memory.memory.box_write.box_cell_counts_dense`, what
-    CUDA runs) over ``boxes`` boxes of 20-320 x 20-270 pixels at random in a frame of ``size`` (W, H) with depths
-    of 0.5-5.5 m: on CUDA ``torch.cuda.max_memory_allocated`` beyond what was allocated before, on the CPU the
-    allocator's trace (``torch.profiler`` with ``profile_memory``), its live bytes at their largest."""
+def dense_box_write_peak(size=(640, 480), boxes=100, device="cpu", seed=0, as_on=None) -> dict:
+    """The working memory of the dense box write (:func:`~detic_memory.memory.box_write.box_cell_counts_dense`, what
+    CUDA runs) over ``boxes`` distinct boxes of 20-320 x 20-270 pixels at random in a frame of ``size`` (W, H) with
+    depths of 0.5-5.5 m, at the default ``MODEL.MEMORY.BOX_WRITE_MAX_MIB``; its chunks sized as on ``as_on``
+    (``"cuda"``: a GPU's chunks on the CPU) or on ``device``.
+
+    Measured on CUDA by ``torch.cuda.max_memory_allocated`` beyond what was allocated before; on the CPU by the
+    allocator's trace (``torch.profiler`` with ``profile_memory``), its live bytes at their largest, and that trace
+    less what is allocated inside ``kthvalue`` (``peak_bytes_without_selection_copies``: on CPU ``kthvalue`` copies
+    its input and makes int64 indices, CUDA's selects in place). With the chunks, the call's kernel-launching and
+    sync-forcing ops (:class:`~embodied_bench.op_counts.OpCounter`; the sync is the call's own read of the bound a
+    memory's write reads with the frame's cells)."""
     from torch.profiler import ProfilerActivity, profile
 
-    from detic_memory.memory.box_write import box_cell_counts_dense
+    from detic_memory.memory import box_write
+    from embodied_bench.op_counts import OpCounter
 
     w, h = size
     g = torch.Generator().manual_seed(seed)
@@ -188,25 +207,59 @@ def dense_box_write_peak(size=(640, 480), boxes=100, device="cpu", seed=0) -> di
     box = torch.stack([x0, y0, x0 + 20 + torch.rand(boxes, generator=g) * 300,
                        y0 + 20 + torch.rand(boxes, generator=g) * 250], 1).to(device)
     args = (box, depth, valid, index, n_cells, 0.25)
-    if torch.device(device).type == "cuda":
-        torch.cuda.synchronize()
-        torch.cuda.reset_peak_memory_stats()
-        before = torch.cuda.memory_allocated()
-        box_cell_counts_dense(*args)
-        torch.cuda.synchronize()
-        peak, how = torch.cuda.max_memory_allocated() - before, "torch.cuda.max_memory_allocated"
-    else:
+    on = as_on or torch.device(device).type
+    with box_write.selection_as_on(on):
+        spans = box_write.DenseBoxSpans(box, valid)
+        pad = max(int(spans.most) - 1, 0) // 2 + 1
+        step = box_write.dense_chunk(boxes, w * h, pad, n_cells, max(w, h), index.element_size(), device)
+        with OpCounter() as counter:
+            box_write.box_cell_counts_dense(*args)
+        ops = counter.summary("other")
+        row = {"image": [w, h], "boxes": boxes, "device": str(device), "chunks_as_on": on,
+               "chunks": -(-boxes // step), "boxes_per_chunk": step, "max_mib": box_write.defaults.BOX_WRITE_MAX_MIB,
+               "kernels": ops["kernels"], "syncs": ops["syncs"]}
+        if torch.device(device).type == "cuda":
+            torch.cuda.synchronize()
+            torch.cuda.reset_peak_memory_stats()
+            before = torch.cuda.memory_allocated()
+            box_write.box_cell_counts_dense(*args)
+            torch.cuda.synchronize()
+            row.update(peak_bytes=int(torch.cuda.max_memory_allocated() - before),
+                       measured_by="torch.cuda.max_memory_allocated")
+            return row
         with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
-            box_cell_counts_dense(*args)
+            box_write.box_cell_counts_dense(*args)
+    events = list(prof.events())
+    selections = [e.time_range for e in events if e.name == "aten::kthvalue"]
+
+    def peak(keep):
         # allocations at their op's start, frees at their event's end, in time order: the live bytes at their largest
-        events = sorted((e for e in prof.events() if e.self_cpu_memory_usage),
-                        key=lambda e: e.time_range.end if e.self_cpu_memory_usage < 0 else e.time_range.start)
-        live = peak = 0
-        for e in events:
+        changes = sorted((e for e in events if e.self_cpu_memory_usage and keep(e)),
+                         key=lambda e: e.time_range.end if e.self_cpu_memory_usage < 0 else e.time_range.start)
+        live = most = 0
+        for e in changes:
             live += e.self_cpu_memory_usage
-            peak = max(peak, live)
-        how = "the CPU allocator's trace (torch.profiler, profile_memory)"
-    return {"image": [w, h], "boxes": boxes, "device": str(device), "peak_bytes": int(peak), "measured_by": how}
+            most = max(most, live)
+        return int(most)
+
+    def outside_selection(e):
+        return not any(r.start <= e.time_range.start <= r.end for r in selections)
+
+    row.update(peak_bytes=peak(lambda e: True), peak_bytes_without_selection_copies=peak(outside_selection),
+               measured_by="the CPU allocator's trace (torch.profiler, profile_memory)")
+    return row
+
+
+def peak_text(peak: dict) -> str:
+    """One line of :func:`dense_box_write_peak`'s result."""
+    text = (f"the dense box write at {peak['image'][0]}x{peak['image'][1]} with {peak['boxes']} boxes, chunks as on "
+            f"{peak['chunks_as_on']} ({peak['chunks']} of {peak['boxes_per_chunk']} boxes, {peak['kernels']:g} "
+            f"kernel-launching ops): at most {peak['peak_bytes'] / 2 ** 20:.1f} MiB on {peak['device']} "
+            f"({peak['measured_by']})")
+    if "peak_bytes_without_selection_copies" in peak:
+        text += (f", {peak['peak_bytes_without_selection_copies'] / 2 ** 20:.1f} MiB without kthvalue's copies on "
+                 "the CPU")
+    return text
 
 
 def print_whole(row):
@@ -236,9 +289,10 @@ def run_ops(args, argv):
                               box_write=algorithm)
             print_whole(row)
             whole.append(row)
-    peak = dense_box_write_peak()
-    print(f"  the dense box write's peak at {peak['image'][0]}x{peak['image'][1]} with {peak['boxes']} boxes: "
-          f"{peak['peak_bytes'] / 2 ** 20:.0f} MiB ({peak['measured_by']})")
+    # the dense box write's working memory as the CPU chunks it, and with a GPU's chunks
+    peaks = [dense_box_write_peak(), dense_box_write_peak(as_on="cuda")]
+    for peak in peaks:
+        print(f"  {peak_text(peak)}")
     rows = []
     # the box path with each box write (box_write.algorithm: "dense" on CUDA, "grid" on CPU), then the mask path
     for mask, algorithm in ((False, "dense"), (False, "grid"), (True, "dense")):
@@ -252,7 +306,7 @@ def run_ops(args, argv):
         write_json(args.json, {"experiment": os.path.splitext(os.path.basename(args.json))[0], "kind": "ops",
                                "description": OPS_DESCRIPTION, "command": command, "commit": commit,
                                "config": OPS_CONFIG, "device": "cpu", "image": [160, 120], "whole": whole,
-                               "dense_box_write_peak": peak, "rows": rows})
+                               "dense_box_write_peaks": peaks, "rows": rows})
         print(f"wrote {args.json}")
     cuda = [row["whole"] for row in whole if row["box_write"] == "dense"]
     print(f"whole_kernels_per_frame={max(r['kernels'] for r in cuda):g} "

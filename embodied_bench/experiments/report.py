@@ -539,11 +539,22 @@ def _ops_section(result: Dict) -> List[str]:
                          f"{row['detections']:g} | {on} (box write `{row['box_write']}`) | {w['kernels']:g} | "
                          f"{w['syncs']:g} | {which} | {row['embodied']['kernels']:g} | {row['base']['kernels']:g} |")
         lines.append("")
-    peak = result.get("dense_box_write_peak")
-    if peak:
-        lines += [f"- the dense box write (CUDA's) at {peak['image'][0]}x{peak['image'][1]} with {peak['boxes']} "
-                  f"boxes holds at most {peak['peak_bytes'] / 2 ** 20:.0f} MiB at once on {peak['device']} "
-                  f"({peak['measured_by']})", ""]
+    peaks = result.get("dense_box_write_peaks") or []
+    if peaks:
+        lines += ["The dense box write's working memory (CUDA's box write; goal: at most 64 MB at 640x480 with 100 "
+                  "boxes), alone on a frame of distinct boxes of 20-320 x 20-270 pixels, its boxes in chunks within "
+                  f"`MODEL.MEMORY.BOX_WRITE_MAX_MIB` {peaks[0].get('max_mib', 64):g}:", "",
+                  "| frame | boxes | chunks sized as on | chunks x boxes | kernel-launching ops | sync-forcing ops | "
+                  "peak | peak less kthvalue's CPU copies | measured on, by |", "| --- | --- | --- | --- | --- | --- | "
+                  "--- | --- | --- |"]
+        for peak in peaks:
+            less = peak.get("peak_bytes_without_selection_copies")
+            lines.append(f"| {peak['image'][0]}x{peak['image'][1]} | {peak['boxes']} | {peak['chunks_as_on']} | "
+                         f"{peak['chunks']} x {peak['boxes_per_chunk']} | {peak['kernels']:g} | {peak['syncs']:g} | "
+                         f"{peak['peak_bytes'] / 2 ** 20:.1f} MiB | "
+                         + (f"{less / 2 ** 20:.1f} MiB" if less is not None else "–")
+                         + f" | {peak['device']}, {peak['measured_by']} |")
+        lines.append("")
     lines += ["By stage, the synthetic detector at 160x120:", ""]
     for row in result["rows"]:
         path = f"{row['path']} path"

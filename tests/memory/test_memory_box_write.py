@@ -396,3 +396,91 @@ def test_the_algorithm_follows_the_device_and_the_config_key():
     cfg.MODEL.MEMORY.BOX_WRITE = "fastest"
     with pytest.raises(ValueError, match="MODEL.MEMORY.BOX_WRITE='fastest'"):
         check_memory_config(cfg)
+
+
+# --- the dense write's chunks of boxes (memory/box_write.py: DenseBoxSpans, dense_chunk) ----------------------------
+
+def test_the_dense_chunks_by_hand():
+    # 100 boxes over 1000 pixels, rows of 1000 + 501 values, 9 cells, spans 40 wide, an int32 cell index: shared
+    # 4 * 1000 (depths) + 4 * 1000 (index) + 4 * 100 * 10 (counts) + 5 * 100 * 2 * 40 (spans) + 8 * 100 = 52 800
+    # bytes; a row 1501 * 4 bytes where the selection reads in place, 1501 * 16 on CPU
+    shared, row = 52_800, 1501 * 4
+    mib = (shared + 30 * row) / 2 ** 20  # room for 30 rows on a GPU: 4 chunks, evened out to 25 boxes
+    assert box_write.dense_chunk(100, 1000, 501, 9, 40, 4, "cuda", mib) == 25
+    assert box_write.dense_chunk(100, 1000, 501, 9, 40, 4, "cpu", mib) == 7  # 7 rows: 15 chunks of at most 7
+    with box_write.selection_as_on("cuda"):
+        assert box_write.dense_chunk(100, 1000, 501, 9, 40, 4, "cpu", mib) == 25
+    assert box_write.dense_chunk(100, 1000, 501, 9, 40, 4, "cuda", 1e-3) == 1  # below one row: a box at a time
+    assert box_write.dense_chunk(100, 1000, 501, 9, 40, 4, "cuda", 1e3) == 100
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_dense_write_in_chunks_counts_as_the_definition(seed, monkeypatch):
+    gen = torch.Generator().manual_seed(seed)
+    H, W, n_cells = 24, 36, 13
+    depth = (0.5 + 4.0 * torch.rand(H, W, generator=gen)).round(decimals=1)
+    depth[torch.rand(H, W, generator=gen) < 0.2] = 0.0
+    valid = depth > 0
+    cells = torch.randint(0, n_cells, (H * W,), generator=gen)
+    cell_index = torch.where(valid.reshape(-1), cells, torch.tensor(n_cells))  # the write's: n_cells, no return
+    defined = torch.where(valid.reshape(-1), cells, torch.tensor(-1))
+    corners = torch.rand(20, 2, 2, generator=gen) * torch.tensor([W + 6.0, H + 6.0]) - 3.0
+    boxes = torch.cat([corners.min(dim=1).values, corners.max(dim=1).values], dim=1)
+    boxes[3] = torch.tensor([30.0, 1.0, 33.0, 2.0])  # a box that may hold no return
+    keep = torch.tensor([0, 2, 3, 5, 8, 9, 10, 13, 17, 19])
+    spans = box_write.DenseBoxSpans(boxes, valid)
+    # the returns per box, by hand from the spans' definition
+    in_u, in_v = box_spans(boxes, H, W)
+    want_returns = torch.stack([(valid & in_v[k][:, None] & in_u[k][None, :]).sum() for k in range(20)]).float()
+    assert torch.equal(spans.returns, want_returns) and int(spans.most) == int(want_returns.max())
+    for tolerance in (0.0, 0.4, float("inf")):
+        want = dense_counts(boxes[keep], depth, valid, defined, n_cells, tolerance)
+        for max_mib in (1e-4, 0.05, 64.0):  # a box a chunk, a few chunks, one
+            got = spans.cell_counts(depth, cell_index, n_cells, tolerance, keep=keep, most=int(spans.most),
+                                    max_mib=max_mib)
+            assert torch.equal(got, want), (tolerance, max_mib)
+        got = spans.cell_counts(depth, cell_index, n_cells, tolerance, torch.float64, keep=keep, max_mib=0.05)
+        assert got.dtype == torch.float64 and torch.equal(got, want.double())
+        # the pad's key in float64 (what a frame of more than 2^23 pixels in a box takes)
+        monkeypatch.setattr(box_write, "_HALVES_EXACT", 4)
+        assert torch.equal(spans.cell_counts(depth, cell_index, n_cells, tolerance, keep=keep, max_mib=0.05), want)
+        monkeypatch.undo()
+    # a bound read on the host above the boxes' own (the frame's largest box was not kept): the same counts
+    assert torch.equal(spans.cell_counts(depth, cell_index, n_cells, 0.4, keep=keep, most=H * W),
+                       dense_counts(boxes[keep], depth, valid, defined, n_cells, 0.4))
+
+
+def test_the_dense_write_through_the_memory_in_chunks_equals_the_grid():
+    gen = torch.Generator().manual_seed(4)
+    H, W = 48, 64
+    K = torch.tensor([[[40.0, 0.0, 31.5], [0.0, 40.0, 23.5], [0.0, 0.0, 1.0]]])
+    grid = ImplicitObjectMemory(feature_dim=8, score_thresh=0.5, box_write="grid")
+    dense = ImplicitObjectMemory(feature_dim=8, score_thresh=0.5, box_write="dense", box_write_max_mib=0.03)
+    a, b = grid.init_state(), dense.init_state()
+    for frame in range(3):
+        depth = (1.0 + 6.0 * torch.rand(1, H, W, generator=gen)).round(decimals=1)
+        depth[0, :5] = 0.0
+        pose = pose_from_xyz_theta(0.3 * frame, 0.1, 1.0, 0.2 * frame)[None]
+        corners = torch.rand(16, 2, 2, generator=gen) * torch.tensor([W + 6.0, H + 6.0]) - 3.0
+        boxes = torch.cat([corners.min(dim=1).values, corners.max(dim=1).values], dim=1)
+        obs = ObjectObservations(torch.randn(16, 8, generator=gen), torch.rand(16, generator=gen), boxes=boxes)
+        grid.write([a], depth, K, pose, [obs])
+        dense.write([b], depth, K, pose, [obs])  # about 1/4 of the boxes scored below 0.5: not kept
+    assert torch.equal(a.cells(), b.cells())
+    assert torch.equal(a.cell_values(normalise=False), b.cell_values(normalise=False))
+    assert b.cell_values(normalise=False).abs().sum() > 0
+
+
+def test_the_dense_write_memory_bound_is_checked():
+    for bad in (0, -1.0, True, "64"):
+        with pytest.raises(ValueError, match="MODEL.MEMORY.BOX_WRITE_MAX_MIB"):
+            ImplicitObjectMemory(feature_dim=4, box_write_max_mib=bad)
+    from detic_memory.config import check_memory_config, new_config
+    from detic_memory.modeling import build_memory
+
+    cfg = new_config()
+    cfg.MODEL.MEMORY.BOX_WRITE_MAX_MIB = 16
+    assert build_memory(cfg, pixel_dim=8, feature_dim=4).box_write_max_mib == 16.0
+    cfg.MODEL.MEMORY.BOX_WRITE_MAX_MIB = 0
+    with pytest.raises(ValueError, match="MODEL.MEMORY.BOX_WRITE_MAX_MIB=0"):
+        check_memory_config(cfg)
