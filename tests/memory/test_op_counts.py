@@ -155,3 +155,17 @@ def test_what_the_memory_adds_to_a_frame_whole_within_the_budget_at_160x120():
 def test_what_the_memory_adds_to_a_frame_whole_within_the_budget_at_640x480():
     # the paper's R50 detector at 640x480, 100 detections a frame (scored object embeddings)
     _check_whole(count_whole(*WHOLE_SIZES[1], frames=1, warmup=1, box_write="dense"), 90)
+
+
+def test_the_dense_box_write_at_640x480_with_100_boxes_within_64_mib():
+    # CUDA's box write alone on 100 distinct boxes of 20-320 x 20-270 pixels: in chunks within
+    # MODEL.MEMORY.BOX_WRITE_MAX_MIB (64), 16 kernels and 8 a chunk
+    from embodied_bench.cost.ops import dense_box_write_peak
+
+    gpu = dense_box_write_peak(as_on="cuda")  # a GPU's chunks, traced on the CPU
+    assert gpu["chunks"] == 3 and gpu["boxes_per_chunk"] == 34, gpu
+    assert gpu["kernels"] == 16 + 8 * 3 and gpu["syncs"] == 1  # its own read of the bound a write reads with the cells
+    # what a GPU holds: the trace less kthvalue's CPU copies (CUDA's kthvalue selects in place)
+    assert 3 * 34 * 307_200 * 4 / 3 < gpu["peak_bytes_without_selection_copies"] <= 64 * 2 ** 20, gpu
+    cpu = dense_box_write_peak()  # the CPU's own chunks, kthvalue's copies counted
+    assert cpu["chunks"] > gpu["chunks"] and cpu["peak_bytes"] <= 64 * 2 ** 20, cpu
