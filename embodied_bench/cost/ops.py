@@ -26,8 +26,11 @@ OPS_DESCRIPTION = (
     "Whole: an EmbodiedPredictor call less a BasePredictor call with the same weights on the same frame (everything "
     "the predictor does with memory that it does without), at 160x120 with the synthetic R18 detector and 50 "
     "detections a frame and at 640x480 with the paper's R50 detector (configs/Detic-C2_R50_FPN_MP3D15_"
-    "ImplicitObjectMemory.yaml) and 100, every detection written, on the CUDA path (the dense box write) and the CPU "
-    "path (the grid). By stage: "
+    "ImplicitObjectMemory.yaml) and 100, every detection written (a box detected for several classes once: the "
+    "distinct boxes), on the CUDA path (the dense box write) and the CPU path (the grid). The dense box write alone "
+    "at 640x480 on 100 distinct boxes of 20-320 x 20-270 pixels: its chunks within MODEL.MEMORY.BOX_WRITE_MAX_MIB as "
+    "the CPU and a GPU size them, its ops and its working memory (the CPU allocator's trace, and that trace less "
+    "what kthvalue allocates on the CPU, which a GPU's selects in place). By stage: "
     "ATen ops of the memory's stages (read: z_m and W_m z_m; z_o; write) and of the base detector on the same frame, "
     "kernel-launching (views and allocations apart) and sync-forcing on CUDA, by name. The synthetic R18 detector "
     "(configs/synthetic/Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml, random weights, W_m zero) at 160x120, "
@@ -146,7 +149,7 @@ def count_whole(config_file, base_config_file, size, detections, frames=3, warmu
                                                                                   box_write))), base.model)
     counter = OpCounter()
     lap = lap_frames(20, size=size)
-    written = []
+    written, boxes = [], []
     for k in range(warmup + frames):
         rgb, depth, K, pose = lap[k % len(lap)]
         counting = k >= warmup
@@ -158,6 +161,8 @@ def count_whole(config_file, base_config_file, size, detections, frames=3, warmu
                 base(rgb)
         if counting:
             written.append(len(out))
+            # the boxes the box write takes: one per distinct box (a box detected for several classes is written once)
+            boxes.append(int(torch.unique(out.pred_boxes.tensor, dim=0).shape[0]))
     embodied, plain = counter.summary("embodied"), counter.summary("base")
     whole = summarise(_difference(counter.counts["embodied"], counter.counts["base"]),
                       _difference(counter.syncs["embodied"], counter.syncs["base"]))
@@ -167,7 +172,8 @@ def count_whole(config_file, base_config_file, size, detections, frames=3, warmu
         for key in ("kernels_by_name", "syncs_by_name"):
             value[key] = {name: round(n / frames, 2) for name, n in value[key].items()}
     return {"config": config_file, "base_config": base_config_file, "image": list(size), "box_write": box_write,
-            "frames": frames, "warmup_frames": warmup, "detections": statistics.median(written), "whole": whole,
+            "frames": frames, "warmup_frames": warmup, "detections": statistics.median(written),
+            "distinct_boxes": statistics.median(boxes), "whole": whole,
             "embodied": {k: embodied[k] for k in ("kernels", "syncs")}, "base": {k: plain[k] for k in ("kernels", "syncs")}}
 
 
@@ -265,7 +271,8 @@ def peak_text(peak: dict) -> str:
 def print_whole(row):
     w = row["whole"]
     names = ", ".join(f"{n} {c:g}" for n, c in w["syncs_by_name"].items())
-    print(f"  whole, {row['image'][0]}x{row['image'][1]}, {row['detections']:g} detections, box write "
+    print(f"  whole, {row['image'][0]}x{row['image'][1]}, {row['detections']:g} detections "
+          f"({row['distinct_boxes']:g} distinct boxes), box write "
           f"{row['box_write']!r}: {w['kernels']:g} kernel-launching ops and {w['syncs']:g} sync-forcing ops a frame "
           f"more than the base ({row['embodied']['kernels']:g} against {row['base']['kernels']:g}); syncs: {names}")
 

@@ -529,14 +529,17 @@ def _ops_section(result: Dict) -> List[str]:
         lines += ["What the memory adds to a frame, whole: an EmbodiedPredictor call less a BasePredictor call with "
                   "the same weights, per frame (goal on the CUDA path: at most 250 kernel-launching ops and 8 "
                   "sync-forcing ops at both sizes):", "",
-                  "| frame | config | detections | path | kernel-launching ops | sync-forcing ops | which | with memory "
-                  "(kernels) | without (kernels) |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+                  "| frame | config | detections (distinct boxes) | path | kernel-launching ops | sync-forcing ops | "
+                  "which | with memory (kernels) | without (kernels) |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for row in result["whole"]:
             w = row["whole"]
             on = AUTO_CHOICE_ON.get(row["box_write"], "")
             which = ", ".join(f"`{name}` {n:g}" for name, n in w["syncs_by_name"].items()) or "–"
             lines.append(f"| {row['image'][0]}x{row['image'][1]} | `{os.path.basename(row['config'])}` | "
-                         f"{row['detections']:g} | {on} (box write `{row['box_write']}`) | {w['kernels']:g} | "
+                         f"{row['detections']:g}"
+                         + (f" ({row['distinct_boxes']:g})" if "distinct_boxes" in row else "")
+                         + f" | {on} (box write `{row['box_write']}`) | {w['kernels']:g} | "
                          f"{w['syncs']:g} | {which} | {row['embodied']['kernels']:g} | {row['base']['kernels']:g} |")
         lines.append("")
     peaks = result.get("dense_box_write_peaks") or []
