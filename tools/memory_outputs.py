@@ -9,10 +9,11 @@ The sequence: the synthetic R18 detector (random weights, W_m Xavier-initialised
 features and the detections) at 160x120, every detection written (tau_s 0), through ``EmbodiedPredictor``: two
 streams interleaved over frames far apart on the soak's circle (new cells every frame), then a batch of two frames of
 both streams through the model at once; for the implicit object memory (box path, mask path, float16 storage), the
-explicit object memory (box and mask paths) and the implicit pixel memory, each with ``MODEL.MEMORY.MAX_CELLS``
-small enough that the states evict. Recorded after every call: the detections (boxes, scores, classes, z_o, masks),
-every tensor of every stream's state, and the memory read's outputs (``read_projected``'s W_m z_m maps and
-``read``'s z_m maps on the same arguments). Exit status 1 when anything differs.
+explicit object memory (box and mask paths), both box paths again with the box write a GPU runs
+(``MODEL.MEMORY.BOX_WRITE dense``), and the implicit pixel memory, each with ``MODEL.MEMORY.MAX_CELLS`` small enough
+that the states evict. Recorded after every call: the detections (boxes, scores, classes, z_o, masks), every tensor
+of every stream's state, and the memory read's outputs (``read_projected``'s W_m z_m maps and ``read``'s z_m maps on
+the same arguments). Exit status 1 when anything differs; a record without some of these runs compares the others.
 """
 from __future__ import annotations
 
@@ -38,6 +39,11 @@ ARMS = {
                                  ("MODEL.MEMORY.STORAGE_DTYPE", "float16")),
     "explicit_object_box": ("Detic-C2_R18_Synthetic_ExplicitObjectMemory.yaml", False, ()),
     "explicit_object_mask": ("Detic-C2_R18_Synthetic_ExplicitObjectMemory.yaml", True, ()),
+    # the box write a GPU runs (box_write.py's dense passes), on the CPU
+    "implicit_object_box_dense": ("Detic-C2_R18_Synthetic_ImplicitObjectMemory.yaml", False,
+                                  ("MODEL.MEMORY.BOX_WRITE", "dense")),
+    "explicit_object_box_dense": ("Detic-C2_R18_Synthetic_ExplicitObjectMemory.yaml", False,
+                                  ("MODEL.MEMORY.BOX_WRITE", "dense")),
     # the pixel memory writes at its first level's resolution (stride 8): fewer cells a frame
     "implicit_pixel": ("Detic-C2_R18_Synthetic_ImplicitPixelMemory.yaml", False, ("MODEL.MEMORY.MAX_CELLS", "300")),
 }
@@ -157,7 +163,10 @@ def main(argv=None):
         print(f"wrote {args.path}")
         return 0
     saved = torch.load(args.path, weights_only=False)
-    diffs = differences(saved, outputs)
+    missing = [name for name in outputs if name not in saved]
+    if missing:  # a record made before these arms: the others are compared
+        print("not in the record (not compared): " + ", ".join(missing))
+    diffs = differences(saved, {name: arm for name, arm in outputs.items() if name in saved})
     for d in diffs[:40]:
         print("differs:", d)
     print("bit for bit: " + ("yes" if not diffs else f"NO ({len(diffs)} tensors differ)"))
