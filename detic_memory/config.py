@@ -288,9 +288,12 @@ def check_memory_config(cfg):
             raise ValueError(f"MODEL.MEMORY.MAMBA.WRITE_SCORE={b.WRITE_SCORE!r} must be in [0, 1]")
     if m.BOX_WRITE not in BOX_WRITES:
         raise ValueError(f"MODEL.MEMORY.BOX_WRITE={m.BOX_WRITE!r}: expected one of {BOX_WRITES}")
-    if not (_number(m.BOX_WRITE_MAX_MIB) and m.BOX_WRITE_MAX_MIB > 0):
-        raise ValueError(f"MODEL.MEMORY.BOX_WRITE_MAX_MIB={m.BOX_WRITE_MAX_MIB!r} must be a number of MiB > 0 (the "
-                         "dense box write's working memory at most)")
+    if not (_number(m.BOX_WRITE_MAX_MIB) and 0 < m.BOX_WRITE_MAX_MIB < float("inf")):
+        raise ValueError(f"MODEL.MEMORY.BOX_WRITE_MAX_MIB={m.BOX_WRITE_MAX_MIB!r} must be a finite number of MiB > 0 "
+                         "(the dense box write's working memory at most)")
+    if not (_number(m.BOX_DEPTH_TOLERANCE) and m.BOX_DEPTH_TOLERANCE >= 0):
+        raise ValueError(f"MODEL.MEMORY.BOX_DEPTH_TOLERANCE={m.BOX_DEPTH_TOLERANCE!r} must be a number of metres >= 0 "
+                         "(the depth band around a box's median depth that its object owns)")
     if m.ON_FULL not in ON_FULL_MODES:
         raise ValueError(f"MODEL.MEMORY.ON_FULL={m.ON_FULL!r}: expected one of {ON_FULL_MODES}")
     if not (_number(m.EVICT_FRACTION) and 0 <= m.EVICT_FRACTION <= 1):

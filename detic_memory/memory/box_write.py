@@ -344,7 +344,8 @@ def dense_chunk(boxes: int, pixels: int, pad: int, n_cells: int, side: int, inde
     then evened out (``ceil(boxes / chunks)`` each)."""
     shared = 4 * pixels + index_bytes * pixels + 4 * boxes * (n_cells + 1) + 5 * boxes * 2 * side + 8 * boxes
     row = (pixels + pad) * selection_bytes(device)
-    most = max(1, min(boxes, int((max_mib * 2 ** 20 - shared) // row)))
+    most = max(1, min(boxes, (max_mib * 2 ** 20 - shared) // row))
+    most = int(most) if math.isfinite(most) else boxes
     chunks = -(-boxes // most)
     return -(-boxes // chunks)
 
@@ -361,7 +362,7 @@ class DenseBoxSpans:
         valid: (H, W) bool, the pixels with a return.
     """
 
-    def __init__(self, boxes: Tensor, valid: Tensor):
+    def __init__(self, boxes: Tensor, valid: Tensor, kept: Optional[Tensor] = None):
         H, W = valid.shape
         dev = valid.device
         self.valid = valid
@@ -369,12 +370,16 @@ class DenseBoxSpans:
         centres = torch.arange(0.5, max(H, W), dtype=torch.float32, device=dev)  # u + 0.5 and v + 0.5 (exact)
         #: (N, 2, max(W, H)) bool: the columns each box holds (the first W), then its rows (the first H)
         self.inside = (centres >= boxes[:, 0:2, None]) & (centres <= boxes[:, 2:4, None])
-        ones = self.inside.to(torch.float32)
-        # rows @ valid @ columns: sums of 0 / 1 below 2^24, exact in float32 (in TF32 too, which rounds the inputs)
-        #: (N,) float32, the pixels with a return in each box
-        self.returns = (ones[:, 1, :H] @ valid.to(torch.float32)).mul_(ones[:, 0, :W]).sum(dim=1)
-        #: the most pixels with a return in a box (int64, on the device; 0 without boxes)
-        self.most = (self.returns.amax() if boxes.shape[0] else self.returns.new_zeros(())).to(torch.int64)
+        # rows @ valid @ columns: sums of 0 / 1, exact in float32 below 2^24 pixels (in TF32 too, which rounds only
+        # the inputs), in float64 beyond
+        exact = torch.float32 if H * W < 1 << 24 else torch.float64
+        ones = self.inside.to(exact)
+        #: (N,) the pixels with a return in each box
+        self.returns = (ones[:, 1, :H] @ valid.to(exact)).mul_(ones[:, 0, :W]).sum(dim=1)
+        #: the most pixels with a return in a box (int64, on the device; 0 without boxes), over the boxes ``kept``
+        #: (bool (N,)) when given
+        most = self.returns if kept is None else torch.where(kept.to(dev), self.returns, 0)
+        self.most = (most.amax() if boxes.shape[0] else most.new_zeros(())).to(torch.int64)
 
     def cell_counts(self, depth: Tensor, cell_index: Tensor, n_cells: int, depth_tolerance: float,
                     dtype: torch.dtype = torch.float32, keep: Optional[Tensor] = None, most: Optional[int] = None,
@@ -402,7 +407,7 @@ class DenseBoxSpans:
             return torch.zeros(K, n_cells, dtype=dtype, device=dev)  # no pixel is within a negative tolerance
         C = max(int(self.most if most is None else most) - 1, 0) // 2
         # +inf where a box does not reach (added to the depths), +0 where it does (which leaves a depth as it is)
-        beyond = torch.where(inside, 0.0, math.inf)
+        beyond = torch.where(inside, 0.0, math.inf).to(torch.float32)  # float32 whatever the default dtype
         d = torch.where(self.valid.reshape(-1), depth.reshape(-1).to(torch.float32), math.inf)
         # the pad: entry j of a row holding n depths is -inf where 2 (C - j) + 1 / 2 > n, C - r entries (C + 1 for
         # n = 0), +inf elsewhere; lerp(key, n, inf) = key + inf (n - key) is that sign (n - key is never 0). The
@@ -410,7 +415,10 @@ class DenseBoxSpans:
         wide = torch.float64 if 2 * C + 1 >= _HALVES_EXACT else torch.float32
         key = torch.arange(2 * C + 0.5, 0.0, -2.0, dtype=wide, device=dev)  # C + 1 entries: 2 (C - j) + 1 / 2
         returns = returns.to(wide)
-        tolerance = depth_tolerance if math.isfinite(depth_tolerance) else torch.finfo(torch.float32).max
+        # compared in float32: a tolerance past the largest float32 would become +inf there, and +inf <= +inf would
+        # own the +inf entries (NaN owns nothing, as the test reads)
+        tolerance = min(depth_tolerance, torch.finfo(torch.float32).max) if depth_tolerance == depth_tolerance \
+            else depth_tolerance
         index = cell_index.clamp(min=0)
         counts = torch.zeros(K, n_cells + 1, dtype=torch.float32, device=dev)
         side = inside.shape[2]

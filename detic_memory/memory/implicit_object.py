@@ -77,9 +77,10 @@ class ImplicitObjectMemory(SpatialMemory):
         box_write_max_mib: float = defaults.BOX_WRITE_MAX_MIB,
     ):
         box_write_module.algorithm("cpu", box_write)  # a clear error for an unknown choice, now
-        if isinstance(box_write_max_mib, bool) or not (isinstance(box_write_max_mib, (int, float)) and box_write_max_mib > 0):
-            raise ValueError(f"box_write_max_mib must be a number of MiB > 0 (MODEL.MEMORY.BOX_WRITE_MAX_MIB), "
-                             f"got {box_write_max_mib!r}")
+        number = isinstance(box_write_max_mib, (int, float)) and not isinstance(box_write_max_mib, bool)
+        if not (number and 0 < box_write_max_mib < math.inf):
+            raise ValueError(f"box_write_max_mib must be a finite number of MiB > 0 "
+                             f"(MODEL.MEMORY.BOX_WRITE_MAX_MIB), got {box_write_max_mib!r}")
         super().__init__(feature_dim, cell_size=cell_size, up_axis=up_axis, max_depth=max_depth, max_cells=max_cells,
                          on_full=on_full, evict_fraction=evict_fraction)
         self.score_thresh = float(score_thresh)
@@ -123,7 +124,7 @@ class ImplicitObjectMemory(SpatialMemory):
         kept = one_per_box_mask(obs, kept)
         dense = None  # box-only detections on the dense write: their spans, and the most returns in a box to read
         if obs.masks is None and box_write_module.algorithm(depth.device, self.box_write) == "dense":
-            dense = DenseBoxSpans(obs.boxes, pc.valid[b])
+            dense = DenseBoxSpans(obs.boxes, pc.valid[b], kept)
         # the sorted unique cells seen and every pixel's slot; with them, on the host, how many detections are kept
         # (the (objects, cells) tables are sized by it) and the dense write's bound on its boxes' medians' ranks
         frame = pc.frame_slots(b, also=(kept.sum(),) if dense is None else (kept.sum(), dense.most))

@@ -445,6 +445,21 @@ def test_the_dense_write_in_chunks_counts_as_the_definition(seed, monkeypatch):
         monkeypatch.setattr(box_write, "_HALVES_EXACT", 4)
         assert torch.equal(spans.cell_counts(depth, cell_index, n_cells, tolerance, keep=keep, max_mib=0.05), want)
         monkeypatch.undo()
+    # chunks of 3, 4 and 7 boxes: the last one partial
+    for step in (3, 4, 7):
+        monkeypatch.setattr(box_write, "dense_chunk", lambda *args, step=step: step)
+        assert torch.equal(spans.cell_counts(depth, cell_index, n_cells, 0.4, keep=keep),
+                           dense_counts(boxes[keep], depth, valid, defined, n_cells, 0.4)), step
+        monkeypatch.undo()
+    # tolerances compared in float32: one past its largest float owns what +inf owns, NaN nothing; no box kept
+    huge = spans.cell_counts(depth, cell_index, n_cells, 1e300, keep=keep)
+    assert torch.equal(huge, dense_counts(boxes[keep], depth, valid, defined, n_cells, float("inf")))
+    assert torch.equal(huge, dense_counts(boxes[keep], depth, valid, defined, n_cells, 1e300))
+    assert not spans.cell_counts(depth, cell_index, n_cells, float("nan"), keep=keep).any()
+    assert spans.cell_counts(depth, cell_index, n_cells, 0.4, keep=keep[:0]).shape == (0, n_cells)
+    # the bound over the kept boxes only, when the write says which
+    kept = torch.zeros(20, dtype=torch.bool).index_fill_(0, keep, True)
+    assert int(box_write.DenseBoxSpans(boxes, valid, kept).most) == int(want_returns[keep].max())
     # a bound read on the host above the boxes' own (the frame's largest box was not kept): the same counts
     assert torch.equal(spans.cell_counts(depth, cell_index, n_cells, 0.4, keep=keep, most=H * W),
                        dense_counts(boxes[keep], depth, valid, defined, n_cells, 0.4))
@@ -472,7 +487,7 @@ def test_the_dense_write_through_the_memory_in_chunks_equals_the_grid():
 
 
 def test_the_dense_write_memory_bound_is_checked():
-    for bad in (0, -1.0, True, "64"):
+    for bad in (0, -1.0, True, "64", float("inf"), float("nan")):
         with pytest.raises(ValueError, match="MODEL.MEMORY.BOX_WRITE_MAX_MIB"):
             ImplicitObjectMemory(feature_dim=4, box_write_max_mib=bad)
     from detic_memory.config import check_memory_config, new_config
@@ -481,6 +496,12 @@ def test_the_dense_write_memory_bound_is_checked():
     cfg = new_config()
     cfg.MODEL.MEMORY.BOX_WRITE_MAX_MIB = 16
     assert build_memory(cfg, pixel_dim=8, feature_dim=4).box_write_max_mib == 16.0
-    cfg.MODEL.MEMORY.BOX_WRITE_MAX_MIB = 0
-    with pytest.raises(ValueError, match="MODEL.MEMORY.BOX_WRITE_MAX_MIB=0"):
-        check_memory_config(cfg)
+    for bad in (0, float("inf")):
+        cfg.MODEL.MEMORY.BOX_WRITE_MAX_MIB = bad
+        with pytest.raises(ValueError, match=f"MODEL.MEMORY.BOX_WRITE_MAX_MIB={bad!r}"):
+            check_memory_config(cfg)
+    cfg.MODEL.MEMORY.BOX_WRITE_MAX_MIB = 64.0
+    for bad in (-0.1, float("nan"), "0.5"):
+        cfg.MODEL.MEMORY.BOX_DEPTH_TOLERANCE = bad
+        with pytest.raises(ValueError, match="MODEL.MEMORY.BOX_DEPTH_TOLERANCE"):
+            check_memory_config(cfg)
