@@ -386,7 +386,8 @@ class DenseBoxSpans:
                     max_mib: float = defaults.BOX_WRITE_MAX_MIB) -> Tensor:
         """How many of each box's pixels land in each cell, (K, n_cells) of ``dtype``: :func:`box_cell_counts`'s
         counts, for the boxes ``keep`` (indices; all when ``None``), with a fixed number of kernels per chunk of
-        boxes and no host read. ``depth`` (H, W); ``cell_index`` (H * W,) as :func:`box_cell_counts` takes it.
+        boxes and no host read. ``depth`` (H, W); ``cell_index`` (H * W,) integer, each pixel's cell in
+        ``[0, n_cells]`` (``n_cells``, or any cell, for a pixel without a return: the write's convention).
         ``most``: :attr:`most` as read on the host (read here when ``None``). The boxes go in chunks whose working
         memory stays within ``max_mib`` MiB (:func:`dense_chunk`).
 
@@ -419,7 +420,7 @@ class DenseBoxSpans:
         # own the +inf entries (NaN owns nothing, as the test reads)
         tolerance = min(depth_tolerance, torch.finfo(torch.float32).max) if depth_tolerance == depth_tolerance \
             else depth_tolerance
-        index = cell_index.clamp(min=0)
+        index = cell_index
         counts = torch.zeros(K, n_cells + 1, dtype=torch.float32, device=dev)
         side = inside.shape[2]
         step = dense_chunk(K, P, C + 1, n_cells, side, index.element_size(), dev, max_mib)
@@ -443,4 +444,4 @@ def box_cell_counts_dense(boxes: Tensor, depth: Tensor, valid: Tensor, cell_inde
     pixels) (:class:`DenseBoxSpans`), with one host read (:attr:`DenseBoxSpans.most`). A memory's write reads it with
     the frame's cells instead, in the same copy."""
     spans = DenseBoxSpans(boxes, valid)
-    return spans.cell_counts(depth, cell_index, n_cells, depth_tolerance, dtype, max_mib=max_mib)
+    return spans.cell_counts(depth, cell_index.clamp(min=0), n_cells, depth_tolerance, dtype, max_mib=max_mib)
