@@ -36,7 +36,6 @@ on CPU and the dense pass on any other device; ``"grid"``; ``"dense"``. Both are
 """
 from __future__ import annotations
 
-import contextlib
 import math
 from typing import Optional, Tuple, Union
 
@@ -44,11 +43,12 @@ import torch
 from torch import Tensor
 
 from . import defaults
+from .devices import device_type
 from .grid import counts_of, positions_of
 from .observations import _bin_holding, box_spans, kth_smallest_per_group
 
 __all__ = ["AUTO_CHOICE_ON", "algorithm", "box_median_depths_on_grid", "band_limits", "box_cell_counts",
-           "box_cell_counts_dense", "DenseBoxSpans", "dense_chunk", "selection_as_on", "selection_bytes",
+           "box_cell_counts_dense", "DenseBoxSpans", "dense_chunk", "selection_bytes",
            "SELECTION_BYTES"]
 
 #: where "auto" chooses each algorithm (:func:`algorithm`), as benchmarks and reports name it
@@ -315,25 +315,12 @@ def algorithm(device, choice: str = defaults.BOX_WRITE) -> str:
 SELECTION_BYTES = {"cpu": 16}
 _SELECTION_BYTES_ELSEWHERE = 4
 _HALVES_EXACT = 1 << 23  # float32 holds every half-integer below it
-_selection_as_on: Optional[str] = None
-
-
-@contextlib.contextmanager
-def selection_as_on(device_type: str):
-    """Inside the block, the dense write sizes its chunks of boxes as on ``device_type`` whatever the device (what
-    a benchmark that counts a GPU's ops on the CPU needs)."""
-    global _selection_as_on
-    kept = _selection_as_on
-    _selection_as_on = device_type
-    try:
-        yield
-    finally:
-        _selection_as_on = kept
 
 
 def selection_bytes(device) -> int:
-    """Bytes per (box, pixel) of the dense write's median selection on ``device`` (:data:`SELECTION_BYTES`)."""
-    return SELECTION_BYTES.get(_selection_as_on or torch.device(device).type, _SELECTION_BYTES_ELSEWHERE)
+    """Bytes per (box, pixel) of the dense write's median selection on ``device`` (:data:`SELECTION_BYTES`; a
+    benchmark may size them as on another device type: :func:`~detic_memory.memory.devices.runs_as_on`)."""
+    return SELECTION_BYTES.get(device_type(device), _SELECTION_BYTES_ELSEWHERE)
 
 
 def dense_chunk(boxes: int, pixels: int, pad: int, n_cells: int, side: int, index_bytes: int, device,
@@ -381,6 +368,19 @@ class DenseBoxSpans:
         most = self.returns if kept is None else torch.where(kept.to(dev), self.returns, 0)
         self.most = (most.amax() if boxes.shape[0] else most.new_zeros(())).to(torch.int64)
 
+    def pad(self, most: Optional[int] = None) -> int:
+        """The entries a row takes after its pixels: ``C + 1``, C = (most - 1) // 2 (``most``: :attr:`most` as read
+        on the host, read here when ``None``)."""
+        return max(int(self.most if most is None else most) - 1, 0) // 2 + 1
+
+    def boxes_per_chunk(self, boxes: int, n_cells: int, index_bytes: int, most: Optional[int] = None,
+                        max_mib: float = defaults.BOX_WRITE_MAX_MIB) -> int:
+        """How many of ``boxes`` boxes :meth:`cell_counts` takes at once (:func:`dense_chunk`), with a cell index of
+        ``index_bytes`` per pixel."""
+        H, W = self.valid.shape
+        return dense_chunk(boxes, H * W, self.pad(most), n_cells, self.inside.shape[2], index_bytes,
+                           self.valid.device, max_mib)
+
     def cell_counts(self, depth: Tensor, cell_index: Tensor, n_cells: int, depth_tolerance: float,
                     dtype: torch.dtype = torch.float32, keep: Optional[Tensor] = None, most: Optional[int] = None,
                     max_mib: float = defaults.BOX_WRITE_MAX_MIB) -> Tensor:
@@ -406,7 +406,8 @@ class DenseBoxSpans:
         K = int(inside.shape[0])
         if K == 0 or P == 0 or depth_tolerance < 0:
             return torch.zeros(K, n_cells, dtype=dtype, device=dev)  # no pixel is within a negative tolerance
-        C = max(int(self.most if most is None else most) - 1, 0) // 2
+        most = int(self.most if most is None else most)  # the one host read when not given
+        C = self.pad(most) - 1
         # +inf where a box does not reach (added to the depths), +0 where it does (which leaves a depth as it is)
         beyond = torch.where(inside, 0.0, math.inf).to(torch.float32)  # float32 whatever the default dtype
         d = torch.where(self.valid.reshape(-1), depth.reshape(-1).to(torch.float32), math.inf)
@@ -418,12 +419,9 @@ class DenseBoxSpans:
         returns = returns.to(wide)
         # compared in float32: a tolerance past the largest float32 would become +inf there, and +inf <= +inf would
         # own the +inf entries (NaN owns nothing, as the test reads)
-        tolerance = min(depth_tolerance, torch.finfo(torch.float32).max) if depth_tolerance == depth_tolerance \
-            else depth_tolerance
-        index = cell_index
+        tolerance = min(depth_tolerance, torch.finfo(torch.float32).max)  # min(nan, x) is nan
         counts = torch.zeros(K, n_cells + 1, dtype=torch.float32, device=dev)
-        side = inside.shape[2]
-        step = dense_chunk(K, P, C + 1, n_cells, side, index.element_size(), dev, max_mib)
+        step = self.boxes_per_chunk(K, n_cells, cell_index.element_size(), most, max_mib)
         buf = torch.empty(step, P + C + 1, dtype=torch.float32, device=dev)
         for k0 in range(0, K, step):
             k1 = min(k0 + step, K)
@@ -433,7 +431,7 @@ class DenseBoxSpans:
             torch.lerp(key[None, :], returns[k0:k1, None], math.inf, out=buf[:k1 - k0, P:])
             med = torch.kthvalue(buf[:k1 - k0], C + 1, dim=1).values
             rows.sub_(med[:, None]).abs_().le_(tolerance)  # 1 / 0
-            counts[k0:k1].index_add_(1, index, rows)
+            counts[k0:k1].index_add_(1, cell_index, rows)
         return counts[:, :n_cells].to(dtype)
 
 

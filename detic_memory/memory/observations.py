@@ -164,8 +164,8 @@ def object_pixel_weights(
     inf = torch.full((), float("inf"), dtype=torch.float32, device=dev)
     d = torch.where(valid, depth.to(torch.float32), inf).reshape(-1)
     med = box_median_depths(d, inside, valid.reshape(-1))
-    if depth_tolerance > torch.finfo(torch.float32).max:  # as +inf in float32, |inf - m| <= inf would own the
-        depth_tolerance = torch.finfo(torch.float32).max  # pixels without a return
+    # past the largest float32 it would be +inf in float32, where |inf - m| <= inf owns the pixels without a return
+    depth_tolerance = min(depth_tolerance, torch.finfo(torch.float32).max)  # min(nan, x) is nan
     if dtype == torch.bool:
         return inside.logical_and_((d[None, :] - med[:, None]).abs_() <= depth_tolerance)
     # |d - median| <= tolerance as 1 / 0 in place (0 where d is +inf), times inside: float passes only, each

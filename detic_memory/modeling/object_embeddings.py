@@ -24,7 +24,6 @@ The box feature is projected into the text space:
 
 :func:`text_embeddings` gives the classifier's L2-normalised class embeddings z_l (C x D), for the explicit memory.
 """
-import contextlib
 from typing import Dict, List, Optional
 
 import torch
@@ -32,8 +31,10 @@ import torch.nn.functional as F
 from detectron2.structures import Boxes, Instances
 from torch import nn
 
+from ..memory.devices import device_type
+
 __all__ = ["last_box_stage", "object_embedding_dim", "box_feature_dim", "text_embeddings",
-           "compute_object_embeddings", "ScoredBoxFeatures", "pool_again", "pool_without_host_reads", "pooling_as_on",
+           "compute_object_embeddings", "ScoredBoxFeatures", "pool_again", "pool_without_host_reads",
            "POOL_WITHOUT_HOST_READS_ON"]
 
 
@@ -127,23 +128,11 @@ def _pool(roi_heads: nn.Module, features: Dict[str, torch.Tensor], boxes: List[B
 POOL_WITHOUT_HOST_READS_ON = {"cuda"}
 
 
-@contextlib.contextmanager
-def pooling_as_on(device_type: str):
-    """Inside the block, box pooling on any device runs as it runs on ``device_type`` (what a benchmark that counts
-    a GPU's ops on the CPU needs)."""
-    global POOL_WITHOUT_HOST_READS_ON
-    kept = POOL_WITHOUT_HOST_READS_ON
-    POOL_WITHOUT_HOST_READS_ON = {"cpu", "cuda"} if device_type in kept else set()
-    try:
-        yield
-    finally:
-        POOL_WITHOUT_HOST_READS_ON = kept
-
-
 def pool_again(pooler: nn.Module, x: List[torch.Tensor], box_lists: List[Boxes]) -> torch.Tensor:
     """``pooler(x, box_lists)``, by :func:`pool_without_host_reads` on the devices of
-    :data:`POOL_WITHOUT_HOST_READS_ON` (a GPU): the same values either way."""
-    if x and x[0].device.type in POOL_WITHOUT_HOST_READS_ON:
+    :data:`POOL_WITHOUT_HOST_READS_ON` (a GPU; a benchmark may pool as on another device type:
+    :func:`~detic_memory.memory.devices.runs_as_on`): the same values either way."""
+    if x and device_type(x[0].device) in POOL_WITHOUT_HOST_READS_ON:
         return pool_without_host_reads(pooler, x, box_lists)
     return pooler(x, box_lists)
 

@@ -13,6 +13,7 @@ from detectron2.engine import DefaultPredictor
 
 from detic_memory.config import load_config
 from detic_memory.io import atomic_write_json as write_json
+from detic_memory.memory.devices import runs_as_on
 from detic_memory.paths import resolve_project_path
 from detic_memory.runtime.predictor import EmbodiedPredictor
 
@@ -56,17 +57,6 @@ def with_base_weights(predictor, base_model):
     return predictor
 
 
-@contextlib.contextmanager
-def paths_as_on(device_type: str):
-    """The box pooling again and the dense box write's chunks as on ``device_type`` (``"cuda"`` or ``"cpu"``),
-    whatever the device: a CPU run then counts the ops that device's path dispatches."""
-    from detic_memory.memory.box_write import selection_as_on
-    from detic_memory.modeling.object_embeddings import pooling_as_on
-
-    with pooling_as_on(device_type), selection_as_on(device_type):
-        yield
-
-
 def count_ops(mask, frames=3, warmup=3, opts=(), box_write="dense"):
     """Per-frame op counts (:func:`embodied_bench.op_counts.summarise`) of the memory's stages and of the base
     detector on the same frames of the soak's lap (:func:`embodied_bench.soak.lap_frames`): the stream is written
@@ -90,7 +80,7 @@ def count_ops(mask, frames=3, warmup=3, opts=(), box_write="dense"):
     for k in range(warmup + frames):
         rgb, depth, K, pose = lap[k]
         counting = k >= warmup
-        with counter if counting else contextlib.nullcontext(), paths_as_on(AUTO_CHOICE_ON[box_write].lower()):
+        with counter if counting else contextlib.nullcontext(), runs_as_on(AUTO_CHOICE_ON[box_write].lower()):
             with counter.stage("memory model"):
                 out = predictor(rgb, depth, K, pose, stream_id="ops")
             with counter.stage("base"):
@@ -155,7 +145,7 @@ def count_whole(config_file, base_config_file, size, detections, frames=3, warmu
         rgb, depth, K, pose = lap[k % len(lap)]
         counting = k >= warmup
         # the box write and the pooling again as the path counted runs them (the CUDA path's on CPU too)
-        with counter if counting else contextlib.nullcontext(), paths_as_on(AUTO_CHOICE_ON[box_write].lower()):
+        with counter if counting else contextlib.nullcontext(), runs_as_on(AUTO_CHOICE_ON[box_write].lower()):
             with counter.stage("embodied"):
                 out = predictor(rgb, depth, K, pose, stream_id="ops")
             with counter.stage("base"):
@@ -215,10 +205,8 @@ def dense_box_write_peak(size=(640, 480), boxes=100, device="cpu", seed=0, as_on
                        y0 + 20 + torch.rand(boxes, generator=g) * 250], 1).to(device)
     args = (box, depth, valid, index, n_cells, 0.25)
     on = as_on or torch.device(device).type
-    with box_write.selection_as_on(on):
-        spans = box_write.DenseBoxSpans(box, valid)
-        pad = max(int(spans.most) - 1, 0) // 2 + 1
-        step = box_write.dense_chunk(boxes, w * h, pad, n_cells, max(w, h), index.element_size(), device)
+    with runs_as_on(on):
+        step = box_write.DenseBoxSpans(box, valid).boxes_per_chunk(boxes, n_cells, index.element_size())
         with OpCounter() as counter:
             box_write.box_cell_counts_dense(*args)
         ops = counter.summary("other")

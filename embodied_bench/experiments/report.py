@@ -543,15 +543,10 @@ def _ops_section(result: Dict) -> List[str]:
                          f"{w['syncs']:g} | {which} | {row['embodied']['kernels']:g} | {row['base']['kernels']:g} |")
         lines.append("")
     peaks = result.get("dense_box_write_peaks") or []
-    old = result.get("dense_box_write_peak")  # a result of the one-pass dense write: its peak alone
-    if old and not peaks:
-        lines += [f"- the dense box write (CUDA's) at {old['image'][0]}x{old['image'][1]} with {old['boxes']} boxes "
-                  f"held at most {old['peak_bytes'] / 2 ** 20:.0f} MiB at once on {old['device']} "
-                  f"({old['measured_by']})", ""]
     if peaks:
         lines += ["The dense box write's working memory (CUDA's box write; goal: at most 64 MB at 640x480 with 100 "
                   "boxes), alone on a frame of distinct boxes of 20-320 x 20-270 pixels, its boxes in chunks within "
-                  f"`MODEL.MEMORY.BOX_WRITE_MAX_MIB` {peaks[0].get('max_mib', 64):g}:", "",
+                  f"`MODEL.MEMORY.BOX_WRITE_MAX_MIB` {peaks[0]['max_mib']:g}:", "",
                   "| frame | boxes | chunks sized as on | chunks x boxes | kernel-launching ops | sync-forcing ops | "
                   "peak | peak less kthvalue's CPU copies | measured on, by |", "| --- | --- | --- | --- | --- | --- | "
                   "--- | --- | --- |"]

@@ -19,6 +19,7 @@ from detic_memory.memory.box_write import (
     box_cell_counts_dense,
     box_median_depths_on_grid,
 )
+from detic_memory.memory.devices import runs_as_on
 from detic_memory.memory.observations import (
     box_median_depths,
     box_spans,
@@ -408,7 +409,7 @@ def test_the_dense_chunks_by_hand():
     mib = (shared + 30 * row) / 2 ** 20  # room for 30 rows on a GPU: 4 chunks, evened out to 25 boxes
     assert box_write.dense_chunk(100, 1000, 501, 9, 40, 4, "cuda", mib) == 25
     assert box_write.dense_chunk(100, 1000, 501, 9, 40, 4, "cpu", mib) == 7  # 7 rows: 15 chunks of at most 7
-    with box_write.selection_as_on("cuda"):
+    with runs_as_on("cuda"):
         assert box_write.dense_chunk(100, 1000, 501, 9, 40, 4, "cpu", mib) == 25
     assert box_write.dense_chunk(100, 1000, 501, 9, 40, 4, "cuda", 1e-3) == 1  # below one row: a box at a time
     assert box_write.dense_chunk(100, 1000, 501, 9, 40, 4, "cuda", 1e3) == 100

@@ -171,7 +171,8 @@ def test_an_image_without_proposals_has_no_detection_to_match():
 def test_pooling_without_host_reads_is_the_poolers_bit_for_bit():
     from detectron2.modeling.poolers import ROIPooler
 
-    from detic_memory.modeling.object_embeddings import pool_again, pool_without_host_reads, pooling_as_on
+    from detic_memory.memory.devices import runs_as_on
+    from detic_memory.modeling.object_embeddings import pool_again, pool_without_host_reads
     from embodied_bench.op_counts import OpCounter
 
     g = torch.Generator().manual_seed(0)
@@ -196,6 +197,6 @@ def test_pooling_without_host_reads_is_the_poolers_bit_for_bit():
     with OpCounter() as c:
         with c.stage("cpu"):
             pool_again(pooler, x, lists[1])
-        with pooling_as_on("cuda"), c.stage("cuda"):
+        with runs_as_on("cuda"), c.stage("cuda"):
             pool_again(pooler, x, lists[1])
     assert c.summary("cpu")["syncs"] > 0 and c.summary("cuda")["syncs"] == 0
